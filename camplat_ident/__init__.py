@@ -1,0 +1,56 @@
+"""camplat-ident: adaptive identification of motorised camera platform axes.
+
+Implements the pipeline of "Adaptive State Space Control of a Camera Platform for an Autonomous
+Ground Vehicle" (RLS with covariance modification, resetting and projection, an input filter, a
+Kalman filter for the disturbance torque and the adaptive state-space control law), as an online
+object and as a batch replay over logs that share one compiled per-sample step.
+"""
+
+from camplat_ident.errors import CamplatError, DataError, OptionError
+from camplat_ident.model import (
+    AxisConstants,
+    OffsetModel,
+    PlantParams,
+    RegressionForm,
+    params_from_theta,
+    theta_from_params,
+)
+from camplat_ident.online import Counters, Estimate, OnlineEstimator, ReplayResult, replay
+from camplat_ident.options import (
+    BoundsOptions,
+    ControlOptions,
+    EstimatorOptions,
+    FilterOptions,
+    GateOptions,
+    KalmanOptions,
+    ResetOptions,
+    RlsOptions,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AxisConstants",
+    "BoundsOptions",
+    "CamplatError",
+    "ControlOptions",
+    "Counters",
+    "DataError",
+    "Estimate",
+    "EstimatorOptions",
+    "FilterOptions",
+    "GateOptions",
+    "KalmanOptions",
+    "OffsetModel",
+    "OnlineEstimator",
+    "OptionError",
+    "PlantParams",
+    "RegressionForm",
+    "ReplayResult",
+    "ResetOptions",
+    "RlsOptions",
+    "__version__",
+    "params_from_theta",
+    "replay",
+    "theta_from_params",
+]

@@ -1,0 +1,37 @@
+"""The ``demo`` job: simulate the paper's experiment in memory, replay it, compare to the truth."""
+
+from __future__ import annotations
+
+from camplat_ident.errors import OptionError
+from camplat_ident.model import AxisConstants
+from camplat_ident.online import replay
+from camplat_ident.simulate import (
+    BUILTIN_CONFIGS,
+    BUILTIN_KM_NM_PER_A,
+    paper_reference,
+    simulate_closed_loop,
+)
+
+
+def run_demo(config: str, *, duration_s: float = 60.0, seed: int = 0) -> list[str]:
+    """Simulate ``config`` (a built-in label) in closed loop, replay the log, report lines."""
+    if config not in BUILTIN_CONFIGS:
+        msg = f"unknown configuration {config!r}; built-in ones are {', '.join(BUILTIN_CONFIGS)}"
+        raise OptionError(msg)
+    plant = BUILTIN_CONFIGS[config]
+    axis = AxisConstants(km_nm_per_a=BUILTIN_KM_NM_PER_A, sample_time_s=1e-3)
+    sim = simulate_closed_loop(
+        plant, axis, paper_reference(duration_s, axis.sample_time_s), seed=seed
+    )
+    result = replay(sim.angle_rad, sim.current_a, axis)
+    truth = plant.params.as_array()
+    names = ("J (kg m^2)", "d (N m s/rad)", "tau_c (N m)", "tau_u (N m)")
+    c = result.counters
+    lines = [
+        f"configuration {config}: {duration_s:g} s at 1 kHz, 16-bit encoder, "
+        f"{c.n_updates} RLS updates, {c.n_gated} gated samples, {c.n_resets} resets",
+        f"{'parameter':<16}{'truth':>12}{'estimate':>12}{'error':>9}",
+    ]
+    for name, true, est in zip(names, truth, result.final, strict=True):
+        lines.append(f"{name:<16}{true:>12.5g}{est:>12.5g}{100 * (est / true - 1):>8.1f}%")
+    return lines

@@ -1,0 +1,78 @@
+"""The RLS input filter of sec. IV ([9]): one linear filter for y and every regressor column.
+
+Filtering both sides of y = phi' theta with the same linear filter H(q) leaves theta unchanged
+(H commutes with the constant theta) while it suppresses the high-frequency quantisation and
+current noise that biases the equation-error estimate (NOTES 4).
+
+The filter is a Butterworth low-pass in second-order sections, designed here with scipy and run
+in the kernel in transposed direct form II.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from camplat_ident.errors import OptionError
+
+FloatArray = NDArray[np.float64]
+
+
+def design_lowpass(order: int, cutoff_hz: float, sample_time_s: float) -> tuple[FloatArray, FloatArray]:
+    """Second-order sections and their unit-step initial state for a Butterworth low-pass.
+
+    Returns
+    -------
+    sos : (n_sections, 6) float64
+        As scipy.signal.butter(..., output="sos") returns them (b0, b1, b2, 1, a1, a2).
+    zi_unit : (n_sections, 2) float64
+        Section states in steady state for a unit constant input (scipy.signal.sosfilt_zi), so
+        a column can start in steady state on its first value instead of ringing up from zero.
+    """
+    nyquist_hz = 0.5 / sample_time_s
+    if not 0.0 < cutoff_hz < nyquist_hz:
+        msg = (
+            f"filter cutoff_hz must lie in (0, {nyquist_hz:g}) Hz, the Nyquist range of a "
+            f"{sample_time_s:g} s sample time, got {cutoff_hz!r}"
+        )
+        raise OptionError(msg)
+    sos = np.ascontiguousarray(
+        signal.butter(order, cutoff_hz, btype="low", fs=1.0 / sample_time_s, output="sos"),
+        dtype=np.float64,
+    )
+    zi_unit = np.ascontiguousarray(signal.sosfilt_zi(sos), dtype=np.float64)
+    return sos, zi_unit
+
+
+@nb.njit(cache=True)
+def sos_init(zf: FloatArray, col: int, zi_unit: FloatArray, value: float) -> None:
+    """Put the sections of column ``col`` in steady state for a constant input ``value``."""
+    for s in range(zi_unit.shape[0]):
+        zf[col, s, 0] = zi_unit[s, 0] * value
+        zf[col, s, 1] = zi_unit[s, 1] * value
+
+
+@nb.njit(cache=True)
+def sos_step(zf: FloatArray, col: int, sos: FloatArray, x: float) -> float:
+    """Filter one sample of column ``col`` through all sections (transposed direct form II).
+
+    Parameters
+    ----------
+    zf : (n_columns, n_sections, 2) float64
+        Section states, updated in place.
+    col : int
+        Column index.
+    sos : (n_sections, 6) float64
+        Second-order sections.
+    x : float
+        Input sample.
+    """
+    v = x
+    for s in range(sos.shape[0]):
+        out = sos[s, 0] * v + zf[col, s, 0]
+        zf[col, s, 0] = sos[s, 1] * v - sos[s, 4] * out + zf[col, s, 1]
+        zf[col, s, 1] = sos[s, 2] * v - sos[s, 5] * out
+        v = out
+    return v

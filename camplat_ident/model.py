@@ -1,0 +1,231 @@
+"""Plant model (5), its discretisation and the maps theta <-> p of (8).
+
+Plant (paper eq. 5, sign convention of NOTES 1)::
+
+    J*phi_dd = km*I - d*phi_d - tau_c*sgn(phi_d) - tau_u*g(phi)
+
+with g(phi) = cos(phi) (the paper's unbalance torque, ``OffsetModel.COS``) or g = 1 (a constant
+offset, for linear axes, ``OffsetModel.CONST``). Physical tau_c > 0 is friction opposing motion;
+tau_u is the torque that g(phi) multiplies, with the sign of (5).
+
+Regression forms (all with y = phi_row . theta, regressor entries ``-sgn`` and ``-g`` so that the
+Coulomb and offset parameters carry the physical sign, NOTES 1):
+
+``RegressionForm.PAPER`` (eq. 9-11, forward differences (6))
+    y = phi_k,
+    row = (-phi_{k-1}, -phi_{k-2}, I_{k-2}, -sgn(v), -g(phi_{k-2})),
+    theta = (a1, a2, b2, delta1, delta2) = (Td/J - 2, 1 - Td/J, km T^2/J, tau_c T^2/J, tau_u T^2/J).
+``RegressionForm.REDUCED`` (NOTES 3, same timing as the paper, constraint a1 + a2 = -1 used)
+    y = (phi_k - 2 phi_{k-1} + phi_{k-2}) / T^2,
+    row = (-(phi_{k-1} - phi_{k-2})/T, I_{k-2}, -sgn(v), -g(phi_{k-2})),
+    theta = (d/J, km/J, tau_c/J, tau_u/J).
+``RegressionForm.ALIGNED`` (NOTES 4b, the default: every term centred at k-1)
+    y = (phi_k - 2 phi_{k-1} + phi_{k-2}) / T^2,
+    row = (-(phi_k - phi_{k-2})/(2T), I_{k-1}, -sgn(v), -g(phi_{k-1})),
+    theta = (d/J, km/J, tau_c/J, tau_u/J).
+
+The reduced forms are scaled by 1/T^2 so that theta is of order one for typical axes; their
+parameters are continuous-time ratios, independent of the sample time.
+
+How d is taken from the paper's 5-parameter theta (NOTES 3): a1 + 2 and 1 - a2 both estimate
+Td/J; their mean (the least-squares projection onto the constraint a1 + a2 = -1) is used,
+d = J * ((a1 + 2) + (1 - a2)) / (2T).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
+from camplat_ident.errors import OptionError
+
+FloatArray = NDArray[np.float64]
+
+N_PARAMS = 4
+"""Number of physical parameters p = (J, d, tau_c, tau_u), eq. (21)."""
+
+
+class RegressionForm(enum.IntEnum):
+    """Which linear regression the RLS runs on (see the module docstring)."""
+
+    PAPER = 0
+    REDUCED = 1
+    ALIGNED = 2
+
+    @property
+    def n_theta(self) -> int:
+        """Number of regression parameters: 5 for the paper's form, 4 for the reduced ones."""
+        return 5 if self is RegressionForm.PAPER else 4
+
+
+class OffsetModel(enum.IntEnum):
+    """The position-dependent torque term: tau_u*cos(phi) (paper, eq. 4) or a constant."""
+
+    COS = 0
+    CONST = 1
+
+
+def _check_finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        msg = f"{name} must be finite, got {value!r}"
+        raise OptionError(msg)
+
+
+def _check_positive(name: str, value: float) -> None:
+    _check_finite(name, value)
+    if value <= 0.0:
+        msg = f"{name} must be > 0, got {value!r}"
+        raise OptionError(msg)
+
+
+@dataclass(frozen=True)
+class AxisConstants:
+    """What is known about the axis before identification.
+
+    Attributes
+    ----------
+    km_nm_per_a : float
+        Motor torque constant km (N m/A), eq. (1). For a linear axis: force per drive unit.
+    sample_time_s : float
+        Sample time T (s) of the samples fed to the pipeline.
+    """
+
+    km_nm_per_a: float
+    sample_time_s: float
+
+    def __post_init__(self) -> None:
+        _check_positive("km_nm_per_a", self.km_nm_per_a)
+        _check_positive("sample_time_s", self.sample_time_s)
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Physical plant parameters p = (J, d, tau_c, tau_u) of eq. (5) and (21).
+
+    Attributes
+    ----------
+    J_kgm2 : float
+        Inertia J (kg m^2), > 0.
+    d_nms_per_rad : float
+        Viscous friction d (N m s/rad).
+    tau_c_nm : float
+        Coulomb friction tau_c (N m); > 0 for friction that opposes motion.
+    tau_u_nm : float
+        Unbalance (or constant offset) torque tau_u (N m).
+    """
+
+    J_kgm2: float
+    d_nms_per_rad: float
+    tau_c_nm: float
+    tau_u_nm: float
+
+    def __post_init__(self) -> None:
+        _check_positive("J_kgm2", self.J_kgm2)
+        _check_finite("d_nms_per_rad", self.d_nms_per_rad)
+        _check_finite("tau_c_nm", self.tau_c_nm)
+        _check_finite("tau_u_nm", self.tau_u_nm)
+
+    def as_array(self) -> FloatArray:
+        """Return p as a float64 array (J, d, tau_c, tau_u)."""
+        return np.array([self.J_kgm2, self.d_nms_per_rad, self.tau_c_nm, self.tau_u_nm])
+
+    @classmethod
+    def from_array(cls, p: FloatArray) -> PlantParams:
+        """Build from an array (J, d, tau_c, tau_u)."""
+        values = np.asarray(p, dtype=np.float64)
+        if values.shape != (N_PARAMS,):
+            msg = f"p must have shape ({N_PARAMS},), got {values.shape}"
+            raise OptionError(msg)
+        return cls(float(values[0]), float(values[1]), float(values[2]), float(values[3]))
+
+
+# --------------------------------------------------------------------------------------------
+# Compiled maps, used by the kernel. Scalar code, no allocation in the hot path.
+# --------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def theta_from_p_into(form: int, km: float, T: float, p: FloatArray, theta: FloatArray) -> None:
+    """Write theta(p) of eq. (8) (paper form) or of the reduced forms into ``theta``.
+
+    Parameters
+    ----------
+    form : int
+        A :class:`RegressionForm` value.
+    km, T : float
+        Torque constant (N m/A) and sample time (s).
+    p : (4,) float64
+        (J, d, tau_c, tau_u).
+    theta : (5,) or (4,) float64
+        Output.
+    """
+    J = p[0]
+    if form == 0:
+        c = T * p[1] / J
+        theta[0] = c - 2.0
+        theta[1] = 1.0 - c
+        theta[2] = km * T * T / J
+        theta[3] = p[2] * T * T / J
+        theta[4] = p[3] * T * T / J
+    else:
+        theta[0] = p[1] / J
+        theta[1] = km / J
+        theta[2] = p[2] / J
+        theta[3] = p[3] / J
+
+
+@nb.njit(cache=True)
+def p_from_theta_into(form: int, km: float, T: float, theta: FloatArray, p: FloatArray) -> None:
+    """Write p(theta), the inverse of :func:`theta_from_p_into`, into ``p``.
+
+    For the paper form d is taken from the mean of the two estimates of Td/J (module docstring).
+    A non-positive input-gain parameter gives J = +inf or a negative J; callers that need a
+    usable J (the control law) clip it to the plant-parameter bounds.
+    """
+    if form == 0:
+        b2 = theta[2]
+        J = km * T * T / b2 if b2 != 0.0 else math.inf
+        c = 0.5 * ((theta[0] + 2.0) + (1.0 - theta[1]))
+        p[0] = J
+        p[1] = c * J / T
+        p[2] = theta[3] * J / (T * T)
+        p[3] = theta[4] * J / (T * T)
+    else:
+        b = theta[1]
+        J = km / b if b != 0.0 else math.inf
+        p[0] = J
+        p[1] = theta[0] * J
+        p[2] = theta[2] * J
+        p[3] = theta[3] * J
+
+
+def theta_from_params(
+    params: PlantParams, axis: AxisConstants, form: RegressionForm = RegressionForm.ALIGNED
+) -> FloatArray:
+    """theta(p) for a regression form, eq. (8) for the paper's form."""
+    theta = np.empty(RegressionForm(form).n_theta)
+    theta_from_p_into(int(form), axis.km_nm_per_a, axis.sample_time_s, params.as_array(), theta)
+    return theta
+
+
+def params_from_theta(
+    theta: FloatArray, axis: AxisConstants, form: RegressionForm = RegressionForm.ALIGNED
+) -> FloatArray:
+    """p(theta) = (J, d, tau_c, tau_u) for a regression form (inverse of theta_from_params).
+
+    Returns an array rather than a :class:`PlantParams` because an unconstrained estimate may be
+    unphysical (J <= 0).
+    """
+    form = RegressionForm(form)
+    values = np.asarray(theta, dtype=np.float64)
+    if values.shape != (form.n_theta,):
+        msg = f"theta for form {form.name} must have shape ({form.n_theta},), got {values.shape}"
+        raise OptionError(msg)
+    p = np.empty(N_PARAMS)
+    p_from_theta_into(int(form), axis.km_nm_per_a, axis.sample_time_s, values, p)
+    return p

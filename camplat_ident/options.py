@@ -1,0 +1,330 @@
+"""Tuning options of the identification pipeline, as small frozen records.
+
+Every number that shapes the estimator is here, with its unit in its name and its default
+documented. Records validate themselves on construction and raise :class:`OptionError` naming
+the option and its value. Defaults suit a rotary axis of about 1e-3..1e-2 kg m^2 sampled at
+1 kHz (the paper's camera platform); they are scale-aware where that is cheap (the reduced
+regression forms have order-one parameters for most axes).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from camplat_ident.errors import OptionError
+from camplat_ident.model import OffsetModel, PlantParams, RegressionForm
+
+
+def _require(condition: bool, name: str, value: object, rule: str) -> None:
+    if not condition:
+        msg = f"{name} must be {rule}, got {value!r}"
+        raise OptionError(msg)
+
+
+def _positive(name: str, value: float) -> None:
+    _require(math.isfinite(value) and value > 0.0, name, value, "finite and > 0")
+
+
+def _nonnegative(name: str, value: float) -> None:
+    _require(math.isfinite(value) and value >= 0.0, name, value, "finite and >= 0")
+
+
+def _interval(name: str, value: tuple[float, float]) -> None:
+    _require(
+        len(value) == 2 and all(math.isfinite(v) for v in value) and value[0] <= value[1],
+        name,
+        value,
+        "a (min, max) pair of finite numbers with min <= max",
+    )
+
+
+@dataclass(frozen=True)
+class RlsOptions:
+    """RLS (12) with covariance modification (13)-(14).
+
+    Attributes
+    ----------
+    form : RegressionForm
+        Regression the RLS runs on; default ``ALIGNED`` (NOTES 4b). See :mod:`camplat_ident.model`.
+    offset_model : OffsetModel
+        ``COS``: tau_u*cos(phi) as in the paper; ``CONST``: constant offset (linear axes).
+    p0 : float
+        Initial covariance P0 = p0*I, in units of theta^2. Default 1e4 (reduced forms).
+    q : float
+        Covariance modification Q = q*I added each update while trace(P) < ``trace_max``
+        (13)-(14). Default 1e-7. Zero disables drift tracking.
+    trace_max : float
+        Windup threshold on trace(P) above which Q is not added. Default 1e2.
+    initial : PlantParams
+        Plant parameters that give theta0 = theta(p_init).
+    """
+
+    form: RegressionForm = RegressionForm.ALIGNED
+    offset_model: OffsetModel = OffsetModel.COS
+    p0: float = 1e4
+    q: float = 1e-7
+    trace_max: float = 1e2
+    initial: PlantParams = field(default_factory=lambda: PlantParams(4e-3, 1e-2, 1e-2, 0.0))
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.form, RegressionForm), "form", self.form, "a RegressionForm")
+        _require(
+            isinstance(self.offset_model, OffsetModel),
+            "offset_model",
+            self.offset_model,
+            "an OffsetModel",
+        )
+        _positive("p0", self.p0)
+        _nonnegative("q", self.q)
+        _positive("trace_max", self.trace_max)
+
+
+@dataclass(frozen=True)
+class ResetOptions:
+    """Covariance resetting (15)-(16) when the a-priori error jumps.
+
+    Detector: with e_k the a-priori error (16) of an RLS update and s_k^2 an exponential running
+    mean of e^2 over about ``rms_window_updates`` updates (updated after the test), a reset fires
+    when e_k^2 > (k_sigma*s_k)^2 holds for ``n_consecutive`` updates in a row, once
+    ``warmup_updates`` updates have been made and ``holdoff_updates`` have passed since the last
+    reset. Then P = alpha*I with alpha = alpha_min*(e_k/(k_sigma*s_k))^2 clipped to
+    [alpha_min, alpha_max]: a larger jump opens the covariance further.
+
+    Attributes
+    ----------
+    enabled : bool
+        Default True.
+    k_sigma : float
+        Threshold in running RMS units. Default 5.
+    n_consecutive : int
+        Updates above the threshold in a row before a reset. Default 20.
+    rms_window_updates : float
+        Time constant of the running mean of e^2, in updates. Default 2000.
+    warmup_updates : int
+        No reset before this many updates. Default 2000.
+    holdoff_updates : int
+        No reset within this many updates after the previous one. Default 1000.
+    alpha_min, alpha_max : float
+        Range of the reset covariance alpha (15), theta^2 units. Defaults 1e2 and 1e4.
+    """
+
+    enabled: bool = True
+    k_sigma: float = 5.0
+    n_consecutive: int = 20
+    rms_window_updates: float = 2000.0
+    warmup_updates: int = 2000
+    holdoff_updates: int = 1000
+    alpha_min: float = 1e2
+    alpha_max: float = 1e4
+
+    def __post_init__(self) -> None:
+        _positive("k_sigma", self.k_sigma)
+        _require(self.n_consecutive >= 1, "n_consecutive", self.n_consecutive, ">= 1")
+        _require(
+            math.isfinite(self.rms_window_updates) and self.rms_window_updates >= 1.0,
+            "rms_window_updates",
+            self.rms_window_updates,
+            ">= 1",
+        )
+        _require(self.warmup_updates >= 0, "warmup_updates", self.warmup_updates, ">= 0")
+        _require(self.holdoff_updates >= 0, "holdoff_updates", self.holdoff_updates, ">= 0")
+        _positive("alpha_min", self.alpha_min)
+        _positive("alpha_max", self.alpha_max)
+        _require(
+            self.alpha_min <= self.alpha_max,
+            "alpha_min",
+            (self.alpha_min, self.alpha_max),
+            "<= alpha_max",
+        )
+
+
+@dataclass(frozen=True)
+class BoundsOptions:
+    """Plant-parameter bounds (20) for projection (17)-(23) and for a safe control law.
+
+    Theta bounds follow from these through all 2^4 corners (23), after the bound adaptation (22).
+    The control law always uses J_hat and d_hat clipped to these bounds, even with projection off.
+
+    Attributes
+    ----------
+    enabled : bool
+        Apply parameter projection. Default True.
+    J_kgm2, d_nms_per_rad, tau_c_nm, tau_u_nm : (float, float)
+        (min, max) of each plant parameter. J_min must be > 0.
+    """
+
+    enabled: bool = True
+    J_kgm2: tuple[float, float] = (1e-4, 1.0)
+    d_nms_per_rad: tuple[float, float] = (0.0, 1.0)
+    tau_c_nm: tuple[float, float] = (0.0, 1.0)
+    tau_u_nm: tuple[float, float] = (-1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        _interval("J_kgm2", self.J_kgm2)
+        _require(self.J_kgm2[0] > 0.0, "J_kgm2", self.J_kgm2, "a range with min > 0")
+        _interval("d_nms_per_rad", self.d_nms_per_rad)
+        _interval("tau_c_nm", self.tau_c_nm)
+        _interval("tau_u_nm", self.tau_u_nm)
+
+    def as_rows(self) -> tuple[tuple[float, float], ...]:
+        """Bounds in the order (J, d, tau_c, tau_u)."""
+        return (self.J_kgm2, self.d_nms_per_rad, self.tau_c_nm, self.tau_u_nm)
+
+
+@dataclass(frozen=True)
+class FilterOptions:
+    """The RLS input filter of sec. IV ([9]), applied to y and to every regressor column.
+
+    A Butterworth low-pass of ``order`` at ``cutoff_hz`` (second-order sections), then every
+    ``decimation``-th filtered row is offered to the RLS. Differences are always taken at the
+    log rate, so theta keeps its meaning whatever the decimation.
+
+    Attributes
+    ----------
+    enabled : bool
+        Default True (NOTES 4: the unfiltered regression is biased on real data).
+    order : int
+        Filter order, 1..8. Default 2.
+    cutoff_hz : float
+        Cut-off frequency (Hz), below the Nyquist frequency of the log. Default 20.
+    decimation : int
+        Offer every n-th row to the RLS. Default 1.
+    """
+
+    enabled: bool = True
+    order: int = 2
+    cutoff_hz: float = 20.0
+    decimation: int = 1
+
+    def __post_init__(self) -> None:
+        _require(1 <= self.order <= 8, "order", self.order, "in 1..8")
+        _positive("cutoff_hz", self.cutoff_hz)
+        _require(self.decimation >= 1, "decimation", self.decimation, ">= 1")
+
+
+@dataclass(frozen=True)
+class GateOptions:
+    """Skips uninformative samples: axis at rest and saturated current (sec. IV, NOTES 9).
+
+    A sample is uninformative when the Kalman velocity estimate is below ``min_speed_rad_s`` in
+    magnitude (Coulomb friction is set-valued at rest) or the current is at or above
+    ``saturation_current_a``. Rows within ``holdoff_s`` after an uninformative sample are skipped
+    too, because the input filter still carries it.
+
+    Attributes
+    ----------
+    enabled : bool
+        Default True.
+    min_speed_rad_s : float
+        Default 0.02 rad/s.
+    saturation_current_a : float
+        Default inf (no saturation gate); set it just below the drive's current limit.
+    holdoff_s : float
+        Default 0.05 s.
+    """
+
+    enabled: bool = True
+    min_speed_rad_s: float = 0.02
+    saturation_current_a: float = math.inf
+    holdoff_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        _nonnegative("min_speed_rad_s", self.min_speed_rad_s)
+        _require(
+            self.saturation_current_a > 0.0,
+            "saturation_current_a",
+            self.saturation_current_a,
+            "> 0 (inf for none)",
+        )
+        _nonnegative("holdoff_s", self.holdoff_s)
+
+
+@dataclass(frozen=True)
+class KalmanOptions:
+    """Kalman filter (29)-(33) in predictor form, state x = (phi, phi_d, tau_d, tau_d_dot).
+
+    Attributes
+    ----------
+    q_angle_rad2 : float
+        Process noise on phi per sample (rad^2). Default 0.
+    q_velocity_rad2_per_s2 : float
+        Process noise on phi_d per sample ((rad/s)^2). Default 1e-6.
+    q_tau_d_nm2 : float
+        Process noise on tau_d per sample ((N m)^2). Default 0.
+    q_tau_d_dot_nm2_per_s2 : float
+        Process noise on tau_d_dot per sample ((N m/s)^2). Default 1e-4.
+    r_angle_rad2 : float
+        Measurement noise R_s (rad^2); a 16-bit encoder quantises with variance 7.7e-10.
+        Default 1e-9.
+    p0_diag : (float, float, float, float)
+        Initial P_s diagonal. Default (1e-6, 1e-2, 1e-4, 1e-2).
+    """
+
+    q_angle_rad2: float = 0.0
+    q_velocity_rad2_per_s2: float = 1e-6
+    q_tau_d_nm2: float = 0.0
+    q_tau_d_dot_nm2_per_s2: float = 1e-4
+    r_angle_rad2: float = 1e-9
+    p0_diag: tuple[float, float, float, float] = (1e-6, 1e-2, 1e-4, 1e-2)
+
+    def __post_init__(self) -> None:
+        _nonnegative("q_angle_rad2", self.q_angle_rad2)
+        _nonnegative("q_velocity_rad2_per_s2", self.q_velocity_rad2_per_s2)
+        _nonnegative("q_tau_d_nm2", self.q_tau_d_nm2)
+        _nonnegative("q_tau_d_dot_nm2_per_s2", self.q_tau_d_dot_nm2_per_s2)
+        _positive("r_angle_rad2", self.r_angle_rad2)
+        _require(len(self.p0_diag) == 4, "p0_diag", self.p0_diag, "4 values")
+        for value in self.p0_diag:
+            _positive("p0_diag", value)
+
+    def q_diag(self) -> tuple[float, float, float, float]:
+        """Q_s diagonal in state order."""
+        return (
+            self.q_angle_rad2,
+            self.q_velocity_rad2_per_s2,
+            self.q_tau_d_nm2,
+            self.q_tau_d_dot_nm2_per_s2,
+        )
+
+
+@dataclass(frozen=True)
+class ControlOptions:
+    """Control law (34) with gains (37), omega0 (38), t_s (40) and reference weights (47).
+
+    Attributes
+    ----------
+    lambda_s_per_sqrt_kgm2 : float
+        lambda of t_s = lambda*sqrt(J_hat) (40), s/sqrt(kg m^2). Default 5.
+    zeta : float
+        Closed-loop damping, > 1 for no overshoot. Default 1.1.
+    current_limit_a : float
+        Symmetric limit of the commanded current (A). Default 2.
+    sign_deadband_rad_s : float
+        |phi_d_hat| below which sgn(phi_d_hat) is taken as 0 in the feedforward (24)/(34), so
+        the feedforward does not chatter at rest. Default 0.005 rad/s.
+    """
+
+    lambda_s_per_sqrt_kgm2: float = 5.0
+    zeta: float = 1.1
+    current_limit_a: float = 2.0
+    sign_deadband_rad_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        _positive("lambda_s_per_sqrt_kgm2", self.lambda_s_per_sqrt_kgm2)
+        _positive("zeta", self.zeta)
+        _positive("current_limit_a", self.current_limit_a)
+        _nonnegative("sign_deadband_rad_s", self.sign_deadband_rad_s)
+
+
+@dataclass(frozen=True)
+class EstimatorOptions:
+    """All tuning options of the pipeline, one record per stage."""
+
+    rls: RlsOptions = field(default_factory=RlsOptions)
+    reset: ResetOptions = field(default_factory=ResetOptions)
+    bounds: BoundsOptions = field(default_factory=BoundsOptions)
+    filter: FilterOptions = field(default_factory=FilterOptions)
+    gate: GateOptions = field(default_factory=GateOptions)
+    kalman: KalmanOptions = field(default_factory=KalmanOptions)
+    control: ControlOptions = field(default_factory=ControlOptions)

@@ -1,0 +1,238 @@
+"""Closed-loop simulation: the plant (5) driven by the adaptive controller, with real sensors.
+
+The controller is the pipeline's own compiled step (:func:`camplat_ident.kernel.command` and
+:func:`camplat_ident.kernel.update`), not a copy. Per sample k:
+
+1. the encoder reads phi(t_k) (quantised);
+2. the control law (34) gives I_k from the predicted state x_k;
+3. the estimator processes (phi_k, I_k + current noise), the values a log would hold;
+4. the plant integrates over [t_k, t_k + T) in ``substeps`` exact substeps with I_k held.
+
+Noise comes from a seeded ``numpy.random.Generator``; the same seed gives the same run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
+from camplat_ident import kernel
+from camplat_ident.errors import OptionError
+from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
+from camplat_ident.options import EstimatorOptions
+from camplat_ident.plant import plant_step
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SensorOptions:
+    """Sensors and actuator of the simulated axis.
+
+    Attributes
+    ----------
+    counts_per_rev : int
+        Encoder resolution; 0 for an ideal (unquantised) angle. Default 2^16.
+    current_noise_a : float
+        Standard deviation of the current measurement noise (A). Default 0.003.
+    substeps : int
+        Plant integration substeps per sample. Default 10.
+    """
+
+    counts_per_rev: int = 2**16
+    current_noise_a: float = 0.003
+    substeps: int = 10
+
+    def __post_init__(self) -> None:
+        if self.counts_per_rev < 0:
+            msg = f"counts_per_rev must be >= 0 (0: ideal encoder), got {self.counts_per_rev!r}"
+            raise OptionError(msg)
+        if not (math.isfinite(self.current_noise_a) and self.current_noise_a >= 0.0):
+            msg = f"current_noise_a must be finite and >= 0, got {self.current_noise_a!r}"
+            raise OptionError(msg)
+        if self.substeps < 1:
+            msg = f"substeps must be >= 1, got {self.substeps!r}"
+            raise OptionError(msg)
+
+
+@dataclass(frozen=True)
+class TruePlant:
+    """The simulated axis: plant parameters (5) plus unmodelled bearing torque ripple.
+
+    Attributes
+    ----------
+    params : PlantParams
+    offset_model : OffsetModel
+        Position-dependent term of the true plant.
+    ripple_nm : float
+        Amplitude of tau_r*sin(n_r*phi) (N m). Default 0.
+    ripple_per_rad : float
+        n_r, ripple periods per radian. Default 20.
+    """
+
+    params: PlantParams
+    offset_model: OffsetModel = OffsetModel.COS
+    ripple_nm: float = 0.0
+    ripple_per_rad: float = 20.0
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Arrays of a closed-loop run, one entry per sample (time t_k = k*T).
+
+    ``estimates`` holds the estimator outputs (columns of kernel.OUTPUT_COLUMNS) per sample.
+    """
+
+    time_s: FloatArray
+    angle_rad: FloatArray
+    current_a: FloatArray
+    true_angle_rad: FloatArray
+    true_velocity_rad_s: FloatArray
+    true_disturbance_nm: FloatArray
+    reference_rad: FloatArray
+    estimates: FloatArray
+
+
+@nb.njit(cache=True)
+def _closed_loop(
+    cfg: kernel.Config,
+    st: kernel.State,
+    p: FloatArray,
+    offset_cos: bool,
+    ripple_nm: float,
+    ripple_per_rad: float,
+    km: float,
+    T: float,
+    substeps: int,
+    quantum: float,
+    ref: FloatArray,
+    noise: FloatArray,
+    phi0: float,
+    angle_out: FloatArray,
+    current_out: FloatArray,
+    phi_out: FloatArray,
+    vel_out: FloatArray,
+    dist_out: FloatArray,
+    est_out: FloatArray,
+) -> None:
+    phi = phi0
+    v = 0.0
+    h = T / substeps
+    row = np.empty(kernel.N_OUT)
+    for k in range(angle_out.shape[0]):
+        meas = math.floor(phi / quantum + 0.5) * quantum if quantum > 0.0 else phi
+        u = kernel.command(cfg, st, ref[k], ref[k + 1])
+        i_meas = u + noise[k]
+        kernel.update(cfg, st, meas, i_meas, row)
+        angle_out[k] = meas
+        current_out[k] = i_meas
+        phi_out[k] = phi
+        vel_out[k] = v
+        for c in range(kernel.N_OUT):
+            est_out[k, c] = row[c]
+        for s in range(substeps):
+            phi, v, tau = plant_step(
+                phi, v, km * u, p[0], p[1], p[2], p[3], offset_cos, ripple_nm, ripple_per_rad, h
+            )
+            if s == 0:
+                dist_out[k] = tau
+
+
+def simulate_closed_loop(
+    plant: TruePlant,
+    axis: AxisConstants,
+    reference_rad: FloatArray,
+    *,
+    options: EstimatorOptions | None = None,
+    sensors: SensorOptions | None = None,
+    seed: int = 0,
+    initial_angle_rad: float = 0.0,
+) -> SimulationResult:
+    """Simulate the adaptive closed loop over a planned reference.
+
+    Parameters
+    ----------
+    plant : TruePlant
+    axis : AxisConstants
+        km and the control/log sample time T.
+    reference_rad : (n + 1,) array
+        phi_ref at t_k for k = 0..n (one sample beyond the run, NOTES 7).
+    options : EstimatorOptions, optional
+        Controller/estimator tuning.
+    sensors : SensorOptions, optional
+    seed : int
+        Seed of the noise generator.
+    initial_angle_rad : float
+    """
+    ref = np.ascontiguousarray(reference_rad, dtype=np.float64)
+    if ref.ndim != 1 or ref.size < 2:
+        msg = f"reference_rad must be one-dimensional with >= 2 samples, got shape {ref.shape}"
+        raise OptionError(msg)
+    sens = sensors if sensors is not None else SensorOptions()
+    opts = options if options is not None else EstimatorOptions()
+    cfg = kernel.make_config(axis, opts)
+    st = kernel.new_state(cfg)
+    n = ref.size - 1
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(0.0, sens.current_noise_a, n) if sens.current_noise_a > 0 else np.zeros(n)
+    quantum = 2.0 * np.pi / sens.counts_per_rev if sens.counts_per_rev > 0 else 0.0
+    arrays = [np.empty(n) for _ in range(5)]
+    est = np.empty((n, kernel.N_OUT))
+    _closed_loop(
+        cfg,
+        st,
+        plant.params.as_array(),
+        plant.offset_model == OffsetModel.COS,
+        plant.ripple_nm,
+        plant.ripple_per_rad,
+        axis.km_nm_per_a,
+        axis.sample_time_s,
+        sens.substeps,
+        quantum,
+        ref,
+        noise,
+        initial_angle_rad,
+        *arrays,
+        est,
+    )
+    return SimulationResult(
+        time_s=np.arange(n) * axis.sample_time_s,
+        angle_rad=arrays[0],
+        current_a=arrays[1],
+        true_angle_rad=arrays[2],
+        true_velocity_rad_s=arrays[3],
+        true_disturbance_nm=arrays[4],
+        reference_rad=ref[:n].copy(),
+        estimates=est,
+    )
+
+
+BUILTIN_CONFIGS: dict[str, TruePlant] = {
+    # sec. VII: J_2c ~ 0.002, J_4c ~ 0.006 kg m^2; tau_u < 0 for 2c and > 0 for 4c; friction
+    # hysteresis ~ +-0.01 N m and offset ~ -0.01 N m for 2c; d grows with the number of cameras.
+    "2c": TruePlant(PlantParams(2.0e-3, 1.0e-2, 1.0e-2, -1.0e-2), ripple_nm=1.5e-3),
+    "4c": TruePlant(PlantParams(6.0e-3, 1.8e-2, 1.1e-2, 8.0e-3), ripple_nm=1.5e-3),
+}
+"""Built-in camera configurations of the paper's experiment."""
+
+BUILTIN_KM_NM_PER_A = 0.1
+"""Torque constant of the simulated platform drive (N m/A)."""
+
+
+def paper_reference(duration_s: float, sample_time_s: float, switch_s: float = 10.0) -> FloatArray:
+    """The reference of the paper's experiment (sec. VII), n + 1 samples.
+
+    Alternates every ``switch_s`` between a square wave (steps of 15 deg between 0 and 15 deg,
+    2 s cycle) and a triangular position ramp (slope +-5 deg/s, 10 s cycle, 0..25 deg).
+    """
+    n = round(duration_s / sample_time_s)
+    t = np.arange(n + 1) * sample_time_s
+    square = np.where((t % 2.0) < 1.0, 0.0, np.deg2rad(15.0))
+    phase = t % 10.0
+    ramp = np.deg2rad(5.0) * np.where(phase < 5.0, phase, 10.0 - phase)
+    use_square = (t // switch_s) % 2 == 0
+    return np.where(use_square, square, ramp)
