@@ -45,7 +45,7 @@ from camplat_ident.estimation.rls import (
     theta_bounds_from_p_bounds,
     trace,
 )
-from camplat_ident.model import AxisConstants, p_from_theta_into, theta_from_params
+from camplat_ident.model import AxisConstants, PlantParams, p_from_theta_into, theta_from_params
 from camplat_ident.options import EstimatorOptions
 
 FloatArray = NDArray[np.float64]
@@ -192,9 +192,13 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_DECIM] = filt.decimation
     i[I_GATE_ON] = int(gate.enabled)
     i[I_GATE_HOLDOFF] = math.ceil(gate.holdoff_s / T - 1e-9)
-    theta0 = np.full(MAX_THETA, np.nan)
-    theta0[: rls.form.n_theta] = theta_from_params(rls.initial, axis, rls.form)
     rows = np.array(bounds.as_rows())
+    initial = rls.initial
+    if bounds.enabled:
+        # start inside the bounds, so that no estimate is ever outside them
+        initial = PlantParams.from_array(np.clip(initial.as_array(), rows[:, 0], rows[:, 1]))
+    theta0 = np.full(MAX_THETA, np.nan)
+    theta0[: rls.form.n_theta] = theta_from_params(initial, axis, rls.form)
     if filt.enabled:
         sos, zi_unit = design_lowpass(filt.order, filt.cutoff_hz, T)
     else:

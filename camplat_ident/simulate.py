@@ -102,6 +102,7 @@ def _closed_loop(
     cfg: kernel.Config,
     st: kernel.State,
     p: FloatArray,
+    switch_at: NDArray[np.int64],
     offset_cos: bool,
     ripple_nm: float,
     ripple_per_rad: float,
@@ -123,7 +124,10 @@ def _closed_loop(
     v = 0.0
     h = T / substeps
     row = np.empty(kernel.N_OUT)
+    seg = 0
     for k in range(angle_out.shape[0]):
+        while seg + 1 < switch_at.shape[0] and k >= switch_at[seg + 1]:
+            seg += 1
         meas = math.floor(phi / quantum + 0.5) * quantum if quantum > 0.0 else phi
         u = kernel.command(cfg, st, ref[k], ref[k + 1])
         i_meas = u + noise[k]
@@ -136,7 +140,17 @@ def _closed_loop(
             est_out[k, c] = row[c]
         for s in range(substeps):
             phi, v, tau = plant_step(
-                phi, v, km * u, p[0], p[1], p[2], p[3], offset_cos, ripple_nm, ripple_per_rad, h
+                phi,
+                v,
+                km * u,
+                p[seg, 0],
+                p[seg, 1],
+                p[seg, 2],
+                p[seg, 3],
+                offset_cos,
+                ripple_nm,
+                ripple_per_rad,
+                h,
             )
             if s == 0:
                 dist_out[k] = tau
@@ -151,6 +165,7 @@ def simulate_closed_loop(
     sensors: SensorOptions | None = None,
     seed: int = 0,
     initial_angle_rad: float = 0.0,
+    changes: tuple[tuple[float, PlantParams], ...] = (),
 ) -> SimulationResult:
     """Simulate the adaptive closed loop over a planned reference.
 
@@ -167,6 +182,9 @@ def simulate_closed_loop(
     seed : int
         Seed of the noise generator.
     initial_angle_rad : float
+    changes : ((time_s, PlantParams), ...)
+        Abrupt changes of the plant parameters during the run (the ripple and offset model
+        stay), in increasing time order.
     """
     ref = np.ascontiguousarray(reference_rad, dtype=np.float64)
     if ref.ndim != 1 or ref.size < 2:
@@ -180,12 +198,20 @@ def simulate_closed_loop(
     rng = np.random.default_rng(seed)
     noise = rng.normal(0.0, sens.current_noise_a, n) if sens.current_noise_a > 0 else np.zeros(n)
     quantum = 2.0 * np.pi / sens.counts_per_rev if sens.counts_per_rev > 0 else 0.0
+    params = np.array([plant.params.as_array()] + [p.as_array() for _, p in changes])
+    switch_at = np.array(
+        [0] + [round(t / axis.sample_time_s) for t, _ in changes], dtype=np.int64
+    )
+    if np.any(np.diff(switch_at) < 0):
+        msg = f"changes must be in increasing time order, got times {[t for t, _ in changes]}"
+        raise OptionError(msg)
     arrays = [np.empty(n) for _ in range(5)]
     est = np.empty((n, kernel.N_OUT))
     _closed_loop(
         cfg,
         st,
-        plant.params.as_array(),
+        params,
+        switch_at,
         plant.offset_model == OffsetModel.COS,
         plant.ripple_nm,
         plant.ripple_per_rad,

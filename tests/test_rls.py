@@ -1,0 +1,230 @@
+"""RLS (12) against regularised batch least squares; covariance modification; projection."""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from camplat_ident import (
+    BoundsOptions,
+    EstimatorOptions,
+    FilterOptions,
+    GateOptions,
+    RegressionForm,
+    ResetOptions,
+    RlsOptions,
+    replay,
+)
+from camplat_ident.estimation.rls import (
+    covariance_modification,
+    project,
+    rls_update,
+    theta_bounds_from_p_bounds,
+)
+from camplat_ident.model import theta_from_params
+from camplat_ident.simulate import SimulationResult
+from tests.conftest import AXIS, TRUTH_2C
+
+
+def regression_matrix(
+    form: RegressionForm, angle: NDArray[np.float64], current: NDArray[np.float64],
+    v_hat: NDArray[np.float64], T: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Rows (9)/(NOTES 3, 4b) written out from their definitions, for k = 2..n-1."""
+    k = np.arange(2, angle.size)
+    sgn = -np.sign(v_hat[k])
+    if form is RegressionForm.PAPER:
+        Y = angle[k]
+        Phi = np.column_stack([-angle[k - 1], -angle[k - 2], current[k - 2], sgn,
+                               -np.cos(angle[k - 2])])
+    elif form is RegressionForm.REDUCED:
+        Y = (angle[k] - 2 * angle[k - 1] + angle[k - 2]) / T**2
+        Phi = np.column_stack([-(angle[k - 1] - angle[k - 2]) / T, current[k - 2], sgn,
+                               -np.cos(angle[k - 2])])
+    else:
+        Y = (angle[k] - 2 * angle[k - 1] + angle[k - 2]) / T**2
+        Phi = np.column_stack([-(angle[k] - angle[k - 2]) / (2 * T), current[k - 1], sgn,
+                               -np.cos(angle[k - 1])])
+    return Phi, Y
+
+
+def plain_options(form: RegressionForm, p0: float) -> EstimatorOptions:
+    """Q = 0, no reset, no projection, no filter, no gate: plain RLS (12)."""
+    return EstimatorOptions(
+        rls=RlsOptions(form=form, p0=p0, q=0.0),
+        reset=ResetOptions(enabled=False),
+        bounds=BoundsOptions(enabled=False),
+        filter=FilterOptions(enabled=False),
+        gate=GateOptions(enabled=False),
+    )
+
+
+# Sequential RLS carries the prior theta0/p0 only to about eps*p0*|phi|^2 relative precision
+# (the textbook update as much as the Joseph form: 1e-8 at p0 = 1e8 on this data), so p0 stays
+# at or below 1e6 (1e5 for the aligned form) here, where the prior is still resolved.
+@pytest.mark.parametrize(
+    ("form", "p0"),
+    [(RegressionForm.PAPER, 1e2), (RegressionForm.PAPER, 1e6), (RegressionForm.REDUCED, 1e4),
+     (RegressionForm.ALIGNED, 1e2), (RegressionForm.ALIGNED, 1e5)],
+)
+def test_rls_equals_regularised_least_squares(
+    sim_2c: SimulationResult, form: RegressionForm, p0: float
+) -> None:
+    n = 20000
+    angle, current = sim_2c.angle_rad[:n], sim_2c.current_a[:n]
+    opts = plain_options(form, p0)
+    result = replay(angle, current, AXIS, opts)
+    v_hat = result.column("phi_dot_hat")
+    Phi, Y = regression_matrix(form, angle, current, v_hat, AXIS.sample_time_s)
+    theta0 = theta_from_params(opts.rls.initial, AXIS, form)
+    m = form.n_theta
+    A = np.vstack([Phi, np.eye(m) / np.sqrt(p0)])
+    b = np.concatenate([Y, theta0 / np.sqrt(p0)])
+    expected = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert result.counters.n_updates == n - 2
+    rel = np.linalg.norm(result.theta - expected) / np.linalg.norm(expected)
+    assert rel < 1e-9
+
+
+@nb.njit(cache=True)
+def _poorly_exciting_run(n_steps: int, q: float, trace_max: float, seed: int) -> tuple[
+    float, float, float, float
+]:
+    """RLS + modification on rows that nearly repeat one direction; track P's worst case."""
+    np.random.seed(seed)
+    n = 4
+    theta = np.zeros(n)
+    P = np.eye(n) * 10.0
+    g = np.zeros(n)
+    X = np.zeros((n, n))
+    row = np.zeros(n)
+    min_eig = np.inf
+    max_asym = 0.0
+    max_trace = 0.0
+    for k in range(n_steps):
+        row[0] = 1.0 + 1e-6 * np.random.randn()
+        row[1] = 0.5 + 1e-6 * np.random.randn()
+        row[2] = 1e-7 * np.random.randn()
+        row[3] = -1.0
+        rls_update(theta, P, row, 0.3 + 1e-3 * np.random.randn(), n, g, X)
+        covariance_modification(P, n, q, trace_max)
+        tr = P[0, 0] + P[1, 1] + P[2, 2] + P[3, 3]
+        max_trace = max(max_trace, tr)
+        for i in range(n):
+            for j in range(n):
+                max_asym = max(max_asym, abs(P[i, j] - P[j, i]))
+        if k % 1000 == 0:
+            min_eig = min(min_eig, np.linalg.eigvalsh(P)[0])
+    return min_eig, max_asym, max_trace, np.linalg.eigvalsh(P)[0]
+
+
+def test_covariance_stays_spd_and_bounded_over_1e6_poorly_exciting_steps() -> None:
+    q, trace_max = 1e-4, 50.0
+    min_eig, max_asym, max_trace, final_min = _poorly_exciting_run(1_000_000, q, trace_max, 7)
+    assert min_eig > 0.0
+    assert final_min > 0.0
+    assert max_asym == 0.0  # made exactly symmetric every step
+    assert max_trace <= trace_max + 4 * q  # within one Q step of the threshold
+    assert max_trace > trace_max - 1.0  # the threshold, not something else, is what binds
+
+
+def _random_spd(rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+    G = rng.normal(size=(n, n))
+    return G @ G.T + 0.1 * np.eye(n)
+
+
+def test_projection_is_idempotent_and_inside_bounds() -> None:
+    rng = np.random.default_rng(5)
+    work = (np.zeros(5, np.int64), np.zeros(5), np.zeros((5, 5)), np.zeros(5))
+    for _ in range(500):
+        n = int(rng.integers(4, 6))
+        P = _random_spd(rng, n)
+        lo = rng.uniform(-1, 0, n)
+        hi = lo + rng.uniform(0.1, 1, n)
+        theta = rng.uniform(-2, 2, n)
+        active = project(theta, P, lo, hi, n, *work)
+        assert np.all(theta >= lo) and np.all(theta <= hi)
+        again = theta.copy()
+        assert project(again, P, lo, hi, n, *work) == 0
+        np.testing.assert_array_equal(again, theta)
+        assert active <= n
+
+
+def test_projection_single_violation_is_eq_18() -> None:
+    # one violated component: theta' = theta + P e_i (e_i' P e_i)^-1 (theta_c - theta_i)
+    rng = np.random.default_rng(9)
+    n = 4
+    P = _random_spd(rng, n)
+    lo, hi = np.full(n, -10.0), np.full(n, 10.0)
+    theta = np.array([0.5, 12.0, -0.3, 0.1])
+    expected = theta + P[:, 1] / P[1, 1] * (10.0 - theta[1])
+    work = (np.zeros(5, np.int64), np.zeros(5), np.zeros((5, 5)), np.zeros(5))
+    if np.all((expected >= lo) & (expected <= hi)):
+        assert project(theta, P, lo, hi, n, *work) == 1
+        np.testing.assert_allclose(theta, expected, rtol=1e-13)
+
+
+def test_theta_bounds_cover_all_corners_and_collapse() -> None:
+    b = BoundsOptions(J_kgm2=(1e-3, 4e-3), d_nms_per_rad=(0.0, 0.05), tau_c_nm=(0.0, 0.02),
+                      tau_u_nm=(-0.02, 0.02))
+    rows = np.array(b.as_rows())
+    args = (np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(5))
+    for form in RegressionForm:
+        n = form.n_theta
+        lo, hi = np.zeros(5), np.zeros(5)
+        inside = np.array([2e-3, 0.01, 0.01, 0.0])
+        theta_bounds_from_p_bounds(int(form), AXIS.km_nm_per_a, AXIS.sample_time_s, n, inside,
+                                   rows[:, 0], rows[:, 1], lo, hi, *args)
+        rng = np.random.default_rng(0)
+        from camplat_ident import PlantParams
+        for _ in range(300):
+            p = PlantParams(*(float(rng.uniform(lo_j, hi_j)) for lo_j, hi_j in rows))
+            th = theta_from_params(p, AXIS, form)
+            assert np.all(th >= lo[:n] - 1e-15) and np.all(th <= hi[:n] + 1e-15)
+        # (22): J_hat above J_max collapses J to J_max -> the km/J bound is a single value
+        above = np.array([1.0, 0.01, 0.01, 0.0])
+        theta_bounds_from_p_bounds(int(form), AXIS.km_nm_per_a, AXIS.sample_time_s, n, above,
+                                   rows[:, 0], rows[:, 1], lo, hi, *args)
+        gain = 2 if form is RegressionForm.PAPER else 1
+        assert lo[gain] == hi[gain]
+
+
+def test_projected_estimates_never_leave_bounds(sim_2c: SimulationResult) -> None:
+    tight = BoundsOptions(J_kgm2=(2.5e-3, 4e-3), d_nms_per_rad=(0.0, 0.005),
+                          tau_c_nm=(0.0, 0.02), tau_u_nm=(-0.005, 0.005))
+    result = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS, EstimatorOptions(bounds=tight))
+    rows = np.array(tight.as_rows())
+    lo, hi = np.zeros(5), np.zeros(5)
+    theta_bounds_from_p_bounds(int(RegressionForm.ALIGNED), AXIS.km_nm_per_a,
+                               AXIS.sample_time_s, 4, np.array([3e-3, 0.001, 0.01, 0.0]),
+                               rows[:, 0], rows[:, 1], lo, hi, np.zeros(4), np.zeros(4),
+                               np.zeros(4), np.zeros(5))
+    theta = result.outputs[:, :4]
+    tol = 1e-12 * np.maximum(np.abs(lo[:4]), np.abs(hi[:4]))
+    assert np.all(theta >= lo[:4] - tol)
+    assert np.all(theta <= hi[:4] + tol)
+    J = result.column("J_hat")
+    assert np.all((J >= 2.5e-3 * (1 - 1e-12)) & (J <= 4e-3 * (1 + 1e-12)))
+    # the truth (J = 2e-3, tau_u = -0.01) lies outside: the bounds must have been active
+    assert J.min() == pytest.approx(2.5e-3, rel=1e-9)
+
+
+def test_projection_without_active_bound_equals_plain_rls(sim_2c: SimulationResult) -> None:
+    wide = BoundsOptions(J_kgm2=(1e-4, 1.0), d_nms_per_rad=(-10.0, 10.0),
+                         tau_c_nm=(-10.0, 10.0), tau_u_nm=(-10.0, 10.0))
+    base = EstimatorOptions()
+    on = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS,
+                EstimatorOptions(bounds=wide))
+    off = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS,
+                 EstimatorOptions(bounds=BoundsOptions(enabled=False,
+                                                       J_kgm2=wide.J_kgm2,
+                                                       d_nms_per_rad=wide.d_nms_per_rad,
+                                                       tau_c_nm=wide.tau_c_nm,
+                                                       tau_u_nm=wide.tau_u_nm)))
+    assert base.bounds.enabled
+    np.testing.assert_array_equal(on.outputs, off.outputs)
+    # and the same run with default bounds differs (they are active at the start)
+    default = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS, base)
+    assert not np.array_equal(default.outputs, on.outputs)
