@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 from numpy.typing import NDArray
+
+from camplat_ident._jit import jit
 
 FloatArray = NDArray[np.float64]
 
 
-@nb.njit(cache=True)
+@jit
 def sgn_deadband(v: float, deadband: float) -> float:
     """sgn(v), taken as 0 for |v| <= deadband (NOTES 9: sgn(0) is set-valued)."""
     if v > deadband:
@@ -25,7 +26,7 @@ def sgn_deadband(v: float, deadband: float) -> float:
     return 0.0
 
 
-@nb.njit(cache=True)
+@jit
 def controller_gains(
     J: float, d: float, km: float, lam: float, zeta: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -46,7 +47,7 @@ def controller_gains(
     return k1, k2, k1, k2 + d / km, omega0, t_s
 
 
-@nb.njit(cache=True)
+@jit
 def control_current(
     ref: float,
     ref_next: float,

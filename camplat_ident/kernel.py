@@ -21,21 +21,24 @@ A sample with a non-finite angle or current is counted and not used: the Kalman 
 predicts (with the last valid u_bar), the regression history and the filter restart, and the
 gate holds off as after a rest.
 
-Configuration and state are namedtuples of numpy arrays so that numba compiles one function for
-all of them; the ``F_*``, ``I_*``, ``S_*``, ``C_*`` and ``OUT_*`` constants name their slots.
+Configuration and state are namedtuples of numpy arrays; the ``F_*``, ``I_*``, ``S_*``, ``C_*``
+and ``OUT_*`` constants name their scalar slots. The per-sample core (:func:`_step`) takes the
+arrays as separate arguments and the loops unpack the namedtuples once, before the loop: numba
+reference-counts an array taken out of a tuple, and inside a branchy per-sample body those
+increments and decrements (atomic operations) cost more than the arithmetic.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
-import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from camplat_ident._jit import jit
 from camplat_ident.control import control_current, controller_gains, sgn_deadband
-from camplat_ident.estimation.kalman import kalman_predict_step
+from camplat_ident.estimation.kalman import kalman_predict_step, model_entries
 from camplat_ident.estimation.prefilter import design_lowpass, sos_init, sos_step
 from camplat_ident.estimation.rls import (
     covariance_modification,
@@ -44,6 +47,7 @@ from camplat_ident.estimation.rls import (
     rls_update,
     theta_bounds_from_p_bounds,
     trace,
+    violates,
 )
 from camplat_ident.model import AxisConstants, PlantParams, p_from_theta_into, theta_from_params
 from camplat_ident.options import EstimatorOptions
@@ -64,8 +68,9 @@ I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF = range(7, 12)
 N_I = 12
 # float state slots
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_RMS2, S_EPS = range(7)
-S_K1, S_K2, S_W1, S_W2, S_OMEGA0, S_TS, S_IFF = range(7, 14)
-N_SF = 14
+S_K1, S_K2, S_W1, S_W2, S_OMEGA0, S_TS, S_IFF, S_YF = range(7, 15)
+S_A11, S_A12, S_B1 = range(15, 18)  # Kalman model entries for the current estimates
+N_SF = 18
 # integer state slots
 C_N_HIST, C_FILTER_READY, C_SINCE_BAD, C_DECIM, C_N_UPDATES, C_N_RESETS = range(6)
 C_N_NONFINITE, C_CONSEC, C_SINCE_RESET, C_STARTED, C_BOUNDS_CODE, C_N_GATED = range(6, 12)
@@ -136,8 +141,8 @@ class State(NamedTuple):
     sf: FloatArray  # (N_SF,) float scalars
     si: IntArray  # (N_SI,) integer scalars
     # work space
-    raw: FloatArray  # (N_COLS,)
-    filt: FloatArray  # (N_COLS,)
+    raw: FloatArray  # (N_COLS,) raw y and regressor row
+    frow: FloatArray  # (MAX_THETA,) filtered regressor row (filtered y is sf[S_YF])
     g: FloatArray  # (MAX_THETA,)
     X: FloatArray  # (MAX_THETA, MAX_THETA)
     Xs: FloatArray  # (4, 4)
@@ -236,7 +241,7 @@ def new_state(cfg: Config) -> State:
         sf=np.zeros(N_SF),
         si=np.zeros(N_SI, dtype=np.int64),
         raw=np.zeros(N_COLS),
-        filt=np.zeros(N_COLS),
+        frow=np.zeros(MAX_THETA),
         g=np.zeros(MAX_THETA),
         X=np.zeros((MAX_THETA, MAX_THETA)),
         Xs=np.zeros((4, 4)),
@@ -250,246 +255,387 @@ def new_state(cfg: Config) -> State:
         z=np.zeros(MAX_THETA),
     )
     st.si[C_BOUNDS_CODE] = -1
-    refresh_estimates(cfg, st)
+    _refresh(cfg.f, cfg.i, cfg.p_min, cfg.p_max, st.theta, st.p_hat, st.p_ctrl, st.sf)
     return st
 
 
 def copy_state(st: State) -> State:
     """Deep copy of a state (e.g. to branch a replay)."""
-    return State(*(a.copy() for a in st))
+    return State._make(a.copy() for a in st)
 
 
-@nb.njit(cache=True)
-def refresh_estimates(cfg: Config, st: State) -> None:
-    """p_hat from theta_hat, p_ctrl = p_hat clipped to the bounds, and the control gains."""
-    form = cfg.i[I_FORM]
-    km = cfg.f[F_KM]
-    p_from_theta_into(form, km, cfg.f[F_T], st.theta, st.p_hat)
+@jit
+def _refresh(
+    f: FloatArray,
+    i: IntArray,
+    p_min: FloatArray,
+    p_max: FloatArray,
+    theta: FloatArray,
+    p_hat: FloatArray,
+    p_ctrl: FloatArray,
+    sf: FloatArray,
+) -> None:
+    """p_hat from theta_hat, p_ctrl = p_hat clipped to the bounds, the gains and A, B of (32).
+
+    Everything that depends only on the estimates is computed here, when they change, and not
+    in every sample.
+    """
+    km = f[F_KM]
+    p_from_theta_into(i[I_FORM], km, f[F_T], theta, p_hat)
     for j in range(4):
-        v = st.p_hat[j]
+        v = p_hat[j]
         if not math.isfinite(v):
-            v = cfg.p_max[j] if j == 0 else 0.5 * (cfg.p_min[j] + cfg.p_max[j])
-        st.p_ctrl[j] = min(max(v, cfg.p_min[j]), cfg.p_max[j])
-    k1, k2, w1, w2, omega0, t_s = controller_gains(
-        st.p_ctrl[0], st.p_ctrl[1], km, cfg.f[F_LAMBDA], cfg.f[F_ZETA]
-    )
-    st.sf[S_K1] = k1
-    st.sf[S_K2] = k2
-    st.sf[S_W1] = w1
-    st.sf[S_W2] = w2
-    st.sf[S_OMEGA0] = omega0
-    st.sf[S_TS] = t_s
+            v = p_max[j] if j == 0 else 0.5 * (p_min[j] + p_max[j])
+        p_ctrl[j] = min(max(v, p_min[j]), p_max[j])
+    k1, k2, w1, w2, omega0, t_s = controller_gains(p_ctrl[0], p_ctrl[1], km, f[F_LAMBDA], f[F_ZETA])
+    sf[S_K1] = k1
+    sf[S_K2] = k2
+    sf[S_W1] = w1
+    sf[S_W2] = w2
+    sf[S_OMEGA0] = omega0
+    sf[S_TS] = t_s
+    a11, a12, b1 = model_entries(p_ctrl[0], p_ctrl[1], km, f[F_T])
+    sf[S_A11] = a11
+    sf[S_A12] = a12
+    sf[S_B1] = b1
 
 
-@nb.njit(cache=True)
+@jit
 def _offset_fn(offset_model: int, phi: float) -> float:
     return math.cos(phi) if offset_model == 0 else 1.0
 
 
-@nb.njit(cache=True)
-def _build_row(cfg: Config, st: State, phi: float, sgn_v: float) -> None:
-    """Raw regression (y, row) of the configured form into st.raw[0], st.raw[1:]."""
-    T = cfg.f[F_T]
-    form = cfg.i[I_FORM]
-    om = cfg.i[I_OFFSET]
-    phi1 = st.sf[S_PHI1]
-    phi2 = st.sf[S_PHI2]
-    raw = st.raw
+@jit
+def _build_row(
+    f: FloatArray, i: IntArray, sf: FloatArray, raw: FloatArray, phi: float, sgn_v: float
+) -> None:
+    """Raw regression (y, row) of the configured form into raw[0], raw[1:]."""
+    T = f[F_T]
+    form = i[I_FORM]
+    om = i[I_OFFSET]
+    phi1 = sf[S_PHI1]
+    phi2 = sf[S_PHI2]
     if form == 0:
         raw[0] = phi
         raw[1] = -phi1
         raw[2] = -phi2
-        raw[3] = st.sf[S_I2]
+        raw[3] = sf[S_I2]
         raw[4] = -sgn_v
         raw[5] = -_offset_fn(om, phi2)
     else:
         raw[0] = (phi - 2.0 * phi1 + phi2) / (T * T)
         if form == 1:
             raw[1] = -(phi1 - phi2) / T
-            raw[2] = st.sf[S_I2]
+            raw[2] = sf[S_I2]
             raw[4] = -_offset_fn(om, phi2)
         else:
             raw[1] = -(phi - phi2) / (2.0 * T)
-            raw[2] = st.sf[S_I1]
+            raw[2] = sf[S_I1]
             raw[4] = -_offset_fn(om, phi1)
         raw[3] = -sgn_v
 
 
-@nb.njit(cache=True)
-def _rls_stage(cfg: Config, st: State) -> None:
-    """RLS, covariance modification, reset detector and projection on the row in st.filt."""
-    n = cfg.i[I_NTHETA]
-    f = cfg.f
-    si = st.si
-    row = st.filt[1:]
-    eps = rls_update(st.theta, st.P, row, st.filt[0], n, st.g, st.X)
-    covariance_modification(st.P, n, f[F_Q], f[F_TRACE_MAX])
-    si[C_N_UPDATES] += 1
-    si[C_SINCE_RESET] += 1
-    e2 = eps * eps
-    if cfg.i[I_RESET_ON] != 0:
-        thr2 = f[F_K_SIGMA] * f[F_K_SIGMA] * st.sf[S_RMS2]
-        armed = si[C_N_UPDATES] > cfg.i[I_WARMUP] and si[C_SINCE_RESET] > cfg.i[I_HOLDOFF]
-        if armed and e2 > thr2:
-            si[C_CONSEC] += 1
+@jit
+def _run(
+    f: FloatArray,
+    i: IntArray,
+    p_min: FloatArray,
+    p_max: FloatArray,
+    sos: FloatArray,
+    zi_unit: FloatArray,
+    q_s: FloatArray,
+    theta: FloatArray,
+    P: FloatArray,
+    x: FloatArray,
+    Ps: FloatArray,
+    Ks: FloatArray,
+    zf: FloatArray,
+    p_hat: FloatArray,
+    p_ctrl: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    sf: FloatArray,
+    si: IntArray,
+    raw: FloatArray,
+    frow: FloatArray,
+    g: FloatArray,
+    X: FloatArray,
+    Xs: FloatArray,
+    eff_min: FloatArray,
+    eff_max: FloatArray,
+    p_corner: FloatArray,
+    th_corner: FloatArray,
+    active: IntArray,
+    target: FloatArray,
+    M: FloatArray,
+    z: FloatArray,
+    angle: FloatArray,
+    current: FloatArray,
+    out: FloatArray,
+    k_start: int,
+    k_stop: int,
+    stride: int,
+) -> None:
+    """THE per-sample step, applied to samples k_start..k_stop-1 of ``angle`` and ``current``.
+
+    The online object runs it on one sample, the replay on a whole log, the simulator on one
+    sample per control period. Row r of ``out`` receives the outputs of sample k_start +
+    r*stride, and its last row those of sample k_stop - 1. It calls only leaf functions, which
+    numba compiles without reference counting; its own array arguments are counted once per
+    call, not per sample.
+    """
+    km = f[F_KM]
+    T = f[F_T]
+    n = i[I_NTHETA]
+    om = i[I_OFFSET]
+    last_row = out.shape[0] - 1
+    for k in range(k_start, k_stop):
+        phi = angle[k]
+        cur = current[k]
+        si[C_N_SAMPLES] += 1
+        updated = False
+        valid = math.isfinite(phi) and math.isfinite(cur)
+        if valid and si[C_STARTED] == 0:
+            x[0] = phi
+            x[1] = 0.0
+            x[2] = 0.0
+            x[3] = 0.0
+            si[C_STARTED] = 1
+        # the prediction x_k that this sample's controller used
+        phi_pred = x[0]
+        v_hat = x[1]
+        tau_d_pred = x[2]
+        tau_dd_pred = x[3]
+        # feedforward (24) from the estimates before this sample
+        i_ff = (
+            p_ctrl[2] * sgn_deadband(v_hat, f[F_DEADBAND]) + p_ctrl[3] * _offset_fn(om, phi_pred)
+        ) / km
+        sf[S_IFF] = i_ff
+        if not valid:
+            si[C_N_NONFINITE] += 1
+            if si[C_STARTED] != 0:
+                # pure prediction with the last valid input: R = inf removes the measurement
+                kalman_predict_step(
+                    x,
+                    Ps,
+                    x[0],
+                    sf[S_UBAR],
+                    sf[S_A11],
+                    sf[S_A12],
+                    sf[S_B1],
+                    T,
+                    q_s,
+                    math.inf,
+                    Ks,
+                    Xs,
+                )
+            si[C_N_HIST] = 0
+            si[C_FILTER_READY] = 0
+            si[C_SINCE_BAD] = 0
         else:
-            si[C_CONSEC] = 0
-        if si[C_CONSEC] >= cfg.i[I_N_CONSEC]:
-            alpha = f[F_ALPHA_MIN] * e2 / thr2 if thr2 > 0.0 else f[F_ALPHA_MAX]
-            alpha = min(max(alpha, f[F_ALPHA_MIN]), f[F_ALPHA_MAX])
-            covariance_reset(st.P, n, alpha)
-            si[C_N_RESETS] += 1
-            si[C_CONSEC] = 0
-            si[C_SINCE_RESET] = 0
-    if si[C_N_UPDATES] == 1:
-        st.sf[S_RMS2] = e2
-    else:
-        st.sf[S_RMS2] += f[F_RMS_BETA] * (e2 - st.sf[S_RMS2])
-    st.sf[S_EPS] = eps
-    if cfg.i[I_PROJ_ON] != 0:
-        p_from_theta_into(cfg.i[I_FORM], f[F_KM], f[F_T], st.theta, st.p_hat)
-        code = 0
-        scale = 1
-        for j in range(4):
-            if st.p_hat[j] > cfg.p_max[j]:
-                code += scale
-            elif st.p_hat[j] < cfg.p_min[j]:
-                code += 2 * scale
-            scale *= 3
-        if code != si[C_BOUNDS_CODE]:
-            si[C_BOUNDS_CODE] = theta_bounds_from_p_bounds(
-                cfg.i[I_FORM],
-                f[F_KM],
-                f[F_T],
-                n,
-                st.p_hat,
-                cfg.p_min,
-                cfg.p_max,
-                st.lo,
-                st.hi,
-                st.eff_min,
-                st.eff_max,
-                st.p_corner,
-                st.th_corner,
+            # Kalman predictor (33) with u_bar = I - I_ff (NOTES 6)
+            u_bar = cur - i_ff
+            sf[S_UBAR] = u_bar
+            kalman_predict_step(
+                x, Ps, phi, u_bar, sf[S_A11], sf[S_A12], sf[S_B1], T, q_s, f[F_R], Ks, Xs
             )
-        project(st.theta, st.P, st.lo, st.hi, n, st.active, st.target, st.M, st.z)
+            if si[C_N_HIST] >= 2:
+                # regression row, input filter
+                sgn_v = 1.0 if v_hat > 0.0 else (-1.0 if v_hat < 0.0 else 0.0)
+                _build_row(f, i, sf, raw, phi, sgn_v)
+                if i[I_FILTER_ON] != 0:
+                    if si[C_FILTER_READY] == 0:
+                        for c in range(n + 1):
+                            sos_init(zf, c, zi_unit, raw[c])
+                        si[C_FILTER_READY] = 1
+                    y_f = sos_step(zf, 0, sos, raw[0])
+                    for c in range(n):
+                        frow[c] = sos_step(zf, c + 1, sos, raw[c + 1])
+                else:
+                    y_f = raw[0]
+                    for c in range(n):
+                        frow[c] = raw[c + 1]
+                # gate: at rest or saturated, and the filter's hold-off after such a sample
+                offer = True
+                if i[I_GATE_ON] != 0:
+                    if abs(v_hat) < f[F_MIN_SPEED] or abs(cur) >= f[F_I_SAT]:
+                        si[C_SINCE_BAD] = 0
+                    else:
+                        si[C_SINCE_BAD] += 1
+                    offer = si[C_SINCE_BAD] > i[I_GATE_HOLDOFF]
+                if not offer:
+                    si[C_N_GATED] += 1
+                else:
+                    si[C_DECIM] += 1
+                if offer and si[C_DECIM] >= i[I_DECIM]:
+                    si[C_DECIM] = 0
+                    updated = True
+                    # RLS (12) and covariance modification (13)-(14)
+                    eps = rls_update(theta, P, frow, y_f, n, g, X)
+                    covariance_modification(P, n, f[F_Q], f[F_TRACE_MAX])
+                    si[C_N_UPDATES] += 1
+                    si[C_SINCE_RESET] += 1
+                    e2 = eps * eps
+                    # reset detector and covariance resetting (15)-(16)
+                    if i[I_RESET_ON] != 0:
+                        thr2 = f[F_K_SIGMA] * f[F_K_SIGMA] * sf[S_RMS2]
+                        armed = si[C_N_UPDATES] > i[I_WARMUP] and si[C_SINCE_RESET] > i[I_HOLDOFF]
+                        if armed and e2 > thr2:
+                            si[C_CONSEC] += 1
+                        else:
+                            si[C_CONSEC] = 0
+                        if si[C_CONSEC] >= i[I_N_CONSEC]:
+                            alpha = f[F_ALPHA_MIN] * e2 / thr2 if thr2 > 0.0 else f[F_ALPHA_MAX]
+                            alpha = min(max(alpha, f[F_ALPHA_MIN]), f[F_ALPHA_MAX])
+                            covariance_reset(P, n, alpha)
+                            si[C_N_RESETS] += 1
+                            si[C_CONSEC] = 0
+                            si[C_SINCE_RESET] = 0
+                    if si[C_N_UPDATES] == 1:
+                        sf[S_RMS2] = e2
+                    else:
+                        sf[S_RMS2] += f[F_RMS_BETA] * (e2 - sf[S_RMS2])
+                    sf[S_EPS] = eps
+                    # projection (17)-(23), theta bounds recomputed when (22) changes the box
+                    if i[I_PROJ_ON] != 0:
+                        p_from_theta_into(i[I_FORM], km, T, theta, p_hat)
+                        code = _bounds_code(p_hat, p_min, p_max)
+                        if code != si[C_BOUNDS_CODE]:
+                            si[C_BOUNDS_CODE] = theta_bounds_from_p_bounds(
+                                i[I_FORM],
+                                km,
+                                T,
+                                n,
+                                p_hat,
+                                p_min,
+                                p_max,
+                                lo,
+                                hi,
+                                eff_min,
+                                eff_max,
+                                p_corner,
+                                th_corner,
+                            )
+                        if violates(theta, lo, hi, n):
+                            project(theta, P, lo, hi, n, active, target, M, z)
+                    # estimates and gains (37), (38), (40), (47)
+                    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf)
+            sf[S_PHI2] = sf[S_PHI1]
+            sf[S_PHI1] = phi
+            sf[S_I2] = sf[S_I1]
+            sf[S_I1] = cur
+            si[C_N_HIST] += 1
+        si[C_UPDATED] = 1 if updated else 0
+        # outputs
+        rel = k - k_start
+        if rel % stride == 0:
+            r = rel // stride
+        elif k == k_stop - 1:
+            r = last_row
+        else:
+            continue
+        out[r, OUT_PHI] = phi_pred
+        out[r, OUT_VEL] = v_hat
+        out[r, OUT_TAUD] = tau_d_pred
+        out[r, OUT_TAUDD] = tau_dd_pred
+        for c in range(MAX_THETA):
+            out[r, OUT_THETA + c] = theta[c]
+        out[r, OUT_J] = p_hat[0]
+        out[r, OUT_D] = p_hat[1]
+        out[r, OUT_TC] = p_hat[2]
+        out[r, OUT_TU] = p_hat[3]
+        out[r, OUT_TRACE] = trace(P, n)
+        out[r, OUT_EPS] = sf[S_EPS] if updated else math.nan
+        out[r, OUT_RESETS] = si[C_N_RESETS]
+        out[r, OUT_UPDATED] = 1.0 if updated else 0.0
+        out[r, OUT_K1] = sf[S_K1]
+        out[r, OUT_K2] = sf[S_K2]
+        out[r, OUT_W1] = sf[S_W1]
+        out[r, OUT_W2] = sf[S_W2]
+        out[r, OUT_IFF] = i_ff
+        out[r, OUT_VALID] = 1.0 if valid else 0.0
 
 
-@nb.njit(cache=True)
-def update(cfg: Config, st: State, angle: float, current: float, out: FloatArray) -> None:
-    """Process one sample (angle_rad, current_a); write the outputs of OUTPUT_COLUMNS into out.
+@jit
+def _bounds_code(p_hat: FloatArray, p_min: FloatArray, p_max: FloatArray) -> int:
+    """Which parameters (22) collapses, and to which limit, as a number in 0..80."""
+    code = 0
+    scale = 1
+    for j in range(4):
+        if p_hat[j] > p_max[j]:
+            code += scale
+        elif p_hat[j] < p_min[j]:
+            code += 2 * scale
+        scale *= 3
+    return code
+
+
+@jit
+def _command(
+    f: FloatArray,
+    i: IntArray,
+    sf: FloatArray,
+    x: FloatArray,
+    p_ctrl: FloatArray,
+    ref: float,
+    ref_next: float,
+) -> float:
+    """The core of :func:`command` on unpacked arrays."""
+    return control_current(
+        ref,
+        ref_next,
+        f[F_T],
+        sf[S_K1],
+        sf[S_K2],
+        sf[S_W1],
+        sf[S_W2],
+        x[0],
+        x[1],
+        x[2],
+        p_ctrl[2],
+        p_ctrl[3],
+        i[I_OFFSET] == 0,
+        f[F_KM],
+        f[F_DEADBAND],
+        f[F_I_LIMIT],
+    )
+
+
+def run(
+    cfg: Config,
+    st: State,
+    angle: FloatArray,
+    current: FloatArray,
+    out: FloatArray,
+    k_start: int,
+    k_stop: int,
+    stride: int = 1,
+) -> None:
+    """Run the pipeline step over samples k_start..k_stop-1 (see :func:`_run`).
 
     Parameters
     ----------
     cfg : Config
     st : State
         Updated in place.
-    angle : float
-        Measured angle phi_k (rad).
-    current : float
-        Measured motor current I_k (A).
-    out : (N_OUT,) float64
-        Output row (estimates after this sample; the Kalman state recorded is the prediction
-        x_k that the controller of this sample used).
+    angle, current : (n,) float64
+        Measured angle phi_k (rad) and motor current I_k (A).
+    out : (n_rows, N_OUT) float64
+        Output rows: estimates after each kept sample; the Kalman columns hold the prediction
+        x_k that the controller of that sample used.
+    k_start, k_stop, stride : int
+        Sample range and the stride of kept rows (the last sample is always kept).
     """
-    f = cfg.f
-    si = st.si
-    km = f[F_KM]
-    T = f[F_T]
-    n = cfg.i[I_NTHETA]
-    om = cfg.i[I_OFFSET]
-    si[C_N_SAMPLES] += 1
-    si[C_UPDATED] = 0
-    valid = math.isfinite(angle) and math.isfinite(current)
-    if valid and si[C_STARTED] == 0:
-        st.x[0] = angle
-        st.x[1] = 0.0
-        st.x[2] = 0.0
-        st.x[3] = 0.0
-        si[C_STARTED] = 1
-    # record the prediction used by this sample's controller
-    out[OUT_PHI] = st.x[0]
-    out[OUT_VEL] = st.x[1]
-    out[OUT_TAUD] = st.x[2]
-    out[OUT_TAUDD] = st.x[3]
-    v_hat = st.x[1]
-    sgn_ff = sgn_deadband(v_hat, f[F_DEADBAND])
-    i_ff = (st.p_ctrl[2] * sgn_ff + st.p_ctrl[3] * _offset_fn(om, st.x[0])) / km
-    st.sf[S_IFF] = i_ff
-    J_c = st.p_ctrl[0]
-    d_c = st.p_ctrl[1]
-    if not valid:
-        si[C_N_NONFINITE] += 1
-        if si[C_STARTED] != 0:
-            # pure prediction: with R -> inf the measurement update vanishes
-            kalman_predict_step(
-                st.x, st.Ps, st.x[0], st.sf[S_UBAR], J_c, d_c, km, T, cfg.q_s, math.inf,
-                st.Ks, st.Xs,
-            )
-        si[C_N_HIST] = 0
-        si[C_FILTER_READY] = 0
-        si[C_SINCE_BAD] = 0
-    else:
-        u_bar = current - i_ff
-        st.sf[S_UBAR] = u_bar
-        kalman_predict_step(
-            st.x, st.Ps, angle, u_bar, J_c, d_c, km, T, cfg.q_s, f[F_R], st.Ks, st.Xs
-        )
-        if si[C_N_HIST] >= 2:
-            sgn_v = 1.0 if v_hat > 0.0 else (-1.0 if v_hat < 0.0 else 0.0)
-            _build_row(cfg, st, angle, sgn_v)
-            if cfg.i[I_FILTER_ON] != 0:
-                if si[C_FILTER_READY] == 0:
-                    for c in range(n + 1):
-                        sos_init(st.zf, c, cfg.zi_unit, st.raw[c])
-                    si[C_FILTER_READY] = 1
-                for c in range(n + 1):
-                    st.filt[c] = sos_step(st.zf, c, cfg.sos, st.raw[c])
-            else:
-                for c in range(n + 1):
-                    st.filt[c] = st.raw[c]
-            offer = True
-            if cfg.i[I_GATE_ON] != 0:
-                bad = abs(v_hat) < f[F_MIN_SPEED] or abs(current) >= f[F_I_SAT]
-                if bad:
-                    si[C_SINCE_BAD] = 0
-                else:
-                    si[C_SINCE_BAD] += 1
-                offer = si[C_SINCE_BAD] > cfg.i[I_GATE_HOLDOFF]
-            if offer:
-                si[C_DECIM] += 1
-                if si[C_DECIM] >= cfg.i[I_DECIM]:
-                    si[C_DECIM] = 0
-                    _rls_stage(cfg, st)
-                    si[C_UPDATED] = 1
-            else:
-                si[C_N_GATED] += 1
-        st.sf[S_PHI2] = st.sf[S_PHI1]
-        st.sf[S_PHI1] = angle
-        st.sf[S_I2] = st.sf[S_I1]
-        st.sf[S_I1] = current
-        si[C_N_HIST] += 1
-    if si[C_UPDATED] != 0:
-        refresh_estimates(cfg, st)
-    for c in range(MAX_THETA):
-        out[OUT_THETA + c] = st.theta[c]
-    out[OUT_J] = st.p_hat[0]
-    out[OUT_D] = st.p_hat[1]
-    out[OUT_TC] = st.p_hat[2]
-    out[OUT_TU] = st.p_hat[3]
-    out[OUT_TRACE] = trace(st.P, n)
-    out[OUT_EPS] = st.sf[S_EPS] if si[C_UPDATED] != 0 else math.nan
-    out[OUT_RESETS] = si[C_N_RESETS]
-    out[OUT_UPDATED] = si[C_UPDATED]
-    out[OUT_K1] = st.sf[S_K1]
-    out[OUT_K2] = st.sf[S_K2]
-    out[OUT_W1] = st.sf[S_W1]
-    out[OUT_W2] = st.sf[S_W2]
-    out[OUT_IFF] = i_ff
-    out[OUT_VALID] = 1.0 if valid else 0.0
+    args = (*core_arrays(cfg, st), angle, current, out, k_start, k_stop, stride)
+    _run(*args)
 
 
-@nb.njit(cache=True)
+def core_arrays(cfg: Config, st: State) -> tuple[Any, ...]:
+    """The leading arguments of :func:`_run`: the configuration arrays it reads, then the state."""
+    return (cfg.f, cfg.i, cfg.p_min, cfg.p_max, cfg.sos, cfg.zi_unit, cfg.q_s, *st)
+
+
+@jit
 def command(cfg: Config, st: State, ref: float, ref_next: float) -> float:
     """Control law (34) for the current sample from the predicted state x_k (does not mutate).
 
@@ -503,46 +649,4 @@ def command(cfg: Config, st: State, ref: float, ref_next: float) -> float:
     float
         Commanded current (A), saturated at the configured limit.
     """
-    return control_current(
-        ref,
-        ref_next,
-        cfg.f[F_T],
-        st.sf[S_K1],
-        st.sf[S_K2],
-        st.sf[S_W1],
-        st.sf[S_W2],
-        st.x[0],
-        st.x[1],
-        st.x[2],
-        st.p_ctrl[2],
-        st.p_ctrl[3],
-        cfg.i[I_OFFSET] == 0,
-        cfg.f[F_KM],
-        cfg.f[F_DEADBAND],
-        cfg.f[F_I_LIMIT],
-    )
-
-
-@nb.njit(cache=True)
-def replay_loop(
-    cfg: Config,
-    st: State,
-    angle: FloatArray,
-    current: FloatArray,
-    out: FloatArray,
-    stride: int,
-) -> None:
-    """Run :func:`update` over whole arrays; keep every ``stride``-th output row in ``out``.
-
-    ``out`` has shape (ceil(len(angle)/stride), N_OUT); the last sample's row is always kept in
-    the last row.
-    """
-    row = np.empty(N_OUT)
-    n = angle.shape[0]
-    for k in range(n):
-        update(cfg, st, angle[k], current[k], row)
-        if k % stride == 0 or k == n - 1:
-            r = k // stride if k % stride == 0 else out.shape[0] - 1
-            for c in range(N_OUT):
-                out[r, c] = row[c]
-
+    return _command(cfg.f, cfg.i, st.sf, st.x, st.p_ctrl, ref, ref_next)

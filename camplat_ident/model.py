@@ -38,10 +38,10 @@ import enum
 import math
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
 
 FloatArray = NDArray[np.float64]
@@ -149,7 +149,7 @@ class PlantParams:
 # --------------------------------------------------------------------------------------------
 
 
-@nb.njit(cache=True)
+@jit
 def theta_from_p_into(form: int, km: float, T: float, p: FloatArray, theta: FloatArray) -> None:
     """Write theta(p) of eq. (8) (paper form) or of the reduced forms into ``theta``.
 
@@ -179,7 +179,7 @@ def theta_from_p_into(form: int, km: float, T: float, p: FloatArray, theta: Floa
         theta[3] = p[3] / J
 
 
-@nb.njit(cache=True)
+@jit
 def p_from_theta_into(form: int, km: float, T: float, theta: FloatArray, p: FloatArray) -> None:
     """Write p(theta), the inverse of :func:`theta_from_p_into`, into ``p``.
 

@@ -88,7 +88,17 @@ class OnlineEstimator:
         self._options = options if options is not None else EstimatorOptions()
         self._cfg = kernel.make_config(axis, self._options)
         self._state = kernel.new_state(self._cfg)
-        self._row = np.empty(kernel.N_OUT)
+        self._sample = np.empty((2, 1))  # angle, current of the sample being processed
+        self._out = np.empty((1, kernel.N_OUT))
+        self._run_args = (
+            *kernel.core_arrays(self._cfg, self._state),
+            self._sample[0],
+            self._sample[1],
+            self._out,
+            0,
+            1,
+            1,
+        )
 
     @property
     def axis(self) -> AxisConstants:
@@ -129,8 +139,10 @@ class OnlineEstimator:
 
         Non-finite inputs are counted and skipped (see :mod:`camplat_ident.kernel`).
         """
-        row = self._row
-        kernel.update(self._cfg, self._state, float(angle_rad), float(current_a), row)
+        self._sample[0, 0] = angle_rad
+        self._sample[1, 0] = current_a
+        kernel._run(*self._run_args)  # the same compiled step as replay(), on one sample
+        row = self._out[0]
         return Estimate(
             J_kgm2=float(row[kernel.OUT_J]),
             d_nms_per_rad=float(row[kernel.OUT_D]),
@@ -226,7 +238,10 @@ def replay(
     angle = _as_samples("angle_rad", angle_rad)
     current = _as_samples("current_a", current_a)
     if angle.shape != current.shape:
-        msg = f"angle_rad and current_a must have the same length, got {angle.size} and {current.size}"
+        msg = (
+            "angle_rad and current_a must have the same length, "
+            f"got {angle.size} and {current.size}"
+        )
         raise DataError(msg)
     if angle.size == 0:
         msg = "no samples to replay (angle_rad is empty)"
@@ -242,7 +257,7 @@ def replay(
     if not last_kept:
         n_rows += 1
     out = np.empty((n_rows, kernel.N_OUT))
-    kernel.replay_loop(cfg, st, angle, current, out, stride)
+    kernel.run(cfg, st, angle, current, out, 0, angle.size, stride)
     index = np.arange(0, angle.size, stride, dtype=np.int64)
     if not last_kept:
         index = np.append(index, angle.size - 1)

@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 from numpy.typing import NDArray
+
+from camplat_ident._jit import jit
 
 FloatArray = NDArray[np.float64]
 
 
-@nb.njit(cache=True)
+@jit
 def _advance_free(v0: float, F: float, J: float, d: float, h: float) -> tuple[float, float]:
     """Exact (dphi, v) after time h of J*v' = F - d*v from v0."""
     if d * h / J < 1e-9:
@@ -33,7 +34,7 @@ def _advance_free(v0: float, F: float, J: float, d: float, h: float) -> tuple[fl
     return v_inf * h + (v0 - v_inf) * (1.0 - e) / lam, v_inf + (v0 - v_inf) * e
 
 
-@nb.njit(cache=True)
+@jit
 def _time_to_stop(v0: float, F: float, J: float, d: float, h: float) -> float:
     """Time at which v reaches 0 under J*v' = F - d*v (F opposes v0), or h if not within h."""
     if d * h / J < 1e-9:
@@ -49,7 +50,7 @@ def _time_to_stop(v0: float, F: float, J: float, d: float, h: float) -> float:
     return t if t <= h else h
 
 
-@nb.njit(cache=True)
+@jit
 def plant_step(
     phi: float,
     v: float,

@@ -16,11 +16,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
+from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
 from camplat_ident.options import EstimatorOptions
@@ -97,7 +97,7 @@ class SimulationResult:
     estimates: FloatArray
 
 
-@nb.njit(cache=True)
+@jit
 def _closed_loop(
     cfg: kernel.Config,
     st: kernel.State,
@@ -120,24 +120,90 @@ def _closed_loop(
     dist_out: FloatArray,
     est_out: FloatArray,
 ) -> None:
+    (f, i, _, p_min, p_max, sos, zi_unit, q_s, _) = cfg
+    (
+        theta,
+        P,
+        x,
+        Ps,
+        Ks,
+        zf,
+        p_hat,
+        p_ctrl,
+        lo,
+        hi,
+        sf,
+        si,
+        raw,
+        frow,
+        g,
+        X,
+        Xs,
+        eff_min,
+        eff_max,
+        p_corner,
+        th_corner,
+        active,
+        target,
+        M,
+        z,
+    ) = st
     phi = phi0
     v = 0.0
     h = T / substeps
-    row = np.empty(kernel.N_OUT)
+    row = np.empty((1, kernel.N_OUT))
     seg = 0
     for k in range(angle_out.shape[0]):
         while seg + 1 < switch_at.shape[0] and k >= switch_at[seg + 1]:
             seg += 1
         meas = math.floor(phi / quantum + 0.5) * quantum if quantum > 0.0 else phi
-        u = kernel.command(cfg, st, ref[k], ref[k + 1])
-        i_meas = u + noise[k]
-        kernel.update(cfg, st, meas, i_meas, row)
+        u = kernel._command(f, i, sf, x, p_ctrl, ref[k], ref[k + 1])
         angle_out[k] = meas
-        current_out[k] = i_meas
+        current_out[k] = u + noise[k]
+        kernel._run(
+            f,
+            i,
+            p_min,
+            p_max,
+            sos,
+            zi_unit,
+            q_s,
+            theta,
+            P,
+            x,
+            Ps,
+            Ks,
+            zf,
+            p_hat,
+            p_ctrl,
+            lo,
+            hi,
+            sf,
+            si,
+            raw,
+            frow,
+            g,
+            X,
+            Xs,
+            eff_min,
+            eff_max,
+            p_corner,
+            th_corner,
+            active,
+            target,
+            M,
+            z,
+            angle_out,
+            current_out,
+            row,
+            k,
+            k + 1,
+            1,
+        )
         phi_out[k] = phi
         vel_out[k] = v
         for c in range(kernel.N_OUT):
-            est_out[k, c] = row[c]
+            est_out[k, c] = row[0, c]
         for s in range(substeps):
             phi, v, tau = plant_step(
                 phi,
@@ -199,13 +265,11 @@ def simulate_closed_loop(
     noise = rng.normal(0.0, sens.current_noise_a, n) if sens.current_noise_a > 0 else np.zeros(n)
     quantum = 2.0 * np.pi / sens.counts_per_rev if sens.counts_per_rev > 0 else 0.0
     params = np.array([plant.params.as_array()] + [p.as_array() for _, p in changes])
-    switch_at = np.array(
-        [0] + [round(t / axis.sample_time_s) for t, _ in changes], dtype=np.int64
-    )
+    switch_at = np.array([0] + [round(t / axis.sample_time_s) for t, _ in changes], dtype=np.int64)
     if np.any(np.diff(switch_at) < 0):
         msg = f"changes must be in increasing time order, got times {[t for t, _ in changes]}"
         raise OptionError(msg)
-    arrays = [np.empty(n) for _ in range(5)]
+    angle, current, true_angle, true_velocity, disturbance = (np.empty(n) for _ in range(5))
     est = np.empty((n, kernel.N_OUT))
     _closed_loop(
         cfg,
@@ -222,16 +286,20 @@ def simulate_closed_loop(
         ref,
         noise,
         initial_angle_rad,
-        *arrays,
+        angle,
+        current,
+        true_angle,
+        true_velocity,
+        disturbance,
         est,
     )
     return SimulationResult(
-        time_s=np.arange(n) * axis.sample_time_s,
-        angle_rad=arrays[0],
-        current_a=arrays[1],
-        true_angle_rad=arrays[2],
-        true_velocity_rad_s=arrays[3],
-        true_disturbance_nm=arrays[4],
+        time_s=np.arange(n, dtype=np.float64) * axis.sample_time_s,
+        angle_rad=angle,
+        current_a=current,
+        true_angle_rad=true_angle,
+        true_velocity_rad_s=true_velocity,
+        true_disturbance_nm=disturbance,
         reference_rad=ref[:n].copy(),
         estimates=est,
     )

@@ -34,8 +34,12 @@ def test_theta_p_round_trip(form: RegressionForm) -> None:
         theta = theta_from_params(p, AXIS, form)
         back = params_from_theta(theta, AXIS, form)
         np.testing.assert_allclose(back, p.as_array(), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(theta_from_params(PlantParams.from_array(back), AXIS, form), theta,
-                                   rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            theta_from_params(PlantParams.from_array(back), AXIS, form),
+            theta,
+            rtol=1e-12,
+            atol=1e-15,
+        )
 
 
 def test_paper_theta_matches_eq_8_with_errata() -> None:

@@ -25,28 +25,34 @@ from camplat_ident.estimation.rls import (
 )
 from camplat_ident.model import theta_from_params
 from camplat_ident.simulate import SimulationResult
-from tests.conftest import AXIS, TRUTH_2C
+from tests.conftest import AXIS
 
 
 def regression_matrix(
-    form: RegressionForm, angle: NDArray[np.float64], current: NDArray[np.float64],
-    v_hat: NDArray[np.float64], T: float,
+    form: RegressionForm,
+    angle: NDArray[np.float64],
+    current: NDArray[np.float64],
+    v_hat: NDArray[np.float64],
+    T: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Rows (9)/(NOTES 3, 4b) written out from their definitions, for k = 2..n-1."""
     k = np.arange(2, angle.size)
     sgn = -np.sign(v_hat[k])
     if form is RegressionForm.PAPER:
         Y = angle[k]
-        Phi = np.column_stack([-angle[k - 1], -angle[k - 2], current[k - 2], sgn,
-                               -np.cos(angle[k - 2])])
+        Phi = np.column_stack(
+            [-angle[k - 1], -angle[k - 2], current[k - 2], sgn, -np.cos(angle[k - 2])]
+        )
     elif form is RegressionForm.REDUCED:
         Y = (angle[k] - 2 * angle[k - 1] + angle[k - 2]) / T**2
-        Phi = np.column_stack([-(angle[k - 1] - angle[k - 2]) / T, current[k - 2], sgn,
-                               -np.cos(angle[k - 2])])
+        Phi = np.column_stack(
+            [-(angle[k - 1] - angle[k - 2]) / T, current[k - 2], sgn, -np.cos(angle[k - 2])]
+        )
     else:
         Y = (angle[k] - 2 * angle[k - 1] + angle[k - 2]) / T**2
-        Phi = np.column_stack([-(angle[k] - angle[k - 2]) / (2 * T), current[k - 1], sgn,
-                               -np.cos(angle[k - 1])])
+        Phi = np.column_stack(
+            [-(angle[k] - angle[k - 2]) / (2 * T), current[k - 1], sgn, -np.cos(angle[k - 1])]
+        )
     return Phi, Y
 
 
@@ -66,8 +72,13 @@ def plain_options(form: RegressionForm, p0: float) -> EstimatorOptions:
 # at or below 1e6 (1e5 for the aligned form) here, where the prior is still resolved.
 @pytest.mark.parametrize(
     ("form", "p0"),
-    [(RegressionForm.PAPER, 1e2), (RegressionForm.PAPER, 1e6), (RegressionForm.REDUCED, 1e4),
-     (RegressionForm.ALIGNED, 1e2), (RegressionForm.ALIGNED, 1e5)],
+    [
+        (RegressionForm.PAPER, 1e2),
+        (RegressionForm.PAPER, 1e6),
+        (RegressionForm.REDUCED, 1e4),
+        (RegressionForm.ALIGNED, 1e2),
+        (RegressionForm.ALIGNED, 1e5),
+    ],
 )
 def test_rls_equals_regularised_least_squares(
     sim_2c: SimulationResult, form: RegressionForm, p0: float
@@ -89,11 +100,10 @@ def test_rls_equals_regularised_least_squares(
 
 
 @nb.njit(cache=True)
-def _poorly_exciting_run(n_steps: int, q: float, trace_max: float, seed: int) -> tuple[
-    float, float, float, float
-]:
+def _poorly_exciting_run(
+    noise: NDArray[np.float64], q: float, trace_max: float
+) -> tuple[float, float, float, float]:
     """RLS + modification on rows that nearly repeat one direction; track P's worst case."""
-    np.random.seed(seed)
     n = 4
     theta = np.zeros(n)
     P = np.eye(n) * 10.0
@@ -103,12 +113,12 @@ def _poorly_exciting_run(n_steps: int, q: float, trace_max: float, seed: int) ->
     min_eig = np.inf
     max_asym = 0.0
     max_trace = 0.0
-    for k in range(n_steps):
-        row[0] = 1.0 + 1e-6 * np.random.randn()
-        row[1] = 0.5 + 1e-6 * np.random.randn()
-        row[2] = 1e-7 * np.random.randn()
+    for k in range(noise.shape[0]):
+        row[0] = 1.0 + 1e-6 * noise[k, 0]
+        row[1] = 0.5 + 1e-6 * noise[k, 1]
+        row[2] = 1e-7 * noise[k, 2]
         row[3] = -1.0
-        rls_update(theta, P, row, 0.3 + 1e-3 * np.random.randn(), n, g, X)
+        rls_update(theta, P, row, 0.3 + 1e-3 * noise[k, 3], n, g, X)
         covariance_modification(P, n, q, trace_max)
         tr = P[0, 0] + P[1, 1] + P[2, 2] + P[3, 3]
         max_trace = max(max_trace, tr)
@@ -122,7 +132,9 @@ def _poorly_exciting_run(n_steps: int, q: float, trace_max: float, seed: int) ->
 
 def test_covariance_stays_spd_and_bounded_over_1e6_poorly_exciting_steps() -> None:
     q, trace_max = 1e-4, 50.0
-    min_eig, max_asym, max_trace, final_min = _poorly_exciting_run(1_000_000, q, trace_max, 7)
+    min_eig, max_asym, max_trace, final_min = _poorly_exciting_run(
+        np.random.default_rng(7).standard_normal((1_000_000, 4)), q, trace_max
+    )
     assert min_eig > 0.0
     assert final_min > 0.0
     assert max_asym == 0.0  # made exactly symmetric every step
@@ -145,7 +157,8 @@ def test_projection_is_idempotent_and_inside_bounds() -> None:
         hi = lo + rng.uniform(0.1, 1, n)
         theta = rng.uniform(-2, 2, n)
         active = project(theta, P, lo, hi, n, *work)
-        assert np.all(theta >= lo) and np.all(theta <= hi)
+        assert np.all(theta >= lo)
+        assert np.all(theta <= hi)
         again = theta.copy()
         assert project(again, P, lo, hi, n, *work) == 0
         np.testing.assert_array_equal(again, theta)
@@ -167,40 +180,78 @@ def test_projection_single_violation_is_eq_18() -> None:
 
 
 def test_theta_bounds_cover_all_corners_and_collapse() -> None:
-    b = BoundsOptions(J_kgm2=(1e-3, 4e-3), d_nms_per_rad=(0.0, 0.05), tau_c_nm=(0.0, 0.02),
-                      tau_u_nm=(-0.02, 0.02))
+    b = BoundsOptions(
+        J_kgm2=(1e-3, 4e-3), d_nms_per_rad=(0.0, 0.05), tau_c_nm=(0.0, 0.02), tau_u_nm=(-0.02, 0.02)
+    )
     rows = np.array(b.as_rows())
     args = (np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(5))
     for form in RegressionForm:
         n = form.n_theta
         lo, hi = np.zeros(5), np.zeros(5)
         inside = np.array([2e-3, 0.01, 0.01, 0.0])
-        theta_bounds_from_p_bounds(int(form), AXIS.km_nm_per_a, AXIS.sample_time_s, n, inside,
-                                   rows[:, 0], rows[:, 1], lo, hi, *args)
+        theta_bounds_from_p_bounds(
+            int(form),
+            AXIS.km_nm_per_a,
+            AXIS.sample_time_s,
+            n,
+            inside,
+            rows[:, 0],
+            rows[:, 1],
+            lo,
+            hi,
+            *args,
+        )
         rng = np.random.default_rng(0)
         from camplat_ident import PlantParams
+
         for _ in range(300):
             p = PlantParams(*(float(rng.uniform(lo_j, hi_j)) for lo_j, hi_j in rows))
             th = theta_from_params(p, AXIS, form)
-            assert np.all(th >= lo[:n] - 1e-15) and np.all(th <= hi[:n] + 1e-15)
+            assert np.all(th >= lo[:n] - 1e-15)
+            assert np.all(th <= hi[:n] + 1e-15)
         # (22): J_hat above J_max collapses J to J_max -> the km/J bound is a single value
         above = np.array([1.0, 0.01, 0.01, 0.0])
-        theta_bounds_from_p_bounds(int(form), AXIS.km_nm_per_a, AXIS.sample_time_s, n, above,
-                                   rows[:, 0], rows[:, 1], lo, hi, *args)
+        theta_bounds_from_p_bounds(
+            int(form),
+            AXIS.km_nm_per_a,
+            AXIS.sample_time_s,
+            n,
+            above,
+            rows[:, 0],
+            rows[:, 1],
+            lo,
+            hi,
+            *args,
+        )
         gain = 2 if form is RegressionForm.PAPER else 1
         assert lo[gain] == hi[gain]
 
 
 def test_projected_estimates_never_leave_bounds(sim_2c: SimulationResult) -> None:
-    tight = BoundsOptions(J_kgm2=(2.5e-3, 4e-3), d_nms_per_rad=(0.0, 0.005),
-                          tau_c_nm=(0.0, 0.02), tau_u_nm=(-0.005, 0.005))
+    tight = BoundsOptions(
+        J_kgm2=(2.5e-3, 4e-3),
+        d_nms_per_rad=(0.0, 0.005),
+        tau_c_nm=(0.0, 0.02),
+        tau_u_nm=(-0.005, 0.005),
+    )
     result = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS, EstimatorOptions(bounds=tight))
     rows = np.array(tight.as_rows())
     lo, hi = np.zeros(5), np.zeros(5)
-    theta_bounds_from_p_bounds(int(RegressionForm.ALIGNED), AXIS.km_nm_per_a,
-                               AXIS.sample_time_s, 4, np.array([3e-3, 0.001, 0.01, 0.0]),
-                               rows[:, 0], rows[:, 1], lo, hi, np.zeros(4), np.zeros(4),
-                               np.zeros(4), np.zeros(5))
+    theta_bounds_from_p_bounds(
+        int(RegressionForm.ALIGNED),
+        AXIS.km_nm_per_a,
+        AXIS.sample_time_s,
+        4,
+        np.array([3e-3, 0.001, 0.01, 0.0]),
+        rows[:, 0],
+        rows[:, 1],
+        lo,
+        hi,
+        np.zeros(4),
+        np.zeros(4),
+        np.zeros(4),
+        np.zeros(5),
+    )
     theta = result.outputs[:, :4]
     tol = 1e-12 * np.maximum(np.abs(lo[:4]), np.abs(hi[:4]))
     assert np.all(theta >= lo[:4] - tol)
@@ -212,17 +263,28 @@ def test_projected_estimates_never_leave_bounds(sim_2c: SimulationResult) -> Non
 
 
 def test_projection_without_active_bound_equals_plain_rls(sim_2c: SimulationResult) -> None:
-    wide = BoundsOptions(J_kgm2=(1e-4, 1.0), d_nms_per_rad=(-10.0, 10.0),
-                         tau_c_nm=(-10.0, 10.0), tau_u_nm=(-10.0, 10.0))
+    wide = BoundsOptions(
+        J_kgm2=(1e-4, 1.0),
+        d_nms_per_rad=(-10.0, 10.0),
+        tau_c_nm=(-10.0, 10.0),
+        tau_u_nm=(-10.0, 10.0),
+    )
     base = EstimatorOptions()
-    on = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS,
-                EstimatorOptions(bounds=wide))
-    off = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS,
-                 EstimatorOptions(bounds=BoundsOptions(enabled=False,
-                                                       J_kgm2=wide.J_kgm2,
-                                                       d_nms_per_rad=wide.d_nms_per_rad,
-                                                       tau_c_nm=wide.tau_c_nm,
-                                                       tau_u_nm=wide.tau_u_nm)))
+    on = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS, EstimatorOptions(bounds=wide))
+    off = replay(
+        sim_2c.angle_rad,
+        sim_2c.current_a,
+        AXIS,
+        EstimatorOptions(
+            bounds=BoundsOptions(
+                enabled=False,
+                J_kgm2=wide.J_kgm2,
+                d_nms_per_rad=wide.d_nms_per_rad,
+                tau_c_nm=wide.tau_c_nm,
+                tau_u_nm=wide.tau_u_nm,
+            )
+        ),
+    )
     assert base.bounds.enabled
     np.testing.assert_array_equal(on.outputs, off.outputs)
     # and the same run with default bounds differs (they are active at the start)

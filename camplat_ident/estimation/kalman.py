@@ -12,6 +12,8 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from camplat_ident._jit import jit
+
 FloatArray = NDArray[np.float64]
 
 
@@ -37,15 +39,23 @@ def discrete_model(
     return A, B, C
 
 
-@nb.njit(cache=True)
+@jit
+def model_entries(J: float, d: float, km: float, T: float) -> tuple[float, float, float]:
+    """(A[1,1], A[1,2], B[1]) of (32) for J_hat, d_hat: (1 - T*d/J, -T/J, km*T/J)."""
+    return 1.0 - T * d / J, -T / J, km * T / J
+
+
+# inlined into its callers by numba: it is called every sample, is too large for LLVM to inline,
+# and as a separate function it reference-counts its five array arguments on every call
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def kalman_predict_step(
     x: FloatArray,
     Ps: FloatArray,
     y: float,
     u_bar: float,
-    J: float,
-    d: float,
-    km: float,
+    a11: float,
+    a12: float,
+    b1: float,
     T: float,
     q_diag: FloatArray,
     r: float,
@@ -66,8 +76,11 @@ def kalman_predict_step(
         Predicted state and covariance, updated in place.
     y, u_bar : float
         Measured angle (rad) and u_bar = I - I_ff (A).
-    J, d, km, T : float
-        Estimates J_hat, d_hat, torque constant and sample time; A(J, d), B(J) of (32).
+    a11, a12, b1 : float
+        The entries of A and B in (32) that depend on the estimates, from
+        :func:`model_entries` (J_hat, d_hat): A[1,1] = 1 - T*d/J, A[1,2] = -T/J, B[1] = km*T/J.
+    T : float
+        Sample time (s).
     q_diag : (4,) float64
         Diagonal of Q_s.
     r : float
@@ -78,10 +91,11 @@ def kalman_predict_step(
     s = Ps[0, 0] + r
     r_eff = r if math.isfinite(r) else 0.0
     e = y - x[0] if math.isfinite(r) else 0.0
-    k0 = Ps[0, 0] / s
-    k1 = Ps[1, 0] / s
-    k2 = Ps[2, 0] / s
-    k3 = Ps[3, 0] / s
+    inv_s = 1.0 / s
+    k0 = Ps[0, 0] * inv_s
+    k1 = Ps[1, 0] * inv_s
+    k2 = Ps[2, 0] * inv_s
+    k3 = Ps[3, 0] * inv_s
     # filtered state
     f0 = x[0] + k0 * e
     f1 = x[1] + k1 * e
@@ -96,14 +110,11 @@ def kalman_predict_step(
         X[3, j] = Ps[3, j] - k3 * p0j
     for i in range(4):
         xi0 = X[i, 0]
-        ki = (k0, k1, k2, k3)[i]
+        ki = Ps[i, 0] * inv_s
         X[i, 0] = xi0 - xi0 * k0 + r_eff * ki * k0
         X[i, 1] = X[i, 1] - xi0 * k1 + r_eff * ki * k1
         X[i, 2] = X[i, 2] - xi0 * k2 + r_eff * ki * k2
         X[i, 3] = X[i, 3] - xi0 * k3 + r_eff * ki * k3
-    a11 = 1.0 - T * d / J
-    a12 = -T / J
-    b1 = km * T / J
     # Ks = A k
     Ks[0] = k0 + T * k1
     Ks[1] = a11 * k1 + a12 * k2

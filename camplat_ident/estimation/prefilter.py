@@ -10,17 +10,19 @@ in the kernel in transposed direct form II.
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
+from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
 
 FloatArray = NDArray[np.float64]
 
 
-def design_lowpass(order: int, cutoff_hz: float, sample_time_s: float) -> tuple[FloatArray, FloatArray]:
+def design_lowpass(
+    order: int, cutoff_hz: float, sample_time_s: float
+) -> tuple[FloatArray, FloatArray]:
     """Second-order sections and their unit-step initial state for a Butterworth low-pass.
 
     Returns
@@ -46,7 +48,7 @@ def design_lowpass(order: int, cutoff_hz: float, sample_time_s: float) -> tuple[
     return sos, zi_unit
 
 
-@nb.njit(cache=True)
+@jit
 def sos_init(zf: FloatArray, col: int, zi_unit: FloatArray, value: float) -> None:
     """Put the sections of column ``col`` in steady state for a constant input ``value``."""
     for s in range(zi_unit.shape[0]):
@@ -54,7 +56,7 @@ def sos_init(zf: FloatArray, col: int, zi_unit: FloatArray, value: float) -> Non
         zf[col, s, 1] = zi_unit[s, 1] * value
 
 
-@nb.njit(cache=True)
+@jit
 def sos_step(zf: FloatArray, col: int, sos: FloatArray, x: float) -> float:
     """Filter one sample of column ``col`` through all sections (transposed direct form II).
 

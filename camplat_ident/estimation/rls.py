@@ -13,13 +13,14 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from camplat_ident._jit import jit
 from camplat_ident.model import theta_from_p_into
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 
-@nb.njit(cache=True)
+@jit
 def rls_update(
     theta: FloatArray,
     P: FloatArray,
@@ -61,11 +62,12 @@ def rls_update(
         eps -= row[i] * theta[i]
     for i in range(n):
         denom += row[i] * g[i]
+    inv = 1.0 / denom
     for i in range(n):
-        theta[i] += g[i] / denom * eps
-    # X = (I - k row') P = P - k g'   (row' P = g' since P is symmetric)
+        theta[i] += g[i] * inv * eps
+    # X = (I - k row') P = P - k g'   (row' P = g' since P is symmetric), k = g/denom
     for i in range(n):
-        ki = g[i] / denom
+        ki = g[i] * inv
         for j in range(n):
             X[i, j] = P[i, j] - ki * g[j]
     # P = X (I - row k') + k k' = X - (X row) k' + k k'
@@ -73,11 +75,10 @@ def rls_update(
         acc = 0.0
         for j in range(n):
             acc += X[i, j] * row[j]
-        wi = acc
-        ki = g[i] / denom
+        ki = g[i] * inv
         for j in range(n):
-            kj = g[j] / denom
-            P[i, j] = X[i, j] - wi * kj + ki * kj
+            kj = g[j] * inv
+            P[i, j] = X[i, j] - acc * kj + ki * kj
     for i in range(n):
         for j in range(i + 1, n):
             s = 0.5 * (P[i, j] + P[j, i])
@@ -86,7 +87,7 @@ def rls_update(
     return eps
 
 
-@nb.njit(cache=True)
+@jit
 def trace(P: FloatArray, n: int) -> float:
     """trace of the leading n x n block of P."""
     acc = 0.0
@@ -95,7 +96,7 @@ def trace(P: FloatArray, n: int) -> float:
     return acc
 
 
-@nb.njit(cache=True)
+@jit
 def covariance_modification(P: FloatArray, n: int, q: float, trace_max: float) -> bool:
     """Covariance modification (13): P <- P + q*I unless trace(P) >= trace_max (anti-windup).
 
@@ -109,7 +110,7 @@ def covariance_modification(P: FloatArray, n: int, q: float, trace_max: float) -
     return True
 
 
-@nb.njit(cache=True)
+@jit
 def covariance_reset(P: FloatArray, n: int, alpha: float) -> None:
     """Covariance resetting (15): P <- alpha*I."""
     for i in range(n):
@@ -118,7 +119,7 @@ def covariance_reset(P: FloatArray, n: int, alpha: float) -> None:
         P[i, i] = alpha
 
 
-@nb.njit(cache=True)
+@jit
 def theta_bounds_from_p_bounds(
     form: int,
     km: float,
@@ -169,7 +170,7 @@ def theta_bounds_from_p_bounds(
     return code
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _solve_spd_inplace(M: FloatArray, b: FloatArray, m: int) -> bool:
     """Solve M z = b for a symmetric positive definite m x m block (Cholesky), z into b.
 
@@ -200,7 +201,13 @@ def _solve_spd_inplace(M: FloatArray, b: FloatArray, m: int) -> bool:
     return True
 
 
-@nb.njit(cache=True)
+@jit
+def violates(theta: FloatArray, lo: FloatArray, hi: FloatArray, n: int) -> bool:
+    """True when some theta(i) lies outside [lo(i), hi(i)] (17): projection has work to do."""
+    return any(theta[i] > hi[i] or theta[i] < lo[i] for i in range(n))
+
+
+@jit
 def project(
     theta: FloatArray,
     P: FloatArray,

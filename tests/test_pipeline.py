@@ -1,0 +1,160 @@
+"""The whole pipeline: identification on quantised noisy data, resetting, online == replay."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from camplat_ident import (
+    DataError,
+    EstimatorOptions,
+    FilterOptions,
+    OnlineEstimator,
+    OptionError,
+    ResetOptions,
+    replay,
+)
+from camplat_ident.simulate import (
+    SimulationResult,
+    TruePlant,
+    paper_reference,
+    simulate_closed_loop,
+)
+from tests.conftest import AXIS, TRUTH_2C
+
+
+def test_identification_with_input_filter_is_accurate(sim_2c: SimulationResult) -> None:
+    result = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS)
+    J, d, tau_c, tau_u = result.final
+    truth = TRUTH_2C
+    assert pytest.approx(truth.J_kgm2, rel=0.05) == J
+    assert d == pytest.approx(truth.d_nms_per_rad, rel=0.15)
+    assert tau_c == pytest.approx(truth.tau_c_nm, rel=0.15)
+    assert tau_u == pytest.approx(truth.tau_u_nm, rel=0.15)
+    # signs (NOTES 1): tau_c > 0 and tau_u < 0 in the plant come out so
+    assert tau_c > 0
+    assert tau_u < 0
+
+
+def test_unfiltered_regression_is_biased(sim_2c: SimulationResult) -> None:
+    """NOTES 4: without the input filter quantisation noise biases the equation error."""
+    opts = EstimatorOptions(filter=FilterOptions(enabled=False))
+    J, d, _tau_c, _ = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS, opts).final
+    assert abs(J / TRUTH_2C.J_kgm2 - 1) > 0.5
+    assert abs(d / TRUTH_2C.d_nms_per_rad - 1) > 0.5
+    # and the bias is from noise: on an ideal encoder without current noise it vanishes
+    clean = simulate_closed_loop(
+        TruePlant(TRUTH_2C),
+        AXIS,
+        paper_reference(60.0, AXIS.sample_time_s),
+        sensors=dataclasses.replace(_ideal_sensors()),
+        seed=3,
+    )
+    J_c = replay(clean.angle_rad, clean.current_a, AXIS, opts).final[0]
+    assert J_c == pytest.approx(TRUTH_2C.J_kgm2, rel=0.05)
+
+
+def _ideal_sensors():  # type: ignore[no-untyped-def]
+    from camplat_ident.simulate import SensorOptions
+
+    return SensorOptions(counts_per_rev=0, current_noise_a=0.0)
+
+
+def test_decimation_keeps_the_estimate(sim_2c: SimulationResult) -> None:
+    opts = EstimatorOptions(filter=FilterOptions(decimation=10))
+    result = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS, opts)
+    full = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS)
+    assert result.counters.n_updates == pytest.approx(full.counters.n_updates / 10, rel=0.01)
+    np.testing.assert_allclose(result.final, full.final, rtol=0.03)
+
+
+def test_resetting_tracks_a_tripled_inertia() -> None:
+    """J triples at t = 40 s; with resetting J_hat is within 5 % of 3J within 2 s."""
+    tripled = dataclasses.replace(TRUTH_2C, J_kgm2=3 * TRUTH_2C.J_kgm2)
+    sim = simulate_closed_loop(
+        TruePlant(TRUTH_2C),
+        AXIS,
+        paper_reference(80.0, AXIS.sample_time_s),
+        seed=3,
+        changes=((40.0, tripled),),
+    )
+    t = np.arange(sim.angle_rad.size) * AXIS.sample_time_s
+    with_reset = replay(sim.angle_rad, sim.current_a, AXIS)
+    resets_at = t[np.flatnonzero(np.diff(with_reset.column("resets")) > 0) + 1]
+    assert resets_at.size >= 1
+    assert 40.0 <= resets_at[0] < 40.5  # detected right after the jump, not before
+    J = with_reset.column("J_hat")
+    assert np.all(np.abs(J[t >= 42.0] / tripled.J_kgm2 - 1) < 0.05)
+    assert np.all(np.abs(J[(t > 20.0) & (t < 40.0)] / TRUTH_2C.J_kgm2 - 1) < 0.05)
+    # without resetting the covariance has closed and the estimate lags far behind
+    no_reset = replay(
+        sim.angle_rad, sim.current_a, AXIS, EstimatorOptions(reset=ResetOptions(enabled=False))
+    )
+    assert abs(no_reset.column("J_hat")[t >= 42.0][0] / tripled.J_kgm2 - 1) > 0.3
+
+
+def test_online_object_equals_replay(sim_2c: SimulationResult) -> None:
+    n = 8000
+    angle, current = sim_2c.angle_rad[:n].copy(), sim_2c.current_a[:n].copy()
+    angle[3000] = np.nan  # the skip path is part of the same step
+    batch = replay(angle, current, AXIS)
+    online = OnlineEstimator(AXIS)
+    J = np.empty(n)
+    tau_d = np.empty(n)
+    k1 = np.empty(n)
+    for k in range(n):
+        e = online.step(angle[k], current[k])
+        J[k], tau_d[k], k1[k] = e.J_kgm2, e.tau_d_nm, e.k1_a_per_rad
+    np.testing.assert_allclose(J, batch.column("J_hat"), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(tau_d, batch.column("tau_d_hat"), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(k1, batch.column("k1"), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(online.theta, batch.theta, rtol=1e-12)
+    assert online.counters == batch.counters
+
+
+def test_simulated_controller_is_the_online_estimator(sim_2c: SimulationResult) -> None:
+    """The simulator's controller, fed the same log, gives the replay's outputs bit for bit."""
+    batch = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS)
+    np.testing.assert_array_equal(batch.outputs, sim_2c.estimates)
+
+
+def test_non_finite_samples_are_skipped_and_counted(sim_2c: SimulationResult) -> None:
+    angle, current = sim_2c.angle_rad.copy(), sim_2c.current_a.copy()
+    bad = np.arange(20_000, 20_500, 7)
+    angle[bad] = np.nan
+    current[bad + 1] = np.inf
+    result = replay(angle, current, AXIS)
+    assert result.counters.n_nonfinite == 2 * bad.size
+    assert np.all(np.isfinite(result.outputs[:, 5:10]))
+    assert np.all(np.isfinite(result.covariance))
+    assert np.all(np.isfinite(result.theta))
+    clean = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS)
+    np.testing.assert_allclose(result.final, clean.final, rtol=0.02)
+
+
+def test_replay_rejects_bad_arrays_and_options() -> None:
+    with pytest.raises(DataError, match="same length"):
+        replay(np.zeros(10), np.zeros(9), AXIS)
+    with pytest.raises(DataError, match="one-dimensional"):
+        replay(np.zeros((10, 2)), np.zeros((10, 2)), AXIS)
+    with pytest.raises(DataError, match="empty"):
+        replay(np.zeros(0), np.zeros(0), AXIS)
+    with pytest.raises(OptionError, match="cutoff_hz"):
+        replay(
+            np.zeros(10),
+            np.zeros(10),
+            AXIS,
+            EstimatorOptions(filter=FilterOptions(cutoff_hz=600.0)),
+        )
+
+
+def test_stride_keeps_every_nth_row_and_the_last(sim_2c: SimulationResult) -> None:
+    full = replay(sim_2c.angle_rad[:1001], sim_2c.current_a[:1001], AXIS)
+    strided = replay(sim_2c.angle_rad[:1001], sim_2c.current_a[:1001], AXIS, stride=300)
+    np.testing.assert_array_equal(strided.sample_index, [0, 300, 600, 900, 1000])
+    np.testing.assert_array_equal(strided.outputs, full.outputs[strided.sample_index])
+    df = strided.to_dataframe()
+    assert list(df.index) == pytest.approx([0.0, 0.3, 0.6, 0.9, 1.0])
+    assert "J_hat" in df.columns
