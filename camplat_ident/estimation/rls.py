@@ -204,7 +204,11 @@ def _solve_spd_inplace(M: FloatArray, b: FloatArray, m: int) -> bool:
 @jit
 def violates(theta: FloatArray, lo: FloatArray, hi: FloatArray, n: int) -> bool:
     """True when some theta(i) lies outside [lo(i), hi(i)] (17): projection has work to do."""
-    return any(theta[i] > hi[i] or theta[i] < lo[i] for i in range(n))
+    # an explicit loop: numba compiles no generator expressions
+    for i in range(n):  # noqa: SIM110
+        if theta[i] > hi[i] or theta[i] < lo[i]:
+            return True
+    return False
 
 
 @jit
