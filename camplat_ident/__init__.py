@@ -6,6 +6,8 @@ Kalman filter for the disturbance torque and the adaptive state-space control la
 object and as a batch replay over logs that share one compiled per-sample step.
 """
 
+from importlib import metadata as _metadata
+
 from camplat_ident.errors import CamplatError, DataError, OptionError
 from camplat_ident.model import (
     AxisConstants,
@@ -27,7 +29,10 @@ from camplat_ident.options import (
     RlsOptions,
 )
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("camplat-ident")
+except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0.0.0+unknown"
 
 __all__ = [
     "AxisConstants",
