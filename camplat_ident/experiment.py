@@ -1,0 +1,310 @@
+"""The paper's experiment (sec. VII) as a synthetic log: configurations, profiles, segments.
+
+A run is a sequence of segments, one per camera configuration, each simulated in closed loop
+with a fresh adaptive controller (the controller is off during a camera exchange), separated by
+an exchange gap without messages. Times are seconds from the start of the log.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from camplat_ident import kernel
+from camplat_ident.errors import DataError, OptionError
+from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
+from camplat_ident.options import BoundsOptions, EstimatorOptions
+from camplat_ident.simulate import (
+    BUILTIN_CONFIGS,
+    BUILTIN_KM_NM_PER_A,
+    SensorOptions,
+    SimulationResult,
+    TruePlant,
+    paper_reference,
+    simulate_closed_loop,
+)
+
+FloatArray = NDArray[np.float64]
+PROFILES = ("paper", "square", "ramp", "chirp")
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    """One camera configuration: its label and the simulated plant."""
+
+    label: str
+    plant: TruePlant
+
+
+def load_config(spec: str) -> SegmentConfig:
+    """A built-in configuration (``2c``, ``4c``) or one read from a TOML file.
+
+    The TOML file holds ``label`` (optional, default: the file name), ``J`` (kg m^2), ``d``
+    (N m s/rad), ``tau_c`` (N m), ``tau_u`` (N m), and optionally ``ripple`` (N m),
+    ``ripple_per_rad`` and ``offset_model`` ("cos" or "const").
+    """
+    if spec in BUILTIN_CONFIGS:
+        return SegmentConfig(spec, BUILTIN_CONFIGS[spec])
+    path = Path(spec)
+    if path.suffix.lower() != ".toml":
+        msg = (
+            f"unknown configuration {spec!r}: use a built-in one ({', '.join(BUILTIN_CONFIGS)}) "
+            "or a .toml file"
+        )
+        raise OptionError(msg)
+    try:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        msg = f"{spec}: configuration file not found"
+        raise DataError(msg) from err
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        msg = f"{spec}: cannot read configuration ({err})"
+        raise DataError(msg) from err
+    missing = [k for k in ("J", "d", "tau_c", "tau_u") if k not in table]
+    if missing:
+        msg = (
+            f"{spec}: missing {', '.join(missing)}; a configuration needs J, d, tau_c, tau_u "
+            '(example: J = 0.004, d = 0.015, tau_c = 0.01, tau_u = -0.005, label = "3c")'
+        )
+        raise DataError(msg)
+    try:
+        params = PlantParams(
+            float(table["J"]), float(table["d"]), float(table["tau_c"]), float(table["tau_u"])
+        )
+        offset = {"cos": OffsetModel.COS, "const": OffsetModel.CONST}[
+            str(table.get("offset_model", "cos"))
+        ]
+        plant = TruePlant(
+            params,
+            offset,
+            float(table.get("ripple", 0.0)),
+            float(table.get("ripple_per_rad", 20.0)),
+        )
+    except (TypeError, ValueError, KeyError) as err:
+        msg = f"{spec}: invalid configuration value ({err})"
+        raise DataError(msg) from err
+    return SegmentConfig(str(table.get("label", path.stem)), plant)
+
+
+def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
+    """Per-label plant-parameter bounds from a bounds.toml (as ``analyze`` writes it).
+
+    Format: one table per segment label, each with ``J``, ``d``, ``tau_c``, ``tau_u`` as
+    ``[min, max]`` pairs in SI units::
+
+        [2c]
+        J = [0.0018, 0.0022]
+        d = [0.008, 0.012]
+        tau_c = [0.008, 0.012]
+        tau_u = [-0.012, -0.008]
+    """
+    p = Path(path)
+    try:
+        table = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        msg = f"{p}: bounds file not found"
+        raise DataError(msg) from err
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        msg = f"{p}: cannot read bounds ({err})"
+        raise DataError(msg) from err
+    out: dict[str, BoundsOptions] = {}
+    for label, entry in table.items():
+        if not isinstance(entry, dict):
+            msg = f"{p}: entry {label!r} is not a table; expected [label] with J, d, tau_c, tau_u"
+            raise DataError(msg)
+        try:
+            out[label] = BoundsOptions(
+                J_kgm2=_pair(entry, "J"),
+                d_nms_per_rad=_pair(entry, "d"),
+                tau_c_nm=_pair(entry, "tau_c"),
+                tau_u_nm=_pair(entry, "tau_u"),
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            msg = f"{p}: [{label}] needs J, d, tau_c, tau_u as [min, max] pairs ({err})"
+            raise DataError(msg) from err
+    return out
+
+
+def _pair(entry: dict[str, Any], key: str) -> tuple[float, float]:
+    lo, hi = entry[key]
+    return float(lo), float(hi)
+
+
+def reference_profile(name: str, duration_s: float, sample_time_s: float) -> FloatArray:
+    """phi_ref at n + 1 samples (rad) for a named profile.
+
+    ``paper``: alternates every 10 s between ``square`` and ``ramp`` (sec. VII);
+    ``square``: 15 deg steps between 0 and 15 deg, 2 s cycle;
+    ``ramp``: triangular position ramp, +-5 deg/s, 10 s cycle (0..25 deg);
+    ``chirp``: 10 deg sine sweeping from 0.1 to 2 Hz over the segment.
+    """
+    if name == "paper":
+        return paper_reference(duration_s, sample_time_s)
+    if name not in PROFILES:
+        msg = f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}"
+        raise OptionError(msg)
+    n = round(duration_s / sample_time_s)
+    t = np.arange(n + 1) * sample_time_s
+    ref: FloatArray
+    if name == "square":
+        ref = np.where((t % 2.0) < 1.0, 0.0, np.deg2rad(15.0))
+    elif name == "ramp":
+        phase = t % 10.0
+        ref = np.deg2rad(5.0) * np.where(phase < 5.0, phase, 10.0 - phase)
+    else:
+        f0, f1 = 0.1, 2.0
+        rate = (f1 - f0) / max(duration_s, sample_time_s)
+        ref = np.deg2rad(10.0) * np.sin(2.0 * np.pi * (f0 * t + 0.5 * rate * t * t))
+    return ref
+
+
+@dataclass(frozen=True)
+class ExperimentOptions:
+    """How to run the experiment.
+
+    Attributes
+    ----------
+    duration_s : float
+        Length of each segment (s).
+    profile : str
+        Reference profile (see :func:`reference_profile`).
+    seed : int
+    noise : bool
+        Realistic sensors (16-bit encoder, 3 mA current noise) or ideal ones.
+    rate_hz : float
+        Control and log rate.
+    exchange_s : float
+        Camera exchange gap between segments (no messages).
+    jitter_s : float
+        Standard deviation of the extra delay of log_time after header.stamp (s).
+    bounds : dict
+        Per-label projection bounds for the controller (from ``--bounds``).
+    """
+
+    duration_s: float = 60.0
+    profile: str = "paper"
+    seed: int = 0
+    noise: bool = True
+    rate_hz: float = 1000.0
+    exchange_s: float = 5.0
+    jitter_s: float = 0.0
+    bounds: dict[str, BoundsOptions] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            msg = f"duration must be > 0 s, got {self.duration_s!r}"
+            raise OptionError(msg)
+        if not (math.isfinite(self.rate_hz) and 10.0 <= self.rate_hz <= 100_000.0):
+            msg = f"rate must be within 10..100000 Hz, got {self.rate_hz!r}"
+            raise OptionError(msg)
+        if self.profile not in PROFILES:
+            msg = f"unknown profile {self.profile!r}; choose one of {', '.join(PROFILES)}"
+            raise OptionError(msg)
+        if not (math.isfinite(self.exchange_s) and self.exchange_s >= 0):
+            msg = f"exchange gap must be >= 0 s, got {self.exchange_s!r}"
+            raise OptionError(msg)
+        if not (math.isfinite(self.jitter_s) and self.jitter_s >= 0):
+            msg = f"jitter must be >= 0 s, got {self.jitter_s!r}"
+            raise OptionError(msg)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A simulated segment placed on the log's time axis."""
+
+    config: SegmentConfig
+    t_start_s: float
+    sim: SimulationResult
+
+    @property
+    def time_s(self) -> FloatArray:
+        """Sample times on the log's time axis."""
+        return self.t_start_s + self.sim.time_s
+
+    @property
+    def t_end_s(self) -> float:
+        """Time of the last sample."""
+        return float(self.time_s[-1])
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """All segments of a run and the axis constants."""
+
+    axis: AxisConstants
+    segments: tuple[Segment, ...]
+    options: ExperimentOptions
+
+    def truth_json(self) -> str:
+        """The ``truth`` entry of the ``camplat_ident`` metadata record."""
+        return json.dumps(
+            {
+                "km": self.axis.km_nm_per_a,
+                "sample_time_s": self.axis.sample_time_s,
+                "segments": [
+                    {
+                        "label": s.config.label,
+                        "t_start_s": round(s.t_start_s, 9),
+                        "t_end_s": round(s.t_end_s, 9),
+                        "J": s.config.plant.params.J_kgm2,
+                        "d": s.config.plant.params.d_nms_per_rad,
+                        "tau_c": s.config.plant.params.tau_c_nm,
+                        "tau_u": s.config.plant.params.tau_u_nm,
+                        "offset_model": s.config.plant.offset_model.name.lower(),
+                        "ripple_nm": s.config.plant.ripple_nm,
+                    }
+                    for s in self.segments
+                ],
+                "profile": self.options.profile,
+                "seed": self.options.seed,
+                "noise": "default" if self.options.noise else "none",
+            }
+        )
+
+
+def run_experiment(configs: list[SegmentConfig], options: ExperimentOptions) -> Experiment:
+    """Simulate the segments in sequence; segment i uses seed ``options.seed + i``."""
+    if not configs:
+        msg = "no configuration given; use --config 2c (repeatable)"
+        raise OptionError(msg)
+    axis = AxisConstants(km_nm_per_a=BUILTIN_KM_NM_PER_A, sample_time_s=1.0 / options.rate_hz)
+    sensors = SensorOptions() if options.noise else SensorOptions(0, 0.0)
+    segments = []
+    t0 = 0.0
+    for index, config in enumerate(configs):
+        bounds = options.bounds.get(config.label)
+        opts = EstimatorOptions(bounds=bounds) if bounds is not None else EstimatorOptions()
+        ref = reference_profile(options.profile, options.duration_s, axis.sample_time_s)
+        sim = simulate_closed_loop(
+            config.plant, axis, ref, options=opts, sensors=sensors, seed=options.seed + index
+        )
+        segment = Segment(config, t0, sim)
+        segments.append(segment)
+        t0 = segment.t_end_s + axis.sample_time_s + options.exchange_s
+    return Experiment(axis, tuple(segments), options)
+
+
+def estimates_columns(sim: SimulationResult) -> list[FloatArray]:
+    """The /camplat/estimates fields (messages.ESTIMATES_FIELDS order) of a simulation."""
+    e = sim.estimates
+    return [
+        np.ascontiguousarray(e[:, c])
+        for c in (
+            kernel.OUT_J,
+            kernel.OUT_D,
+            kernel.OUT_TC,
+            kernel.OUT_TU,
+            kernel.OUT_TAUD,
+            kernel.OUT_K1,
+            kernel.OUT_K2,
+            kernel.OUT_TRACE,
+            kernel.OUT_VEL,
+        )
+    ]
