@@ -81,8 +81,7 @@ def numpy_replay(
     decim = 0
     n_updates = 0
     since_reset = 0
-    consec = 0
-    rms2 = 0.0
+    short = long = 0.0
     holdoff = math.ceil(o.gate.holdoff_s / T - 1e-9)
     started = False
     p_hat = params_from_theta(theta, axis, form)
@@ -117,8 +116,9 @@ def numpy_replay(
             elif form is RegressionForm.REDUCED:
                 raw = np.array([(phi - 2 * phi1 + phi2) / T**2, -(phi1 - phi2) / T, i2, -sgn, -g2])
             else:
+                i_c = 0.5 * (i1 + i2) if o.rls.held_current else i1
                 raw = np.array(
-                    [(phi - 2 * phi1 + phi2) / T**2, -(phi - phi2) / (2 * T), i1, -sgn, -g1]
+                    [(phi - 2 * phi1 + phi2) / T**2, -(phi - phi2) / (2 * T), i_c, -sgn, -g1]
                 )
             if not filter_ready:
                 zf = zi[None, :, :] * raw[:, None, None]
@@ -147,23 +147,23 @@ def numpy_replay(
                         P = P + o.rls.q * np.eye(n)
                     n_updates += 1
                     since_reset += 1
-                    thr2 = o.reset.k_sigma**2 * rms2
-                    armed = (
-                        n_updates > o.reset.warmup_updates and since_reset > o.reset.holdoff_updates
-                    )
-                    consec = consec + 1 if armed and eps**2 > thr2 else 0
-                    if consec >= o.reset.n_consecutive:
+                    if n_updates == 1:
+                        short = long = eps**2
+                    short += (eps**2 - short) / o.reset.short_window_updates
+                    thr2 = o.reset.k_sigma**2 * long
+                    if (
+                        o.reset.enabled
+                        and n_updates > o.reset.warmup_updates
+                        and since_reset > o.reset.holdoff_updates
+                        and short > thr2
+                    ):
                         alpha = np.clip(
-                            o.reset.alpha_min * eps**2 / thr2, o.reset.alpha_min, o.reset.alpha_max
+                            o.reset.alpha_min * short / thr2, o.reset.alpha_min, o.reset.alpha_max
                         )
                         P = alpha * np.eye(n)
-                        consec = 0
                         since_reset = 0
-                    rms2 = (
-                        eps**2
-                        if n_updates == 1
-                        else rms2 + (eps**2 - rms2) / o.reset.rms_window_updates
-                    )
+                        short = long
+                    long += (eps**2 - long) / o.reset.rms_window_updates
                     p_hat = params_from_theta(theta, axis, form)
                     lo, hi = _theta_box(p_hat, p_min, p_max, axis, form)
                     S: list[int] = []

@@ -18,8 +18,8 @@ state. In a control loop it is called before ``update`` of the same sample (the 
 makes x_k available before phi_k is read).
 
 A sample with a non-finite angle or current is counted and not used: the Kalman filter only
-predicts (with the last valid u_bar), the regression history and the filter restart, and the
-gate holds off as after a rest.
+predicts (with this sample's current if it is finite, else the last valid u_bar), the regression
+history and the filter restart, and the gate holds off as after a rest.
 
 Configuration and state are namedtuples of numpy arrays; the ``F_*``, ``I_*``, ``S_*``, ``C_*``
 and ``OUT_*`` constants name their scalar slots. The per-sample core (:func:`_step`) takes the
@@ -60,22 +60,23 @@ N_COLS = MAX_THETA + 1  # y and up to five regressor columns
 
 # float configuration slots
 F_T, F_KM, F_P0, F_Q, F_TRACE_MAX, F_K_SIGMA, F_RMS_BETA, F_ALPHA_MIN, F_ALPHA_MAX = range(9)
-F_MIN_SPEED, F_I_SAT, F_R, F_LAMBDA, F_ZETA, F_I_LIMIT, F_DEADBAND = range(9, 16)
-N_F = 16
+F_MIN_SPEED, F_I_SAT, F_R, F_LAMBDA, F_ZETA, F_I_LIMIT, F_DEADBAND, F_SHORT_BETA = range(9, 17)
+N_F = 17
 # integer configuration slots
-I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_N_CONSEC, I_WARMUP, I_HOLDOFF = range(7)
-I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF = range(7, 12)
+I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
+I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD = range(6, 12)
 N_I = 12
 # float state slots
-S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_RMS2, S_EPS = range(7)
+S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
 S_K1, S_K2, S_W1, S_W2, S_OMEGA0, S_TS, S_IFF, S_YF = range(7, 15)
 S_A11, S_A12, S_B1 = range(15, 18)  # Kalman model entries for the current estimates
-N_SF = 18
+S_SHORT_E2 = 18
+N_SF = 19
 # integer state slots
 C_N_HIST, C_FILTER_READY, C_SINCE_BAD, C_DECIM, C_N_UPDATES, C_N_RESETS = range(6)
-C_N_NONFINITE, C_CONSEC, C_SINCE_RESET, C_STARTED, C_BOUNDS_CODE, C_N_GATED = range(6, 12)
-C_N_SAMPLES, C_UPDATED = range(12, 14)
-N_SI = 14
+C_N_NONFINITE, C_SINCE_RESET, C_STARTED, C_BOUNDS_CODE, C_N_GATED = range(6, 11)
+C_N_SAMPLES, C_UPDATED = range(11, 13)
+N_SI = 13
 
 OUTPUT_COLUMNS: tuple[str, ...] = (
     "theta_0",
@@ -175,6 +176,7 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     f[F_TRACE_MAX] = rls.trace_max
     f[F_K_SIGMA] = reset.k_sigma
     f[F_RMS_BETA] = 1.0 / reset.rms_window_updates
+    f[F_SHORT_BETA] = 1.0 / reset.short_window_updates
     f[F_ALPHA_MIN] = reset.alpha_min
     f[F_ALPHA_MAX] = reset.alpha_max
     f[F_MIN_SPEED] = gate.min_speed_rad_s
@@ -189,14 +191,15 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_OFFSET] = int(rls.offset_model)
     i[I_NTHETA] = rls.form.n_theta
     i[I_RESET_ON] = int(reset.enabled)
-    i[I_N_CONSEC] = reset.n_consecutive
     i[I_WARMUP] = reset.warmup_updates
     i[I_HOLDOFF] = reset.holdoff_updates
     i[I_PROJ_ON] = int(bounds.enabled)
     i[I_FILTER_ON] = int(filt.enabled)
     i[I_DECIM] = filt.decimation
     i[I_GATE_ON] = int(gate.enabled)
-    i[I_GATE_HOLDOFF] = math.ceil(gate.holdoff_s / T - 1e-9)
+    i[I_HELD] = int(rls.held_current)
+    # at least 2: a row holds the currents of the two previous samples
+    i[I_GATE_HOLDOFF] = max(2, math.ceil(gate.holdoff_s / T - 1e-9))
     rows = np.array(bounds.as_rows())
     initial = rls.initial
     if bounds.enabled:
@@ -330,7 +333,7 @@ def _build_row(
             raw[4] = -_offset_fn(om, phi2)
         else:
             raw[1] = -(phi - phi2) / (2.0 * T)
-            raw[2] = sf[S_I1]
+            raw[2] = 0.5 * (sf[S_I1] + sf[S_I2]) if i[I_HELD] != 0 else sf[S_I1]
             raw[4] = -_offset_fn(om, phi1)
         raw[3] = -sgn_v
 
@@ -476,25 +479,25 @@ def _run(
                     si[C_N_UPDATES] += 1
                     si[C_SINCE_RESET] += 1
                     e2 = eps * eps
-                    # reset detector and covariance resetting (15)-(16)
-                    if i[I_RESET_ON] != 0:
-                        thr2 = f[F_K_SIGMA] * f[F_K_SIGMA] * sf[S_RMS2]
-                        armed = si[C_N_UPDATES] > i[I_WARMUP] and si[C_SINCE_RESET] > i[I_HOLDOFF]
-                        if armed and e2 > thr2:
-                            si[C_CONSEC] += 1
-                        else:
-                            si[C_CONSEC] = 0
-                        if si[C_CONSEC] >= i[I_N_CONSEC]:
-                            alpha = f[F_ALPHA_MIN] * e2 / thr2 if thr2 > 0.0 else f[F_ALPHA_MAX]
-                            alpha = min(max(alpha, f[F_ALPHA_MIN]), f[F_ALPHA_MAX])
-                            covariance_reset(P, n, alpha)
-                            si[C_N_RESETS] += 1
-                            si[C_CONSEC] = 0
-                            si[C_SINCE_RESET] = 0
+                    # reset detector (short vs long mean of e^2) and resetting (15)-(16)
                     if si[C_N_UPDATES] == 1:
-                        sf[S_RMS2] = e2
-                    else:
-                        sf[S_RMS2] += f[F_RMS_BETA] * (e2 - sf[S_RMS2])
+                        sf[S_SHORT_E2] = e2
+                        sf[S_LONG_E2] = e2
+                    sf[S_SHORT_E2] += f[F_SHORT_BETA] * (e2 - sf[S_SHORT_E2])
+                    thr2 = f[F_K_SIGMA] * f[F_K_SIGMA] * sf[S_LONG_E2]
+                    if (
+                        i[I_RESET_ON] != 0
+                        and si[C_N_UPDATES] > i[I_WARMUP]
+                        and si[C_SINCE_RESET] > i[I_HOLDOFF]
+                        and sf[S_SHORT_E2] > thr2
+                    ):
+                        alpha = f[F_ALPHA_MIN] * sf[S_SHORT_E2] / thr2
+                        alpha = min(max(alpha, f[F_ALPHA_MIN]), f[F_ALPHA_MAX])
+                        covariance_reset(P, n, alpha)
+                        si[C_N_RESETS] += 1
+                        si[C_SINCE_RESET] = 0
+                        sf[S_SHORT_E2] = sf[S_LONG_E2]
+                    sf[S_LONG_E2] += f[F_RMS_BETA] * (e2 - sf[S_LONG_E2])
                     sf[S_EPS] = eps
                     # projection (17)-(23), theta bounds recomputed when (22) changes the box
                     if i[I_PROJ_ON] != 0:

@@ -21,7 +21,9 @@ Coulomb and offset parameters carry the physical sign, NOTES 1):
     theta = (d/J, km/J, tau_c/J, tau_u/J).
 ``RegressionForm.ALIGNED`` (NOTES 4b, the default: every term centred at k-1)
     y = (phi_k - 2 phi_{k-1} + phi_{k-2}) / T^2,
-    row = (-(phi_k - phi_{k-2})/(2T), I_{k-1}, -sgn(v), -g(phi_{k-1})),
+    row = (-(phi_k - phi_{k-2})/(2T), I_c, -sgn(v), -g(phi_{k-1})),
+    with I_c = (I_{k-1} + I_{k-2})/2 for a held (zero-order-hold) current, the default, else
+    I_{k-1} (``RlsOptions.held_current``),
     theta = (d/J, km/J, tau_c/J, tau_u/J).
 
 The reduced forms are scaled by 1/T^2 so that theta is of order one for typical axes; their

@@ -30,13 +30,34 @@ def _nonnegative(name: str, value: float) -> None:
     _require(math.isfinite(value) and value >= 0.0, name, value, "finite and >= 0")
 
 
-def _interval(name: str, value: tuple[float, float]) -> None:
+def _flag(name: str, value: object) -> None:
+    _require(isinstance(value, bool), name, value, "True or False")
+
+
+def _count(name: str, value: object, minimum: int = 0) -> None:
     _require(
-        len(value) == 2 and all(math.isfinite(v) for v in value) and value[0] <= value[1],
+        isinstance(value, int) and not isinstance(value, bool) and value >= minimum,
         name,
         value,
-        "a (min, max) pair of finite numbers with min <= max",
+        f"an integer >= {minimum}",
     )
+
+
+def _interval(record: object, name: str) -> None:
+    """Check a (min, max) field and store it as a tuple of two floats."""
+    value = getattr(record, name)
+    rule = "a (min, max) pair of finite numbers with min <= max"
+    try:
+        pair = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        pair = ()
+    _require(
+        len(pair) == 2 and all(math.isfinite(v) for v in pair) and pair[0] <= pair[1],
+        name,
+        value,
+        rule,
+    )
+    object.__setattr__(record, name, pair)
 
 
 @dataclass(frozen=True)
@@ -58,6 +79,12 @@ class RlsOptions:
         Windup threshold on trace(P) above which Q is not added. Default 1e2.
     initial : PlantParams
         Plant parameters that give theta0 = theta(p_init).
+    held_current : bool
+        The logged current is held over each sample interval (zero-order hold: a commanded
+        current, or a current loop much faster than the sample rate). The ``ALIGNED`` form then
+        uses (I_{k-1} + I_{k-2})/2, which is exactly what the second difference centred at k-1
+        sees of a held current; False uses I_{k-1} (NOTES 4b, a current sampled at the instants).
+        Default True. The paper's forms use I_{k-2} either way.
     """
 
     form: RegressionForm = RegressionForm.ALIGNED
@@ -66,8 +93,11 @@ class RlsOptions:
     q: float = 1e-7
     trace_max: float = 1e2
     initial: PlantParams = field(default_factory=lambda: PlantParams(4e-3, 1e-2, 1e-2, 0.0))
+    held_current: bool = True
 
     def __post_init__(self) -> None:
+        _flag("held_current", self.held_current)
+        _require(isinstance(self.initial, PlantParams), "initial", self.initial, "a PlantParams")
         _require(isinstance(self.form, RegressionForm), "form", self.form, "a RegressionForm")
         _require(
             isinstance(self.offset_model, OffsetModel),
@@ -84,23 +114,26 @@ class RlsOptions:
 class ResetOptions:
     """Covariance resetting (15)-(16) when the a-priori error jumps.
 
-    Detector: with e_k the a-priori error (16) of an RLS update and s_k^2 an exponential running
-    mean of e^2 over about ``rms_window_updates`` updates (updated after the test), a reset fires
-    when e_k^2 > (k_sigma*s_k)^2 holds for ``n_consecutive`` updates in a row, once
-    ``warmup_updates`` updates have been made and ``holdoff_updates`` have passed since the last
-    reset. Then P = alpha*I with alpha = alpha_min*(e_k/(k_sigma*s_k))^2 clipped to
-    [alpha_min, alpha_max]: a larger jump opens the covariance further.
+    Detector: with e_k the a-priori error (16) of an RLS update, a short running mean S_k of
+    e^2 (exponential, about ``short_window_updates`` updates) is compared with a long one L_k
+    (about ``rms_window_updates``). A reset fires when S_k > k_sigma^2 * L_{k-1}, i.e. when
+    the recent RMS error exceeds k_sigma times its long-run RMS, once ``warmup_updates``
+    updates have been made and ``holdoff_updates`` have passed since the last reset. A mean,
+    not a run of single errors above a threshold, detects a jump in either direction: after a
+    drop of the inertia the error is large but crosses zero every few updates. On a reset
+    P = alpha*I with alpha = alpha_min * S_k/(k_sigma^2 * L_{k-1}) clipped to
+    [alpha_min, alpha_max] (a larger jump opens the covariance further), and S is set to L.
 
     Attributes
     ----------
     enabled : bool
         Default True.
     k_sigma : float
-        Threshold in running RMS units. Default 5.
-    n_consecutive : int
-        Updates above the threshold in a row before a reset. Default 20.
+        Threshold in long-run RMS units. Default 5.
+    short_window_updates : float
+        Window of the short mean of e^2, in updates. Default 20.
     rms_window_updates : float
-        Time constant of the running mean of e^2, in updates. Default 2000.
+        Window of the long-run mean of e^2, in updates. Default 2000.
     warmup_updates : int
         No reset before this many updates. Default 2000.
     holdoff_updates : int
@@ -111,7 +144,7 @@ class ResetOptions:
 
     enabled: bool = True
     k_sigma: float = 5.0
-    n_consecutive: int = 20
+    short_window_updates: float = 20.0
     rms_window_updates: float = 2000.0
     warmup_updates: int = 2000
     holdoff_updates: int = 1000
@@ -119,16 +152,23 @@ class ResetOptions:
     alpha_max: float = 1e4
 
     def __post_init__(self) -> None:
+        _flag("enabled", self.enabled)
         _positive("k_sigma", self.k_sigma)
-        _require(self.n_consecutive >= 1, "n_consecutive", self.n_consecutive, ">= 1")
         _require(
-            math.isfinite(self.rms_window_updates) and self.rms_window_updates >= 1.0,
-            "rms_window_updates",
-            self.rms_window_updates,
+            math.isfinite(self.short_window_updates) and self.short_window_updates >= 1.0,
+            "short_window_updates",
+            self.short_window_updates,
             ">= 1",
         )
-        _require(self.warmup_updates >= 0, "warmup_updates", self.warmup_updates, ">= 0")
-        _require(self.holdoff_updates >= 0, "holdoff_updates", self.holdoff_updates, ">= 0")
+        _require(
+            math.isfinite(self.rms_window_updates)
+            and self.rms_window_updates >= self.short_window_updates,
+            "rms_window_updates",
+            self.rms_window_updates,
+            ">= short_window_updates",
+        )
+        _count("warmup_updates", self.warmup_updates)
+        _count("holdoff_updates", self.holdoff_updates)
         _positive("alpha_min", self.alpha_min)
         _positive("alpha_max", self.alpha_max)
         _require(
@@ -161,11 +201,10 @@ class BoundsOptions:
     tau_u_nm: tuple[float, float] = (-1.0, 1.0)
 
     def __post_init__(self) -> None:
-        _interval("J_kgm2", self.J_kgm2)
+        _flag("enabled", self.enabled)
+        for name in ("J_kgm2", "d_nms_per_rad", "tau_c_nm", "tau_u_nm"):
+            _interval(self, name)
         _require(self.J_kgm2[0] > 0.0, "J_kgm2", self.J_kgm2, "a range with min > 0")
-        _interval("d_nms_per_rad", self.d_nms_per_rad)
-        _interval("tau_c_nm", self.tau_c_nm)
-        _interval("tau_u_nm", self.tau_u_nm)
 
     def as_rows(self) -> tuple[tuple[float, float], ...]:
         """Bounds in the order (J, d, tau_c, tau_u)."""
@@ -198,9 +237,11 @@ class FilterOptions:
     decimation: int = 1
 
     def __post_init__(self) -> None:
-        _require(1 <= self.order <= 8, "order", self.order, "in 1..8")
+        _flag("enabled", self.enabled)
+        _count("order", self.order, 1)
+        _require(self.order <= 8, "order", self.order, "in 1..8")
         _positive("cutoff_hz", self.cutoff_hz)
-        _require(self.decimation >= 1, "decimation", self.decimation, ">= 1")
+        _count("decimation", self.decimation, 1)
 
 
 @dataclass(frozen=True)
@@ -221,7 +262,8 @@ class GateOptions:
     saturation_current_a : float
         Default inf (no saturation gate); set it just below the drive's current limit.
     holdoff_s : float
-        Default 0.05 s.
+        Default 0.05 s (at most 10 s); at least two samples are always held off, since a row
+        holds the currents of the two previous samples.
     """
 
     enabled: bool = True
@@ -230,6 +272,7 @@ class GateOptions:
     holdoff_s: float = 0.05
 
     def __post_init__(self) -> None:
+        _flag("enabled", self.enabled)
         _nonnegative("min_speed_rad_s", self.min_speed_rad_s)
         _require(
             self.saturation_current_a > 0.0,
@@ -238,6 +281,7 @@ class GateOptions:
             "> 0 (inf for none)",
         )
         _nonnegative("holdoff_s", self.holdoff_s)
+        _require(self.holdoff_s <= 10.0, "holdoff_s", self.holdoff_s, "<= 10 s")
 
 
 @dataclass(frozen=True)
@@ -274,9 +318,17 @@ class KalmanOptions:
         _nonnegative("q_tau_d_nm2", self.q_tau_d_nm2)
         _nonnegative("q_tau_d_dot_nm2_per_s2", self.q_tau_d_dot_nm2_per_s2)
         _positive("r_angle_rad2", self.r_angle_rad2)
-        _require(len(self.p0_diag) == 4, "p0_diag", self.p0_diag, "4 values")
-        for value in self.p0_diag:
-            _positive("p0_diag", value)
+        try:
+            diag = tuple(float(v) for v in self.p0_diag)
+        except (TypeError, ValueError):
+            diag = ()
+        _require(
+            len(diag) == 4 and all(math.isfinite(v) and v > 0 for v in diag),
+            "p0_diag",
+            self.p0_diag,
+            "4 finite values > 0",
+        )
+        object.__setattr__(self, "p0_diag", diag)
 
     def q_diag(self) -> tuple[float, float, float, float]:
         """Q_s diagonal in state order."""
@@ -328,3 +380,17 @@ class EstimatorOptions:
     gate: GateOptions = field(default_factory=GateOptions)
     kalman: KalmanOptions = field(default_factory=KalmanOptions)
     control: ControlOptions = field(default_factory=ControlOptions)
+
+    def __post_init__(self) -> None:
+        expected = {
+            "rls": RlsOptions,
+            "reset": ResetOptions,
+            "bounds": BoundsOptions,
+            "filter": FilterOptions,
+            "gate": GateOptions,
+            "kalman": KalmanOptions,
+            "control": ControlOptions,
+        }
+        for name, cls in expected.items():
+            value = getattr(self, name)
+            _require(isinstance(value, cls), name, value, f"a {cls.__name__}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,10 @@ from camplat_ident import (
     AxisConstants,
     BoundsOptions,
     ControlOptions,
+    EstimatorOptions,
+    FilterOptions,
+    GateOptions,
+    KalmanOptions,
     OptionError,
     PlantParams,
     RegressionForm,
@@ -78,3 +84,31 @@ def test_paper_d_is_mean_of_both_estimates() -> None:
 def test_invalid_options_name_the_option_and_value(factory: object, name: str) -> None:
     with pytest.raises(OptionError, match=name):
         factory()  # type: ignore[operator]
+
+
+@pytest.mark.parametrize(
+    ("factory", "name"),
+    [
+        (lambda: FilterOptions(decimation=1.5), "decimation"),
+        (lambda: FilterOptions(decimation=True), "decimation"),
+        (lambda: FilterOptions(order=2.5), "order"),
+        (lambda: ResetOptions(holdoff_updates=math.inf), "holdoff_updates"),
+        (lambda: ResetOptions(enabled="no"), "enabled"),
+        (lambda: KalmanOptions(p0_diag=1.0), "p0_diag"),
+        (lambda: KalmanOptions(p0_diag=(1.0, 1.0, 1.0)), "p0_diag"),
+        (lambda: EstimatorOptions(rls=None), "rls"),
+        (lambda: EstimatorOptions(filter={}), "filter"),
+        (lambda: GateOptions(holdoff_s=1e9), "holdoff_s"),
+        (lambda: BoundsOptions(d_nms_per_rad=(0.0,)), "d_nms_per_rad"),
+        (lambda: BoundsOptions(d_nms_per_rad="ab"), "d_nms_per_rad"),
+    ],
+)
+def test_option_types_are_checked(factory: object, name: str) -> None:
+    with pytest.raises(OptionError, match=name):
+        factory()  # type: ignore[operator]
+
+
+def test_bounds_are_stored_as_float_tuples() -> None:
+    b = BoundsOptions(J_kgm2=[1e-3, 2e-3])  # type: ignore[arg-type]
+    assert b.J_kgm2 == (1e-3, 2e-3)
+    assert isinstance(b.J_kgm2, tuple)

@@ -13,10 +13,15 @@ from camplat_ident import (
     FilterOptions,
     OnlineEstimator,
     OptionError,
+    RegressionForm,
     ResetOptions,
+    RlsOptions,
+    kernel,
     replay,
 )
 from camplat_ident.simulate import (
+    BUILTIN_CONFIGS,
+    SensorOptions,
     SimulationResult,
     TruePlant,
     paper_reference,
@@ -46,20 +51,51 @@ def test_unfiltered_regression_is_biased(sim_2c: SimulationResult) -> None:
     assert abs(d / TRUTH_2C.d_nms_per_rad - 1) > 0.5
     # and the bias is from noise: on an ideal encoder without current noise it vanishes
     clean = simulate_closed_loop(
-        TruePlant(TRUTH_2C),
-        AXIS,
-        paper_reference(60.0, AXIS.sample_time_s),
-        sensors=dataclasses.replace(_ideal_sensors()),
-        seed=3,
+        TruePlant(TRUTH_2C), AXIS, paper_reference(60.0, AXIS.sample_time_s), sensors=IDEAL, seed=3
     )
     J_c = replay(clean.angle_rad, clean.current_a, AXIS, opts).final[0]
     assert J_c == pytest.approx(TRUTH_2C.J_kgm2, rel=0.05)
 
 
-def _ideal_sensors():  # type: ignore[no-untyped-def]
-    from camplat_ident.simulate import SensorOptions
+IDEAL = SensorOptions(counts_per_rev=0, current_noise_a=0.0)
 
-    return SensorOptions(counts_per_rev=0, current_noise_a=0.0)
+
+@pytest.fixture(scope="module")
+def ideal_2c() -> SimulationResult:
+    """The 2c experiment with an ideal encoder and no current noise."""
+    return simulate_closed_loop(
+        TruePlant(TRUTH_2C), AXIS, paper_reference(60.0, AXIS.sample_time_s), sensors=IDEAL, seed=3
+    )
+
+
+def _errors(sim: SimulationResult, opts: EstimatorOptions) -> np.ndarray:
+    final = replay(sim.angle_rad, sim.current_a, AXIS, opts).final
+    return np.abs(final / TRUTH_2C.as_array() - 1)
+
+
+def test_paper_and_aligned_forms_on_the_same_data(
+    sim_2c: SimulationResult, ideal_2c: SimulationResult
+) -> None:
+    """NOTES 4b: both forms run; the aligned one is the more accurate, on clean and noisy data."""
+    no_reset = ResetOptions(enabled=False)  # compare the regressions, not the jump detector
+    for sim, limit in ((ideal_2c, 0.01), (sim_2c, 0.05)):
+        aligned = _errors(sim, EstimatorOptions(reset=no_reset))
+        paper = _errors(
+            sim, EstimatorOptions(rls=RlsOptions(form=RegressionForm.PAPER), reset=no_reset)
+        )
+        assert np.all(paper < 0.05), paper
+        assert aligned[:2].max() < limit, aligned
+        assert aligned[:2].sum() < paper[:2].sum()
+
+
+def test_held_current_timing_removes_the_half_sample_bias(ideal_2c: SimulationResult) -> None:
+    """The simulator holds I_k over [t_k, t_k + T): (I_{k-1} + I_{k-2})/2 is unbiased, I_{k-1}
+    is half a sample late (d about 3.5 % low here)."""
+    held = _errors(ideal_2c, EstimatorOptions())
+    sampled = _errors(ideal_2c, EstimatorOptions(rls=RlsOptions(held_current=False)))
+    assert held[0] < 0.005
+    assert held[1] < 0.01
+    assert sampled[1] > 0.02
 
 
 def test_decimation_keeps_the_estimate(sim_2c: SimulationResult) -> None:
@@ -70,29 +106,40 @@ def test_decimation_keeps_the_estimate(sim_2c: SimulationResult) -> None:
     np.testing.assert_allclose(result.final, full.final, rtol=0.03)
 
 
-def test_resetting_tracks_a_tripled_inertia() -> None:
-    """J triples at t = 40 s; with resetting J_hat is within 5 % of 3J within 2 s."""
-    tripled = dataclasses.replace(TRUTH_2C, J_kgm2=3 * TRUTH_2C.J_kgm2)
+@pytest.mark.parametrize(
+    ("factor", "detect_within_s"), [(3.0, 0.5), (1.0 / 3.0, 1.5)], ids=["tripled", "third"]
+)
+def test_resetting_tracks_a_jump_of_the_inertia(factor: float, detect_within_s: float) -> None:
+    """J jumps at t = 40 s; with resetting J_hat is within 5 % of the new J within 2.5 s."""
+    jumped = dataclasses.replace(TRUTH_2C, J_kgm2=factor * TRUTH_2C.J_kgm2)
     sim = simulate_closed_loop(
         TruePlant(TRUTH_2C),
         AXIS,
         paper_reference(80.0, AXIS.sample_time_s),
         seed=3,
-        changes=((40.0, tripled),),
+        changes=((40.0, jumped),),
     )
     t = np.arange(sim.angle_rad.size) * AXIS.sample_time_s
     with_reset = replay(sim.angle_rad, sim.current_a, AXIS)
     resets_at = t[np.flatnonzero(np.diff(with_reset.column("resets")) > 0) + 1]
-    assert resets_at.size >= 1
-    assert 40.0 <= resets_at[0] < 40.5  # detected right after the jump, not before
+    assert resets_at.size == 1
+    assert 40.0 <= resets_at[0] < 40.0 + detect_within_s  # detected after the jump, not before
     J = with_reset.column("J_hat")
-    assert np.all(np.abs(J[t >= 42.0] / tripled.J_kgm2 - 1) < 0.05)
+    assert np.all(np.abs(J[t >= 42.5] / jumped.J_kgm2 - 1) < 0.05)
     assert np.all(np.abs(J[(t > 20.0) & (t < 40.0)] / TRUTH_2C.J_kgm2 - 1) < 0.05)
     # without resetting the covariance has closed and the estimate lags far behind
     no_reset = replay(
         sim.angle_rad, sim.current_a, AXIS, EstimatorOptions(reset=ResetOptions(enabled=False))
     )
-    assert abs(no_reset.column("J_hat")[t >= 42.0][0] / tripled.J_kgm2 - 1) > 0.3
+    assert abs(no_reset.column("J_hat")[t >= 42.5][0] / jumped.J_kgm2 - 1) > 0.3
+
+
+def test_no_false_resets_in_a_long_stationary_run() -> None:
+    for label in ("2c", "4c"):
+        sim = simulate_closed_loop(
+            BUILTIN_CONFIGS[label], AXIS, paper_reference(300.0, AXIS.sample_time_s), seed=2
+        )
+        assert sim.estimates[-1, kernel.OUT_RESETS] == 0
 
 
 def test_online_object_equals_replay(sim_2c: SimulationResult) -> None:

@@ -30,6 +30,7 @@ from tests.conftest import AXIS
 
 def regression_matrix(
     form: RegressionForm,
+    held: bool,
     angle: NDArray[np.float64],
     current: NDArray[np.float64],
     v_hat: NDArray[np.float64],
@@ -51,15 +52,20 @@ def regression_matrix(
     else:
         Y = (angle[k] - 2 * angle[k - 1] + angle[k - 2]) / T**2
         Phi = np.column_stack(
-            [-(angle[k] - angle[k - 2]) / (2 * T), current[k - 1], sgn, -np.cos(angle[k - 1])]
+            [
+                -(angle[k] - angle[k - 2]) / (2 * T),
+                0.5 * (current[k - 1] + current[k - 2]) if held else current[k - 1],
+                sgn,
+                -np.cos(angle[k - 1]),
+            ]
         )
     return Phi, Y
 
 
-def plain_options(form: RegressionForm, p0: float) -> EstimatorOptions:
+def plain_options(form: RegressionForm, p0: float, held: bool = True) -> EstimatorOptions:
     """Q = 0, no reset, no projection, no filter, no gate: plain RLS (12)."""
     return EstimatorOptions(
-        rls=RlsOptions(form=form, p0=p0, q=0.0),
+        rls=RlsOptions(form=form, p0=p0, q=0.0, held_current=held),
         reset=ResetOptions(enabled=False),
         bounds=BoundsOptions(enabled=False),
         filter=FilterOptions(enabled=False),
@@ -71,24 +77,25 @@ def plain_options(form: RegressionForm, p0: float) -> EstimatorOptions:
 # (the textbook update as much as the Joseph form: 1e-8 at p0 = 1e8 on this data), so p0 stays
 # at or below 1e6 (1e5 for the aligned form) here, where the prior is still resolved.
 @pytest.mark.parametrize(
-    ("form", "p0"),
+    ("form", "p0", "held"),
     [
-        (RegressionForm.PAPER, 1e2),
-        (RegressionForm.PAPER, 1e6),
-        (RegressionForm.REDUCED, 1e4),
-        (RegressionForm.ALIGNED, 1e2),
-        (RegressionForm.ALIGNED, 1e5),
+        (RegressionForm.PAPER, 1e2, True),
+        (RegressionForm.PAPER, 1e6, True),
+        (RegressionForm.REDUCED, 1e4, True),
+        (RegressionForm.ALIGNED, 1e2, True),
+        (RegressionForm.ALIGNED, 1e5, True),
+        (RegressionForm.ALIGNED, 1e4, False),
     ],
 )
 def test_rls_equals_regularised_least_squares(
-    sim_2c: SimulationResult, form: RegressionForm, p0: float
+    sim_2c: SimulationResult, form: RegressionForm, p0: float, held: bool
 ) -> None:
     n = 20000
     angle, current = sim_2c.angle_rad[:n], sim_2c.current_a[:n]
-    opts = plain_options(form, p0)
+    opts = plain_options(form, p0, held)
     result = replay(angle, current, AXIS, opts)
     v_hat = result.column("phi_dot_hat")
-    Phi, Y = regression_matrix(form, angle, current, v_hat, AXIS.sample_time_s)
+    Phi, Y = regression_matrix(form, held, angle, current, v_hat, AXIS.sample_time_s)
     theta0 = theta_from_params(opts.rls.initial, AXIS, form)
     m = form.n_theta
     A = np.vstack([Phi, np.eye(m) / np.sqrt(p0)])

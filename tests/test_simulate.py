@@ -147,16 +147,21 @@ def test_truth_metadata(two_segment_log: tuple[Path, Experiment]) -> None:
     assert meta["segments"][0]["tau_u"] < 0
 
 
-def test_kalman_estimates_against_truth_topic(two_segment_log: tuple[Path, Experiment]) -> None:
-    topics = decode_topics(two_segment_log[0])
+def test_kalman_estimates_against_truth_topic(tmp_path: Path) -> None:
+    """After the first steps (t > 5 s) the Kalman velocity is within 5 % RMS of the true one and
+    tau_d_hat within 2 mN m (median) of what the feedforward (24) leaves of the disturbance."""
+    exp = run_experiment([load_config("2c")], ExperimentOptions(duration_s=12.0, seed=5))
+    path = tmp_path / "kalman.mcap"
+    write_experiment(path, exp)
+    topics = decode_topics(path)
     est, truth = topics["/camplat/estimates"], topics["/camplat/truth"]
-    settled = np.arange(est["stamp_ns"].size) % 3000 > 500  # 0.5 s into each segment
+    settled = est["stamp_ns"] > 5_000_000_000
     v_err = est["phi_dot_hat"][settled] - truth["velocity"][settled]
-    assert np.sqrt(np.mean(v_err**2)) < 0.1 * np.sqrt(np.mean(truth["velocity"][settled] ** 2))
+    assert np.sqrt(np.mean(v_err**2)) < 0.05 * np.sqrt(np.mean(truth["velocity"][settled] ** 2))
     moving = settled & (np.abs(truth["velocity"]) > 0.05)
     ff = est["tau_c_hat"] * np.sign(truth["velocity"]) + est["tau_u_hat"] * np.cos(truth["angle"])
     tau_err = est["tau_d_hat"][moving] - (truth["disturbance_torque"] - ff)[moving]
-    assert np.median(np.abs(tau_err)) < 3e-3  # N m, a third of the Coulomb friction
+    assert np.median(np.abs(tau_err)) < 2e-3
 
 
 def test_same_seed_same_data_other_seed_differs(tmp_path: Path) -> None:
