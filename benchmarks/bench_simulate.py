@@ -43,19 +43,42 @@ def _stock_write(exp_slice: dict[str, list[dict[str, object]]]) -> float:
 
 def _messages(exp: object, n: int) -> dict[str, list[dict[str, object]]]:
     sim = exp.segments[0].sim  # type: ignore[attr-defined]
-    header = [{"stamp": {"sec": k // 1000, "nanosec": (k % 1000) * 1_000_000}, "frame_id": ""}
-              for k in range(n)]
-    est = {f: 0.0 for f in m.ESTIMATES_FIELDS}
+    header = [
+        {"stamp": {"sec": k // 1000, "nanosec": (k % 1000) * 1_000_000}, "frame_id": ""}
+        for k in range(n)
+    ]
+    est = dict.fromkeys(m.ESTIMATES_FIELDS, 0.0)
     return {
         m.JOINT_STATES_TOPIC: [
-            {"header": header[k], "name": ["yaw"], "position": [float(sim.angle_rad[k])],
-             "velocity": [], "effort": [float(sim.current_a[k])]} for k in range(n)],
+            {
+                "header": header[k],
+                "name": ["yaw"],
+                "position": [float(sim.angle_rad[k])],
+                "velocity": [],
+                "effort": [float(sim.current_a[k])],
+            }
+            for k in range(n)
+        ],
         m.REFERENCE_TOPIC: [
-            {"header": header[k], "name": ["yaw"], "position": [float(sim.reference_rad[k])],
-             "velocity": [0.0], "effort": []} for k in range(n)],
+            {
+                "header": header[k],
+                "name": ["yaw"],
+                "position": [float(sim.reference_rad[k])],
+                "velocity": [0.0],
+                "effort": [],
+            }
+            for k in range(n)
+        ],
         m.ESTIMATES_TOPIC: [{"header": header[k], **est, "resets": 0} for k in range(n)],
-        m.TRUTH_TOPIC: [{"header": header[k], "angle": float(sim.true_angle_rad[k]),
-                         "velocity": 0.0, "disturbance_torque": 0.0} for k in range(n)],
+        m.TRUTH_TOPIC: [
+            {
+                "header": header[k],
+                "angle": float(sim.true_angle_rad[k]),
+                "velocity": 0.0,
+                "disturbance_torque": 0.0,
+            }
+            for k in range(n)
+        ],
     }
 
 
@@ -88,8 +111,10 @@ def main() -> None:
     print(f"log: {args.minutes:g} min at 1 kHz, {n} samples, {4 * n} messages, {size_mb:.0f} MB")
     print(f"simulate (closed loop) : {t_sim:7.2f} s  {n / t_sim / 1e6:6.2f} M samples/s")
     print(f"write (bulk, 4 topics) : {t_write:7.2f} s  {bulk_rate / 1e6:6.2f} M messages/s")
-    print(f"total                  : {t_sim + t_write:7.2f} s  "
-          f"{n / (t_sim + t_write) / 1e6:6.2f} M samples/s (median of {args.repeats})")
+    print(
+        f"total                  : {t_sim + t_write:7.2f} s  "
+        f"{n / (t_sim + t_write) / 1e6:6.2f} M samples/s (median of {args.repeats})"
+    )
     print(f"stock Writer.write_message: {stock_rate / 1e6:6.3f} M messages/s ({4 * k} messages)")
     print(f"ratio bulk/stock writing: {bulk_rate / stock_rate:6.0f}x")
 
