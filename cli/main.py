@@ -7,6 +7,7 @@ error); the library only raises.
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -142,6 +143,126 @@ def simulate(
         f"wrote {out}: {len(experiment.segments)} segment(s) ({labels}), {n} samples, "
         f"{4 * n} messages, {encoding}"
     )
+
+
+@app.command()
+def analyze(
+    logs: Annotated[list[Path], typer.Argument(help="MCAP log(s) to analyse, in time order.")],
+    out: Annotated[Path, typer.Option("--out", help="Directory for the report and outputs.")],
+    angle: Annotated[
+        str | None, typer.Option(help="Angle selector, e.g. /platform/joint_states.position[yaw]")
+    ] = None,
+    current: Annotated[
+        str | None, typer.Option(help="Current selector, e.g. /motor/current.data")
+    ] = None,
+    reference: Annotated[str | None, typer.Option(help="Reference angle selector.")] = None,
+    angle_unit: Annotated[str, typer.Option(help="rad or deg.")] = "rad",
+    current_unit: Annotated[str, typer.Option(help="A or mA.")] = "A",
+    km: Annotated[
+        float | None, typer.Option(help="Torque constant (N m/A); default: from the log.")
+    ] = None,
+    time: Annotated[
+        str,
+        typer.Option(
+            "--time", help="Time base: auto (header, publish, log), header, publish or log."
+        ),
+    ] = "auto",
+    rate: Annotated[
+        float | None, typer.Option(help="Sample rate (Hz); default: estimated.")
+    ] = None,
+    label: Annotated[
+        list[str] | None, typer.Option("--label", help="Segment names in order (repeatable).")
+    ] = None,
+    offset_model: Annotated[
+        str, typer.Option(help="cos: tau_u*cos(phi) (rotary); const: a constant (linear axes).")
+    ] = "cos",
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress on stderr.")] = False,
+) -> None:
+    """Replay logs through the pipeline and write the report, figures, summary and bounds."""
+    from camplat_ident.io.outputs import write_outputs
+    from camplat_ident.model import OffsetModel
+    from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
+
+    if offset_model not in ("cos", "const"):
+        raise typer.BadParameter(f"{offset_model!r}: use cos or const", param_hint="--offset-model")
+    args = ["camplat-ident", "analyze", *map(str, logs), "--out", str(out)]
+    given = {
+        "--angle": angle,
+        "--current": current,
+        "--reference": reference,
+        "--angle-unit": None if angle_unit == "rad" else angle_unit,
+        "--current-unit": None if current_unit == "A" else current_unit,
+        "--km": None if km is None else repr(km),
+        "--time": None if time == "auto" else time,
+        "--rate": None if rate is None else repr(rate),
+        "--offset-model": None if offset_model == "cos" else offset_model,
+    }
+    for flag, value in given.items():
+        if value is not None:
+            args += [flag, value]
+    for name in label or ():
+        args += ["--label", name]
+    command = " ".join(shlex.quote(a) for a in args)
+    progress = None if quiet else stderr_progress
+    try:
+        options = AnalyzeOptions(
+            angle=angle,
+            current=current,
+            reference=reference,
+            angle_unit=angle_unit,
+            current_unit=current_unit,
+            km=km,
+            time_source=time,
+            rate_hz=rate,
+            labels=tuple(label or ()),
+            offset_model=OffsetModel.COS if offset_model == "cos" else OffsetModel.CONST,
+        )
+        result = analyze_logs(logs, options, progress=progress, command=command)
+        write_outputs(result, out, progress)
+    except CamplatError as err:
+        raise _fail(err) from None
+    for seg in result.segments:
+        est = ", ".join(f"{k}={v:.4g}" for k, v in seg.estimate.items())
+        typer.echo(f"{seg.label}: {est}")
+    typer.echo(f"wrote {out}/report.html, summary.json, bounds.toml")
+
+
+@app.command()
+def info(log: Annotated[Path, typer.Argument(help="MCAP log.")]) -> None:
+    """Show what a log holds and how to point analyze at it."""
+    from camplat_ident.io.mcap_read import read_info, suggest_selectors
+
+    try:
+        facts = read_info(log)
+        suggestions = suggest_selectors(facts, log)
+    except CamplatError as err:
+        raise _fail(err) from None
+    duration = (facts.end_ns - facts.start_ns) * 1e-9
+    typer.echo(f"{log}: profile {facts.profile or '-'}, library {facts.library or '-'}")
+    typer.echo(
+        f"time range {facts.start_ns * 1e-9:.6f} .. {facts.end_ns * 1e-9:.6f} s ({duration:.3f} s)"
+    )
+    typer.echo(f"{'topic':<32} {'type':<34} {'encoding':<9} {'messages':>9} {'rate Hz':>9}")
+    for c in facts.channels:
+        typer.echo(
+            f"{c.topic:<32} {c.schema_name:<34} {c.message_encoding:<9} {c.count:>9} "
+            f"{c.rate_hz:>9.1f}"
+        )
+    for name, values in facts.metadata.items():
+        for key, value in values.items():
+            text = value if len(value) <= 200 else value[:200] + "..."
+            typer.echo(f"metadata {name}.{key}: {text}")
+    typer.echo("numeric fields (selectors):")
+    for fields in suggestions.values():
+        for f in fields:
+            typer.echo(f"  {f}")
+    angle = next((f for fs in suggestions.values() for f in fs if ".position[" in f), None)
+    current = next((f for fs in suggestions.values() for f in fs if ".effort[" in f), None)
+    if angle and current:
+        typer.echo(
+            f"suggested: camplat-ident analyze {log} --angle {angle} --current {current} "
+            "--out report"
+        )
 
 
 def main() -> None:

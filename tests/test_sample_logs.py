@@ -40,8 +40,9 @@ def test_sample_log_is_reproduced_by_its_command(command: list[str], tmp_path: P
     assert golden.keys() == fresh.keys()
     for topic in golden:
         for field in golden[topic]:
-            np.testing.assert_array_equal(fresh[topic][field], golden[topic][field],
-                                          err_msg=f"{name} {topic}.{field}")
+            np.testing.assert_array_equal(
+                fresh[topic][field], golden[topic][field], err_msg=f"{name} {topic}.{field}"
+            )
     assert truth_metadata(SAMPLES / name) == truth_metadata(tmp_path / name)
 
 

@@ -1,0 +1,306 @@
+"""Assessing one segment: replay, best estimate, uncertainty, recommended bounds, fit, quality.
+
+Recommended bounds (README, "Recommended bounds"): for each parameter p_j the bounds are
+p_hat_j +- h_j with
+
+    h_j = K * sqrt(s_cov_j^2 + s_traj_j^2) + shift_j + r * |p_hat_j|,   K = 4, r = 0.03
+
+- s_cov: the estimator's standard deviation, sigma_e^2 * tau_int * G P G' with P the final RLS
+  covariance, sigma_e^2 the mean squared a-priori error over the converged half of the updates,
+  tau_int the integrated autocorrelation time of those errors (the input filter makes them
+  correlated, so they carry fewer independent samples) and G the Jacobian of p(theta);
+- s_traj: the standard deviation of p_hat over the converged half (what the estimate still
+  wanders);
+- shift: the difference between the median estimates of the step and the ramp phases of the
+  reference (sec. VII: closed-loop estimates depend on the experiment), or of the two quarters
+  of the converged part when there is no reference;
+- r * |p_hat|: an allowance for model error the data cannot show (unmodelled ripple, the
+  discretisation), 3 %.
+
+A parameter the data did not excite gets no bounds (None) and a warning instead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from camplat_ident import kernel
+from camplat_ident.fit import free_run_fit, torque_fit
+from camplat_ident.model import AxisConstants, OffsetModel, params_from_theta
+from camplat_ident.online import ReplayResult, replay
+from camplat_ident.options import EstimatorOptions
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+FloatArray = NDArray[np.float64]
+PARAMS = ("J", "d", "tau_c", "tau_u")
+BOUNDS_K = 4.0
+BOUNDS_MODEL_ALLOWANCE = 0.03
+MIN_UPDATES = 500
+
+
+@dataclass(frozen=True)
+class SegmentAnalysis:
+    """The analysis of one segment of a log (see the module docstring for the bounds rule)."""
+
+    label: str
+    log: str
+    axis: AxisConstants
+    offset_model: OffsetModel
+    time_s: FloatArray
+    angle_rad: FloatArray
+    current_a: FloatArray
+    reference_rad: FloatArray | None
+    replay: ReplayResult
+    estimate: dict[str, float]
+    std: dict[str, float]
+    bounds: dict[str, tuple[float, float] | None]
+    fit: dict[str, Any]
+    quality: dict[str, Any]
+    warnings: tuple[str, ...]
+    truth: dict[str, float] | None = None
+    facts: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def t_start_s(self) -> float:
+        """First sample time."""
+        return float(self.time_s[0])
+
+    @property
+    def t_end_s(self) -> float:
+        """Last sample time."""
+        return float(self.time_s[-1])
+
+    def summary_entry(self) -> dict[str, Any]:
+        """This segment's entry of summary.json."""
+        return {
+            "label": self.label,
+            "log": self.log,
+            "t_start_s": self.t_start_s,
+            "t_end_s": self.t_end_s,
+            "n_samples": int(self.time_s.size),
+            "estimate": dict(self.estimate),
+            "std": dict(self.std),
+            "bounds": {k: (list(v) if v is not None else None) for k, v in self.bounds.items()},
+            "fit": dict(self.fit),
+            "quality": dict(self.quality),
+            "warnings": list(self.warnings),
+            **({"truth": dict(self.truth)} if self.truth else {}),
+            **({"facts": dict(self.facts)} if self.facts else {}),
+        }
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """Per-sample trajectories (time_s index) of this segment."""
+        df = self.replay.to_dataframe()
+        df.index = df.index + self.t_start_s
+        df.insert(0, "segment", self.label)
+        return df
+
+
+def _p_jacobian(theta: FloatArray, axis: AxisConstants, options: EstimatorOptions) -> FloatArray:
+    """d p / d theta by central differences."""
+    form = options.rls.form
+    n = theta.size
+    G = np.empty((4, n))
+    for i in range(n):
+        h = 1e-6 * max(abs(theta[i]), 1e-9)
+        up, down = theta.copy(), theta.copy()
+        up[i] += h
+        down[i] -= h
+        G[:, i] = (params_from_theta(up, axis, form) - params_from_theta(down, axis, form)) / (
+            2 * h
+        )
+    return G
+
+
+def _integrated_autocorrelation(e: FloatArray, max_lag: int = 500) -> float:
+    """1 + 2*sum of the autocorrelation of e up to its first non-positive value."""
+    e = e[np.isfinite(e)]
+    if e.size < 20:
+        return 1.0
+    e = e - e.mean()
+    var = float(np.dot(e, e))
+    if var <= 0:
+        return 1.0
+    tau = 1.0
+    for lag in range(1, min(max_lag, e.size // 4)):
+        rho = float(np.dot(e[:-lag], e[lag:])) / var
+        if rho <= 0:
+            break
+        tau += 2.0 * rho
+    return tau
+
+
+def _phases(
+    reference: FloatArray | None, sample_time_s: float
+) -> tuple[NDArray[np.bool_], str] | None:
+    """Ramp-phase mask from the reference: 1e-3 < |phi_ref_dot| < 1 rad/s."""
+    if reference is None or not np.isfinite(reference).any():
+        return None
+    rate = np.abs(np.gradient(reference, sample_time_s))
+    return (rate > 1e-3) & (rate < 1.0), "reference"
+
+
+def assess_segment(
+    label: str,
+    log: str,
+    time_s: FloatArray,
+    angle_rad: FloatArray,
+    current_a: FloatArray,
+    reference_rad: FloatArray | None,
+    axis: AxisConstants,
+    options: EstimatorOptions,
+    truth: dict[str, float] | None = None,
+    facts: dict[str, Any] | None = None,
+) -> SegmentAnalysis:
+    """Replay a segment and assess the result (module docstring)."""
+    result = replay(angle_rad, current_a, axis, options)
+    out = result.outputs
+    warnings: list[str] = []
+    updated = out[:, kernel.OUT_UPDATED] == 1.0
+    n_upd = int(updated.sum())
+    upd_idx = np.flatnonzero(updated)
+    p_traj = out[:, kernel.OUT_J : kernel.OUT_TU + 1]
+    p_hat = result.final
+    T = axis.sample_time_s
+    # converged half of the updates
+    conv = np.zeros(out.shape[0], dtype=bool)
+    if n_upd:
+        conv[upd_idx[n_upd // 2 :]] = True
+    s_traj = p_traj[conv].std(axis=0) if conv.sum() > 1 else np.full(4, np.nan)
+    e = out[conv, kernel.OUT_EPS]
+    sigma2 = float(np.mean(e**2)) if e.size else math.nan
+    tau_int = _integrated_autocorrelation(e)
+    G = _p_jacobian(result.theta, axis, options)
+    cov_p = sigma2 * tau_int * (G @ result.covariance @ G.T)
+    s_cov = np.sqrt(np.clip(np.diag(cov_p), 0.0, None))
+    std = np.sqrt(s_cov**2 + np.nan_to_num(s_traj) ** 2)
+    # shift between phases
+    phases = _phases(reference_rad, T)
+    shift = np.zeros(4)
+    shift_basis = "none"
+    if n_upd >= 2 * MIN_UPDATES:
+        if phases is not None:
+            ramp = phases[0] & conv
+            step = ~phases[0] & conv
+            if ramp.sum() > 0.1 * conv.sum() and step.sum() > 0.1 * conv.sum():
+                shift = np.abs(np.median(p_traj[ramp], axis=0) - np.median(p_traj[step], axis=0))
+                shift_basis = "step vs ramp phases"
+        if shift_basis == "none":
+            idx = np.flatnonzero(conv)
+            a, b = idx[: idx.size // 2], idx[idx.size // 2 :]
+            shift = np.abs(np.median(p_traj[a], axis=0) - np.median(p_traj[b], axis=0))
+            shift_basis = "halves of the converged part"
+    # quality
+    v_hat = out[updated, kernel.OUT_VEL]
+    frac_pos = float((v_hat > 0).mean()) if v_hat.size else 0.0
+    both_directions = 0.05 < frac_pos < 0.95
+    p0 = options.rls.p0
+    n = options.rls.form.n_theta
+    info_gain = np.diag(result.covariance) / p0
+    rel_std = std / np.maximum(np.abs(p_hat), 1e-300)
+    quality: dict[str, Any] = {
+        "n_updates": n_upd,
+        "update_fraction": n_upd / max(out.shape[0], 1),
+        "resets": int(result.counters.n_resets),
+        "nonfinite_samples": int(result.counters.n_nonfinite),
+        "both_directions": both_directions,
+        "error_correlation_samples": tau_int,
+        "shift_basis": shift_basis,
+    }
+    estimate: dict[str, float] = {}
+    stds: dict[str, float] = {}
+    bounds: dict[str, tuple[float, float] | None] = {}
+    late = upd_idx[int(0.75 * n_upd)] if n_upd else 0
+    for j, name in enumerate(PARAMS):
+        excited = (
+            n_upd >= MIN_UPDATES
+            and bool(np.isfinite(p_hat[j]))
+            and bool(np.all(info_gain[:n] < 1e-2))
+            and (both_directions or name in ("J", "d"))
+            and rel_std[j] < 0.5
+        )
+        if name == "J":
+            excited = excited and p_hat[0] > 0
+        change = abs(p_hat[j] - p_traj[late, j]) if n_upd else math.inf
+        converged = bool(change <= 0.05 * abs(p_hat[j]) + 1e-12)
+        quality[name] = {
+            "excited": bool(excited),
+            "converged": converged,
+            "relative_std": float(rel_std[j]) if np.isfinite(rel_std[j]) else None,
+        }
+        estimate[name] = float(p_hat[j])
+        stds[name] = float(std[j])
+        if excited:
+            half = (
+                BOUNDS_K * math.hypot(s_cov[j], float(np.nan_to_num(s_traj[j])))
+                + shift[j]
+                + BOUNDS_MODEL_ALLOWANCE * abs(p_hat[j])
+            )
+            lo, hi = p_hat[j] - half, p_hat[j] + half
+            if name == "J":
+                lo = max(lo, 0.1 * p_hat[j])
+            bounds[name] = (float(lo), float(hi))
+        else:
+            bounds[name] = None
+            warnings.append(
+                f"{name} is not identifiable from this segment (too little excitation: "
+                f"{n_upd} informative updates"
+                + ("" if both_directions or name in ("J", "d") else ", motion in one direction")
+                + "); no bounds recommended"
+            )
+        if excited and not converged:
+            warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
+    if n_upd < MIN_UPDATES:
+        warnings.append(
+            f"only {n_upd} of {out.shape[0]} samples were informative (axis at rest, saturated "
+            "or constant current): estimates are not trustworthy"
+        )
+    offset_cos = options.rls.offset_model == OffsetModel.COS
+    valid = np.isfinite(angle_rad) & np.isfinite(current_a)
+    fit: dict[str, Any] = {
+        "one_step_rms_error": math.sqrt(sigma2) if np.isfinite(sigma2) else None,
+        "one_step_error_unit": "rad/s^2" if options.rls.form != 0 else "rad",
+    }
+    fit.update(
+        torque_fit(
+            p_hat,
+            axis.km_nm_per_a,
+            angle_rad,
+            current_a,
+            T,
+            offset_cos,
+            options.gate.min_speed_rad_s,
+            options.filter.cutoff_hz,
+            valid,
+        )
+    )
+    fit.update(free_run_fit(p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos))
+    return SegmentAnalysis(
+        label=label,
+        log=log,
+        axis=axis,
+        offset_model=options.rls.offset_model,
+        time_s=time_s,
+        angle_rad=angle_rad,
+        current_a=current_a,
+        reference_rad=reference_rad,
+        replay=result,
+        estimate=estimate,
+        std=stds,
+        bounds=bounds,
+        fit={
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in fit.items()
+        },
+        quality=quality,
+        warnings=tuple(warnings),
+        truth=truth,
+        facts=facts or {},
+    )

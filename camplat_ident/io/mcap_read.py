@@ -1,0 +1,387 @@
+"""Reading MCAP logs: what a log holds, and numeric signals picked by selectors.
+
+Messages are decoded with the mcap library's decoder factories (mcap-ros2-support for ROS 2
+CDR, mcap-protobuf-support for protobuf) and json for JSON. Every failure of the file itself is
+raised as :class:`LogError` with the file name and what is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Schema
+from numpy.typing import NDArray
+
+from camplat_ident.errors import CamplatError
+from camplat_ident.io.selectors import Selector, SelectorError, resolve
+
+TIME_SOURCES = ("auto", "header", "publish", "log")
+
+
+class LogError(CamplatError):
+    """A log cannot be read (missing, not MCAP, damaged)."""
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """One channel of a log."""
+
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    count: int
+    first_ns: int
+    last_ns: int
+    median_interval_ns: float = 0.0
+
+    @property
+    def rate_hz(self) -> float:
+        """Message rate from the median interval (gaps do not lower it); 0 if unknown."""
+        return 1e9 / self.median_interval_ns if self.median_interval_ns > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    """What a log holds."""
+
+    path: Path
+    channels: tuple[ChannelInfo, ...]
+    metadata: dict[str, dict[str, str]]
+    profile: str
+    library: str
+
+    @property
+    def start_ns(self) -> int:
+        """First log time over all channels."""
+        return min((c.first_ns for c in self.channels if c.count), default=0)
+
+    @property
+    def end_ns(self) -> int:
+        """Last log time over all channels."""
+        return max((c.last_ns for c in self.channels if c.count), default=0)
+
+    def channel(self, topic: str) -> ChannelInfo | None:
+        """The channel of a topic, if any."""
+        return next((c for c in self.channels if c.topic == topic), None)
+
+    def camplat_metadata(self) -> dict[str, Any]:
+        """The ``camplat_ident`` metadata: ``truth`` parsed from JSON, other keys as text."""
+        record = self.metadata.get("camplat_ident", {})
+        out: dict[str, Any] = {}
+        for key, value in record.items():
+            try:
+                out[key] = json.loads(value)
+            except ValueError:
+                out[key] = value
+        return out
+
+
+@dataclass(frozen=True)
+class Signal:
+    """A numeric signal taken from a log.
+
+    Attributes
+    ----------
+    selector : Selector
+    time_s : (n,) float64
+        Time of each value (s, on the chosen time base), in message order.
+    values : (n,) float64
+    time_source : str
+        "header", "publish" or "log", the time base actually used.
+    """
+
+    selector: Selector
+    time_s: NDArray[np.float64]
+    values: NDArray[np.float64]
+    time_source: str
+    notes: tuple[str, ...] = field(default=())
+
+
+def _open(path: Path) -> Any:
+    if not path.exists():
+        msg = f"{path}: no such file"
+        raise LogError(msg)
+    if path.is_dir():
+        msg = f"{path}: is a directory, not an MCAP file"
+        raise LogError(msg)
+    if path.stat().st_size == 0:
+        msg = f"{path}: empty file, not an MCAP log"
+        raise LogError(msg)
+    with path.open("rb") as f:
+        magic = f.read(8)
+    if magic != b"\x89MCAP0\r\n":
+        msg = f"{path}: not an MCAP file (no MCAP magic at the start)"
+        raise LogError(msg)
+    return path.open("rb")
+
+
+def _wrap(path: Path, err: Exception) -> LogError:
+    text = str(err) or type(err).__name__
+    return LogError(f"{path}: cannot read the log ({text})")
+
+
+def read_info(path: str | Path) -> LogInfo:
+    """Topics, schemas, message counts, time ranges and metadata of a log."""
+    p = Path(path)
+    with _open(p) as f:
+        try:
+            reader = make_reader(f)
+            header = reader.get_header()
+            summary = reader.get_summary()
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            channels: dict[int, Channel] = {}
+            schemas: dict[int, Schema] = {}
+            if summary is not None:
+                channels, schemas = dict(summary.channels), dict(summary.schemas)
+            log_times: dict[int, list[int]] = {cid: [] for cid in channels}
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                channels.setdefault(channel.id, channel)
+                if schema is not None:
+                    schemas.setdefault(schema.id, schema)
+                log_times.setdefault(channel.id, []).append(message.log_time)
+        except (McapError, ValueError, KeyError, EOFError, OSError, UnicodeDecodeError) as err:
+            raise _wrap(p, err) from err
+    infos = []
+    for cid, channel in sorted(channels.items()):
+        schema = schemas.get(channel.schema_id)
+        times = np.sort(np.asarray(log_times.get(cid, []), dtype=np.int64))
+        steps = np.diff(times)
+        steps = steps[steps > 0]
+        infos.append(
+            ChannelInfo(
+                topic=channel.topic,
+                message_encoding=channel.message_encoding,
+                schema_name=schema.name if schema else "",
+                schema_encoding=schema.encoding if schema else "",
+                count=int(times.size),
+                first_ns=int(times[0]) if times.size else 0,
+                last_ns=int(times[-1]) if times.size else 0,
+                median_interval_ns=float(np.median(steps)) if steps.size else 0.0,
+            )
+        )
+    return LogInfo(p, tuple(infos), metadata, header.profile, header.library)
+
+
+class _Decoders:
+    def __init__(self) -> None:
+        from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+        self._factories: list[Any] = [Ros2Factory()]
+        try:
+            from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
+
+            self._factories.append(ProtobufFactory())
+        except ImportError:  # pragma: no cover - optional
+            pass
+        self._cache: dict[int, Callable[[bytes], Any]] = {}
+
+    def decoder(self, schema: Schema | None, channel: Channel) -> Callable[[bytes], Any]:
+        if channel.id in self._cache:
+            return self._cache[channel.id]
+        found: Callable[[bytes], Any] | None = None
+        if channel.message_encoding == "json":
+            found = json.loads
+        else:
+            for factory in self._factories:
+                found = factory.decoder_for(channel.message_encoding, schema)
+                if found is not None:
+                    break
+        if found is None:
+            msg = (
+                f"topic {channel.topic}: no decoder for message encoding "
+                f"{channel.message_encoding!r} (schema {schema.name if schema else 'none'}); "
+                "supported: cdr (ROS 2), protobuf, json"
+            )
+            raise LogError(msg)
+        self._cache[channel.id] = found
+        return found
+
+
+def _field(obj: Any, name: str) -> Any:
+    return obj[name] if isinstance(obj, dict) else getattr(obj, name, None)
+
+
+def _stamp_ns(message: Any) -> int | None:
+    """header.stamp (ROS 2 sec/nanosec, ROS 1 secs/nsecs) or a protobuf ``timestamp``."""
+    header = _field(message, "header") if _has_field(message, "header") else None
+    stamp = _field(header, "stamp") if header is not None and _has_field(header, "stamp") else None
+    if stamp is None and _has_field(message, "timestamp"):
+        stamp = _field(message, "timestamp")
+    if stamp is None:
+        return None
+    for sec_name, ns_name in (("sec", "nanosec"), ("secs", "nsecs"), ("seconds", "nanos")):
+        if _has_field(stamp, sec_name):
+            return int(_field(stamp, sec_name)) * 1_000_000_000 + int(_field(stamp, ns_name) or 0)
+    return None
+
+
+def _has_field(obj: Any, name: str) -> bool:
+    if isinstance(obj, dict):
+        return name in obj
+    return hasattr(obj, name)
+
+
+def numeric_paths(message: Any, depth: int = 3) -> list[str]:
+    """Selectable numeric fields of a decoded message, as selector paths (for suggestions)."""
+    out: list[str] = []
+
+    def names_of(obj: Any) -> list[str] | None:
+        for n in ("name", "names", "joint_names", "interface_names"):
+            if _has_field(obj, n):
+                value = _field(obj, n)
+                if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+                    return list(value)
+        return None
+
+    def walk(obj: Any, prefix: str, level: int) -> None:
+        if level > depth:
+            return
+        keys = (
+            list(obj.keys())
+            if isinstance(obj, dict)
+            else [
+                k
+                for k in getattr(obj, "__slots__", ()) or vars(obj).keys()
+                if not k.startswith("_")
+            ]
+            if hasattr(obj, "__slots__") or hasattr(obj, "__dict__")
+            else []
+        )
+        labels = names_of(obj)
+        for key in keys:
+            if key in ("header",):
+                continue
+            value = _field(obj, key)
+            path = f"{prefix}.{key}" if prefix else key
+            if isinstance(value, bool):
+                continue
+            if isinstance(value, (int, float)):
+                out.append(path)
+            elif isinstance(value, (list, tuple)) and value:
+                if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                    if labels and len(labels) == len(value):
+                        out.extend(f"{path}[{label}]" for label in labels)
+                    else:
+                        out.extend(f"{path}[{i}]" for i in range(min(len(value), 4)))
+                elif not isinstance(value[0], str):
+                    sub_labels = labels if labels and len(labels) == len(value) else None
+                    for i, item in enumerate(value[:4]):
+                        tag = sub_labels[i] if sub_labels else str(i)
+                        walk(item, f"{path}[{tag}]", level + 1)
+            elif value is not None and not isinstance(value, (str, bytes)):
+                walk(value, path, level + 1)
+
+    walk(message, "", 0)
+    return out
+
+
+def iter_decoded(path: str | Path, topics: list[str]) -> Iterator[tuple[Channel, Any, Any]]:
+    """(channel, message record, decoded message) for the given topics, in log-time order."""
+    p = Path(path)
+    decoders = _Decoders()
+    with _open(p) as f:
+        try:
+            reader = make_reader(f)
+            for schema, channel, message in reader.iter_messages(topics=topics):
+                yield channel, message, decoders.decoder(schema, channel)(message.data)
+        except LogError:
+            raise
+        except Exception as err:
+            raise _wrap(p, err) from err
+
+
+def read_signals(
+    path: str | Path, selectors: list[Selector], time_source: str = "auto"
+) -> list[Signal]:
+    """Extract each selector's values and times from a log in one pass.
+
+    Raises
+    ------
+    SelectorError
+        A topic is missing (the message lists the topics) or a field does not exist (the message
+        lists the numeric fields of that topic and an example selector).
+    LogError
+        The file cannot be read.
+    """
+    if time_source not in TIME_SOURCES:
+        msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
+        raise SelectorError(msg)
+    info = read_info(path)
+    topics = sorted({s.topic for s in selectors})
+    for sel in selectors:
+        if info.channel(sel.topic) is None:
+            available = ", ".join(c.topic for c in info.channels) or "none"
+            msg = f"{info.path}: no topic {sel.topic!r} (selector {sel}); topics: {available}"
+            raise SelectorError(msg)
+    times: list[list[float]] = [[] for _ in selectors]
+    values: list[list[float]] = [[] for _ in selectors]
+    sources: list[set[str]] = [set() for _ in selectors]
+    for channel, message, decoded in iter_decoded(path, topics):
+        stamp = _stamp_ns(decoded)
+        for i, sel in enumerate(selectors):
+            if sel.topic != channel.topic:
+                continue
+            try:
+                value = resolve(decoded, sel.path)
+            except (KeyError, IndexError, AttributeError, TypeError) as err:
+                fields = ", ".join(numeric_paths(decoded)) or "none"
+                msg = (
+                    f"{info.path}: selector {sel} does not match {channel.topic} ({err}); "
+                    f"numeric fields there: {fields}; e.g. {channel.topic}.{_first(decoded)}"
+                )
+                raise SelectorError(msg) from err
+            try:
+                number = float(value)  # type: ignore[arg-type]
+            except (TypeError, ValueError) as err:
+                msg = f"{info.path}: selector {sel} gives {type(value).__name__}, not a number"
+                raise SelectorError(msg) from err
+            if time_source == "header" or (time_source == "auto" and stamp is not None):
+                if stamp is None:
+                    msg = f"{info.path}: {channel.topic} has no header.stamp; use --time publish"
+                    raise SelectorError(msg)
+                t, src = stamp, "header"
+            elif time_source == "publish" or (time_source == "auto" and message.publish_time):
+                t, src = message.publish_time, "publish"
+            else:
+                t, src = message.log_time, "log"
+            times[i].append(t * 1e-9)
+            values[i].append(number)
+            sources[i].add(src)
+    out = []
+    for i, sel in enumerate(selectors):
+        if not values[i]:
+            msg = f"{info.path}: topic {sel.topic} has no messages"
+            raise SelectorError(msg)
+        src = sources[i].pop() if len(sources[i]) == 1 else "mixed"
+        out.append(Signal(sel, np.asarray(times[i]), np.asarray(values[i]), src))
+    return out
+
+
+def _first(decoded: Any) -> str:
+    paths = numeric_paths(decoded)
+    return paths[0] if paths else "data"
+
+
+def suggest_selectors(info: LogInfo, path: str | Path) -> dict[str, list[str]]:
+    """Candidate angle/current selectors per topic from the first message of numeric topics."""
+    out: dict[str, list[str]] = {}
+    wanted = [c.topic for c in info.channels if c.count > 0]
+    seen: set[str] = set()
+    for channel, _, decoded in iter_decoded(path, wanted):
+        if channel.topic in seen:
+            continue
+        seen.add(channel.topic)
+        paths = numeric_paths(decoded)
+        if paths:
+            out[channel.topic] = [f"{channel.topic}.{p}" for p in paths]
+        if len(seen) == len(wanted):
+            break
+    return out

@@ -1,0 +1,208 @@
+"""Writing the outputs of ``analyze`` into a directory, atomically.
+
+Every file is first written under a temporary name in the output directory; only when all of
+them are complete are they renamed into place. A failed or interrupted run leaves the previous
+outputs as they were and no half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from camplat_ident import __version__, kernel
+from camplat_ident.analysis import PARAMS
+from camplat_ident.errors import CamplatError
+from camplat_ident.io import messages as m
+from camplat_ident.io.mcap_write import ChannelData, write_mcap
+from camplat_ident.model import OffsetModel
+from camplat_ident.pipeline import AnalysisResult
+
+MAX_TRAJECTORY_ROWS = 200_000
+RESULTS_TOPIC = "/camplat_ident/estimates"
+
+
+class OutputError(CamplatError):
+    """The output directory cannot be written."""
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe: NaN and inf become null, numpy scalars plain numbers."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def summary_json(result: AnalysisResult) -> str:
+    """summary.json text (SI units; no NaN)."""
+    return json.dumps(_clean(result.summary()), indent=2, allow_nan=False) + "\n"
+
+
+def _toml_key(label: str) -> str:
+    return label if re.fullmatch(r"[A-Za-z0-9_-]+", label) else json.dumps(label)
+
+
+def bounds_toml(result: AnalysisResult) -> str:
+    """bounds.toml in the form ``simulate --bounds`` reads (one table per label)."""
+    lines = [
+        f"# Recommended plant-parameter bounds from camplat-ident {__version__}.",
+        "# Made by: " + result.command.replace("\n", " "),
+        "# Rule: estimate +- (4*std + step/ramp shift + 3 % of the estimate), see the README.",
+        "# Units: J kg m^2, d N m s/rad, tau_c N m, tau_u N m (linear axes: kg, N s/m, N, N).",
+        "# Parameters the data did not excite are left out (not identifiable).",
+        "",
+    ]
+    by_label: dict[str, dict[str, tuple[float, float]]] = {}
+    sources: dict[str, list[str]] = {}
+    for seg in result.segments:
+        entry = by_label.setdefault(seg.label, {})
+        sources.setdefault(seg.label, []).append(f"{seg.log} {seg.t_start_s:g}-{seg.t_end_s:g} s")
+        for name in PARAMS:
+            b = seg.bounds[name]
+            if b is None:
+                continue
+            if name in entry:  # the same label in several segments: the hull of their bounds
+                b = (min(entry[name][0], b[0]), max(entry[name][1], b[1]))
+            entry[name] = b
+    for label, entry in by_label.items():
+        lines.append(f"# from {'; '.join(sources[label])}")
+        lines.append(f"[{_toml_key(label)}]")
+        for name in PARAMS:
+            if name in entry:
+                lo, hi = entry[name]
+                lines.append(f"{name} = [{lo!r}, {hi!r}]")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def trajectories_csv(result: AnalysisResult) -> str:
+    """Per-sample trajectories, decimated to at most MAX_TRAJECTORY_ROWS rows."""
+    df = result.trajectories()
+    stride = max(1, math.ceil(len(df) / MAX_TRAJECTORY_ROWS))
+    if stride > 1:
+        df = df.iloc[::stride]
+    return str(df.to_csv(float_format="%.9g"))
+
+
+def _results_channels(result: AnalysisResult) -> list[ChannelData]:
+    stamps, cols, resets = [], [], []
+    for seg in result.segments:
+        out = seg.replay.outputs
+        t = seg.t_start_s + seg.replay.sample_index * seg.axis.sample_time_s
+        stamps.append(np.round(t * 1e9).astype(np.int64))
+        cols.append(
+            [
+                out[:, c]
+                for c in (
+                    kernel.OUT_J,
+                    kernel.OUT_D,
+                    kernel.OUT_TC,
+                    kernel.OUT_TU,
+                    kernel.OUT_TAUD,
+                    kernel.OUT_K1,
+                    kernel.OUT_K2,
+                    kernel.OUT_TRACE,
+                    kernel.OUT_VEL,
+                )
+            ]
+        )
+        resets.append(out[:, kernel.OUT_RESETS].astype(np.int64))
+    stamp = np.concatenate(stamps)
+    columns = [np.ascontiguousarray(np.concatenate(c)) for c in zip(*cols, strict=True)]
+    payloads = m.encode_estimates("ros2", stamp, columns, np.concatenate(resets))
+    return [
+        ChannelData(
+            RESULTS_TOPIC,
+            "cdr",
+            m.ESTIMATES.name,
+            "ros2msg",
+            m.ESTIMATES.msgdef.encode(),
+            stamp,
+            stamp,
+            payloads,
+        )
+    ]
+
+
+def write_outputs(
+    result: AnalysisResult, out_dir: str | Path, progress: Callable[[str], None] | None = None
+) -> list[Path]:
+    """Write summary.json, bounds.toml, trajectories.csv, results.mcap, the figures and
+    report.html into ``out_dir`` (created if missing); returns the paths written."""
+    from camplat_ident.report import figures as fig
+    from camplat_ident.report.html import render
+
+    say = progress or (lambda _: None)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        msg = f"{out}: cannot create the output directory ({err.strerror})"
+        raise OutputError(msg) from err
+    linear = all(s.offset_model == OffsetModel.CONST for s in result.segments)
+    say("drawing figures")
+    figures: dict[str, bytes | None] = {
+        "parameters.png": fig.parameters_png(result.segments, linear)
+    }
+    for i, seg in enumerate(result.segments):
+        name = "friction_offset.png" if i == 0 else f"friction_offset_{i + 1}.png"
+        figures[name] = fig.friction_offset_png(seg, linear)
+    figures["tracking.png"] = fig.tracking_png(result.segments, linear)
+    texts: dict[str, bytes] = {
+        "summary.json": summary_json(result).encode(),
+        "bounds.toml": bounds_toml(result).encode(),
+        "trajectories.csv": trajectories_csv(result).encode(),
+        "report.html": render(result, figures, linear).encode(),
+    }
+    texts.update({k: v for k, v in figures.items() if v is not None})
+    temps: dict[str, str] = {}
+    try:
+        say("writing outputs")
+        for name, data in texts.items():
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out)
+            temps[name] = tmp
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+        tmp_mcap = out / f".results.mcap.{os.getpid()}.part"
+        temps["results.mcap"] = str(tmp_mcap)
+        write_mcap(
+            tmp_mcap,
+            _results_channels(result),
+            library=f"camplat-ident {__version__}",
+            metadata={"camplat_ident": {"source": ", ".join(f.path for f in result.logs)}},
+        )
+        umask = os.umask(0)
+        os.umask(umask)
+        written = []
+        for name, tmp in temps.items():
+            os.chmod(tmp, 0o666 & ~umask)
+            os.replace(tmp, out / name)
+            written.append(out / name)
+        # figures of an earlier run that this run does not make (no reference, fewer segments)
+        for stale in [*out.glob("friction_offset*.png"), out / "tracking.png"]:
+            if stale not in written and stale.exists():
+                stale.unlink()
+        return written
+    except OSError as err:
+        msg = f"{out}: writing the outputs failed ({err.strerror}); previous outputs are untouched"
+        raise OutputError(msg) from err
+    finally:
+        for tmp in temps.values():
+            Path(tmp).unlink(missing_ok=True)

@@ -1,0 +1,420 @@
+"""analyze: from MCAP logs to segment analyses (read -> select -> align -> segment -> assess).
+
+The command line calls :func:`analyze_logs` and then :func:`camplat_ident.io.outputs.write_outputs`;
+notebooks call :func:`analyze_logs` and use the DataFrames of the result.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gaps, to_grid
+from camplat_ident.analysis import PARAMS, SegmentAnalysis, assess_segment
+from camplat_ident.errors import CamplatError, DataError, OptionError
+from camplat_ident.io.mcap_read import LogInfo, read_info, read_signals, suggest_selectors
+from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_TOPIC
+from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
+from camplat_ident.model import AxisConstants, OffsetModel
+from camplat_ident.options import BoundsOptions, EstimatorOptions, RlsOptions
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+CURRENT_UNITS = {"A": 1.0, "mA": 1e-3}
+JOINT_STATE_TYPES = ("sensor_msgs/msg/JointState", "sensor_msgs/JointState")
+
+# Projection bounds for replaying logs of unknown axes: wide enough for a camera platform as
+# for a 100 kg linear axis, so that only nonsense is projected away.
+ANALYSIS_BOUNDS = BoundsOptions(
+    J_kgm2=(1e-7, 1e4), d_nms_per_rad=(-1e4, 1e4), tau_c_nm=(0.0, 1e4), tau_u_nm=(-1e4, 1e4)
+)
+
+
+@dataclass(frozen=True)
+class AnalyzeOptions:
+    """Options of ``analyze`` (the command-line options of the same names)."""
+
+    angle: str | None = None
+    current: str | None = None
+    reference: str | None = None
+    angle_unit: str = "rad"
+    current_unit: str = "A"
+    km: float | None = None
+    time_source: str = "auto"
+    rate_hz: float | None = None
+    labels: tuple[str, ...] = ()
+    offset_model: OffsetModel = OffsetModel.COS
+    gap_s: float | None = None
+    estimator: EstimatorOptions | None = None
+
+    def __post_init__(self) -> None:
+        if self.angle_unit not in ANGLE_UNITS:
+            msg = f"--angle-unit {self.angle_unit!r}: use rad or deg"
+            raise OptionError(msg)
+        if self.current_unit not in CURRENT_UNITS:
+            msg = f"--current-unit {self.current_unit!r}: use A or mA"
+            raise OptionError(msg)
+        if self.km is not None and not (math.isfinite(self.km) and self.km > 0):
+            msg = f"--km must be > 0 (N m/A), got {self.km!r}"
+            raise OptionError(msg)
+        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            msg = f"--rate must be > 0 Hz, got {self.rate_hz!r}"
+            raise OptionError(msg)
+
+    def estimator_options(self) -> EstimatorOptions:
+        """The estimator tuning: given, or the defaults with wide bounds and the offset model."""
+        if self.estimator is not None:
+            return self.estimator
+        return EstimatorOptions(
+            rls=RlsOptions(offset_model=self.offset_model), bounds=ANALYSIS_BOUNDS
+        )
+
+
+@dataclass(frozen=True)
+class LogFacts:
+    """What was found in one log, for the report."""
+
+    path: str
+    info: LogInfo
+    angle: str
+    current: str
+    reference: str | None
+    time_source: str
+    sample_time_s: float
+    n_messages: dict[str, int]
+    counts: dict[str, int]
+    gaps: list[tuple[float, float]]
+    jitter_s: float
+    warnings: list[str]
+
+
+@dataclass(frozen=True)
+class AnalysisResult:
+    """All segments of all logs analysed, with the facts of each log."""
+
+    km: float
+    sample_time_s: float
+    segments: tuple[SegmentAnalysis, ...]
+    logs: tuple[LogFacts, ...]
+    command: str = ""
+    warnings: tuple[str, ...] = field(default=())
+
+    def summary(self) -> dict[str, Any]:
+        """The content of summary.json."""
+        return {
+            "km": self.km,
+            "sample_time_s": self.sample_time_s,
+            "segments": [s.summary_entry() for s in self.segments],
+            "logs": [
+                {
+                    "log": f.path,
+                    "angle": f.angle,
+                    "current": f.current,
+                    "reference": f.reference,
+                    "time_source": f.time_source,
+                    "sample_time_s": f.sample_time_s,
+                    "counts": f.counts,
+                    "gaps": [list(g) for g in f.gaps],
+                    "jitter_s": f.jitter_s,
+                    "warnings": f.warnings,
+                }
+                for f in self.logs
+            ],
+            "warnings": list(self.warnings),
+            "command": self.command,
+        }
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per segment: estimates, std and bounds of J, d, tau_c, tau_u."""
+        import pandas as pd
+
+        rows = []
+        for s in self.segments:
+            row: dict[str, Any] = {
+                "label": s.label,
+                "log": s.log,
+                "t_start_s": s.t_start_s,
+                "t_end_s": s.t_end_s,
+                "n_samples": int(s.time_s.size),
+            }
+            for name in PARAMS:
+                row[name] = s.estimate[name]
+                row[f"{name}_std"] = s.std[name]
+                b = s.bounds[name]
+                row[f"{name}_min"] = b[0] if b else math.nan
+                row[f"{name}_max"] = b[1] if b else math.nan
+            rows.append(row)
+        return pd.DataFrame(rows).set_index("label")
+
+    def trajectories(self) -> pd.DataFrame:
+        """Per-sample trajectories of all segments (time_s index, a ``segment`` column)."""
+        import pandas as pd
+
+        return pd.concat([s.to_dataframe() for s in self.segments])
+
+
+def _joint_state_default(info: LogInfo, path: Path) -> tuple[str, str, str | None] | None:
+    """Selectors for the simulator's topics or an unambiguous JointState with position+effort."""
+    if info.channel(JOINT_STATES_TOPIC) is not None:
+        ref = (
+            f"{REFERENCE_TOPIC}.position[{JOINT_NAME}]"
+            if info.channel(REFERENCE_TOPIC) is not None
+            else None
+        )
+        return (
+            f"{JOINT_STATES_TOPIC}.position[{JOINT_NAME}]",
+            f"{JOINT_STATES_TOPIC}.effort[{JOINT_NAME}]",
+            ref,
+        )
+    candidates = [c for c in info.channels if c.schema_name in JOINT_STATE_TYPES and c.count]
+    if len(candidates) != 1:
+        return None
+    topic = candidates[0].topic
+    suggestions = suggest_selectors(info, path).get(topic, [])
+    positions = [s for s in suggestions if ".position[" in s]
+    efforts = [s for s in suggestions if ".effort[" in s]
+    if len(positions) == 1 and len(efforts) == 1:
+        return positions[0], efforts[0], None
+    return None
+
+
+def _selection_error(info: LogInfo, path: Path, missing: str) -> SelectorError:
+    suggestions = suggest_selectors(info, path)
+    fields = [s for values in suggestions.values() for s in values][:12]
+    listed = ", ".join(fields) if fields else "no numeric fields"
+    example = (
+        f"camplat-ident analyze {path} --angle {fields[0]} --current "
+        f"{fields[1] if len(fields) > 1 else fields[0]} --out report"
+        if fields
+        else f"camplat-ident analyze {path} --angle TOPIC.FIELD --current TOPIC.FIELD --out report"
+    )
+    msg = f"{path}: cannot tell which field is the {missing}; candidates: {listed}; e.g. {example}"
+    return SelectorError(msg)
+
+
+def _km_from(info: LogInfo) -> float | None:
+    meta = info.camplat_metadata()
+    for value in (
+        meta.get("km"),
+        (meta.get("truth") or {}).get("km") if isinstance(meta.get("truth"), dict) else None,
+    ):
+        try:
+            km = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(km) and km > 0:
+            return km
+    return None
+
+
+def _metadata_segments(info: LogInfo) -> list[dict[str, Any]]:
+    truth = info.camplat_metadata().get("truth")
+    if isinstance(truth, dict) and isinstance(truth.get("segments"), list):
+        return [s for s in truth["segments"] if isinstance(s, dict)]
+    meta_segments = info.camplat_metadata().get("segments")
+    if isinstance(meta_segments, list):
+        return [s for s in meta_segments if isinstance(s, dict)]
+    return []
+
+
+def analyze_logs(
+    paths: Sequence[str | Path],
+    options: AnalyzeOptions | None = None,
+    *,
+    progress: Callable[[str], None] | None = None,
+    command: str = "",
+) -> AnalysisResult:
+    """Analyse one or more logs.
+
+    Raises
+    ------
+    CamplatError
+        (LogError, SelectorError, DataError, OptionError) with a one-line message.
+    """
+    opts = options or AnalyzeOptions()
+    say = progress or (lambda _: None)
+    est_opts = opts.estimator_options()
+    segments: list[SegmentAnalysis] = []
+    facts: list[LogFacts] = []
+    kms: list[float] = []
+    label_queue = list(opts.labels)
+    sample_times: list[float] = []
+    for raw_path in paths:
+        path = Path(raw_path)
+        say(f"reading {path}")
+        info = read_info(path)
+        default = (
+            _joint_state_default(info, path) if opts.angle is None or opts.current is None else None
+        )
+        angle_text = opts.angle or (default[0] if default else None)
+        current_text = opts.current or (default[1] if default else None)
+        if angle_text is None:
+            raise _selection_error(info, path, "angle (give --angle)")
+        if current_text is None:
+            raise _selection_error(info, path, "current (give --current)")
+        ref_text = opts.reference or (default[2] if default and opts.angle is None else None)
+        selectors: list[Selector] = [
+            parse_selector(angle_text, "--angle"),
+            parse_selector(current_text, "--current"),
+        ]
+        if ref_text:
+            selectors.append(parse_selector(ref_text, "--reference"))
+        km = opts.km if opts.km is not None else _km_from(info)
+        if km is None:
+            msg = (
+                f"{path}: no torque constant: the log's metadata has no km; give --km "
+                "(N m/A, e.g. --km 0.1)"
+            )
+            raise DataError(msg)
+        kms.append(km)
+        signals = read_signals(path, selectors, opts.time_source)
+        log_warnings: list[str] = []
+        counts: dict[str, int] = {}
+        cleaned = []
+        for name, sig in zip(("angle", "current", "reference"), signals, strict=False):
+            t, v, removed = clean_signal(sig.time_s, sig.values)
+            for what, count in removed.items():
+                counts[f"{name}_{what}"] = count
+                if count:
+                    log_warnings.append(f"{name}: {count} {what} samples removed")
+            if t.size < 10:
+                msg = f"{path}: {sig.selector} has only {t.size} usable samples"
+                raise DataError(msg)
+            cleaned.append((t, v))
+        scale_angle = ANGLE_UNITS[opts.angle_unit]
+        scale_current = CURRENT_UNITS[opts.current_unit]
+        ta, va = cleaned[0][0], cleaned[0][1] * scale_angle
+        tc, vc = cleaned[1][0], cleaned[1][1] * scale_current
+        ref = (cleaned[2][0], cleaned[2][1] * scale_angle) if len(cleaned) > 2 else None
+        span = float(np.ptp(va))
+        if opts.angle_unit == "rad" and span > 100.0:
+            log_warnings.append(
+                f"angle spans {span:.0f} rad: is it in degrees? use --angle-unit deg"
+            )
+        if opts.current_unit == "A" and np.abs(vc).max() > 1000.0:
+            log_warnings.append(
+                f"current reaches {np.abs(vc).max():.0f} A: is it in mA? use --current-unit mA"
+            )
+        # else the median interval, snapped to a rate in whole mHz (1 kHz, not 999.9999 Hz)
+        rate_hz = opts.rate_hz or round(1.0 / estimate_sample_time(ta), 3)
+        T = 1.0 / rate_hz
+        sample_times.append(T)
+        gap_s = opts.gap_s if opts.gap_s is not None else max(0.2, 50 * T)
+        runs = split_at_gaps(ta, gap_s)
+        gaps = [(float(ta[b - 1]), float(ta[b])) for (_, b) in runs[:-1]]
+        meta_segments = _metadata_segments(info)
+        pieces: list[tuple[float, float, str | None, dict[str, float] | None]] = []
+        for a, b in runs:
+            t0, t1 = float(ta[a]), float(ta[b - 1])
+            cuts = sorted(
+                {
+                    float(s["t_start_s"])
+                    for s in meta_segments
+                    if "t_start_s" in s and t0 < float(s["t_start_s"]) < t1
+                }
+            )
+            edges = [t0, *cuts, t1 + T]
+            for lo, hi in itertools.pairwise(edges):
+                meta = next(
+                    (
+                        s
+                        for s in meta_segments
+                        if float(s.get("t_start_s", -math.inf)) - 0.5 * T
+                        <= lo
+                        <= float(s.get("t_end_s", math.inf)) + 0.5 * T
+                    ),
+                    None,
+                )
+                label = str(meta["label"]) if meta and "label" in meta else None
+                truth = ({k: float(meta[k]) for k in PARAMS if k in meta} or None) if meta else None
+                pieces.append((lo, hi - T, label, truth))
+        for lo, hi, meta_label, truth in pieces:
+            if hi - lo < 20 * T:
+                log_warnings.append(f"skipped a {hi - lo:.3f} s piece at {lo:.3f} s (too short)")
+                continue
+            grid = to_grid(lo, hi, T, (ta, va), (tc, vc), ref)
+            label = (
+                label_queue.pop(0)
+                if label_queue
+                else (meta_label or f"segment-{len(segments) + 1}")
+            )
+            say(f"replaying {label}: {grid.time_s.size} samples at {1 / T:g} Hz")
+            seg_facts = {"dropped_samples": grid.n_dropped, "jitter_s": grid.jitter_s}
+            try:
+                seg = assess_segment(
+                    label,
+                    str(path),
+                    grid.time_s,
+                    grid.angle,
+                    grid.current,
+                    grid.reference,
+                    AxisConstants(km, T),
+                    est_opts,
+                    truth,
+                    seg_facts,
+                )
+            except CamplatError:
+                raise
+            if grid.n_dropped:
+                seg = _with_warning(
+                    seg,
+                    f"{grid.n_dropped} dropped samples (no angle within "
+                    "1.5 sample times) were skipped",
+                )
+            segments.append(seg)
+        info_counts = {c.topic: c.count for c in info.channels}
+        facts.append(
+            LogFacts(
+                str(path),
+                info,
+                angle_text,
+                current_text,
+                ref_text,
+                signals[0].time_source,
+                T,
+                info_counts,
+                counts,
+                gaps,
+                float(np.mean([s.facts.get("jitter_s", 0.0) for s in segments]))
+                if segments
+                else 0.0,
+                log_warnings,
+            )
+        )
+    if not segments:
+        msg = "no segment long enough to analyse in " + ", ".join(str(p) for p in paths)
+        raise DataError(msg)
+    if label_queue:
+        msg = f"--label given {len(opts.labels)} times but only {len(segments)} segments found"
+        raise OptionError(msg)
+    top_warnings = [w for f in facts for w in f.warnings]
+    if len({round(k, 12) for k in kms}) > 1:
+        top_warnings.append(f"logs disagree on km: {sorted(set(kms))}")
+    return AnalysisResult(
+        kms[0],
+        float(np.median(sample_times)),
+        tuple(segments),
+        tuple(facts),
+        command,
+        tuple(top_warnings),
+    )
+
+
+def _with_warning(seg: SegmentAnalysis, text: str) -> SegmentAnalysis:
+    import dataclasses
+
+    return dataclasses.replace(seg, warnings=(*seg.warnings, text))
+
+
+def stderr_progress(message: str) -> None:
+    """Progress printer for the command line."""
+    print(message, file=sys.stderr, flush=True)

@@ -1,0 +1,169 @@
+"""Test helper: logs in layouts other than the simulator's, written with stock writers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.writer import Writer as McapWriter
+from mcap_ros2.writer import Writer as Ros2Writer
+
+from camplat_ident.experiment import Experiment, ExperimentOptions, load_config, run_experiment
+
+FLOAT64 = "float64 data\n"
+DYNAMIC = (
+    "string[] joint_names\ncontrol_msgs/InterfaceValue[] interface_values\n"
+    + "=" * 80
+    + "\nMSG: control_msgs/InterfaceValue\nstring[] interface_names\nfloat64[] values\n"
+)
+HEADERLESS_JS = "string[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n"
+
+
+def experiment(seconds: float = 6.0, seed: int = 0, config: str = "2c") -> Experiment:
+    return run_experiment([load_config(config)], ExperimentOptions(duration_s=seconds, seed=seed))
+
+
+def float64_topics(
+    path: Path,
+    exp: Experiment,
+    current_every: int = 1,
+    angle_scale: float = 1.0,
+    current_scale: float = 1.0,
+    angle_topic: str = "/encoder/angle",
+    metadata: dict[str, dict[str, str]] | None = None,
+) -> None:
+    """Angle and current on separate std_msgs/Float64 topics (no header: publish_time)."""
+    sim = exp.segments[0].sim
+    with path.open("wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef("std_msgs/msg/Float64", FLOAT64)
+        for k in range(sim.angle_rad.size):
+            t = round(sim.time_s[k] * 1e9) + 1_000_000_000
+            w.write_message(
+                angle_topic,
+                schema,
+                {"data": float(sim.angle_rad[k]) * angle_scale},
+                log_time=t + 300_000,
+                publish_time=t,
+            )
+            if k % current_every == 0:
+                w.write_message(
+                    "/motor/current",
+                    schema,
+                    {"data": float(sim.current_a[k]) * current_scale},
+                    log_time=t + 300_000,
+                    publish_time=t,
+                )
+        for name, data in (metadata or {}).items():
+            w._writer.add_metadata(name, data)
+        w.finish()
+
+
+def two_joint_states(path: Path, exp: Experiment) -> None:
+    """A JointState with two joints ("pitch" first) and a header stamp."""
+    from camplat_ident.io.messages import JOINT_STATE
+
+    sim = exp.segments[0].sim
+    with path.open("wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef(JOINT_STATE.name, JOINT_STATE.msgdef)
+        for k in range(sim.angle_rad.size):
+            t = round(sim.time_s[k] * 1e9)
+            w.write_message(
+                "/platform/joint_states",
+                schema,
+                {
+                    "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": ""},
+                    "name": ["pitch", "yaw"],
+                    "position": [0.1, float(sim.angle_rad[k])],
+                    "velocity": [],
+                    "effort": [0.0, float(sim.current_a[k])],
+                },
+                log_time=t,
+                publish_time=t,
+            )
+        w.finish()
+
+
+def dynamic_joint_states(path: Path, exp: Experiment) -> None:
+    """control_msgs/msg/DynamicJointState with position and effort interfaces."""
+    sim = exp.segments[0].sim
+    with path.open("wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef("control_msgs/msg/DynamicJointState", DYNAMIC)
+        for k in range(sim.angle_rad.size):
+            t = round(sim.time_s[k] * 1e9) + 5
+            w.write_message(
+                "/dynamic_joint_states",
+                schema,
+                {
+                    "joint_names": ["yaw"],
+                    "interface_values": [
+                        {
+                            "interface_names": ["position", "effort"],
+                            "values": [float(sim.angle_rad[k]), float(sim.current_a[k])],
+                        }
+                    ],
+                },
+                log_time=t,
+                publish_time=t,
+            )
+        w.finish()
+
+
+def json_topics(path: Path, exp: Experiment, topic: str = "/motor/state") -> None:
+    """One JSON topic with angle and current fields and a header stamp."""
+    sim = exp.segments[0].sim
+    with path.open("wb") as f:
+        w = McapWriter(f)
+        w.start()
+        sid = w.register_schema("Motor", "jsonschema", json.dumps({"type": "object"}).encode())
+        cid = w.register_channel(topic, "json", sid)
+        for k in range(sim.angle_rad.size):
+            t = round(sim.time_s[k] * 1e9)
+            msg: dict[str, Any] = {
+                "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}},
+                "angle": float(sim.angle_rad[k]),
+                "current": float(sim.current_a[k]),
+            }
+            w.add_message(cid, t, json.dumps(msg).encode(), t)
+        w.finish()
+
+
+def protobuf_topics(path: Path, exp: Experiment) -> None:
+    """A protobuf message with numeric fields, built from a descriptor at run time."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap_protobuf.writer import Writer as ProtoWriter
+
+    fdp = descriptor_pb2.FileDescriptorProto(name="motor.proto", package="test")
+    msg = fdp.message_type.add(name="MotorSample")
+    for number, name in enumerate(("angle", "current"), start=1):
+        msg.field.add(
+            name=name,
+            number=number,
+            type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
+            label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL,
+        )
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("test.MotorSample"))
+    sim = exp.segments[0].sim
+    with path.open("wb") as f:
+        w = ProtoWriter(f)
+        for k in range(sim.angle_rad.size):
+            t = round(sim.time_s[k] * 1e9)
+            w.write_message(
+                "/motor/pb",
+                cls(angle=float(sim.angle_rad[k]), current=float(sim.current_a[k])),
+                log_time=t,
+                publish_time=t,
+            )
+        w.finish()
+
+
+def truth_errors(estimate: dict[str, float], exp: Experiment) -> np.ndarray:
+    truth = exp.segments[0].config.plant.params.as_array()
+    est = np.array([estimate[k] for k in ("J", "d", "tau_c", "tau_u")])
+    return np.abs(est / truth - 1)

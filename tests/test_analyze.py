@@ -1,0 +1,395 @@
+"""analyze: from logs to summary, bounds, trajectories, results.mcap, figures and report."""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
+from camplat_ident.io.mcap_write import ChannelData, write_mcap
+from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
+from camplat_ident.io.simlog import write_experiment
+from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
+from cli.main import app
+from tests import log_factory as lf
+from tests.mcap_decode import decode_topics
+
+SAMPLE = Path(__file__).resolve().parent.parent / "sample_logs" / "paper_2c_4c.mcap"
+runner = CliRunner()
+PARAMS = ("J", "d", "tau_c", "tau_u")
+
+
+@pytest.fixture(scope="module")
+def sample_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("report")
+    result = runner.invoke(app, ["analyze", str(SAMPLE), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_summary_json_contract(sample_report: Path) -> None:
+    text = (sample_report / "summary.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    summary = json.loads(text)
+    assert summary["km"] == 0.1
+    assert summary["sample_time_s"] == pytest.approx(1e-3)
+    labels = [s["label"] for s in summary["segments"]]
+    assert labels == ["2c", "4c"]  # from the log's metadata
+    for seg in summary["segments"]:
+        for key in (
+            "label",
+            "log",
+            "t_start_s",
+            "t_end_s",
+            "n_samples",
+            "estimate",
+            "std",
+            "bounds",
+            "fit",
+            "quality",
+            "warnings",
+        ):
+            assert key in seg
+        assert set(seg["estimate"]) == set(PARAMS) == set(seg["std"]) == set(seg["bounds"])
+        assert seg["n_samples"] == 15000
+        truth = seg["truth"]
+        for name in PARAMS:
+            lo, hi = seg["bounds"][name]
+            assert lo <= truth[name] <= hi, (seg["label"], name)
+            assert seg["estimate"][name] == pytest.approx(truth[name], rel=0.15)
+            assert seg["std"][name] > 0
+            assert seg["quality"][name]["excited"] is True
+        assert 0 < seg["fit"]["relative_torque_error"] < 0.3
+        assert seg["fit"]["free_run_rms_error"] < 0.05  # rad over 1 s windows
+        assert seg["warnings"] == []
+    assert summary["segments"][1]["t_start_s"] == pytest.approx(20.0)
+
+
+def test_example_report_is_reproduced(sample_report: Path) -> None:
+    """reports/paper_2c_4c/summary.json is what analyze makes from the sample log."""
+    committed = json.loads(
+        (SAMPLE.parent.parent / "reports" / "paper_2c_4c" / "summary.json").read_text()
+    )
+    fresh = json.loads((sample_report / "summary.json").read_text())
+    for old, new in zip(committed["segments"], fresh["segments"], strict=True):
+        assert old["label"] == new["label"]
+        for name in PARAMS:
+            assert new["estimate"][name] == pytest.approx(old["estimate"][name], rel=1e-9)
+            assert new["std"][name] == pytest.approx(old["std"][name], rel=1e-9)
+            assert new["bounds"][name] == pytest.approx(old["bounds"][name], rel=1e-9)
+
+
+def test_bounds_toml_feeds_simulate(sample_report: Path) -> None:
+    text = (sample_report / "bounds.toml").read_text()
+    assert text.startswith("# Recommended plant-parameter bounds")
+    table = tomllib.loads(text)
+    assert set(table) == {"2c", "4c"}
+    bounds = load_bounds(sample_report / "bounds.toml")
+    assert bounds["4c"].J_kgm2[0] < 0.006 < bounds["4c"].J_kgm2[1]
+    summary = json.loads((sample_report / "summary.json").read_text())
+    assert list(bounds["2c"].tau_u_nm) == summary["segments"][0]["bounds"]["tau_u"]
+
+
+def test_trajectories_and_results_mcap(sample_report: Path) -> None:
+    import pandas as pd
+
+    df = pd.read_csv(sample_report / "trajectories.csv", index_col="time_s")
+    for column in (
+        "segment",
+        "theta_0",
+        "J_hat",
+        "d_hat",
+        "tau_c_hat",
+        "tau_u_hat",
+        "trace_P",
+        "error",
+        "resets",
+        "tau_d_hat",
+    ):
+        assert column in df.columns
+    assert len(df) == 30000
+    assert df.index[15000] == pytest.approx(20.0)
+    topics = decode_topics(sample_report / "results.mcap")
+    est = topics["/camplat_ident/estimates"]
+    log = decode_topics(SAMPLE)["/camplat/joint_states"]
+    np.testing.assert_array_equal(est["stamp_ns"], log["stamp_ns"])  # the log's time base
+    np.testing.assert_allclose(est["j_hat"], df["J_hat"].to_numpy(), rtol=1e-8)
+
+
+def test_figures_and_report(sample_report: Path) -> None:
+    for name in ("parameters.png", "friction_offset.png", "tracking.png"):
+        data = (sample_report / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    html = (sample_report / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 3
+    assert 'src="http' not in html and "<link" not in html  # self-contained
+    assert "camplat-ident analyze" in html  # the reproducing command
+    assert "/camplat/joint_states" in html and "2c" in html
+
+
+def test_python_api_dataframes() -> None:
+    result = analyze_logs([SAMPLE])
+    table = result.to_dataframe()
+    assert list(table.index) == ["2c", "4c"]
+    assert table.loc["4c", "J"] == pytest.approx(0.006, rel=0.1)
+    assert table.loc["2c", "J_min"] < 0.002 < table.loc["2c", "J_max"]
+    traj = result.trajectories()
+    assert set(traj["segment"]) == {"2c", "4c"}
+
+
+def test_bounds_contain_the_truth_over_seeds(tmp_path: Path) -> None:
+    """The recommended-bounds rule (README) on simulated logs of several seeds."""
+    widths = []
+    for seed in (11, 12, 13):
+        exp = run_experiment(
+            [load_config("2c"), load_config("4c")], ExperimentOptions(duration_s=15.0, seed=seed)
+        )
+        path = tmp_path / f"s{seed}.mcap"
+        write_experiment(path, exp)
+        for seg, truth_seg in zip(analyze_logs([path]).segments, exp.segments, strict=True):
+            truth = truth_seg.config.plant.params.as_array()
+            for j, name in enumerate(PARAMS):
+                b = seg.bounds[name]
+                assert b is not None
+                assert b[0] <= truth[j] <= b[1], (seed, seg.label, name, b, truth[j])
+                widths.append((b[1] - b[0]) / 2 / abs(truth[j]))
+    assert max(widths) < 0.8  # no wider than needed: below 80 % of the value
+    assert np.median(widths) < 0.3
+
+
+def test_float64_topics_with_alignment_units_and_km(tmp_path: Path) -> None:
+    exp = lf.experiment(8.0, seed=4)
+    path = tmp_path / "f64.mcap"
+    # current at half the rate and in mA, angle in degrees; no header: publish time
+    lf.float64_topics(path, exp, current_every=2, angle_scale=180 / math.pi, current_scale=1e3)
+    result = runner.invoke(
+        app,
+        [
+            "analyze",
+            str(path),
+            "--angle",
+            "/encoder/angle.data",
+            "--current",
+            "/motor/current.data",
+            "--angle-unit",
+            "deg",
+            "--current-unit",
+            "mA",
+            "--km",
+            "0.1",
+            "--out",
+            str(tmp_path / "out"),
+            "--label",
+            "bench",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    seg = summary["segments"][0]
+    assert seg["label"] == "bench"
+    assert summary["logs"][0]["time_source"] == "publish"
+    assert summary["sample_time_s"] == pytest.approx(1e-3)
+    errors = lf.truth_errors(seg["estimate"], exp)
+    assert errors[0] < 0.1
+    assert not (tmp_path / "out" / "tracking.png").exists()  # no reference given
+
+
+@pytest.mark.parametrize(
+    ("writer", "angle", "current"),
+    [
+        (
+            lf.two_joint_states,
+            "/platform/joint_states.position[yaw]",
+            "/platform/joint_states.effort[yaw]",
+        ),
+        (
+            lf.dynamic_joint_states,
+            "/dynamic_joint_states.interface_values[yaw].values[position]",
+            "/dynamic_joint_states.interface_values[yaw].values[effort]",
+        ),
+        (lf.json_topics, "/motor/state.angle", "/motor/state.current"),
+        (lf.protobuf_topics, "/motor/pb.angle", "/motor/pb.current"),
+    ],
+    ids=["jointstate-by-name", "dynamic-joint-state", "json", "protobuf"],
+)
+def test_encodings_and_selectors(tmp_path: Path, writer: object, angle: str, current: str) -> None:
+    exp = lf.experiment(8.0, seed=6)
+    path = tmp_path / "log.mcap"
+    writer(path, exp)  # type: ignore[operator]
+    result = analyze_logs([path], AnalyzeOptions(angle=angle, current=current, km=0.1))
+    assert len(result.segments) == 1
+    est = result.segments[0].estimate
+    assert lf.truth_errors(est, exp)[0] < 0.1
+    direct = run_sim_replay(exp)
+    assert est["J"] == pytest.approx(direct, rel=1e-6)
+
+
+def run_sim_replay(exp: object) -> float:
+    from camplat_ident.analysis import assess_segment
+    from camplat_ident.pipeline import AnalyzeOptions
+
+    seg = exp.segments[0]  # type: ignore[attr-defined]
+    sim = seg.sim
+    a = assess_segment(
+        "x",
+        "x",
+        sim.time_s,
+        sim.angle_rad,
+        sim.current_a,
+        None,
+        exp.axis,
+        AnalyzeOptions().estimator_options(),
+    )  # type: ignore[attr-defined]
+    return a.estimate["J"]
+
+
+def test_ambiguous_log_lists_candidates(tmp_path: Path) -> None:
+    path = tmp_path / "f64.mcap"
+    lf.float64_topics(path, lf.experiment(2.0))
+    result = runner.invoke(app, ["analyze", str(path), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 1
+    line = result.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: ") and "/encoder/angle.data" in line
+    assert "--angle" in line and "camplat-ident analyze" in line
+
+
+def test_km_required_without_metadata(tmp_path: Path) -> None:
+    path = tmp_path / "f64.mcap"
+    lf.float64_topics(path, lf.experiment(2.0))
+    result = runner.invoke(
+        app,
+        [
+            "analyze",
+            str(path),
+            "--angle",
+            "/encoder/angle.data",
+            "--current",
+            "/motor/current.data",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+    )
+    assert result.exit_code == 1
+    assert "--km" in result.stderr
+
+
+def test_suspicious_units_warn(tmp_path: Path) -> None:
+    path = tmp_path / "f64.mcap"
+    lf.float64_topics(path, lf.experiment(6.0), angle_scale=180 / math.pi * 30, current_scale=1e4)
+    result = analyze_logs(
+        [path], AnalyzeOptions(angle="/encoder/angle.data", current="/motor/current.data", km=0.1)
+    )
+    text = " ".join(result.warnings)
+    assert "--angle-unit deg" in text and "--current-unit mA" in text
+
+
+def test_report_escapes_text_from_the_log(tmp_path: Path) -> None:
+    exp = lf.experiment(4.0)
+    sim = exp.segments[0].sim
+    stamp = np.round(sim.time_s * 1e9).astype(np.int64)
+    topic = "<script>alert(1)</script>"
+    path = tmp_path / "evil.mcap"
+    write_mcap(
+        path,
+        [
+            ChannelData(
+                topic,
+                "cdr",
+                JOINT_STATE.name,
+                "ros2msg",
+                JOINT_STATE.msgdef.encode(),
+                stamp,
+                stamp,
+                encode_joint_states("ros2", stamp, sim.angle_rad, sim.current_a),
+            )
+        ],
+        metadata={"camplat_ident": {"km": "0.1", "note": "<b>x</b>"}},
+    )
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app, ["analyze", str(path), "--out", str(out), "--label", "<img src=x onerror=alert(2)>"]
+    )
+    assert result.exit_code == 0, result.output
+    html = (out / "report.html").read_text()
+    assert "<script>alert(1)</script>" not in html
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+    assert "<img src=x" not in html and "<b>x</b>" not in html
+
+
+def test_failed_run_keeps_previous_outputs(sample_report: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    for f in sample_report.iterdir():
+        (out / f.name).write_bytes(f.read_bytes())
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+    result = runner.invoke(
+        app,
+        [
+            "analyze",
+            str(SAMPLE),
+            "--angle",
+            "/camplat/joint_states.nope",
+            "--current",
+            "/camplat/joint_states.effort[yaw]",
+            "--out",
+            str(out),
+        ],
+    )
+    assert result.exit_code == 1
+    assert {f.name: f.read_bytes() for f in out.iterdir()} == before
+
+
+def test_progress_and_quiet(tmp_path: Path) -> None:
+    loud = runner.invoke(app, ["analyze", str(SAMPLE), "--out", str(tmp_path / "a")])
+    assert "replaying 2c" in loud.stderr
+    quiet = runner.invoke(app, ["analyze", str(SAMPLE), "--out", str(tmp_path / "b"), "--quiet"])
+    assert quiet.exit_code == 0 and quiet.stderr == ""
+
+
+def test_info_shows_topics_and_selectors() -> None:
+    result = runner.invoke(app, ["info", str(SAMPLE)])
+    assert result.exit_code == 0
+    out = result.stdout
+    assert "/camplat/joint_states" in out and "sensor_msgs/msg/JointState" in out
+    assert "30000" in out and "1000.0" in out
+    assert "--angle /camplat/joint_states.position[yaw]" in out
+    assert "metadata camplat_ident.truth" in out
+
+
+def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
+    exp = lf.experiment(3.0)
+    sim = exp.segments[0].sim
+    stamp = np.round(sim.time_s * 1e9).astype(np.int64)
+    path = tmp_path / "rest.mcap"
+    still = np.zeros_like(sim.angle_rad)
+    write_mcap(
+        path,
+        [
+            ChannelData(
+                "/js",
+                "cdr",
+                JOINT_STATE.name,
+                "ros2msg",
+                JOINT_STATE.msgdef.encode(),
+                stamp,
+                stamp,
+                encode_joint_states("ros2", stamp, still, still + 0.05),
+            )
+        ],
+    )
+    result = analyze_logs([path], AnalyzeOptions(km=0.1))
+    seg = result.segments[0]
+    assert all(seg.bounds[name] is None for name in PARAMS)
+    assert all(not seg.quality[name]["excited"] for name in PARAMS)
+    assert any("not identifiable" in w for w in seg.warnings)
+    out = tmp_path / "out"
+    from camplat_ident.io.outputs import write_outputs
+
+    write_outputs(result, out)
+    assert tomllib.loads((out / "bounds.toml").read_text()) == {"segment-1": {}}
