@@ -88,6 +88,32 @@ class Grid:
     jitter_s: float
 
 
+def _snap(
+    grid_t0: float, n: int, sample_time_s: float, ts: FloatArray, vs: FloatArray
+) -> tuple[FloatArray, NDArray[np.bool_], float]:
+    """Values of a one-message-per-sample signal put into their grid slots.
+
+    Each message goes to the slot nearest to its stamp after removing the median phase offset,
+    so stamp jitter (recording delay) up to about half a sample does not move the sample.
+    The first message of a slot wins; slots without a message are NaN. Returns the values, the
+    mask of empty slots and the RMS stamp jitter.
+    """
+    phase = (ts - grid_t0) / sample_time_s
+    offset = float(np.median(phase - np.round(phase)))
+    slot = np.round(phase - offset).astype(np.int64)
+    jitter = float(np.std((phase - offset - slot) * sample_time_s)) if slot.size else 0.0
+    out = np.full(n, np.nan)
+    inside = (slot >= 0) & (slot < n)
+    slots, first = np.unique(slot[inside], return_index=True)
+    out[slots] = vs[inside][first]
+    return out, np.isnan(out), jitter
+
+
+def _at_grid_rate(ts: FloatArray, sample_time_s: float) -> bool:
+    dt = np.diff(ts)
+    return dt.size > 0 and abs(float(np.median(dt)) / sample_time_s - 1.0) < 0.01
+
+
 def to_grid(
     t0: float,
     t1: float,
@@ -98,34 +124,46 @@ def to_grid(
 ) -> Grid:
     """Resample onto t0 + k*T within [t0, t1].
 
-    The angle is interpolated linearly; the current and the reference are held (the value of
-    the last message at or before the grid time), as a drive holds its current. A grid sample
-    with no angle message within 1.5 T is set to NaN (a dropped sample), which the estimator
-    counts and skips.
+    A signal with one message per sample (its median interval is T) is snapped: every message
+    goes to its nearest slot, so stamp jitter does not distort the differences the regression
+    takes, and a slot without a message is a dropped sample (NaN, which the estimator counts
+    and skips). A signal at another rate is resampled: the angle interpolated linearly, the
+    current and the reference held (the value of the last message at or before the grid time),
+    as a drive holds its current; grid times farther than 1.5 T from any angle message are
+    dropped.
     """
     n = int(np.floor((t1 - t0) / sample_time_s + 1e-9)) + 1
     grid = t0 + np.arange(n) * sample_time_s
     ta, va = angle
-    a = np.interp(grid, ta, va)
-    idx = np.searchsorted(ta, grid)
-    near = np.minimum(
-        np.abs(grid - ta[np.clip(idx - 1, 0, ta.size - 1)]),
-        np.abs(ta[np.clip(idx, 0, ta.size - 1)] - grid),
-    )
-    dropped = near > 1.5 * sample_time_s
-    a[dropped] = np.nan
+    if _at_grid_rate(ta, sample_time_s):
+        a, dropped, jitter = _snap(t0, n, sample_time_s, ta, va)
+    else:
+        a = np.interp(grid, ta, va)
+        idx = np.searchsorted(ta, grid)
+        near = np.minimum(
+            np.abs(grid - ta[np.clip(idx - 1, 0, ta.size - 1)]),
+            np.abs(ta[np.clip(idx, 0, ta.size - 1)] - grid),
+        )
+        dropped = near > 1.5 * sample_time_s
+        a[dropped] = np.nan
+        jitter = 0.0
 
-    def hold(sig: tuple[FloatArray, FloatArray]) -> FloatArray:
+    def resample(sig: tuple[FloatArray, FloatArray]) -> FloatArray:
         ts, vs = sig
+        if _at_grid_rate(ts, sample_time_s):
+            values, _, _ = _snap(t0, n, sample_time_s, ts, vs)
+            gaps = np.isnan(values)
+            if gaps.any() and not gaps.all():  # hold over a lost message of this signal only
+                idx = np.where(~gaps, np.arange(n), 0)
+                np.maximum.accumulate(idx, out=idx)
+                values = values[idx]
+            return values
         j = np.searchsorted(ts, grid + 1e-9 * sample_time_s, side="right") - 1
         out = vs[np.clip(j, 0, vs.size - 1)].astype(np.float64)
         out[j < 0] = vs[0]
         return out
 
-    c = hold(current)
+    c = resample(current)
     c[dropped] = np.nan
-    r = hold(reference) if reference is not None else None
-    in_range = ta[(ta >= t0 - 0.5 * sample_time_s) & (ta <= t1 + 0.5 * sample_time_s)]
-    phase = (in_range - t0) / sample_time_s
-    jitter = float(np.std((phase - np.round(phase)) * sample_time_s)) if phase.size else 0.0
+    r = resample(reference) if reference is not None else None
     return Grid(grid.astype(np.float64), a, c, r, int(dropped.sum()), jitter)

@@ -393,3 +393,47 @@ def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
 
     write_outputs(result, out)
     assert tomllib.loads((out / "bounds.toml").read_text()) == {"segment-1": {}}
+
+
+def test_several_logs_jitter_and_dropped_samples(tmp_path: Path) -> None:
+    exp_a = run_experiment([load_config("2c")], ExperimentOptions(duration_s=8.0, seed=21))
+    exp_b = run_experiment(
+        [load_config("4c")], ExperimentOptions(duration_s=8.0, seed=22, jitter_s=3e-4)
+    )
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_experiment(a, exp_a)
+    write_experiment(b, exp_b)
+    # on log times (jittered) instead of header stamps; drop a few messages from the first log
+    result = analyze_logs([a, b], AnalyzeOptions(time_source="log"))
+    assert [s.label for s in result.segments] == ["2c", "4c"]
+    assert [s.log for s in result.segments] == [str(a), str(b)]
+    facts_b = result.logs[1]
+    assert facts_b.time_source == "log"
+    assert result.segments[1].facts["jitter_s"] > 1e-4
+    for seg, exp in zip(result.segments, (exp_a, exp_b), strict=True):
+        assert lf.truth_errors(seg.estimate, exp)[0] < 0.1
+    sim = exp_a.segments[0].sim
+    keep = np.ones(sim.angle_rad.size, dtype=bool)
+    keep[3000:3040] = False  # 40 ms of lost messages
+    stamp = np.round(sim.time_s[keep] * 1e9).astype(np.int64)
+    lossy = tmp_path / "lossy.mcap"
+    write_mcap(
+        lossy,
+        [
+            ChannelData(
+                "/js",
+                "cdr",
+                JOINT_STATE.name,
+                "ros2msg",
+                JOINT_STATE.msgdef.encode(),
+                stamp,
+                stamp,
+                encode_joint_states("ros2", stamp, sim.angle_rad[keep], sim.current_a[keep]),
+            )
+        ],
+    )
+    seg = analyze_logs([lossy], AnalyzeOptions(km=0.1)).segments[0]
+    assert seg.facts["dropped_samples"] == 40
+    assert seg.replay.counters.n_nonfinite == 40
+    assert any("40 dropped samples" in w for w in seg.warnings)
+    assert lf.truth_errors(seg.estimate, exp_a)[0] < 0.1
