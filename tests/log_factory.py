@@ -167,3 +167,42 @@ def truth_errors(estimate: dict[str, float], exp: Experiment) -> np.ndarray:
     truth = exp.segments[0].config.plant.params.as_array()
     est = np.array([estimate[k] for k in ("J", "d", "tau_c", "tau_u")])
     return np.abs(est / truth - 1)
+
+
+def protobuf_joint_states(path: Path, exp: Experiment) -> None:
+    """A protobuf JointStates-like message: repeated name, position, effort, and a timestamp."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
+    from mcap_protobuf.writer import Writer as ProtoWriter
+
+    F = descriptor_pb2.FieldDescriptorProto
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name="joints.proto", package="test", dependency=["google/protobuf/timestamp.proto"]
+    )
+    msg = fdp.message_type.add(name="JointStates")
+    msg.field.add(
+        name="timestamp",
+        number=1,
+        type=F.TYPE_MESSAGE,
+        label=F.LABEL_OPTIONAL,
+        type_name=".google.protobuf.Timestamp",
+    )
+    msg.field.add(name="name", number=2, type=F.TYPE_STRING, label=F.LABEL_REPEATED)
+    msg.field.add(name="position", number=3, type=F.TYPE_DOUBLE, label=F.LABEL_REPEATED)
+    msg.field.add(name="effort", number=4, type=F.TYPE_DOUBLE, label=F.LABEL_REPEATED)
+    pool = descriptor_pool.DescriptorPool()
+    pool.AddSerializedFile(timestamp_pb2.DESCRIPTOR.serialized_pb)
+    pool.Add(fdp)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("test.JointStates"))
+    sim = exp.segments[0].sim
+    with path.open("wb") as f:
+        w = ProtoWriter(f)
+        for k in range(sim.angle_rad.size):
+            t = round(sim.time_s[k] * 1e9)
+            m = cls(
+                name=["pitch", "yaw"],
+                position=[0.0, float(sim.angle_rad[k])],
+                effort=[0.0, float(sim.current_a[k])],
+            )
+            m.timestamp.seconds, m.timestamp.nanos = t // 10**9, t % 10**9
+            w.write_message("/joints_pb", m, log_time=t + 777_000, publish_time=t + 777_000)
+        w.finish()

@@ -215,8 +215,9 @@ def test_float64_topics_with_alignment_units_and_km(tmp_path: Path) -> None:
         ),
         (lf.json_topics, "/motor/state.angle", "/motor/state.current"),
         (lf.protobuf_topics, "/motor/pb.angle", "/motor/pb.current"),
+        (lf.protobuf_joint_states, "/joints_pb.position[yaw]", "/joints_pb.effort[yaw]"),
     ],
-    ids=["jointstate-by-name", "dynamic-joint-state", "json", "protobuf"],
+    ids=["jointstate-by-name", "dynamic-joint-state", "json", "protobuf", "protobuf-joints"],
 )
 def test_encodings_and_selectors(tmp_path: Path, writer: object, angle: str, current: str) -> None:
     exp = lf.experiment(8.0, seed=6)
