@@ -22,6 +22,7 @@ A parameter the data did not excite gets no bounds (None) and a warning instead.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -31,7 +32,8 @@ from numpy.typing import NDArray
 
 from camplat_ident import kernel
 from camplat_ident.fit import free_run_fit, torque_fit
-from camplat_ident.model import AxisConstants, OffsetModel, params_from_theta
+from camplat_ident.errors import OptionError
+from camplat_ident.model import AxisConstants, OffsetModel, PlantParams, params_from_theta
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import EstimatorOptions
 
@@ -147,6 +149,59 @@ def _phases(
     return (rate > 1e-3) & (rate < 1.0), "reference"
 
 
+def encoder_quantum(angle: FloatArray) -> float:
+    """The encoder step: the typical smallest nonzero change between consecutive samples."""
+    steps = np.abs(np.diff(angle[np.isfinite(angle)]))
+    steps = steps[steps > 0]
+    if steps.size == 0:
+        return 0.0
+    small = steps[steps <= np.percentile(steps, 5)]
+    return float(np.median(small))
+
+
+def data_options(
+    base: EstimatorOptions, angle: FloatArray, sample_time_s: float
+) -> EstimatorOptions:
+    """The gate's rest threshold from the data, in the axis's own units.
+
+    min_speed = max(20 encoder counts per second, 0.5 % of the RMS speed): below it the axis is
+    taken as at rest. A fixed default in rad/s would gate half the motion of a linear axis in
+    m/s, or take stiction rests of a coarse encoder for motion.
+    """
+    finite = angle[np.isfinite(angle)]
+    if finite.size < 3:
+        return base
+    speed = np.diff(finite) / sample_time_s
+    rms = float(np.sqrt(np.mean(speed**2)))
+    threshold = max(20.0 * encoder_quantum(finite), 0.005 * rms)
+    if not (math.isfinite(threshold) and threshold > 0):
+        return base
+    return dataclasses.replace(base, gate=dataclasses.replace(base.gate, min_speed_rad_s=threshold))
+
+
+def warm_replay(
+    angle: FloatArray, current: FloatArray, axis: AxisConstants, options: EstimatorOptions
+) -> tuple[ReplayResult, EstimatorOptions]:
+    """Replay twice: the first pass finds the scale of the axis, the second starts from it.
+
+    The default initial guess suits a camera platform; on a 100 kg linear axis the Kalman model
+    would start 10^4 times off and the early samples spoil the estimate. The second replay,
+    whose result is reported, starts from the first one's estimate when that is physical.
+    """
+    first = replay(angle, current, axis, options)
+    p = first.final
+    if not (np.all(np.isfinite(p)) and p[0] > 0 and first.counters.n_updates >= MIN_UPDATES):
+        return first, options
+    bounds = options.bounds.as_rows()
+    clipped = [min(max(float(v), lo), hi) for v, (lo, hi) in zip(p, bounds, strict=True)]
+    try:
+        initial = PlantParams(*clipped)
+    except OptionError:
+        return first, options
+    warm = dataclasses.replace(options, rls=dataclasses.replace(options.rls, initial=initial))
+    return replay(angle, current, axis, warm), warm
+
+
 def assess_segment(
     label: str,
     log: str,
@@ -159,8 +214,9 @@ def assess_segment(
     truth: dict[str, float] | None = None,
     facts: dict[str, Any] | None = None,
 ) -> SegmentAnalysis:
-    """Replay a segment and assess the result (module docstring)."""
-    result = replay(angle_rad, current_a, axis, options)
+    """Replay a segment (warm-started, gate from the data) and assess the result."""
+    options = data_options(options, angle_rad, axis.sample_time_s)
+    result, options = warm_replay(angle_rad, current_a, axis, options)
     out = result.outputs
     warnings: list[str] = []
     updated = out[:, kernel.OUT_UPDATED] == 1.0

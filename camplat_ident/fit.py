@@ -164,3 +164,36 @@ def free_run_fit(
         "window_s": window_s,
         "n_windows": int(starts.size),
     }
+
+
+def benchmark_force_error(
+    p: FloatArray,
+    km: float,
+    angle: FloatArray,
+    current: FloatArray,
+    sample_time_s: float,
+    offset_cos: bool,
+) -> float:
+    """Relative force error of the EMPS benchmark's IDIM-LS procedure (Janot et al., 2019).
+
+    Position low-passed by a 4th-order Butterworth at 100 Hz forward-backward, velocity and
+    acceleration by central differences, the first 49 samples dropped, every column and the
+    force decimated by 10 (Chebyshev I, zero phase, as MATLAB's ``decimate``), then
+    ||F - F_model|| / ||F||. Needs a sample rate above 200 Hz.
+    """
+    fs = 1.0 / sample_time_s
+    q = _fill_nan(angle)
+    force = km * _fill_nan(current)
+    sos = signal.butter(4, min(100.0, 0.45 * fs), fs=fs, output="sos")
+    qf = signal.sosfiltfilt(sos, q)
+    qd = np.gradient(qf, sample_time_s)
+    qdd = np.gradient(qd, sample_time_s)
+    cols = [qdd, qd, np.sign(qd), np.cos(qf) if offset_cos else np.ones_like(qf)]
+    cols = [c[49:] for c in cols]
+    f = force[49:]
+    factor = 10 if fs >= 200.0 else 1
+    if factor > 1:
+        cols = [signal.decimate(c, factor, ftype="iir", zero_phase=True) for c in cols]
+        f = signal.decimate(f, factor, ftype="iir", zero_phase=True)
+    model = np.column_stack(cols) @ np.asarray(p, dtype=np.float64)
+    return float(np.linalg.norm(f - model) / np.linalg.norm(f))

@@ -64,8 +64,8 @@ F_MIN_SPEED, F_I_SAT, F_R, F_LAMBDA, F_ZETA, F_I_LIMIT, F_DEADBAND, F_SHORT_BETA
 N_F = 17
 # integer configuration slots
 I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
-I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD = range(6, 12)
-N_I = 12
+I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF = range(6, 13)
+N_I = 13
 # float state slots
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
 S_K1, S_K2, S_W1, S_W2, S_OMEGA0, S_TS, S_IFF, S_YF = range(7, 15)
@@ -198,6 +198,7 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_DECIM] = filt.decimation
     i[I_GATE_ON] = int(gate.enabled)
     i[I_HELD] = int(rls.held_current)
+    i[I_SIGN_DIFF] = int(rls.sign_from_difference)
     # at least 2: a row holds the currents of the two previous samples
     i[I_GATE_HOLDOFF] = max(2, math.ceil(gate.holdoff_s / T - 1e-9))
     rows = np.array(bounds.as_rows())
@@ -444,7 +445,11 @@ def _run(
             )
             if si[C_N_HIST] >= 2:
                 # regression row, input filter
-                sgn_v = 1.0 if v_hat > 0.0 else (-1.0 if v_hat < 0.0 else 0.0)
+                if i[I_SIGN_DIFF] != 0:
+                    dv = phi - sf[S_PHI2] if i[I_FORM] == 2 else sf[S_PHI1] - sf[S_PHI2]
+                else:
+                    dv = v_hat
+                sgn_v = 1.0 if dv > 0.0 else (-1.0 if dv < 0.0 else 0.0)
                 _build_row(f, i, sf, raw, phi, sgn_v)
                 if i[I_FILTER_ON] != 0:
                     if si[C_FILTER_READY] == 0:

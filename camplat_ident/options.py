@@ -85,6 +85,12 @@ class RlsOptions:
         uses (I_{k-1} + I_{k-2})/2, which is exactly what the second difference centred at k-1
         sees of a held current; False uses I_{k-1} (NOTES 4b, a current sampled at the instants).
         Default True. The paper's forms use I_{k-2} either way.
+    sign_from_difference : bool
+        Take sgn(v) in the regressor from the row's own velocity difference (phi_k - phi_{k-2}
+        for the aligned form, phi_{k-1} - phi_{k-2} otherwise), which lies exactly at the row's
+        time, instead of the Kalman velocity estimate (NOTES 9). Suits fine encoders (EMPS:
+        50 nm); with a coarse encoder the difference is 0 or one count at low speed, and the
+        Kalman estimate is better. Default False.
     """
 
     form: RegressionForm = RegressionForm.ALIGNED
@@ -94,8 +100,10 @@ class RlsOptions:
     trace_max: float = 1e2
     initial: PlantParams = field(default_factory=lambda: PlantParams(4e-3, 1e-2, 1e-2, 0.0))
     held_current: bool = True
+    sign_from_difference: bool = False
 
     def __post_init__(self) -> None:
+        _flag("sign_from_difference", self.sign_from_difference)
         _flag("held_current", self.held_current)
         _require(isinstance(self.initial, PlantParams), "initial", self.initial, "a PlantParams")
         _require(isinstance(self.form, RegressionForm), "form", self.form, "a RegressionForm")
