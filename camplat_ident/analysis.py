@@ -31,8 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident.fit import free_run_fit, torque_fit
 from camplat_ident.errors import OptionError
+from camplat_ident.fit import free_run_fit, torque_fit
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams, params_from_theta
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import EstimatorOptions
