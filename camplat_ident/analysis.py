@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from camplat_ident import kernel
 from camplat_ident.errors import OptionError
-from camplat_ident.fit import free_run_fit, torque_fit
+from camplat_ident.fit import benchmark_force_error, free_run_fit, torque_fit
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams, params_from_theta
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import EstimatorOptions
@@ -338,6 +338,9 @@ def assess_segment(
         )
     )
     fit.update(free_run_fit(p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos))
+    fit["benchmark_relative_force_error"] = benchmark_force_error(
+        p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos
+    )
     return SegmentAnalysis(
         label=label,
         log=log,

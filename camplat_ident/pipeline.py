@@ -6,6 +6,7 @@ notebooks call :func:`analyze_logs` and use the DataFrames of the result.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import sys
@@ -17,8 +18,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gaps, to_grid
-from camplat_ident.analysis import PARAMS, SegmentAnalysis, assess_segment
-from camplat_ident.errors import CamplatError, DataError, OptionError
+from camplat_ident.analysis import PARAMS, SegmentAnalysis, assess_segment, data_options
+from camplat_ident.errors import DataError, OptionError
+from camplat_ident.fit import benchmark_force_error, free_run_fit, torque_fit
 from camplat_ident.io.mcap_read import LogInfo, read_info, read_signals, suggest_selectors
 from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_TOPIC
 from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
@@ -107,6 +109,7 @@ class AnalysisResult:
     logs: tuple[LogFacts, ...]
     command: str = ""
     warnings: tuple[str, ...] = field(default=())
+    validation: tuple[dict[str, Any], ...] = field(default=())
 
     def summary(self) -> dict[str, Any]:
         """The content of summary.json."""
@@ -130,6 +133,7 @@ class AnalysisResult:
                 for f in self.logs
             ],
             "warnings": list(self.warnings),
+            "validation": [dict(v) for v in self.validation],
             "command": self.command,
         }
 
@@ -226,14 +230,149 @@ def _metadata_segments(info: LogInfo) -> list[dict[str, Any]]:
     return []
 
 
+@dataclass(frozen=True)
+class _Piece:
+    """A segment's signals on their grid, before the replay."""
+
+    label: str | None
+    truth: dict[str, float] | None
+    time_s: np.ndarray
+    angle: np.ndarray
+    current: np.ndarray
+    reference: np.ndarray | None
+    dropped: int
+    jitter_s: float
+
+
+def _read_log(
+    path: Path, opts: AnalyzeOptions, say: Callable[[str], None]
+) -> tuple[LogFacts, list[_Piece], float, float]:
+    """Read, select, clean and grid one log; split it into pieces. Returns facts, pieces, km, T."""
+    say(f"reading {path}")
+    info = read_info(path)
+    default = (
+        _joint_state_default(info, path) if opts.angle is None or opts.current is None else None
+    )
+    angle_text = opts.angle or (default[0] if default else None)
+    current_text = opts.current or (default[1] if default else None)
+    if angle_text is None:
+        raise _selection_error(info, path, "angle (give --angle)")
+    if current_text is None:
+        raise _selection_error(info, path, "current (give --current)")
+    ref_text = opts.reference or (default[2] if default and opts.angle is None else None)
+    selectors: list[Selector] = [
+        parse_selector(angle_text, "--angle"),
+        parse_selector(current_text, "--current"),
+    ]
+    if ref_text:
+        selectors.append(parse_selector(ref_text, "--reference"))
+    km = opts.km if opts.km is not None else _km_from(info)
+    if km is None:
+        msg = (
+            f"{path}: no torque constant: the log's metadata has no km; give --km "
+            "(N m/A, e.g. --km 0.1)"
+        )
+        raise DataError(msg)
+    signals = read_signals(path, selectors, opts.time_source)
+    log_warnings: list[str] = []
+    counts: dict[str, int] = {}
+    cleaned = []
+    for name, sig in zip(("angle", "current", "reference"), signals, strict=False):
+        t, v, removed = clean_signal(sig.time_s, sig.values)
+        for what, count in removed.items():
+            counts[f"{name}_{what}"] = count
+            if count:
+                log_warnings.append(f"{name}: {count} {what} samples removed")
+        if t.size < 10:
+            msg = f"{path}: {sig.selector} has only {t.size} usable samples"
+            raise DataError(msg)
+        cleaned.append((t, v))
+    scale_angle = ANGLE_UNITS[opts.angle_unit]
+    scale_current = CURRENT_UNITS[opts.current_unit]
+    ta, va = cleaned[0][0], cleaned[0][1] * scale_angle
+    tc, vc = cleaned[1][0], cleaned[1][1] * scale_current
+    ref = (cleaned[2][0], cleaned[2][1] * scale_angle) if len(cleaned) > 2 else None
+    span = float(np.ptp(va))
+    if opts.angle_unit == "rad" and span > 100.0:
+        log_warnings.append(f"angle spans {span:.0f} rad: is it in degrees? use --angle-unit deg")
+    if opts.current_unit == "A" and np.abs(vc).max() > 1000.0:
+        log_warnings.append(
+            f"current reaches {np.abs(vc).max():.0f} A: is it in mA? use --current-unit mA"
+        )
+    # else the median interval, snapped to a rate in whole mHz (1 kHz, not 999.9999 Hz)
+    rate_hz = opts.rate_hz or round(1.0 / estimate_sample_time(ta), 3)
+    T = 1.0 / rate_hz
+    gap_s = opts.gap_s if opts.gap_s is not None else max(0.2, 50 * T)
+    runs = split_at_gaps(ta, gap_s)
+    gaps = [(float(ta[b - 1]), float(ta[b])) for (_, b) in runs[:-1]]
+    meta_segments = _metadata_segments(info)
+    pieces: list[_Piece] = []
+    for a, b in runs:
+        t0, t1 = float(ta[a]), float(ta[b - 1])
+        cuts = sorted(
+            {
+                float(s["t_start_s"])
+                for s in meta_segments
+                if "t_start_s" in s and t0 < float(s["t_start_s"]) < t1
+            }
+        )
+        edges = [t0, *cuts, t1 + T]
+        for lo, hi in itertools.pairwise(edges):
+            if hi - T - lo < 20 * T:
+                log_warnings.append(f"skipped a {hi - lo:.3f} s piece at {lo:.3f} s (too short)")
+                continue
+            meta = next(
+                (
+                    s
+                    for s in meta_segments
+                    if float(s.get("t_start_s", -math.inf)) - 0.5 * T
+                    <= lo
+                    <= float(s.get("t_end_s", math.inf)) + 0.5 * T
+                ),
+                None,
+            )
+            label = str(meta["label"]) if meta and "label" in meta else None
+            truth = ({k: float(meta[k]) for k in PARAMS if k in meta} or None) if meta else None
+            grid = to_grid(lo, hi - T, T, (ta, va), (tc, vc), ref)
+            pieces.append(
+                _Piece(
+                    label,
+                    truth,
+                    grid.time_s,
+                    grid.angle,
+                    grid.current,
+                    grid.reference,
+                    grid.n_dropped,
+                    grid.jitter_s,
+                )
+            )
+    jitter = float(np.mean([p.jitter_s for p in pieces])) if pieces else 0.0
+    facts = LogFacts(
+        str(path),
+        info,
+        angle_text,
+        current_text,
+        ref_text,
+        signals[0].time_source,
+        T,
+        {c.topic: c.count for c in info.channels},
+        counts,
+        gaps,
+        jitter,
+        log_warnings,
+    )
+    return facts, pieces, km, T
+
+
 def analyze_logs(
     paths: Sequence[str | Path],
     options: AnalyzeOptions | None = None,
     *,
     progress: Callable[[str], None] | None = None,
     command: str = "",
+    validate: Sequence[str | Path] = (),
 ) -> AnalysisResult:
-    """Analyse one or more logs.
+    """Analyse one or more logs; with ``validate``, score the parameters on other logs.
 
     Raises
     ------
@@ -250,146 +389,36 @@ def analyze_logs(
     sample_times: list[float] = []
     for raw_path in paths:
         path = Path(raw_path)
-        say(f"reading {path}")
-        info = read_info(path)
-        default = (
-            _joint_state_default(info, path) if opts.angle is None or opts.current is None else None
-        )
-        angle_text = opts.angle or (default[0] if default else None)
-        current_text = opts.current or (default[1] if default else None)
-        if angle_text is None:
-            raise _selection_error(info, path, "angle (give --angle)")
-        if current_text is None:
-            raise _selection_error(info, path, "current (give --current)")
-        ref_text = opts.reference or (default[2] if default and opts.angle is None else None)
-        selectors: list[Selector] = [
-            parse_selector(angle_text, "--angle"),
-            parse_selector(current_text, "--current"),
-        ]
-        if ref_text:
-            selectors.append(parse_selector(ref_text, "--reference"))
-        km = opts.km if opts.km is not None else _km_from(info)
-        if km is None:
-            msg = (
-                f"{path}: no torque constant: the log's metadata has no km; give --km "
-                "(N m/A, e.g. --km 0.1)"
-            )
-            raise DataError(msg)
+        log_facts, pieces, km, T = _read_log(path, opts, say)
         kms.append(km)
-        signals = read_signals(path, selectors, opts.time_source)
-        log_warnings: list[str] = []
-        counts: dict[str, int] = {}
-        cleaned = []
-        for name, sig in zip(("angle", "current", "reference"), signals, strict=False):
-            t, v, removed = clean_signal(sig.time_s, sig.values)
-            for what, count in removed.items():
-                counts[f"{name}_{what}"] = count
-                if count:
-                    log_warnings.append(f"{name}: {count} {what} samples removed")
-            if t.size < 10:
-                msg = f"{path}: {sig.selector} has only {t.size} usable samples"
-                raise DataError(msg)
-            cleaned.append((t, v))
-        scale_angle = ANGLE_UNITS[opts.angle_unit]
-        scale_current = CURRENT_UNITS[opts.current_unit]
-        ta, va = cleaned[0][0], cleaned[0][1] * scale_angle
-        tc, vc = cleaned[1][0], cleaned[1][1] * scale_current
-        ref = (cleaned[2][0], cleaned[2][1] * scale_angle) if len(cleaned) > 2 else None
-        span = float(np.ptp(va))
-        if opts.angle_unit == "rad" and span > 100.0:
-            log_warnings.append(
-                f"angle spans {span:.0f} rad: is it in degrees? use --angle-unit deg"
-            )
-        if opts.current_unit == "A" and np.abs(vc).max() > 1000.0:
-            log_warnings.append(
-                f"current reaches {np.abs(vc).max():.0f} A: is it in mA? use --current-unit mA"
-            )
-        # else the median interval, snapped to a rate in whole mHz (1 kHz, not 999.9999 Hz)
-        rate_hz = opts.rate_hz or round(1.0 / estimate_sample_time(ta), 3)
-        T = 1.0 / rate_hz
         sample_times.append(T)
-        gap_s = opts.gap_s if opts.gap_s is not None else max(0.2, 50 * T)
-        runs = split_at_gaps(ta, gap_s)
-        gaps = [(float(ta[b - 1]), float(ta[b])) for (_, b) in runs[:-1]]
-        meta_segments = _metadata_segments(info)
-        pieces: list[tuple[float, float, str | None, dict[str, float] | None]] = []
-        for a, b in runs:
-            t0, t1 = float(ta[a]), float(ta[b - 1])
-            cuts = sorted(
-                {
-                    float(s["t_start_s"])
-                    for s in meta_segments
-                    if "t_start_s" in s and t0 < float(s["t_start_s"]) < t1
-                }
-            )
-            edges = [t0, *cuts, t1 + T]
-            for lo, hi in itertools.pairwise(edges):
-                meta = next(
-                    (
-                        s
-                        for s in meta_segments
-                        if float(s.get("t_start_s", -math.inf)) - 0.5 * T
-                        <= lo
-                        <= float(s.get("t_end_s", math.inf)) + 0.5 * T
-                    ),
-                    None,
-                )
-                label = str(meta["label"]) if meta and "label" in meta else None
-                truth = ({k: float(meta[k]) for k in PARAMS if k in meta} or None) if meta else None
-                pieces.append((lo, hi - T, label, truth))
-        for lo, hi, meta_label, truth in pieces:
-            if hi - lo < 20 * T:
-                log_warnings.append(f"skipped a {hi - lo:.3f} s piece at {lo:.3f} s (too short)")
-                continue
-            grid = to_grid(lo, hi, T, (ta, va), (tc, vc), ref)
+        for piece in pieces:
             label = (
                 label_queue.pop(0)
                 if label_queue
-                else (meta_label or f"segment-{len(segments) + 1}")
+                else (piece.label or f"segment-{len(segments) + 1}")
             )
-            say(f"replaying {label}: {grid.time_s.size} samples at {1 / T:g} Hz")
-            seg_facts = {"dropped_samples": grid.n_dropped, "jitter_s": grid.jitter_s}
-            try:
-                seg = assess_segment(
-                    label,
-                    str(path),
-                    grid.time_s,
-                    grid.angle,
-                    grid.current,
-                    grid.reference,
-                    AxisConstants(km, T),
-                    est_opts,
-                    truth,
-                    seg_facts,
-                )
-            except CamplatError:
-                raise
-            if grid.n_dropped:
+            say(f"replaying {label}: {piece.time_s.size} samples at {1 / T:g} Hz")
+            seg = assess_segment(
+                label,
+                str(path),
+                piece.time_s,
+                piece.angle,
+                piece.current,
+                piece.reference,
+                AxisConstants(km, T),
+                est_opts,
+                piece.truth,
+                {"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
+            )
+            if piece.dropped:
                 seg = _with_warning(
                     seg,
-                    f"{grid.n_dropped} dropped samples (no angle within "
+                    f"{piece.dropped} dropped samples (no angle within "
                     "1.5 sample times) were skipped",
                 )
             segments.append(seg)
-        info_counts = {c.topic: c.count for c in info.channels}
-        facts.append(
-            LogFacts(
-                str(path),
-                info,
-                angle_text,
-                current_text,
-                ref_text,
-                signals[0].time_source,
-                T,
-                info_counts,
-                counts,
-                gaps,
-                float(np.mean([s.facts.get("jitter_s", 0.0) for s in segments]))
-                if segments
-                else 0.0,
-                log_warnings,
-            )
-        )
+        facts.append(log_facts)
     if not segments:
         msg = "no segment long enough to analyse in " + ", ".join(str(p) for p in paths)
         raise DataError(msg)
@@ -399,6 +428,7 @@ def analyze_logs(
     top_warnings = [w for f in facts for w in f.warnings]
     if len({round(k, 12) for k in kms}) > 1:
         top_warnings.append(f"logs disagree on km: {sorted(set(kms))}")
+    validation = [row for v in validate for row in _validate(Path(v), opts, segments, say)]
     return AnalysisResult(
         kms[0],
         float(np.median(sample_times)),
@@ -406,12 +436,42 @@ def analyze_logs(
         tuple(facts),
         command,
         tuple(top_warnings),
+        tuple(validation),
     )
 
 
-def _with_warning(seg: SegmentAnalysis, text: str) -> SegmentAnalysis:
-    import dataclasses
+def _validate(
+    path: Path, opts: AnalyzeOptions, segments: list[SegmentAnalysis], say: Callable[[str], None]
+) -> list[dict[str, Any]]:
+    """Each analysed segment's parameters applied to every piece of a validation log."""
+    _, pieces, km, T = _read_log(path, dataclasses.replace(opts, labels=()), say)
+    rows = []
+    for seg in segments:
+        p = np.array([seg.estimate[name] for name in PARAMS])
+        offset_cos = seg.offset_model == OffsetModel.COS
+        for i, piece in enumerate(pieces):
+            say(f"validating {seg.label} on {path}")
+            gate = data_options(opts.estimator_options(), piece.angle, T).gate.min_speed_rad_s
+            torque = torque_fit(p, km, piece.angle, piece.current, T, offset_cos, gate)
+            free = free_run_fit(p, km, piece.angle, piece.current, T, offset_cos)
+            rows.append(
+                {
+                    "parameters_from": seg.label,
+                    "log": str(path),
+                    "segment": piece.label or f"segment-{i + 1}",
+                    "t_start_s": float(piece.time_s[0]),
+                    "t_end_s": float(piece.time_s[-1]),
+                    "relative_force_error": benchmark_force_error(
+                        p, km, piece.angle, piece.current, T, offset_cos
+                    ),
+                    "relative_torque_error": torque["relative_torque_error"],
+                    "free_run_rms_error": free["free_run_rms_error"],
+                }
+            )
+    return rows
 
+
+def _with_warning(seg: SegmentAnalysis, text: str) -> SegmentAnalysis:
     return dataclasses.replace(seg, warnings=(*seg.warnings, text))
 
 

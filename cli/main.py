@@ -176,6 +176,14 @@ def analyze(
     offset_model: Annotated[
         str, typer.Option(help="cos: tau_u*cos(phi) (rotary); const: a constant (linear axes).")
     ] = "cos",
+    validate: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--validate",
+            help="Log(s) to apply the identified parameters to "
+            "(relative force error, as the EMPS benchmark reports it).",
+        ),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress on stderr.")] = False,
 ) -> None:
     """Replay logs through the pipeline and write the report, figures, summary and bounds."""
@@ -202,6 +210,8 @@ def analyze(
             args += [flag, value]
     for name in label or ():
         args += ["--label", name]
+    for other in validate or ():
+        args += ["--validate", str(other)]
     command = " ".join(shlex.quote(a) for a in args)
     progress = None if quiet else stderr_progress
     try:
@@ -217,14 +227,76 @@ def analyze(
             labels=tuple(label or ()),
             offset_model=OffsetModel.COS if offset_model == "cos" else OffsetModel.CONST,
         )
-        result = analyze_logs(logs, options, progress=progress, command=command)
+        result = analyze_logs(
+            logs, options, progress=progress, command=command, validate=validate or ()
+        )
         write_outputs(result, out, progress)
     except CamplatError as err:
         raise _fail(err) from None
     for seg in result.segments:
         est = ", ".join(f"{k}={v:.4g}" for k, v in seg.estimate.items())
         typer.echo(f"{seg.label}: {est}")
+    for row in result.validation:
+        typer.echo(
+            f"validation: parameters of {row['parameters_from']} on {row['log']} "
+            f"{row['segment']}: relative force error "
+            f"{100 * row['relative_force_error']:.2f} %"
+        )
     typer.echo(f"wrote {out}/report.html, summary.json, bounds.toml")
+
+
+@app.command("import")
+def import_(
+    source: Annotated[Path, typer.Argument(help="CSV, Parquet or MATLAB .mat table.")],
+    out: Annotated[Path, typer.Option("--out", help="MCAP file to write.")],
+    angle: Annotated[str, typer.Option(help="Column (variable) of the angle or position.")],
+    current: Annotated[str, typer.Option(help="Column of the motor current or drive command.")],
+    time: Annotated[str | None, typer.Option("--time", help="Column of the time (s).")] = None,
+    rate: Annotated[
+        float | None, typer.Option(help="Sample rate (Hz) when there is no time column.")
+    ] = None,
+    reference: Annotated[str | None, typer.Option(help="Column of the reference.")] = None,
+    angle_unit: Annotated[str, typer.Option(help="rad, deg, m or mm.")] = "rad",
+    current_unit: Annotated[str, typer.Option(help="A, mA or V.")] = "A",
+    time_unit: Annotated[float, typer.Option(help="Seconds per unit of the time column.")] = 1.0,
+    km: Annotated[
+        str | None, typer.Option(help="Torque constant (N m/A) or the name of a scalar variable.")
+    ] = None,
+    label: Annotated[
+        str | None, typer.Option(help="Label of the run (default: file name).")
+    ] = None,
+    encoding: Annotated[str, typer.Option(help="ros2 (CDR) or json.")] = "ros2",
+) -> None:
+    """Turn a CSV, Parquet or .mat table into an MCAP log that analyze reads directly."""
+    from camplat_ident.io.importer import ImportOptions, import_table
+
+    if encoding not in ("ros2", "json"):
+        raise typer.BadParameter(f"{encoding!r}: use ros2 or json", param_hint="--encoding")
+    try:
+        meta = import_table(
+            source,
+            out,
+            ImportOptions(
+                angle=angle,
+                current=current,
+                reference=reference,
+                time=time,
+                rate_hz=rate,
+                angle_unit=angle_unit,
+                current_unit=current_unit,
+                time_unit_s=time_unit,
+                km=km,
+                label=label,
+                encoding=encoding,
+            ),
+        )
+    except CamplatError as err:
+        raise _fail(err) from None
+    seg = meta["segments"][0]  # type: ignore[index]
+    typer.echo(
+        f"wrote {out}: {seg['label']}, {seg['t_start_s']:g}..{seg['t_end_s']:g} s"
+        + (f", km {meta['km']}" if "km" in meta else "")
+    )
 
 
 @app.command()

@@ -19,19 +19,28 @@ runner = CliRunner()
 def _commands() -> list[list[str]]:
     """The simulate commands that sample_logs/README.md gives."""
     lines = (SAMPLES / "README.md").read_text().splitlines()
-    prefix = ".venv/bin/camplat-ident simulate "
+    prefix = ".venv/bin/camplat-ident "
     return [shlex.split(line.strip())[1:] for line in lines if line.strip().startswith(prefix)]
+
+
+def _needs_shared(command: list[str]) -> bool:
+    return any(arg.startswith("../shared/") for arg in command)
 
 
 def test_readme_lists_a_command_for_every_sample_log() -> None:
     outs = {Path(cmd[cmd.index("--out") + 1]).name for cmd in _commands()}
     assert outs == {p.name for p in SAMPLES.glob("*.mcap")}
-    assert sum(p.stat().st_size for p in SAMPLES.glob("*.mcap")) < 8_000_000
+    assert sum(p.stat().st_size for p in SAMPLES.glob("*.mcap")) < 10_000_000
 
 
 @pytest.mark.parametrize("command", _commands(), ids=lambda c: Path(c[c.index("--out") + 1]).name)
 def test_sample_log_is_reproduced_by_its_command(command: list[str], tmp_path: Path) -> None:
     name = Path(command[command.index("--out") + 1]).name
+    root = SAMPLES.parent
+    if _needs_shared(command):
+        if not (root.parent / "shared").is_dir():
+            pytest.skip("../shared is not present")
+        command = [str(root / a) if a.startswith("../shared/") else a for a in command]
     command = list(command)
     command[command.index("--out") + 1] = str(tmp_path / name)
     result = runner.invoke(app, command)
@@ -43,7 +52,14 @@ def test_sample_log_is_reproduced_by_its_command(command: list[str], tmp_path: P
             np.testing.assert_array_equal(
                 fresh[topic][field], golden[topic][field], err_msg=f"{name} {topic}.{field}"
             )
-    assert truth_metadata(SAMPLES / name) == truth_metadata(tmp_path / name)
+    assert _metadata(SAMPLES / name) == _metadata(tmp_path / name)
+
+
+def _metadata(path: Path) -> dict[str, dict[str, str]]:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
 
 
 def test_two_configuration_sample_holds_both_segments() -> None:

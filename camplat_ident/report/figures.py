@@ -209,6 +209,9 @@ def tracking_png(segments: Sequence[SegmentAnalysis], linear: bool = False) -> b
         ax.set_ylabel(f"error [{units['angle']}]")
         ax.set_xlabel("time in window [s]")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8, title="reference dashed")
+    if axes[0, 0].get_legend_handles_labels()[0]:
+        axes[0, 0].legend(fontsize=8, title="reference dashed")
+    elif axes[0, 1].get_legend_handles_labels()[0]:
+        axes[0, 1].legend(fontsize=8, title="reference dashed")
     fig.tight_layout()
     return _png(fig)

@@ -128,6 +128,9 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
             )
         parts.append("</table>")
         fit = seg.fit
+        step_unit = str(fit.get("one_step_error_unit"))
+        if linear:
+            step_unit = step_unit.replace("rad", "m")
         parts.append(
             "<p>fit: relative torque error "
             f"{_num(fit.get('relative_torque_error'), 3)} "
@@ -136,10 +139,29 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
             f"windows {_num(fit.get('free_run_rms_error'), 3)} (relative "
             f"{_num(fit.get('free_run_relative_error'), 3)}), one-step RMS error "
             f"{_num(fit.get('one_step_rms_error'), 3)} "
-            f"{escape(str(fit.get('one_step_error_unit')))}.</p>"
+            f"{escape(step_unit)}.</p>"
         )
         for w in seg.warnings:
             parts.append(f"<p class='warn'>warning: {escape(w)}</p>")
+    if result.validation:
+        parts.append(
+            "<h2>Validation</h2><table><tr><th>parameters of</th><th>applied to</th>"
+            "<th>relative force error</th><th>relative torque error</th>"
+            "<th>free-run RMS error</th></tr>"
+        )
+        for row in result.validation:
+            parts.append(
+                f"<tr><td>{escape(str(row['parameters_from']))}</td><td>{escape(str(row['log']))}"
+                f" {escape(str(row['segment']))}</td>"
+                f"<td class='num'>{_num(100 * row['relative_force_error'], 3)} %</td>"
+                f"<td class='num'>{_num(100 * row['relative_torque_error'], 3)} %</td>"
+                f"<td class='num'>{_num(row['free_run_rms_error'], 3)}</td></tr>"
+            )
+        parts.append(
+            "</table><p>Relative force error as the EMPS benchmark computes it "
+            "(IDIM-LS procedure: 100 Hz Butterworth, central differences, decimation "
+            "by 10).</p>"
+        )
     parts.append("<h2>Figures</h2>")
     parts.append(_img(figures.get("parameters.png"), "parameter trajectories"))
     for key in sorted(k for k in figures if k.startswith("friction_offset")):

@@ -1,0 +1,106 @@
+"""Real data: the EMPS benchmark (Janot, Gautier, Brunot 2019) through import and analyze."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from tests.mcap_decode import decode_topics
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLES = ROOT / "sample_logs"
+SHARED = ROOT.parent / "shared" / "datasets" / "emps"
+KM = "35.15065188248547"
+# published IDIM-LS values (EMPS_Description.pdf, sec. 3.4): M, Fv, Fc, offset
+REFERENCE = {"J": 95.1089, "d": 203.5034, "tau_c": 20.3935, "tau_u": -3.1648}
+BENCHMARK_VALIDATION_ERROR = 0.059824
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def emps_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("emps")
+    result = runner.invoke(
+        app,
+        [
+            "analyze",
+            str(SAMPLES / "emps_estimation.mcap"),
+            "--offset-model",
+            "const",
+            "--km",
+            KM,
+            "--validate",
+            str(SAMPLES / "emps_validation.mcap"),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_replayed_estimate_matches_the_published_values(emps_report: Path) -> None:
+    seg = json.loads((emps_report / "summary.json").read_text())["segments"][0]
+    assert seg["label"] == "estimation"
+    est = seg["estimate"]
+    for name in ("J", "d", "tau_c"):
+        assert est[name] == pytest.approx(REFERENCE[name], rel=0.03), name
+    assert est["tau_u"] == pytest.approx(REFERENCE["tau_u"], rel=0.15)
+    for name, value in REFERENCE.items():
+        lo, hi = seg["bounds"][name]
+        assert lo <= value <= hi, name
+    assert seg["warnings"] == []
+
+
+def test_validation_error_is_within_the_benchmark_margin(emps_report: Path) -> None:
+    summary = json.loads((emps_report / "summary.json").read_text())
+    (row,) = summary["validation"]
+    assert row["parameters_from"] == "estimation"
+    assert row["segment"] == "validation"
+    assert row["relative_force_error"] < 1.2 * BENCHMARK_VALIDATION_ERROR
+    est_fit = summary["segments"][0]["fit"]["benchmark_relative_force_error"]
+    assert est_fit < 1.2 * 0.040834  # the benchmark's 4.08 % on the estimation run
+
+
+def test_report_reads_as_a_linear_axis(emps_report: Path) -> None:
+    html = (emps_report / "report.html").read_text()
+    for text in ("M [kg]", "Fv [N s/m]", "Fc [N]", "offset [N]", "N/V", "Validation"):
+        assert text in html, text
+    assert "kg m²" not in html and "rad/s^2" not in html
+
+
+def test_benchmark_procedure_reproduces_the_published_errors() -> None:
+    """benchmark_force_error with the published parameters gives the published 4.08/5.98 %."""
+    from camplat_ident.fit import benchmark_force_error
+
+    p = np.array(list(REFERENCE.values()))
+    for name, published in (
+        ("emps_estimation.mcap", 0.040834),
+        ("emps_validation.mcap", BENCHMARK_VALIDATION_ERROR),
+    ):
+        js = decode_topics(SAMPLES / name)["/camplat/joint_states"]
+        err = benchmark_force_error(p, float(KM), js["position"], js["effort"], 1e-3, False)
+        assert err == pytest.approx(published, abs=0.001)
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/datasets/emps not present")
+@pytest.mark.parametrize(
+    ("log", "mat"),
+    [("emps_estimation.mcap", "DATA_EMPS.mat"), ("emps_validation.mcap", "DATA_EMPS_PULSES.mat")],
+)
+def test_sample_logs_hold_the_benchmark_data(log: str, mat: str) -> None:
+    from scipy.io import loadmat
+
+    data = loadmat(SHARED / mat)
+    topics = decode_topics(SAMPLES / log)
+    js = topics["/camplat/joint_states"]
+    np.testing.assert_array_equal(js["position"], data["qm"].ravel())
+    np.testing.assert_array_equal(js["effort"], data["vir"].ravel())
+    np.testing.assert_array_equal(topics["/camplat/reference"]["position"], data["qg"].ravel())
+    np.testing.assert_array_equal(js["stamp_ns"], np.round(data["t"].ravel() * 1e9))
