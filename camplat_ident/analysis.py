@@ -159,14 +159,30 @@ def encoder_quantum(angle: FloatArray) -> float:
     return float(np.median(small))
 
 
+def saturation_level(current: FloatArray) -> float | None:
+    """The current's saturation level, if more than 1 % (and 20) of the samples sit at it."""
+    finite = np.abs(current[np.isfinite(current)])
+    if finite.size < 20:
+        return None
+    peak = float(finite.max())
+    at_peak = finite >= 0.999 * peak
+    if peak > 0 and at_peak.mean() > 0.01 and at_peak.sum() > 20:
+        return peak
+    return None
+
+
 def data_options(
-    base: EstimatorOptions, angle: FloatArray, sample_time_s: float
+    base: EstimatorOptions,
+    angle: FloatArray,
+    sample_time_s: float,
+    current: FloatArray | None = None,
 ) -> EstimatorOptions:
-    """The gate's rest threshold from the data, in the axis's own units.
+    """The gate's thresholds from the data, in the axis's own units.
 
     min_speed = max(20 encoder counts per second, 0.5 % of the RMS speed): below it the axis is
     taken as at rest. A fixed default in rad/s would gate half the motion of a linear axis in
-    m/s, or take stiction rests of a coarse encoder for motion.
+    m/s, or take stiction rests of a coarse encoder for motion. A current that saturates (see
+    :func:`saturation_level`) is gated at 99.9 % of its limit.
     """
     finite = angle[np.isfinite(angle)]
     if finite.size < 3:
@@ -215,7 +231,7 @@ def assess_segment(
     facts: dict[str, Any] | None = None,
 ) -> SegmentAnalysis:
     """Replay a segment (warm-started, gate from the data) and assess the result."""
-    options = data_options(options, angle_rad, axis.sample_time_s)
+    options = data_options(options, angle_rad, axis.sample_time_s, current_a)
     result, options = warm_replay(angle_rad, current_a, axis, options)
     out = result.outputs
     warnings: list[str] = []

@@ -463,9 +463,16 @@ def _run(
                     y_f = raw[0]
                     for c in range(n):
                         frow[c] = raw[c + 1]
+                # a row that overflowed (absurd but finite inputs) never reaches the RLS
+                row_ok = math.isfinite(y_f)
+                for c in range(n):
+                    row_ok = row_ok and math.isfinite(frow[c])
+                if not row_ok:
+                    si[C_FILTER_READY] = 0
+                    si[C_SINCE_BAD] = 0
                 # gate: at rest or saturated, and the filter's hold-off after such a sample
-                offer = True
-                if i[I_GATE_ON] != 0:
+                offer = row_ok
+                if row_ok and i[I_GATE_ON] != 0:
                     if abs(v_hat) < f[F_MIN_SPEED] or abs(cur) >= f[F_I_SAT]:
                         si[C_SINCE_BAD] = 0
                     else:

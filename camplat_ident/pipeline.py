@@ -18,7 +18,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gaps, to_grid
-from camplat_ident.analysis import PARAMS, SegmentAnalysis, assess_segment, data_options
+from camplat_ident.analysis import (
+    PARAMS,
+    SegmentAnalysis,
+    assess_segment,
+    data_options,
+    saturation_level,
+)
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.fit import benchmark_force_error, free_run_fit, torque_fit
 from camplat_ident.io.mcap_read import LogInfo, read_info, read_signals, suggest_selectors
@@ -97,6 +103,7 @@ class LogFacts:
     gaps: list[tuple[float, float]]
     jitter_s: float
     warnings: list[str]
+    integrity: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -128,6 +135,7 @@ class AnalysisResult:
                     "counts": f.counts,
                     "gaps": [list(g) for g in f.gaps],
                     "jitter_s": f.jitter_s,
+                    "integrity": f.integrity,
                     "warnings": f.warnings,
                 }
                 for f in self.logs
@@ -244,6 +252,46 @@ class _Piece:
     jitter_s: float
 
 
+def unwrap_encoder(angle: np.ndarray) -> tuple[np.ndarray, int]:
+    """Undo jumps of one turn (2 pi) between consecutive samples of a wrapping encoder."""
+    if angle.size < 2:
+        return angle, 0
+    jumps = np.diff(angle)
+    turn = 2 * math.pi
+    wraps = np.abs(np.abs(jumps) - turn) < 0.1 * turn
+    if not wraps.any():
+        return angle, 0
+    correction = np.concatenate(
+        [[0.0], -np.cumsum(np.where(wraps, np.round(jumps / turn) * turn, 0.0))]
+    )
+    return angle + correction, int(wraps.sum())
+
+
+def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) -> list[str]:
+    """Stuck encoder (angle constant for 0.5 s while the current is large) and saturation."""
+    out = []
+    peak = saturation_level(current)
+    if peak is not None:
+        count = int((np.abs(current) >= 0.999 * peak).sum())
+        out.append(
+            f"current saturates at +-{peak:.4g} for {count} samples; these samples "
+            "carry no torque information and are skipped"
+        )
+    if angle.size > 10 and time_s.size == angle.size:
+        moving = np.concatenate([[True], np.diff(angle) != 0])
+        edges = np.flatnonzero(np.diff(np.concatenate([[1], moving.astype(int), [1]])))
+        level = np.percentile(np.abs(current), 90) if current.size else 0.0
+        for a, b in zip(edges[::2], edges[1::2], strict=False):
+            if b - a < 2 or time_s[min(b, time_s.size) - 1] - time_s[a] < 0.5:
+                continue
+            if level > 0 and np.median(np.abs(current[a:b])) > 0.5 * level:
+                out.append(
+                    f"angle does not change from {time_s[a]:.3f} to "
+                    f"{time_s[b - 1]:.3f} s while the current is large: stuck encoder?"
+                )
+    return out
+
+
 def _read_log(
     path: Path, opts: AnalyzeOptions, say: Callable[[str], None]
 ) -> tuple[LogFacts, list[_Piece], float, float]:
@@ -274,7 +322,7 @@ def _read_log(
         )
         raise DataError(msg)
     signals = read_signals(path, selectors, opts.time_source)
-    log_warnings: list[str] = []
+    log_warnings: list[str] = list(info.scan.warnings())
     counts: dict[str, int] = {}
     cleaned = []
     for name, sig in zip(("angle", "current", "reference"), signals, strict=False):
@@ -292,6 +340,12 @@ def _read_log(
     ta, va = cleaned[0][0], cleaned[0][1] * scale_angle
     tc, vc = cleaned[1][0], cleaned[1][1] * scale_current
     ref = (cleaned[2][0], cleaned[2][1] * scale_angle) if len(cleaned) > 2 else None
+    va, unwrapped = unwrap_encoder(va)
+    if unwrapped:
+        log_warnings.append(
+            f"angle wraps around at {unwrapped} places (jumps of one turn); unwrapped"
+        )
+    log_warnings.extend(signal_warnings(ta, va, vc))
     span = float(np.ptp(va))
     if opts.angle_unit == "rad" and span > 100.0:
         log_warnings.append(f"angle spans {span:.0f} rad: is it in degrees? use --angle-unit deg")
@@ -451,7 +505,9 @@ def _validate(
         offset_cos = seg.offset_model == OffsetModel.COS
         for i, piece in enumerate(pieces):
             say(f"validating {seg.label} on {path}")
-            gate = data_options(opts.estimator_options(), piece.angle, T).gate.min_speed_rad_s
+            gate = data_options(
+                opts.estimator_options(), piece.angle, T, piece.current
+            ).gate.min_speed_rad_s
             torque = torque_fit(p, km, piece.angle, piece.current, T, offset_cos, gate)
             free = free_run_fit(p, km, piece.angle, piece.current, T, offset_cos)
             rows.append(

@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 from numpy.typing import NDArray
 
 from camplat_ident.errors import CamplatError
+from camplat_ident.io.mcap_scan import ScanReport, scan
 from camplat_ident.io.selectors import Selector, SelectorError, resolve
 
 TIME_SOURCES = ("auto", "header", "publish", "log")
@@ -57,6 +56,7 @@ class LogInfo:
     metadata: dict[str, dict[str, str]]
     profile: str
     library: str
+    scan: ScanReport = field(default_factory=ScanReport)
 
     @property
     def start_ns(self) -> int:
@@ -106,6 +106,8 @@ class Signal:
 
 
 def _open(path: Path) -> Any:
+    if path.exists() and not path.is_dir():
+        _check_readable(path)
     if not path.exists():
         msg = f"{path}: no such file"
         raise LogError(msg)
@@ -116,42 +118,40 @@ def _open(path: Path) -> Any:
         msg = f"{path}: empty file, not an MCAP log"
         raise LogError(msg)
     with path.open("rb") as f:
-        magic = f.read(8)
+        magic = f.read(8)  # opened once before: errors are reported by _check_readable
     if magic != b"\x89MCAP0\r\n":
         msg = f"{path}: not an MCAP file (no MCAP magic at the start)"
         raise LogError(msg)
     return path.open("rb")
 
 
-def _wrap(path: Path, err: Exception) -> LogError:
-    text = str(err) or type(err).__name__
-    return LogError(f"{path}: cannot read the log ({text})")
+def _check_readable(path: Path) -> None:
+    try:
+        with path.open("rb") as f:
+            f.read(1)
+    except OSError as err:
+        msg = f"{path}: cannot open ({err.strerror})"
+        raise LogError(msg) from err
 
 
 def read_info(path: str | Path) -> LogInfo:
-    """Topics, schemas, message counts, time ranges and metadata of a log."""
+    """Topics, schemas, message counts, time ranges and metadata of a log (damage tolerated)."""
     p = Path(path)
+    report = ScanReport()
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema | None] = {}
+    log_times: dict[int, list[int]] = {}
     with _open(p) as f:
-        try:
-            reader = make_reader(f)
-            header = reader.get_header()
-            summary = reader.get_summary()
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            channels: dict[int, Channel] = {}
-            schemas: dict[int, Schema] = {}
-            if summary is not None:
-                channels, schemas = dict(summary.channels), dict(summary.schemas)
-            log_times: dict[int, list[int]] = {cid: [] for cid in channels}
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
-                channels.setdefault(channel.id, channel)
-                if schema is not None:
-                    schemas.setdefault(schema.id, schema)
-                log_times.setdefault(channel.id, []).append(message.log_time)
-        except (McapError, ValueError, KeyError, EOFError, OSError, UnicodeDecodeError) as err:
-            raise _wrap(p, err) from err
+        for schema, channel, message in scan(f, report):
+            channels.setdefault(channel.id, channel)
+            schemas.setdefault(channel.id, schema)
+            log_times.setdefault(channel.id, []).append(message.log_time)
+    if report.header is None and not channels:
+        msg = f"{p}: cannot read the log ({report.stop_reason or 'no records'})"
+        raise LogError(msg)
     infos = []
     for cid, channel in sorted(channels.items()):
-        schema = schemas.get(channel.schema_id)
+        schema = schemas.get(cid)
         times = np.sort(np.asarray(log_times.get(cid, []), dtype=np.int64))
         steps = np.diff(times)
         steps = steps[steps > 0]
@@ -167,7 +167,15 @@ def read_info(path: str | Path) -> LogInfo:
                 median_interval_ns=float(np.median(steps)) if steps.size else 0.0,
             )
         )
-    return LogInfo(p, tuple(infos), metadata, header.profile, header.library)
+    header = report.header
+    return LogInfo(
+        p,
+        tuple(infos),
+        report.metadata,
+        header.profile if header else "",
+        header.library if header else "",
+        report,
+    )
 
 
 class _Decoders:
@@ -284,18 +292,26 @@ def numeric_paths(message: Any, depth: int = 3) -> list[str]:
 
 
 def iter_decoded(path: str | Path, topics: list[str]) -> Iterator[tuple[Channel, Any, Any]]:
-    """(channel, message record, decoded message) for the given topics, in log-time order."""
+    """(channel, message record, decoded message) for the given topics, in file order.
+
+    Damaged chunks are skipped and a truncated file ends early (see mcap_scan); a message that
+    its decoder cannot read raises LogError.
+    """
     p = Path(path)
     decoders = _Decoders()
     with _open(p) as f:
-        try:
-            reader = make_reader(f)
-            for schema, channel, message in reader.iter_messages(topics=topics):
-                yield channel, message, decoders.decoder(schema, channel)(message.data)
-        except LogError:
-            raise
-        except Exception as err:
-            raise _wrap(p, err) from err
+        for schema, channel, message in scan(f, ScanReport(), set(topics)):
+            try:
+                decoded = decoders.decoder(schema, channel)(message.data)
+            except LogError:
+                raise
+            except Exception as err:
+                msg = (
+                    f"{p}: cannot decode a {channel.topic} message at "
+                    f"{message.log_time * 1e-9:.6f} s ({type(err).__name__}: {err})"
+                )
+                raise LogError(msg[:400]) from err
+            yield channel, message, decoded
 
 
 def read_signals(
