@@ -110,8 +110,10 @@ def _snap(
 
 
 def _at_grid_rate(ts: FloatArray, sample_time_s: float) -> bool:
+    """One message per sample: the median interval is T within 20 % (jittered stamps scatter
+    it; a signal at half or double the rate is far outside)."""
     dt = np.diff(ts)
-    return dt.size > 0 and abs(float(np.median(dt)) / sample_time_s - 1.0) < 0.01
+    return dt.size > 0 and abs(float(np.median(dt)) / sample_time_s - 1.0) < 0.2
 
 
 def to_grid(

@@ -414,6 +414,15 @@ def _read_log(
         gaps,
         jitter,
         log_warnings,
+        {
+            "truncated": info.scan.truncated,
+            "recovered_until_s": (
+                info.scan.last_log_time_ns * 1e-9
+                if info.scan.last_log_time_ns is not None
+                else None
+            ),
+            "damaged_chunks": [[a * 1e-9, b * 1e-9] for a, b, _ in info.scan.damaged_chunks],
+        },
     )
     return facts, pieces, km, T
 

@@ -303,8 +303,9 @@ def iter_decoded(path: str | Path, topics: list[str]) -> Iterator[tuple[Channel,
         for schema, channel, message in scan(f, ScanReport(), set(topics)):
             try:
                 decoded = decoders.decoder(schema, channel)(message.data)
-            except LogError:
-                raise
+            except LogError as err:
+                msg = f"{p}: {err}"
+                raise LogError(msg) from err
             except Exception as err:
                 msg = (
                     f"{p}: cannot decode a {channel.topic} message at "
@@ -387,17 +388,21 @@ def _first(decoded: Any) -> str:
 
 
 def suggest_selectors(info: LogInfo, path: str | Path) -> dict[str, list[str]]:
-    """Candidate angle/current selectors per topic from the first message of numeric topics."""
+    """Candidate selectors per topic from the first message of each topic.
+
+    Topics whose messages cannot be decoded (unknown encoding, damaged data) get no suggestion
+    instead of failing: ``info`` must describe any readable log.
+    """
     out: dict[str, list[str]] = {}
-    wanted = [c.topic for c in info.channels if c.count > 0]
-    seen: set[str] = set()
-    for channel, _, decoded in iter_decoded(path, wanted):
-        if channel.topic in seen:
+    for channel in info.channels:
+        if channel.count == 0:
             continue
-        seen.add(channel.topic)
-        paths = numeric_paths(decoded)
-        if paths:
-            out[channel.topic] = [f"{channel.topic}.{p}" for p in paths]
-        if len(seen) == len(wanted):
-            break
+        try:
+            for _, _, decoded in iter_decoded(path, [channel.topic]):
+                paths = numeric_paths(decoded)
+                if paths:
+                    out[channel.topic] = [f"{channel.topic}.{p}" for p in paths]
+                break
+        except LogError:
+            continue
     return out

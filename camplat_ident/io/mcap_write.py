@@ -203,6 +203,11 @@ def _write_stream(
         )
     for header_rec in (*schemas, *channel_records):
         put(_record(header_rec))
+    # metadata before the messages: a log cut short by a crash keeps km, labels and truth
+    metadata_indexes = []
+    for name, values in metadata.items():
+        meta = _record(Metadata(name=name, metadata=values))
+        metadata_indexes.append(MetadataIndex(offset=put(meta), length=len(meta), name=name))
 
     # all messages, merged in log-time order (ties: channel order), as flat arrays
     counts = [ch.payloads.count for ch in channels]
@@ -266,10 +271,6 @@ def _write_stream(
                 uncompressed_size=len(records),
             )
         )
-    metadata_indexes = []
-    for name, values in metadata.items():
-        meta = _record(Metadata(name=name, metadata=values))
-        metadata_indexes.append(MetadataIndex(offset=put(meta), length=len(meta), name=name))
     put(_record(DataEnd(data_section_crc=0)))
 
     summary_start = pos

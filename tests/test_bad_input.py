@@ -1,0 +1,278 @@
+"""Bad input, damaged logs and safe outputs: every case ends in a one-line error or a warning."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner, Result
+
+from camplat_ident.errors import CamplatError
+from camplat_ident.io.mcap_read import read_info
+from camplat_ident.io.mcap_write import ChannelData, write_mcap
+from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
+from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
+from cli.main import app
+from tests import log_factory as lf
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLE = ROOT / "sample_logs" / "paper_2c_4c.mcap"
+CONFORMANCE = ROOT.parent / "shared" / "datasets" / "mcap-conformance"
+runner = CliRunner()
+
+
+def one_line_error(result: Result, name: str) -> str:
+    assert result.exit_code == 1, result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) >= 1
+    last = lines[-1]
+    assert last.startswith(f"error: {name}"), last
+    assert "Traceback" not in result.output
+    return last
+
+
+def js_log(
+    path: Path,
+    time_s: np.ndarray,
+    angle: np.ndarray,
+    current: np.ndarray,
+    chunk_bytes: int = 1 << 20,
+    log_time_ns: np.ndarray | None = None,
+) -> None:
+    stamp = np.round(time_s * 1e9).astype(np.int64)
+    log_time = stamp if log_time_ns is None else log_time_ns
+    write_mcap(
+        path,
+        [
+            ChannelData(
+                "/js",
+                "cdr",
+                JOINT_STATE.name,
+                "ros2msg",
+                JOINT_STATE.msgdef.encode(),
+                log_time,
+                stamp,
+                encode_joint_states("ros2", stamp, angle, current),
+            )
+        ],
+        metadata={"camplat_ident": {"km": "0.1"}},
+        chunk_bytes=chunk_bytes,
+    )
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "random", "text", "directory"])
+@pytest.mark.parametrize("command", ["info", "analyze"])
+def test_unusable_files(tmp_path: Path, kind: str, command: str) -> None:
+    path = tmp_path / f"{kind}.mcap"
+    if kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "random":
+        path.write_bytes(random.Random(1).randbytes(5000))
+    elif kind == "text":
+        path.write_text("time,angle\n0,1\n")
+    elif kind == "directory":
+        path.mkdir()
+    args = [command, str(path)] + (["--out", str(tmp_path / "out")] if command == "analyze" else [])
+    line = one_line_error(runner.invoke(app, args), str(path))
+    expected = {
+        "missing": "no such file",
+        "empty": "empty file",
+        "random": "not an MCAP",
+        "text": "not an MCAP",
+        "directory": "directory",
+    }[kind]
+    assert expected in line
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_truncated_log_is_analysed_up_to_the_cut(tmp_path: Path) -> None:
+    data = SAMPLE.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.5)])
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["analyze", str(cut), "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    integrity = summary["logs"][0]["integrity"]
+    assert integrity["truncated"] is True
+    assert 5.0 < integrity["recovered_until_s"] < 30.0
+    assert any("truncated" in w and "recovered" in w for w in summary["warnings"])
+    assert summary["segments"][0]["label"] == "2c"
+    info = runner.invoke(app, ["info", str(cut)])
+    assert info.exit_code == 0
+
+
+def test_damaged_chunk_is_skipped_and_reported(tmp_path: Path) -> None:
+    exp = lf.experiment(8.0, seed=2)
+    sim = exp.segments[0].sim
+    path = tmp_path / "log.mcap"
+    js_log(path, sim.time_s, sim.angle_rad, sim.current_a, chunk_bytes=64 * 1024)
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0x10  # one bit flip inside a compressed chunk
+    path.write_bytes(bytes(raw))
+    info = read_info(path)
+    assert len(info.scan.damaged_chunks) == 1
+    start, end, _ = info.scan.damaged_chunks[0]
+    assert 0 < start < end
+    result = analyze_logs([path], AnalyzeOptions())
+    facts = result.logs[0]
+    assert facts.integrity["damaged_chunks"] == [[start * 1e-9, end * 1e-9]]
+    assert any("damaged chunk skipped" in w for w in result.warnings)
+    # the missing messages make a gap: both sides are analysed, nothing damaged is used
+    assert facts.counts["angle_nonfinite"] == 0
+    kept = info.channels[0].count
+    assert kept < sim.angle_rad.size
+
+
+@pytest.mark.parametrize(
+    ("selector", "message"),
+    [
+        ("nodot", "no field after the topic"),
+        ("/js.", "cannot read field"),
+        ("/js.position[]", "cannot read field"),
+        ('"/js.position', "unterminated quoted topic"),
+        ("/js.position[yaw", "cannot read field"),
+        ("/nope.data", "no topic '/nope'"),
+        ("/js.position[pitch]", "no entry named 'pitch'"),
+        ("/js.name[0]", "not a number"),
+    ],
+)
+def test_malformed_or_missing_selectors(tmp_path: Path, selector: str, message: str) -> None:
+    exp = lf.experiment(2.0)
+    sim = exp.segments[0].sim
+    path = tmp_path / "log.mcap"
+    js_log(path, sim.time_s, sim.angle_rad, sim.current_a)
+    result = runner.invoke(
+        app,
+        [
+            "analyze",
+            str(path),
+            "--angle",
+            selector,
+            "--current",
+            "/js.effort[yaw]",
+            "--out",
+            str(tmp_path / "out"),
+        ],
+    )
+    assert result.exit_code == 1
+    line = result.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: ") and message in line, line
+    if "TOPIC.FIELD" in line or "topics:" in line or "fields there" in line:
+        assert "/js" in line or "TOPIC.FIELD" in line
+
+
+def test_bad_samples_are_counted_and_never_reach_the_summary(tmp_path: Path) -> None:
+    exp = lf.experiment(8.0, seed=3)
+    sim = exp.segments[0].sim
+    t, a, c = sim.time_s.copy(), sim.angle_rad.copy(), sim.current_a.copy()
+    a[1000:1010] = np.nan
+    c[2000] = np.inf
+    t[3000] = t[2999]  # a duplicate stamp
+    order = np.arange(t.size)
+    order[4000], order[4001] = 4001, 4000  # two messages out of order
+    path = tmp_path / "bad.mcap"
+    # recorded in this order: the header stamps of two messages run backwards
+    js_log(path, t[order], a[order], c[order], log_time_ns=np.arange(t.size) * 1_000_000)
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["analyze", str(path), "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    text = (out / "summary.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    summary = json.loads(text)
+    counts = summary["logs"][0]["counts"]
+    assert counts["angle_nonfinite"] == 10
+    assert counts["current_nonfinite"] == 1
+    assert counts["angle_duplicate"] == 1
+    assert counts["angle_backwards"] == 1
+    seg = summary["segments"][0]
+    assert seg["estimate"]["J"] == pytest.approx(0.002, rel=0.1)
+
+
+def test_wraparound_stuck_encoder_and_saturation_are_reported(tmp_path: Path) -> None:
+    exp = lf.experiment(8.0, seed=4)
+    sim = exp.segments[0].sim
+    a = sim.angle_rad + 3.0  # near pi: the wrapped encoder jumps by one turn
+    wrapped = (a + math.pi) % (2 * math.pi) - math.pi
+    path = tmp_path / "wrap.mcap"
+    js_log(path, sim.time_s, wrapped, sim.current_a)
+    plain = analyze_logs([path], AnalyzeOptions())
+    assert any("wraps around" in w for w in plain.warnings)
+    ref = analyze_logs([path], AnalyzeOptions())  # unwrapped: the estimate is unaffected
+    assert ref.segments[0].estimate["J"] == pytest.approx(0.002, rel=0.1)
+    stuck = sim.angle_rad.copy()
+    stuck[4000:5000] = stuck[4000]
+    current = np.clip(sim.current_a, -1.0, 1.0)  # a drive limit at 1 A
+    current[4000:5000] = 0.9
+    path2 = tmp_path / "stuck.mcap"
+    js_log(path2, sim.time_s, stuck, current)
+    result = analyze_logs([path2], AnalyzeOptions())
+    text = " ".join(result.warnings)
+    assert "stuck encoder" in text
+    assert "saturates at +-1" in text
+
+
+@pytest.mark.skipif(not CONFORMANCE.is_dir(), reason="../shared/datasets/mcap-conformance absent")
+def test_conformance_files_work_or_fail_in_one_line(tmp_path: Path) -> None:
+    files = sorted(CONFORMANCE.rglob("*.mcap"))
+    assert len(files) == 416
+    outcomes = {"ok": 0, "error": 0}
+    for path in files:
+        for args in (
+            ["info", str(path)],
+            ["analyze", str(path), "--out", str(tmp_path / "o"), "--quiet"],
+        ):
+            result = runner.invoke(app, args)
+            assert result.exception is None or isinstance(result.exception, SystemExit), (
+                path,
+                args[0],
+                repr(result.exception),
+            )
+            if result.exit_code == 0:
+                outcomes["ok"] += 1
+            else:
+                assert result.exit_code == 1, (path, result.output)
+                lines = result.stderr.strip().splitlines()
+                assert lines and lines[-1].startswith("error: "), (path, result.output)
+                outcomes["error"] += 1
+    assert outcomes["ok"] >= 416  # info reads every conformance file
+
+
+def test_fuzzed_logs_raise_only_the_projects_errors(tmp_path: Path) -> None:
+    exp = lf.experiment(1.5, seed=5)
+    sim = exp.segments[0].sim
+    base = tmp_path / "base.mcap"
+    js_log(base, sim.time_s, sim.angle_rad, sim.current_a, chunk_bytes=8 * 1024)
+    data = base.read_bytes()
+    rng = random.Random(7)
+    outcomes = set()
+    for i in range(150):
+        raw = bytearray(data)
+        kind = i % 3
+        if kind == 0:
+            for _ in range(rng.randint(1, 8)):
+                raw[rng.randrange(len(raw))] = rng.randrange(256)
+        elif kind == 1:
+            raw = raw[: rng.randrange(8, len(raw))]
+        else:
+            start = rng.randrange(8, len(raw) - 64)
+            raw[start : start + 64] = rng.randbytes(64)
+        path = tmp_path / f"f{i}.mcap"
+        path.write_bytes(bytes(raw))
+        try:
+            read_info(path)
+            analyze_logs([path], AnalyzeOptions())
+            outcomes.add("ok")
+        except CamplatError:
+            outcomes.add("error")
+    assert outcomes == {"ok", "error"}
+
+
+def test_exit_codes_are_documented() -> None:
+    readme = (ROOT / "README.md").read_text()
+    assert "0 success, 1 input or data error, 2 usage error" in readme

@@ -1,0 +1,83 @@
+"""Property-based tests (hypothesis): selector parser, time alignment, estimator step."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from camplat_ident import AxisConstants, EstimatorOptions, replay
+from camplat_ident.align import to_grid
+from camplat_ident.io.selectors import Selector, SelectorError, Step, parse_selector
+
+identifier = st.from_regex(r"[a-z_][a-z0-9_]{0,8}", fullmatch=True)
+topic = st.lists(identifier, min_size=1, max_size=3).map(lambda parts: "/" + "/".join(parts))
+index = st.one_of(st.integers(0, 99), identifier.filter(lambda s: not s.isdigit()))
+step = st.builds(Step, identifier, st.lists(index, max_size=2).map(tuple))
+selector = st.builds(Selector, topic, st.lists(step, min_size=1, max_size=3).map(tuple))
+
+
+@given(selector)
+def test_selector_round_trip(sel: Selector) -> None:
+    assert parse_selector(str(sel)) == sel
+
+
+@given(st.text(max_size=40))
+def test_selector_parser_raises_only_selector_errors(text: str) -> None:
+    try:
+        sel = parse_selector(text)
+    except SelectorError as err:
+        message = str(err)
+        sel = None
+    if sel is None:
+        assert "e.g." in message  # every refusal shows an example
+    else:
+        assert sel.topic and sel.path
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(30, 400),
+    jitter=st.floats(0.0, 0.3),
+    drop=st.floats(0.0, 0.3),
+    seed=st.integers(0, 2**16),
+)
+def test_alignment_is_a_uniform_grid_that_keeps_values(
+    n: int, jitter: float, drop: float, seed: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    T = 1e-3
+    t = np.arange(n) * T + rng.uniform(0, jitter * T, n)
+    keep = rng.uniform(size=n) >= drop
+    keep[[0, -1]] = True
+    angle = np.cumsum(rng.normal(size=n))
+    current = rng.normal(size=n)
+    g = to_grid(t[keep][0], t[keep][-1], T, (t[keep], angle[keep]), (t[keep], current[keep]))
+    assert np.allclose(np.diff(g.time_s), T)
+    assert g.time_s.size == int(np.floor((t[keep][-1] - t[keep][0]) / T + 1e-9)) + 1
+    finite = np.isfinite(g.angle)
+    assert g.n_dropped == int((~finite).sum())
+    assert np.all(np.isin(g.angle[finite], angle[keep]))  # snapped, not invented
+    assert np.all(np.isnan(g.current[~finite]))
+    assert np.all(np.isfinite(g.current[finite]))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**16),
+    angle_scale=st.floats(1e-6, 1e3),
+    current_scale=st.floats(1e-6, 1e3),
+    n=st.integers(50, 3000),
+)
+def test_estimator_step_finite_in_finite_out(
+    seed: int, angle_scale: float, current_scale: float, n: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    angle = np.cumsum(rng.normal(size=n)) * angle_scale * 1e-3
+    current = rng.normal(size=n) * current_scale
+    result = replay(angle, current, AxisConstants(0.1, 1e-3), EstimatorOptions())
+    estimates = result.outputs[:, 5:11]  # J, d, tau_c, tau_u, trace P, error
+    assert np.all(np.isfinite(estimates[:, :5]))
+    P = result.covariance
+    assert np.array_equal(P, P.T)
+    assert np.linalg.eigvalsh(P).min() > 0
