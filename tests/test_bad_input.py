@@ -163,8 +163,8 @@ def test_malformed_or_missing_selectors(tmp_path: Path, selector: str, message: 
     assert result.exit_code == 1
     line = result.stderr.strip().splitlines()[-1]
     assert line.startswith("error: ") and message in line, line
-    if "TOPIC.FIELD" in line or "topics:" in line or "fields there" in line:
-        assert "/js" in line or "TOPIC.FIELD" in line
+    assert "e.g. " in line  # what exists, and an example selector
+    assert "/js" in line or "TOPIC.FIELD" in line
 
 
 def test_bad_samples_are_counted_and_never_reach_the_summary(tmp_path: Path) -> None:

@@ -336,7 +336,12 @@ def read_signals(
     for sel in selectors:
         if info.channel(sel.topic) is None:
             available = ", ".join(c.topic for c in info.channels) or "none"
-            msg = f"{info.path}: no topic {sel.topic!r} (selector {sel}); topics: {available}"
+            fields = [f for fs in suggest_selectors(info, path).values() for f in fs]
+            example = f"; e.g. {fields[0]}" if fields else ""
+            msg = (
+                f"{info.path}: no topic {sel.topic!r} (selector {sel}); topics: "
+                f"{available}{example}"
+            )
             raise SelectorError(msg)
     times: list[list[float]] = [[] for _ in selectors]
     values: list[list[float]] = [[] for _ in selectors]
@@ -358,7 +363,10 @@ def read_signals(
             try:
                 number = float(value)  # type: ignore[arg-type]
             except (TypeError, ValueError) as err:
-                msg = f"{info.path}: selector {sel} gives {type(value).__name__}, not a number"
+                msg = (
+                    f"{info.path}: selector {sel} gives {type(value).__name__}, not a number; "
+                    f"e.g. {channel.topic}.{_first(decoded)}"
+                )
                 raise SelectorError(msg) from err
             if time_source == "header" or (time_source == "auto" and stamp is not None):
                 if stamp is None:
