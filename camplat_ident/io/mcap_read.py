@@ -135,25 +135,25 @@ def _check_readable(path: Path) -> None:
 
 
 def read_info(path: str | Path) -> LogInfo:
-    """Topics, schemas, message counts, time ranges and metadata of a log (damage tolerated)."""
+    """Topics, schemas, message counts, time ranges and metadata of a log (damage tolerated).
+
+    One compiled pass over the chunks' message records (see io.columnar); no message is
+    decoded.
+    """
+    from camplat_ident.io.columnar import read_columns
+
     p = Path(path)
     report = ScanReport()
-    channels: dict[int, Channel] = {}
-    schemas: dict[int, Schema | None] = {}
-    log_times: dict[int, list[int]] = {}
+    times: dict[int, list[NDArray[np.int64]]] = {}
     with _open(p) as f:
-        for schema, channel, message in scan(f, report):
-            channels.setdefault(channel.id, channel)
-            schemas.setdefault(channel.id, schema)
-            log_times.setdefault(channel.id, []).append(message.log_time)
+        _, channels = read_columns(f, {}, report, times)
     if report.header is None and not channels:
         msg = f"{p}: cannot read the log ({report.stop_reason or 'no records'})"
         raise LogError(msg)
     infos = []
-    for cid, channel in sorted(channels.items()):
-        schema = schemas.get(cid)
-        times = np.sort(np.asarray(log_times.get(cid, []), dtype=np.int64))
-        steps = np.diff(times)
+    for cid, (schema, channel) in sorted(channels.items()):
+        stamps = np.sort(np.concatenate(times[cid])) if times.get(cid) else np.empty(0, np.int64)
+        steps = np.diff(stamps)
         steps = steps[steps > 0]
         infos.append(
             ChannelInfo(
@@ -161,9 +161,9 @@ def read_info(path: str | Path) -> LogInfo:
                 message_encoding=channel.message_encoding,
                 schema_name=schema.name if schema else "",
                 schema_encoding=schema.encoding if schema else "",
-                count=int(times.size),
-                first_ns=int(times[0]) if times.size else 0,
-                last_ns=int(times[-1]) if times.size else 0,
+                count=int(stamps.size),
+                first_ns=int(stamps[0]) if stamps.size else 0,
+                last_ns=int(stamps[-1]) if stamps.size else 0,
                 median_interval_ns=float(np.median(steps)) if steps.size else 0.0,
             )
         )
@@ -316,9 +316,12 @@ def iter_decoded(path: str | Path, topics: list[str]) -> Iterator[tuple[Channel,
 
 
 def read_signals(
-    path: str | Path, selectors: list[Selector], time_source: str = "auto"
+    path: str | Path, selectors: list[Selector], time_source: str = "auto", *, fast: bool = True
 ) -> list[Signal]:
-    """Extract each selector's values and times from a log in one pass.
+    """Extract each selector's values and times from a log.
+
+    Common layouts (JointState, Float64/32 in CDR) are read by the columnar reader; everything
+    else, and any message it cannot parse, by the stock decoders, with the same result.
 
     Raises
     ------
@@ -332,7 +335,6 @@ def read_signals(
         msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
         raise SelectorError(msg)
     info = read_info(path)
-    topics = sorted({s.topic for s in selectors})
     for sel in selectors:
         if info.channel(sel.topic) is None:
             available = ", ".join(c.topic for c in info.channels) or "none"
@@ -343,6 +345,58 @@ def read_signals(
                 f"{available}{example}"
             )
             raise SelectorError(msg)
+    if fast:
+        signals = _read_fast(Path(path), info, selectors, time_source)
+        if signals is not None:
+            return signals
+    return _read_stock(path, info, selectors, time_source)
+
+
+def _read_fast(
+    path: Path, info: LogInfo, selectors: list[Selector], time_source: str
+) -> list[Signal] | None:
+    """The columnar path; None when some selector's layout is not supported."""
+    from camplat_ident.io.columnar import read_columns
+
+    plans: dict[str, tuple[Selector, ...]] = {}
+    for sel in selectors:
+        plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
+    with _open(path) as f:
+        columns, _ = read_columns(f, plans, ScanReport())
+    out = []
+    for sel in selectors:
+        col = columns[sel]
+        if col.fallback:
+            return None
+        stamp, log, publish, values = col.arrays()
+        has_stamp = stamp >= 0
+        if time_source == "header":
+            if not has_stamp.all():
+                msg = f"{info.path}: {sel.topic} has no header.stamp; use --time publish"
+                raise SelectorError(msg)
+            t, src = stamp, "header"
+        elif time_source == "publish":
+            t, src = publish, "publish"
+        elif time_source == "log":
+            t, src = log, "log"
+        elif has_stamp.all():
+            t, src = stamp, "header"
+        else:
+            use_pub = publish != 0
+            t = np.where(use_pub, publish, log)
+            src = "publish" if use_pub.all() else ("log" if not use_pub.any() else "mixed")
+        if values.size == 0:
+            msg = f"{info.path}: topic {sel.topic} has no messages"
+            raise SelectorError(msg)
+        out.append(Signal(sel, np.asarray(t * 1e-9, dtype=np.float64), values, src))
+    return out
+
+
+def _read_stock(
+    path: str | Path, info: LogInfo, selectors: list[Selector], time_source: str
+) -> list[Signal]:
+    """Decode every message with the stock decoders and resolve the selectors."""
+    topics = sorted({s.topic for s in selectors})
     times: list[list[float]] = [[] for _ in selectors]
     values: list[list[float]] = [[] for _ in selectors]
     sources: list[set[str]] = [set() for _ in selectors]

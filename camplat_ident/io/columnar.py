@@ -1,0 +1,450 @@
+"""Columnar ingest: numeric fields of common message layouts as numpy arrays, chunk by chunk.
+
+The stock path decodes every message into Python objects (about 55 k messages/s for a ROS 2
+JointState here). This reader decompresses one chunk at a time (CRC checked), indexes its
+message records with one compiled pass, and gathers the selected fields with compiled CDR
+parsers, so memory stays bounded by a chunk plus the output columns.
+
+Supported (everything else falls back to the stock decoders with the same result):
+
+- ``sensor_msgs/msg/JointState`` in CDR: ``position``, ``velocity``, ``effort`` indexed by an
+  integer or a joint name, with header.stamp; frame ids and name lists may vary per message;
+- ``std_msgs/msg/Float64`` and ``Float32`` in CDR: ``data`` (no header).
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import lz4.frame
+import numpy as np
+import zstandard
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from numpy.typing import NDArray
+
+from camplat_ident._jit import jit
+from camplat_ident.io.mcap_scan import _READ_ERRORS, ScanReport
+from camplat_ident.io.selectors import Selector
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+JOINT_STATE_NAMES = ("sensor_msgs/msg/JointState", "sensor_msgs/JointState")
+FLOAT_NAMES = {
+    "std_msgs/msg/Float64": 8,
+    "std_msgs/Float64": 8,
+    "std_msgs/msg/Float32": 4,
+    "std_msgs/Float32": 4,
+}
+_ARRAYS = {"position": 0, "velocity": 1, "effort": 2}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How to read one selector fast: the kind of layout and its parameters."""
+
+    kind: str  # "joint_state" or "float"
+    array: int = 0  # JointState array: 0 position, 1 velocity, 2 effort
+    index: int = -1  # integer index, or -1 to look up ``name``
+    name: bytes = b""
+    width: int = 8  # float width for "float"
+
+
+def plan_for(selector: Selector, schema: Schema | None, channel: Channel) -> Plan | None:
+    """A fast plan for a selector on a channel, or None if the layout is not supported."""
+    if channel.message_encoding != "cdr" or schema is None or schema.encoding != "ros2msg":
+        return None
+    path = selector.path
+    if schema.name in JOINT_STATE_NAMES and len(path) == 1 and path[0].field in _ARRAYS:
+        if len(path[0].indices) != 1:
+            return None
+        idx = path[0].indices[0]
+        if isinstance(idx, int):
+            return Plan("joint_state", _ARRAYS[path[0].field], idx) if idx >= 0 else None
+        return Plan("joint_state", _ARRAYS[path[0].field], -1, idx.encode())
+    if schema.name in FLOAT_NAMES and len(path) == 1 and path[0].field == "data":
+        if path[0].indices:
+            return None
+        return Plan("float", width=FLOAT_NAMES[schema.name])
+    return None
+
+
+@jit
+def _u32(buf: NDArray[np.uint8], p: int) -> int:
+    return int(buf[p]) | (int(buf[p + 1]) << 8) | (int(buf[p + 2]) << 16) | (int(buf[p + 3]) << 24)
+
+
+@jit
+def _u64(buf: NDArray[np.uint8], p: int) -> int:
+    return _u32(buf, p) | (_u32(buf, p + 4) << 32)
+
+
+@jit
+def index_messages(
+    buf: NDArray[np.uint8],
+    channel_id: IntArray,
+    log_time: IntArray,
+    publish_time: IntArray,
+    start: IntArray,
+    length: IntArray,
+) -> int:
+    """Message records of a decompressed chunk into the arrays; returns their number, or -1 if
+    a record runs past the end (damaged)."""
+    n = buf.shape[0]
+    pos = 0
+    count = 0
+    while pos + 9 <= n:
+        op = buf[pos]
+        rec_len = _u64(buf, pos + 1)
+        body = pos + 9
+        if rec_len < 0 or body + rec_len > n:
+            return -1
+        if op == 5 and rec_len >= 22:
+            if count >= channel_id.shape[0]:
+                return -2
+            channel_id[count] = int(buf[body]) | (int(buf[body + 1]) << 8)
+            log_time[count] = _u64(buf, body + 6)
+            publish_time[count] = _u64(buf, body + 14)
+            start[count] = body + 22
+            length[count] = rec_len - 22
+            count += 1
+        pos = body + rec_len
+    return count
+
+
+@jit
+def count_definitions(buf: NDArray[np.uint8]) -> int:
+    """Schema and Channel records in a decompressed chunk."""
+    n = buf.shape[0]
+    pos = 0
+    count = 0
+    while pos + 9 <= n:
+        op = buf[pos]
+        rec_len = _u64(buf, pos + 1)
+        if op == 3 or op == 4:
+            count += 1
+        pos = pos + 9 + rec_len
+    return count
+
+
+@jit
+def _align(p: int, base: int, a: int) -> int:
+    r = (p - base) % a
+    return p if r == 0 else p + a - r
+
+
+@jit
+def parse_joint_states(
+    buf: NDArray[np.uint8],
+    start: IntArray,
+    length: IntArray,
+    array: int,
+    index: int,
+    name: NDArray[np.uint8],
+    stamp: IntArray,
+    value: FloatArray,
+    ok: NDArray[np.bool_],
+) -> None:
+    """header.stamp and array[index or name] of CDR JointState messages (little endian).
+
+    ``ok`` is False for a message this parser cannot read (big endian, malformed, joint not
+    found); the caller falls back to the stock decoder for those.
+    """
+    for m in range(start.shape[0]):
+        s = start[m]
+        end = s + length[m]
+        ok[m] = False
+        value[m] = math.nan
+        if length[m] < 12 or buf[s + 1] != 1:
+            continue
+        base = s + 4
+        p = base
+        sec = _u32(buf, p)
+        if sec >= 2**31:
+            sec -= 2**32
+        nsec = _u32(buf, p + 4)
+        p += 8
+        flen = _u32(buf, p)
+        p += 4 + flen
+        p = _align(p, base, 4)
+        if p + 4 > end:
+            continue
+        n_names = _u32(buf, p)
+        p += 4
+        found = index
+        bad = False
+        for k in range(n_names):
+            p = _align(p, base, 4)
+            if p + 4 > end:
+                bad = True
+                break
+            slen = _u32(buf, p)
+            p += 4
+            if p + slen > end:
+                bad = True
+                break
+            if index < 0 and slen - 1 == name.shape[0] and found < 0:
+                same = True
+                for c in range(name.shape[0]):
+                    if buf[p + c] != name[c]:
+                        same = False
+                        break
+                if same:
+                    found = k
+            p += slen
+        if bad or found < 0:
+            continue
+        got = False
+        for a in range(3):
+            p = _align(p, base, 4)
+            if p + 4 > end:
+                bad = True
+                break
+            count = _u32(buf, p)
+            p += 4
+            if count > 0:
+                p = _align(p, base, 8)
+            if p + 8 * count > end:
+                bad = True
+                break
+            if a == array and found < count:
+                q = p + 8 * found
+                value[m] = buf[q : q + 8].view(np.float64)[0]
+                got = True
+            p += 8 * count
+        if bad or not got:
+            continue
+        stamp[m] = sec * 1_000_000_000 + nsec
+        ok[m] = True
+
+
+def _decompress(chunk: Chunk) -> bytes:
+    if chunk.compression == "zstd":
+        return zstandard.ZstdDecompressor().decompress(
+            chunk.data, max_output_size=chunk.uncompressed_size
+        )
+    if chunk.compression == "lz4":
+        return bytes(lz4.frame.decompress(chunk.data))
+    if chunk.compression == "":
+        return bytes(chunk.data)
+    msg = f"unsupported compression {chunk.compression!r}"
+    raise ValueError(msg)
+
+
+@dataclass
+class Column:
+    """What the columnar reader gathered for one selector."""
+
+    stamp_ns: list[IntArray]
+    log_ns: list[IntArray]
+    publish_ns: list[IntArray]
+    values: list[FloatArray]
+    fallback: list[tuple[int, bytes, int, int]]  # (order, data, log, publish) not parsed
+
+    def arrays(self) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+        def cat(parts: list[IntArray] | list[FloatArray], dtype: type) -> NDArray[Any]:
+            return np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
+
+        return (
+            cat(self.stamp_ns, np.int64),
+            cat(self.log_ns, np.int64),
+            cat(self.publish_ns, np.int64),
+            cat(self.values, np.float64),
+        )
+
+
+def read_columns(
+    stream: BinaryIO,
+    plans: dict[str, tuple[Selector, ...]],
+    report: ScanReport,
+    log_times: dict[int, list[IntArray]] | None = None,
+) -> tuple[dict[Selector, Column], dict[int, tuple[Schema | None, Channel]]]:
+    """One pass over the file: gather the fields of the selectors whose layout is supported.
+
+    ``plans`` maps a topic to its selectors. Returns per selector its columns (messages whose
+    layout is not supported land in ``fallback`` as raw bytes, in file order) and the channels.
+    With ``log_times`` given, the log times of every channel's messages are collected there;
+    the header and metadata go into ``report``.
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, tuple[Schema | None, Channel]] = {}
+    plan_of: dict[int, list[tuple[Selector, Plan | None]]] = {}
+    columns = {sel: Column([], [], [], [], []) for sels in plans.values() for sel in sels}
+    order = 0
+
+    def register(channel: Channel) -> None:
+        schema = schemas.get(channel.schema_id)
+        channels[channel.id] = (schema, channel)
+        if channel.topic in plans:
+            plan_of[channel.id] = [
+                (sel, plan_for(sel, schema, channel)) for sel in plans[channel.topic]
+            ]
+
+    def take(
+        buf: NDArray[np.uint8],
+        cid: IntArray,
+        lt: IntArray,
+        pt: IntArray,
+        st: IntArray,
+        ln: IntArray,
+    ) -> None:
+        nonlocal order
+        if log_times is not None and cid.size:
+            for channel_id in np.unique(cid).tolist():
+                if channel_id in channels:  # messages of unknown channels are not counted
+                    log_times.setdefault(channel_id, []).append(lt[cid == channel_id])
+        for channel_id, targets in plan_of.items():
+            mask = cid == channel_id
+            if not mask.any():
+                continue
+            s, n, logs, pubs = st[mask], ln[mask], lt[mask], pt[mask]
+            for sel, plan in targets:
+                col = columns[sel]
+                if plan is None:
+                    for k in range(s.size):
+                        col.fallback.append(
+                            (order + k, bytes(buf[s[k] : s[k] + n[k]]), int(logs[k]), int(pubs[k]))
+                        )
+                    continue
+                if plan.kind == "float":
+                    dtype = "<f8" if plan.width == 8 else "<f4"
+                    good = n >= 4 + plan.width
+                    vals = np.full(s.size, np.nan)
+                    if good.any():
+                        idx = s[good][:, None] + 4 + np.arange(plan.width)
+                        vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
+                    col.stamp_ns.append(np.full(s.size, -1, dtype=np.int64))
+                    col.values.append(vals)
+                else:
+                    stamp = np.zeros(s.size, dtype=np.int64)
+                    vals = np.empty(s.size)
+                    okay = np.zeros(s.size, dtype=np.bool_)
+                    parse_joint_states(
+                        buf,
+                        s,
+                        n,
+                        plan.array,
+                        plan.index,
+                        np.frombuffer(plan.name, dtype=np.uint8),
+                        stamp,
+                        vals,
+                        okay,
+                    )
+                    for k in np.flatnonzero(~okay).tolist():
+                        col.fallback.append(
+                            (
+                                order + int(k),
+                                bytes(buf[s[k] : s[k] + n[k]]),
+                                int(logs[k]),
+                                int(pubs[k]),
+                            )
+                        )
+                    stamp, vals = stamp[okay], vals[okay]
+                    logs_k, pubs_k = logs[okay], pubs[okay]
+                    col.stamp_ns.append(stamp)
+                    col.values.append(vals)
+                    col.log_ns.append(logs_k)
+                    col.publish_ns.append(pubs_k)
+                    continue
+                col.log_ns.append(logs)
+                col.publish_ns.append(pubs)
+            order += int(s.size)
+
+    loose: list[Message] = []
+
+    def flush_loose() -> None:
+        if not loose:
+            return
+        data = b"".join(m.data for m in loose)
+        lens = np.array([len(m.data) for m in loose], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        cid = np.array([m.channel_id for m in loose], dtype=np.int64)
+        lt = np.array([m.log_time for m in loose], dtype=np.int64)
+        pt = np.array([m.publish_time for m in loose], dtype=np.int64)
+        report.messages += len(loose)
+        report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)
+        take(np.frombuffer(data, dtype=np.uint8), cid, lt, pt, starts, lens)
+        loose.clear()
+
+    reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 31)
+    try:
+        for record in reader.records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Header):
+                report.header = record
+            elif isinstance(record, Metadata):
+                report.metadata[record.name] = dict(record.metadata)
+            elif isinstance(record, Channel):
+                register(record)
+            elif isinstance(record, Message):
+                loose.append(record)
+                if len(loose) >= 65536:
+                    flush_loose()
+            elif isinstance(record, Chunk):
+                flush_loose()
+                try:
+                    data = _decompress(record)
+                    if record.uncompressed_crc and zlib.crc32(data) != record.uncompressed_crc:
+                        raise ValueError("CRC mismatch")
+                except Exception as err:
+                    report.damaged_chunks.append(
+                        (record.message_start_time, record.message_end_time, type(err).__name__)
+                    )
+                    continue
+                buf = np.frombuffer(data, dtype=np.uint8)
+                cap = max(1, len(data) // 31 + 1)
+                arrays = [np.empty(cap, dtype=np.int64) for _ in range(5)]
+                count = index_messages(buf, *arrays)
+                if count < 0:
+                    report.damaged_chunks.append(
+                        (record.message_start_time, record.message_end_time, "bad record")
+                    )
+                    continue
+                if count_definitions(buf):
+                    _register_inner(buf, schemas, register)
+                cid, lt, pt, st, ln = (a[:count] for a in arrays)
+                report.messages += count
+                if count:
+                    report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)
+                take(buf, cid, lt, pt, st, ln)
+            elif type(record).__name__ == "Footer":
+                report.complete = True
+        flush_loose()
+    except _READ_ERRORS as err:
+        flush_loose()
+        if not report.complete:
+            report.stop_reason = str(err) or type(err).__name__
+    return columns, channels
+
+
+def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register: object) -> None:
+    """Schema and Channel records inside a chunk (rare: most writers put them outside)."""
+    from mcap.data_stream import ReadDataStream
+
+    data = buf.tobytes()
+    pos = 0
+    n = len(data)
+    while pos + 9 <= n:
+        op = data[pos]
+        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        body = pos + 9
+        if op in (3, 4):
+            import io
+
+            stream = ReadDataStream(io.BytesIO(data[body : body + length]))
+            if op == 3:
+                schema = Schema.read(stream)
+                schemas[schema.id] = schema
+            else:
+                register(Channel.read(stream))  # type: ignore[operator]
+        pos = body + length
+
+
+def open_for_columns(path: Path) -> BinaryIO:
+    """Open a file for :func:`read_columns` (the caller has checked the magic)."""
+    return path.open("rb")
