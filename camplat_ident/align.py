@@ -10,10 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from camplat_ident.errors import DataError
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -58,13 +60,39 @@ def clean_signal(
 
 
 def estimate_sample_time(time_s: FloatArray) -> float:
-    """The log's sample time: the median interval between consecutive stamps."""
-    dt = np.diff(time_s)
+    """The log's sample time, robust to stamp jitter and lost messages.
+
+    Starting from the median interval, the messages of a growing window (101, then twice as many
+    per round, while the current estimate keeps slot assignment exact) are put
+    into slots (:func:`message_slots`) and the sample time is the least-squares slope of stamp
+    over slot. A rate within 0.01 % of a whole number of Hz is snapped to it.
+    """
+    t = time_s[np.isfinite(time_s)]
+    dt = np.diff(t)
     dt = dt[dt > 0]
     if dt.size == 0:
         msg = "cannot estimate the sample rate: fewer than two distinct time stamps"
         raise DataError(msg)
-    return float(np.median(dt))
+    T = float(np.median(dt))
+    if t.size > 20:  # 10-step intervals: ten times less jitter, single lost messages outvoted
+        ten = (t[10:] - t[:-10]) / 10.0
+        T = float(np.median(ten[ten > 0])) if (ten > 0).any() else T
+    n = min(101, t.size)
+    while True:
+        window = t[:n]
+        slots = message_slots(window, float(window[0]), T)
+        if slots[-1] > slots[0]:
+            slope = float(np.polyfit(slots.astype(np.float64), window, 1)[0])
+            if 0.5 * T < slope < 2.0 * T:
+                T = slope
+        if n == t.size:
+            break
+        # slope error ~ 3.5 * jitter / n^1.5; grow while the drift over the window stays small
+        n = min(t.size, 2 * n)
+    rate = 1.0 / T
+    if abs(rate - round(rate)) < 1e-4 * rate and round(rate) > 0:
+        return 1.0 / round(rate)
+    return T
 
 
 def split_at_gaps(time_s: FloatArray, gap_s: float) -> list[tuple[int, int]]:
@@ -88,24 +116,40 @@ class Grid:
     jitter_s: float
 
 
+def message_slots(ts: FloatArray, t0: float, sample_time_s: float) -> IntArray:
+    """Grid slot of each message of a one-message-per-sample signal.
+
+    Message k sits in slot k + round(m_k - m_0), with m_k the running median (31 messages) of
+    its phase offset (t_k - t0)/T - k: stamp jitter, even of more than half a sample, averages
+    out, while a lost message shifts the median by exactly one. Nearest-slot rounding would put
+    two jittered messages into one slot and report the emptied one as dropped.
+    """
+    k = np.arange(ts.size)
+    offset = (ts - t0) / sample_time_s - k
+    window = min(31, ts.size if ts.size % 2 else ts.size - 1)
+    median = ndimage.median_filter(offset, size=max(window, 1), mode="nearest")
+    return np.asarray(k + np.round(median - median[0]), dtype=np.int64)
+
+
 def _snap(
     grid_t0: float, n: int, sample_time_s: float, ts: FloatArray, vs: FloatArray
 ) -> tuple[FloatArray, NDArray[np.bool_], float]:
-    """Values of a one-message-per-sample signal put into their grid slots.
+    """Values of a one-message-per-sample signal put into their grid slots (message_slots).
 
-    Each message goes to the slot nearest to its stamp after removing the median phase offset,
-    so stamp jitter (recording delay) up to about half a sample does not move the sample.
     The first message of a slot wins; slots without a message are NaN. Returns the values, the
     mask of empty slots and the RMS stamp jitter.
     """
-    phase = (ts - grid_t0) / sample_time_s
-    offset = float(np.median(phase - np.round(phase)))
-    slot = np.round(phase - offset).astype(np.int64)
-    jitter = float(np.std((phase - offset - slot) * sample_time_s)) if slot.size else 0.0
+    inside = (ts >= grid_t0 - 0.5 * sample_time_s) & (ts <= grid_t0 + (n + 0.5) * sample_time_s)
+    ts, vs = ts[inside], vs[inside]
     out = np.full(n, np.nan)
-    inside = (slot >= 0) & (slot < n)
-    slots, first = np.unique(slot[inside], return_index=True)
-    out[slots] = vs[inside][first]
+    if ts.size == 0:
+        return out, np.ones(n, dtype=bool), 0.0
+    slot = message_slots(ts, ts[0], sample_time_s) + round((ts[0] - grid_t0) / sample_time_s)
+    residual = (ts - ts[0]) / sample_time_s - (slot - slot[0])
+    jitter = float(np.std(residual) * sample_time_s)
+    ok = (slot >= 0) & (slot < n)
+    slots, first = np.unique(slot[ok], return_index=True)
+    out[slots] = vs[ok][first]
     return out, np.isnan(out), jitter
 
 

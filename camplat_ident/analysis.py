@@ -3,7 +3,8 @@
 Recommended bounds (README, "Recommended bounds"): for each parameter p_j the bounds are
 p_hat_j +- h_j with
 
-    h_j = K * sqrt(s_cov_j^2 + s_traj_j^2) + shift_j + r * |p_hat_j|,   K = 4, r = 0.03
+    h_j = K * sqrt(s_cov_j^2 + s_traj_j^2) + shift_j + r * |p_hat_j|,
+    K = 4, r = max(0.03, 1.25 * relative torque error of the fit)
 
 - s_cov: the estimator's standard deviation, sigma_e^2 * tau_int * G P G' with P the final RLS
   covariance, sigma_e^2 the mean squared a-priori error over the converged half of the updates,
@@ -14,10 +15,15 @@ p_hat_j +- h_j with
 - shift: the difference between the median estimates of the step and the ramp phases of the
   reference (sec. VII: closed-loop estimates depend on the experiment), or of the two quarters
   of the converged part when there is no reference;
-- r * |p_hat|: an allowance for model error the data cannot show (unmodelled ripple, the
-  discretisation), 3 %.
+- r * |p_hat|: an allowance for model error: unmodelled dynamics (bearing ripple, the
+  discretisation) bias the estimates by up to about the share of the torque the model leaves
+  unexplained, and the estimator's covariance cannot show such a bias. At least 3 %.
 
-A parameter the data did not excite gets no bounds (None) and a warning instead.
+A parameter the data did not excite gets no bounds (None) and a warning instead. Besides too
+few informative samples, one-directional motion (tau_c, tau_u) and a relative std above 0.5,
+a parameter counts as not excited when its torque contribution |p_hat|*rms(regressor) is below
+a multiple of the torque the model leaves unexplained: 2 for J (identified from accelerations
+alone; a ramp-only log has too little of them), 0.5 for d, tau_c, tau_u.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ FloatArray = NDArray[np.float64]
 PARAMS = ("J", "d", "tau_c", "tau_u")
 BOUNDS_K = 4.0
 BOUNDS_MODEL_ALLOWANCE = 0.03
+EXCITATION_RATIO = {"J": 2.0, "d": 0.5, "tau_c": 0.5, "tau_u": 0.5}
 MIN_UPDATES = 500
 
 
@@ -269,71 +276,6 @@ def assess_segment(
             a, b = idx[: idx.size // 2], idx[idx.size // 2 :]
             shift = np.abs(np.median(p_traj[a], axis=0) - np.median(p_traj[b], axis=0))
             shift_basis = "halves of the converged part"
-    # quality
-    v_hat = out[updated, kernel.OUT_VEL]
-    frac_pos = float((v_hat > 0).mean()) if v_hat.size else 0.0
-    both_directions = 0.05 < frac_pos < 0.95
-    p0 = options.rls.p0
-    n = options.rls.form.n_theta
-    info_gain = np.diag(result.covariance) / p0
-    rel_std = std / np.maximum(np.abs(p_hat), 1e-300)
-    quality: dict[str, Any] = {
-        "n_updates": n_upd,
-        "update_fraction": n_upd / max(out.shape[0], 1),
-        "resets": int(result.counters.n_resets),
-        "nonfinite_samples": int(result.counters.n_nonfinite),
-        "both_directions": both_directions,
-        "error_correlation_samples": tau_int,
-        "shift_basis": shift_basis,
-    }
-    estimate: dict[str, float] = {}
-    stds: dict[str, float] = {}
-    bounds: dict[str, tuple[float, float] | None] = {}
-    late = upd_idx[int(0.75 * n_upd)] if n_upd else 0
-    for j, name in enumerate(PARAMS):
-        excited = (
-            n_upd >= MIN_UPDATES
-            and bool(np.isfinite(p_hat[j]))
-            and bool(np.all(info_gain[:n] < 1e-2))
-            and (both_directions or name in ("J", "d"))
-            and rel_std[j] < 0.5
-        )
-        if name == "J":
-            excited = excited and p_hat[0] > 0
-        change = abs(p_hat[j] - p_traj[late, j]) if n_upd else math.inf
-        converged = bool(change <= 0.05 * abs(p_hat[j]) + 1e-12)
-        quality[name] = {
-            "excited": bool(excited),
-            "converged": converged,
-            "relative_std": float(rel_std[j]) if np.isfinite(rel_std[j]) else None,
-        }
-        estimate[name] = float(p_hat[j])
-        stds[name] = float(std[j])
-        if excited:
-            half = (
-                BOUNDS_K * math.hypot(s_cov[j], float(np.nan_to_num(s_traj[j])))
-                + shift[j]
-                + BOUNDS_MODEL_ALLOWANCE * abs(p_hat[j])
-            )
-            lo, hi = p_hat[j] - half, p_hat[j] + half
-            if name == "J":
-                lo = max(lo, 0.1 * p_hat[j])
-            bounds[name] = (float(lo), float(hi))
-        else:
-            bounds[name] = None
-            warnings.append(
-                f"{name} is not identifiable from this segment (too little excitation: "
-                f"{n_upd} informative updates"
-                + ("" if both_directions or name in ("J", "d") else ", motion in one direction")
-                + "); no bounds recommended"
-            )
-        if excited and not converged:
-            warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
-    if n_upd < MIN_UPDATES:
-        warnings.append(
-            f"only {n_upd} of {out.shape[0]} samples were informative (axis at rest, saturated "
-            "or constant current): estimates are not trustworthy"
-        )
     offset_cos = options.rls.offset_model == OffsetModel.COS
     valid = np.isfinite(angle_rad) & np.isfinite(current_a)
     fit: dict[str, Any] = {
@@ -357,6 +299,92 @@ def assess_segment(
     fit["benchmark_relative_force_error"] = benchmark_force_error(
         p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos
     )
+    # quality
+    v_hat = out[updated, kernel.OUT_VEL]
+    frac_pos = float((v_hat > 0).mean()) if v_hat.size else 0.0
+    both_directions = 0.05 < frac_pos < 0.95
+    p0 = options.rls.p0
+    n = options.rls.form.n_theta
+    info_gain = np.diag(result.covariance) / p0
+    rel_std = std / np.maximum(np.abs(p_hat), 1e-300)
+    quality: dict[str, Any] = {
+        "n_updates": n_upd,
+        "update_fraction": n_upd / max(out.shape[0], 1),
+        "resets": int(result.counters.n_resets),
+        "nonfinite_samples": int(result.counters.n_nonfinite),
+        "both_directions": both_directions,
+        "error_correlation_samples": tau_int,
+        "shift_basis": shift_basis,
+    }
+    estimate: dict[str, float] = {}
+    stds: dict[str, float] = {}
+    bounds: dict[str, tuple[float, float] | None] = {}
+    late = upd_idx[int(0.75 * n_upd)] if n_upd else 0
+    unexplained = fit.get("torque_rms_error")
+    regressor_rms = fit.get("regressor_rms") or [math.nan] * 4
+    rel_torque = fit.get("relative_torque_error")
+    allowance = max(
+        BOUNDS_MODEL_ALLOWANCE,
+        rel_torque if rel_torque is not None and math.isfinite(rel_torque) else 0.0,
+    )
+    quality["model_error_allowance"] = allowance
+    for j, name in enumerate(PARAMS):
+        ratio = (
+            abs(p_hat[j]) * regressor_rms[j] / unexplained
+            if unexplained and math.isfinite(regressor_rms[j])
+            else math.nan
+        )
+        excited = (
+            n_upd >= MIN_UPDATES
+            and bool(np.isfinite(p_hat[j]))
+            and bool(np.all(info_gain[:n] < 1e-2))
+            and (both_directions or name in ("J", "d"))
+            and rel_std[j] < 0.5
+            and (not math.isfinite(ratio) or ratio >= EXCITATION_RATIO[name])
+        )
+        if name == "J":
+            excited = excited and p_hat[0] > 0
+        change = abs(p_hat[j] - p_traj[late, j]) if n_upd else math.inf
+        converged = bool(change <= 0.05 * abs(p_hat[j]) + 1e-12)
+        quality[name] = {
+            "excited": bool(excited),
+            "converged": converged,
+            "relative_std": float(rel_std[j]) if np.isfinite(rel_std[j]) else None,
+            "excitation_ratio": float(ratio) if math.isfinite(ratio) else None,
+        }
+        estimate[name] = float(p_hat[j])
+        stds[name] = float(std[j])
+        if excited:
+            half = (
+                BOUNDS_K * math.hypot(s_cov[j], float(np.nan_to_num(s_traj[j])))
+                + shift[j]
+                + allowance * abs(p_hat[j])
+            )
+            lo, hi = p_hat[j] - half, p_hat[j] + half
+            if name == "J":
+                lo = max(lo, 0.1 * p_hat[j])
+            if name == "tau_c" and p_hat[j] > 0:
+                lo = max(lo, 0.0)  # Coulomb friction opposes motion: never negative
+            bounds[name] = (float(lo), float(hi))
+        else:
+            bounds[name] = None
+            why = [f"{n_upd} informative updates"]
+            if not (both_directions or name in ("J", "d")):
+                why.append("motion in one direction")
+            if math.isfinite(ratio) and ratio < EXCITATION_RATIO[name]:
+                why.append(f"its torque is {ratio:.2g} times the unexplained torque")
+            warnings.append(
+                f"{name} is not identifiable from this segment (too little excitation: "
+                + ", ".join(why)
+                + "); no bounds recommended"
+            )
+        if excited and not converged:
+            warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
+    if n_upd < MIN_UPDATES:
+        warnings.append(
+            f"only {n_upd} of {out.shape[0]} samples were informative (axis at rest, saturated "
+            "or constant current): estimates are not trustworthy"
+        )
     return SegmentAnalysis(
         label=label,
         log=log,

@@ -17,6 +17,7 @@ free run
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,7 +67,7 @@ def torque_fit(
     min_speed: float,
     cutoff_hz: float = 20.0,
     valid: NDArray[np.bool_] | None = None,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Relative torque error and its RMS (N m) of the model p = (J, d, tau_c, tau_u)."""
     phi, v, acc, cur = smoothed_derivatives(angle, current, sample_time_s, cutoff_hz)
     g = np.cos(phi) if offset_cos else np.ones_like(phi)
@@ -78,12 +79,19 @@ def torque_fit(
     use[:5] = False
     use[-5:] = False
     if use.sum() < 10:
-        return {"relative_torque_error": math.nan, "torque_rms_error": math.nan, "n_samples": 0}
+        return {
+            "relative_torque_error": math.nan,
+            "torque_rms_error": math.nan,
+            "n_samples": 0,
+            "regressor_rms": [math.nan] * 4,
+        }
     err = model[use] - measured[use]
     return {
         "relative_torque_error": float(np.linalg.norm(err) / np.linalg.norm(measured[use])),
         "torque_rms_error": float(np.sqrt(np.mean(err**2))),
         "n_samples": int(use.sum()),
+        # RMS of each regressor (acceleration, velocity, sgn, offset term) where it was fitted
+        "regressor_rms": [float(np.sqrt(np.mean(c[use] ** 2))) for c in (acc, v, np.sign(v), g)],
     }
 
 

@@ -353,13 +353,15 @@ def _read_log(
         log_warnings.append(
             f"current reaches {np.abs(vc).max():.0f} A: is it in mA? use --current-unit mA"
         )
-    # else the median interval, snapped to a rate in whole mHz (1 kHz, not 999.9999 Hz)
-    rate_hz = opts.rate_hz or round(1.0 / estimate_sample_time(ta), 3)
-    T = 1.0 / rate_hz
+    origin_s = signals[0].origin_ns * 1e-9  # signal times count from here (see Signal)
+    T = 1.0 / opts.rate_hz if opts.rate_hz else estimate_sample_time(ta)
     gap_s = opts.gap_s if opts.gap_s is not None else max(0.2, 50 * T)
     runs = split_at_gaps(ta, gap_s)
-    gaps = [(float(ta[b - 1]), float(ta[b])) for (_, b) in runs[:-1]]
-    meta_segments = _metadata_segments(info)
+    gaps = [(origin_s + float(ta[b - 1]), origin_s + float(ta[b])) for (_, b) in runs[:-1]]
+    meta_segments = [
+        {**s, **{k: float(s[k]) - origin_s for k in ("t_start_s", "t_end_s") if k in s}}
+        for s in _metadata_segments(info)
+    ]
     pieces: list[_Piece] = []
     for a, b in runs:
         t0, t1 = float(ta[a]), float(ta[b - 1])
@@ -392,7 +394,7 @@ def _read_log(
                 _Piece(
                     label,
                     truth,
-                    grid.time_s,
+                    origin_s + grid.time_s,
                     grid.angle,
                     grid.current,
                     grid.reference,

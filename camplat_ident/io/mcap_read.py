@@ -7,6 +7,7 @@ raised as :class:`LogError` with the file name and what is wrong.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -92,17 +93,21 @@ class Signal:
     ----------
     selector : Selector
     time_s : (n,) float64
-        Time of each value (s, on the chosen time base), in message order.
+        Time of each value (s, on the chosen time base) after ``origin_ns``, in message order.
+        Relative, because epoch stamps (1.7e9 s) in float64 seconds keep only 0.2 us and bias
+        the differences the sample rate is estimated from.
     values : (n,) float64
     time_source : str
         "header", "publish" or "log", the time base actually used.
+    origin_ns : int
+        The time (ns) that time_s counts from; the same for all signals of one read.
     """
 
     selector: Selector
     time_s: NDArray[np.float64]
     values: NDArray[np.float64]
     time_source: str
-    notes: tuple[str, ...] = field(default=())
+    origin_ns: int = 0
 
 
 def _open(path: Path) -> Any:
@@ -364,6 +369,7 @@ def _read_fast(
     with _open(path) as f:
         columns, _ = read_columns(f, plans, ScanReport())
     out = []
+    stamps_ns: list[NDArray[np.int64]] = []
     for sel in selectors:
         col = columns[sel]
         if col.fallback:
@@ -388,8 +394,9 @@ def _read_fast(
         if values.size == 0:
             msg = f"{info.path}: topic {sel.topic} has no messages"
             raise SelectorError(msg)
-        out.append(Signal(sel, np.asarray(t * 1e-9, dtype=np.float64), values, src))
-    return out
+        out.append(Signal(sel, np.zeros(0), values, src))
+        stamps_ns.append(np.asarray(t, dtype=np.int64))
+    return _relative(out, stamps_ns)
 
 
 def _read_stock(
@@ -431,7 +438,7 @@ def _read_stock(
                 t, src = message.publish_time, "publish"
             else:
                 t, src = message.log_time, "log"
-            times[i].append(t * 1e-9)
+            times[i].append(t)
             values[i].append(number)
             sources[i].add(src)
     out = []
@@ -440,8 +447,17 @@ def _read_stock(
             msg = f"{info.path}: topic {sel.topic} has no messages"
             raise SelectorError(msg)
         src = sources[i].pop() if len(sources[i]) == 1 else "mixed"
-        out.append(Signal(sel, np.asarray(times[i]), np.asarray(values[i]), src))
-    return out
+        out.append(Signal(sel, np.zeros(0), np.asarray(values[i], dtype=np.float64), src))
+    return _relative(out, [np.asarray(t, dtype=np.int64) for t in times])
+
+
+def _relative(signals: list[Signal], times_ns: list[NDArray[np.int64]]) -> list[Signal]:
+    """Put the signals' times (integer ns) on one origin, the earliest time, in seconds."""
+    origin = min(int(t.min()) for t in times_ns if t.size)
+    return [
+        dataclasses.replace(sig, time_s=(t - origin).astype(np.float64) * 1e-9, origin_ns=origin)
+        for sig, t in zip(signals, times_ns, strict=True)
+    ]
 
 
 def _first(decoded: Any) -> str:

@@ -64,7 +64,8 @@ def bounds_toml(result: AnalysisResult) -> str:
     lines = [
         f"# Recommended plant-parameter bounds from camplat-ident {__version__}.",
         "# Made by: " + result.command.replace("\n", " "),
-        "# Rule: estimate +- (4*std + step/ramp shift + 3 % of the estimate), see the README.",
+        "# Rule: estimate +- (4*std + step/ramp shift + max(3 %, 1.25*relative torque error)",
+        "#   of the estimate), see the README.",
         "# Units: J kg m^2, d N m s/rad, tau_c N m, tau_u N m (linear axes: kg, N s/m, N, N).",
         "# Parameters the data did not excite are left out (not identifiable).",
         "",
