@@ -96,8 +96,8 @@ def load_config(spec: str) -> SegmentConfig:
 def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
     """Per-label plant-parameter bounds from a bounds.toml (as ``analyze`` writes it).
 
-    Format: one table per segment label, each with ``J``, ``d``, ``tau_c``, ``tau_u`` as
-    ``[min, max]`` pairs in SI units::
+    Format: one table per segment label, with ``J``, ``d``, ``tau_c``, ``tau_u`` as ``[min, max]``
+    pairs in SI units; a parameter left out keeps the default range::
 
         [2c]
         J = [0.0018, 0.0022]
@@ -115,16 +115,18 @@ def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
         msg = f"{p}: cannot read bounds ({err})"
         raise DataError(msg) from err
     out: dict[str, BoundsOptions] = {}
+    defaults = BoundsOptions()
     for label, entry in table.items():
         if not isinstance(entry, dict):
             msg = f"{p}: entry {label!r} is not a table; expected [label] with J, d, tau_c, tau_u"
             raise DataError(msg)
         try:
+            # a parameter analyze found not identifiable is left out: keep the default range
             out[label] = BoundsOptions(
-                J_kgm2=_pair(entry, "J"),
-                d_nms_per_rad=_pair(entry, "d"),
-                tau_c_nm=_pair(entry, "tau_c"),
-                tau_u_nm=_pair(entry, "tau_u"),
+                J_kgm2=_pair(entry, "J") if "J" in entry else defaults.J_kgm2,
+                d_nms_per_rad=_pair(entry, "d") if "d" in entry else defaults.d_nms_per_rad,
+                tau_c_nm=_pair(entry, "tau_c") if "tau_c" in entry else defaults.tau_c_nm,
+                tau_u_nm=_pair(entry, "tau_u") if "tau_u" in entry else defaults.tau_u_nm,
             )
         except (KeyError, TypeError, ValueError) as err:
             msg = f"{p}: [{label}] needs J, d, tau_c, tau_u as [min, max] pairs ({err})"

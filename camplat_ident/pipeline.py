@@ -201,14 +201,17 @@ def _joint_state_default(info: LogInfo, path: Path) -> tuple[str, str, str | Non
 
 def _selection_error(info: LogInfo, path: Path, missing: str) -> SelectorError:
     suggestions = suggest_selectors(info, path)
-    fields = [s for values in suggestions.values() for s in values][:12]
-    listed = ", ".join(fields) if fields else "no numeric fields"
-    example = (
-        f"camplat-ident analyze {path} --angle {fields[0]} --current "
-        f"{fields[1] if len(fields) > 1 else fields[0]} --out report"
-        if fields
-        else f"camplat-ident analyze {path} --angle TOPIC.FIELD --current TOPIC.FIELD --out report"
+    fields = [s for values in suggestions.values() for s in values]
+    listed = ", ".join(fields[:12]) if fields else "no numeric fields"
+    angle = next(
+        (f for f in fields if "position" in f or "angle" in f),
+        fields[0] if fields else "TOPIC.FIELD",
     )
+    current = next(
+        (f for f in fields if "effort" in f or "current" in f),
+        next((f for f in fields if f != angle), "TOPIC.FIELD"),
+    )
+    example = f"camplat-ident analyze {path} --angle {angle} --current {current} --out report"
     msg = f"{path}: cannot tell which field is the {missing}; candidates: {listed}; e.g. {example}"
     return SelectorError(msg)
 

@@ -15,7 +15,7 @@ from typing import Annotated
 import typer
 
 import camplat_ident
-from camplat_ident.errors import CamplatError
+from camplat_ident.errors import CamplatError, OptionError
 
 app = typer.Typer(
     name="camplat-ident",
@@ -50,9 +50,13 @@ def _root(
     """Identify motorised camera platform axes from logs."""
 
 
+EXIT_USAGE_ERROR = 2
+
+
 def _fail(err: CamplatError) -> typer.Exit:
+    """One line on stderr; exit 2 for an invalid option value, 1 for input or data errors."""
     typer.echo(f"error: {err}", err=True)
-    return typer.Exit(EXIT_DATA_ERROR)
+    return typer.Exit(EXIT_USAGE_ERROR if isinstance(err, OptionError) else EXIT_DATA_ERROR)
 
 
 @app.command()
@@ -133,6 +137,14 @@ def simulate(
             jitter_s=jitter,
             bounds=load_bounds(bounds) if bounds is not None else {},
         )
+        unmatched = sorted(set(options.bounds) - {c.label for c in configs})
+        if unmatched:
+            typer.echo(
+                f"warning: {bounds}: no configuration labelled {', '.join(unmatched)}; "
+                f"these bounds are not used (labels: "
+                f"{', '.join(c.label for c in configs)})",
+                err=True,
+            )
         experiment = run_experiment(configs, options)
         write_experiment(out, experiment, encoding)
     except CamplatError as err:

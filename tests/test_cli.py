@@ -35,7 +35,7 @@ def test_demo_identifies_the_2c_configuration() -> None:
 
 def test_unknown_configuration_is_a_one_line_error() -> None:
     result = runner.invoke(app, ["demo", "--config", "3c"])
-    assert result.exit_code == 1
+    assert result.exit_code == 2  # an invalid option value is a usage error
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1
     assert lines[0].startswith("error: unknown configuration '3c'")

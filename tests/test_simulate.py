@@ -20,6 +20,7 @@ from camplat_ident.experiment import (
     run_experiment,
 )
 from camplat_ident.io.simlog import write_experiment
+from camplat_ident.options import BoundsOptions
 from cli.main import app
 from tests.mcap_decode import decode_topics, truth_metadata
 
@@ -235,18 +236,20 @@ def test_custom_config_and_bounds_reach_the_controller(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("args", "message"),
+    ("args", "message", "code"),
     [
-        (["--config", "missing.toml"], "configuration file not found"),
-        (["--config", "5c"], "unknown configuration '5c'"),
-        (["--profile", "sine"], "unknown profile 'sine'"),
-        (["--duration", "0"], "duration must be > 0"),
+        (["--config", "missing.toml"], "configuration file not found", 1),
+        (["--config", "5c"], "unknown configuration '5c'", 2),
+        (["--profile", "sine"], "unknown profile 'sine'", 2),
+        (["--duration", "0"], "duration must be > 0", 2),
     ],
 )
-def test_simulate_errors_are_one_line(tmp_path: Path, args: list[str], message: str) -> None:
+def test_simulate_errors_are_one_line(
+    tmp_path: Path, args: list[str], message: str, code: int
+) -> None:
     out = tmp_path / "x.mcap"
     result = runner.invoke(app, ["simulate", "--out", str(out), *args])
-    assert result.exit_code == 1
+    assert result.exit_code == code
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1
     assert lines[0].startswith("error: ")
@@ -265,6 +268,11 @@ def test_failed_write_keeps_the_previous_log(tmp_path: Path) -> None:
 
 def test_bad_bounds_file(tmp_path: Path) -> None:
     bad = tmp_path / "b.toml"
-    bad.write_text("[2c]\nJ = [1, 2]\n")
+    bad.write_text("[2c]\nJ = [2, 1]\n")
     with pytest.raises(DataError, match=r"\[2c\] needs J, d, tau_c, tau_u"):
         load_bounds(bad)
+    partial = tmp_path / "p.toml"
+    partial.write_text("[2c]\nJ = [0.001, 0.003]\n")  # the others were not identifiable
+    bounds = load_bounds(partial)["2c"]
+    assert bounds.J_kgm2 == (0.001, 0.003)
+    assert bounds.tau_c_nm == BoundsOptions().tau_c_nm
