@@ -14,8 +14,10 @@ Supported (everything else falls back to the stock decoders with the same result
 
 from __future__ import annotations
 
+import io
 import math
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -24,7 +26,7 @@ import lz4.frame
 import numpy as np
 import zstandard
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
 from numpy.typing import NDArray
 
 from camplat_ident._jit import jit
@@ -222,6 +224,48 @@ def parse_joint_states(
         ok[m] = True
 
 
+_WANTED = {0x01: Header, 0x03: Schema, 0x04: Channel, 0x05: Message, 0x06: Chunk, 0x0C: Metadata}
+_FOOTER = 0x02
+
+
+def iter_top_records(stream: BinaryIO) -> Iterator[object]:
+    """Top-level records of an MCAP file, parsed with mcap's record classes.
+
+    Like ``StreamReader(emit_chunks=True).records`` but index, statistics and summary records
+    are skipped unparsed: the library reads every MessageIndex entry in Python, which costs
+    more than everything else in a long log. Yields a Footer-marker string at the footer.
+    Raises EOFError at a cut and ValueError on bytes that are not records.
+    """
+    magic = stream.read(8)
+    if magic != b"\x89MCAP0\r\n":
+        msg = "no MCAP magic"
+        raise ValueError(msg)
+    while True:
+        head = stream.read(9)
+        if len(head) < 9:
+            msg = "file ends inside a record header"
+            raise EOFError(msg)
+        op = head[0]
+        length = int.from_bytes(head[1:], "little")
+        if length > (1 << 33):
+            msg = f"record length {length} is not plausible"
+            raise ValueError(msg)
+        cls = _WANTED.get(op)
+        if op == _FOOTER:
+            stream.read(length)
+            yield "footer"
+            return
+        if cls is None:
+            stream.seek(length, 1)
+            continue
+        body = stream.read(length)
+        if len(body) < length:
+            msg = "file ends inside a record"
+            raise EOFError(msg)
+        data = ReadDataStream(io.BytesIO(body))
+        yield cls.read(data, length) if cls is Message else cls.read(data)
+
+
 def _decompress(chunk: Chunk) -> bytes:
     if chunk.compression == "zstd":
         return zstandard.ZstdDecompressor().decompress(
@@ -370,9 +414,8 @@ def read_columns(
         take(np.frombuffer(data, dtype=np.uint8), cid, lt, pt, starts, lens)
         loose.clear()
 
-    reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 31)
     try:
-        for record in reader.records:
+        for record in iter_top_records(stream):
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Header):
@@ -412,7 +455,7 @@ def read_columns(
                 if count:
                     report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)
                 take(buf, cid, lt, pt, st, ln)
-            elif type(record).__name__ == "Footer":
+            elif record == "footer":
                 report.complete = True
         flush_loose()
     except _READ_ERRORS as err:
@@ -424,8 +467,6 @@ def read_columns(
 
 def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register: object) -> None:
     """Schema and Channel records inside a chunk (rare: most writers put them outside)."""
-    from mcap.data_stream import ReadDataStream
-
     data = buf.tobytes()
     pos = 0
     n = len(data)
@@ -434,8 +475,6 @@ def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register
         length = int.from_bytes(data[pos + 1 : pos + 9], "little")
         body = pos + 9
         if op in (3, 4):
-            import io
-
             stream = ReadDataStream(io.BytesIO(data[body : body + length]))
             if op == 3:
                 schema = Schema.read(stream)

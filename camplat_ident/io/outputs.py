@@ -7,6 +7,7 @@ outputs as they were and no half-written file.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -26,7 +27,7 @@ from camplat_ident.io.mcap_write import ChannelData, write_mcap
 from camplat_ident.model import OffsetModel
 from camplat_ident.pipeline import AnalysisResult
 
-MAX_TRAJECTORY_ROWS = 200_000
+MAX_TRAJECTORY_ROWS = 50_000  # CSV formatting costs ~20 us a row: decimate beyond this
 RESULTS_TOPIC = "/camplat_ident/estimates"
 
 
@@ -94,12 +95,23 @@ def bounds_toml(result: AnalysisResult) -> str:
 
 
 def trajectories_csv(result: AnalysisResult) -> str:
-    """Per-sample trajectories, decimated to at most MAX_TRAJECTORY_ROWS rows."""
-    df = result.trajectories()
-    stride = max(1, math.ceil(len(df) / MAX_TRAJECTORY_ROWS))
-    if stride > 1:
-        df = df.iloc[::stride]
-    return str(df.to_csv(float_format="%.9g"))
+    """Per-sample trajectories (time_s, the kernel's output columns, segment), decimated to at
+    most MAX_TRAJECTORY_ROWS rows in all. Numbers are written with numpy (9 significant
+    digits), several times faster than pandas' per-value float formatting."""
+    total = sum(seg.replay.outputs.shape[0] for seg in result.segments)
+    stride = max(1, math.ceil(total / MAX_TRAJECTORY_ROWS))
+    columns = result.segments[0].replay.columns if result.segments else ()
+    buf = io.StringIO()
+    buf.write(",".join(("time_s", *columns, "segment")) + "\n")
+    for seg in result.segments:
+        out = seg.replay.outputs[::stride]
+        t = seg.t_start_s + seg.replay.sample_index[::stride] * seg.axis.sample_time_s
+        block = io.StringIO()
+        np.savetxt(block, np.column_stack([t, out]), fmt="%.9g", delimiter=",")
+        label = seg.label.replace('"', '""')
+        suffix = f',"{label}"\n' if ("," in label or '"' in label) else f",{label}\n"
+        buf.write(block.getvalue().replace("\n", suffix))
+    return buf.getvalue()
 
 
 def _results_channels(result: AnalysisResult) -> list[ChannelData]:
