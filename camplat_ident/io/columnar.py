@@ -25,8 +25,8 @@ from typing import Any, BinaryIO
 import lz4.frame
 import numpy as np
 import zstandard
-from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from numpy.typing import NDArray
 
 from camplat_ident._jit import jit
