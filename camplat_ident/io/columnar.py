@@ -250,7 +250,7 @@ def iter_top_records(stream: BinaryIO) -> Iterator[object]:
         if length > (1 << 33):
             msg = f"record length {length} is not plausible"
             raise ValueError(msg)
-        cls = _WANTED.get(op)
+        cls: Any = _WANTED.get(op)
         if op == _FOOTER:
             stream.read(length)
             yield "footer"
