@@ -432,6 +432,58 @@ def _read_log(
     return facts, pieces, km, T
 
 
+def _analyze_one(
+    path: Path, opts: AnalyzeOptions, say: Callable[[str], None] | None = None
+) -> tuple[LogFacts, list[tuple[str | None, SegmentAnalysis]], float, float]:
+    """Read and assess one log; segments carry their metadata label (or None) beside them.
+
+    Module-level so that worker processes can run it (``analyze_logs(jobs=N)``).
+    """
+    report = say or (lambda _: None)
+    log_facts, pieces, km, T = _read_log(path, opts, report)
+    est_opts = opts.estimator_options()
+    out = []
+    for piece in pieces:
+        report(
+            f"replaying {piece.label or 'a segment'}: {piece.time_s.size} samples at {1 / T:g} Hz"
+        )
+        seg = assess_segment(
+            piece.label or "",
+            str(path),
+            piece.time_s,
+            piece.angle,
+            piece.current,
+            piece.reference,
+            AxisConstants(km, T),
+            est_opts,
+            piece.truth,
+            {"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
+        )
+        if piece.dropped:
+            seg = _with_warning(
+                seg,
+                f"{piece.dropped} dropped samples (no angle within 1.5 sample times) were skipped",
+            )
+        out.append((piece.label, seg))
+    return log_facts, out, km, T
+
+
+def expand_logs(paths: Sequence[str | Path]) -> list[Path]:
+    """Paths as given, a folder standing for the .mcap files in it (sorted by name)."""
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            found = sorted(p.glob("*.mcap"))
+            if not found:
+                msg = f"{p}: folder holds no .mcap file"
+                raise DataError(msg)
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
+
+
 def analyze_logs(
     paths: Sequence[str | Path],
     options: AnalyzeOptions | None = None,
@@ -439,8 +491,11 @@ def analyze_logs(
     progress: Callable[[str], None] | None = None,
     command: str = "",
     validate: Sequence[str | Path] = (),
+    jobs: int = 1,
 ) -> AnalysisResult:
-    """Analyse one or more logs; with ``validate``, score the parameters on other logs.
+    """Analyse one or more logs (a folder: its .mcap files); with ``validate``, score the
+    parameters on other logs. ``jobs`` > 1 analyses several logs in parallel processes; the
+    result is the same as a serial run.
 
     Raises
     ------
@@ -449,46 +504,33 @@ def analyze_logs(
     """
     opts = options or AnalyzeOptions()
     say = progress or (lambda _: None)
-    est_opts = opts.estimator_options()
+    logs = expand_logs(paths)
+    if jobs > 1 and len(logs) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        say(f"analysing {len(logs)} logs in {min(jobs, len(logs))} processes")
+        with ProcessPoolExecutor(max_workers=min(jobs, len(logs))) as pool:
+            per_log = list(pool.map(_analyze_one, logs, [opts] * len(logs)))
+    else:
+        per_log = [_analyze_one(p, opts, say) for p in logs]
     segments: list[SegmentAnalysis] = []
     facts: list[LogFacts] = []
     kms: list[float] = []
-    label_queue = list(opts.labels)
     sample_times: list[float] = []
-    for raw_path in paths:
-        path = Path(raw_path)
-        log_facts, pieces, km, T = _read_log(path, opts, say)
+    label_queue = list(opts.labels)
+    for log_facts, pieces, km, T in per_log:
+        facts.append(log_facts)
         kms.append(km)
         sample_times.append(T)
-        for piece in pieces:
+        for meta_label, seg in pieces:
             label = (
                 label_queue.pop(0)
                 if label_queue
-                else (piece.label or f"segment-{len(segments) + 1}")
+                else (meta_label or f"segment-{len(segments) + 1}")
             )
-            say(f"replaying {label}: {piece.time_s.size} samples at {1 / T:g} Hz")
-            seg = assess_segment(
-                label,
-                str(path),
-                piece.time_s,
-                piece.angle,
-                piece.current,
-                piece.reference,
-                AxisConstants(km, T),
-                est_opts,
-                piece.truth,
-                {"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
-            )
-            if piece.dropped:
-                seg = _with_warning(
-                    seg,
-                    f"{piece.dropped} dropped samples (no angle within "
-                    "1.5 sample times) were skipped",
-                )
-            segments.append(seg)
-        facts.append(log_facts)
+            segments.append(dataclasses.replace(seg, label=label))
     if not segments:
-        msg = "no segment long enough to analyse in " + ", ".join(str(p) for p in paths)
+        msg = "no segment long enough to analyse in " + ", ".join(str(p) for p in logs)
         raise DataError(msg)
     if label_queue:
         msg = f"--label given {len(opts.labels)} times but only {len(segments)} segments found"

@@ -7,6 +7,7 @@ error); the library only raises.
 
 from __future__ import annotations
 
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -159,7 +160,9 @@ def simulate(
 
 @app.command()
 def analyze(
-    logs: Annotated[list[Path], typer.Argument(help="MCAP log(s) to analyse, in time order.")],
+    logs: Annotated[
+        list[Path], typer.Argument(help="MCAP log(s) or folders of them, in time order.")
+    ],
     out: Annotated[Path, typer.Option("--out", help="Directory for the report and outputs.")],
     angle: Annotated[
         str | None, typer.Option(help="Angle selector, e.g. /platform/joint_states.position[yaw]")
@@ -196,9 +199,14 @@ def analyze(
             "(relative force error, as the EMPS benchmark reports it).",
         ),
     ] = None,
+    jobs: Annotated[
+        int | None,
+        typer.Option("--jobs", help="Processes for several logs (default: all cores).", min=1),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress on stderr.")] = False,
 ) -> None:
-    """Replay logs through the pipeline and write the report, figures, summary and bounds."""
+    """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
+    figures, summary and bounds."""
     from camplat_ident.io.outputs import write_outputs
     from camplat_ident.model import OffsetModel
     from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
@@ -240,7 +248,12 @@ def analyze(
             offset_model=OffsetModel.COS if offset_model == "cos" else OffsetModel.CONST,
         )
         result = analyze_logs(
-            logs, options, progress=progress, command=command, validate=validate or ()
+            logs,
+            options,
+            progress=progress,
+            command=command,
+            validate=validate or (),
+            jobs=jobs or os.cpu_count() or 1,
         )
         write_outputs(result, out, progress)
     except CamplatError as err:

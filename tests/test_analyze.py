@@ -438,3 +438,17 @@ def test_several_logs_jitter_and_dropped_samples(tmp_path: Path) -> None:
     assert seg.replay.counters.n_nonfinite == 40
     assert any("40 dropped samples" in w for w in seg.warnings)
     assert lf.truth_errors(seg.estimate, exp_a)[0] < 0.1
+
+
+def test_parallel_run_equals_serial_and_folders_expand(tmp_path: Path) -> None:
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    for i, cfg in enumerate(("2c", "4c", "2c")):
+        exp = run_experiment([load_config(cfg)], ExperimentOptions(duration_s=5.0, seed=40 + i))
+        write_experiment(folder / f"run{i}.mcap", exp)
+    serial = analyze_logs([folder], jobs=1)
+    parallel = analyze_logs([folder], jobs=2)
+    assert [s.log for s in serial.segments] == [str(folder / f"run{i}.mcap") for i in range(3)]
+    assert json.dumps(serial.summary(), default=str) == json.dumps(parallel.summary(), default=str)
+    for a, b in zip(serial.segments, parallel.segments, strict=True):
+        np.testing.assert_array_equal(a.replay.outputs, b.replay.outputs)

@@ -1,0 +1,127 @@
+"""Ingest, replay and end-to-end analyze of a long log: seconds, rates, peak memory, ratios.
+
+    .venv/bin/python -m benchmarks.bench_ingest [--minutes 60]
+
+Builds a 2c log of the given length at 1 kHz once (cached in benchmarks/.cache/), then runs
+each stage in its own process (so the peak memory is that stage's) and prints seconds,
+messages or samples per second and the peak resident memory:
+
+- stock ingest: mcap's stock decoders, message by message (timed on the first minute);
+- fast ingest: the columnar reader (io.columnar) on the whole log;
+- replay: the pipeline over the samples;
+- analyze: the whole command (ingest, replay, report, figures), wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import resource
+import time
+from pathlib import Path
+from typing import Any
+
+CACHE = Path(__file__).resolve().parent / ".cache"
+SELECTORS = ("/camplat/joint_states.position[yaw]", "/camplat/joint_states.effort[yaw]")
+
+
+def _log(minutes: float) -> Path:
+    from camplat_ident.experiment import ExperimentOptions, load_config, run_experiment
+    from camplat_ident.io.simlog import write_experiment
+
+    CACHE.mkdir(exist_ok=True)
+    path = CACHE / f"bench_2c_{minutes:g}min.mcap"
+    if not path.exists():
+        exp = run_experiment([load_config("2c")], ExperimentOptions(duration_s=60 * minutes))
+        write_experiment(path, exp)
+    return path
+
+
+def _stage(name: str, path: str, queue: Any) -> None:
+    from camplat_ident.io.mcap_read import read_info, read_signals
+    from camplat_ident.io.selectors import parse_selector
+
+    sels = [parse_selector(s) for s in SELECTORS]
+    t0 = time.perf_counter()
+    if name == "stock":
+        from camplat_ident.io.mcap_read import iter_decoded
+
+        n = 0
+        for _, _, _ in iter_decoded(path, ["/camplat/joint_states"]):
+            n += 1
+            if n >= 60_000:
+                break
+        count = n
+    elif name == "fast":
+        info = read_info(path)
+        sig = read_signals(path, sels)
+        count = sig[0].values.size
+        assert info.channels
+    elif name == "replay":
+        from camplat_ident import AxisConstants, replay
+
+        sig = read_signals(path, sels)
+        t0 = time.perf_counter()
+        replay(sig[0].values, sig[1].values, AxisConstants(0.1, 1e-3))
+        count = sig[0].values.size
+    else:
+        from camplat_ident.io.outputs import write_outputs
+        from camplat_ident.pipeline import analyze_logs
+
+        out = Path(path).with_suffix(".report")
+        result = analyze_logs([path])
+        write_outputs(result, out)
+        count = int(result.segments[0].time_s.size)
+    seconds = time.perf_counter() - t0
+    queue.put((seconds, count, _peak_mb()))
+
+
+def _peak_mb() -> float:
+    """Peak resident memory of this process (VmHWM; ru_maxrss would include the parent's)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _run(name: str, path: Path) -> tuple[float, int, float]:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_stage, args=(name, str(path), queue))
+    start = time.perf_counter()
+    proc.start()
+    result = queue.get()
+    proc.join()
+    if name == "analyze":  # wall time of the whole command, imports and compile cache included
+        return (time.perf_counter() - start, result[1], result[2])
+    return result  # type: ignore[no-any-return]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=60.0)
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    path = _log(args.minutes)
+    print(
+        f"log: {path.name}, {path.stat().st_size / 1e6:.0f} MB "
+        f"(ready in {time.perf_counter() - t0:.1f} s)"
+    )
+    _run("replay", _log(0.1))  # warm the compile cache in a short run
+    results = {name: _run(name, path) for name in ("stock", "fast", "replay", "analyze")}
+    for name, (seconds, count, peak_mb) in results.items():
+        unit = "messages" if name in ("stock", "fast") else "samples"
+        print(
+            f"{name:8s}: {seconds:7.2f} s  {count / seconds / 1e6:7.3f} M {unit}/s  "
+            f"({count} {unit}), peak {peak_mb:6.0f} MB"
+        )
+    stock_rate = results["stock"][1] / results["stock"][0]
+    fast_rate = results["fast"][1] / results["fast"][0]
+    print(
+        f"ratio fast/stock ingest: {fast_rate / stock_rate:.0f}x per JointState message "
+        "(fast reads the file twice, for read_info and the signals, and indexes all 4 topics)"
+    )
+
+
+if __name__ == "__main__":
+    main()
