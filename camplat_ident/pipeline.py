@@ -324,7 +324,7 @@ def _read_log(
             "(N m/A, e.g. --km 0.1)"
         )
         raise DataError(msg)
-    signals = read_signals(path, selectors, opts.time_source)
+    signals = read_signals(path, selectors, opts.time_source, info=info)
     log_warnings: list[str] = list(info.scan.warnings())
     counts: dict[str, int] = {}
     cleaned = []

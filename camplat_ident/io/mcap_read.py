@@ -321,7 +321,12 @@ def iter_decoded(path: str | Path, topics: list[str]) -> Iterator[tuple[Channel,
 
 
 def read_signals(
-    path: str | Path, selectors: list[Selector], time_source: str = "auto", *, fast: bool = True
+    path: str | Path,
+    selectors: list[Selector],
+    time_source: str = "auto",
+    *,
+    fast: bool = True,
+    info: LogInfo | None = None,
 ) -> list[Signal]:
     """Extract each selector's values and times from a log.
 
@@ -339,7 +344,8 @@ def read_signals(
     if time_source not in TIME_SOURCES:
         msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
         raise SelectorError(msg)
-    info = read_info(path)
+    if info is None:  # the caller may have read it already: one pass over the file less
+        info = read_info(path)
     for sel in selectors:
         if info.channel(sel.topic) is None:
             available = ", ".join(c.topic for c in info.channels) or "none"

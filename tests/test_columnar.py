@@ -1,0 +1,150 @@
+"""The columnar reader against the stock decoders: same values and times, bit for bit."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import IndexType
+
+from camplat_ident.io import columnar
+from camplat_ident.io.mcap_read import _read_fast, _read_stock, read_info, read_signals
+from camplat_ident.io.messages import JOINT_STATE
+from camplat_ident.io.selectors import parse_selector
+from tests import log_factory as lf
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFORMANCE = ROOT.parent / "shared" / "datasets" / "mcap-conformance"
+
+
+def both(path: Path, texts: list[str], time_source: str = "auto") -> None:
+    sels = [parse_selector(t) for t in texts]
+    info = read_info(path)
+    fast = _read_fast(path, info, sels, time_source)
+    assert fast is not None, "the columnar reader should handle these layouts"
+    stock = _read_stock(path, info, sels, time_source)
+    for f, s in zip(fast, stock, strict=True):
+        np.testing.assert_array_equal(f.values, s.values)
+        np.testing.assert_array_equal(f.time_s, s.time_s)
+        assert f.origin_ns == s.origin_ns
+        assert f.time_source == s.time_source
+
+
+@pytest.mark.parametrize("name", ["paper_2c_4c.mcap", "emps_estimation.mcap"])
+@pytest.mark.parametrize("time_source", ["auto", "log", "publish"])
+def test_sample_logs(name: str, time_source: str) -> None:
+    both(
+        ROOT / "sample_logs" / name,
+        [
+            "/camplat/joint_states.position[yaw]",
+            "/camplat/joint_states.effort[0]",
+            "/camplat/reference.position[yaw]",
+        ],
+        time_source,
+    )
+
+
+def _variable_joint_states(path: Path, chunked: bool, indexed: bool) -> None:
+    """JointStates whose frame ids and joint lists change from message to message, interleaved
+    with Float64 and Float32 topics; written by mcap's stock Writer (chunked or not, indexed or
+    not) with payloads from mcap-ros2-support's serializer."""
+    from mcap.writer import Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    sim = lf.experiment(1.0, seed=8).segments[0].sim
+    encode_js = serialize_dynamic(JOINT_STATE.name, JOINT_STATE.msgdef)[JOINT_STATE.name]
+    encode_64 = serialize_dynamic("std_msgs/msg/Float64", "float64 data\n")["std_msgs/msg/Float64"]
+    encode_32 = serialize_dynamic("std_msgs/msg/Float32", "float32 data\n")["std_msgs/msg/Float32"]
+    options = {"chunk_size": 4096, "use_chunking": chunked}
+    if not indexed:
+        options.update(
+            index_types=IndexType.NONE,
+            use_summary_offsets=False,
+            use_statistics=False,
+            repeat_channels=False,
+            repeat_schemas=False,
+        )
+    with path.open("wb") as f:
+        w = Writer(f, **options)
+        w.start(profile="ros2", library="test")
+        ids = {}
+        for topic, name, text in (
+            ("/js", JOINT_STATE.name, JOINT_STATE.msgdef),
+            ("/f64", "std_msgs/msg/Float64", "float64 data\n"),
+            ("/f32", "std_msgs/msg/Float32", "float32 data\n"),
+        ):
+            sid = w.register_schema(name, "ros2msg", text.encode())
+            ids[topic] = w.register_channel(topic, "cdr", sid)
+        for k in range(sim.angle_rad.size):
+            t = int(sim.time_s[k] * 1e9) + 17
+            names = ["yaw"] if k % 3 else ["pitch_long_name", "yaw", "x"]
+            values = [float(sim.angle_rad[k])] if k % 3 else [0.5, float(sim.angle_rad[k]), 1.0]
+            js = encode_js(
+                {
+                    "header": {
+                        "stamp": {"sec": t // 10**9, "nanosec": t % 10**9},
+                        "frame_id": "f" * (k % 7),
+                    },
+                    "name": names,
+                    "position": values,
+                    "velocity": [] if k % 2 else values,
+                    "effort": [float(sim.current_a[k])] * len(names),
+                }
+            )
+            w.add_message(ids["/js"], t + 5, js, t + 3, k)
+            w.add_message(ids["/f64"], t + 6, encode_64({"data": float(sim.current_a[k])}), t + 4)
+            w.add_message(ids["/f32"], t + 7, encode_32({"data": float(sim.angle_rad[k])}), 0)
+        w.finish()
+
+
+@pytest.mark.parametrize(
+    ("chunked", "indexed"),
+    [(True, True), (True, False), (False, True)],
+    ids=["chunked", "unindexed", "unchunked"],
+)
+def test_variable_layouts_interleaved_channels(
+    tmp_path: Path, chunked: bool, indexed: bool
+) -> None:
+    path = tmp_path / "var.mcap"
+    _variable_joint_states(path, chunked, indexed)
+    both(path, ["/js.position[yaw]", "/js.effort[yaw]", "/f64.data", "/f32.data"])
+    both(path, ["/js.effort[0]", "/f64.data"], "log")
+    both(path, ["/f32.data"], "publish")  # publish_time 0 on every message
+
+
+def test_unsupported_layout_falls_back(tmp_path: Path) -> None:
+    path = tmp_path / "dyn.mcap"
+    lf.dynamic_joint_states(path, lf.experiment(1.0))
+    sel = [parse_selector("/dynamic_joint_states.interface_values[yaw].values[effort]")]
+    assert _read_fast(path, read_info(path), sel, "auto") is None
+    assert read_signals(path, sel)[0].values.size == 1000
+
+
+@pytest.mark.skipif(not CONFORMANCE.is_dir(), reason="../shared/datasets/mcap-conformance absent")
+def test_conformance_index_matches_the_stock_reader() -> None:
+    """Message counts and log times from the columnar index equal mcap's StreamReader's."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    for path in sorted(CONFORMANCE.rglob("*.mcap")):
+        info = read_info(path)
+        stock: dict[str, list[int]] = {}
+        topics: dict[int, str] = {}
+        with path.open("rb") as f:
+            for record in StreamReader(f).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message) and record.channel_id in topics:
+                    stock.setdefault(topics[record.channel_id], []).append(record.log_time)
+        ours = {c.topic: c for c in info.channels if c.count}
+        assert set(ours) == set(stock), path
+        for topic, times in stock.items():
+            assert ours[topic].count == len(times), (path, topic)
+            assert ours[topic].first_ns == min(times), (path, topic)
+
+
+def test_index_messages_on_a_damaged_buffer() -> None:
+    buf = np.frombuffer(bytes([5]) + (10**6).to_bytes(8, "little") + b"xx", dtype=np.uint8)
+    arrays = [np.empty(4, dtype=np.int64) for _ in range(5)]
+    assert columnar.index_messages(buf, *arrays) == -1
