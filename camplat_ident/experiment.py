@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from camplat_ident import kernel
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
 from camplat_ident.options import BoundsOptions, EstimatorOptions
@@ -43,6 +42,18 @@ class SegmentConfig:
     plant: TruePlant
 
 
+def _read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file as a table; a missing or unreadable file is a one-line DataError."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        msg = f"{path}: {what} file not found"
+        raise DataError(msg) from err
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        msg = f"{path}: cannot read {what} ({err})"
+        raise DataError(msg) from err
+
+
 def load_config(spec: str) -> SegmentConfig:
     """A built-in configuration (``2c``, ``4c``) or one read from a TOML file.
 
@@ -59,14 +70,7 @@ def load_config(spec: str) -> SegmentConfig:
             "or a .toml file"
         )
         raise OptionError(msg)
-    try:
-        table = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        msg = f"{spec}: configuration file not found"
-        raise DataError(msg) from err
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        msg = f"{spec}: cannot read configuration ({err})"
-        raise DataError(msg) from err
+    table = _read_toml(path, "configuration")
     missing = [k for k in ("J", "d", "tau_c", "tau_u") if k not in table]
     if missing:
         msg = (
@@ -106,14 +110,7 @@ def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
         tau_u = [-0.012, -0.008]
     """
     p = Path(path)
-    try:
-        table = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        msg = f"{p}: bounds file not found"
-        raise DataError(msg) from err
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        msg = f"{p}: cannot read bounds ({err})"
-        raise DataError(msg) from err
+    table = _read_toml(p, "bounds")
     out: dict[str, BoundsOptions] = {}
     defaults = BoundsOptions()
     for label, entry in table.items():
@@ -291,22 +288,3 @@ def run_experiment(configs: list[SegmentConfig], options: ExperimentOptions) -> 
         segments.append(segment)
         t0 = segment.t_end_s + axis.sample_time_s + options.exchange_s
     return Experiment(axis, tuple(segments), options)
-
-
-def estimates_columns(sim: SimulationResult) -> list[FloatArray]:
-    """The /camplat/estimates fields (messages.ESTIMATES_FIELDS order) of a simulation."""
-    e = sim.estimates
-    return [
-        np.ascontiguousarray(e[:, c])
-        for c in (
-            kernel.OUT_J,
-            kernel.OUT_D,
-            kernel.OUT_TC,
-            kernel.OUT_TU,
-            kernel.OUT_TAUD,
-            kernel.OUT_K1,
-            kernel.OUT_K2,
-            kernel.OUT_TRACE,
-            kernel.OUT_VEL,
-        )
-    ]

@@ -85,6 +85,24 @@ TRUTH_MSGDEF = (
 )
 
 
+def estimate_columns(outputs: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """The Estimates message fields (ESTIMATES_FIELDS order) from kernel output rows."""
+    from camplat_ident import kernel
+
+    source = {
+        "j_hat": kernel.OUT_J,
+        "d_hat": kernel.OUT_D,
+        "tau_c_hat": kernel.OUT_TC,
+        "tau_u_hat": kernel.OUT_TU,
+        "tau_d_hat": kernel.OUT_TAUD,
+        "k1": kernel.OUT_K1,
+        "k2": kernel.OUT_K2,
+        "trace_p": kernel.OUT_TRACE,
+        "phi_dot_hat": kernel.OUT_VEL,
+    }
+    return [np.ascontiguousarray(outputs[:, source[name]]) for name in ESTIMATES_FIELDS]
+
+
 @dataclass(frozen=True)
 class MessageType:
     """A message type: its name and ROS 2 definition."""

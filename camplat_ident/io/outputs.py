@@ -120,22 +120,7 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
         out = seg.replay.outputs
         t = seg.t_start_s + seg.replay.sample_index * seg.axis.sample_time_s
         stamps.append(np.round(t * 1e9).astype(np.int64))
-        cols.append(
-            [
-                out[:, c]
-                for c in (
-                    kernel.OUT_J,
-                    kernel.OUT_D,
-                    kernel.OUT_TC,
-                    kernel.OUT_TU,
-                    kernel.OUT_TAUD,
-                    kernel.OUT_K1,
-                    kernel.OUT_K2,
-                    kernel.OUT_TRACE,
-                    kernel.OUT_VEL,
-                )
-            ]
-        )
+        cols.append(m.estimate_columns(out))
         resets.append(out[:, kernel.OUT_RESETS].astype(np.int64))
     stamp = np.concatenate(stamps)
     columns = [np.ascontiguousarray(np.concatenate(c)) for c in zip(*cols, strict=True)]

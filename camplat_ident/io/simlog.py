@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import __version__, kernel
-from camplat_ident.experiment import Experiment, estimates_columns
+from camplat_ident.experiment import Experiment
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
 
@@ -43,7 +43,8 @@ def write_experiment(path: str | os.PathLike[str], exp: Experiment, encoding: st
         [np.diff(np.append(s.sim.reference_rad, s.sim.reference_rad[-1])) / T for s in segs]
     )
     estimates = [
-        _concat(list(cols)) for cols in zip(*(estimates_columns(s.sim) for s in segs), strict=True)
+        _concat(list(cols))
+        for cols in zip(*(m.estimate_columns(s.sim.estimates) for s in segs), strict=True)
     ]
     resets = np.concatenate([s.sim.estimates[:, kernel.OUT_RESETS] for s in segs]).astype(np.int64)
     payloads = {
