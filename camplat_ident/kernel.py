@@ -263,11 +263,6 @@ def new_state(cfg: Config) -> State:
     return st
 
 
-def copy_state(st: State) -> State:
-    """Deep copy of a state (e.g. to branch a replay)."""
-    return State._make(a.copy() for a in st)
-
-
 @jit
 def _refresh(
     f: FloatArray,

@@ -97,9 +97,3 @@ def plant_step(
     elif v != 0.0 and v_new * s < 0.0:
         v_new = 0.0
     return phi + dphi, v_new, tau_dist
-
-
-def quantize(angle_rad: FloatArray, counts_per_rev: int) -> FloatArray:
-    """Encoder reading: the angle rounded down to whole counts (counts_per_rev per 2*pi)."""
-    q = 2.0 * np.pi / counts_per_rev
-    return np.floor(angle_rad / q + 0.5) * q

@@ -19,7 +19,6 @@ import math
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, BinaryIO
 
 import lz4.frame
@@ -482,8 +481,3 @@ def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register
             else:
                 register(Channel.read(stream))  # type: ignore[operator]
         pos = body + length
-
-
-def open_for_columns(path: Path) -> BinaryIO:
-    """Open a file for :func:`read_columns` (the caller has checked the magic)."""
-    return path.open("rb")
