@@ -6,8 +6,10 @@ Builds a 2c log of the given length at 1 kHz once (cached in benchmarks/.cache/)
 each stage in its own process (so the peak memory is that stage's) and prints seconds,
 messages or samples per second and the peak resident memory:
 
-- stock ingest: mcap's stock decoders, message by message (timed on the first minute);
-- fast ingest: the columnar reader (io.columnar) on the whole log;
+- stock ingest: mcap's stock decoders, message by message (timed on the first minute) of a
+  log holding only the JointState topic;
+- fast ingest: ``read_signals`` (one columnar pass, io.columnar) on that JointState log, and on
+  the simulator's four-topic log;
 - replay: the pipeline over the samples;
 - analyze: the whole command (ingest, replay, report, figures), wall time.
 """
@@ -37,11 +39,45 @@ def _log(minutes: float) -> Path:
     return path
 
 
+def _joint_state_log(minutes: float) -> Path:
+    """The same samples with only /camplat/joint_states (a driver's joint-state log)."""
+    import numpy as np
+
+    from camplat_ident.io.mcap_read import read_signals
+    from camplat_ident.io.mcap_write import ChannelData, write_mcap
+    from camplat_ident.io.messages import JOINT_STATE, JOINT_STATES_TOPIC, encode_joint_states
+    from camplat_ident.io.selectors import parse_selector
+
+    path = CACHE / f"bench_js_{minutes:g}min.mcap"
+    if not path.exists():
+        angle, current = read_signals(_log(minutes), [parse_selector(s) for s in SELECTORS])
+        stamp = np.round(angle.time_s * 1e9).astype(np.int64) + angle.origin_ns
+        payloads = encode_joint_states("ros2", stamp, angle.values, current.values)
+        write_mcap(
+            path,
+            [
+                ChannelData(
+                    JOINT_STATES_TOPIC,
+                    "cdr",
+                    JOINT_STATE.name,
+                    "ros2msg",
+                    JOINT_STATE.msgdef.encode(),
+                    stamp,
+                    stamp,
+                    payloads,
+                )
+            ],
+        )
+    return path
+
+
 def _stage(name: str, path: str, queue: Any) -> None:
-    from camplat_ident.io.mcap_read import read_info, read_signals
+    from camplat_ident.io.mcap_read import read_signals
     from camplat_ident.io.selectors import parse_selector
 
     sels = [parse_selector(s) for s in SELECTORS]
+    if name == "fast":  # load the compiled functions from the cache before timing
+        read_signals(_log(0.1), sels)
     t0 = time.perf_counter()
     if name == "stock":
         from camplat_ident.io.mcap_read import iter_decoded
@@ -53,10 +89,8 @@ def _stage(name: str, path: str, queue: Any) -> None:
                 break
         count = n
     elif name == "fast":
-        info = read_info(path)
-        sig = read_signals(path, sels)
+        sig = read_signals(path, sels)  # one pass: the log's facts and the columns
         count = sig[0].values.size
-        assert info.channels
     elif name == "replay":
         from camplat_ident import AxisConstants, replay
 
@@ -107,20 +141,25 @@ def main() -> None:
         f"log: {path.name}, {path.stat().st_size / 1e6:.0f} MB "
         f"(ready in {time.perf_counter() - t0:.1f} s)"
     )
+    js_path = _joint_state_log(args.minutes)
     _run("replay", _log(0.1))  # warm the compile cache in a short run
-    results = {name: _run(name, path) for name in ("stock", "fast", "replay", "analyze")}
+    results = {
+        "stock (JointState log)": _run("stock", js_path),
+        "fast (JointState log)": _run("fast", js_path),
+        "fast (4-topic log)": _run("fast", path),
+        "replay": _run("replay", path),
+        "analyze (4-topic log)": _run("analyze", path),
+    }
     for name, (seconds, count, peak_mb) in results.items():
-        unit = "messages" if name in ("stock", "fast") else "samples"
+        unit = "samples" if name.startswith(("replay", "analyze")) else "messages"
         print(
-            f"{name:8s}: {seconds:7.2f} s  {count / seconds / 1e6:7.3f} M {unit}/s  "
+            f"{name:24s}: {seconds:7.2f} s  {count / seconds / 1e6:7.3f} M {unit}/s  "
             f"({count} {unit}), peak {peak_mb:6.0f} MB"
         )
-    stock_rate = results["stock"][1] / results["stock"][0]
-    fast_rate = results["fast"][1] / results["fast"][0]
-    print(
-        f"ratio fast/stock ingest: {fast_rate / stock_rate:.0f}x per JointState message "
-        "(fast reads the file twice, for read_info and the signals, and indexes all 4 topics)"
-    )
+    stock = results["stock (JointState log)"]
+    fast = results["fast (JointState log)"]
+    ratio = (fast[1] / fast[0]) / (stock[1] / stock[0])
+    print(f"ratio fast/stock ingest (JointState): {ratio:.0f}x")
 
 
 if __name__ == "__main__":

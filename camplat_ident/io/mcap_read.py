@@ -139,21 +139,18 @@ def _check_readable(path: Path) -> None:
         raise LogError(msg) from err
 
 
-def read_info(path: str | Path) -> LogInfo:
-    """Topics, schemas, message counts, time ranges and metadata of a log (damage tolerated).
-
-    One compiled pass over the chunks' message records (see io.columnar); no message is
-    decoded.
-    """
+def _scan_all(
+    path: Path, plans: dict[str, tuple[Selector, ...]]
+) -> tuple[LogInfo, dict[Selector, Any]]:
+    """One compiled pass over the chunks: the log's facts and the columns of ``plans``."""
     from camplat_ident.io.columnar import read_columns
 
-    p = Path(path)
     report = ScanReport()
     times: dict[int, list[NDArray[np.int64]]] = {}
-    with _open(p) as f:
-        _, channels = read_columns(f, {}, report, times)
+    with _open(path) as f:
+        columns, channels = read_columns(f, plans, report, times)
     if report.header is None and not channels:
-        msg = f"{p}: cannot read the log ({report.stop_reason or 'no records'})"
+        msg = f"{path}: cannot read the log ({report.stop_reason or 'no records'})"
         raise LogError(msg)
     infos = []
     for cid, (schema, channel) in sorted(channels.items()):
@@ -173,14 +170,24 @@ def read_info(path: str | Path) -> LogInfo:
             )
         )
     header = report.header
-    return LogInfo(
-        p,
+    info = LogInfo(
+        path,
         tuple(infos),
         report.metadata,
         header.profile if header else "",
         header.library if header else "",
         report,
     )
+    return info, columns
+
+
+def read_info(path: str | Path) -> LogInfo:
+    """Topics, schemas, message counts, time ranges and metadata of a log (damage tolerated).
+
+    One compiled pass over the chunks' message records (see io.columnar); no message is
+    decoded.
+    """
+    return _scan_all(Path(path), {})[0]
 
 
 class _Decoders:
@@ -344,8 +351,12 @@ def read_signals(
     if time_source not in TIME_SOURCES:
         msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
         raise SelectorError(msg)
-    if info is None:  # the caller may have read it already: one pass over the file less
-        info = read_info(path)
+    plans: dict[str, tuple[Selector, ...]] = {}
+    for sel in selectors:
+        plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
+    columns = None
+    if info is None:  # one pass for the facts and the columns together
+        info, columns = _scan_all(Path(path), plans if fast else {})
     for sel in selectors:
         if info.channel(sel.topic) is None:
             available = ", ".join(c.topic for c in info.channels) or "none"
@@ -357,23 +368,25 @@ def read_signals(
             )
             raise SelectorError(msg)
     if fast:
-        signals = _read_fast(Path(path), info, selectors, time_source)
+        signals = _read_fast(Path(path), info, selectors, time_source, columns)
         if signals is not None:
             return signals
     return _read_stock(path, info, selectors, time_source)
 
 
 def _read_fast(
-    path: Path, info: LogInfo, selectors: list[Selector], time_source: str
+    path: Path,
+    info: LogInfo,
+    selectors: list[Selector],
+    time_source: str,
+    columns: dict[Selector, Any] | None = None,
 ) -> list[Signal] | None:
     """The columnar path; None when some selector's layout is not supported."""
-    from camplat_ident.io.columnar import read_columns
-
-    plans: dict[str, tuple[Selector, ...]] = {}
-    for sel in selectors:
-        plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
-    with _open(path) as f:
-        columns, _ = read_columns(f, plans, ScanReport())
+    if columns is None:
+        plans: dict[str, tuple[Selector, ...]] = {}
+        for sel in selectors:
+            plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
+        columns = _scan_all(path, plans)[1]
     out = []
     stamps_ns: list[NDArray[np.int64]] = []
     for sel in selectors:
