@@ -143,15 +143,17 @@ def parse_joint_states(
     buf: NDArray[np.uint8],
     start: IntArray,
     length: IntArray,
-    array: int,
     index: int,
     name: NDArray[np.uint8],
     stamp: IntArray,
-    value: FloatArray,
+    values: FloatArray,
+    present: NDArray[np.bool_],
     ok: NDArray[np.bool_],
 ) -> None:
-    """header.stamp and array[index or name] of CDR JointState messages (little endian).
+    """header.stamp and position, velocity, effort [index or name] of CDR JointStates.
 
+    One pass per message fills values[m, 0..2] and present[m, 0..2] (False where that array
+    has no such entry).
     ``ok`` is False for a message this parser cannot read (big endian, malformed, joint not
     found); the caller falls back to the stock decoder for those.
     """
@@ -159,7 +161,9 @@ def parse_joint_states(
         s = start[m]
         end = s + length[m]
         ok[m] = False
-        value[m] = math.nan
+        for a in range(3):
+            values[m, a] = math.nan
+            present[m, a] = False
         if length[m] < 12 or buf[s + 1] != 1:
             continue
         base = s + 4
@@ -199,7 +203,6 @@ def parse_joint_states(
             p += slen
         if bad or found < 0:
             continue
-        got = False
         for a in range(3):
             p = _align(p, base, 4)
             if p + 4 > end:
@@ -212,12 +215,12 @@ def parse_joint_states(
             if p + 8 * count > end:
                 bad = True
                 break
-            if a == array and found < count:
+            if found < count:
                 q = p + 8 * found
-                value[m] = buf[q : q + 8].view(np.float64)[0]
-                got = True
+                values[m, a] = buf[q : q + 8].view(np.float64)[0]
+                present[m, a] = True
             p += 8 * count
-        if bad or not got:
+        if bad:
             continue
         stamp[m] = sec * 1_000_000_000 + nsec
         ok[m] = True
@@ -345,6 +348,7 @@ def read_columns(
             if not mask.any():
                 continue
             s, n, logs, pubs = st[mask], ln[mask], lt[mask], pt[mask]
+            parsed: dict[tuple[int, bytes], tuple[Any, ...]] = {}
             for sel, plan in targets:
                 col = columns[sel]
                 if plan is None:
@@ -363,21 +367,27 @@ def read_columns(
                     col.stamp_ns.append(np.full(s.size, -1, dtype=np.int64))
                     col.values.append(vals)
                 else:
-                    stamp = np.zeros(s.size, dtype=np.int64)
-                    vals = np.empty(s.size)
-                    okay = np.zeros(s.size, dtype=np.bool_)
-                    parse_joint_states(
-                        buf,
-                        s,
-                        n,
-                        plan.array,
-                        plan.index,
-                        np.frombuffer(plan.name, dtype=np.uint8),
-                        stamp,
-                        vals,
-                        okay,
-                    )
-                    for k in np.flatnonzero(~okay).tolist():
+                    key = (plan.index, plan.name)
+                    if key not in parsed:  # position, velocity, effort in one parse
+                        stamp = np.zeros(s.size, dtype=np.int64)
+                        vals = np.empty((s.size, 3))
+                        present = np.zeros((s.size, 3), dtype=np.bool_)
+                        okay = np.zeros(s.size, dtype=np.bool_)
+                        parse_joint_states(
+                            buf,
+                            s,
+                            n,
+                            plan.index,
+                            np.frombuffer(plan.name, dtype=np.uint8),
+                            stamp,
+                            vals,
+                            present,
+                            okay,
+                        )
+                        parsed[key] = (stamp, vals, present, okay)
+                    stamp, vals, present, okay = parsed[key]
+                    good = okay & present[:, plan.array]
+                    for k in np.flatnonzero(~good).tolist():
                         col.fallback.append(
                             (
                                 order + int(k),
@@ -386,12 +396,10 @@ def read_columns(
                                 int(pubs[k]),
                             )
                         )
-                    stamp, vals = stamp[okay], vals[okay]
-                    logs_k, pubs_k = logs[okay], pubs[okay]
-                    col.stamp_ns.append(stamp)
-                    col.values.append(vals)
-                    col.log_ns.append(logs_k)
-                    col.publish_ns.append(pubs_k)
+                    col.stamp_ns.append(stamp[good])
+                    col.values.append(vals[good, plan.array])
+                    col.log_ns.append(logs[good])
+                    col.publish_ns.append(pubs[good])
                     continue
                 col.log_ns.append(logs)
                 col.publish_ns.append(pubs)
