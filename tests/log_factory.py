@@ -206,3 +206,34 @@ def protobuf_joint_states(path: Path, exp: Experiment) -> None:
             m.timestamp.seconds, m.timestamp.nanos = t // 10**9, t % 10**9
             w.write_message("/joints_pb", m, log_time=t + 777_000, publish_time=t + 777_000)
         w.finish()
+
+
+def joint_state_log(
+    path: Path,
+    time_s: np.ndarray,
+    angle: np.ndarray,
+    current: np.ndarray,
+    *,
+    topic: str = "/js",
+    metadata: dict[str, dict[str, str]] | None = None,
+    chunk_bytes: int = 1 << 20,
+    log_time_ns: np.ndarray | None = None,
+) -> None:
+    """A one-topic JointState log (position = angle, effort = current) by the bulk writer."""
+    from camplat_ident.io.mcap_write import ChannelData, write_mcap
+    from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
+
+    stamp = np.round(time_s * 1e9).astype(np.int64)
+    log_time = stamp if log_time_ns is None else log_time_ns
+    payloads = encode_joint_states("ros2", stamp, angle, current)
+    channel = ChannelData(
+        topic,
+        "cdr",
+        JOINT_STATE.name,
+        "ros2msg",
+        JOINT_STATE.msgdef.encode(),
+        log_time,
+        stamp,
+        payloads,
+    )
+    write_mcap(path, [channel], metadata=metadata, chunk_bytes=chunk_bytes)

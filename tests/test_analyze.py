@@ -12,8 +12,6 @@ import pytest
 from typer.testing import CliRunner
 
 from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
-from camplat_ident.io.mcap_write import ChannelData, write_mcap
-from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
 from camplat_ident.io.simlog import write_experiment
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 from cli.main import app
@@ -293,23 +291,14 @@ def test_suspicious_units_warn(tmp_path: Path) -> None:
 def test_report_escapes_text_from_the_log(tmp_path: Path) -> None:
     exp = lf.experiment(4.0)
     sim = exp.segments[0].sim
-    stamp = np.round(sim.time_s * 1e9).astype(np.int64)
     topic = "<script>alert(1)</script>"
     path = tmp_path / "evil.mcap"
-    write_mcap(
+    lf.joint_state_log(
         path,
-        [
-            ChannelData(
-                topic,
-                "cdr",
-                JOINT_STATE.name,
-                "ros2msg",
-                JOINT_STATE.msgdef.encode(),
-                stamp,
-                stamp,
-                encode_joint_states("ros2", stamp, sim.angle_rad, sim.current_a),
-            )
-        ],
+        sim.time_s,
+        sim.angle_rad,
+        sim.current_a,
+        topic=topic,
         metadata={"camplat_ident": {"km": "0.1", "note": "<b>x</b>"}},
     )
     out = tmp_path / "out"
@@ -366,24 +355,9 @@ def test_info_shows_topics_and_selectors() -> None:
 def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
     exp = lf.experiment(3.0)
     sim = exp.segments[0].sim
-    stamp = np.round(sim.time_s * 1e9).astype(np.int64)
     path = tmp_path / "rest.mcap"
     still = np.zeros_like(sim.angle_rad)
-    write_mcap(
-        path,
-        [
-            ChannelData(
-                "/js",
-                "cdr",
-                JOINT_STATE.name,
-                "ros2msg",
-                JOINT_STATE.msgdef.encode(),
-                stamp,
-                stamp,
-                encode_joint_states("ros2", stamp, still, still + 0.05),
-            )
-        ],
-    )
+    lf.joint_state_log(path, sim.time_s, still, still + 0.05)
     result = analyze_logs([path], AnalyzeOptions(km=0.1))
     seg = result.segments[0]
     assert all(seg.bounds[name] is None for name in PARAMS)
@@ -416,23 +390,8 @@ def test_several_logs_jitter_and_dropped_samples(tmp_path: Path) -> None:
     sim = exp_a.segments[0].sim
     keep = np.ones(sim.angle_rad.size, dtype=bool)
     keep[3000:3040] = False  # 40 ms of lost messages
-    stamp = np.round(sim.time_s[keep] * 1e9).astype(np.int64)
     lossy = tmp_path / "lossy.mcap"
-    write_mcap(
-        lossy,
-        [
-            ChannelData(
-                "/js",
-                "cdr",
-                JOINT_STATE.name,
-                "ros2msg",
-                JOINT_STATE.msgdef.encode(),
-                stamp,
-                stamp,
-                encode_joint_states("ros2", stamp, sim.angle_rad[keep], sim.current_a[keep]),
-            )
-        ],
-    )
+    lf.joint_state_log(lossy, sim.time_s[keep], sim.angle_rad[keep], sim.current_a[keep])
     seg = analyze_logs([lossy], AnalyzeOptions(km=0.1)).segments[0]
     assert seg.facts["dropped_samples"] == 40
     assert seg.replay.counters.n_nonfinite == 40

@@ -13,8 +13,6 @@ from typer.testing import CliRunner, Result
 
 from camplat_ident.errors import CamplatError
 from camplat_ident.io.mcap_read import read_info
-from camplat_ident.io.mcap_write import ChannelData, write_mcap
-from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 from cli.main import app
 from tests import log_factory as lf
@@ -44,24 +42,14 @@ def js_log(
     chunk_bytes: int = 1 << 20,
     log_time_ns: np.ndarray | None = None,
 ) -> None:
-    stamp = np.round(time_s * 1e9).astype(np.int64)
-    log_time = stamp if log_time_ns is None else log_time_ns
-    write_mcap(
+    lf.joint_state_log(
         path,
-        [
-            ChannelData(
-                "/js",
-                "cdr",
-                JOINT_STATE.name,
-                "ros2msg",
-                JOINT_STATE.msgdef.encode(),
-                log_time,
-                stamp,
-                encode_joint_states("ros2", stamp, angle, current),
-            )
-        ],
+        time_s,
+        angle,
+        current,
         metadata={"camplat_ident": {"km": "0.1"}},
         chunk_bytes=chunk_bytes,
+        log_time_ns=log_time_ns,
     )
 
 

@@ -181,9 +181,9 @@ def test_projection_single_violation_is_eq_18() -> None:
     theta = np.array([0.5, 12.0, -0.3, 0.1])
     expected = theta + P[:, 1] / P[1, 1] * (10.0 - theta[1])
     work = (np.zeros(5, np.int64), np.zeros(5), np.zeros((5, 5)), np.zeros(5))
-    if np.all((expected >= lo) & (expected <= hi)):
-        assert project(theta, P, lo, hi, n, *work) == 1
-        np.testing.assert_allclose(theta, expected, rtol=1e-13)
+    assert np.all((expected >= lo) & (expected <= hi))  # so (18) alone is the projection
+    assert project(theta, P, lo, hi, n, *work) == 1
+    np.testing.assert_allclose(theta, expected, rtol=1e-13)
 
 
 def test_theta_bounds_cover_all_corners_and_collapse() -> None:
