@@ -40,6 +40,9 @@ def clean_signal(
     """
     t = np.asarray(time_s, dtype=np.float64)
     v = np.asarray(values, dtype=np.float64)
+    clean = {"nonfinite": 0, "duplicate": 0, "backwards": 0}
+    if t.size < 2 or (np.isfinite(v).all() and np.isfinite(t).all() and (np.diff(t) > 0).all()):
+        return t, v, clean  # the usual case: nothing to remove, no copy
     finite = np.isfinite(v) & np.isfinite(t)
     n_nonfinite = int((~finite).sum())
     t, v = t[finite], v[finite]
@@ -82,7 +85,8 @@ def estimate_sample_time(time_s: FloatArray) -> float:
         window = t[:n]
         slots = message_slots(window, float(window[0]), T)
         if slots[-1] > slots[0]:
-            slope = float(np.polyfit(slots.astype(np.float64), window, 1)[0])
+            x = slots - slots.mean()
+            slope = float(np.dot(x, window - window.mean()) / np.dot(x, x))  # least squares
             if 0.5 * T < slope < 2.0 * T:
                 T = slope
         if n == t.size:
@@ -126,31 +130,64 @@ def message_slots(ts: FloatArray, t0: float, sample_time_s: float) -> IntArray:
     """
     k = np.arange(ts.size)
     offset = (ts - t0) / sample_time_s - k
-    window = min(31, ts.size if ts.size % 2 else ts.size - 1)
-    median = ndimage.median_filter(offset, size=max(window, 1), mode="nearest")
+    window = max(min(31, ts.size if ts.size % 2 else ts.size - 1), 1)
+    # Shortcut, exact: with m0 the first window's median, round(x - m0) is monotone in x, so
+    # it commutes with the median of an odd window; and the running median of a
+    # nondecreasing sequence (edges repeated) is the sequence itself. So where the rounded
+    # offsets never decrease (no jitter of half a sample), they are the answer.
+    half = window // 2
+    m0 = float(np.median(np.concatenate([np.full(half, offset[0]), offset[: half + 1]])))
+    rounded = np.round(offset - m0)
+    if (rounded[1:] >= rounded[:-1]).all():
+        return np.asarray(k + rounded, dtype=np.int64)
+    median = ndimage.median_filter(offset, size=window, mode="nearest")
     return np.asarray(k + np.round(median - median[0]), dtype=np.int64)
 
 
 def _snap(
-    grid_t0: float, n: int, sample_time_s: float, ts: FloatArray, vs: FloatArray
+    grid_t0: float,
+    n: int,
+    sample_time_s: float,
+    ts: FloatArray,
+    vs: FloatArray,
+    slots: tuple[NDArray[np.bool_] | None, IntArray, float] | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], float]:
     """Values of a one-message-per-sample signal put into their grid slots (message_slots).
 
     The first message of a slot wins; slots without a message are NaN. Returns the values, the
-    mask of empty slots and the RMS stamp jitter.
+    mask of empty slots and the RMS stamp jitter. ``slots``: :func:`_slots` of ``ts``, when
+    another field with the same times has them already.
     """
-    inside = (ts >= grid_t0 - 0.5 * sample_time_s) & (ts <= grid_t0 + (n + 0.5) * sample_time_s)
-    ts, vs = ts[inside], vs[inside]
+    inside, slot, jitter = slots or _slots(grid_t0, n, sample_time_s, ts)
     out = np.full(n, np.nan)
-    if ts.size == 0:
+    if slot.size == 0:
         return out, np.ones(n, dtype=bool), 0.0
-    slot = message_slots(ts, ts[0], sample_time_s) + round((ts[0] - grid_t0) / sample_time_s)
-    residual = (ts - ts[0]) / sample_time_s - (slot - slot[0])
-    jitter = float(np.std(residual) * sample_time_s)
+    if inside is not None:
+        vs = vs[inside]
     ok = (slot >= 0) & (slot < n)
-    slots, first = np.unique(slot[ok], return_index=True)
-    out[slots] = vs[ok][first]
+    if ok.all() and (slot[1:] > slot[:-1]).all():  # the usual case: one message per slot
+        out[slot] = vs
+    else:
+        taken, first = np.unique(slot[ok], return_index=True)
+        out[taken] = vs[ok][first]
     return out, np.isnan(out), jitter
+
+
+def _slots(
+    grid_t0: float, n: int, sample_time_s: float, ts: FloatArray
+) -> tuple[NDArray[np.bool_] | None, IntArray, float]:
+    """Grid slots of the messages within the grid (their mask, None if all are), and the RMS
+    stamp jitter."""
+    mask = (ts >= grid_t0 - 0.5 * sample_time_s) & (ts <= grid_t0 + (n + 0.5) * sample_time_s)
+    inside = None if mask.all() else mask
+    within = ts if inside is None else ts[inside]
+    if within.size == 0:
+        return inside, np.empty(0, dtype=np.int64), 0.0
+    slot = message_slots(within, within[0], sample_time_s) + round(
+        (within[0] - grid_t0) / sample_time_s
+    )
+    residual = (within - within[0]) / sample_time_s - (slot - slot[0])
+    return inside, slot, float(np.std(residual) * sample_time_s)
 
 
 def _at_grid_rate(ts: FloatArray, sample_time_s: float) -> bool:
@@ -181,8 +218,9 @@ def to_grid(
     n = int(np.floor((t1 - t0) / sample_time_s + 1e-9)) + 1
     grid = t0 + np.arange(n) * sample_time_s
     ta, va = angle
-    if _at_grid_rate(ta, sample_time_s):
-        a, dropped, jitter = _snap(t0, n, sample_time_s, ta, va)
+    angle_slots = _slots(t0, n, sample_time_s, ta) if _at_grid_rate(ta, sample_time_s) else None
+    if angle_slots is not None:
+        a, dropped, jitter = _snap(t0, n, sample_time_s, ta, va, angle_slots)
     else:
         a = np.interp(grid, ta, va)
         idx = np.searchsorted(ta, grid)
@@ -196,7 +234,9 @@ def to_grid(
 
     def resample(sig: tuple[FloatArray, FloatArray]) -> FloatArray:
         ts, vs = sig
-        if _at_grid_rate(ts, sample_time_s):
+        if ts is ta and angle_slots is not None:  # a field of the angle's topic: same slots
+            values, _, _ = _snap(t0, n, sample_time_s, ts, vs, angle_slots)
+        elif _at_grid_rate(ts, sample_time_s):
             values, _, _ = _snap(t0, n, sample_time_s, ts, vs)
             gaps = np.isnan(values)
             if gaps.any() and not gaps.all():  # hold over a lost message of this signal only

@@ -27,7 +27,7 @@ from camplat_ident.analysis import (
 )
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.fit import benchmark_force_error, free_run_fit, torque_fit
-from camplat_ident.io.mcap_read import LogInfo, read_info, read_signals, suggest_selectors
+from camplat_ident.io.mcap_read import LogInfo, read_signals, scan_log, suggest_selectors
 from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_TOPIC
 from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
 from camplat_ident.model import AxisConstants, OffsetModel
@@ -199,6 +199,23 @@ def _joint_state_default(info: LogInfo, path: Path) -> tuple[str, str, str | Non
     return None
 
 
+def _likely_selectors(opts: AnalyzeOptions) -> list[Selector]:
+    """The selectors given, and the simulator's for those not given: read in the pass that
+    takes the log's facts, so that the usual case reads the file once."""
+    texts = [
+        opts.angle or f"{JOINT_STATES_TOPIC}.position[{JOINT_NAME}]",
+        opts.current or f"{JOINT_STATES_TOPIC}.effort[{JOINT_NAME}]",
+        opts.reference or f"{REFERENCE_TOPIC}.position[{JOINT_NAME}]",
+    ]
+    out = []
+    for text in texts:
+        try:
+            out.append(parse_selector(text))
+        except SelectorError:  # reported with its option name once the log is open
+            continue
+    return out
+
+
 def _selection_error(info: LogInfo, path: Path, missing: str) -> SelectorError:
     suggestions = suggest_selectors(info, path)
     fields = [s for values in suggestions.values() for s in values]
@@ -300,7 +317,8 @@ def _read_log(
 ) -> tuple[LogFacts, list[_Piece], float, float]:
     """Read, select, clean and grid one log; split it into pieces. Returns facts, pieces, km, T."""
     say(f"reading {path}")
-    info = read_info(path)
+    scan = scan_log(path, _likely_selectors(opts), opts.time_source)
+    info = scan.info
     default = (
         _joint_state_default(info, path) if opts.angle is None or opts.current is None else None
     )
@@ -324,7 +342,8 @@ def _read_log(
             "(N m/A, e.g. --km 0.1)"
         )
         raise DataError(msg)
-    signals = read_signals(path, selectors, opts.time_source, info=info)
+    signals = read_signals(path, selectors, opts.time_source, scan=scan)
+    del scan  # its columns are in the signals now
     log_warnings: list[str] = list(info.scan.warnings())
     counts: dict[str, int] = {}
     cleaned = []

@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from camplat_ident import AxisConstants, EstimatorOptions, replay
-from camplat_ident.align import to_grid
+from camplat_ident.align import message_slots, to_grid
 from camplat_ident.io.selectors import Selector, SelectorError, Step, parse_selector
 
 identifier = st.from_regex(r"[a-z_][a-z0-9_]{0,8}", fullmatch=True)
@@ -60,6 +60,33 @@ def test_alignment_is_a_uniform_grid_that_keeps_values(
     assert np.all(np.isin(g.angle[finite], angle[keep]))  # snapped, not invented
     assert np.all(np.isnan(g.current[~finite]))
     assert np.all(np.isfinite(g.current[finite]))
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    n=st.integers(1, 300),
+    jitter=st.floats(0.0, 1.2),
+    drop=st.floats(0.0, 0.3),
+    seed=st.integers(0, 2**16),
+)
+def test_message_slots_shortcut_equals_the_running_median(
+    n: int, jitter: float, drop: float, seed: int
+) -> None:
+    """The shortcut for monotone rounded offsets gives exactly the full running median."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    T = 1e-3
+    t = np.arange(n) * T + rng.normal(0, jitter * T, n)
+    t = np.sort(t[rng.uniform(size=n) >= drop]) if n > 1 else t
+    if t.size == 0:
+        return
+    k = np.arange(t.size)
+    offset = (t - t[0]) / T - k
+    window = max(min(31, t.size if t.size % 2 else t.size - 1), 1)
+    median = ndimage.median_filter(offset, size=window, mode="nearest")
+    expected = k + np.round(median - median[0])
+    np.testing.assert_array_equal(message_slots(t, float(t[0]), T), expected)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -283,52 +283,167 @@ def _decompress(chunk: Chunk) -> bytes:
 
 @dataclass
 class Column:
-    """What the columnar reader gathered for one selector."""
+    """What the columnar reader gathered for one selector, per chunk.
 
-    stamp_ns: list[IntArray]
-    log_ns: list[IntArray]
-    publish_ns: list[IntArray]
+    ``times_ns`` are already on the chosen time base (see :func:`read_columns`), so a
+    selector costs two 8-byte columns however many time fields its messages carry.
+    """
+
+    times_ns: list[IntArray]
     values: list[FloatArray]
+    sources: set[str]  # the time bases used: "header", "publish", "log"
     fallback: list[tuple[int, bytes, int, int]]  # (order, data, log, publish) not parsed
+    no_header: bool = False  # time source "header" asked for, and a message has no stamp
 
-    def arrays(self) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
-        def cat(parts: list[IntArray] | list[FloatArray], dtype: type) -> NDArray[Any]:
-            return np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
+    def take_arrays(self) -> tuple[IntArray, FloatArray]:
+        """The whole column (times, values); the per-chunk parts are released as they go."""
+        times = np.concatenate(self.times_ns) if self.times_ns else np.empty(0, np.int64)
+        self.times_ns.clear()
+        values = np.concatenate(self.values) if self.values else np.empty(0, np.float64)
+        self.values.clear()
+        return times, values
 
+
+RESERVOIR = 8192  # intervals kept per channel for its median interval
+# rows of ChannelStats.ints
+_COUNT, _FIRST, _LAST, _PREV, _SKIP, _KEPT, _STEP = range(7)
+
+
+class ChannelStats:
+    """Per-channel message count, first and last log time and median interval, without keeping
+    the log times.
+
+    The positive intervals between consecutive messages of a channel (in file order) go into
+    a reservoir of RESERVOIR that keeps every step-th one, the step doubling (and every other
+    kept one dropped) when it fills, so it samples the whole log evenly; the median is exact
+    for channels of up to RESERVOIR + 1 messages.
+    """
+
+    def __init__(self) -> None:
+        self.slot_of = np.full(65536, -1, dtype=np.int64)
+        self.n_slots = 0
+        self.ints = np.zeros((7, 0), dtype=np.int64)
+        self.res = np.zeros((0, RESERVOIR), dtype=np.int64)
+
+    def add_channel(self, channel_id: int) -> None:
+        """Count the messages of this channel from now on."""
+        if self.slot_of[channel_id] >= 0:
+            return
+        if self.n_slots == self.ints.shape[1]:
+            capacity = max(8, 2 * self.n_slots)
+            ints = np.zeros((7, capacity), dtype=np.int64)
+            ints[_STEP] = 1
+            ints[:, : self.n_slots] = self.ints
+            res = np.zeros((capacity, RESERVOIR), dtype=np.int64)
+            res[: self.n_slots] = self.res
+            self.ints, self.res = ints, res
+        self.slot_of[channel_id] = self.n_slots
+        self.n_slots += 1
+
+    def add(self, cid: IntArray, log_time: IntArray) -> None:
+        """Account for a batch of messages (channel ids and log times, in file order)."""
+        _accumulate(cid, log_time, self.slot_of, self.ints, self.res)
+
+    def get(self, channel_id: int) -> tuple[int, int, int, float]:
+        """(count, first_ns, last_ns, median_interval_ns); zeros for an unseen channel."""
+        s = int(self.slot_of[channel_id])
+        if s < 0 or self.ints[_COUNT, s] == 0:
+            return 0, 0, 0, 0.0
+        kept = self.res[s, : self.ints[_KEPT, s]]
+        median = float(np.median(kept)) if kept.size else 0.0
         return (
-            cat(self.stamp_ns, np.int64),
-            cat(self.log_ns, np.int64),
-            cat(self.publish_ns, np.int64),
-            cat(self.values, np.float64),
+            int(self.ints[_COUNT, s]),
+            int(self.ints[_FIRST, s]),
+            int(self.ints[_LAST, s]),
+            median,
         )
+
+
+@jit
+def _accumulate(
+    cid: IntArray,
+    log_time: IntArray,
+    slot_of: IntArray,
+    ints: NDArray[np.int64],
+    res: NDArray[np.int64],
+) -> None:
+    size = res.shape[1]
+    for m in range(cid.shape[0]):
+        s = slot_of[cid[m]]
+        if s < 0:
+            continue  # messages of unknown channels are not counted
+        t = log_time[m]
+        if ints[0, s] == 0:
+            ints[1, s] = t
+            ints[2, s] = t
+        else:
+            ints[1, s] = min(ints[1, s], t)
+            ints[2, s] = max(ints[2, s], t)
+            dt = t - ints[3, s]
+            if dt > 0:
+                ints[4, s] += 1
+                if ints[4, s] >= ints[6, s]:
+                    ints[4, s] = 0
+                    if ints[5, s] == size:  # full: keep every other one, double the step
+                        half = size // 2
+                        for i in range(half):
+                            res[s, i] = res[s, 2 * i + 1]
+                        ints[5, s] = half
+                        ints[6, s] *= 2
+                    res[s, ints[5, s]] = dt
+                    ints[5, s] += 1
+        ints[0, s] += 1
+        ints[3, s] = t
 
 
 def read_columns(
     stream: BinaryIO,
     plans: dict[str, tuple[Selector, ...]],
     report: ScanReport,
-    log_times: dict[int, list[IntArray]] | None = None,
+    stats: ChannelStats | None = None,
+    time_source: str = "auto",
 ) -> tuple[dict[Selector, Column], dict[int, tuple[Schema | None, Channel]]]:
     """One pass over the file: gather the fields of the selectors whose layout is supported.
 
     ``plans`` maps a topic to its selectors. Returns per selector its columns (messages whose
     layout is not supported land in ``fallback`` as raw bytes, in file order) and the channels.
-    With ``log_times`` given, the log times of every channel's messages are collected there;
-    the header and metadata go into ``report``.
+    Times are taken on ``time_source``: "header" (header.stamp), "publish", "log", or "auto"
+    (header.stamp where the layout has one, else the publish time where it is set, else the
+    log time). With ``stats`` given, every channel's messages are counted there; the header
+    and metadata go into ``report``.
     """
     schemas: dict[int, Schema] = {}
     channels: dict[int, tuple[Schema | None, Channel]] = {}
     plan_of: dict[int, list[tuple[Selector, Plan | None]]] = {}
-    columns = {sel: Column([], [], [], [], []) for sels in plans.values() for sel in sels}
+    columns = {sel: Column([], [], set(), []) for sels in plans.values() for sel in sels}
     order = 0
 
     def register(channel: Channel) -> None:
         schema = schemas.get(channel.schema_id)
         channels[channel.id] = (schema, channel)
+        if stats is not None:
+            stats.add_channel(channel.id)
         if channel.topic in plans:
             plan_of[channel.id] = [
                 (sel, plan_for(sel, schema, channel)) for sel in plans[channel.topic]
             ]
+
+    def times_of(col: Column, stamp: IntArray | None, logs: IntArray, pubs: IntArray) -> IntArray:
+        if time_source == "log" or (time_source == "header" and stamp is None):
+            col.sources.add("log")
+            col.no_header |= time_source == "header"
+            return logs
+        if time_source == "publish":
+            col.sources.add("publish")
+            return pubs
+        if stamp is not None:
+            col.sources.add("header")
+            return stamp
+        set_ = pubs != 0
+        col.sources.update(
+            ("publish",) if set_.all() else ("log",) if not set_.any() else ("publish", "log")
+        )
+        return np.where(set_, pubs, logs)
 
     def take(
         buf: NDArray[np.uint8],
@@ -339,10 +454,8 @@ def read_columns(
         ln: IntArray,
     ) -> None:
         nonlocal order
-        if log_times is not None and cid.size:
-            for channel_id in np.unique(cid).tolist():
-                if channel_id in channels:  # messages of unknown channels are not counted
-                    log_times.setdefault(channel_id, []).append(lt[cid == channel_id])
+        if stats is not None and cid.size:
+            stats.add(cid, lt)
         for channel_id, targets in plan_of.items():
             mask = cid == channel_id
             if not mask.any():
@@ -364,45 +477,39 @@ def read_columns(
                     if good.any():
                         idx = s[good][:, None] + 4 + np.arange(plan.width)
                         vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
-                    col.stamp_ns.append(np.full(s.size, -1, dtype=np.int64))
+                    col.times_ns.append(times_of(col, None, logs, pubs))
                     col.values.append(vals)
-                else:
-                    key = (plan.index, plan.name)
-                    if key not in parsed:  # position, velocity, effort in one parse
-                        stamp = np.zeros(s.size, dtype=np.int64)
-                        vals = np.empty((s.size, 3))
-                        present = np.zeros((s.size, 3), dtype=np.bool_)
-                        okay = np.zeros(s.size, dtype=np.bool_)
-                        parse_joint_states(
-                            buf,
-                            s,
-                            n,
-                            plan.index,
-                            np.frombuffer(plan.name, dtype=np.uint8),
-                            stamp,
-                            vals,
-                            present,
-                            okay,
-                        )
-                        parsed[key] = (stamp, vals, present, okay)
-                    stamp, vals, present, okay = parsed[key]
-                    good = okay & present[:, plan.array]
-                    for k in np.flatnonzero(~good).tolist():
-                        col.fallback.append(
-                            (
-                                order + int(k),
-                                bytes(buf[s[k] : s[k] + n[k]]),
-                                int(logs[k]),
-                                int(pubs[k]),
-                            )
-                        )
-                    col.stamp_ns.append(stamp[good])
-                    col.values.append(vals[good, plan.array])
-                    col.log_ns.append(logs[good])
-                    col.publish_ns.append(pubs[good])
                     continue
-                col.log_ns.append(logs)
-                col.publish_ns.append(pubs)
+                key = (plan.index, plan.name)
+                if key not in parsed:  # position, velocity, effort in one parse
+                    stamp = np.zeros(s.size, dtype=np.int64)
+                    vals = np.empty((s.size, 3))
+                    present = np.zeros((s.size, 3), dtype=np.bool_)
+                    okay = np.zeros(s.size, dtype=np.bool_)
+                    parse_joint_states(
+                        buf,
+                        s,
+                        n,
+                        plan.index,
+                        np.frombuffer(plan.name, dtype=np.uint8),
+                        stamp,
+                        vals,
+                        present,
+                        okay,
+                    )
+                    parsed[key] = (stamp, vals, present, okay)
+                stamp, vals, present, okay = parsed[key]
+                good = okay & present[:, plan.array]
+                if good.all():
+                    col.times_ns.append(times_of(col, stamp, logs, pubs))
+                    col.values.append(vals[:, plan.array].copy())
+                    continue
+                for k in np.flatnonzero(~good).tolist():
+                    col.fallback.append(
+                        (order + int(k), bytes(buf[s[k] : s[k] + n[k]]), int(logs[k]), int(pubs[k]))
+                    )
+                col.times_ns.append(times_of(col, stamp[good], logs[good], pubs[good]))
+                col.values.append(vals[good, plan.array])
             order += int(s.size)
 
     loose: list[Message] = []

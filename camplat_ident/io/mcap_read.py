@@ -139,34 +139,39 @@ def _check_readable(path: Path) -> None:
         raise LogError(msg) from err
 
 
+def _plans(selectors: list[Selector]) -> dict[str, tuple[Selector, ...]]:
+    plans: dict[str, tuple[Selector, ...]] = {}
+    for sel in selectors:
+        plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
+    return plans
+
+
 def _scan_all(
-    path: Path, plans: dict[str, tuple[Selector, ...]]
+    path: Path, plans: dict[str, tuple[Selector, ...]], time_source: str = "auto"
 ) -> tuple[LogInfo, dict[Selector, Any]]:
     """One compiled pass over the chunks: the log's facts and the columns of ``plans``."""
-    from camplat_ident.io.columnar import read_columns
+    from camplat_ident.io.columnar import ChannelStats, read_columns
 
     report = ScanReport()
-    times: dict[int, list[NDArray[np.int64]]] = {}
+    stats = ChannelStats()
     with _open(path) as f:
-        columns, channels = read_columns(f, plans, report, times)
+        columns, channels = read_columns(f, plans, report, stats, time_source)
     if report.header is None and not channels:
         msg = f"{path}: cannot read the log ({report.stop_reason or 'no records'})"
         raise LogError(msg)
     infos = []
     for cid, (schema, channel) in sorted(channels.items()):
-        stamps = np.sort(np.concatenate(times[cid])) if times.get(cid) else np.empty(0, np.int64)
-        steps = np.diff(stamps)
-        steps = steps[steps > 0]
+        count, first, last, median = stats.get(cid)
         infos.append(
             ChannelInfo(
                 topic=channel.topic,
                 message_encoding=channel.message_encoding,
                 schema_name=schema.name if schema else "",
                 schema_encoding=schema.encoding if schema else "",
-                count=int(stamps.size),
-                first_ns=int(stamps[0]) if stamps.size else 0,
-                last_ns=int(stamps[-1]) if stamps.size else 0,
-                median_interval_ns=float(np.median(steps)) if steps.size else 0.0,
+                count=count,
+                first_ns=first,
+                last_ns=last,
+                median_interval_ns=median,
             )
         )
     header = report.header
@@ -179,6 +184,34 @@ def _scan_all(
         report,
     )
     return info, columns
+
+
+@dataclass(frozen=True)
+class LogScan:
+    """One pass over a log: its facts, and the columns of the selectors it was asked for.
+
+    :func:`read_signals` takes it (``scan=``) to extract signals without reading the file
+    again, when the selectors it is asked for are among those scanned.
+    """
+
+    info: LogInfo
+    selectors: tuple[Selector, ...]
+    time_source: str
+    columns: dict[Selector, Any]
+
+
+def scan_log(
+    path: str | Path,
+    selectors: list[Selector] | tuple[Selector, ...] = (),
+    time_source: str = "auto",
+) -> LogScan:
+    """The log's facts and, in the same pass, the columns of ``selectors`` (those that exist;
+    a guess of the selectors costs nothing when it turns out wrong)."""
+    if time_source not in TIME_SOURCES:
+        msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
+        raise SelectorError(msg)
+    info, columns = _scan_all(Path(path), _plans(list(selectors)), time_source)
+    return LogScan(info, tuple(selectors), time_source, columns)
 
 
 def read_info(path: str | Path) -> LogInfo:
@@ -334,11 +367,13 @@ def read_signals(
     *,
     fast: bool = True,
     info: LogInfo | None = None,
+    scan: LogScan | None = None,
 ) -> list[Signal]:
     """Extract each selector's values and times from a log.
 
     Common layouts (JointState, Float64/32 in CDR) are read by the columnar reader; everything
     else, and any message it cannot parse, by the stock decoders, with the same result.
+    ``scan`` (from :func:`scan_log`) saves the pass over the file when it holds the columns.
 
     Raises
     ------
@@ -351,12 +386,14 @@ def read_signals(
     if time_source not in TIME_SOURCES:
         msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
         raise SelectorError(msg)
-    plans: dict[str, tuple[Selector, ...]] = {}
-    for sel in selectors:
-        plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
     columns = None
+    if scan is not None:
+        info = scan.info
+        if scan.time_source == time_source and all(sel in scan.selectors for sel in selectors):
+            columns = scan.columns
     if info is None:  # one pass for the facts and the columns together
-        info, columns = _scan_all(Path(path), plans if fast else {})
+        scan = scan_log(path, selectors if fast else [], time_source)
+        info, columns = scan.info, (scan.columns if fast else None)
     for sel in selectors:
         if info.channel(sel.topic) is None:
             available = ", ".join(c.topic for c in info.channels) or "none"
@@ -383,38 +420,29 @@ def _read_fast(
 ) -> list[Signal] | None:
     """The columnar path; None when some selector's layout is not supported."""
     if columns is None:
-        plans: dict[str, tuple[Selector, ...]] = {}
-        for sel in selectors:
-            plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
-        columns = _scan_all(path, plans)[1]
+        columns = _scan_all(path, _plans(selectors), time_source)[1]
+    if any(columns[sel].fallback for sel in selectors):
+        return None
     out = []
     stamps_ns: list[NDArray[np.int64]] = []
+    shared: dict[str, NDArray[np.int64]] = {}
     for sel in selectors:
         col = columns[sel]
-        if col.fallback:
-            return None
-        stamp, log, publish, values = col.arrays()
-        has_stamp = stamp >= 0
-        if time_source == "header":
-            if not has_stamp.all():
-                msg = f"{info.path}: {sel.topic} has no header.stamp; use --time publish"
-                raise SelectorError(msg)
-            t, src = stamp, "header"
-        elif time_source == "publish":
-            t, src = publish, "publish"
-        elif time_source == "log":
-            t, src = log, "log"
-        elif has_stamp.all():
-            t, src = stamp, "header"
-        else:
-            use_pub = publish != 0
-            t = np.where(use_pub, publish, log)
-            src = "publish" if use_pub.all() else ("log" if not use_pub.any() else "mixed")
+        if col.no_header:
+            msg = f"{info.path}: {sel.topic} has no header.stamp; use --time publish"
+            raise SelectorError(msg)
+        src = next(iter(col.sources)) if len(col.sources) == 1 else "mixed"
+        t, values = col.take_arrays()
         if values.size == 0:
             msg = f"{info.path}: topic {sel.topic} has no messages"
             raise SelectorError(msg)
+        # fields of one topic share their times: keep one array (and let align see that)
+        same = shared.get(sel.topic)
+        if same is not None and np.array_equal(same, t):
+            t = same
+        shared.setdefault(sel.topic, t)
         out.append(Signal(sel, np.zeros(0), values, src))
-        stamps_ns.append(np.asarray(t, dtype=np.int64))
+        stamps_ns.append(t)
     return _relative(out, stamps_ns)
 
 
@@ -471,12 +499,18 @@ def _read_stock(
 
 
 def _relative(signals: list[Signal], times_ns: list[NDArray[np.int64]]) -> list[Signal]:
-    """Put the signals' times (integer ns) on one origin, the earliest time, in seconds."""
+    """Put the signals' times (integer ns) on one origin, the earliest time, in seconds.
+
+    Signals whose integer times are one array get one array of seconds.
+    """
     origin = min(int(t.min()) for t in times_ns if t.size)
-    return [
-        dataclasses.replace(sig, time_s=(t - origin).astype(np.float64) * 1e-9, origin_ns=origin)
-        for sig, t in zip(signals, times_ns, strict=True)
-    ]
+    seconds: dict[int, NDArray[np.float64]] = {}
+    out = []
+    for sig, t in zip(signals, times_ns, strict=True):
+        if id(t) not in seconds:
+            seconds[id(t)] = (t - origin).astype(np.float64) * 1e-9
+        out.append(dataclasses.replace(sig, time_s=seconds[id(t)], origin_ns=origin))
+    return out
 
 
 def _first(decoded: Any) -> str:
