@@ -6,12 +6,14 @@ Pure numerics on arrays (no I/O): the pipeline reads the signals, this module al
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from camplat_ident._jit import jit
 from camplat_ident.errors import DataError
 
 FloatArray = NDArray[np.float64]
@@ -70,33 +72,94 @@ def estimate_sample_time(time_s: FloatArray) -> float:
     into slots (:func:`message_slots`) and the sample time is the least-squares slope of stamp
     over slot. A rate within 0.01 % of a whole number of Hz is snapped to it.
     """
-    t = time_s[np.isfinite(time_s)]
-    dt = np.diff(t)
+    finite = np.isfinite(time_s)
+    t = time_s if finite.all() else time_s[finite]
+    dt = _intervals(t, 1)
     dt = dt[dt > 0]
     if dt.size == 0:
         msg = "cannot estimate the sample rate: fewer than two distinct time stamps"
         raise DataError(msg)
     T = float(np.median(dt))
     if t.size > 20:  # 10-step intervals: ten times less jitter, single lost messages outvoted
-        ten = (t[10:] - t[:-10]) / 10.0
+        ten = _intervals(t, 10) / 10.0
         T = float(np.median(ten[ten > 0])) if (ten > 0).any() else T
     n = min(101, t.size)
     while True:
         window = t[:n]
         slots = message_slots(window, float(window[0]), T)
         if slots[-1] > slots[0]:
-            x = slots - slots.mean()
-            slope = float(np.dot(x, window - window.mean()) / np.dot(x, x))  # least squares
+            slope = _slope(slots, window)
             if 0.5 * T < slope < 2.0 * T:
                 T = slope
         if n == t.size:
             break
-        # slope error ~ 3.5 * jitter / n^1.5; grow while the drift over the window stays small
-        n = min(t.size, 2 * n)
+        # slope error ~ 3.5 * jitter / n^1.5, so the drift over the next window, 2 (8 from
+        # 10^4 messages on) times longer, stays far below a sample
+        n = min(t.size, (2 if n < 10_000 else 8) * n)
     rate = 1.0 / T
     if abs(rate - round(rate)) < 1e-4 * rate and round(rate) > 0:
         return 1.0 / round(rate)
     return T
+
+
+MAX_INTERVALS = 1 << 17  # intervals whose median starts the sample-time fit
+
+
+def _intervals(t: FloatArray, lag: int) -> FloatArray:
+    """t[k] - t[k - lag] for at most MAX_INTERVALS k evenly spread over the signal."""
+    step = max(1, (t.size - lag) // MAX_INTERVALS)
+    k = np.arange(lag, t.size, step)
+    return np.asarray(t[k] - t[k - lag], dtype=np.float64)
+
+
+@jit
+def _slope(slots: IntArray, t: FloatArray) -> float:
+    """Least-squares slope of t over slots (two passes, centred)."""
+    n = t.shape[0]
+    mx = 0.0
+    my = 0.0
+    for k in range(n):
+        mx += slots[k]
+        my += t[k]
+    mx /= n
+    my /= n
+    sxy = 0.0
+    sxx = 0.0
+    for k in range(n):
+        dx = slots[k] - mx
+        sxy += dx * (t[k] - my)
+        sxx += dx * dx
+    return sxy / sxx
+
+
+@jit
+def _rounded_slots(
+    ts: FloatArray, t0: float, sample_time_s: float, m0: float, out: IntArray
+) -> bool:
+    """out[k] = k + round(phase offset k - m0); False (out unfinished) once that decreases."""
+    prev = -np.inf
+    for k in range(ts.shape[0]):
+        r = np.rint(((ts[k] - t0) / sample_time_s - k) - m0)
+        if r < prev:
+            return False
+        prev = r
+        out[k] = k + int(r)
+    return True
+
+
+@jit
+def _residual_std(ts: FloatArray, slot: IntArray, sample_time_s: float) -> float:
+    """RMS of the stamps' offsets from their slots, in samples."""
+    n = ts.shape[0]
+    mean = 0.0
+    for k in range(n):
+        mean += (ts[k] - ts[0]) / sample_time_s - (slot[k] - slot[0])
+    mean /= n
+    var = 0.0
+    for k in range(n):
+        d = (ts[k] - ts[0]) / sample_time_s - (slot[k] - slot[0]) - mean
+        var += d * d
+    return math.sqrt(var / n)
 
 
 def split_at_gaps(time_s: FloatArray, gap_s: float) -> list[tuple[int, int]]:
@@ -128,18 +191,19 @@ def message_slots(ts: FloatArray, t0: float, sample_time_s: float) -> IntArray:
     out, while a lost message shifts the median by exactly one. Nearest-slot rounding would put
     two jittered messages into one slot and report the emptied one as dropped.
     """
-    k = np.arange(ts.size)
-    offset = (ts - t0) / sample_time_s - k
     window = max(min(31, ts.size if ts.size % 2 else ts.size - 1), 1)
     # Shortcut, exact: with m0 the first window's median, round(x - m0) is monotone in x, so
     # it commutes with the median of an odd window; and the running median of a
     # nondecreasing sequence (edges repeated) is the sequence itself. So where the rounded
     # offsets never decrease (no jitter of half a sample), they are the answer.
     half = window // 2
-    m0 = float(np.median(np.concatenate([np.full(half, offset[0]), offset[: half + 1]])))
-    rounded = np.round(offset - m0)
-    if (rounded[1:] >= rounded[:-1]).all():
-        return np.asarray(k + rounded, dtype=np.int64)
+    head = (ts[: half + 1] - t0) / sample_time_s - np.arange(min(half + 1, ts.size))
+    m0 = float(np.median(np.concatenate([np.full(half, head[0]), head])))
+    out = np.empty(ts.size, dtype=np.int64)
+    if _rounded_slots(ts, t0, sample_time_s, m0, out):
+        return out
+    k = np.arange(ts.size)
+    offset = (ts - t0) / sample_time_s - k
     median = ndimage.median_filter(offset, size=window, mode="nearest")
     return np.asarray(k + np.round(median - median[0]), dtype=np.int64)
 
@@ -165,7 +229,11 @@ def _snap(
     if inside is not None:
         vs = vs[inside]
     ok = (slot >= 0) & (slot < n)
-    if ok.all() and (slot[1:] > slot[:-1]).all():  # the usual case: one message per slot
+    increasing = bool((slot[1:] > slot[:-1]).all())
+    if increasing and slot.size == n and slot[0] == 0:
+        # every slot has its message, in order: the values are the grid's as they are
+        return vs, np.zeros(n, dtype=bool), jitter
+    if increasing and ok.all():  # one message per slot, some lost
         out[slot] = vs
     else:
         taken, first = np.unique(slot[ok], return_index=True)
@@ -186,14 +254,13 @@ def _slots(
     slot = message_slots(within, within[0], sample_time_s) + round(
         (within[0] - grid_t0) / sample_time_s
     )
-    residual = (within - within[0]) / sample_time_s - (slot - slot[0])
-    return inside, slot, float(np.std(residual) * sample_time_s)
+    return inside, slot, _residual_std(within, slot, sample_time_s) * sample_time_s
 
 
 def _at_grid_rate(ts: FloatArray, sample_time_s: float) -> bool:
     """One message per sample: the median interval is T within 20 % (jittered stamps scatter
     it; a signal at half or double the rate is far outside)."""
-    dt = np.diff(ts)
+    dt = _intervals(ts, 1)
     return dt.size > 0 and abs(float(np.median(dt)) / sample_time_s - 1.0) < 0.2
 
 
@@ -216,7 +283,9 @@ def to_grid(
     dropped.
     """
     n = int(np.floor((t1 - t0) / sample_time_s + 1e-9)) + 1
-    grid = t0 + np.arange(n) * sample_time_s
+    grid = np.arange(n, dtype=np.float64)
+    grid *= sample_time_s
+    grid += t0  # t0 + k*T, in place
     ta, va = angle
     angle_slots = _slots(t0, n, sample_time_s, ta) if _at_grid_rate(ta, sample_time_s) else None
     if angle_slots is not None:
@@ -236,7 +305,8 @@ def to_grid(
         ts, vs = sig
         if ts is ta and angle_slots is not None:  # a field of the angle's topic: same slots
             values, _, _ = _snap(t0, n, sample_time_s, ts, vs, angle_slots)
-        elif _at_grid_rate(ts, sample_time_s):
+            return values
+        if _at_grid_rate(ts, sample_time_s):
             values, _, _ = _snap(t0, n, sample_time_s, ts, vs)
             gaps = np.isnan(values)
             if gaps.any() and not gaps.all():  # hold over a lost message of this signal only
@@ -250,6 +320,7 @@ def to_grid(
         return out
 
     c = resample(current)
-    c[dropped] = np.nan
+    if dropped.any():  # (c may be a view of the caller's array: never written to)
+        c = np.where(dropped, np.nan, c)
     r = resample(reference) if reference is not None else None
-    return Grid(grid.astype(np.float64), a, c, r, int(dropped.sum()), jitter)
+    return Grid(grid, a, c, r, int(dropped.sum()), jitter)

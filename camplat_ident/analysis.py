@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -38,7 +39,14 @@ from numpy.typing import NDArray
 
 from camplat_ident import kernel
 from camplat_ident.errors import OptionError
-from camplat_ident.fit import benchmark_force_error, free_run_fit, torque_fit
+from camplat_ident.fit import (
+    benchmark_force_error,
+    free_run_fit,
+    smoothed_signals,
+    steady_directions,
+    torque_fit,
+    velocities,
+)
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams, params_from_theta
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import EstimatorOptions
@@ -52,6 +60,9 @@ BOUNDS_K = 4.0
 BOUNDS_MODEL_ALLOWANCE = 0.03
 EXCITATION_RATIO = {"J": 2.0, "d": 0.5, "tau_c": 0.5, "tau_u": 0.5}
 MIN_UPDATES = 500
+FIGURE_POINTS = 4000  # points per plotted series
+WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_replay
+MAX_KEPT_ROWS = 100_000  # replay output rows kept per segment (every stride-th sample)
 
 
 @dataclass(frozen=True)
@@ -75,6 +86,7 @@ class SegmentAnalysis:
     warnings: tuple[str, ...]
     truth: dict[str, float] | None = None
     facts: dict[str, Any] = field(default_factory=dict)
+    friction: dict[str, Any] = field(default_factory=dict)  # see friction_points
 
     @property
     def t_start_s(self) -> float:
@@ -178,6 +190,48 @@ def saturation_level(current: FloatArray) -> float | None:
     return None
 
 
+def friction_points(
+    smoothed: tuple[FloatArray, FloatArray],
+    sample_time_s: float,
+    km: float,
+    p_hat: FloatArray,
+    ramp: NDArray[np.bool_] | None = None,
+    max_points: int = FIGURE_POINTS,
+) -> dict[str, Any]:
+    """The samples of Fig. 3c: km*I over the angle at constant velocity, per direction.
+
+    ``smoothed``: :func:`camplat_ident.fit.smoothed_signals`. Constant velocity is
+    :func:`camplat_ident.fit.steady_directions`. Returns ``phi_range`` (of all samples),
+    ``index`` and ``phi`` (every few of the steady samples, for tau_d_hat) and, per direction
+    (+1, -1) driven at constant speed in 50 samples or more, ``sign``, ``speed`` (median |v|),
+    ``phi`` and ``torque`` at up to ``max_points`` of its samples.
+    """
+    phi, cur = smoothed
+    no_ramp = np.zeros(0, dtype=np.bool_)
+    dirs = steady_directions(
+        phi, sample_time_s, float(p_hat[0]), float(p_hat[2]), no_ramp if ramp is None else ramp
+    )
+    finite = phi[np.isfinite(phi)]
+    out: dict[str, Any] = {
+        "phi_range": (float(finite.min()), float(finite.max())) if finite.size else None,
+        "directions": [],
+    }
+    del finite
+    for sign in (1, -1):
+        idx = np.flatnonzero(dirs == sign)
+        if idx.size < 50:  # this direction was not driven at constant speed
+            continue
+        speed = float(np.median(np.abs(velocities(phi, idx, sample_time_s))))
+        idx = idx[:: max(1, idx.size // max_points)]
+        out["directions"].append(
+            {"sign": sign, "speed": speed, "phi": phi[idx], "torque": km * cur[idx]}
+        )
+    idx = np.flatnonzero(dirs)
+    out["index"] = idx[:: max(1, idx.size // max_points)]
+    out["phi"] = phi[out["index"]]
+    return out
+
+
 def data_options(
     base: EstimatorOptions,
     angle: FloatArray,
@@ -203,26 +257,59 @@ def data_options(
 
 
 def warm_replay(
-    angle: FloatArray, current: FloatArray, axis: AxisConstants, options: EstimatorOptions
+    angle: FloatArray,
+    current: FloatArray,
+    axis: AxisConstants,
+    options: EstimatorOptions,
+    *,
+    stride: int = 1,
+    on_block: Callable[[int, FloatArray], None] | None = None,
 ) -> tuple[ReplayResult, EstimatorOptions]:
     """Replay twice: the first pass finds the scale of the axis, the second starts from it.
 
     The default initial guess suits a camera platform; on a 100 kg linear axis the Kalman model
     would start 10^4 times off and the early samples spoil the estimate. The second replay,
-    whose result is reported, starts from the first one's estimate when that is physical.
+    whose result is reported (kept rows every ``stride``, every row shown to ``on_block``),
+    starts from the first one's estimate when that is physical. The first pass reads at most
+    WARMUP_SAMPLES samples.
     """
-    first = replay(angle, current, axis, options)
+    head = min(angle.size, WARMUP_SAMPLES)  # enough to find the scale; a long log's tail adds
+    first = replay(angle[:head], current[:head], axis, options, stride=head)  # final only
     p = first.final
-    if not (np.all(np.isfinite(p)) and p[0] > 0 and first.counters.n_updates >= MIN_UPDATES):
-        return first, options
-    bounds = options.bounds.as_rows()
-    clipped = [min(max(float(v), lo), hi) for v, (lo, hi) in zip(p, bounds, strict=True)]
-    try:
-        initial = PlantParams(*clipped)
-    except OptionError:
-        return first, options
-    warm = dataclasses.replace(options, rls=dataclasses.replace(options.rls, initial=initial))
-    return replay(angle, current, axis, warm), warm
+    warm = options
+    if np.all(np.isfinite(p)) and p[0] > 0 and first.counters.n_updates >= MIN_UPDATES:
+        bounds = options.bounds.as_rows()
+        clipped = [min(max(float(v), lo), hi) for v, (lo, hi) in zip(p, bounds, strict=True)]
+        try:
+            initial = PlantParams(*clipped)
+            warm = dataclasses.replace(
+                options, rls=dataclasses.replace(options.rls, initial=initial)
+            )
+        except OptionError:
+            pass
+    return replay(angle, current, axis, warm, stride=stride, on_block=on_block), warm
+
+
+class _Updates:
+    """The informative updates of a replay, gathered block by block (replay's ``on_block``):
+    sample index, p_hat (float32, 16 bytes instead of the 184 of a full output row) and the
+    a-priori error, and how many had a positive velocity estimate."""
+
+    def __init__(self, n_samples: int) -> None:
+        self.index = np.empty(n_samples, dtype=np.int64 if n_samples >= 2**31 else np.int32)
+        self.p = np.empty((n_samples, 4), dtype=np.float32)  # pages touched only when written
+        self.eps = np.empty(n_samples, dtype=np.float32)
+        self.count = 0
+        self.n_positive_velocity = 0
+
+    def __call__(self, k0: int, rows: FloatArray) -> None:
+        upd = np.flatnonzero(rows[:, kernel.OUT_UPDATED] == 1.0)
+        c, m = self.count, upd.size
+        self.index[c : c + m] = upd + k0
+        self.p[c : c + m] = rows[upd, kernel.OUT_J : kernel.OUT_TU + 1]
+        self.eps[c : c + m] = rows[upd, kernel.OUT_EPS]
+        self.n_positive_velocity += int((rows[upd, kernel.OUT_VEL] > 0).sum())
+        self.count += m
 
 
 def assess_segment(
@@ -236,72 +323,77 @@ def assess_segment(
     options: EstimatorOptions,
     truth: dict[str, float] | None = None,
     facts: dict[str, Any] | None = None,
+    max_rows: int = MAX_KEPT_ROWS,
 ) -> SegmentAnalysis:
-    """Replay a segment (warm-started, gate from the data) and assess the result."""
+    """Replay a segment (warm-started, gate from the data) and assess the result.
+
+    The statistics use every sample; the replay outputs kept in the result are every
+    stride-th row, at most ``max_rows`` (and the last), so memory does not grow with the log.
+    """
     options = data_options(options, angle_rad, axis.sample_time_s, current_a)
-    result, options = warm_replay(angle_rad, current_a, axis, options)
-    out = result.outputs
+    n_samples = angle_rad.size
+    updates = _Updates(n_samples)
+    result, options = warm_replay(
+        angle_rad,
+        current_a,
+        axis,
+        options,
+        stride=max(1, math.ceil(n_samples / max(max_rows, 2))),
+        on_block=updates,
+    )
     warnings: list[str] = []
-    updated = out[:, kernel.OUT_UPDATED] == 1.0
-    n_upd = int(updated.sum())
-    upd_idx = np.flatnonzero(updated)
-    p_traj = out[:, kernel.OUT_J : kernel.OUT_TU + 1]
+    n_upd = updates.count
+    upd_idx = updates.index[:n_upd]
     p_hat = result.final
     T = axis.sample_time_s
-    # converged half of the updates
-    conv = np.zeros(out.shape[0], dtype=bool)
-    if n_upd:
-        conv[upd_idx[n_upd // 2 :]] = True
-    s_traj = p_traj[conv].std(axis=0) if conv.sum() > 1 else np.full(4, np.nan)
-    e = out[conv, kernel.OUT_EPS]
+    # converged half of the updates (one parameter at a time: a long log's columns are big)
+    half = n_upd // 2
+    p_conv = updates.p[half:n_upd]  # float32 view
+    n_conv = p_conv.shape[0]
+    e = updates.eps[half:n_upd].astype(np.float64)
     sigma2 = float(np.mean(e**2)) if e.size else math.nan
     tau_int = _integrated_autocorrelation(e)
+    del e
+    phases = _phases(reference_rad, T)
+    ramp = phases[0][upd_idx[half:]] if phases is not None else None
+    by_phase = ramp is not None and 0.1 * n_conv < ramp.sum() < 0.9 * n_conv
+    s_traj = np.full(4, np.nan)
+    shift = np.zeros(4)
+    shift_basis = "none"
+    if n_upd >= 2 * MIN_UPDATES:
+        shift_basis = "step vs ramp phases" if by_phase else "halves of the converged part"
+    for j in range(4):
+        col = p_conv[:, j].astype(np.float64)
+        if n_conv > 1:
+            s_traj[j] = col.std()
+        if shift_basis == "step vs ramp phases" and ramp is not None:
+            shift[j] = abs(np.median(col[ramp]) - np.median(col[~ramp]))
+        elif shift_basis != "none":
+            shift[j] = abs(np.median(col[: n_conv // 2]) - np.median(col[n_conv // 2 :]))
     G = _p_jacobian(result.theta, axis, options)
     cov_p = sigma2 * tau_int * (G @ result.covariance @ G.T)
     s_cov = np.sqrt(np.clip(np.diag(cov_p), 0.0, None))
     std = np.sqrt(s_cov**2 + np.nan_to_num(s_traj) ** 2)
-    # shift between phases
-    phases = _phases(reference_rad, T)
-    shift = np.zeros(4)
-    shift_basis = "none"
-    if n_upd >= 2 * MIN_UPDATES:
-        if phases is not None:
-            ramp = phases[0] & conv
-            step = ~phases[0] & conv
-            if ramp.sum() > 0.1 * conv.sum() and step.sum() > 0.1 * conv.sum():
-                shift = np.abs(np.median(p_traj[ramp], axis=0) - np.median(p_traj[step], axis=0))
-                shift_basis = "step vs ramp phases"
-        if shift_basis == "none":
-            idx = np.flatnonzero(conv)
-            a, b = idx[: idx.size // 2], idx[idx.size // 2 :]
-            shift = np.abs(np.median(p_traj[a], axis=0) - np.median(p_traj[b], axis=0))
-            shift_basis = "halves of the converged part"
+    p_late = updates.p[int(0.75 * n_upd)].astype(np.float64) if n_upd else None
+    frac_pos = updates.n_positive_velocity / n_upd if n_upd else 0.0
+    del updates, p_conv, upd_idx, ramp  # the fits below need the memory
     offset_cos = options.rls.offset_model == OffsetModel.COS
-    valid = np.isfinite(angle_rad) & np.isfinite(current_a)
     fit: dict[str, Any] = {
         "one_step_rms_error": math.sqrt(sigma2) if np.isfinite(sigma2) else None,
         "one_step_error_unit": "rad/s^2" if options.rls.form != 0 else "rad",
     }
-    fit.update(
-        torque_fit(
-            p_hat,
-            axis.km_nm_per_a,
-            angle_rad,
-            current_a,
-            T,
-            offset_cos,
-            options.gate.min_speed_rad_s,
-            options.filter.cutoff_hz,
-            valid,
-        )
-    )
-    fit.update(free_run_fit(p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos))
+    cutoff = options.filter.cutoff_hz
+    smoothed = smoothed_signals(angle_rad, current_a, T, cutoff)
+    km = axis.km_nm_per_a
+    gate = options.gate.min_speed_rad_s
+    fit.update(torque_fit(p_hat, km, angle_rad, current_a, T, offset_cos, gate, cutoff, smoothed))
+    fit.update(free_run_fit(p_hat, km, angle_rad, current_a, T, offset_cos, 1.0, cutoff, smoothed))
+    friction = friction_points(smoothed, T, km, p_hat, phases[0] if phases else None)
+    del smoothed
     fit["benchmark_relative_force_error"] = benchmark_force_error(
         p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos
     )
     # quality
-    v_hat = out[updated, kernel.OUT_VEL]
-    frac_pos = float((v_hat > 0).mean()) if v_hat.size else 0.0
     both_directions = 0.05 < frac_pos < 0.95
     p0 = options.rls.p0
     n = options.rls.form.n_theta
@@ -309,7 +401,7 @@ def assess_segment(
     rel_std = std / np.maximum(np.abs(p_hat), 1e-300)
     quality: dict[str, Any] = {
         "n_updates": n_upd,
-        "update_fraction": n_upd / max(out.shape[0], 1),
+        "update_fraction": n_upd / max(n_samples, 1),
         "resets": int(result.counters.n_resets),
         "nonfinite_samples": int(result.counters.n_nonfinite),
         "both_directions": both_directions,
@@ -319,7 +411,6 @@ def assess_segment(
     estimate: dict[str, float] = {}
     stds: dict[str, float] = {}
     bounds: dict[str, tuple[float, float] | None] = {}
-    late = upd_idx[int(0.75 * n_upd)] if n_upd else 0
     unexplained = fit.get("torque_rms_error")
     regressor_rms = fit.get("regressor_rms") or [math.nan] * 4
     rel_torque = fit.get("relative_torque_error")
@@ -344,7 +435,7 @@ def assess_segment(
         )
         if name == "J":
             excited = excited and p_hat[0] > 0
-        change = abs(p_hat[j] - p_traj[late, j]) if n_upd else math.inf
+        change = abs(p_hat[j] - p_late[j]) if p_late is not None else math.inf
         converged = bool(change <= 0.05 * abs(p_hat[j]) + 1e-12)
         quality[name] = {
             "excited": bool(excited),
@@ -382,7 +473,7 @@ def assess_segment(
             warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
     if n_upd < MIN_UPDATES:
         warnings.append(
-            f"only {n_upd} of {out.shape[0]} samples were informative (axis at rest, saturated "
+            f"only {n_upd} of {n_samples} samples were informative (axis at rest, saturated "
             "or constant current): estimates are not trustworthy"
         )
     return SegmentAnalysis(
@@ -406,4 +497,5 @@ def assess_segment(
         warnings=tuple(warnings),
         truth=truth,
         facts=facts or {},
+        friction=friction,
     )

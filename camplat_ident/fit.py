@@ -29,32 +29,185 @@ from camplat_ident.plant import plant_step
 FloatArray = NDArray[np.float64]
 
 
-def smoothed_derivatives(
+FILTER_BLOCK = 1 << 16  # samples per sosfilt call in filtfilt_bounded
+MAX_WINDOWS = 600  # free-run windows per segment, evenly spread
+
+
+def filtfilt_bounded(sos: FloatArray, x: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """``scipy.signal.sosfiltfilt(sos, x)`` (odd padding, default length) in O(block) memory.
+
+    scipy pads the whole signal and keeps three or four copies of it; here both passes run
+    block by block with the filter state carried over (sosfilt with ``zi``), into ``out``
+    (which may be ``x`` itself). Same recursion, same result (tests/test_fit.py).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    ntaps = 2 * sos.shape[0] + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps
+    if x.ndim != 1 or x.size <= edge:
+        return np.asarray(signal.sosfiltfilt(sos, x), dtype=np.float64)  # scipy's own checks
+    y = np.empty_like(x) if out is None else out
+    left = 2 * x[0] - x[edge:0:-1]
+    right = 2 * x[-1] - x[-2 : -edge - 2 : -1]
+    zi = signal.sosfilt_zi(sos)
+    _, z = signal.sosfilt(sos, left, zi=zi * left[0])
+    for a in range(0, x.size, FILTER_BLOCK):
+        y[a : a + FILTER_BLOCK], z = signal.sosfilt(sos, x[a : a + FILTER_BLOCK], zi=z)
+    tail, z = signal.sosfilt(sos, right, zi=z)
+    _, z = signal.sosfilt(sos, tail[::-1], zi=zi * tail[-1])
+    for b in range(x.size, 0, -FILTER_BLOCK):
+        a = max(0, b - FILTER_BLOCK)
+        back, z = signal.sosfilt(sos, y[a:b][::-1], zi=z)
+        y[a:b] = back[::-1]
+    return y
+
+
+def smoothed_signals(
     angle: FloatArray, current: FloatArray, sample_time_s: float, cutoff_hz: float
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Zero-phase filtered angle, velocity, acceleration and current (NaNs bridged)."""
+) -> tuple[FloatArray, FloatArray]:
+    """Zero-phase low-passed angle and current (NaNs bridged): two new arrays.
+
+    Their derivatives are taken where they are needed (:func:`velocity_at`), so that a long
+    log costs two columns here rather than four.
+    """
     fs = 1.0 / sample_time_s
-    a = _fill_nan(angle)
-    c = _fill_nan(current)
+    a = _fill_nan(angle, copy=True)
+    c = _fill_nan(current, copy=True)
     cutoff = min(cutoff_hz, 0.45 * fs)
     sos = signal.butter(4, cutoff, fs=fs, output="sos")
     if a.size > 30:
-        a = signal.sosfiltfilt(sos, a)
-        c = signal.sosfiltfilt(sos, c)
-    v = np.gradient(a, sample_time_s)
-    acc = np.gradient(v, sample_time_s)
+        filtfilt_bounded(sos, a, out=a)
+        filtfilt_bounded(sos, c, out=c)
+    return a, c
+
+
+def smoothed_derivatives(
+    angle: FloatArray, current: FloatArray, sample_time_s: float, cutoff_hz: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Zero-phase filtered angle, velocity, acceleration and current (NaNs bridged).
+
+    Velocity and acceleration are ``np.gradient`` of the angle and of the velocity; the
+    compiled :func:`velocity_at` and :func:`acceleration_at` give the same numbers.
+    """
+    a, c = smoothed_signals(angle, current, sample_time_s, cutoff_hz)
+    v = gradient(a, sample_time_s)
+    acc = gradient(v, sample_time_s)
     return a, v, acc, c
 
 
-def _fill_nan(x: FloatArray) -> FloatArray:
-    x = np.asarray(x, dtype=np.float64).copy()
+@jit
+def velocity_at(phi: FloatArray, k: int, h: float) -> float:
+    """np.gradient(phi, h)[k] (central, one-sided at the ends; len(phi) >= 2)."""
+    n = phi.shape[0]
+    if k == 0:
+        return float(phi[1] - phi[0]) / h
+    if k == n - 1:
+        return float(phi[n - 1] - phi[n - 2]) / h
+    return float(phi[k + 1] - phi[k - 1]) / (2.0 * h)
+
+
+@jit
+def acceleration_at(phi: FloatArray, k: int, h: float) -> float:
+    """np.gradient(np.gradient(phi, h), h)[k] (len(phi) >= 2)."""
+    n = phi.shape[0]
+    if k == 0:
+        return (velocity_at(phi, 1, h) - velocity_at(phi, 0, h)) / h
+    if k == n - 1:
+        return (velocity_at(phi, n - 1, h) - velocity_at(phi, n - 2, h)) / h
+    return (velocity_at(phi, k + 1, h) - velocity_at(phi, k - 1, h)) / (2.0 * h)
+
+
+@jit
+def velocities(phi: FloatArray, index: NDArray[np.int64], h: float) -> FloatArray:
+    """velocity_at for each sample of ``index``."""
+    out = np.empty(index.shape[0])
+    for i in range(index.shape[0]):
+        out[i] = velocity_at(phi, index[i], h)
+    return out
+
+
+def gradient(f: FloatArray, h: float) -> FloatArray:
+    """``np.gradient(f, h)`` (central differences, one-sided at the ends), the same numbers
+    without its full-length temporary."""
+    if f.size < 2:
+        return np.gradient(f, h) if f.size else np.empty(0)
+    out = np.empty_like(f)
+    np.subtract(f[2:], f[:-2], out=out[1:-1])
+    out[1:-1] /= 2.0 * h
+    out[0] = (f[1] - f[0]) / h
+    out[-1] = (f[-1] - f[-2]) / h
+    return out
+
+
+def _fill_nan(x: FloatArray, copy: bool = False) -> FloatArray:
+    """NaNs interpolated linearly; ``x`` itself when it has none, unless ``copy``."""
+    x = np.asarray(x, dtype=np.float64)
     bad = ~np.isfinite(x)
+    if not bad.any():
+        return x.copy() if copy else x
+    x = x.copy()
     if bad.all():
         return np.zeros_like(x)
-    if bad.any():
-        idx = np.arange(x.size)
-        x[bad] = np.interp(idx[bad], idx[~bad], x[~bad])
+    idx = np.arange(x.size)
+    x[bad] = np.interp(idx[bad], idx[~bad], x[~bad])
     return x
+
+
+@jit
+def _torque_sums(
+    p: FloatArray,
+    km: float,
+    h: float,
+    phi: FloatArray,
+    cur: FloatArray,
+    angle: FloatArray,
+    current: FloatArray,
+    min_speed: float,
+    offset_cos: bool,
+    sums: FloatArray,
+) -> None:
+    """Over the samples that move faster than min_speed, with a finite logged angle and
+    current, 5 samples or more from the ends: count, sum of squared error, of squared
+    measured torque, and of each squared regressor (acceleration, velocity, sgn, offset)."""
+    n = phi.shape[0]
+    for k in range(5, n - 5):
+        v = velocity_at(phi, k, h)
+        if not (abs(v) > min_speed and np.isfinite(angle[k]) and np.isfinite(current[k])):
+            continue
+        acc = acceleration_at(phi, k, h)
+        g = math.cos(phi[k]) if offset_cos else 1.0
+        sgn = np.sign(v)
+        measured = km * cur[k]
+        err = p[0] * acc + p[1] * v + p[2] * sgn + p[3] * g - measured
+        sums[0] += 1.0
+        sums[1] += err * err
+        sums[2] += measured * measured
+        sums[3] += acc * acc
+        sums[4] += v * v
+        sums[5] += sgn * sgn
+        sums[6] += g * g
+
+
+@jit
+def steady_directions(
+    phi: FloatArray, h: float, J: float, tau_c: float, ramp: NDArray[np.bool_]
+) -> NDArray[np.int8]:
+    """+1 / -1 where the axis moves at constant velocity in that direction, else 0.
+
+    Constant velocity: |v| > 0.02 and |acc|*|J| < 0.1*|tau_c| (+1e-12), within ``ramp`` if it
+    is not empty (the reference's ramp phases).
+    """
+    n = phi.shape[0]
+    out = np.zeros(n, dtype=np.int8)
+    if n < 2:
+        return out
+    limit = 0.1 * abs(tau_c) + 1e-12
+    for k in range(n):
+        if ramp.shape[0] and not ramp[k]:
+            continue
+        v = velocity_at(phi, k, h)
+        if abs(v) > 0.02 and abs(acceleration_at(phi, k, h)) * abs(J) < limit:
+            out[k] = 1 if v > 0 else -1
+    return out
 
 
 def torque_fit(
@@ -66,32 +219,43 @@ def torque_fit(
     offset_cos: bool,
     min_speed: float,
     cutoff_hz: float = 20.0,
-    valid: NDArray[np.bool_] | None = None,
+    smoothed: tuple[FloatArray, FloatArray] | None = None,
 ) -> dict[str, Any]:
-    """Relative torque error and its RMS (N m) of the model p = (J, d, tau_c, tau_u)."""
-    phi, v, acc, cur = smoothed_derivatives(angle, current, sample_time_s, cutoff_hz)
-    g = np.cos(phi) if offset_cos else np.ones_like(phi)
-    model = p[0] * acc + p[1] * v + p[2] * np.sign(v) + p[3] * g
-    measured = km * cur
-    use = np.abs(v) > min_speed
-    if valid is not None:
-        use &= valid
-    use[:5] = False
-    use[-5:] = False
-    if use.sum() < 10:
+    """Relative torque error and its RMS (N m) of the model p = (J, d, tau_c, tau_u).
+
+    Over the samples where the axis moves (smoothed speed above ``min_speed``) and the logged
+    angle and current are finite. ``smoothed``: :func:`smoothed_signals` of the same signals
+    and cutoff, if at hand.
+    """
+    phi, cur = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
+    sums = np.zeros(7)
+    if phi.size >= 2:
+        _torque_sums(
+            np.asarray(p, dtype=np.float64),
+            km,
+            sample_time_s,
+            phi,
+            cur,
+            np.asarray(angle, dtype=np.float64),
+            np.asarray(current, dtype=np.float64),
+            min_speed,
+            offset_cos,
+            sums,
+        )
+    n = sums[0]
+    if n < 10:
         return {
             "relative_torque_error": math.nan,
             "torque_rms_error": math.nan,
             "n_samples": 0,
             "regressor_rms": [math.nan] * 4,
         }
-    err = model[use] - measured[use]
     return {
-        "relative_torque_error": float(np.linalg.norm(err) / np.linalg.norm(measured[use])),
-        "torque_rms_error": float(np.sqrt(np.mean(err**2))),
-        "n_samples": int(use.sum()),
+        "relative_torque_error": float(math.sqrt(sums[1]) / math.sqrt(sums[2])),
+        "torque_rms_error": float(math.sqrt(sums[1] / n)),
+        "n_samples": int(n),
         # RMS of each regressor (acceleration, velocity, sgn, offset term) where it was fitted
-        "regressor_rms": [float(np.sqrt(np.mean(c[use] ** 2))) for c in (acc, v, np.sign(v), g)],
+        "regressor_rms": [float(math.sqrt(sums[3 + i] / n)) for i in range(4)],
     }
 
 
@@ -132,8 +296,13 @@ def free_run_fit(
     offset_cos: bool,
     window_s: float = 1.0,
     cutoff_hz: float = 20.0,
+    smoothed: tuple[FloatArray, FloatArray] | None = None,
 ) -> dict[str, float]:
-    """RMS angle error of the identified plant simulated over windows from the measured state."""
+    """RMS angle error of the identified plant simulated over windows from the measured state.
+
+    Windows follow each other from the start; beyond MAX_WINDOWS, that many evenly spread
+    ones are simulated. ``smoothed``: :func:`smoothed_signals` (same cutoff), if at hand.
+    """
     length = round(window_s / sample_time_s)
     n = angle.size
     if n < length + 2 or not np.isfinite(p).all() or p[0] <= 0:
@@ -143,10 +312,12 @@ def free_run_fit(
             "window_s": window_s,
             "n_windows": 0,
         }
-    phi_s, v_s, _, _ = smoothed_derivatives(angle, current, sample_time_s, cutoff_hz)
+    phi_s, _ = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
     cur = _fill_nan(current)
     meas = _fill_nan(angle)
     starts = np.arange(0, n - length, length, dtype=np.int64)
+    if starts.size > MAX_WINDOWS:
+        starts = starts[np.linspace(0, starts.size - 1, MAX_WINDOWS).round().astype(np.int64)]
     out = np.empty((starts.size, length))
     _free_run(
         np.ascontiguousarray(p, dtype=np.float64),
@@ -154,7 +325,7 @@ def free_run_fit(
         sample_time_s,
         offset_cos,
         phi_s[starts],
-        v_s[starts],
+        velocities(phi_s, starts, sample_time_s),
         starts,
         length,
         cur,
@@ -190,18 +361,25 @@ def benchmark_force_error(
     ||F - F_model|| / ||F||. Needs a sample rate above 200 Hz.
     """
     fs = 1.0 / sample_time_s
-    q = _fill_nan(angle)
-    force = km * _fill_nan(current)
-    sos = signal.butter(4, min(100.0, 0.45 * fs), fs=fs, output="sos")
-    qf = signal.sosfiltfilt(sos, q)
-    qd = np.gradient(qf, sample_time_s)
-    qdd = np.gradient(qd, sample_time_s)
-    cols = [qdd, qd, np.sign(qd), np.cos(qf) if offset_cos else np.ones_like(qf)]
-    cols = [c[49:] for c in cols]
-    f = force[49:]
     factor = 10 if fs >= 200.0 else 1
-    if factor > 1:
-        cols = [signal.decimate(c, factor, ftype="iir", zero_phase=True) for c in cols]
-        f = signal.decimate(f, factor, ftype="iir", zero_phase=True)
+    cheby = signal.cheby1(8, 0.05, 0.8 / factor, output="sos")  # scipy's decimate filter
+
+    def decimated(column: FloatArray) -> FloatArray:
+        """scipy.signal.decimate(column, factor, ftype="iir", zero_phase=True), in place."""
+        if factor == 1:
+            return column
+        return filtfilt_bounded(cheby, column, out=column)[::factor].copy()
+
+    sos = signal.butter(4, min(100.0, 0.45 * fs), fs=fs, output="sos")
+    qf = filtfilt_bounded(sos, _fill_nan(angle))
+    qd = gradient(qf, sample_time_s)
+    # one full-length column at a time, decimated as soon as it is made (bounded memory)
+    cols = [decimated(gradient(qd, sample_time_s)[49:])]  # qdd, qd, sgn(qd), g
+    cols.append(decimated(qd[49:].copy()))
+    cols.append(decimated(np.sign(qd[49:])))
+    del qd
+    cols.append(decimated(np.cos(qf[49:]) if offset_cos else np.ones(qf.size - 49)))
+    del qf
+    f = decimated(km * _fill_nan(current)[49:])
     model = np.column_stack(cols) @ np.asarray(p, dtype=np.float64)
     return float(np.linalg.norm(f - model) / np.linalg.norm(f))

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -223,6 +224,8 @@ def replay(
     options: EstimatorOptions | None = None,
     *,
     stride: int = 1,
+    on_block: Callable[[int, FloatArray], None] | None = None,
+    block_size: int = 16384,
 ) -> ReplayResult:
     """Replay logged samples through the pipeline (the same compiled step as the online object).
 
@@ -234,6 +237,12 @@ def replay(
     options : EstimatorOptions, optional
     stride : int
         Keep every stride-th output row (and the last) to bound memory on long logs.
+    on_block : callable, optional
+        ``on_block(k0, rows)`` sees every sample's output rows, block by block (``rows[i]``
+        is sample ``k0 + i``; read-only, valid during the call): statistics over all samples
+        in memory that does not grow with the log. The result is the same as without it.
+    block_size : int
+        Samples per block for ``on_block``.
     """
     angle = _as_samples("angle_rad", angle_rad)
     current = _as_samples("current_a", current_a)
@@ -246,8 +255,8 @@ def replay(
     if angle.size == 0:
         msg = "no samples to replay (angle_rad is empty)"
         raise DataError(msg)
-    if stride < 1:
-        msg = f"stride must be >= 1, got {stride!r}"
+    if stride < 1 or block_size < 1:
+        msg = f"stride and block_size must be >= 1, got {stride!r} and {block_size!r}"
         raise OptionError(msg)
     opts = options if options is not None else EstimatorOptions()
     cfg = kernel.make_config(axis, opts)
@@ -257,7 +266,19 @@ def replay(
     if not last_kept:
         n_rows += 1
     out = np.empty((n_rows, kernel.N_OUT))
-    kernel.run(cfg, st, angle, current, out, 0, angle.size, stride)
+    if on_block is None:
+        kernel.run(cfg, st, angle, current, out, 0, angle.size, stride)
+    else:
+        block = np.empty((min(block_size, angle.size), kernel.N_OUT))
+        view = block.view()
+        view.setflags(write=False)
+        for k0 in range(0, angle.size, block_size):
+            k1 = min(angle.size, k0 + block_size)
+            kernel.run(cfg, st, angle, current, block, k0, k1, 1)
+            kept = np.arange(-(-k0 // stride) * stride, k1, stride)
+            out[kept // stride] = block[kept - k0]
+            on_block(k0, view[: k1 - k0])
+        out[-1] = block[k1 - k0 - 1]
     index = np.arange(0, angle.size, stride, dtype=np.int64)
     if not last_kept:
         index = np.append(index, angle.size - 1)

@@ -272,15 +272,25 @@ class _Piece:
     jitter_s: float
 
 
+def _scaled(values: np.ndarray, scale: float) -> np.ndarray:
+    """values * scale, without a copy for scale 1 (long logs: each copy is 8 bytes a sample)."""
+    return values if scale == 1.0 else values * scale
+
+
 def unwrap_encoder(angle: np.ndarray) -> tuple[np.ndarray, int]:
     """Undo jumps of one turn (2 pi) between consecutive samples of a wrapping encoder."""
     if angle.size < 2:
         return angle, 0
-    jumps = np.diff(angle)
     turn = 2 * math.pi
-    wraps = np.abs(np.abs(jumps) - turn) < 0.1 * turn
+    jumps = np.diff(angle)
+    np.abs(jumps, out=jumps)
+    jumps -= turn
+    np.abs(jumps, out=jumps)
+    wraps = jumps < 0.1 * turn  # | |jump| - one turn | < 10 % of a turn
+    del jumps
     if not wraps.any():
         return angle, 0
+    jumps = np.diff(angle)
     correction = np.concatenate(
         [[0.0], -np.cumsum(np.where(wraps, np.round(jumps / turn) * turn, 0.0))]
     )
@@ -359,9 +369,10 @@ def _read_log(
         cleaned.append((t, v))
     scale_angle = ANGLE_UNITS[opts.angle_unit]
     scale_current = CURRENT_UNITS[opts.current_unit]
-    ta, va = cleaned[0][0], cleaned[0][1] * scale_angle
-    tc, vc = cleaned[1][0], cleaned[1][1] * scale_current
-    ref = (cleaned[2][0], cleaned[2][1] * scale_angle) if len(cleaned) > 2 else None
+    ta, va = cleaned[0][0], _scaled(cleaned[0][1], scale_angle)
+    tc, vc = cleaned[1][0], _scaled(cleaned[1][1], scale_current)
+    ref = (cleaned[2][0], _scaled(cleaned[2][1], scale_angle)) if len(cleaned) > 2 else None
+    del cleaned
     va, unwrapped = unwrap_encoder(va)
     if unwrapped:
         log_warnings.append(

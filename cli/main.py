@@ -16,6 +16,7 @@ from typing import Annotated
 import typer
 
 import camplat_ident
+from camplat_ident._memory import return_freed_memory
 from camplat_ident.errors import CamplatError, OptionError
 
 app = typer.Typer(
@@ -364,4 +365,5 @@ def info(log: Annotated[Path, typer.Argument(help="MCAP log.")]) -> None:
 
 def main() -> None:
     """Console-script entry point."""
+    return_freed_memory()
     sys.exit(app())

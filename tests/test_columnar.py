@@ -148,3 +148,40 @@ def test_index_messages_on_a_damaged_buffer() -> None:
     buf = np.frombuffer(bytes([5]) + (10**6).to_bytes(8, "little") + b"xx", dtype=np.uint8)
     arrays = [np.empty(4, dtype=np.int64) for _ in range(5)]
     assert columnar.index_messages(buf, *arrays) == -1
+
+
+@pytest.mark.parametrize("workers", [0, 1, 3])
+def test_chunks_opened_in_threads_give_the_same_columns(tmp_path: Path, workers: int) -> None:
+    """Decompressing ahead in threads changes nothing, also on a cut and a damaged log."""
+    from camplat_ident.io.mcap_scan import ScanReport
+
+    good = ROOT / "sample_logs" / "paper_2c_4c.mcap"
+    data = bytearray(good.read_bytes())
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(bytes(data[: len(data) // 2]))
+    damaged = tmp_path / "damaged.mcap"
+    data[len(data) // 3] ^= 0xFF
+    damaged.write_bytes(bytes(data))
+    sels = (parse_selector("/camplat/joint_states.position[yaw]"),)
+    for path in (good, cut, damaged):
+        results = []
+        for w in (0, workers):
+            report = ScanReport()
+            with path.open("rb") as f:
+                cols, _ = columnar.read_columns(f, {sels[0].topic: sels}, report, workers=w)
+            t, v = cols[sels[0]].take_arrays()
+            results.append((t, v, report.damaged_chunks, report.stop_reason, report.messages))
+        np.testing.assert_array_equal(results[0][0], results[1][0])
+        np.testing.assert_array_equal(results[0][1], results[1][1])
+        assert results[0][2:] == results[1][2:]
+
+
+def test_crc32_is_zlibs() -> None:
+    import zlib
+
+    from camplat_ident.io.crc import crc32
+
+    data = np.random.default_rng(0).integers(0, 256, 1 << 20, dtype=np.uint8).tobytes()
+    assert crc32(data) == zlib.crc32(data)
+    assert crc32(data[:7], 0) == zlib.crc32(data[:7])
+    assert crc32(data[5:], crc32(data[:5])) == zlib.crc32(data)  # running, as the writer uses

@@ -205,3 +205,30 @@ def test_stride_keeps_every_nth_row_and_the_last(sim_2c: SimulationResult) -> No
     df = strided.to_dataframe()
     assert list(df.index) == pytest.approx([0.0, 0.3, 0.6, 0.9, 1.0])
     assert "J_hat" in df.columns
+
+
+@pytest.mark.parametrize(("stride", "block"), [(1, 64), (300, 64), (7, 1000), (1001, 250)])
+def test_blocks_see_every_row_and_change_nothing(
+    sim_2c: SimulationResult, stride: int, block: int
+) -> None:
+    """on_block gets each sample's row once, in order; the kept rows are those of a plain
+    replay with the same stride, bit for bit."""
+    angle, current = sim_2c.angle_rad[:1001], sim_2c.current_a[:1001]
+    full = replay(angle, current, AXIS)
+    seen: list[tuple[int, np.ndarray]] = []
+    blocked = replay(
+        angle,
+        current,
+        AXIS,
+        stride=stride,
+        block_size=block,
+        on_block=lambda k0, rows: seen.append((k0, rows.copy())),
+    )
+    assert [k0 for k0, _ in seen] == list(range(0, 1001, block))
+    np.testing.assert_array_equal(np.concatenate([r for _, r in seen]), full.outputs)
+    plain = replay(angle, current, AXIS, stride=stride)
+    np.testing.assert_array_equal(blocked.outputs, plain.outputs)
+    np.testing.assert_array_equal(blocked.sample_index, plain.sample_index)
+    np.testing.assert_array_equal(blocked.theta, plain.theta)
+    np.testing.assert_array_equal(blocked.covariance, plain.covariance)
+    assert blocked.counters == plain.counters

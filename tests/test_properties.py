@@ -52,7 +52,10 @@ def test_alignment_is_a_uniform_grid_that_keeps_values(
     keep[[0, -1]] = True
     angle = np.cumsum(rng.normal(size=n))
     current = rng.normal(size=n)
-    g = to_grid(t[keep][0], t[keep][-1], T, (t[keep], angle[keep]), (t[keep], current[keep]))
+    tk = t[keep]
+    g = to_grid(tk[0], tk[-1], T, (tk, angle[keep]), (tk, current[keep]))  # one time array
+    apart = to_grid(tk[0], tk[-1], T, (tk, angle[keep]), (tk.copy(), current[keep]))
+    np.testing.assert_array_equal(g.current, apart.current)
     assert np.allclose(np.diff(g.time_s), T)
     assert g.time_s.size == int(np.floor((t[keep][-1] - t[keep][0]) / T + 1e-9)) + 1
     finite = np.isfinite(g.angle)
@@ -60,6 +63,9 @@ def test_alignment_is_a_uniform_grid_that_keeps_values(
     assert np.all(np.isin(g.angle[finite], angle[keep]))  # snapped, not invented
     assert np.all(np.isnan(g.current[~finite]))
     assert np.all(np.isfinite(g.current[finite]))
+    # fields of one message stay together: each slot's current is its angle's message's
+    pairs = dict(zip(angle[keep].tolist(), current[keep].tolist(), strict=True))
+    assert [pairs[a] for a in g.angle[finite].tolist()] == g.current[finite].tolist()
 
 
 @settings(max_examples=80, deadline=None)

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import io
 import math
-import zlib
+import os
+from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
 import lz4.frame
@@ -29,6 +31,7 @@ from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from numpy.typing import NDArray
 
 from camplat_ident._jit import jit
+from camplat_ident.io.crc import crc32
 from camplat_ident.io.mcap_scan import _READ_ERRORS, ScanReport
 from camplat_ident.io.selectors import Selector
 
@@ -268,6 +271,49 @@ def iter_top_records(stream: BinaryIO) -> Iterator[object]:
         yield cls.read(data, length) if cls is Message else cls.read(data)
 
 
+def _open_chunk(chunk: Chunk) -> bytes | Exception:
+    """The chunk's records, decompressed and CRC-checked, or what went wrong."""
+    try:
+        data = _decompress(chunk)
+        if chunk.uncompressed_crc and crc32(data) != chunk.uncompressed_crc:
+            return ValueError("CRC mismatch")
+    except Exception as err:  # any failure marks the chunk as damaged
+        return err
+    return data
+
+
+def _with_chunks_opened(
+    records: Iterator[object], workers: int
+) -> Iterator[tuple[object, bytes | Exception | None]]:
+    """The records in order, each Chunk with :func:`_open_chunk` of it (None for the others).
+
+    With workers > 0 the chunks are opened up to 2 * workers + 1 records ahead in threads
+    (zstandard, lz4 and crc32 release the GIL), so decompression overlaps the parsing. An
+    error of ``records`` (a cut file) is raised after the records before it are delivered.
+    """
+    if workers <= 0:
+        for record in records:
+            yield record, _open_chunk(record) if isinstance(record, Chunk) else None
+        return
+    with ThreadPoolExecutor(workers) as pool:
+        pending: deque[tuple[object, Future[bytes | Exception] | None]] = deque()
+        failure: BaseException | None = None
+        try:
+            for record in records:
+                job = pool.submit(_open_chunk, record) if isinstance(record, Chunk) else None
+                pending.append((record, job))
+                while len(pending) > 2 * workers + 1:
+                    first, done = pending.popleft()
+                    yield first, done.result() if done else None
+        except _READ_ERRORS as err:
+            failure = err
+        while pending:
+            first, done = pending.popleft()
+            yield first, done.result() if done else None
+        if failure is not None:
+            raise failure
+
+
 def _decompress(chunk: Chunk) -> bytes:
     if chunk.compression == "zstd":
         return zstandard.ZstdDecompressor().decompress(
@@ -281,27 +327,58 @@ def _decompress(chunk: Chunk) -> bytes:
     raise ValueError(msg)
 
 
+class Growing:
+    """A 1-D array that is appended to: capacity doubles, so each part is copied O(1) times.
+
+    One large buffer rather than a list of per-chunk pieces: the pieces (a few kB each) would
+    fill the C heap, which keeps their memory after they are freed; a large buffer is mapped
+    on its own and returned to the system when dropped, and its unused tail is never touched.
+    """
+
+    def __init__(self, dtype: type) -> None:
+        self.data: NDArray[Any] = np.empty(1 << 16, dtype=dtype)
+        self.size = 0
+
+    def extend(self, part: NDArray[Any]) -> None:
+        end = self.size + part.size
+        if end > self.data.size:
+            bigger = np.empty(max(end, 2 * self.data.size), dtype=self.data.dtype)
+            bigger[: self.size] = self.data[: self.size]
+            self.data = bigger
+        self.data[self.size : end] = part
+        self.size = end
+
+    def take(self) -> NDArray[Any]:
+        """The values (a view of the buffer); the Growing is empty afterwards."""
+        out = self.data[: self.size]
+        self.data = np.empty(0, dtype=self.data.dtype)
+        self.size = 0
+        return out
+
+
 @dataclass
 class Column:
-    """What the columnar reader gathered for one selector, per chunk.
+    """What the columnar reader gathered for one selector.
 
     ``times_ns`` are already on the chosen time base (see :func:`read_columns`), so a
     selector costs two 8-byte columns however many time fields its messages carry.
     """
 
-    times_ns: list[IntArray]
-    values: list[FloatArray]
-    sources: set[str]  # the time bases used: "header", "publish", "log"
-    fallback: list[tuple[int, bytes, int, int]]  # (order, data, log, publish) not parsed
+    times_ns: Growing = field(default_factory=lambda: Growing(np.int64))
+    values: Growing = field(default_factory=lambda: Growing(np.float64))
+    sources: set[str] = field(default_factory=set)  # time bases used: header, publish, log
+    fallback: list[tuple[int, bytes, int, int]] = field(default_factory=list)
+    # (order, data, log, publish) of the messages not parsed
     no_header: bool = False  # time source "header" asked for, and a message has no stamp
 
+    def add(self, times_ns: IntArray, values: FloatArray) -> None:
+        """Append one chunk's messages."""
+        self.times_ns.extend(times_ns)
+        self.values.extend(values)
+
     def take_arrays(self) -> tuple[IntArray, FloatArray]:
-        """The whole column (times, values); the per-chunk parts are released as they go."""
-        times = np.concatenate(self.times_ns) if self.times_ns else np.empty(0, np.int64)
-        self.times_ns.clear()
-        values = np.concatenate(self.values) if self.values else np.empty(0, np.float64)
-        self.values.clear()
-        return times, values
+        """The whole column (times, values); the column is empty afterwards."""
+        return self.times_ns.take(), self.values.take()
 
 
 RESERVOIR = 8192  # intervals kept per channel for its median interval
@@ -402,6 +479,7 @@ def read_columns(
     report: ScanReport,
     stats: ChannelStats | None = None,
     time_source: str = "auto",
+    workers: int | None = None,
 ) -> tuple[dict[Selector, Column], dict[int, tuple[Schema | None, Channel]]]:
     """One pass over the file: gather the fields of the selectors whose layout is supported.
 
@@ -410,12 +488,15 @@ def read_columns(
     Times are taken on ``time_source``: "header" (header.stamp), "publish", "log", or "auto"
     (header.stamp where the layout has one, else the publish time where it is set, else the
     log time). With ``stats`` given, every channel's messages are counted there; the header
-    and metadata go into ``report``.
+    and metadata go into ``report``. Chunks are decompressed and CRC-checked ahead in
+    ``workers`` threads (default: one when there are two cores or more).
     """
+    if workers is None:
+        workers = 1 if (os.cpu_count() or 1) > 1 else 0
     schemas: dict[int, Schema] = {}
     channels: dict[int, tuple[Schema | None, Channel]] = {}
     plan_of: dict[int, list[tuple[Selector, Plan | None]]] = {}
-    columns = {sel: Column([], [], set(), []) for sels in plans.values() for sel in sels}
+    columns = {sel: Column() for sels in plans.values() for sel in sels}
     order = 0
 
     def register(channel: Channel) -> None:
@@ -477,8 +558,7 @@ def read_columns(
                     if good.any():
                         idx = s[good][:, None] + 4 + np.arange(plan.width)
                         vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
-                    col.times_ns.append(times_of(col, None, logs, pubs))
-                    col.values.append(vals)
+                    col.add(times_of(col, None, logs, pubs), vals)
                     continue
                 key = (plan.index, plan.name)
                 if key not in parsed:  # position, velocity, effort in one parse
@@ -501,15 +581,13 @@ def read_columns(
                 stamp, vals, present, okay = parsed[key]
                 good = okay & present[:, plan.array]
                 if good.all():
-                    col.times_ns.append(times_of(col, stamp, logs, pubs))
-                    col.values.append(vals[:, plan.array].copy())
+                    col.add(times_of(col, stamp, logs, pubs), vals[:, plan.array])
                     continue
                 for k in np.flatnonzero(~good).tolist():
                     col.fallback.append(
                         (order + int(k), bytes(buf[s[k] : s[k] + n[k]]), int(logs[k]), int(pubs[k]))
                     )
-                col.times_ns.append(times_of(col, stamp[good], logs[good], pubs[good]))
-                col.values.append(vals[good, plan.array])
+                col.add(times_of(col, stamp[good], logs[good], pubs[good]), vals[good, plan.array])
             order += int(s.size)
 
     loose: list[Message] = []
@@ -529,7 +607,7 @@ def read_columns(
         loose.clear()
 
     try:
-        for record in iter_top_records(stream):
+        for record, opened in _with_chunks_opened(iter_top_records(stream), workers):
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Header):
@@ -544,15 +622,13 @@ def read_columns(
                     flush_loose()
             elif isinstance(record, Chunk):
                 flush_loose()
-                try:
-                    data = _decompress(record)
-                    if record.uncompressed_crc and zlib.crc32(data) != record.uncompressed_crc:
-                        raise ValueError("CRC mismatch")
-                except Exception as err:
+                if not isinstance(opened, bytes):
+                    reason = type(opened).__name__
                     report.damaged_chunks.append(
-                        (record.message_start_time, record.message_end_time, type(err).__name__)
+                        (record.message_start_time, record.message_end_time, reason)
                     )
                     continue
+                data = opened
                 buf = np.frombuffer(data, dtype=np.uint8)
                 cap = max(1, len(data) // 31 + 1)
                 arrays = [np.empty(cap, dtype=np.int64) for _ in range(5)]

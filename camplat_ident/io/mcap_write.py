@@ -17,7 +17,6 @@ import itertools
 import os
 import struct
 import tempfile
-import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +43,7 @@ from mcap.records import (
 from numpy.typing import NDArray
 
 from camplat_ident.errors import CamplatError
+from camplat_ident.io.crc import crc32
 from camplat_ident.io.messages import Payloads
 
 MCAP_MAGIC = struct.pack("<8B", 137, 77, 67, 65, 80, 48, 13, 10)
@@ -248,7 +248,7 @@ def _write_stream(
             data=compressed,
             message_start_time=int(log_time[sl].min()),
             message_end_time=int(log_time[sl].max()),
-            uncompressed_crc=zlib.crc32(records),
+            uncompressed_crc=crc32(records),
             uncompressed_size=len(records),
         )
         chunk_bytes_rec = _record(chunk)
@@ -312,8 +312,8 @@ def _write_stream(
     for offset in groups:
         offset.write(builder)
     summary = bytes(builder.end())  # type: ignore[no-untyped-call]
-    crc = zlib.crc32(summary)
-    crc = zlib.crc32(
+    crc = crc32(summary)
+    crc = crc32(
         struct.pack("<BQQQ", int(Opcode.FOOTER), 8 + 8 + 4, summary_start, summary_offset_start),
         crc,
     )

@@ -20,10 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident.analysis import PARAMS, SegmentAnalysis
+from camplat_ident.analysis import FIGURE_POINTS, PARAMS, SegmentAnalysis
 from camplat_ident.model import OffsetModel
 
-MAX_POINTS = 4000
+MAX_POINTS = FIGURE_POINTS
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
 
@@ -103,31 +103,20 @@ def friction_offset_png(seg: SegmentAnalysis, linear: bool = False) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from camplat_ident.fit import smoothed_derivatives
-
     units = _units(linear)
-    T = seg.axis.sample_time_s
-    phi, v, acc, cur = smoothed_derivatives(seg.angle_rad, seg.current_a, T, 20.0)
-    torque = seg.axis.km_nm_per_a * cur
     p = [seg.estimate[n] for n in PARAMS]
-    # constant-velocity motion, as in the paper's ramp tracking: no acceleration torque
-    steady = (np.abs(v) > 0.02) & (np.abs(acc) * abs(p[0]) < 0.1 * np.abs(p[2]) + 1e-12)
-    if seg.reference_rad is not None:
-        ref_rate = np.abs(np.gradient(seg.reference_rad, T))
-        steady &= (ref_rate > 1e-3) & (ref_rate < 1.0)
+    points = seg.friction or _friction_of(seg)
     fig, ax = plt.subplots(figsize=(9, 5))
     shown: list[np.ndarray] = []
-    for sign, color, label in ((1, "black", "km·I, moving +"), (-1, "gray", "km·I, moving −")):
-        m = steady & (np.sign(v) == sign)
-        if m.sum() < 50:  # this direction was not driven at constant speed
-            continue
-        idx = np.flatnonzero(m)[:: _step(int(m.sum()))]
-        ax.plot(phi[idx], torque[idx], ".", ms=1.5, color=color, label=label)
-        shown.append(torque[idx])
-        grid = np.linspace(np.nanmin(phi), np.nanmax(phi), 200)
+    for d in points["directions"]:
+        sign = d["sign"]
+        color, label = ("black", "km·I, moving +") if sign > 0 else ("gray", "km·I, moving −")
+        ax.plot(d["phi"], d["torque"], ".", ms=1.5, color=color, label=label)
+        shown.append(d["torque"])
+        lo, hi = points["phi_range"]
+        grid = np.linspace(lo, hi, 200)
         g = np.cos(grid) if seg.offset_model == OffsetModel.COS else np.ones_like(grid)
-        speed = float(np.median(np.abs(v[m]))) if m.any() else 0.0
-        model = p[1] * sign * speed + p[2] * sign + p[3] * g
+        model = p[1] * sign * d["speed"] + p[2] * sign + p[3] * g
         ax.plot(
             grid,
             model,
@@ -136,12 +125,12 @@ def friction_offset_png(seg: SegmentAnalysis, linear: bool = False) -> bytes:
             label=f"model d·v + τc·sgn(v) + τu·g(φ), v {'+' if sign > 0 else '−'}",
         )
         shown.append(model)
-    idx = np.flatnonzero(steady)[:: _step(int(steady.sum()))]
+    idx = points["index"]
     out_idx = np.clip(
         np.searchsorted(seg.replay.sample_index, idx), 0, seg.replay.outputs.shape[0] - 1
     )
     tau_d = seg.replay.outputs[out_idx, kernel.OUT_TAUD]
-    ax.plot(phi[idx], tau_d, ".", ms=1, color="tab:green", label="τd estimate (Kalman)")
+    ax.plot(points["phi"], tau_d, ".", ms=1, color="tab:green", label="τd estimate (Kalman)")
     shown.append(tau_d)
     values = np.concatenate(shown)
     values = values[np.isfinite(values)]
@@ -159,6 +148,18 @@ def friction_offset_png(seg: SegmentAnalysis, linear: bool = False) -> bytes:
     ax.legend(fontsize=7, loc="best", markerscale=6)
     fig.tight_layout()
     return _png(fig)
+
+
+def _friction_of(seg: SegmentAnalysis) -> dict[str, Any]:
+    """friction_points of a segment made without them (assess_segment stores them)."""
+    from camplat_ident.analysis import _phases, friction_points
+    from camplat_ident.fit import smoothed_signals
+
+    T = seg.axis.sample_time_s
+    smoothed = smoothed_signals(seg.angle_rad, seg.current_a, T, 20.0)
+    phases = _phases(seg.reference_rad, T)
+    p = np.array([seg.estimate[n] for n in PARAMS])
+    return friction_points(smoothed, T, seg.axis.km_nm_per_a, p, phases[0] if phases else None)
 
 
 def _windows(ref: NDArray[np.float64], T: float) -> tuple[slice | None, slice | None]:

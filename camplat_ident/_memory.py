@@ -1,0 +1,31 @@
+"""Letting freed arrays go back to the system (glibc).
+
+glibc serves large allocations from their own memory mappings and unmaps them when they are
+freed, but its threshold for that adapts: after the first such block is freed, blocks up to
+that size (at most 32 MB) come from the heap, whose freed memory the process keeps. On a long
+log (one hour at 1 kHz: 29 MB a column) analyze's peak memory then grows with every
+temporary column. A fixed threshold keeps the peak at what is really alive at once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+M_MMAP_THRESHOLD = -3  # mallopt parameter (glibc malloc.h)
+THRESHOLD_BYTES = 1 << 20
+
+
+def return_freed_memory() -> bool:
+    """Fix glibc's mmap threshold at 1 MiB for this process; False where there is no glibc."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows)
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    return bool(mallopt(M_MMAP_THRESHOLD, THRESHOLD_BYTES))
