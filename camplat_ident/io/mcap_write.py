@@ -42,6 +42,7 @@ from mcap.records import (
 )
 from numpy.typing import NDArray
 
+from camplat_ident._jit import jit
 from camplat_ident.errors import CamplatError
 from camplat_ident.io.crc import crc32
 from camplat_ident.io.messages import Payloads
@@ -99,50 +100,46 @@ def _record(rec: McapRecord) -> bytes:
     return bytes(builder.end())  # type: ignore[no-untyped-call]
 
 
-def _gather(
-    data: NDArray[np.uint8], starts: NDArray[np.int64], lengths: NDArray[np.int64]
-) -> NDArray[np.uint8]:
-    """Concatenate data[starts[i]:starts[i]+lengths[i]] for all i (vectorised)."""
-    total = int(lengths.sum())
-    if total == 0:
-        return np.empty(0, dtype=np.uint8)
-    ends = np.cumsum(lengths)
-    shift = np.repeat(starts - (ends - lengths), lengths)
-    out: NDArray[np.uint8] = data[np.arange(total, dtype=np.int64) + shift]
-    return out
+@jit
+def _put_le(out: NDArray[np.uint8], pos: int, value: int, width: int) -> None:
+    for i in range(width):
+        out[pos + i] = (value >> (8 * i)) & 0xFF
 
 
-def _chunk_records(
+@jit
+def _fill_records(
+    out: NDArray[np.uint8],
+    order: NDArray[np.int64],
     channel: NDArray[np.int64],
     sequence: NDArray[np.int64],
     log_time: NDArray[np.int64],
     publish_time: NDArray[np.int64],
-    data: NDArray[np.uint8],
     starts: NDArray[np.int64],
     lengths: NDArray[np.int64],
-) -> tuple[bytes, NDArray[np.int64]]:
-    """Message records of one chunk and the offset of each record inside it."""
-    n = channel.size
-    head = np.empty(n, dtype=_MESSAGE_HEADER)
-    head["opcode"] = int(Opcode.MESSAGE)
-    head["length"] = 2 + 4 + 8 + 8 + lengths
-    head["channel_id"] = channel
-    head["sequence"] = sequence
-    head["log_time"] = log_time
-    head["publish_time"] = publish_time
-    size = _MESSAGE_HEADER.itemsize + lengths
-    rec_start = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
-    out = np.empty(int(size.sum()), dtype=np.uint8)
-    head_bytes = head.view(np.uint8).reshape(n, _MESSAGE_HEADER.itemsize)
-    out[(rec_start[:, None] + np.arange(_MESSAGE_HEADER.itemsize)).reshape(-1)] = (
-        head_bytes.reshape(-1)
-    )
-    payload_pos = np.repeat(rec_start + _MESSAGE_HEADER.itemsize, lengths) + (
-        np.arange(int(lengths.sum()), dtype=np.int64)
-        - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    )
-    out[payload_pos] = _gather(data, starts, lengths)
-    return out.tobytes(), rec_start
+    datas: tuple[NDArray[np.uint8], ...],
+    rec_start: NDArray[np.int64],
+) -> int:
+    """Message records of messages ``order`` (in that order) into ``out``; each record's
+    offset into rec_start. Payload i is datas[channel[i]][starts[i]:starts[i]+lengths[i]].
+    Returns the number of bytes written."""
+    pos = 0
+    for j in range(order.shape[0]):
+        i = order[j]
+        n = lengths[i]
+        rec_start[j] = pos
+        out[pos] = 0x05  # Message opcode
+        _put_le(out, pos + 1, 22 + n, 8)
+        _put_le(out, pos + 9, channel[i], 2)
+        _put_le(out, pos + 11, sequence[i], 4)
+        _put_le(out, pos + 15, log_time[i], 8)
+        _put_le(out, pos + 23, publish_time[i], 8)
+        src = datas[channel[i]]
+        s = starts[i]
+        body = pos + 31
+        for k in range(n):
+            out[body + k] = src[s + k]
+        pos = body + n
+    return pos
 
 
 def _message_index(
@@ -209,55 +206,69 @@ def _write_stream(
         meta = _record(Metadata(name=name, metadata=values))
         metadata_indexes.append(MetadataIndex(offset=put(meta), length=len(meta), name=name))
 
-    # all messages, merged in log-time order (ties: channel order), as flat arrays
+    # all messages, merged in log-time order (ties: channel order); the payloads stay where
+    # the encoders put them (one array per channel), gathered chunk by chunk
     counts = [ch.payloads.count for ch in channels]
     for ch, count in zip(channels, counts, strict=True):
         if ch.log_time_ns.size != count or ch.publish_time_ns.size != count:
             msg = f"channel {ch.topic}: {count} payloads but {ch.log_time_ns.size} log times"
             raise WriteError(msg)
-    base = np.concatenate([[0], np.cumsum([ch.payloads.data.size for ch in channels])])
+    datas = tuple(np.ascontiguousarray(ch.payloads.data, dtype=np.uint8) for ch in channels)
     channel = np.concatenate([np.full(c, i, dtype=np.int64) for i, c in enumerate(counts)])
     sequence = np.concatenate([np.arange(c, dtype=np.int64) for c in counts])
     log_time = np.concatenate([ch.log_time_ns for ch in channels]).astype(np.int64)
     publish_time = np.concatenate([ch.publish_time_ns for ch in channels]).astype(np.int64)
-    starts = np.concatenate(
-        [ch.payloads.offsets[:-1] + base[i] for i, ch in enumerate(channels)]
-    ).astype(np.int64)
+    starts = np.concatenate([ch.payloads.offsets[:-1] for ch in channels]).astype(np.int64)
     lengths = np.concatenate([np.diff(ch.payloads.offsets) for ch in channels]).astype(np.int64)
-    data = np.concatenate([ch.payloads.data for ch in channels])
     order = np.argsort(log_time, kind="stable")
-    channel, sequence, log_time = channel[order], sequence[order], log_time[order]
-    publish_time, starts, lengths = publish_time[order], starts[order], lengths[order]
 
-    size = _MESSAGE_HEADER.itemsize + lengths
+    size = _MESSAGE_HEADER.itemsize + lengths[order]
     chunk_of = (np.cumsum(size) - size) // chunk_bytes
     bounds = np.flatnonzero(np.diff(chunk_of)) + 1
+    del chunk_of
     edges = np.concatenate([[0], bounds, [channel.size]]).astype(np.int64)
     chunk_indexes: list[ChunkIndex] = []
     compressor = zstandard.ZstdCompressor()
+    buffer = np.empty(0, dtype=np.uint8)
     for a, b in itertools.pairwise(edges):
         if a == b:
             continue
         sl = slice(int(a), int(b))
-        records, rec_start = _chunk_records(
-            channel[sl], sequence[sl], log_time[sl], publish_time[sl], data, starts[sl], lengths[sl]
+        need = int(size[sl].sum())
+        if buffer.size < need:
+            buffer = np.empty(max(need, 2 * buffer.size), dtype=np.uint8)
+        picked = order[sl]
+        rec_start = np.empty(picked.size, dtype=np.int64)
+        used = _fill_records(
+            buffer,
+            picked,
+            channel,
+            sequence,
+            log_time,
+            publish_time,
+            starts,
+            lengths,
+            datas,
+            rec_start,
         )
+        records = buffer[:used].data
+        chunk_channel, chunk_time = channel[picked], log_time[picked]
         compressed = compressor.compress(records)
         chunk = Chunk(
             compression="zstd",
             data=compressed,
-            message_start_time=int(log_time[sl].min()),
-            message_end_time=int(log_time[sl].max()),
+            message_start_time=int(chunk_time.min()),
+            message_end_time=int(chunk_time.max()),
             uncompressed_crc=crc32(records),
-            uncompressed_size=len(records),
+            uncompressed_size=used,
         )
         chunk_bytes_rec = _record(chunk)
         chunk_start = put(chunk_bytes_rec)
         index_start = pos
         offsets: dict[int, int] = {}
-        for cid in np.unique(channel[sl]).tolist():
-            mask = channel[sl] == cid
-            offsets[int(cid)] = put(_message_index(int(cid), log_time[sl][mask], rec_start[mask]))
+        for cid in np.unique(chunk_channel).tolist():
+            mask = chunk_channel == cid
+            offsets[int(cid)] = put(_message_index(int(cid), chunk_time[mask], rec_start[mask]))
         chunk_indexes.append(
             ChunkIndex(
                 message_start_time=chunk.message_start_time,
@@ -268,7 +279,7 @@ def _write_stream(
                 message_index_length=pos - index_start,
                 compression="zstd",
                 compressed_size=len(compressed),
-                uncompressed_size=len(records),
+                uncompressed_size=used,
             )
         )
     put(_record(DataEnd(data_section_crc=0)))
