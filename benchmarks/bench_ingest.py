@@ -1,6 +1,6 @@
 """Ingest, replay and end-to-end analyze of a long log: seconds, rates, peak memory, ratios.
 
-    .venv/bin/python -m benchmarks.bench_ingest [--minutes 60]
+    .venv/bin/python -m benchmarks.bench_ingest [--minutes 60] [--repeats 3]
 
 Builds a 2c log of the given length at 1 kHz once (cached in benchmarks/.cache/), then runs
 each stage in its own process (so the peak memory is that stage's) and prints seconds,
@@ -10,20 +10,27 @@ messages or samples per second and the peak resident memory:
   log holding only the JointState topic;
 - fast ingest: ``read_signals`` (one columnar pass, io.columnar) on that JointState log, and on
   the simulator's four-topic log;
-- replay: the pipeline over the samples;
-- analyze: the whole command (ingest, replay, report, figures), wall time.
+- replay: the pipeline over the samples, keeping every stride-th output row as analyze does;
+- analyze: the whole command ``camplat-ident analyze LOG --out DIR`` (ingest, replay, report,
+  figures), wall time from the start of its process.
+
+Each stage runs ``--repeats`` times; the median time and the largest peak are printed, with
+the ratio fast/stock and whether the targets of a 1-hour log are met.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing as mp
 import resource
+import statistics
 import time
 from pathlib import Path
 from typing import Any
 
 CACHE = Path(__file__).resolve().parent / ".cache"
+ROWS = 100_000  # replay output rows kept, as analysis.MAX_KEPT_ROWS
 SELECTORS = ("/camplat/joint_states.position[yaw]", "/camplat/joint_states.effort[yaw]")
 
 
@@ -72,9 +79,11 @@ def _joint_state_log(minutes: float) -> Path:
 
 
 def _stage(name: str, path: str, queue: Any) -> None:
+    from camplat_ident._memory import return_freed_memory
     from camplat_ident.io.mcap_read import read_signals
     from camplat_ident.io.selectors import parse_selector
 
+    return_freed_memory()  # as the command line does
     sels = [parse_selector(s) for s in SELECTORS]
     if name == "fast":  # load the compiled functions from the cache before timing
         read_signals(_log(0.1), sels)
@@ -95,17 +104,16 @@ def _stage(name: str, path: str, queue: Any) -> None:
         from camplat_ident import AxisConstants, replay
 
         sig = read_signals(path, sels)
-        t0 = time.perf_counter()
-        replay(sig[0].values, sig[1].values, AxisConstants(0.1, 1e-3))
         count = sig[0].values.size
-    else:
-        from camplat_ident.io.outputs import write_outputs
-        from camplat_ident.pipeline import analyze_logs
+        t0 = time.perf_counter()  # output rows kept as analyze keeps them
+        replay(sig[0].values, sig[1].values, AxisConstants(0.1, 1e-3), stride=-(-count // ROWS))
+    else:  # the command itself (its setup included), as a user runs it
+        from cli.main import app
 
         out = Path(path).with_suffix(".report")
-        result = analyze_logs([path])
-        write_outputs(result, out)
-        count = int(result.segments[0].time_s.size)
+        app(["analyze", path, "--out", str(out), "--quiet"], standalone_mode=False)
+        summary = json.loads((out / "summary.json").read_text())
+        count = sum(int(seg["n_samples"]) for seg in summary["segments"])
     seconds = time.perf_counter() - t0
     queue.put((seconds, count, _peak_mb()))
 
@@ -134,6 +142,7 @@ def _run(name: str, path: Path) -> tuple[float, int, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=60.0)
+    parser.add_argument("--repeats", type=int, default=3, help="runs per stage (median)")
     args = parser.parse_args()
     t0 = time.perf_counter()
     path = _log(args.minutes)
@@ -143,13 +152,19 @@ def main() -> None:
     )
     js_path = _joint_state_log(args.minutes)
     _run("replay", _log(0.1))  # warm the compile cache in a short run
-    results = {
-        "stock (JointState log)": _run("stock", js_path),
-        "fast (JointState log)": _run("fast", js_path),
-        "fast (4-topic log)": _run("fast", path),
-        "replay": _run("replay", path),
-        "analyze (4-topic log)": _run("analyze", path),
+    stages = {
+        "stock (JointState log)": ("stock", js_path),
+        "fast (JointState log)": ("fast", js_path),
+        "fast (4-topic log)": ("fast", path),
+        "replay": ("replay", path),
+        "analyze (4-topic log)": ("analyze", path),
     }
+    results = {}
+    for name, (stage, log) in stages.items():
+        runs = [_run(stage, log) for _ in range(args.repeats)]
+        seconds = statistics.median(r[0] for r in runs)
+        results[name] = (seconds, runs[0][1], max(r[2] for r in runs))
+    print(f"median of {args.repeats} runs; peak: the largest of them")
     for name, (seconds, count, peak_mb) in results.items():
         unit = "samples" if name.startswith(("replay", "analyze")) else "messages"
         print(
@@ -160,6 +175,15 @@ def main() -> None:
     fast = results["fast (JointState log)"]
     ratio = (fast[1] / fast[0]) / (stock[1] / stock[0])
     print(f"ratio fast/stock ingest (JointState): {ratio:.0f}x")
+    analyze = results["analyze (4-topic log)"]
+    print(
+        "targets (1-hour log): fast ingest >= 3 M messages/s "
+        f"{'met' if fast[1] / fast[0] >= 3e6 else 'NOT met'}, ratio >= 50x "
+        f"{'met' if ratio >= 50 else 'NOT met'}, analyze <= 10 s "
+        f"{'met' if analyze[0] <= 10 else 'NOT met'}, peak < 500 MB "
+        f"{'met' if analyze[2] < 500 else 'NOT met'}"
+        + ("" if args.minutes == 60 else f" (this run: {args.minutes:g} minutes)")
+    )
 
 
 if __name__ == "__main__":

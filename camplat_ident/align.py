@@ -86,8 +86,9 @@ def estimate_sample_time(time_s: FloatArray) -> float:
     n = min(101, t.size)
     while True:
         window = t[:n]
-        slots = message_slots(window, float(window[0]), T)
-        if slots[-1] > slots[0]:
+        pattern = _slot_pattern(window, float(window[0]), T)
+        slots = np.empty(0, dtype=np.int64) if isinstance(pattern, int) else pattern
+        if window.size > 1 and (slots.size == 0 or slots[-1] > slots[0]):
             slope = _slope(slots, window)
             if 0.5 * T < slope < 2.0 * T:
                 T = slope
@@ -114,19 +115,20 @@ def _intervals(t: FloatArray, lag: int) -> FloatArray:
 
 @jit
 def _slope(slots: IntArray, t: FloatArray) -> float:
-    """Least-squares slope of t over slots (two passes, centred)."""
+    """Least-squares slope of t over slots (two passes, centred; empty slots: 0, 1, ...)."""
     n = t.shape[0]
+    uniform = slots.shape[0] == 0
     mx = 0.0
     my = 0.0
     for k in range(n):
-        mx += slots[k]
+        mx += k if uniform else slots[k]
         my += t[k]
     mx /= n
     my /= n
     sxy = 0.0
     sxx = 0.0
     for k in range(n):
-        dx = slots[k] - mx
+        dx = (k if uniform else slots[k]) - mx
         sxy += dx * (t[k] - my)
         sxx += dx * dx
     return sxy / sxx
@@ -149,15 +151,16 @@ def _rounded_slots(
 
 @jit
 def _residual_std(ts: FloatArray, slot: IntArray, sample_time_s: float) -> float:
-    """RMS of the stamps' offsets from their slots, in samples."""
+    """RMS of the stamps' offsets from their slots, in samples (empty ``slot``: consecutive)."""
     n = ts.shape[0]
+    uniform = slot.shape[0] == 0
     mean = 0.0
     for k in range(n):
-        mean += (ts[k] - ts[0]) / sample_time_s - (slot[k] - slot[0])
+        mean += (ts[k] - ts[0]) / sample_time_s - (k if uniform else slot[k] - slot[0])
     mean /= n
     var = 0.0
     for k in range(n):
-        d = (ts[k] - ts[0]) / sample_time_s - (slot[k] - slot[0]) - mean
+        d = (ts[k] - ts[0]) / sample_time_s - (k if uniform else slot[k] - slot[0]) - mean
         var += d * d
     return math.sqrt(var / n)
 
@@ -191,14 +194,26 @@ def message_slots(ts: FloatArray, t0: float, sample_time_s: float) -> IntArray:
     out, while a lost message shifts the median by exactly one. Nearest-slot rounding would put
     two jittered messages into one slot and report the emptied one as dropped.
     """
+    pattern = _slot_pattern(ts, t0, sample_time_s)
+    if isinstance(pattern, int):
+        return np.arange(pattern, pattern + ts.size, dtype=np.int64)
+    return pattern
+
+
+def _slot_pattern(ts: FloatArray, t0: float, sample_time_s: float) -> int | IntArray:
+    """message_slots, or the first slot when the slots are consecutive (first + k)."""
     window = max(min(31, ts.size if ts.size % 2 else ts.size - 1), 1)
     # Shortcut, exact: with m0 the first window's median, round(x - m0) is monotone in x, so
     # it commutes with the median of an odd window; and the running median of a
     # nondecreasing sequence (edges repeated) is the sequence itself. So where the rounded
-    # offsets never decrease (no jitter of half a sample), they are the answer.
+    # offsets never decrease (no jitter of half a sample), they are the answer; where they
+    # are all the same, the slots are consecutive.
     half = window // 2
     head = (ts[: half + 1] - t0) / sample_time_s - np.arange(min(half + 1, ts.size))
     m0 = float(np.median(np.concatenate([np.full(half, head[0]), head])))
+    first = _constant_rounding(ts, t0, sample_time_s, m0)
+    if first != _NOT_CONSTANT:
+        return int(first)
     out = np.empty(ts.size, dtype=np.int64)
     if _rounded_slots(ts, t0, sample_time_s, m0, out):
         return out
@@ -208,13 +223,26 @@ def message_slots(ts: FloatArray, t0: float, sample_time_s: float) -> IntArray:
     return np.asarray(k + np.round(median - median[0]), dtype=np.int64)
 
 
+_NOT_CONSTANT = -(2**62)
+
+
+@jit
+def _constant_rounding(ts: FloatArray, t0: float, sample_time_s: float, m0: float) -> int:
+    """round(phase offset k - m0) if it is the same for every k, else _NOT_CONSTANT."""
+    r0 = np.rint((ts[0] - t0) / sample_time_s - m0)
+    for k in range(1, ts.shape[0]):
+        if np.rint(((ts[k] - t0) / sample_time_s - k) - m0) != r0:
+            return -(2**62)
+    return int(r0)
+
+
 def _snap(
     grid_t0: float,
     n: int,
     sample_time_s: float,
     ts: FloatArray,
     vs: FloatArray,
-    slots: tuple[NDArray[np.bool_] | None, IntArray, float] | None = None,
+    slots: tuple[NDArray[np.bool_] | None, int | IntArray, float] | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], float]:
     """Values of a one-message-per-sample signal put into their grid slots (message_slots).
 
@@ -223,17 +251,17 @@ def _snap(
     another field with the same times has them already.
     """
     inside, slot, jitter = slots or _slots(grid_t0, n, sample_time_s, ts)
+    if inside is not None:
+        vs = vs[inside]
+    if isinstance(slot, int):  # consecutive slots slot, slot + 1, ...
+        if slot == 0 and vs.size == n:  # every slot has its message: the values as they are
+            return vs, np.zeros(n, dtype=bool), jitter
+        slot = np.arange(slot, slot + vs.size, dtype=np.int64)
     out = np.full(n, np.nan)
     if slot.size == 0:
         return out, np.ones(n, dtype=bool), 0.0
-    if inside is not None:
-        vs = vs[inside]
     ok = (slot >= 0) & (slot < n)
-    increasing = bool((slot[1:] > slot[:-1]).all())
-    if increasing and slot.size == n and slot[0] == 0:
-        # every slot has its message, in order: the values are the grid's as they are
-        return vs, np.zeros(n, dtype=bool), jitter
-    if increasing and ok.all():  # one message per slot, some lost
+    if ok.all() and (slot[1:] > slot[:-1]).all():  # one message per slot, some lost
         out[slot] = vs
     else:
         taken, first = np.unique(slot[ok], return_index=True)
@@ -243,17 +271,20 @@ def _snap(
 
 def _slots(
     grid_t0: float, n: int, sample_time_s: float, ts: FloatArray
-) -> tuple[NDArray[np.bool_] | None, IntArray, float]:
-    """Grid slots of the messages within the grid (their mask, None if all are), and the RMS
-    stamp jitter."""
+) -> tuple[NDArray[np.bool_] | None, int | IntArray, float]:
+    """Grid slots of the messages within the grid (their mask, None if all are; an int: the
+    first of consecutive slots), and the RMS stamp jitter."""
     mask = (ts >= grid_t0 - 0.5 * sample_time_s) & (ts <= grid_t0 + (n + 0.5) * sample_time_s)
     inside = None if mask.all() else mask
     within = ts if inside is None else ts[inside]
     if within.size == 0:
         return inside, np.empty(0, dtype=np.int64), 0.0
-    slot = message_slots(within, within[0], sample_time_s) + round(
-        (within[0] - grid_t0) / sample_time_s
-    )
+    offset = round((within[0] - grid_t0) / sample_time_s)
+    pattern = _slot_pattern(within, within[0], sample_time_s)
+    if isinstance(pattern, int):
+        jitter = _residual_std(within, np.empty(0, dtype=np.int64), sample_time_s)
+        return inside, pattern + offset, jitter * sample_time_s
+    slot = pattern + offset
     return inside, slot, _residual_std(within, slot, sample_time_s) * sample_time_s
 
 

@@ -42,6 +42,7 @@ from camplat_ident.errors import OptionError
 from camplat_ident.fit import (
     benchmark_force_error,
     free_run_fit,
+    gradient,
     smoothed_signals,
     steady_directions,
     torque_fit,
@@ -164,7 +165,8 @@ def _phases(
     """Ramp-phase mask from the reference: 1e-3 < |phi_ref_dot| < 1 rad/s."""
     if reference is None or not np.isfinite(reference).any():
         return None
-    rate = np.abs(np.gradient(reference, sample_time_s))
+    rate = gradient(reference, sample_time_s)
+    np.abs(rate, out=rate)
     return (rate > 1e-3) & (rate < 1.0), "reference"
 
 

@@ -210,6 +210,21 @@ def steady_directions(
     return out
 
 
+@jit
+def derivative(phi: FloatArray, h: float, kind: int, start: int) -> FloatArray:
+    """From sample ``start`` on: velocity (kind 1), acceleration (2) or sgn(velocity) (3), as
+    np.gradient gives them."""
+    n = phi.shape[0]
+    out = np.empty(max(n - start, 0))
+    for k in range(start, n):
+        if kind == 2:
+            out[k - start] = acceleration_at(phi, k, h)
+        else:
+            v = velocity_at(phi, k, h)
+            out[k - start] = np.sign(v) if kind == 3 else v
+    return out
+
+
 def torque_fit(
     p: FloatArray,
     km: float,
@@ -372,13 +387,14 @@ def benchmark_force_error(
 
     sos = signal.butter(4, min(100.0, 0.45 * fs), fs=fs, output="sos")
     qf = filtfilt_bounded(sos, _fill_nan(angle))
-    qd = gradient(qf, sample_time_s)
-    # one full-length column at a time, decimated as soon as it is made (bounded memory)
-    cols = [decimated(gradient(qd, sample_time_s)[49:])]  # qdd, qd, sgn(qd), g
-    cols.append(decimated(qd[49:].copy()))
-    cols.append(decimated(np.sign(qd[49:])))
-    del qd
-    cols.append(decimated(np.cos(qf[49:]) if offset_cos else np.ones(qf.size - 49)))
+    # one full-length column at a time beside qf, decimated as soon as it is made: qdd, qd,
+    # sgn(qd) (the np.gradient numbers, from the compiled derivatives), then g(qf) in place
+    cols = [decimated(derivative(qf, sample_time_s, kind, 49)) for kind in (2, 1, 3)]
+    if offset_cos:
+        np.cos(qf, out=qf)
+        cols.append(decimated(qf[49:]))
+    else:
+        cols.append(decimated(np.ones(qf.size - 49)))
     del qf
     f = decimated(km * _fill_nan(current)[49:])
     model = np.column_stack(cols) @ np.asarray(p, dtype=np.float64)

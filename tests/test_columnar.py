@@ -185,3 +185,31 @@ def test_crc32_is_zlibs() -> None:
     assert crc32(data) == zlib.crc32(data)
     assert crc32(data[:7], 0) == zlib.crc32(data[:7])
     assert crc32(data[5:], crc32(data[:5])) == zlib.crc32(data)  # running, as the writer uses
+
+
+def test_column_shares_times_only_while_they_agree() -> None:
+    """A follower column keeps the leader's times while every chunk gave both the same array,
+    and its own copy from the first chunk that did not (or that it missed)."""
+    rng = np.random.default_rng(2)
+    leader, same, apart, gap = (columnar.Column() for _ in range(4))
+    for col in (same, apart, gap):
+        col.leader = leader
+    expected: dict[int, list[np.ndarray]] = {id(c): [] for c in (leader, same, apart, gap)}
+    for k in range(6):
+        t = np.sort(rng.integers(0, 10**9, 50))
+        v = rng.normal(size=50)
+        leader.add(t, v)
+        same.add(t, v, t)
+        other = t if k < 3 else t.copy()  # equal values, another array: no longer shared
+        apart.add(other, v, t)
+        if k != 2:  # misses a chunk: must not go on sharing
+            gap.add(t, v, t)
+        for col in (leader, same, apart):
+            expected[id(col)].append(t)
+        if k != 2:
+            expected[id(gap)].append(t)
+    assert same.leader is leader and apart.leader is None and gap.leader is None
+    for col in (leader, same, apart, gap):
+        times, values = col.take_arrays()
+        np.testing.assert_array_equal(times, np.concatenate(expected[id(col)]))
+        assert values.size == times.size

@@ -348,12 +348,9 @@ class Growing:
         self.data[self.size : end] = part
         self.size = end
 
-    def take(self) -> NDArray[Any]:
-        """The values (a view of the buffer); the Growing is empty afterwards."""
-        out = self.data[: self.size]
-        self.data = np.empty(0, dtype=self.data.dtype)
-        self.size = 0
-        return out
+    def view(self) -> NDArray[Any]:
+        """The values so far (a view of the buffer)."""
+        return self.data[: self.size]
 
 
 @dataclass
@@ -361,7 +358,9 @@ class Column:
     """What the columnar reader gathered for one selector.
 
     ``times_ns`` are already on the chosen time base (see :func:`read_columns`), so a
-    selector costs two 8-byte columns however many time fields its messages carry.
+    selector costs two 8-byte columns however many time fields its messages carry; a field of
+    the same messages as another selector's (position and effort of one JointState topic)
+    shares that column's times (``leader``) for as long as they are the same, and costs one.
     """
 
     times_ns: Growing = field(default_factory=lambda: Growing(np.int64))
@@ -370,15 +369,34 @@ class Column:
     fallback: list[tuple[int, bytes, int, int]] = field(default_factory=list)
     # (order, data, log, publish) of the messages not parsed
     no_header: bool = False  # time source "header" asked for, and a message has no stamp
+    leader: Column | None = None
 
-    def add(self, times_ns: IntArray, values: FloatArray) -> None:
-        """Append one chunk's messages."""
-        self.times_ns.extend(times_ns)
+    def add(
+        self, times_ns: IntArray, values: FloatArray, leader_times: IntArray | None = None
+    ) -> None:
+        """Append one chunk's messages; ``leader_times``: what the leader got in this chunk."""
+        if self.leader is not None and not (
+            times_ns is leader_times
+            and self.leader.times_size() - times_ns.size == self.values.size
+        ):
+            own = Growing(np.int64)
+            own.extend(self.leader.times_view()[: self.values.size])
+            self.times_ns, self.leader = own, None
+        if self.leader is None:
+            self.times_ns.extend(times_ns)
         self.values.extend(values)
 
+    def times_size(self) -> int:
+        return self.values.size if self.leader is not None else self.times_ns.size
+
+    def times_view(self) -> IntArray:
+        if self.leader is not None:
+            return self.leader.times_view()[: self.values.size]
+        return self.times_ns.view()
+
     def take_arrays(self) -> tuple[IntArray, FloatArray]:
-        """The whole column (times, values); the column is empty afterwards."""
-        return self.times_ns.take(), self.values.take()
+        """The whole column (times, values), as views of the column's buffers."""
+        return self.times_view(), self.values.view()
 
 
 RESERVOIR = 8192  # intervals kept per channel for its median interval
@@ -505,9 +523,12 @@ def read_columns(
         if stats is not None:
             stats.add_channel(channel.id)
         if channel.topic in plans:
-            plan_of[channel.id] = [
-                (sel, plan_for(sel, schema, channel)) for sel in plans[channel.topic]
-            ]
+            targets = [(sel, plan_for(sel, schema, channel)) for sel in plans[channel.topic]]
+            plan_of[channel.id] = targets
+            parsed = [columns[sel] for sel, plan in targets if plan is not None]
+            for col in parsed[1:]:  # share the first one's times while they agree
+                if col.values.size == 0 and parsed[0].values.size == 0 and col.leader is None:
+                    col.leader = parsed[0]
 
     def times_of(col: Column, stamp: IntArray | None, logs: IntArray, pubs: IntArray) -> IntArray:
         if time_source == "log" or (time_source == "header" and stamp is None):
@@ -543,6 +564,7 @@ def read_columns(
                 continue
             s, n, logs, pubs = st[mask], ln[mask], lt[mask], pt[mask]
             parsed: dict[tuple[int, bytes], tuple[Any, ...]] = {}
+            given: dict[int, IntArray] = {}  # id(column) -> the times it got in this chunk
             for sel, plan in targets:
                 col = columns[sel]
                 if plan is None:
@@ -558,7 +580,8 @@ def read_columns(
                     if good.any():
                         idx = s[good][:, None] + 4 + np.arange(plan.width)
                         vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
-                    col.add(times_of(col, None, logs, pubs), vals)
+                    col.add(t := times_of(col, None, logs, pubs), vals, given.get(id(col.leader)))
+                    given[id(col)] = t
                     continue
                 key = (plan.index, plan.name)
                 if key not in parsed:  # position, velocity, effort in one parse
@@ -581,13 +604,20 @@ def read_columns(
                 stamp, vals, present, okay = parsed[key]
                 good = okay & present[:, plan.array]
                 if good.all():
-                    col.add(times_of(col, stamp, logs, pubs), vals[:, plan.array])
+                    col.add(
+                        t := times_of(col, stamp, logs, pubs),
+                        vals[:, plan.array],
+                        given.get(id(col.leader)),
+                    )
+                    given[id(col)] = t
                     continue
                 for k in np.flatnonzero(~good).tolist():
                     col.fallback.append(
                         (order + int(k), bytes(buf[s[k] : s[k] + n[k]]), int(logs[k]), int(pubs[k]))
                     )
-                col.add(times_of(col, stamp[good], logs[good], pubs[good]), vals[good, plan.array])
+                t = times_of(col, stamp[good], logs[good], pubs[good])
+                col.add(t, vals[good, plan.array], given.get(id(col.leader)))
+                given[id(col)] = t
             order += int(s.size)
 
     loose: list[Message] = []

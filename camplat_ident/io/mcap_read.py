@@ -146,6 +146,15 @@ def _plans(selectors: list[Selector]) -> dict[str, tuple[Selector, ...]]:
     return plans
 
 
+def _same_memory(a: NDArray[Any], b: NDArray[Any]) -> bool:
+    """Views of the same elements (the columnar reader shares one topic's times)."""
+    return bool(
+        a.shape == b.shape
+        and a.strides == b.strides
+        and a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
+    )
+
+
 def _scan_all(
     path: Path, plans: dict[str, tuple[Selector, ...]], time_source: str = "auto"
 ) -> tuple[LogInfo, dict[Selector, Any]]:
@@ -438,7 +447,7 @@ def _read_fast(
             raise SelectorError(msg)
         # fields of one topic share their times: keep one array (and let align see that)
         same = shared.get(sel.topic)
-        if same is not None and np.array_equal(same, t):
+        if same is not None and (_same_memory(same, t) or np.array_equal(same, t)):
             t = same
         shared.setdefault(sel.topic, t)
         out.append(Signal(sel, np.zeros(0), values, src))
@@ -507,8 +516,11 @@ def _relative(signals: list[Signal], times_ns: list[NDArray[np.int64]]) -> list[
     seconds: dict[int, NDArray[np.float64]] = {}
     out = []
     for sig, t in zip(signals, times_ns, strict=True):
-        if id(t) not in seconds:
-            seconds[id(t)] = (t - origin).astype(np.float64) * 1e-9
+        if id(t) not in seconds:  # (t - origin) * 1e-9, exact integer difference, no temporary
+            sec = np.empty(t.size, dtype=np.float64)
+            np.subtract(t, origin, out=sec, casting="unsafe")
+            sec *= 1e-9
+            seconds[id(t)] = sec
         out.append(dataclasses.replace(sig, time_s=seconds[id(t)], origin_ns=origin))
     return out
 

@@ -163,13 +163,20 @@ def _friction_of(seg: SegmentAnalysis) -> dict[str, Any]:
 
 
 def _windows(ref: NDArray[np.float64], T: float) -> tuple[slice | None, slice | None]:
-    rate = np.gradient(ref, T)
-    jumps = np.flatnonzero(np.abs(np.diff(ref)) > 1.0 * T)  # faster than 1 rad/s: a step
+    from camplat_ident.fit import gradient
+
+    step_size = np.diff(ref)  # (in place below: a long log's columns are big)
+    np.abs(step_size, out=step_size)
+    jumps = np.flatnonzero(step_size > 1.0 * T)  # faster than 1 rad/s: a step
+    del step_size
+    rate = gradient(ref, T)
+    np.abs(rate, out=rate)
     step = None
     if jumps.size:
         k = int(jumps[len(jumps) // 2])
         step = slice(max(0, k - round(0.2 / T)), min(ref.size, k + round(1.0 / T)))
-    ramp_mask = (np.abs(rate) > 1e-3) & (np.abs(rate) < 1.0)
+    ramp_mask = (rate > 1e-3) & (rate < 1.0)
+    del rate
     ramp = None
     if ramp_mask.any():
         k = int(np.flatnonzero(ramp_mask)[ramp_mask.sum() // 2])
