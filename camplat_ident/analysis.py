@@ -325,12 +325,13 @@ def assess_segment(
     options: EstimatorOptions,
     truth: dict[str, float] | None = None,
     facts: dict[str, Any] | None = None,
-    max_rows: int = MAX_KEPT_ROWS,
+    max_rows: int | None = MAX_KEPT_ROWS,
 ) -> SegmentAnalysis:
     """Replay a segment (warm-started, gate from the data) and assess the result.
 
     The statistics use every sample; the replay outputs kept in the result are every
-    stride-th row, at most ``max_rows`` (and the last), so memory does not grow with the log.
+    stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
+    grow with the log.
     """
     options = data_options(options, angle_rad, axis.sample_time_s, current_a)
     n_samples = angle_rad.size
@@ -340,7 +341,7 @@ def assess_segment(
         current_a,
         axis,
         options,
-        stride=max(1, math.ceil(n_samples / max(max_rows, 2))),
+        stride=1 if max_rows is None else max(1, math.ceil(n_samples / max(max_rows, 2))),
         on_block=updates,
     )
     warnings: list[str] = []

@@ -19,6 +19,7 @@ import numpy as np
 
 from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gaps, to_grid
 from camplat_ident.analysis import (
+    MAX_KEPT_ROWS,
     PARAMS,
     SegmentAnalysis,
     assess_segment,
@@ -63,6 +64,7 @@ class AnalyzeOptions:
     offset_model: OffsetModel = OffsetModel.COS
     gap_s: float | None = None
     estimator: EstimatorOptions | None = None
+    max_rows: int | None = MAX_KEPT_ROWS  # replay rows kept per segment (None: all)
 
     def __post_init__(self) -> None:
         if self.angle_unit not in ANGLE_UNITS:
@@ -76,6 +78,9 @@ class AnalyzeOptions:
             raise OptionError(msg)
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             msg = f"--rate must be > 0 Hz, got {self.rate_hz!r}"
+            raise OptionError(msg)
+        if self.max_rows is not None and self.max_rows < 2:
+            msg = f"max_rows must be >= 2 or None (every row), got {self.max_rows!r}"
             raise OptionError(msg)
 
     def estimator_options(self) -> EstimatorOptions:
@@ -488,6 +493,7 @@ def _analyze_one(
             est_opts,
             piece.truth,
             {"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
+            opts.max_rows,
         )
         if piece.dropped:
             seg = _with_warning(

@@ -411,3 +411,15 @@ def test_parallel_run_equals_serial_and_folders_expand(tmp_path: Path) -> None:
     assert json.dumps(serial.summary(), default=str) == json.dumps(parallel.summary(), default=str)
     for a, b in zip(serial.segments, parallel.segments, strict=True):
         np.testing.assert_array_equal(a.replay.outputs, b.replay.outputs)
+
+
+def test_kept_rows_do_not_change_the_statistics() -> None:
+    """Decimating the kept trajectories (long logs) leaves every number of the summary as it
+    is: the statistics see every sample, block by block."""
+    full = analyze_logs([SAMPLE], AnalyzeOptions(max_rows=None))
+    few = analyze_logs([SAMPLE], AnalyzeOptions(max_rows=1000))
+    for a, b in zip(full.segments, few.segments, strict=True):
+        assert a.replay.outputs.shape[0] == a.time_s.size
+        assert b.replay.outputs.shape[0] <= 1001
+        np.testing.assert_array_equal(b.replay.outputs, a.replay.outputs[b.replay.sample_index])
+        assert a.summary_entry() == b.summary_entry()

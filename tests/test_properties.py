@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from camplat_ident import AxisConstants, EstimatorOptions, replay
@@ -53,6 +53,9 @@ def test_alignment_is_a_uniform_grid_that_keeps_values(
     angle = np.cumsum(rng.normal(size=n))
     current = rng.normal(size=n)
     tk = t[keep]
+    # one message per sample (else the angle is interpolated, see to_grid): a rare draw
+    # loses half of them
+    assume(abs(np.median(np.diff(tk)) / T - 1.0) < 0.2)
     g = to_grid(tk[0], tk[-1], T, (tk, angle[keep]), (tk, current[keep]))  # one time array
     apart = to_grid(tk[0], tk[-1], T, (tk, angle[keep]), (tk.copy(), current[keep]))
     np.testing.assert_array_equal(g.current, apart.current)
