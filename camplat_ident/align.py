@@ -242,7 +242,7 @@ def _snap(
     sample_time_s: float,
     ts: FloatArray,
     vs: FloatArray,
-    slots: tuple[NDArray[np.bool_] | None, int | IntArray, float] | None = None,
+    slots: tuple[NDArray[np.bool_] | slice | None, int | IntArray, float] | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], float]:
     """Values of a one-message-per-sample signal put into their grid slots (message_slots).
 
@@ -271,11 +271,16 @@ def _snap(
 
 def _slots(
     grid_t0: float, n: int, sample_time_s: float, ts: FloatArray
-) -> tuple[NDArray[np.bool_] | None, int | IntArray, float]:
-    """Grid slots of the messages within the grid (their mask, None if all are; an int: the
-    first of consecutive slots), and the RMS stamp jitter."""
+) -> tuple[NDArray[np.bool_] | slice | None, int | IntArray, float]:
+    """Grid slots of the messages within the grid (their mask or range, None if all are; an
+    int: the first of consecutive slots), and the RMS stamp jitter."""
     mask = (ts >= grid_t0 - 0.5 * sample_time_s) & (ts <= grid_t0 + (n + 0.5) * sample_time_s)
-    inside = None if mask.all() else mask
+    inside: NDArray[np.bool_] | slice | None = None
+    if not mask.all():
+        inside = mask
+        idx = np.flatnonzero(mask)
+        if idx.size and idx[-1] - idx[0] + 1 == idx.size:  # one run (sorted stamps): a view
+            inside = slice(int(idx[0]), int(idx[-1]) + 1)
     within = ts if inside is None else ts[inside]
     if within.size == 0:
         return inside, np.empty(0, dtype=np.int64), 0.0

@@ -213,3 +213,10 @@ def test_column_shares_times_only_while_they_agree() -> None:
         times, values = col.take_arrays()
         np.testing.assert_array_equal(times, np.concatenate(expected[id(col)]))
         assert values.size == times.size
+
+
+def test_seconds_since_is_the_numpy_expression() -> None:
+    t = np.random.default_rng(4).integers(1_700_000_000 * 10**9, 1_700_000_100 * 10**9, 10_000)
+    origin = int(t.min())
+    expected = (t - origin).astype(np.float64) * 1e-9
+    np.testing.assert_array_equal(columnar.seconds_since(t, origin), expected)

@@ -88,19 +88,22 @@ def _u64(buf: NDArray[np.uint8], p: int) -> int:
 
 
 @jit
-def index_messages(
+def index_records(
     buf: NDArray[np.uint8],
     channel_id: IntArray,
     log_time: IntArray,
     publish_time: IntArray,
     start: IntArray,
     length: IntArray,
+    definitions: IntArray,
 ) -> int:
-    """Message records of a decompressed chunk into the arrays; returns their number, or -1 if
-    a record runs past the end (damaged)."""
+    """Message records of a decompressed chunk into the arrays, and the number of Schema and
+    Channel records into definitions[0]; returns the number of messages, or -1 if a record
+    runs past the end (damaged)."""
     n = buf.shape[0]
     pos = 0
     count = 0
+    definitions[0] = 0
     while pos + 9 <= n:
         op = buf[pos]
         rec_len = _u64(buf, pos + 1)
@@ -116,23 +119,54 @@ def index_messages(
             start[count] = body + 22
             length[count] = rec_len - 22
             count += 1
+        elif op == 3 or op == 4:
+            definitions[0] += 1
         pos = body + rec_len
     return count
 
 
+def index_messages(
+    buf: NDArray[np.uint8],
+    channel_id: IntArray,
+    log_time: IntArray,
+    publish_time: IntArray,
+    start: IntArray,
+    length: IntArray,
+) -> int:
+    """index_records without the count of Schema and Channel records."""
+    definitions = np.zeros(1, dtype=np.int64)
+    return int(index_records(buf, channel_id, log_time, publish_time, start, length, definitions))
+
+
 @jit
-def count_definitions(buf: NDArray[np.uint8]) -> int:
-    """Schema and Channel records in a decompressed chunk."""
-    n = buf.shape[0]
-    pos = 0
-    count = 0
-    while pos + 9 <= n:
-        op = buf[pos]
-        rec_len = _u64(buf, pos + 1)
-        if op == 3 or op == 4:
-            count += 1
-        pos = pos + 9 + rec_len
-    return count
+def seconds_since(times_ns: IntArray, origin_ns: int) -> FloatArray:
+    """(times_ns - origin_ns) * 1e-9: the integer difference (exact), then seconds."""
+    out = np.empty(times_ns.shape[0])
+    for k in range(times_ns.shape[0]):
+        out[k] = float(times_ns[k] - origin_ns) * 1e-9
+    return out
+
+
+@jit
+def select_channel(
+    channel: int,
+    cid: IntArray,
+    start: IntArray,
+    length: IntArray,
+    log_time: IntArray,
+    publish_time: IntArray,
+    out: IntArray,
+) -> int:
+    """The messages of one channel: out[0..3, :m] = start, length, log_time, publish_time."""
+    m = 0
+    for k in range(cid.shape[0]):
+        if cid[k] == channel:
+            out[0, m] = start[k]
+            out[1, m] = length[k]
+            out[2, m] = log_time[k]
+            out[3, m] = publish_time[k]
+            m += 1
+    return m
 
 
 @jit
@@ -558,11 +592,12 @@ def read_columns(
         nonlocal order
         if stats is not None and cid.size:
             stats.add(cid, lt)
+        picked = np.empty((4, cid.size), dtype=np.int64)
         for channel_id, targets in plan_of.items():
-            mask = cid == channel_id
-            if not mask.any():
+            m = select_channel(channel_id, cid, st, ln, lt, pt, picked)
+            if m == 0:
                 continue
-            s, n, logs, pubs = st[mask], ln[mask], lt[mask], pt[mask]
+            s, n, logs, pubs = (row[:m].copy() for row in picked)
             parsed: dict[tuple[int, bytes], tuple[Any, ...]] = {}
             given: dict[int, IntArray] = {}  # id(column) -> the times it got in this chunk
             for sel, plan in targets:
@@ -661,16 +696,18 @@ def read_columns(
                 data = opened
                 buf = np.frombuffer(data, dtype=np.uint8)
                 cap = max(1, len(data) // 31 + 1)
-                arrays = [np.empty(cap, dtype=np.int64) for _ in range(5)]
-                count = index_messages(buf, *arrays)
+                arrays = np.empty((5, cap), dtype=np.int64)
+                definitions = np.zeros(1, dtype=np.int64)
+                cid, lt, pt, st, ln = arrays
+                count = index_records(buf, cid, lt, pt, st, ln, definitions)
                 if count < 0:
                     report.damaged_chunks.append(
                         (record.message_start_time, record.message_end_time, "bad record")
                     )
                     continue
-                if count_definitions(buf):
+                if definitions[0]:
                     _register_inner(buf, schemas, register)
-                cid, lt, pt, st, ln = (a[:count] for a in arrays)
+                cid, lt, pt, st, ln = (a[:count] for a in arrays)  # views
                 report.messages += count
                 if count:
                     report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)

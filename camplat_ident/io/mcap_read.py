@@ -512,15 +512,14 @@ def _relative(signals: list[Signal], times_ns: list[NDArray[np.int64]]) -> list[
 
     Signals whose integer times are one array get one array of seconds.
     """
+    from camplat_ident.io.columnar import seconds_since
+
     origin = min(int(t.min()) for t in times_ns if t.size)
     seconds: dict[int, NDArray[np.float64]] = {}
     out = []
     for sig, t in zip(signals, times_ns, strict=True):
-        if id(t) not in seconds:  # (t - origin) * 1e-9, exact integer difference, no temporary
-            sec = np.empty(t.size, dtype=np.float64)
-            np.subtract(t, origin, out=sec, casting="unsafe")
-            sec *= 1e-9
-            seconds[id(t)] = sec
+        if id(t) not in seconds:
+            seconds[id(t)] = seconds_since(np.ascontiguousarray(t, dtype=np.int64), origin)
         out.append(dataclasses.replace(sig, time_s=seconds[id(t)], origin_ns=origin))
     return out
 

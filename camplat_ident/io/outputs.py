@@ -155,29 +155,21 @@ def write_outputs(
         msg = f"{out}: cannot create the output directory ({err.strerror})"
         raise OutputError(msg) from err
     linear = all(s.offset_model == OffsetModel.CONST for s in result.segments)
-    say("drawing figures")
-    figures: dict[str, bytes | None] = {
-        "parameters.png": fig.parameters_png(result.segments, linear)
-    }
-    for i, seg in enumerate(result.segments):
-        name = "friction_offset.png" if i == 0 else f"friction_offset_{i + 1}.png"
-        figures[name] = fig.friction_offset_png(seg, linear)
-    figures["tracking.png"] = fig.tracking_png(result.segments, linear)
-    texts: dict[str, bytes] = {
-        "summary.json": summary_json(result).encode(),
-        "bounds.toml": bounds_toml(result).encode(),
-        "trajectories.csv": trajectories_csv(result).encode(),
-        "report.html": render(result, figures, linear).encode(),
-    }
-    texts.update({k: v for k, v in figures.items() if v is not None})
     temps: dict[str, str] = {}
+
+    def put(name: str, data: bytes) -> None:
+        """Write one output under a temporary name now (a long log's texts are large: they
+        are not all held at once)."""
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out)
+        temps[name] = tmp
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+
     try:
         say("writing outputs")
-        for name, data in texts.items():
-            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out)
-            temps[name] = tmp
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
+        put("summary.json", summary_json(result).encode())
+        put("bounds.toml", bounds_toml(result).encode())
+        put("trajectories.csv", trajectories_csv(result).encode())
         tmp_mcap = out / f".results.mcap.{os.getpid()}.part"
         temps["results.mcap"] = str(tmp_mcap)
         write_mcap(
@@ -186,6 +178,18 @@ def write_outputs(
             library=f"camplat-ident {__version__}",
             metadata={"camplat_ident": {"source": ", ".join(f.path for f in result.logs)}},
         )
+        say("drawing figures")
+        figures: dict[str, bytes | None] = {
+            "parameters.png": fig.parameters_png(result.segments, linear)
+        }
+        for i, seg in enumerate(result.segments):
+            name = "friction_offset.png" if i == 0 else f"friction_offset_{i + 1}.png"
+            figures[name] = fig.friction_offset_png(seg, linear)
+        figures["tracking.png"] = fig.tracking_png(result.segments, linear)
+        for name, data in figures.items():
+            if data is not None:
+                put(name, data)
+        put("report.html", render(result, figures, linear).encode())
         umask = os.umask(0)
         os.umask(umask)
         written = []
