@@ -172,7 +172,9 @@ def _phases(
 
 def encoder_quantum(angle: FloatArray) -> float:
     """The encoder step: the typical smallest nonzero change between consecutive samples."""
-    steps = np.abs(np.diff(angle[np.isfinite(angle)]))
+    finite = np.isfinite(angle)
+    steps = np.diff(angle if finite.all() else angle[finite])
+    np.abs(steps, out=steps)
     steps = steps[steps > 0]
     if steps.size == 0:
         return 0.0
@@ -223,7 +225,8 @@ def friction_points(
         idx = np.flatnonzero(dirs == sign)
         if idx.size < 50:  # this direction was not driven at constant speed
             continue
-        speed = float(np.median(np.abs(velocities(phi, idx, sample_time_s))))
+        spread = idx[:: max(1, idx.size // 100_000)]  # the median of 100 000 evenly spread
+        speed = float(np.median(np.abs(velocities(phi, spread, sample_time_s))))
         idx = idx[:: max(1, idx.size // max_points)]
         out["directions"].append(
             {"sign": sign, "speed": speed, "phi": phi[idx], "torque": km * cur[idx]}
@@ -247,11 +250,15 @@ def data_options(
     m/s, or take stiction rests of a coarse encoder for motion. A current that saturates (see
     :func:`saturation_level`) is gated at 99.9 % of its limit.
     """
-    finite = angle[np.isfinite(angle)]
+    ok = np.isfinite(angle)
+    finite = angle if ok.all() else angle[ok]
+    del ok
     if finite.size < 3:
         return base
-    speed = np.diff(finite) / sample_time_s
-    rms = float(np.sqrt(np.mean(speed**2)))
+    step = np.diff(finite)
+    step *= step  # (in place: a long log's columns are big)
+    rms = float(np.sqrt(np.mean(step))) / sample_time_s
+    del step
     threshold = max(20.0 * encoder_quantum(finite), 0.005 * rms)
     if not (math.isfinite(threshold) and threshold > 0):
         return base
@@ -366,13 +373,19 @@ def assess_segment(
     if n_upd >= 2 * MIN_UPDATES:
         shift_basis = "step vs ramp phases" if by_phase else "halves of the converged part"
     for j in range(4):
-        col = p_conv[:, j].astype(np.float64)
+        col = p_conv[:, j].astype(np.float64)  # a copy: the medians may reorder it
         if n_conv > 1:
             s_traj[j] = col.std()
         if shift_basis == "step vs ramp phases" and ramp is not None:
-            shift[j] = abs(np.median(col[ramp]) - np.median(col[~ramp]))
+            parts = (col[ramp], col[~ramp])
         elif shift_basis != "none":
-            shift[j] = abs(np.median(col[: n_conv // 2]) - np.median(col[n_conv // 2 :]))
+            parts = (col[: n_conv // 2], col[n_conv // 2 :])
+        else:
+            continue
+        shift[j] = abs(
+            float(np.median(parts[0], overwrite_input=True))
+            - float(np.median(parts[1], overwrite_input=True))
+        )
     G = _p_jacobian(result.theta, axis, options)
     cov_p = sigma2 * tau_int * (G @ result.covariance @ G.T)
     s_cov = np.sqrt(np.clip(np.diag(cov_p), 0.0, None))
