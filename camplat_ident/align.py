@@ -341,9 +341,11 @@ def to_grid(
         ts, vs = sig
         if ts is ta and angle_slots is not None:  # a field of the angle's topic: same slots
             values, _, _ = _snap(t0, n, sample_time_s, ts, vs, angle_slots)
-            return values
-        if _at_grid_rate(ts, sample_time_s):
+        elif _at_grid_rate(ts, sample_time_s):
             values, _, _ = _snap(t0, n, sample_time_s, ts, vs)
+        else:
+            values = None
+        if values is not None:
             gaps = np.isnan(values)
             if gaps.any() and not gaps.all():  # hold over a lost message of this signal only
                 idx = np.where(~gaps, np.arange(n), 0)

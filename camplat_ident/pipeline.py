@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from camplat_ident._memory import return_freed_memory
 from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gaps, to_grid
 from camplat_ident.analysis import (
     MAX_KEPT_ROWS,
@@ -531,7 +532,9 @@ def analyze_logs(
 ) -> AnalysisResult:
     """Analyse one or more logs (a folder: its .mcap files); with ``validate``, score the
     parameters on other logs. ``jobs`` > 1 analyses several logs in parallel processes; the
-    result is the same as a serial run.
+    result is the same as a serial run. Under glibc this fixes the process's mmap threshold
+    (:func:`camplat_ident._memory.return_freed_memory`) so that freed columns of a long log
+    go back to the system.
 
     Raises
     ------
@@ -540,6 +543,7 @@ def analyze_logs(
     """
     opts = options or AnalyzeOptions()
     say = progress or (lambda _: None)
+    return_freed_memory()
     logs = expand_logs(paths)
     if jobs > 1 and len(logs) > 1:
         from concurrent.futures import ProcessPoolExecutor

@@ -17,6 +17,7 @@ import typer
 
 import camplat_ident
 from camplat_ident._memory import return_freed_memory
+from camplat_ident.analysis import MAX_KEPT_ROWS
 from camplat_ident.errors import CamplatError, OptionError
 
 app = typer.Typer(
@@ -204,6 +205,15 @@ def analyze(
         int | None,
         typer.Option("--jobs", help="Processes for several logs (default: all cores).", min=1),
     ] = None,
+    max_rows: Annotated[
+        int,
+        typer.Option(
+            "--max-rows",
+            help="Estimate rows kept per segment for results.mcap (every n-th sample beyond; "
+            "0: all). The statistics always use every sample.",
+            min=0,
+        ),
+    ] = MAX_KEPT_ROWS,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress on stderr.")] = False,
 ) -> None:
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
@@ -225,6 +235,7 @@ def analyze(
         "--time": None if time == "auto" else time,
         "--rate": None if rate is None else repr(rate),
         "--offset-model": None if offset_model == "cos" else offset_model,
+        "--max-rows": None if max_rows == MAX_KEPT_ROWS else str(max_rows),
     }
     for flag, value in given.items():
         if value is not None:
@@ -247,6 +258,7 @@ def analyze(
             rate_hz=rate,
             labels=tuple(label or ()),
             offset_model=OffsetModel.COS if offset_model == "cos" else OffsetModel.CONST,
+            max_rows=max_rows or None,
         )
         result = analyze_logs(
             logs,

@@ -220,3 +220,63 @@ def test_seconds_since_is_the_numpy_expression() -> None:
     origin = int(t.min())
     expected = (t - origin).astype(np.float64) * 1e-9
     np.testing.assert_array_equal(columnar.seconds_since(t, origin), expected)
+
+
+def test_a_selector_given_twice_is_read_once(tmp_path: Path) -> None:
+    """The same field as angle and reference (or a repeated selector) reads as the stock
+    decoders read it, and analyze runs (it recursed on its own shared times)."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    log = ROOT / "sample_logs" / "paper_2c_4c.mcap"
+    both(log, ["/camplat/reference.position[yaw]", "/camplat/reference.position[yaw]"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "analyze",
+            str(log),
+            "--angle",
+            "/camplat/reference.position[yaw]",
+            "--current",
+            "/camplat/joint_states.effort[yaw]",
+            "--out",
+            str(tmp_path / "out"),
+            "--quiet",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "out" / "summary.json").exists()
+
+
+def test_median_interval_in_time_order(tmp_path: Path) -> None:
+    """Messages logged with pairs swapped (1, 0, 3, 2, ... ms) still show their rate."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "swapped.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=16384)
+        w.start(profile="", library="test")
+        cid = w.register_channel("/swapped", "json", 0)
+        for k in range(4000):
+            t = 10**9 + (k ^ 1) * 1_000_000
+            w.add_message(cid, t, b"{}", t)
+        w.finish()
+    info = read_info(path)
+    assert info.channel("/swapped").rate_hz == pytest.approx(1000.0)
+
+
+def test_writer_takes_read_only_and_writable_payloads(tmp_path: Path) -> None:
+    from camplat_ident.io.mcap_write import ChannelData, write_mcap
+    from camplat_ident.io.messages import Payloads
+
+    stamp = np.arange(10, dtype=np.int64)
+    channels = []
+    for k, writable in enumerate((True, False)):
+        data = np.frombuffer(bytes(range(40)), dtype=np.uint8)
+        data = data.copy() if writable else data
+        payloads = Payloads(data, np.arange(0, 41, 4, dtype=np.int64))
+        channels.append(ChannelData(f"/t{k}", "json", "", "", b"", stamp, stamp, payloads))
+    write_mcap(tmp_path / "mixed.mcap", channels)
+    info = read_info(tmp_path / "mixed.mcap")
+    assert [c.count for c in info.channels] == [10, 10]

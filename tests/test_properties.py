@@ -56,9 +56,14 @@ def test_alignment_is_a_uniform_grid_that_keeps_values(
     # one message per sample (else the angle is interpolated, see to_grid): a rare draw
     # loses half of them
     assume(abs(np.median(np.diff(tk)) / T - 1.0) < 0.2)
-    g = to_grid(tk[0], tk[-1], T, (tk, angle[keep]), (tk, current[keep]))  # one time array
-    apart = to_grid(tk[0], tk[-1], T, (tk, angle[keep]), (tk.copy(), current[keep]))
+    ref = (tk, angle[keep] + 1.0)  # a reference on the angle's topic, held over lost messages
+    g = to_grid(tk[0], tk[-1], T, (tk, angle[keep]), (tk, current[keep]), ref)  # one time array
+    apart = to_grid(
+        tk[0], tk[-1], T, (tk, angle[keep]), (tk.copy(), current[keep]), (tk.copy(), ref[1])
+    )
     np.testing.assert_array_equal(g.current, apart.current)
+    np.testing.assert_array_equal(g.reference, apart.reference)
+    assert g.reference is not None and np.isfinite(g.reference).all()
     assert np.allclose(np.diff(g.time_s), T)
     assert g.time_s.size == int(np.floor((t[keep][-1] - t[keep][0]) / T + 1e-9)) + 1
     finite = np.isfinite(g.angle)

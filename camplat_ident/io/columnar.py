@@ -400,8 +400,7 @@ class Column:
     times_ns: Growing = field(default_factory=lambda: Growing(np.int64))
     values: Growing = field(default_factory=lambda: Growing(np.float64))
     sources: set[str] = field(default_factory=set)  # time bases used: header, publish, log
-    fallback: list[tuple[int, bytes, int, int]] = field(default_factory=list)
-    # (order, data, log, publish) of the messages not parsed
+    unparsed: int = 0  # messages this reader cannot parse: the stock decoders read the log
     no_header: bool = False  # time source "header" asked for, and a message has no stamp
     leader: Column | None = None
 
@@ -442,10 +441,11 @@ class ChannelStats:
     """Per-channel message count, first and last log time and median interval, without keeping
     the log times.
 
-    The positive intervals between consecutive messages of a channel (in file order) go into
-    a reservoir of RESERVOIR that keeps every step-th one, the step doubling (and every other
-    kept one dropped) when it fills, so it samples the whole log evenly; the median is exact
-    for channels of up to RESERVOIR + 1 messages.
+    The positive intervals between consecutive messages of a channel (in log-time order within
+    a chunk, in file order across chunks) go into a reservoir of RESERVOIR that keeps every
+    step-th one, the step doubling (and every other kept one dropped) when it fills, so it
+    samples the whole log evenly; the median is exact for channels of up to RESERVOIR + 1
+    messages.
     """
 
     def __init__(self) -> None:
@@ -470,7 +470,7 @@ class ChannelStats:
         self.n_slots += 1
 
     def add(self, cid: IntArray, log_time: IntArray) -> None:
-        """Account for a batch of messages (channel ids and log times, in file order)."""
+        """Account for a batch of messages (channel ids and log times, in time order)."""
         _accumulate(cid, log_time, self.slot_of, self.ints, self.res)
 
     def get(self, channel_id: int) -> tuple[int, int, int, float]:
@@ -536,7 +536,8 @@ def read_columns(
     """One pass over the file: gather the fields of the selectors whose layout is supported.
 
     ``plans`` maps a topic to its selectors. Returns per selector its columns (messages whose
-    layout is not supported land in ``fallback`` as raw bytes, in file order) and the channels.
+    layout is not supported are counted in ``unparsed``; the caller reads those selectors with
+    the stock decoders) and the channels.
     Times are taken on ``time_source``: "header" (header.stamp), "publish", "log", or "auto"
     (header.stamp where the layout has one, else the publish time where it is set, else the
     log time). With ``stats`` given, every channel's messages are counted there; the header
@@ -549,7 +550,6 @@ def read_columns(
     channels: dict[int, tuple[Schema | None, Channel]] = {}
     plan_of: dict[int, list[tuple[Selector, Plan | None]]] = {}
     columns = {sel: Column() for sels in plans.values() for sel in sels}
-    order = 0
 
     def register(channel: Channel) -> None:
         schema = schemas.get(channel.schema_id)
@@ -557,12 +557,15 @@ def read_columns(
         if stats is not None:
             stats.add_channel(channel.id)
         if channel.topic in plans:
-            targets = [(sel, plan_for(sel, schema, channel)) for sel in plans[channel.topic]]
+            unique = dict.fromkeys(plans[channel.topic])  # a selector given twice: read once
+            targets = [(sel, plan_for(sel, schema, channel)) for sel in unique]
             plan_of[channel.id] = targets
             parsed = [columns[sel] for sel, plan in targets if plan is not None]
             for col in parsed[1:]:  # share the first one's times while they agree
-                if col.values.size == 0 and parsed[0].values.size == 0 and col.leader is None:
-                    col.leader = parsed[0]
+                first = parsed[0]
+                fresh = col.values.size == 0 and first.values.size == 0
+                if fresh and col.leader is None and first is not col and first.leader is None:
+                    col.leader = first
 
     def times_of(col: Column, stamp: IntArray | None, logs: IntArray, pubs: IntArray) -> IntArray:
         if time_source == "log" or (time_source == "header" and stamp is None):
@@ -589,9 +592,12 @@ def read_columns(
         st: IntArray,
         ln: IntArray,
     ) -> None:
-        nonlocal order
         if stats is not None and cid.size:
-            stats.add(cid, lt)
+            if (lt[1:] < lt[:-1]).any():  # intervals in time order (a chunk is a short window)
+                by_time = np.argsort(lt, kind="stable")
+                stats.add(cid[by_time], lt[by_time])
+            else:
+                stats.add(cid, lt)
         picked = np.empty((4, cid.size), dtype=np.int64)
         for channel_id, targets in plan_of.items():
             m = select_channel(channel_id, cid, st, ln, lt, pt, picked)
@@ -603,10 +609,9 @@ def read_columns(
             for sel, plan in targets:
                 col = columns[sel]
                 if plan is None:
-                    for k in range(s.size):
-                        col.fallback.append(
-                            (order + k, bytes(buf[s[k] : s[k] + n[k]]), int(logs[k]), int(pubs[k]))
-                        )
+                    col.unparsed += int(s.size)
+                    continue
+                if col.unparsed:  # read by the stock decoders anyway
                     continue
                 if plan.kind == "float":
                     dtype = "<f8" if plan.width == 8 else "<f4"
@@ -646,14 +651,10 @@ def read_columns(
                     )
                     given[id(col)] = t
                     continue
-                for k in np.flatnonzero(~good).tolist():
-                    col.fallback.append(
-                        (order + int(k), bytes(buf[s[k] : s[k] + n[k]]), int(logs[k]), int(pubs[k]))
-                    )
+                col.unparsed += int((~good).sum())
                 t = times_of(col, stamp[good], logs[good], pubs[good])
                 col.add(t, vals[good, plan.array], given.get(id(col.leader)))
                 given[id(col)] = t
-            order += int(s.size)
 
     loose: list[Message] = []
 

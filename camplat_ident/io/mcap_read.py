@@ -141,7 +141,7 @@ def _check_readable(path: Path) -> None:
 
 def _plans(selectors: list[Selector]) -> dict[str, tuple[Selector, ...]]:
     plans: dict[str, tuple[Selector, ...]] = {}
-    for sel in selectors:
+    for sel in dict.fromkeys(selectors):  # each selector once
         plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
     return plans
 
@@ -430,7 +430,7 @@ def _read_fast(
     """The columnar path; None when some selector's layout is not supported."""
     if columns is None:
         columns = _scan_all(path, _plans(selectors), time_source)[1]
-    if any(columns[sel].fallback for sel in selectors):
+    if any(columns[sel].unparsed for sel in selectors):
         return None
     out = []
     stamps_ns: list[NDArray[np.int64]] = []

@@ -142,6 +142,14 @@ def _fill_records(
     return pos
 
 
+def _read_only(data: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """A contiguous read-only view: the compiled filler takes one tuple type whatever the
+    payload arrays' flags (a tuple mixing writable and read-only arrays does not compile)."""
+    view = np.ascontiguousarray(data, dtype=np.uint8).view()
+    view.setflags(write=False)
+    return view
+
+
 def _message_index(
     channel_id: int, log_time: NDArray[np.int64], offsets: NDArray[np.int64]
 ) -> bytes:
@@ -213,7 +221,7 @@ def _write_stream(
         if ch.log_time_ns.size != count or ch.publish_time_ns.size != count:
             msg = f"channel {ch.topic}: {count} payloads but {ch.log_time_ns.size} log times"
             raise WriteError(msg)
-    datas = tuple(np.ascontiguousarray(ch.payloads.data, dtype=np.uint8) for ch in channels)
+    datas = tuple(_read_only(ch.payloads.data) for ch in channels)
     channel = np.concatenate([np.full(c, i, dtype=np.int64) for i, c in enumerate(counts)])
     sequence = np.concatenate([np.arange(c, dtype=np.int64) for c in counts])
     log_time = np.concatenate([ch.log_time_ns for ch in channels]).astype(np.int64)
