@@ -144,10 +144,11 @@ def test_conformance_index_matches_the_stock_reader() -> None:
             assert ours[topic].first_ns == min(times), (path, topic)
 
 
-def test_index_messages_on_a_damaged_buffer() -> None:
+def test_index_records_on_a_damaged_buffer() -> None:
     buf = np.frombuffer(bytes([5]) + (10**6).to_bytes(8, "little") + b"xx", dtype=np.uint8)
-    arrays = [np.empty(4, dtype=np.int64) for _ in range(5)]
-    assert columnar.index_messages(buf, *arrays) == -1
+    cid, lt, pt, st, ln = (np.empty(4, dtype=np.int64) for _ in range(5))
+    definitions = np.zeros(1, dtype=np.int64)
+    assert columnar.index_records(buf, cid, lt, pt, st, ln, definitions) == -1
 
 
 @pytest.mark.parametrize("workers", [0, 1, 3])

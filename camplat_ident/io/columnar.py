@@ -125,19 +125,6 @@ def index_records(
     return count
 
 
-def index_messages(
-    buf: NDArray[np.uint8],
-    channel_id: IntArray,
-    log_time: IntArray,
-    publish_time: IntArray,
-    start: IntArray,
-    length: IntArray,
-) -> int:
-    """index_records without the count of Schema and Channel records."""
-    definitions = np.zeros(1, dtype=np.int64)
-    return int(index_records(buf, channel_id, log_time, publish_time, start, length, definitions))
-
-
 @jit
 def seconds_since(times_ns: IntArray, origin_ns: int) -> FloatArray:
     """(times_ns - origin_ns) * 1e-9: the integer difference (exact), then seconds."""
