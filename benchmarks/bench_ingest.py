@@ -1,8 +1,9 @@
 """Ingest, replay and end-to-end analyze of a long log: seconds, rates, peak memory, ratios.
 
-    .venv/bin/python -m benchmarks.bench_ingest [--minutes 60] [--repeats 3]
+    .venv/bin/python -m benchmarks.bench_ingest [--minutes 60] [--repeats 3] [--configs 2c]
 
-Builds a 2c log of the given length at 1 kHz once (cached in benchmarks/.cache/), then runs
+Builds a log of the given length at 1 kHz once (cached in benchmarks/.cache/; one segment per
+configuration, default 2c alone), then runs
 each stage in its own process (so the peak memory is that stage's) and prints seconds,
 messages or samples per second and the peak resident memory:
 
@@ -34,19 +35,23 @@ ROWS = 100_000  # replay output rows kept, as analysis.MAX_KEPT_ROWS
 SELECTORS = ("/camplat/joint_states.position[yaw]", "/camplat/joint_states.effort[yaw]")
 
 
-def _log(minutes: float) -> Path:
+def _log(minutes: float, configs: tuple[str, ...] = ("2c",)) -> Path:
+    """The simulator's log: one segment per configuration, together ``minutes`` long."""
     from camplat_ident.experiment import ExperimentOptions, load_config, run_experiment
     from camplat_ident.io.simlog import write_experiment
 
     CACHE.mkdir(exist_ok=True)
-    path = CACHE / f"bench_2c_{minutes:g}min.mcap"
+    path = CACHE / f"bench_{'_'.join(configs)}_{minutes:g}min.mcap"
     if not path.exists():
-        exp = run_experiment([load_config("2c")], ExperimentOptions(duration_s=60 * minutes))
+        each_s = 60 * minutes / len(configs)
+        exp = run_experiment(
+            [load_config(c) for c in configs], ExperimentOptions(duration_s=each_s)
+        )
         write_experiment(path, exp)
     return path
 
 
-def _joint_state_log(minutes: float) -> Path:
+def _joint_state_log(minutes: float, configs: tuple[str, ...] = ("2c",)) -> Path:
     """The same samples with only /camplat/joint_states (a driver's joint-state log)."""
     import numpy as np
 
@@ -55,9 +60,10 @@ def _joint_state_log(minutes: float) -> Path:
     from camplat_ident.io.messages import JOINT_STATE, JOINT_STATES_TOPIC, encode_joint_states
     from camplat_ident.io.selectors import parse_selector
 
-    path = CACHE / f"bench_js_{minutes:g}min.mcap"
+    path = CACHE / f"bench_js_{'_'.join(configs)}_{minutes:g}min.mcap"
     if not path.exists():
-        angle, current = read_signals(_log(minutes), [parse_selector(s) for s in SELECTORS])
+        log = _log(minutes, configs)
+        angle, current = read_signals(log, [parse_selector(s) for s in SELECTORS])
         stamp = np.round(angle.time_s * 1e9).astype(np.int64) + angle.origin_ns
         payloads = encode_joint_states("ros2", stamp, angle.values, current.values)
         write_mcap(
@@ -143,14 +149,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=60.0)
     parser.add_argument("--repeats", type=int, default=3, help="runs per stage (median)")
+    parser.add_argument(
+        "--configs", default="2c", help="configurations, one segment each, e.g. 2c,4c"
+    )
     args = parser.parse_args()
+    configs = tuple(args.configs.split(","))
     t0 = time.perf_counter()
-    path = _log(args.minutes)
+    path = _log(args.minutes, configs)
     print(
         f"log: {path.name}, {path.stat().st_size / 1e6:.0f} MB "
         f"(ready in {time.perf_counter() - t0:.1f} s)"
     )
-    js_path = _joint_state_log(args.minutes)
+    js_path = _joint_state_log(args.minutes, configs)
     _run("replay", _log(0.1))  # warm the compile cache in a short run
     stages = {
         "stock (JointState log)": ("stock", js_path),
