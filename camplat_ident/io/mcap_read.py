@@ -139,9 +139,15 @@ def _check_readable(path: Path) -> None:
         raise LogError(msg) from err
 
 
+def _check_time_source(time_source: str) -> None:
+    if time_source not in TIME_SOURCES:
+        msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
+        raise SelectorError(msg)
+
+
 def _plans(selectors: list[Selector]) -> dict[str, tuple[Selector, ...]]:
     plans: dict[str, tuple[Selector, ...]] = {}
-    for sel in dict.fromkeys(selectors):  # each selector once
+    for sel in selectors:  # (a selector given twice is read once: read_columns)
         plans[sel.topic] = (*plans.get(sel.topic, ()), sel)
     return plans
 
@@ -216,9 +222,7 @@ def scan_log(
 ) -> LogScan:
     """The log's facts and, in the same pass, the columns of ``selectors`` (those that exist;
     a guess of the selectors costs nothing when it turns out wrong)."""
-    if time_source not in TIME_SOURCES:
-        msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
-        raise SelectorError(msg)
+    _check_time_source(time_source)
     info, columns = _scan_all(Path(path), _plans(list(selectors)), time_source)
     return LogScan(info, tuple(selectors), time_source, columns)
 
@@ -392,9 +396,7 @@ def read_signals(
     LogError
         The file cannot be read.
     """
-    if time_source not in TIME_SOURCES:
-        msg = f"--time {time_source!r}: use one of {', '.join(TIME_SOURCES)}"
-        raise SelectorError(msg)
+    _check_time_source(time_source)
     columns = None
     if scan is not None:
         info = scan.info

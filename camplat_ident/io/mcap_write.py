@@ -48,16 +48,9 @@ from camplat_ident.io.crc import crc32
 from camplat_ident.io.messages import Payloads
 
 MCAP_MAGIC = struct.pack("<8B", 137, 77, 67, 65, 80, 48, 13, 10)
-_MESSAGE_HEADER = np.dtype(
-    [
-        ("opcode", "u1"),
-        ("length", "<u8"),
-        ("channel_id", "<u2"),
-        ("sequence", "<u4"),
-        ("log_time", "<u8"),
-        ("publish_time", "<u8"),
-    ]
-)
+# a Message record before its payload: opcode u8, record length u64, channel id u16,
+# sequence u32, log time u64, publish time u64 (written by _fill_records)
+_MESSAGE_HEADER_BYTES = 1 + 8 + 2 + 4 + 8 + 8
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 
 
@@ -135,7 +128,7 @@ def _fill_records(
         _put_le(out, pos + 23, publish_time[i], 8)
         src = datas[channel[i]]
         s = starts[i]
-        body = pos + 31
+        body = pos + _MESSAGE_HEADER_BYTES
         for k in range(n):
             out[body + k] = src[s + k]
         pos = body + n
@@ -230,7 +223,7 @@ def _write_stream(
     lengths = np.concatenate([np.diff(ch.payloads.offsets) for ch in channels]).astype(np.int64)
     order = np.argsort(log_time, kind="stable")
 
-    size = _MESSAGE_HEADER.itemsize + lengths[order]
+    size = _MESSAGE_HEADER_BYTES + lengths[order]
     chunk_of = (np.cumsum(size) - size) // chunk_bytes
     bounds = np.flatnonzero(np.diff(chunk_of)) + 1
     del chunk_of
