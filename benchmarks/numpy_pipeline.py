@@ -71,8 +71,8 @@ def numpy_replay(
     P = np.eye(n) * o.rls.p0
     sos, zi = design_lowpass(o.filter.order, o.filter.cutoff_hz, T)
     zf = np.zeros((n + 1, sos.shape[0], 2))
-    q_s = np.diag(o.kalman.q_diag())
-    Ps = np.diag(o.kalman.p0_diag)
+    q_s = np.diag(o.kalman.q_diag(km))
+    Ps = np.diag(o.kalman.p0_diag_si(km))
     C = np.array([1.0, 0, 0, 0])
     x = np.zeros(4)
     hist: list[tuple[float, float]] = []
@@ -85,9 +85,18 @@ def numpy_replay(
     holdoff = math.ceil(o.gate.holdoff_s / T - 1e-9)
     started = False
     p_hat = params_from_theta(theta, axis, form)
+    theta0 = theta.copy()
+    pc = np.clip(p_hat, p_min, p_max)  # what the Kalman model and the control law use
+    trust = o.control.trust_rate_per_s * T
+    dev_short = dev_long = v2_long = 0.0
+    since_restart = 0
+    beta = 1.0 / o.reset.rms_window_updates
 
-    def p_ctrl() -> FloatArray:
-        return np.clip(p_hat, p_min, p_max)
+    def follow(pc: FloatArray) -> FloatArray:
+        """The trust region: pc moves towards the clipped estimate by a bounded step."""
+        target = np.clip(p_hat, p_min, p_max)
+        limit = trust * (np.abs(pc) + np.abs(target))
+        return np.clip(target, pc - limit, pc + limit)
 
     out = np.empty((angle.size, 5))
     for k in range(angle.size):
@@ -96,7 +105,23 @@ def numpy_replay(
             x = np.array([phi, 0.0, 0.0, 0.0])
             started = True
         tau_d_prior = x[2]
-        pc = p_ctrl()
+        if len(hist) >= 2:
+            v_diff = (phi - hist[-2][0]) / (2 * T)
+            dev2 = (x[1] - v_diff) ** 2
+            dev_short += 0.1 * (dev2 - dev_short)
+            dev_long += beta * (dev2 - dev_long)
+            v2_long += beta * (v_diff**2 - v2_long)
+            since_restart += 1
+            if since_restart > 100 and dev_short > o.kalman.divergence_ratio**2 * (
+                v2_long + dev_long
+            ):
+                x = np.array([phi, v_diff, 0.0, 0.0])
+                Ps = np.diag(o.kalman.p0_diag_si(km))
+                theta, P = theta0.copy(), np.eye(n) * o.rls.p0
+                p_hat = params_from_theta(theta, axis, form)
+                pc = np.clip(p_hat, p_min, p_max)
+                dev_short = 0.0
+                since_bad = since_reset = since_restart = 0
         v_hat = x[1]
         db = o.control.sign_deadband_rad_s
         s_ff = 1.0 if v_hat > db else (-1.0 if v_hat < -db else 0.0)
@@ -181,6 +206,7 @@ def numpy_replay(
                         theta = theta + P[:, S] @ z
                         theta[S] = target
                     p_hat = params_from_theta(theta, axis, form)
+                    pc = follow(pc)
         hist.append((phi, cur))
         if len(hist) > 2:
             hist.pop(0)

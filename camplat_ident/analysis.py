@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from camplat_ident import kernel
 from camplat_ident.errors import OptionError
+from camplat_ident.estimation.batch import BatchEstimate, BatchOptions, batch_estimate
 from camplat_ident.fit import (
     benchmark_force_error,
     free_run_fit,
@@ -50,7 +51,7 @@ from camplat_ident.fit import (
 )
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams, params_from_theta
 from camplat_ident.online import ReplayResult, replay
-from camplat_ident.options import EstimatorOptions
+from camplat_ident.options import BoundsOptions, EstimatorOptions
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -58,9 +59,18 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 PARAMS = ("J", "d", "tau_c", "tau_u")
 BOUNDS_K = 4.0
-BOUNDS_MODEL_ALLOWANCE = 0.03
-EXCITATION_RATIO = {"J": 2.0, "d": 0.5, "tau_c": 0.5, "tau_u": 0.5}
+BOUNDS_MODEL_ALLOWANCE = 0.03  # the least model-error allowance r
+BOUNDS_MODEL_FACTOR = 1.25  # r = max(BOUNDS_MODEL_ALLOWANCE, this x relative torque error)
+MAX_RELATIVE_STD = 0.5  # a parameter with a larger relative std is not identifiable
+EXCITATION_RATIO = {"J": 2.0, "d": 0.5, "tau_c": 0.5, "tau_u": 0.5}  # without a batch estimate
+# the replay's trust box around the batch estimate: J within a factor TRUST_J_FACTOR, the others
+# within max(TRUST_STD x std, TRUST_REL x |p|, TRUST_TORQUE x torque RMS / regressor RMS)
+TRUST_J_FACTOR = 2.0
+TRUST_STD = 8.0
+TRUST_REL = 0.5
+TRUST_TORQUE = 0.5
 MIN_UPDATES = 500
+SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
 FIGURE_POINTS = 4000  # points per plotted series
 WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_replay
 MAX_KEPT_ROWS = 100_000  # replay output rows kept per segment (every stride-th sample)
@@ -88,6 +98,7 @@ class SegmentAnalysis:
     truth: dict[str, float] | None = None
     facts: dict[str, Any] = field(default_factory=dict)
     friction: dict[str, Any] = field(default_factory=dict)  # see friction_points
+    batch: BatchEstimate | None = None  # the batch reference estimate (None: none possible)
 
     @property
     def t_start_s(self) -> float:
@@ -115,6 +126,7 @@ class SegmentAnalysis:
             "warnings": list(self.warnings),
             **({"truth": dict(self.truth)} if self.truth else {}),
             **({"facts": dict(self.facts)} if self.facts else {}),
+            "batch": self.batch.summary() if self.batch is not None else None,
         }
 
     def to_dataframe(self) -> pd.DataFrame:
@@ -183,12 +195,13 @@ def encoder_quantum(angle: FloatArray) -> float:
 
 
 def saturation_level(current: FloatArray) -> float | None:
-    """The current's saturation level, if more than 1 % (and 20) of the samples sit at it."""
+    """The current's saturation level, if more than 1 % (and 20) of the samples sit at it
+    (at or above SATURATION_FRACTION of the peak)."""
     finite = np.abs(current[np.isfinite(current)])
     if finite.size < 20:
         return None
     peak = float(finite.max())
-    at_peak = finite >= 0.999 * peak
+    at_peak = finite >= SATURATION_FRACTION * peak
     if peak > 0 and at_peak.mean() > 0.01 and at_peak.sum() > 20:
         return peak
     return None
@@ -260,9 +273,15 @@ def data_options(
     rms = float(np.sqrt(np.mean(step))) / sample_time_s
     del step
     threshold = max(20.0 * encoder_quantum(finite), 0.005 * rms)
-    if not (math.isfinite(threshold) and threshold > 0):
-        return base
-    return dataclasses.replace(base, gate=dataclasses.replace(base.gate, min_speed_rad_s=threshold))
+    gate = base.gate
+    if math.isfinite(threshold) and threshold > 0:
+        gate = dataclasses.replace(gate, min_speed_rad_s=threshold)
+    peak = saturation_level(current) if current is not None else None
+    if peak is not None:
+        gate = dataclasses.replace(
+            gate, saturation_current_a=min(gate.saturation_current_a, SATURATION_FRACTION * peak)
+        )
+    return dataclasses.replace(base, gate=gate)
 
 
 def warm_replay(
@@ -297,6 +316,49 @@ def warm_replay(
         except OptionError:
             pass
     return replay(angle, current, axis, warm, stride=stride, on_block=on_block), warm
+
+
+def batch_start(options: EstimatorOptions, batch: BatchEstimate) -> EstimatorOptions | None:
+    """The replay's options when it starts from the batch estimate, or None when that is not
+    physical.
+
+    theta0 = theta(p_batch), and the projection bounds (20) are a trust box around p_batch:
+    J within a factor TRUST_J_FACTOR, the others within max(TRUST_STD std, TRUST_REL |p|,
+    TRUST_TORQUE torque RMS / regressor RMS); Coulomb friction stays >= 0 when the batch
+    estimate is positive. (22) and (23) then keep theta inside. The input filter's cut-off is
+    the batch fit's (the motion's bandwidth against the sensor's noise, instead of a camera
+    platform's 20 Hz); the current's timing stays ``RlsOptions.held_current`` (on EMPS the
+    replay is best with it, although the batch fit takes the current as sampled).
+    """
+    p = batch.p
+    if not (np.all(np.isfinite(p)) and p[0] > 0 and np.all(np.isfinite(batch.std))):
+        return None
+    rows: list[tuple[float, float]] = [(p[0] / TRUST_J_FACTOR, p[0] * TRUST_J_FACTOR)]
+    torque = batch.torque_rms_error / max(batch.relative_torque_error, 1e-12)
+    for j in range(1, 4):
+        reach = TRUST_TORQUE * torque / batch.regressor_rms[j] if batch.regressor_rms[j] else 0.0
+        half = max(TRUST_STD * batch.std[j], TRUST_REL * abs(p[j]), reach)
+        lo, hi = p[j] - half, p[j] + half
+        if j == 2 and p[j] > 0:
+            lo = max(lo, 0.0)
+        rows.append((float(lo), float(hi)))
+    try:
+        initial = PlantParams.from_array(p)
+        bounds = BoundsOptions(
+            enabled=options.bounds.enabled,
+            J_kgm2=rows[0],
+            d_nms_per_rad=rows[1],
+            tau_c_nm=rows[2],
+            tau_u_nm=rows[3],
+        )
+    except OptionError:
+        return None
+    return dataclasses.replace(
+        options,
+        rls=dataclasses.replace(options.rls, initial=initial),
+        bounds=bounds,
+        filter=dataclasses.replace(options.filter, cutoff_hz=batch.cutoff_hz),
+    )
 
 
 class _Updates:
@@ -342,15 +404,25 @@ def assess_segment(
     """
     options = data_options(options, angle_rad, axis.sample_time_s, current_a)
     n_samples = angle_rad.size
-    updates = _Updates(n_samples)
-    result, options = warm_replay(
+    offset_cos = options.rls.offset_model == OffsetModel.COS
+    batch = batch_estimate(
         angle_rad,
         current_a,
-        axis,
-        options,
-        stride=1 if max_rows is None else max(1, math.ceil(n_samples / max(max_rows, 2))),
-        on_block=updates,
+        axis.sample_time_s,
+        axis.km_nm_per_a,
+        offset_cos,
+        BatchOptions(saturation_current_a=options.gate.saturation_current_a),
     )
+    updates = _Updates(n_samples)
+    stride = 1 if max_rows is None else max(1, math.ceil(n_samples / max(max_rows, 2)))
+    started = batch_start(options, batch) if batch is not None else None
+    if started is not None:
+        options = started
+        result = replay(angle_rad, current_a, axis, options, stride=stride, on_block=updates)
+    else:
+        result, options = warm_replay(
+            angle_rad, current_a, axis, options, stride=stride, on_block=updates
+        )
     warnings: list[str] = []
     n_upd = updates.count
     upd_idx = updates.index[:n_upd]
@@ -393,12 +465,11 @@ def assess_segment(
     p_late = updates.p[int(0.75 * n_upd)].astype(np.float64) if n_upd else None
     frac_pos = updates.n_positive_velocity / n_upd if n_upd else 0.0
     del updates, p_conv, upd_idx, ramp  # the fits below need the memory
-    offset_cos = options.rls.offset_model == OffsetModel.COS
     fit: dict[str, Any] = {
         "one_step_rms_error": math.sqrt(sigma2) if np.isfinite(sigma2) else None,
         "one_step_error_unit": "rad/s^2" if options.rls.form != 0 else "rad",
     }
-    cutoff = options.filter.cutoff_hz
+    cutoff = batch.cutoff_hz if batch is not None else options.filter.cutoff_hz
     smoothed = smoothed_signals(angle_rad, current_a, T, cutoff)
     km = axis.km_nm_per_a
     gate = options.gate.min_speed_rad_s
@@ -429,26 +500,45 @@ def assess_segment(
     bounds: dict[str, tuple[float, float] | None] = {}
     unexplained = fit.get("torque_rms_error")
     regressor_rms = fit.get("regressor_rms") or [math.nan] * 4
-    rel_torque = fit.get("relative_torque_error")
+    rel_torque = (
+        batch.relative_torque_error if batch is not None else fit.get("relative_torque_error")
+    )
     allowance = max(
         BOUNDS_MODEL_ALLOWANCE,
-        rel_torque if rel_torque is not None and math.isfinite(rel_torque) else 0.0,
+        BOUNDS_MODEL_FACTOR * rel_torque
+        if rel_torque is not None and math.isfinite(rel_torque)
+        else 0.0,
     )
     quality["model_error_allowance"] = allowance
+    quality["information_basis"] = "batch covariance" if batch is not None else "replay"
+    b_p = batch.p if batch is not None else np.full(4, np.nan)
+    b_std = batch.std if batch is not None else np.full(4, np.nan)
     for j, name in enumerate(PARAMS):
         ratio = (
             abs(p_hat[j]) * regressor_rms[j] / unexplained
             if unexplained and math.isfinite(regressor_rms[j])
             else math.nan
         )
+        # the estimate's spread: the replay's (covariance, wander) and the batch fit's
+        # covariance, and the distance between the two estimates
+        gap = abs(p_hat[j] - b_p[j]) if math.isfinite(b_p[j]) else 0.0
+        spread = math.sqrt(
+            s_cov[j] ** 2
+            + float(np.nan_to_num(s_traj[j])) ** 2
+            + float(np.nan_to_num(b_std[j])) ** 2
+        )
+        scale = max(abs(p_hat[j]), abs(b_p[j]) if math.isfinite(b_p[j]) else 0.0, 1e-300)
+        info_rel_std = float(b_std[j]) / scale if batch is not None else float(rel_std[j])
         excited = (
             n_upd >= MIN_UPDATES
             and bool(np.isfinite(p_hat[j]))
             and bool(np.all(info_gain[:n] < 1e-2))
             and (both_directions or name in ("J", "d"))
-            and rel_std[j] < 0.5
-            and (not math.isfinite(ratio) or ratio >= EXCITATION_RATIO[name])
+            and info_rel_std < MAX_RELATIVE_STD
+            and (spread + gap) / scale < MAX_RELATIVE_STD
         )
+        if batch is None:  # without the batch's information: today's torque-ratio rule
+            excited = excited and (not math.isfinite(ratio) or ratio >= EXCITATION_RATIO[name])
         if name == "J":
             excited = excited and p_hat[0] > 0
         change = abs(p_hat[j] - p_late[j]) if p_late is not None else math.inf
@@ -457,16 +547,13 @@ def assess_segment(
             "excited": bool(excited),
             "converged": converged,
             "relative_std": float(rel_std[j]) if np.isfinite(rel_std[j]) else None,
+            "batch_relative_std": info_rel_std if batch is not None else None,
             "excitation_ratio": float(ratio) if math.isfinite(ratio) else None,
         }
         estimate[name] = float(p_hat[j])
         stds[name] = float(std[j])
         if excited:
-            half = (
-                BOUNDS_K * math.hypot(s_cov[j], float(np.nan_to_num(s_traj[j])))
-                + shift[j]
-                + allowance * abs(p_hat[j])
-            )
+            half = BOUNDS_K * spread + shift[j] + gap + allowance * abs(p_hat[j])
             lo, hi = p_hat[j] - half, p_hat[j] + half
             if name == "J":
                 lo = max(lo, 0.1 * p_hat[j])
@@ -478,7 +565,11 @@ def assess_segment(
             why = [f"{n_upd} informative updates"]
             if not (both_directions or name in ("J", "d")):
                 why.append("motion in one direction")
-            if math.isfinite(ratio) and ratio < EXCITATION_RATIO[name]:
+            if info_rel_std >= MAX_RELATIVE_STD:
+                why.append(f"relative std {info_rel_std:.2g}")
+            elif (spread + gap) / scale >= MAX_RELATIVE_STD:
+                why.append("the replay and the batch fit disagree")
+            if batch is None and math.isfinite(ratio) and ratio < EXCITATION_RATIO[name]:
                 why.append(f"its torque is {ratio:.2g} times the unexplained torque")
             warnings.append(
                 f"{name} is not identifiable from this segment (too little excitation: "
@@ -487,6 +578,16 @@ def assess_segment(
             )
         if excited and not converged:
             warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
+        if (
+            batch is not None
+            and math.isfinite(b_p[j])
+            and gap
+            > BOUNDS_K * math.hypot(float(std[j]), float(b_std[j])) + BOUNDS_MODEL_ALLOWANCE * scale
+        ):
+            warnings.append(
+                f"{name}: the replayed estimate {p_hat[j]:.4g} and the batch estimate "
+                f"{b_p[j]:.4g} disagree beyond their uncertainty"
+            )
     if n_upd < MIN_UPDATES:
         warnings.append(
             f"only {n_upd} of {n_samples} samples were informative (axis at rest, saturated "
@@ -514,4 +615,5 @@ def assess_segment(
         truth=truth,
         facts=facts or {},
         friction=friction,
+        batch=batch,
     )

@@ -70,8 +70,8 @@ def smoothed_signals(
     log costs two columns here rather than four.
     """
     fs = 1.0 / sample_time_s
-    a = _fill_nan(angle, copy=True)
-    c = _fill_nan(current, copy=True)
+    a = fill_nan(angle, copy=True)
+    c = fill_nan(current, copy=True)
     cutoff = min(cutoff_hz, 0.45 * fs)
     sos = signal.butter(4, cutoff, fs=fs, output="sos")
     if a.size > 30:
@@ -138,7 +138,7 @@ def gradient(f: FloatArray, h: float) -> FloatArray:
     return out
 
 
-def _fill_nan(x: FloatArray, copy: bool = False) -> FloatArray:
+def fill_nan(x: FloatArray, copy: bool = False) -> FloatArray:
     """NaNs interpolated linearly; ``x`` itself when it has none, unless ``copy``."""
     x = np.asarray(x, dtype=np.float64)
     bad = ~np.isfinite(x)
@@ -328,8 +328,8 @@ def free_run_fit(
             "n_windows": 0,
         }
     phi_s, _ = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
-    cur = _fill_nan(current)
-    meas = _fill_nan(angle)
+    cur = fill_nan(current)
+    meas = fill_nan(angle)
     starts = np.arange(0, n - length, length, dtype=np.int64)
     if starts.size > MAX_WINDOWS:
         starts = starts[np.linspace(0, starts.size - 1, MAX_WINDOWS).round().astype(np.int64)]
@@ -386,7 +386,7 @@ def benchmark_force_error(
         return filtfilt_bounded(cheby, column, out=column)[::factor].copy()
 
     sos = signal.butter(4, min(100.0, 0.45 * fs), fs=fs, output="sos")
-    qf = filtfilt_bounded(sos, _fill_nan(angle))
+    qf = filtfilt_bounded(sos, fill_nan(angle))
     # one full-length column at a time beside qf, decimated as soon as it is made: qdd, qd,
     # sgn(qd) (the np.gradient numbers, from the compiled derivatives), then g(qf) in place
     cols = [decimated(derivative(qf, sample_time_s, kind, 49)) for kind in (2, 1, 3)]
@@ -396,6 +396,6 @@ def benchmark_force_error(
     else:
         cols.append(decimated(np.ones(qf.size - 49)))
     del qf
-    f = decimated(km * _fill_nan(current)[49:])
+    f = decimated(km * fill_nan(current)[49:])
     model = np.column_stack(cols) @ np.asarray(p, dtype=np.float64)
     return float(np.linalg.norm(f - model) / np.linalg.norm(f))

@@ -61,7 +61,8 @@ N_COLS = MAX_THETA + 1  # y and up to five regressor columns
 # float configuration slots
 F_T, F_KM, F_P0, F_Q, F_TRACE_MAX, F_K_SIGMA, F_RMS_BETA, F_ALPHA_MIN, F_ALPHA_MAX = range(9)
 F_MIN_SPEED, F_I_SAT, F_R, F_LAMBDA, F_ZETA, F_I_LIMIT, F_DEADBAND, F_SHORT_BETA = range(9, 17)
-N_F = 17
+F_TRUST_STEP, F_DIVERGE = 17, 18
+N_F = 19
 # integer configuration slots
 I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
 I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF = range(6, 13)
@@ -70,13 +71,13 @@ N_I = 13
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
 S_K1, S_K2, S_W1, S_W2, S_OMEGA0, S_TS, S_IFF, S_YF = range(7, 15)
 S_A11, S_A12, S_B1 = range(15, 18)  # Kalman model entries for the current estimates
-S_SHORT_E2 = 18
-N_SF = 19
+S_SHORT_E2, S_DEV_SHORT, S_DEV_LONG, S_V2_LONG = range(18, 22)
+N_SF = 22
 # integer state slots
 C_N_HIST, C_FILTER_READY, C_SINCE_BAD, C_DECIM, C_N_UPDATES, C_N_RESETS = range(6)
 C_N_NONFINITE, C_SINCE_RESET, C_STARTED, C_BOUNDS_CODE, C_N_GATED = range(6, 11)
-C_N_SAMPLES, C_UPDATED = range(11, 13)
-N_SI = 13
+C_N_SAMPLES, C_UPDATED, C_N_DIVERGED, C_SINCE_RESTART = range(11, 15)
+N_SI = 15
 
 OUTPUT_COLUMNS: tuple[str, ...] = (
     "theta_0",
@@ -186,6 +187,8 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     f[F_ZETA] = ctl.zeta
     f[F_I_LIMIT] = ctl.current_limit_a
     f[F_DEADBAND] = ctl.sign_deadband_rad_s
+    f[F_TRUST_STEP] = ctl.trust_rate_per_s * T
+    f[F_DIVERGE] = kal.divergence_ratio * kal.divergence_ratio
     i = np.zeros(N_I, dtype=np.int64)
     i[I_FORM] = int(rls.form)
     i[I_OFFSET] = int(rls.offset_model)
@@ -220,8 +223,8 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
         p_max=np.ascontiguousarray(rows[:, 1]),
         sos=sos,
         zi_unit=zi_unit,
-        q_s=np.array(kal.q_diag(), dtype=np.float64),
-        p0_s=np.array(kal.p0_diag, dtype=np.float64),
+        q_s=np.array(kal.q_diag(axis.km_nm_per_a), dtype=np.float64),
+        p0_s=np.array(kal.p0_diag_si(axis.km_nm_per_a), dtype=np.float64),
     )
 
 
@@ -259,7 +262,7 @@ def new_state(cfg: Config) -> State:
         z=np.zeros(MAX_THETA),
     )
     st.si[C_BOUNDS_CODE] = -1
-    _refresh(cfg.f, cfg.i, cfg.p_min, cfg.p_max, st.theta, st.p_hat, st.p_ctrl, st.sf)
+    _refresh(cfg.f, cfg.i, cfg.p_min, cfg.p_max, st.theta, st.p_hat, st.p_ctrl, st.sf, True)
     return st
 
 
@@ -273,19 +276,32 @@ def _refresh(
     p_hat: FloatArray,
     p_ctrl: FloatArray,
     sf: FloatArray,
+    restart: bool,
 ) -> None:
-    """p_hat from theta_hat, p_ctrl = p_hat clipped to the bounds, the gains and A, B of (32).
+    """p_hat from theta_hat, p_ctrl from p_hat, the gains and A, B of (32).
 
+    p_ctrl, what the Kalman model, the gate's velocity, the feedforward and the control law
+    use, is p_hat clipped to the bounds and, unless ``restart``, moved from its previous value
+    towards it by at most F_TRUST_STEP * (|previous| + |target|) per update (a trust region:
+    a transient of the RLS cannot rebuild the Kalman model from a wild estimate in one step,
+    while a sustained change, such as a camera exchange, is followed within a few 1/rate).
     Everything that depends only on the estimates is computed here, when they change, and not
     in every sample.
     """
     km = f[F_KM]
     p_from_theta_into(i[I_FORM], km, f[F_T], theta, p_hat)
+    step = f[F_TRUST_STEP]
     for j in range(4):
         v = p_hat[j]
         if not math.isfinite(v):
             v = p_max[j] if j == 0 else 0.5 * (p_min[j] + p_max[j])
-        p_ctrl[j] = min(max(v, p_min[j]), p_max[j])
+        target = min(max(v, p_min[j]), p_max[j])
+        if restart or not math.isfinite(step):
+            p_ctrl[j] = target
+        else:
+            prev = p_ctrl[j]
+            limit = step * (abs(prev) + abs(target))
+            p_ctrl[j] = min(max(target, prev - limit), prev + limit)
     k1, k2, w1, w2, omega0, t_s = controller_gains(p_ctrl[0], p_ctrl[1], km, f[F_LAMBDA], f[F_ZETA])
     sf[S_K1] = k1
     sf[S_K2] = k2
@@ -343,6 +359,8 @@ def _run(
     sos: FloatArray,
     zi_unit: FloatArray,
     q_s: FloatArray,
+    cfg_theta0: FloatArray,
+    p0_s: FloatArray,
     theta: FloatArray,
     P: FloatArray,
     x: FloatArray,
@@ -432,6 +450,43 @@ def _run(
             si[C_FILTER_READY] = 0
             si[C_SINCE_BAD] = 0
         else:
+            # divergence detector: the Kalman velocity against the difference velocity
+            if si[C_N_HIST] >= 2:
+                v_diff = (phi - sf[S_PHI2]) / (2.0 * T)
+                dev = v_hat - v_diff
+                dev2 = min(dev * dev, 1e300)
+                sf[S_DEV_SHORT] += 0.1 * (dev2 - sf[S_DEV_SHORT])
+                sf[S_DEV_LONG] += f[F_RMS_BETA] * (dev2 - sf[S_DEV_LONG])
+                sf[S_V2_LONG] += f[F_RMS_BETA] * (v_diff * v_diff - sf[S_V2_LONG])
+                si[C_SINCE_RESTART] += 1
+                if si[C_SINCE_RESTART] > 100 and sf[S_DEV_SHORT] > f[F_DIVERGE] * (
+                    sf[S_V2_LONG] + sf[S_DEV_LONG]
+                ):
+                    # the filter no longer follows the angle: restart it from the measured
+                    # angle and difference velocity, and the RLS from theta0 with P0 (the
+                    # estimate that drove it there is not to be trusted)
+                    _restart(
+                        f,
+                        i,
+                        p_min,
+                        p_max,
+                        cfg_theta0,
+                        theta,
+                        P,
+                        x,
+                        Ps,
+                        p0_s,
+                        p_hat,
+                        p_ctrl,
+                        sf,
+                        si,
+                        phi,
+                    )
+                    i_ff = (
+                        p_ctrl[2] * sgn_deadband(x[1], f[F_DEADBAND])
+                        + p_ctrl[3] * _offset_fn(om, phi)
+                    ) / km
+                    v_hat = x[1]
             # Kalman predictor (33) with u_bar = I - I_ff (NOTES 6)
             u_bar = cur - i_ff
             sf[S_UBAR] = u_bar
@@ -529,7 +584,7 @@ def _run(
                         if violates(theta, lo, hi, n):
                             project(theta, P, lo, hi, n, active, target, M, z)
                     # estimates and gains (37), (38), (40), (47)
-                    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf)
+                    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, False)
             sf[S_PHI2] = sf[S_PHI1]
             sf[S_PHI1] = phi
             sf[S_I2] = sf[S_I1]
@@ -564,6 +619,47 @@ def _run(
         out[r, OUT_W2] = sf[S_W2]
         out[r, OUT_IFF] = i_ff
         out[r, OUT_VALID] = 1.0 if valid else 0.0
+
+
+@jit
+def _restart(
+    f: FloatArray,
+    i: IntArray,
+    p_min: FloatArray,
+    p_max: FloatArray,
+    theta0: FloatArray,
+    theta: FloatArray,
+    P: FloatArray,
+    x: FloatArray,
+    Ps: FloatArray,
+    p0_s: FloatArray,
+    p_hat: FloatArray,
+    p_ctrl: FloatArray,
+    sf: FloatArray,
+    si: IntArray,
+    phi: float,
+) -> None:
+    """Recovery from a divergence: Kalman state from the measured angle and the difference
+    velocity (phi_k - phi_{k-2})/2T, P_s = P_s0; RLS back to theta0, P0; p_ctrl from theta0."""
+    n = i[I_NTHETA]
+    x[0] = phi
+    x[1] = (phi - sf[S_PHI2]) / (2.0 * f[F_T])
+    x[2] = 0.0
+    x[3] = 0.0
+    for r in range(4):
+        for c in range(4):
+            Ps[r, c] = p0_s[r] if r == c else 0.0
+    for r in range(MAX_THETA):
+        theta[r] = theta0[r]
+        for c in range(MAX_THETA):
+            P[r, c] = f[F_P0] if (r == c and r < n) else 0.0
+    sf[S_DEV_SHORT] = 0.0
+    si[C_SINCE_RESTART] = 0
+    si[C_N_DIVERGED] += 1
+    si[C_SINCE_BAD] = 0
+    si[C_SINCE_RESET] = 0
+    si[C_BOUNDS_CODE] = -1
+    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, True)
 
 
 @jit
@@ -642,7 +738,18 @@ def run(
 
 def core_arrays(cfg: Config, st: State) -> tuple[Any, ...]:
     """The leading arguments of :func:`_run`: the configuration arrays it reads, then the state."""
-    return (cfg.f, cfg.i, cfg.p_min, cfg.p_max, cfg.sos, cfg.zi_unit, cfg.q_s, *st)
+    return (
+        cfg.f,
+        cfg.i,
+        cfg.p_min,
+        cfg.p_max,
+        cfg.sos,
+        cfg.zi_unit,
+        cfg.q_s,
+        cfg.theta0,
+        cfg.p0_s,
+        *st,
+    )
 
 
 @jit

@@ -60,6 +60,7 @@ class Counters:
     n_resets: int
     n_nonfinite: int
     n_gated: int
+    n_divergences: int = 0
 
 
 def _counters(st: kernel.State) -> Counters:
@@ -70,6 +71,7 @@ def _counters(st: kernel.State) -> Counters:
         n_resets=int(si[kernel.C_N_RESETS]),
         n_nonfinite=int(si[kernel.C_N_NONFINITE]),
         n_gated=int(si[kernel.C_N_GATED]),
+        n_divergences=int(si[kernel.C_N_DIVERGED]),
     )
 
 

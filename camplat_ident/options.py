@@ -296,36 +296,57 @@ class GateOptions:
 class KalmanOptions:
     """Kalman filter (29)-(33) in predictor form, state x = (phi, phi_d, tau_d, tau_d_dot).
 
+    The disturbance torque's noise and initial uncertainty are given as the current that
+    would produce it (tau_d/km, in A): the filter then does the same on an axis whose km, J,
+    d, tau_c and tau_u are all k times larger (the same data in other units), and a
+    disturbance is measured against what the drive can do. :meth:`q_diag` and
+    :meth:`p0_diag_si` convert to the state's units for a given km.
+
     Attributes
     ----------
     q_angle_rad2 : float
         Process noise on phi per sample (rad^2). Default 0.
     q_velocity_rad2_per_s2 : float
         Process noise on phi_d per sample ((rad/s)^2). Default 1e-6.
-    q_tau_d_nm2 : float
-        Process noise on tau_d per sample ((N m)^2). Default 0.
-    q_tau_d_dot_nm2_per_s2 : float
-        Process noise on tau_d_dot per sample ((N m/s)^2). Default 1e-4.
+    q_tau_d_a2 : float
+        Process noise on tau_d/km per sample (A^2). Default 0.
+    q_tau_d_dot_a2_per_s2 : float
+        Process noise on tau_d_dot/km per sample ((A/s)^2). Default 1e-2 (1e-4 (N m/s)^2 at
+        the camera platform's km = 0.1 N m/A).
     r_angle_rad2 : float
         Measurement noise R_s (rad^2); a 16-bit encoder quantises with variance 7.7e-10.
         Default 1e-9.
     p0_diag : (float, float, float, float)
-        Initial P_s diagonal. Default (1e-6, 1e-2, 1e-4, 1e-2).
+        Initial P_s diagonal in (rad^2, (rad/s)^2, A^2, (A/s)^2), the disturbance entries as
+        current like the Q above. Default (1e-6, 1e-2, 1e-2, 1.0).
+    divergence_ratio : float
+        Divergence detector: with dv = phi_d_hat - (phi_k - phi_{k-2})/2T, the filter is taken
+        as diverged when the mean of dv^2 over about 10 samples exceeds divergence_ratio^2
+        times the long-run (about ResetOptions.rms_window_updates samples) mean of the
+        difference velocity squared plus that of dv^2: the velocity estimate has left the
+        angle it filters (an estimate far off rebuilt its model). The Kalman state then
+        restarts from the measured angle and difference velocity and the RLS from theta0
+        with P0 (``Counters.n_divergences``). Scale-free: it compares velocities with
+        velocities of the same log. Default 30; inf disables it.
     """
 
     q_angle_rad2: float = 0.0
     q_velocity_rad2_per_s2: float = 1e-6
-    q_tau_d_nm2: float = 0.0
-    q_tau_d_dot_nm2_per_s2: float = 1e-4
+    q_tau_d_a2: float = 0.0
+    q_tau_d_dot_a2_per_s2: float = 1e-2
     r_angle_rad2: float = 1e-9
-    p0_diag: tuple[float, float, float, float] = (1e-6, 1e-2, 1e-4, 1e-2)
+    p0_diag: tuple[float, float, float, float] = (1e-6, 1e-2, 1e-2, 1.0)
+    divergence_ratio: float = 30.0
 
     def __post_init__(self) -> None:
         _nonnegative("q_angle_rad2", self.q_angle_rad2)
         _nonnegative("q_velocity_rad2_per_s2", self.q_velocity_rad2_per_s2)
-        _nonnegative("q_tau_d_nm2", self.q_tau_d_nm2)
-        _nonnegative("q_tau_d_dot_nm2_per_s2", self.q_tau_d_dot_nm2_per_s2)
+        _nonnegative("q_tau_d_a2", self.q_tau_d_a2)
+        _nonnegative("q_tau_d_dot_a2_per_s2", self.q_tau_d_dot_a2_per_s2)
         _positive("r_angle_rad2", self.r_angle_rad2)
+        _require(
+            self.divergence_ratio > 1.0, "divergence_ratio", self.divergence_ratio, "> 1"
+        )
         try:
             diag = tuple(float(v) for v in self.p0_diag)
         except (TypeError, ValueError):
@@ -338,14 +359,21 @@ class KalmanOptions:
         )
         object.__setattr__(self, "p0_diag", diag)
 
-    def q_diag(self) -> tuple[float, float, float, float]:
-        """Q_s diagonal in state order."""
+    def q_diag(self, km_nm_per_a: float) -> tuple[float, float, float, float]:
+        """Q_s diagonal in state units (rad^2, (rad/s)^2, (N m)^2, (N m/s)^2) for this km."""
+        km2 = km_nm_per_a * km_nm_per_a
         return (
             self.q_angle_rad2,
             self.q_velocity_rad2_per_s2,
-            self.q_tau_d_nm2,
-            self.q_tau_d_dot_nm2_per_s2,
+            self.q_tau_d_a2 * km2,
+            self.q_tau_d_dot_a2_per_s2 * km2,
         )
+
+    def p0_diag_si(self, km_nm_per_a: float) -> tuple[float, float, float, float]:
+        """Initial P_s diagonal in state units for this km."""
+        km2 = km_nm_per_a * km_nm_per_a
+        p = self.p0_diag
+        return (p[0], p[1], p[2] * km2, p[3] * km2)
 
 
 @dataclass(frozen=True)
@@ -363,14 +391,23 @@ class ControlOptions:
     sign_deadband_rad_s : float
         |phi_d_hat| below which sgn(phi_d_hat) is taken as 0 in the feedforward (24)/(34), so
         the feedforward does not chatter at rest. Default 0.005 rad/s.
+    trust_rate_per_s : float
+        Trust region of the estimates the Kalman model, the gate, the feedforward and the
+        control law use (p_ctrl): each RLS update moves each of them from its previous value
+        towards the new estimate (clipped to the bounds) by at most
+        trust_rate*T*(|previous| + |new|), so they follow a sustained change within a few
+        1/trust_rate seconds and a transient of the RLS not at all. Default 10 /s; inf
+        follows the estimates at once (the paper's law).
     """
 
     lambda_s_per_sqrt_kgm2: float = 5.0
     zeta: float = 1.1
     current_limit_a: float = 2.0
     sign_deadband_rad_s: float = 0.005
+    trust_rate_per_s: float = 10.0
 
     def __post_init__(self) -> None:
+        _require(self.trust_rate_per_s > 0.0, "trust_rate_per_s", self.trust_rate_per_s, "> 0")
         _positive("lambda_s_per_sqrt_kgm2", self.lambda_s_per_sqrt_kgm2)
         _positive("zeta", self.zeta)
         _positive("current_limit_a", self.current_limit_a)

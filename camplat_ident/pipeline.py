@@ -22,6 +22,7 @@ from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gap
 from camplat_ident.analysis import (
     MAX_KEPT_ROWS,
     PARAMS,
+    SATURATION_FRACTION,
     SegmentAnalysis,
     assess_segment,
     data_options,
@@ -308,7 +309,7 @@ def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) 
     out = []
     peak = saturation_level(current)
     if peak is not None:
-        count = int((np.abs(current) >= 0.999 * peak).sum())
+        count = int((np.abs(current) >= SATURATION_FRACTION * peak).sum())
         out.append(
             f"current saturates at +-{peak:.4g} for {count} samples; these samples "
             "carry no torque information and are skipped"

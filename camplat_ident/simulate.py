@@ -120,7 +120,7 @@ def _closed_loop(
     dist_out: FloatArray,
     est_out: FloatArray,
 ) -> None:
-    (f, i, _, p_min, p_max, sos, zi_unit, q_s, _) = cfg
+    (f, i, theta0, p_min, p_max, sos, zi_unit, q_s, p0_s) = cfg
     (
         theta,
         P,
@@ -168,6 +168,8 @@ def _closed_loop(
             sos,
             zi_unit,
             q_s,
+            theta0,
+            p0_s,
             theta,
             P,
             x,
