@@ -88,13 +88,18 @@ def numpy_replay(
     theta0 = theta.copy()
     pc = np.clip(p_hat, p_min, p_max)  # what the Kalman model and the control law use
     trust = o.control.trust_rate_per_s * T
-    dev_short = dev_long = v2_long = 0.0
-    since_restart = 0
+    dev_short = v2_long = v2_peak = 0.0
+    v2_weight = 1.0
+    q_min = math.inf
+    since_restart = since_start = 0
     beta = 1.0 / o.reset.rms_window_updates
 
     def follow(pc: FloatArray) -> FloatArray:
-        """The trust region: pc moves towards the clipped estimate by a bounded step."""
+        """The trust region: pc keeps its initial value for warmup_updates updates after a
+        (re)start, then moves towards the clipped estimate by a bounded step."""
         target = np.clip(p_hat, p_min, p_max)
+        if since_start <= o.reset.warmup_updates:
+            return pc
         limit = trust * (np.abs(pc) + np.abs(target))
         return np.clip(target, pc - limit, pc + limit)
 
@@ -106,14 +111,21 @@ def numpy_replay(
             started = True
         tau_d_prior = x[2]
         if len(hist) >= 2:
+            step_phi = abs(phi - hist[-1][0])
+            if 0.0 < step_phi < q_min:
+                q_min = step_phi
             v_diff = (phi - hist[-2][0]) / (2 * T)
-            dev2 = (x[1] - v_diff) ** 2
-            dev_short += 0.1 * (dev2 - dev_short)
-            dev_long += beta * (dev2 - dev_long)
+            dev_short += 0.1 * ((x[1] - v_diff) ** 2 - dev_short)
             v2_long += beta * (v_diff**2 - v2_long)
+            v2_weight *= 1.0 - beta
             since_restart += 1
-            if since_restart > 100 and dev_short > o.kalman.divergence_ratio**2 * (
-                v2_long + dev_long
+            if since_restart > 100:
+                v2_peak = max(v2_peak, v2_long / (1.0 - v2_weight))
+            scale2 = v2_peak + ((q_min / T) ** 2 if math.isfinite(q_min) else 0.0)
+            if (
+                since_restart > 100
+                and scale2 > 0
+                and (dev_short > o.kalman.divergence_ratio**2 * scale2)
             ):
                 x = np.array([phi, v_diff, 0.0, 0.0])
                 Ps = np.diag(o.kalman.p0_diag_si(km))
@@ -121,9 +133,9 @@ def numpy_replay(
                 p_hat = params_from_theta(theta, axis, form)
                 pc = np.clip(p_hat, p_min, p_max)
                 dev_short = 0.0
-                since_bad = since_reset = since_restart = 0
+                since_bad = since_reset = since_restart = since_start = 0
         v_hat = x[1]
-        db = o.control.sign_deadband_rad_s
+        db = max(o.control.sign_deadband_rad_s, abs(pc[2]) * T / pc[0])
         s_ff = 1.0 if v_hat > db else (-1.0 if v_hat < -db else 0.0)
         i_ff = (pc[2] * s_ff + pc[3] * (math.cos(x[0]) if cos_offset else 1.0)) / km
         A, B, _ = discrete_model(pc[0], pc[1], km, T)
@@ -172,6 +184,7 @@ def numpy_replay(
                         P = P + o.rls.q * np.eye(n)
                     n_updates += 1
                     since_reset += 1
+                    since_start += 1
                     if n_updates == 1:
                         short = long = eps**2
                     short += (eps**2 - short) / o.reset.short_window_updates

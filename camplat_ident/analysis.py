@@ -39,7 +39,12 @@ from numpy.typing import NDArray
 
 from camplat_ident import kernel
 from camplat_ident.errors import OptionError
-from camplat_ident.estimation.batch import BatchEstimate, BatchOptions, batch_estimate
+from camplat_ident.estimation.batch import (
+    BatchEstimate,
+    BatchOptions,
+    batch_estimate,
+    encoder_quantum,
+)
 from camplat_ident.fit import (
     benchmark_force_error,
     free_run_fit,
@@ -65,6 +70,13 @@ MAX_RELATIVE_STD = 0.5  # a parameter with a larger relative std is not identifi
 EXCITATION_RATIO = {"J": 2.0, "d": 0.5, "tau_c": 0.5, "tau_u": 0.5}  # without a batch estimate
 # the replay's trust box around the batch estimate: J within a factor TRUST_J_FACTOR, the others
 # within max(TRUST_STD x std, TRUST_REL x |p|, TRUST_TORQUE x torque RMS / regressor RMS)
+BOUNDS_RULE = (
+    "with a batch fit: p_batch +- (4*std_batch + r*|p_batch|), widened to include p_replay "
+    "when the two estimates agree within 4 combined std + r*|p_batch| (else a warning); "
+    "without one: p_replay +- (4*std_replay + shift + r*|p_replay|); "
+    "r = max(3 %, 1.25 x relative torque error of the batch fit)"
+)
+"""The recommended-bounds rule in one line (bounds.toml, report.html and the README say this)."""
 TRUST_J_FACTOR = 2.0
 TRUST_STD = 8.0
 TRUST_REL = 0.5
@@ -180,18 +192,6 @@ def _phases(
     rate = gradient(reference, sample_time_s)
     np.abs(rate, out=rate)
     return (rate > 1e-3) & (rate < 1.0), "reference"
-
-
-def encoder_quantum(angle: FloatArray) -> float:
-    """The encoder step: the typical smallest nonzero change between consecutive samples."""
-    finite = np.isfinite(angle)
-    steps = np.diff(angle if finite.all() else angle[finite])
-    np.abs(steps, out=steps)
-    steps = steps[steps > 0]
-    if steps.size == 0:
-        return 0.0
-    small = steps[steps <= np.percentile(steps, 5)]
-    return float(np.median(small))
 
 
 def saturation_level(current: FloatArray) -> float | None:
@@ -513,34 +513,44 @@ def assess_segment(
     quality["information_basis"] = "batch covariance" if batch is not None else "replay"
     b_p = batch.p if batch is not None else np.full(4, np.nan)
     b_std = batch.std if batch is not None else np.full(4, np.nan)
+    enough = n_upd >= MIN_UPDATES or (batch is not None and batch.n_fitted >= MIN_UPDATES)
     for j, name in enumerate(PARAMS):
         ratio = (
             abs(p_hat[j]) * regressor_rms[j] / unexplained
             if unexplained and math.isfinite(regressor_rms[j])
             else math.nan
         )
-        # the estimate's spread: the replay's (covariance, wander) and the batch fit's
-        # covariance, and the distance between the two estimates
-        gap = abs(p_hat[j] - b_p[j]) if math.isfinite(b_p[j]) else 0.0
-        spread = math.sqrt(
-            s_cov[j] ** 2
-            + float(np.nan_to_num(s_traj[j])) ** 2
-            + float(np.nan_to_num(b_std[j])) ** 2
-        )
-        scale = max(abs(p_hat[j]), abs(b_p[j]) if math.isfinite(b_p[j]) else 0.0, 1e-300)
-        info_rel_std = float(b_std[j]) / scale if batch is not None else float(rel_std[j])
-        excited = (
-            n_upd >= MIN_UPDATES
-            and bool(np.isfinite(p_hat[j]))
-            and bool(np.all(info_gain[:n] < 1e-2))
-            and (both_directions or name in ("J", "d"))
-            and info_rel_std < MAX_RELATIVE_STD
-            and (spread + gap) / scale < MAX_RELATIVE_STD
-        )
-        if batch is None:  # without the batch's information: today's torque-ratio rule
-            excited = excited and (not math.isfinite(ratio) or ratio >= EXCITATION_RATIO[name])
+        s_replay = math.hypot(s_cov[j], float(np.nan_to_num(s_traj[j])))
+        h_replay = BOUNDS_K * s_replay + shift[j] + allowance * abs(p_hat[j])
+        if batch is not None:
+            # information from the batch fit: its covariance and its model error
+            scale = max(abs(b_p[j]), 1e-300)
+            info_rel_std = float(b_std[j]) / scale
+            h_batch = BOUNDS_K * float(b_std[j]) + allowance * abs(b_p[j])
+            agree = (
+                abs(p_hat[j] - b_p[j])
+                <= BOUNDS_K * math.hypot(float(b_std[j]), s_replay) + allowance * scale
+            )
+            excited = (
+                enough
+                and bool(np.isfinite(b_p[j]))
+                and (both_directions or name in ("J", "d"))
+                and info_rel_std < MAX_RELATIVE_STD
+            )
+        else:
+            info_rel_std = float(rel_std[j])
+            agree = True
+            h_batch = math.nan
+            excited = (
+                enough
+                and bool(np.isfinite(p_hat[j]))
+                and bool(np.all(info_gain[:n] < 1e-2))
+                and (both_directions or name in ("J", "d"))
+                and info_rel_std < MAX_RELATIVE_STD
+                and (not math.isfinite(ratio) or ratio >= EXCITATION_RATIO[name])
+            )
         if name == "J":
-            excited = excited and p_hat[0] > 0
+            excited = excited and (b_p[0] > 0 if batch is not None else p_hat[0] > 0)
         change = abs(p_hat[j] - p_late[j]) if p_late is not None else math.inf
         converged = bool(change <= 0.05 * abs(p_hat[j]) + 1e-12)
         quality[name] = {
@@ -548,16 +558,23 @@ def assess_segment(
             "converged": converged,
             "relative_std": float(rel_std[j]) if np.isfinite(rel_std[j]) else None,
             "batch_relative_std": info_rel_std if batch is not None else None,
+            "replay_agrees_with_batch": bool(agree) if batch is not None else None,
             "excitation_ratio": float(ratio) if math.isfinite(ratio) else None,
         }
         estimate[name] = float(p_hat[j])
         stds[name] = float(std[j])
         if excited:
-            half = BOUNDS_K * spread + shift[j] + gap + allowance * abs(p_hat[j])
-            lo, hi = p_hat[j] - half, p_hat[j] + half
+            if batch is None:
+                lo, hi = p_hat[j] - h_replay, p_hat[j] + h_replay
+            elif agree:  # the batch interval, widened to the replayed estimate
+                lo = min(b_p[j] - h_batch, p_hat[j])
+                hi = max(b_p[j] + h_batch, p_hat[j])
+            else:  # the replay is off its own data's batch fit: bounds from the batch alone
+                lo, hi = b_p[j] - h_batch, b_p[j] + h_batch
+            centre = b_p[j] if batch is not None else p_hat[j]
             if name == "J":
-                lo = max(lo, 0.1 * p_hat[j])
-            if name == "tau_c" and p_hat[j] > 0:
+                lo = max(lo, 0.1 * centre)
+            if name == "tau_c" and centre > 0:
                 lo = max(lo, 0.0)  # Coulomb friction opposes motion: never negative
             bounds[name] = (float(lo), float(hi))
         else:
@@ -567,8 +584,6 @@ def assess_segment(
                 why.append("motion in one direction")
             if info_rel_std >= MAX_RELATIVE_STD:
                 why.append(f"relative std {info_rel_std:.2g}")
-            elif (spread + gap) / scale >= MAX_RELATIVE_STD:
-                why.append("the replay and the batch fit disagree")
             if batch is None and math.isfinite(ratio) and ratio < EXCITATION_RATIO[name]:
                 why.append(f"its torque is {ratio:.2g} times the unexplained torque")
             warnings.append(
@@ -578,15 +593,11 @@ def assess_segment(
             )
         if excited and not converged:
             warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
-        if (
-            batch is not None
-            and math.isfinite(b_p[j])
-            and gap
-            > BOUNDS_K * math.hypot(float(std[j]), float(b_std[j])) + BOUNDS_MODEL_ALLOWANCE * scale
-        ):
+        if batch is not None and excited and not agree:
             warnings.append(
                 f"{name}: the replayed estimate {p_hat[j]:.4g} and the batch estimate "
-                f"{b_p[j]:.4g} disagree beyond their uncertainty"
+                f"{b_p[j]:.4g} disagree beyond their uncertainty; the bounds follow the batch "
+                "estimate"
             )
     if n_upd < MIN_UPDATES:
         warnings.append(

@@ -71,13 +71,13 @@ N_I = 13
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
 S_K1, S_K2, S_W1, S_W2, S_OMEGA0, S_TS, S_IFF, S_YF = range(7, 15)
 S_A11, S_A12, S_B1 = range(15, 18)  # Kalman model entries for the current estimates
-S_SHORT_E2, S_DEV_SHORT, S_DEV_LONG, S_V2_LONG = range(18, 22)
-N_SF = 22
+S_SHORT_E2, S_DEV_SHORT, S_V2_LONG, S_V2_WEIGHT, S_QMIN, S_V2_PEAK, S_DEADBAND = range(18, 25)
+N_SF = 25
 # integer state slots
 C_N_HIST, C_FILTER_READY, C_SINCE_BAD, C_DECIM, C_N_UPDATES, C_N_RESETS = range(6)
 C_N_NONFINITE, C_SINCE_RESET, C_STARTED, C_BOUNDS_CODE, C_N_GATED = range(6, 11)
-C_N_SAMPLES, C_UPDATED, C_N_DIVERGED, C_SINCE_RESTART = range(11, 15)
-N_SI = 15
+C_N_SAMPLES, C_UPDATED, C_N_DIVERGED, C_SINCE_RESTART, C_SINCE_START = range(11, 16)
+N_SI = 16
 
 OUTPUT_COLUMNS: tuple[str, ...] = (
     "theta_0",
@@ -262,7 +262,9 @@ def new_state(cfg: Config) -> State:
         z=np.zeros(MAX_THETA),
     )
     st.si[C_BOUNDS_CODE] = -1
-    _refresh(cfg.f, cfg.i, cfg.p_min, cfg.p_max, st.theta, st.p_hat, st.p_ctrl, st.sf, True)
+    st.sf[S_V2_WEIGHT] = 1.0
+    st.sf[S_QMIN] = math.inf
+    _refresh(cfg.f, cfg.i, cfg.p_min, cfg.p_max, st.theta, st.p_hat, st.p_ctrl, st.sf, True, 0)
     return st
 
 
@@ -277,6 +279,7 @@ def _refresh(
     p_ctrl: FloatArray,
     sf: FloatArray,
     restart: bool,
+    si_updates: int,
 ) -> None:
     """p_hat from theta_hat, p_ctrl from p_hat, the gains and A, B of (32).
 
@@ -285,12 +288,16 @@ def _refresh(
     towards it by at most F_TRUST_STEP * (|previous| + |target|) per update (a trust region:
     a transient of the RLS cannot rebuild the Kalman model from a wild estimate in one step,
     while a sustained change, such as a camera exchange, is followed within a few 1/rate).
+    During the first ``warmup_updates`` updates (``ResetOptions``) after a start or a restart
+    p_ctrl keeps its initial value: the RLS, from P0, has not yet the information to be
+    trusted, and a controller on its early estimates can drive the filter away.
     Everything that depends only on the estimates is computed here, when they change, and not
     in every sample.
     """
     km = f[F_KM]
     p_from_theta_into(i[I_FORM], km, f[F_T], theta, p_hat)
     step = f[F_TRUST_STEP]
+    warmup = i[I_WARMUP]
     for j in range(4):
         v = p_hat[j]
         if not math.isfinite(v):
@@ -298,6 +305,8 @@ def _refresh(
         target = min(max(v, p_min[j]), p_max[j])
         if restart or not math.isfinite(step):
             p_ctrl[j] = target
+        elif si_updates <= warmup:
+            continue  # too few updates to trust the RLS: keep the initial model
         else:
             prev = p_ctrl[j]
             limit = step * (abs(prev) + abs(target))
@@ -313,6 +322,10 @@ def _refresh(
     sf[S_A11] = a11
     sf[S_A12] = a12
     sf[S_B1] = b1
+    # the sign deadband of the feedforward: at least the speed one sample of Coulomb friction
+    # changes (tau_c*T/J), within which the sign of a discrete-time velocity estimate is not
+    # known; a feedforward switching inside it makes the Kalman velocity chatter
+    sf[S_DEADBAND] = max(f[F_DEADBAND], abs(p_ctrl[2]) * f[F_T] / p_ctrl[0])
 
 
 @jit
@@ -425,7 +438,7 @@ def _run(
         tau_dd_pred = x[3]
         # feedforward (24) from the estimates before this sample
         i_ff = (
-            p_ctrl[2] * sgn_deadband(v_hat, f[F_DEADBAND]) + p_ctrl[3] * _offset_fn(om, phi_pred)
+            p_ctrl[2] * sgn_deadband(v_hat, sf[S_DEADBAND]) + p_ctrl[3] * _offset_fn(om, phi_pred)
         ) / km
         sf[S_IFF] = i_ff
         if not valid:
@@ -450,17 +463,30 @@ def _run(
             si[C_FILTER_READY] = 0
             si[C_SINCE_BAD] = 0
         else:
-            # divergence detector: the Kalman velocity against the difference velocity
+            # divergence detector: the Kalman velocity against the difference velocity, whose
+            # scale is the largest long-run mean square it has had (bias-corrected from the
+            # first samples) plus the encoder step's velocity (q/T)^2, q the smallest change
+            # seen so far
             if si[C_N_HIST] >= 2:
+                step_phi = abs(phi - sf[S_PHI1])
+                if 0.0 < step_phi < sf[S_QMIN]:
+                    sf[S_QMIN] = step_phi
                 v_diff = (phi - sf[S_PHI2]) / (2.0 * T)
                 dev = v_hat - v_diff
-                dev2 = min(dev * dev, 1e300)
-                sf[S_DEV_SHORT] += 0.1 * (dev2 - sf[S_DEV_SHORT])
-                sf[S_DEV_LONG] += f[F_RMS_BETA] * (dev2 - sf[S_DEV_LONG])
+                sf[S_DEV_SHORT] += 0.1 * (min(dev * dev, 1e300) - sf[S_DEV_SHORT])
                 sf[S_V2_LONG] += f[F_RMS_BETA] * (v_diff * v_diff - sf[S_V2_LONG])
+                sf[S_V2_WEIGHT] *= 1.0 - f[F_RMS_BETA]
                 si[C_SINCE_RESTART] += 1
-                if si[C_SINCE_RESTART] > 100 and sf[S_DEV_SHORT] > f[F_DIVERGE] * (
-                    sf[S_V2_LONG] + sf[S_DEV_LONG]
+                q_rate = sf[S_QMIN] / T if math.isfinite(sf[S_QMIN]) else 0.0
+                v2 = sf[S_V2_LONG] / (1.0 - sf[S_V2_WEIGHT])
+                if si[C_SINCE_RESTART] > 100 and v2 > sf[S_V2_PEAK]:
+                    sf[S_V2_PEAK] = v2  # the largest mean square speed so far: rests do not
+                    # shrink the scale
+                scale2 = sf[S_V2_PEAK] + q_rate * q_rate
+                if (
+                    si[C_SINCE_RESTART] > 100
+                    and scale2 > 0.0
+                    and sf[S_DEV_SHORT] > f[F_DIVERGE] * scale2
                 ):
                     # the filter no longer follows the angle: restart it from the measured
                     # angle and difference velocity, and the RLS from theta0 with P0 (the
@@ -483,7 +509,7 @@ def _run(
                         phi,
                     )
                     i_ff = (
-                        p_ctrl[2] * sgn_deadband(x[1], f[F_DEADBAND])
+                        p_ctrl[2] * sgn_deadband(x[1], sf[S_DEADBAND])
                         + p_ctrl[3] * _offset_fn(om, phi)
                     ) / km
                     v_hat = x[1]
@@ -540,6 +566,7 @@ def _run(
                     covariance_modification(P, n, f[F_Q], f[F_TRACE_MAX])
                     si[C_N_UPDATES] += 1
                     si[C_SINCE_RESET] += 1
+                    si[C_SINCE_START] += 1
                     e2 = eps * eps
                     # reset detector (short vs long mean of e^2) and resetting (15)-(16)
                     if si[C_N_UPDATES] == 1:
@@ -584,7 +611,7 @@ def _run(
                         if violates(theta, lo, hi, n):
                             project(theta, P, lo, hi, n, active, target, M, z)
                     # estimates and gains (37), (38), (40), (47)
-                    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, False)
+                    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, False, si[C_SINCE_START])
             sf[S_PHI2] = sf[S_PHI1]
             sf[S_PHI1] = phi
             sf[S_I2] = sf[S_I1]
@@ -655,11 +682,12 @@ def _restart(
             P[r, c] = f[F_P0] if (r == c and r < n) else 0.0
     sf[S_DEV_SHORT] = 0.0
     si[C_SINCE_RESTART] = 0
+    si[C_SINCE_START] = 0
     si[C_N_DIVERGED] += 1
     si[C_SINCE_BAD] = 0
     si[C_SINCE_RESET] = 0
     si[C_BOUNDS_CODE] = -1
-    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, True)
+    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, True, 0)
 
 
 @jit
@@ -702,7 +730,7 @@ def _command(
         p_ctrl[3],
         i[I_OFFSET] == 0,
         f[F_KM],
-        f[F_DEADBAND],
+        sf[S_DEADBAND],
         f[F_I_LIMIT],
     )
 

@@ -344,9 +344,7 @@ class KalmanOptions:
         _nonnegative("q_tau_d_a2", self.q_tau_d_a2)
         _nonnegative("q_tau_d_dot_a2_per_s2", self.q_tau_d_dot_a2_per_s2)
         _positive("r_angle_rad2", self.r_angle_rad2)
-        _require(
-            self.divergence_ratio > 1.0, "divergence_ratio", self.divergence_ratio, "> 1"
-        )
+        _require(self.divergence_ratio > 1.0, "divergence_ratio", self.divergence_ratio, "> 1")
         try:
             diag = tuple(float(v) for v in self.p0_diag)
         except (TypeError, ValueError):
@@ -390,7 +388,9 @@ class ControlOptions:
         Symmetric limit of the commanded current (A). Default 2.
     sign_deadband_rad_s : float
         |phi_d_hat| below which sgn(phi_d_hat) is taken as 0 in the feedforward (24)/(34), so
-        the feedforward does not chatter at rest. Default 0.005 rad/s.
+        the feedforward does not chatter at rest; the deadband used is the larger of this and
+        tau_c_hat*T/J_hat, the speed one sample of Coulomb friction changes (for the paper's
+        2c platform at 1 kHz both are 0.005 rad/s). Default 0.005 rad/s.
     trust_rate_per_s : float
         Trust region of the estimates the Kalman model, the gate, the feedforward and the
         control law use (p_ctrl): each RLS update moves each of them from its previous value

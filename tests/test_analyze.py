@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import tomllib
@@ -9,11 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
 from camplat_ident.io.simlog import write_experiment
-from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
+from camplat_ident.pipeline import AnalysisResult, AnalyzeOptions, analyze_logs
 from cli.main import app
 from tests import log_factory as lf
 from tests.mcap_decode import decode_topics
@@ -423,3 +426,29 @@ def test_kept_rows_do_not_change_the_statistics() -> None:
         assert b.replay.outputs.shape[0] <= 1001
         np.testing.assert_array_equal(b.replay.outputs, a.replay.outputs[b.replay.sample_index])
         assert a.summary_entry() == b.summary_entry()
+
+
+@settings(max_examples=5, deadline=None)
+@given(log10_factor=st.floats(min_value=-4.0, max_value=4.0))
+def test_km_multiplies_every_estimate_and_bound(log10_factor: float) -> None:
+    """The same log with km k times larger: J, d, tau_c, tau_u, their std and bounds all k
+    times larger, the replay's as the batch fit's (units only: nothing else may change)."""
+    factor = 10.0**log10_factor
+    base = _km_result(0.1)
+    scaled = _km_result(0.1 * factor)
+    for a, b in zip(base.segments, scaled.segments, strict=True):
+        assert a.batch is not None and b.batch is not None
+        for j, name in enumerate(PARAMS):
+            assert b.estimate[name] == pytest.approx(factor * a.estimate[name], rel=1e-6)
+            assert b.std[name] == pytest.approx(factor * a.std[name], rel=1e-6)
+            assert b.batch.p[j] == pytest.approx(factor * a.batch.p[j], rel=1e-6)
+            lo_a, hi_a = a.bounds[name] or (math.nan, math.nan)
+            lo_b, hi_b = b.bounds[name] or (math.nan, math.nan)
+            assert lo_b == pytest.approx(factor * lo_a, rel=1e-6, abs=1e-12 * factor)
+            assert hi_b == pytest.approx(factor * hi_a, rel=1e-6)
+        assert a.quality["n_updates"] == b.quality["n_updates"]
+
+
+@functools.cache
+def _km_result(km: float) -> AnalysisResult:
+    return analyze_logs([SAMPLE], AnalyzeOptions(km=km))

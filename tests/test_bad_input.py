@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -11,11 +12,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner, Result
 
+from camplat_ident import EstimatorOptions, replay
+from camplat_ident.analysis import SATURATION_FRACTION, data_options
 from camplat_ident.errors import CamplatError
 from camplat_ident.io.mcap_read import read_info
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 from cli.main import app
 from tests import log_factory as lf
+from tests.conftest import AXIS
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "sample_logs" / "paper_2c_4c.mcap"
@@ -191,18 +195,37 @@ def test_wraparound_stuck_encoder_and_saturation_are_reported(tmp_path: Path) ->
     js_log(path, sim.time_s, wrapped, sim.current_a)
     plain = analyze_logs([path], AnalyzeOptions())
     assert any("wraps around" in w for w in plain.warnings)
-    ref = analyze_logs([path], AnalyzeOptions())  # unwrapped: the estimate is unaffected
+    path_ref = tmp_path / "unwrapped.mcap"
+    js_log(path_ref, sim.time_s, a, sim.current_a)
+    ref = analyze_logs([path_ref], AnalyzeOptions())  # never wrapped: the same estimates
+    assert not any("wraps around" in w for w in ref.warnings)
+    for name in ("J", "d", "tau_c", "tau_u"):
+        assert plain.segments[0].estimate[name] == pytest.approx(
+            ref.segments[0].estimate[name], rel=1e-6
+        )
     assert ref.segments[0].estimate["J"] == pytest.approx(0.002, rel=0.1)
     stuck = sim.angle_rad.copy()
     stuck[4000:5000] = stuck[4000]
-    current = np.clip(sim.current_a, -1.0, 1.0)  # a drive limit at 1 A
-    current[4000:5000] = 0.9
+    limit = float(np.percentile(np.abs(sim.current_a), 97))  # a drive limit: 3 % saturate
+    current = np.clip(sim.current_a, -limit, limit)
+    current[4000:5000] = 0.9 * limit
     path2 = tmp_path / "stuck.mcap"
     js_log(path2, sim.time_s, stuck, current)
     result = analyze_logs([path2], AnalyzeOptions())
     text = " ".join(result.warnings)
     assert "stuck encoder" in text
-    assert "saturates at +-1" in text
+    assert f"saturates at +-{limit:.4g}" in text
+    # the gate skips the saturated samples: its threshold sits just below the limit, and the
+    # replay gates more samples with it than without it
+    opts = data_options(EstimatorOptions(), stuck, AXIS.sample_time_s, current)
+    assert opts.gate.saturation_current_a == pytest.approx(SATURATION_FRACTION * limit)
+    no_gate = dataclasses.replace(
+        opts, gate=dataclasses.replace(opts.gate, saturation_current_a=math.inf)
+    )
+    gated = replay(stuck, current, AXIS, opts, stride=stuck.size).counters.n_gated
+    ungated = replay(stuck, current, AXIS, no_gate, stride=stuck.size).counters.n_gated
+    at_limit = int((np.abs(current) >= SATURATION_FRACTION * limit).sum())
+    assert gated - ungated >= 0.5 * at_limit
 
 
 @pytest.mark.skipif(not CONFORMANCE.is_dir(), reason="../shared/datasets/mcap-conformance absent")

@@ -266,6 +266,27 @@ def _instrument_row(phi: FloatArray, k: int, h: float, offset_cos: bool, w: Floa
 
 
 @jit
+def _rows(
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
+    inst: FloatArray,
+    k: int,
+    h: float,
+    offset_cos: bool,
+    w: FloatArray,
+    z: FloatArray,
+) -> None:
+    """Regressor row k into w and instrument row k into z (z = w without instruments)."""
+    _row(phi, sgn, g, k, h, w)
+    if inst.shape[0] == 0:
+        for i in range(N_P):
+            z[i] = w[i]
+    else:
+        _instrument_row(inst, k, h, offset_cos, z)
+
+
+@jit
 def _normal_equations(
     phi: FloatArray,
     sgn: FloatArray,
@@ -284,16 +305,10 @@ def _normal_equations(
     w = np.zeros(N_P)
     z = np.zeros(N_P)
     n = 0
-    own = inst.shape[0] == 0
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
-        _row(phi, sgn, g, k, h, w)
-        if own:
-            for i in range(N_P):
-                z[i] = w[i]
-        else:
-            _instrument_row(inst, k, h, offset_cos, z)
+        _rows(phi, sgn, g, inst, k, h, offset_cos, w, z)
         n += 1
         for i in range(N_P):
             sq[i] += w[i] * w[i]
@@ -323,7 +338,6 @@ def _scores(
     e_k e_{k-l} over fitted samples whose lag-l predecessor is fitted too."""
     w = np.zeros(N_P)
     z = np.zeros(N_P)
-    own = inst.shape[0] == 0
     n_lag = lag_sums.shape[0]
     hist = np.zeros(n_lag)  # residuals of the previous samples (ring), NaN when not fitted
     for i in range(n_lag):
@@ -333,15 +347,10 @@ def _scores(
         if not use[k]:
             e = math.nan
         else:
-            _row(phi, sgn, g, k, h, w)
+            _rows(phi, sgn, g, inst, k, h, offset_cos, w, z)
             e = y[k]
             for i in range(N_P):
                 e -= w[i] * p[i]
-            if own:
-                for i in range(N_P):
-                    z[i] = w[i]
-            else:
-                _instrument_row(inst, k, h, offset_cos, z)
             bk = block_of[k]
             for i in range(N_P):
                 S[bk, i] += z[i] * e

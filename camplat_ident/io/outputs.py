@@ -13,6 +13,7 @@ import math
 import os
 import re
 import tempfile
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
-from camplat_ident.analysis import PARAMS
+from camplat_ident.analysis import BOUNDS_RULE, PARAMS
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
@@ -65,8 +66,12 @@ def bounds_toml(result: AnalysisResult) -> str:
     lines = [
         f"# Recommended plant-parameter bounds from camplat-ident {__version__}.",
         "# Made by: " + result.command.replace("\n", " "),
-        "# Rule: estimate +- (4*std + step/ramp shift + max(3 %, 1.25*relative torque error)",
-        "#   of the estimate), see the README.",
+        *textwrap.wrap(
+            "Rule: " + BOUNDS_RULE + "; see the README.",
+            96,
+            initial_indent="# ",
+            subsequent_indent="#   ",
+        ),
         "# Units: J kg m^2, d N m s/rad, tau_c N m, tau_u N m (linear axes: kg, N s/m, N, N).",
         "# Parameters the data did not excite are left out (not identifiable).",
         "",

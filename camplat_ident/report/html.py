@@ -12,7 +12,7 @@ from html import escape
 from typing import Any
 
 from camplat_ident import __version__
-from camplat_ident.analysis import PARAMS
+from camplat_ident.analysis import BOUNDS_RULE, PARAMS
 from camplat_ident.pipeline import AnalysisResult
 
 _CSS = """
@@ -109,11 +109,13 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
             f"{seg.quality['resets']} resets.</p>"
         )
         parts.append(
-            "<table><tr><th>parameter</th><th>estimate</th><th>± std</th>"
+            "<table><tr><th>parameter</th><th>estimate (replay)</th><th>± std</th>"
+            "<th>batch fit</th><th>± std</th>"
             "<th>recommended min</th><th>max</th><th>excited</th><th>converged</th>"
             + ("<th>truth</th>" if seg.truth else "")
             + "</tr>"
         )
+        batch: Any = seg.batch.summary() if seg.batch is not None else None
         for name in PARAMS:
             b = seg.bounds[name]
             q = seg.quality[name]
@@ -122,11 +124,21 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
                 f"<tr><td>{escape(names[name])} [{escape(units[name])}]</td>"
                 f"<td class='num'>{_num(seg.estimate[name])}</td>"
                 f"<td class='num'>{_num(seg.std[name], 2)}</td>"
+                f"<td class='num'>{_num(batch['estimate'][name]) if batch else '–'}</td>"
+                f"<td class='num'>{_num(batch['std'][name], 2) if batch else '–'}</td>"
                 f"<td class='num'>{_num(b[0]) if b else 'not identifiable'}</td>"
                 f"<td class='num'>{_num(b[1]) if b else '–'}</td>"
                 f"<td>{_num(q['excited'])}</td><td>{_num(q['converged'])}</td>{truth}</tr>"
             )
         parts.append("</table>")
+        if batch:
+            parts.append(
+                f"<p>batch fit ({escape(str(batch['method']))}, the EMPS benchmark's IDIM "
+                f"procedure with a {_num(batch['cutoff_hz'], 3)} Hz cut-off from the data): "
+                f"relative torque error {_num(batch['relative_torque_error'], 3)}, condition "
+                f"number {_num(batch['condition_number'], 3)}, {batch['n_fitted']} samples "
+                "fitted.</p>"
+            )
         fit = seg.fit
         step_unit = str(fit.get("one_step_error_unit"))
         if linear:
@@ -169,8 +181,5 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
     parts.append(_img(figures.get("tracking.png"), "tracking"))
     parts.append("<h2>Reproduce</h2>")
     parts.append(f"<pre>{escape(result.command)}</pre>")
-    parts.append(
-        "<p>Recommended bounds: estimate ± (4·std + step/ramp shift + 3 % of the "
-        "estimate); see the README.</p></body></html>"
-    )
+    parts.append(f"<p>Recommended bounds, {escape(BOUNDS_RULE)}; see the README.</p></body></html>")
     return "\n".join(parts)

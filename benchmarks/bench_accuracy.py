@@ -1,0 +1,198 @@
+"""Accuracy on axes the project never simulated: the held-out sweep of issue 11.
+
+The logs come from ``benchmarks/axis_sweep.py``, an independent generator (its own plant
+integrator, controller, sensors and stock MCAP writer; written by a helper that did not write
+the estimator). Each log is analysed as a user would, with only ``--km`` (and
+``--offset-model const`` for linear axes), and both estimators are compared with the truth:
+the replayed pipeline (``summary.json`` ``estimate``) and the batch reference (``batch``).
+
+    .venv/bin/python -m benchmarks.bench_accuracy [--n 60] [--first-seed 0] [--jobs 2]
+
+Seeds below ``--tuning`` (default 20) are the ones the estimator was tuned on; the others are
+held out and reported apart. Logs are cached in ``benchmarks/.cache/sweep/``. Errors: J, d,
+tau_c relative to the truth, tau_u relative to max(|tau_u|, 0.3 tau_c). A case passes when
+J is within 5 % and d, tau_c, tau_u within 10 %. Harmonic cases (an unbalance at a phase,
+tau_v != 0) are listed but not scored: the cos model cannot represent them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from benchmarks import axis_sweep
+
+CACHE = Path(__file__).resolve().parent / ".cache" / "sweep"
+PARAMS = ("J", "d", "tau_c", "tau_u")
+LIMITS = {"J": 0.05, "d": 0.10, "tau_c": 0.10, "tau_u": 0.10}
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """One analysed case: errors of both estimators, bounds and their coverage."""
+
+    seed: int
+    label: str
+    scored: bool
+    replay_error: dict[str, float]
+    batch_error: dict[str, float]
+    bounds_given: dict[str, bool]
+    bounds_contain: dict[str, bool]
+    j_half_width: float
+    divergences: int
+    sample_time_error: float
+    error: str = ""
+
+    def passed(self, which: str = "replay") -> bool:
+        """J within 5 %, the others within 10 %."""
+        errors = self.replay_error if which == "replay" else self.batch_error
+        return bool(errors) and all(abs(errors.get(k, math.inf)) <= LIMITS[k] for k in PARAMS)
+
+
+def relative_errors(estimate: dict[str, float], truth: dict[str, float]) -> dict[str, float]:
+    """Errors as the sweep scores them (tau_u against max(|tau_u|, 0.3 tau_c))."""
+    out = {}
+    for k in PARAMS:
+        scale = (
+            max(abs(truth["tau_u"]), 0.3 * abs(truth["tau_c"])) if k == "tau_u" else abs(truth[k])
+        )
+        out[k] = (estimate[k] - truth[k]) / scale
+    return out
+
+
+def log_for(case: axis_sweep.AxisCase) -> Path:
+    """The case's log, written once into the cache."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    path = CACHE / f"axis-{case.seed:04d}.mcap"
+    if not path.exists():
+        tmp = path.with_suffix(".tmp")
+        axis_sweep.write_mcap(case, tmp)
+        tmp.replace(path)
+    return path
+
+
+def analyse(case: axis_sweep.AxisCase) -> CaseResult:
+    """Analyse one case's log with only km (and the offset model) given."""
+    from camplat_ident.errors import CamplatError
+    from camplat_ident.model import OffsetModel
+    from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
+
+    truth = case.truth()
+    label = f"{case.kind} J={truth['J']:.3g} {case.rate_hz:g}Hz {case.profile}"
+    scored = case.offset_model != "harmonic"
+    offset = OffsetModel.CONST if case.offset_model == "const" else OffsetModel.COS
+    try:
+        result = analyze_logs([log_for(case)], AnalyzeOptions(km=case.km, offset_model=offset))
+    except CamplatError as err:
+        return CaseResult(case.seed, label, scored, {}, {}, {}, {}, math.nan, 0, math.nan, str(err))
+    seg = max(result.segments, key=lambda s: s.time_s.size)
+    replay_err = relative_errors(seg.estimate, truth)
+    batch_err = relative_errors(seg.batch.summary()["estimate"], truth) if seg.batch else {}  # type: ignore[arg-type]
+    given = {k: seg.bounds[k] is not None for k in PARAMS}
+    contain = {
+        k: bool(b[0] <= truth[k] <= b[1]) for k in PARAMS if (b := seg.bounds[k]) is not None
+    }
+    jb = seg.bounds["J"]
+    half = (jb[1] - jb[0]) / 2 / truth["J"] if jb else math.nan
+    return CaseResult(
+        case.seed,
+        label,
+        scored,
+        replay_err,
+        batch_err,
+        given,
+        contain,
+        half,
+        int(seg.replay.counters.n_divergences),
+        result.sample_time_s * case.rate_hz - 1.0,
+    )
+
+
+def _fmt(errors: dict[str, float]) -> str:
+    if not errors:
+        return " ".join(f"{'-':>7}" for _ in PARAMS)
+    return " ".join(f"{100 * errors[k]:+6.1f}%" for k in PARAMS)
+
+
+def report(results: list[CaseResult], tuning: int) -> dict[str, Any]:
+    """Print the per-case table and the pass counts; return the counts."""
+    print(
+        f"{'seed':>4} {'case':<34} {'replay J, d, tau_c, tau_u':<33} "
+        f"{'batch J, d, tau_c, tau_u':<33} bounds  J+-   T err"
+    )
+    for r in results:
+        n_given = sum(r.bounds_given.values())
+        n_in = sum(r.bounds_contain.values())
+        flag = "" if r.scored else "  (harmonic: not scored)"
+        if r.error:
+            print(f"{r.seed:>4} {r.label:<34} error: {r.error}")
+            continue
+        print(
+            f"{r.seed:>4} {r.label:<34} {_fmt(r.replay_error)} {_fmt(r.batch_error)} "
+            f"{n_in}/{n_given}/4 {100 * r.j_half_width:4.1f}% {100 * r.sample_time_error:+.3f}%"
+            f"{' DIVERGED' if r.divergences else ''}{flag}"
+        )
+    counts: dict[str, Any] = {}
+    for name, group in (
+        ("tuning", [r for r in results if r.seed < tuning]),
+        ("held-out", [r for r in results if r.seed >= tuning]),
+        ("all", results),
+    ):
+        scored = [r for r in group if r.scored and not r.error]
+        if not scored:
+            continue
+        given = sum(sum(r.bounds_given.values()) for r in scored)
+        inside = sum(sum(r.bounds_contain.values()) for r in scored)
+        widths = [r.j_half_width for r in scored if math.isfinite(r.j_half_width)]
+        row = {
+            "cases": len(scored),
+            "replay_pass": sum(r.passed("replay") for r in scored),
+            "batch_pass": sum(r.passed("batch") for r in scored),
+            "bounds_given": given,
+            "bounds_of": 4 * len(scored),
+            "bounds_contain": inside,
+            "median_J_half_width": statistics.median(widths) if widths else math.nan,
+            "divergences": sum(r.divergences for r in scored),
+            "errors": sum(1 for r in group if r.error),
+        }
+        counts[name] = row
+        print(
+            f"{name:>8}: {row['cases']} cases; within J 5 % / others 10 %: replay "
+            f"{row['replay_pass']}, batch {row['batch_pass']}; bounds given {given} of "
+            f"{row['bounds_of']} ({100 * given / row['bounds_of']:.0f} %), containing the truth "
+            f"{inside} ({100 * inside / max(given, 1):.0f} %); median J half-width "
+            f"{100 * row['median_J_half_width']:.1f} %; divergences {row['divergences']}"
+        )
+    return counts
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=60, help="number of cases (default 60)")
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--tuning", type=int, default=20, help="seeds below are tuning cases")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--json", type=Path, help="also write the results here")
+    args = parser.parse_args(argv)
+    cases = [axis_sweep.draw_case(s) for s in range(args.first_seed, args.first_seed + args.n)]
+    for case in cases:  # write the logs first, in this process (the generator compiles once)
+        log_for(case)
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        results = list(pool.map(analyse, cases))
+    counts = report(results, args.tuning)
+    if args.json:
+        args.json.write_text(
+            json.dumps({"counts": counts, "cases": [r.__dict__ for r in results]}, indent=1)
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""The online estimator on 1000 short runs of random axes it was never tuned on: none diverges.
+
+The axes come from the independent generator ``benchmarks/axis_sweep.py`` (its own plant,
+PID controller and sensors; seeds 1000.. are not the sweep's). The estimator is configured as
+an engineer would from a rough prior: initial parameters off by up to a factor 3 each way and
+projection bounds a factor 10 around the truth. Diverged means a non-finite estimate or a
+velocity estimate beyond 20 times the axis's true peak speed (plus 100 encoder counts per
+sample). Without the trust region and the divergence restart some of the same runs diverge,
+so the check can fail.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks import axis_sweep
+from camplat_ident import (
+    AxisConstants,
+    BoundsOptions,
+    ControlOptions,
+    EstimatorOptions,
+    KalmanOptions,
+    OffsetModel,
+    PlantParams,
+    RlsOptions,
+    replay,
+)
+
+RUNS = 1000
+SECONDS = 2.0
+
+
+def _run(seed: int, protected: bool) -> tuple[bool, int]:
+    """(diverged, restarts) of one short run."""
+    case = dataclasses.replace(axis_sweep.draw_case(1000 + seed), duration_s=SECONDS)
+    sim = axis_sweep.simulate_case(case)
+    n = case.n_samples
+    angle = np.full(n, np.nan)
+    current = np.full(n, np.nan)
+    angle[sim["sample_index"]] = sim["angle"]  # the sample slots: lost messages stay NaN
+    current[sim["sample_index"]] = sim["current_a"]
+    rng = np.random.default_rng(seed)
+    truth = np.array([case.J, case.d, case.tau_c, case.tau_u])
+    f = np.exp(rng.uniform(-math.log(3.0), math.log(3.0), 4))
+    span = 10.0 * np.abs(truth) + 0.1 * case.tau_c
+    options = EstimatorOptions(
+        rls=RlsOptions(
+            offset_model=OffsetModel.CONST if case.offset_model == "const" else OffsetModel.COS,
+            initial=PlantParams(*(truth * f)),
+        ),
+        bounds=BoundsOptions(
+            J_kgm2=(case.J / 10, case.J * 10),
+            d_nms_per_rad=(-span[1], span[1]),
+            tau_c_nm=(0.0, span[2]),
+            tau_u_nm=(-span[3], span[3]),
+        ),
+    )
+    if not protected:
+        options = dataclasses.replace(
+            options,
+            control=ControlOptions(trust_rate_per_s=math.inf),
+            kalman=KalmanOptions(divergence_ratio=math.inf),
+        )
+    result = replay(angle, current, AxisConstants(case.km, 1.0 / case.rate_hz), options)
+    v_hat = result.column("phi_dot_hat")
+    limit = 20.0 * float(np.max(np.abs(sim["true_velocity"]))) + 100.0 * (
+        case.encoder_step * case.rate_hz
+    )
+    diverged = not (np.all(np.isfinite(result.final)) and np.nanmax(np.abs(v_hat)) <= limit)
+    return diverged, result.counters.n_divergences
+
+
+def test_no_run_of_the_protected_estimator_diverges() -> None:
+    diverged = [seed for seed in range(RUNS) if _run(seed, protected=True)[0]]
+    assert diverged == []
+
+
+@pytest.mark.parametrize("seed", [172, 185, 208, 268])
+def test_the_same_runs_can_diverge_without_protection(seed: int) -> None:
+    """Runs that diverge with the paper's law (estimates used at once, no restart)."""
+    assert _run(seed, protected=False)[0]
+    assert not _run(seed, protected=True)[0]
