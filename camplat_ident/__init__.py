@@ -29,12 +29,26 @@ from camplat_ident.options import (
     RlsOptions,
 )
 
+_PIPELINE = ("AnalysisResult", "AnalyzeOptions", "analyze_logs", "load_log")
+
+
+def __getattr__(name: str) -> object:
+    """The analysis API (:mod:`camplat_ident.pipeline`), imported when first used: it brings
+    the MCAP readers, scipy and the figures, which the online estimator does not need."""
+    if name in _PIPELINE:
+        from camplat_ident import pipeline
+
+        return getattr(pipeline, name)
+    msg = f"module 'camplat_ident' has no attribute {name!r}"
+    raise AttributeError(msg)
+
+
 try:
     __version__ = _metadata.version("camplat-ident")
 except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
-__all__ = [
+__all__ = [  # noqa: RUF022 (the analysis API last, as it loads on use)
     "AxisConstants",
     "BoundsOptions",
     "CamplatError",
@@ -58,4 +72,8 @@ __all__ = [
     "params_from_theta",
     "replay",
     "theta_from_params",
+    "AnalysisResult",
+    "AnalyzeOptions",
+    "analyze_logs",
+    "load_log",
 ]

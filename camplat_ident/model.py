@@ -52,6 +52,14 @@ N_PARAMS = 4
 """Number of physical parameters p = (J, d, tau_c, tau_u), eq. (21)."""
 
 
+def parameter_units(linear: bool) -> dict[str, str]:
+    """SI units of (J, d, tau_c, tau_u): a rotary axis's, or a linear axis's (M, Fv, Fc,
+    offset)."""
+    if linear:
+        return {"J": "kg", "d": "N s/m", "tau_c": "N", "tau_u": "N"}
+    return {"J": "kg m^2", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m"}
+
+
 class RegressionForm(enum.IntEnum):
     """Which linear regression the RLS runs on (see the module docstring)."""
 

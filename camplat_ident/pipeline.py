@@ -81,6 +81,13 @@ class AnalyzeOptions:
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             msg = f"--rate must be > 0 Hz, got {self.rate_hz!r}"
             raise OptionError(msg)
+        for option, text in (
+            ("--angle", self.angle),
+            ("--current", self.current),
+            ("--reference", self.reference),
+        ):
+            if text is not None:
+                parse_selector(text, option)  # a malformed selector is a usage error, at once
         if self.max_rows is not None and self.max_rows < 2:
             msg = f"max_rows must be >= 2 or None (every row), got {self.max_rows!r}"
             raise OptionError(msg)
@@ -240,7 +247,8 @@ def _selection_error(info: LogInfo, path: Path, missing: str) -> SelectorError:
     return SelectorError(msg)
 
 
-def _km_from(info: LogInfo) -> float | None:
+def km_from_metadata(info: LogInfo) -> float | None:
+    """km from the log's ``camplat_ident`` metadata (``km`` or ``truth.km``), if any."""
     meta = info.camplat_metadata()
     for value in (
         meta.get("km"),
@@ -352,7 +360,7 @@ def _read_log(
     ]
     if ref_text:
         selectors.append(parse_selector(ref_text, "--reference"))
-    km = opts.km if opts.km is not None else _km_from(info)
+    km = opts.km if opts.km is not None else km_from_metadata(info)
     if km is None:
         msg = (
             f"{path}: no torque constant: the log's metadata has no km; give --km "
@@ -368,7 +376,10 @@ def _read_log(
         t, v, removed = clean_signal(sig.time_s, sig.values)
         for what, count in removed.items():
             counts[f"{name}_{what}"] = count
-            if count:
+            # out-of-order stamps ("backwards": a message stamped before the one written
+            # ahead of it, as a recorder's log_time order gives with jittered header stamps)
+            # are sorted, not removed: counted, but no warning
+            if count and what != "backwards":
                 log_warnings.append(f"{name}: {count} {what} samples removed")
         if t.size < 10:
             msg = f"{path}: {sig.selector} has only {t.size} usable samples"
@@ -467,6 +478,39 @@ def _read_log(
         },
     )
     return facts, pieces, km, T
+
+
+def load_log(path: str | Path, options: AnalyzeOptions | None = None) -> pd.DataFrame:
+    """A log's signals as analyze sees them: selected, cleaned, in SI units, on the uniform
+    grid, split into segments.
+
+    Returns a DataFrame indexed by ``time_s`` (the log's own time base, s) with the columns
+    ``segment`` (its metadata label, or ``segment-N``), ``angle_rad``, ``current_a`` and, when
+    the log has one, ``reference_rad``; dropped samples are NaN. ``df.attrs`` holds ``km``
+    (N m/A) and ``sample_time_s``.
+
+    Raises
+    ------
+    CamplatError
+        As :func:`analyze_logs`, with a one-line message.
+    """
+    import pandas as pd
+
+    opts = options or AnalyzeOptions()
+    _, pieces, km, T = _read_log(Path(path), opts, lambda _: None)
+    frames = []
+    for i, piece in enumerate(pieces):
+        columns: dict[str, Any] = {
+            "segment": piece.label or f"segment-{i + 1}",
+            "angle_rad": piece.angle,
+            "current_a": piece.current,
+        }
+        if piece.reference is not None:
+            columns["reference_rad"] = piece.reference
+        frames.append(pd.DataFrame(columns, index=pd.Index(piece.time_s, name="time_s")))
+    df = pd.concat(frames) if frames else pd.DataFrame()
+    df.attrs.update(km=km, sample_time_s=T)
+    return df
 
 
 def _analyze_one(

@@ -11,7 +11,7 @@ import os
 import shlex
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -20,6 +20,9 @@ from camplat_ident._memory import return_freed_memory
 from camplat_ident.analysis import MAX_KEPT_ROWS
 from camplat_ident.errors import CamplatError, OptionError
 
+if TYPE_CHECKING:
+    from camplat_ident.pipeline import AnalysisResult
+
 app = typer.Typer(
     name="camplat-ident",
     help="Identify motorised camera platform axes (J, d, tau_c, tau_u) from logs of angle and "
@@ -27,6 +30,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 EXIT_DATA_ERROR = 1
@@ -90,7 +94,7 @@ def demo(
 
 @app.command()
 def simulate(
-    out: Annotated[Path, typer.Option("--out", help="MCAP file to write.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write.")],
     config: Annotated[
         list[str] | None,
         typer.Option(
@@ -165,7 +169,7 @@ def analyze(
     logs: Annotated[
         list[Path], typer.Argument(help="MCAP log(s) or folders of them, in time order.")
     ],
-    out: Annotated[Path, typer.Option("--out", help="Directory for the report and outputs.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Directory for the report and outputs.")],
     angle: Annotated[
         str | None, typer.Option(help="Angle selector, e.g. /platform/joint_states.position[yaw]")
     ] = None,
@@ -271,22 +275,63 @@ def analyze(
         write_outputs(result, out, progress)
     except CamplatError as err:
         raise _fail(err) from None
-    for seg in result.segments:
-        est = ", ".join(f"{k}={v:.4g}" for k, v in seg.estimate.items())
-        typer.echo(f"{seg.label}: {est}")
-    for row in result.validation:
-        typer.echo(
-            f"validation: parameters of {row['parameters_from']} on {row['log']} "
-            f"{row['segment']}: relative force error "
-            f"{100 * row['relative_force_error']:.2f} %"
-        )
+    if not quiet:
+        for text in _warnings_of(result):
+            typer.echo(f"warning: {text}", err=True)
+    for line in _summary_lines(result):
+        typer.echo(line)
     typer.echo(f"wrote {out}/report.html, summary.json, bounds.toml")
+
+
+def _warnings_of(result: AnalysisResult) -> list[str]:
+    """Every warning of a run once: the logs', then each segment's with its label."""
+    out = list(dict.fromkeys(result.warnings))
+    for seg in result.segments:
+        out.extend(f"{seg.label}: {w}" for w in seg.warnings)
+    return out
+
+
+def _summary_lines(result: AnalysisResult) -> list[str]:
+    """The terminal's table: per segment each parameter with its unit, the replayed estimate,
+    its std, the batch reference and the recommended bounds (or why there are none)."""
+    from camplat_ident.analysis import PARAMS as PARAM_NAMES
+    from camplat_ident.model import OffsetModel, parameter_units
+
+    lines = []
+    for seg in result.segments:
+        units = parameter_units(seg.offset_model == OffsetModel.CONST)
+        batch = (
+            dict(zip(PARAM_NAMES, seg.batch.p.tolist(), strict=True))
+            if seg.batch is not None
+            else {}
+        )
+        lines.append(
+            f"{seg.label} ({seg.log}, {seg.t_end_s - seg.t_start_s:.3f} s, "
+            f"{seg.time_s.size} samples):"
+        )
+        lines.append(
+            f"  {'parameter':<20} {'estimate':>12} {'std':>10} {'batch':>12}  recommended bounds"
+        )
+        for name, unit in units.items():
+            b = seg.bounds[name]
+            ref = batch.get(name)
+            lines.append(
+                f"  {name + ' [' + unit + ']':<20} {seg.estimate[name]:>12.5g} "
+                f"{seg.std[name]:>10.2g} {'-' if ref is None else format(ref, '.5g'):>12}  "
+                + (f"[{b[0]:.5g}, {b[1]:.5g}]" if b else "not identifiable")
+            )
+    for row in result.validation:
+        lines.append(
+            f"validation: {row['parameters_from']} applied to {row['log']} ({row['segment']}): "
+            f"relative force error {100 * row['relative_force_error']:.2f} %"
+        )
+    return lines
 
 
 @app.command("import")
 def import_(
     source: Annotated[Path, typer.Argument(help="CSV, Parquet or MATLAB .mat table.")],
-    out: Annotated[Path, typer.Option("--out", help="MCAP file to write.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write.")],
     angle: Annotated[str, typer.Option(help="Column (variable) of the angle or position.")],
     current: Annotated[str, typer.Option(help="Column of the motor current or drive command.")],
     time: Annotated[str | None, typer.Option("--time", help="Column of the time (s).")] = None,
@@ -296,7 +341,9 @@ def import_(
     reference: Annotated[str | None, typer.Option(help="Column of the reference.")] = None,
     angle_unit: Annotated[str, typer.Option(help="rad, deg, m or mm.")] = "rad",
     current_unit: Annotated[str, typer.Option(help="A, mA or V.")] = "A",
-    time_unit: Annotated[float, typer.Option(help="Seconds per unit of the time column.")] = 1.0,
+    time_unit: Annotated[
+        str, typer.Option(help="Unit of the time column: s, ms, us, ns or seconds per unit.")
+    ] = "s",
     km: Annotated[
         str | None, typer.Option(help="Torque constant (N m/A) or the name of a scalar variable.")
     ] = None,
@@ -306,7 +353,7 @@ def import_(
     encoding: Annotated[str, typer.Option(help="ros2 (CDR) or json.")] = "ros2",
 ) -> None:
     """Turn a CSV, Parquet or .mat table into an MCAP log that analyze reads directly."""
-    from camplat_ident.io.importer import ImportOptions, import_table
+    from camplat_ident.io.importer import ImportOptions, import_table, time_unit_seconds
 
     if encoding not in ("ros2", "json"):
         raise typer.BadParameter(f"{encoding!r}: use ros2 or json", param_hint="--encoding")
@@ -322,7 +369,7 @@ def import_(
                 rate_hz=rate,
                 angle_unit=angle_unit,
                 current_unit=current_unit,
-                time_unit_s=time_unit,
+                time_unit_s=time_unit_seconds(time_unit),
                 km=km,
                 label=label,
                 encoding=encoding,
@@ -330,6 +377,8 @@ def import_(
         )
     except CamplatError as err:
         raise _fail(err) from None
+    for text in meta.get("warnings", ()):  # type: ignore[attr-defined]
+        typer.echo(f"warning: {text}", err=True)
     seg = meta["segments"][0]  # type: ignore[index]
     typer.echo(
         f"wrote {out}: {seg['label']}, {seg['t_start_s']:g}..{seg['t_end_s']:g} s"
@@ -338,44 +387,133 @@ def import_(
 
 
 @app.command()
-def info(log: Annotated[Path, typer.Argument(help="MCAP log.")]) -> None:
+def info(
+    logs: Annotated[list[Path], typer.Argument(help="MCAP log(s) or folders of them.")],
+    json_out: Annotated[
+        bool, typer.Option("--json", help="One JSON document (a list, one entry per log).")
+    ] = False,
+) -> None:
     """Show what a log holds and how to point analyze at it."""
-    from camplat_ident.io.mcap_read import read_info, suggest_selectors
+    import json
 
+    from camplat_ident.io.mcap_read import read_info, suggest_selectors
+    from camplat_ident.pipeline import expand_logs, km_from_metadata
+
+    entries = []
     try:
-        facts = read_info(log)
-        suggestions = suggest_selectors(facts, log)
+        for log in expand_logs(logs):
+            facts = read_info(log)
+            suggestions = suggest_selectors(facts, log)
+            entries.append((log, facts, suggestions, km_from_metadata(facts)))
     except CamplatError as err:
         raise _fail(err) from None
-    duration = (facts.end_ns - facts.start_ns) * 1e-9
-    typer.echo(f"{log}: profile {facts.profile or '-'}, library {facts.library or '-'}")
-    typer.echo(
-        f"time range {facts.start_ns * 1e-9:.6f} .. {facts.end_ns * 1e-9:.6f} s ({duration:.3f} s)"
-    )
-    typer.echo(f"{'topic':<32} {'type':<34} {'encoding':<9} {'messages':>9} {'rate Hz':>9}")
-    for c in facts.channels:
-        typer.echo(
-            f"{c.topic:<32} {c.schema_name:<34} {c.message_encoding:<9} {c.count:>9} "
-            f"{c.rate_hz:>9.1f}"
+    documents = []
+    for log, facts, suggestions, km in entries:
+        fields = [f for values in suggestions.values() for f in values]
+        angle = next((f for f in fields if ".position[" in f), None)
+        current = next((f for f in fields if ".effort[" in f), None)
+        suggested = None
+        if angle and current:
+            args = ["camplat-ident", "analyze", str(log), "--angle", angle, "--current", current]
+            args += [] if km is not None else ["--km", "KM"]
+            suggested = " ".join(shlex.quote(a) for a in [*args, "--out", "report"])
+        documents.append(
+            {
+                "log": str(log),
+                "profile": facts.profile,
+                "library": facts.library,
+                "start_ns": facts.start_ns,
+                "end_ns": facts.end_ns,
+                "start_utc": _utc(facts.start_ns),
+                "duration_s": (facts.end_ns - facts.start_ns) * 1e-9,
+                "channels": [
+                    {
+                        "topic": c.topic,
+                        "schema": c.schema_name,
+                        "encoding": c.message_encoding,
+                        "messages": c.count,
+                        "rate_hz": c.rate_hz,
+                    }
+                    for c in facts.channels
+                ],
+                "metadata": facts.metadata,
+                "km": km,
+                "selectors": fields,
+                "suggested": suggested,
+            }
         )
-    for name, values in facts.metadata.items():
+    if json_out:
+        typer.echo(json.dumps(documents, indent=1))
+        return
+    for doc in documents:
+        _print_info(doc)
+
+
+def _utc(ns: int) -> str | None:
+    """An epoch time stamp as a UTC date; None for times that count from a log's start."""
+    if ns < 10**18:  # before 2001-09-09: not an epoch stamp
+        return None
+    import datetime as dt
+
+    stamp = dt.datetime.fromtimestamp(ns // 10**9, tz=dt.UTC).replace(
+        microsecond=ns // 1000 % 10**6
+    )
+    return stamp.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _print_info(doc: dict[str, Any]) -> None:
+    typer.echo(f"{doc['log']}: profile {doc['profile'] or '-'}, library {doc['library'] or '-'}")
+    start = doc["start_utc"] or f"{doc['start_ns'] * 1e-9:.6f} s"
+    typer.echo(f"start {start}, duration {doc['duration_s']:.3f} s")
+    typer.echo(f"{'topic':<32} {'type':<34} {'encoding':<9} {'messages':>9} {'rate Hz':>9}")
+    for c in doc["channels"]:
+        typer.echo(
+            f"{c['topic']:<32} {c['schema']:<34} {c['encoding']:<9} {c['messages']:>9} "
+            f"{c['rate_hz']:>9.1f}"
+        )
+    for name, values in doc["metadata"].items():
         for key, value in values.items():
             text = value if len(value) <= 200 else value[:200] + "..."
             typer.echo(f"metadata {name}.{key}: {text}")
+    typer.echo("km: " + (f"{doc['km']:g} N m/A (metadata)" if doc["km"] else "not in the log"))
     typer.echo("numeric fields (selectors):")
-    for fields in suggestions.values():
-        for f in fields:
-            typer.echo(f"  {f}")
-    angle = next((f for fs in suggestions.values() for f in fs if ".position[" in f), None)
-    current = next((f for fs in suggestions.values() for f in fs if ".effort[" in f), None)
-    if angle and current:
-        typer.echo(
-            f"suggested: camplat-ident analyze {log} --angle {angle} --current {current} "
-            "--out report"
-        )
+    for f in doc["selectors"]:
+        typer.echo(f"  {f}")
+    if doc["suggested"]:
+        typer.echo(f"suggested: {doc['suggested']}")
 
 
-def main() -> None:
-    """Console-script entry point."""
+def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point: the commands' exit codes, and every usage error (unknown
+    option, missing argument, bad value) as one line ``error: ...`` with exit code 2."""
     return_freed_memory()
-    sys.exit(app())
+    try:
+        result = app(args=argv, prog_name="camplat-ident", standalone_mode=False)
+    except typer.Exit as done:
+        return int(done.exit_code)
+    except typer.Abort:
+        typer.echo("error: aborted", err=True)
+        return EXIT_DATA_ERROR
+    except _USAGE_ERROR as err:
+        if not (sys.argv[1:] if argv is None else argv):
+            return EXIT_USAGE_ERROR  # no arguments: the help was shown
+        ctx = getattr(err, "ctx", None)
+        where = ctx.command_path if ctx is not None else "camplat-ident"
+        message = " ".join(err.format_message().split())  # type: ignore[attr-defined]
+        typer.echo(f"error: {where}: {message} (see {where} --help)", err=True)
+        return EXIT_USAGE_ERROR
+    return result if isinstance(result, int) else 0
+
+
+# typer raises click's UsageError (unknown option, missing argument, bad value) in
+# non-standalone mode; typer exports only its BadParameter subclass, whose base it is
+_USAGE_ERROR: type[Exception] = typer.BadParameter.__mro__[1]
+
+
+def run() -> None:
+    """The console script ``camplat-ident``."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    run()

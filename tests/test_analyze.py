@@ -351,7 +351,7 @@ def test_info_shows_topics_and_selectors() -> None:
     out = result.stdout
     assert "/camplat/joint_states" in out and "sensor_msgs/msg/JointState" in out
     assert "30000" in out and "1000.0" in out
-    assert "--angle /camplat/joint_states.position[yaw]" in out
+    assert "--angle '/camplat/joint_states.position[yaw]'" in out
     assert "metadata camplat_ident.truth" in out
 
 

@@ -122,19 +122,21 @@ def test_damaged_chunk_is_skipped_and_reported(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("selector", "message"),
-    [
-        ("nodot", "no field after the topic"),
-        ("/js.", "cannot read field"),
-        ("/js.position[]", "cannot read field"),
-        ('"/js.position', "unterminated quoted topic"),
-        ("/js.position[yaw", "cannot read field"),
-        ("/nope.data", "no topic '/nope'"),
-        ("/js.position[pitch]", "no entry named 'pitch'"),
-        ("/js.name[0]", "not a number"),
+    ("selector", "message", "code"),
+    [  # a malformed selector is a usage error (2); one the log does not have, a data error (1)
+        ("nodot", "no field after the topic", 2),
+        ("/js.", "cannot read field", 2),
+        ("/js.position[]", "cannot read field", 2),
+        ('"/js.position', "unterminated quoted topic", 2),
+        ("/js.position[yaw", "cannot read field", 2),
+        ("/nope.data", "no topic '/nope'", 1),
+        ("/js.position[pitch]", "no entry named 'pitch'", 1),
+        ("/js.name[0]", "not a number", 1),
     ],
 )
-def test_malformed_or_missing_selectors(tmp_path: Path, selector: str, message: str) -> None:
+def test_malformed_or_missing_selectors(
+    tmp_path: Path, selector: str, message: str, code: int
+) -> None:
     exp = lf.experiment(2.0)
     sim = exp.segments[0].sim
     path = tmp_path / "log.mcap"
@@ -152,7 +154,7 @@ def test_malformed_or_missing_selectors(tmp_path: Path, selector: str, message: 
             str(tmp_path / "out"),
         ],
     )
-    assert result.exit_code == 1
+    assert result.exit_code == code
     line = result.stderr.strip().splitlines()[-1]
     assert line.startswith("error: ") and message in line, line
     assert "e.g. " in line  # what exists, and an example selector

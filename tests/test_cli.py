@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 import camplat_ident
-from cli.main import app
+from cli.main import app, main
+
+SAMPLE = Path(__file__).resolve().parent.parent / "sample_logs" / "paper_2c_4c.mcap"
+SHORT = SAMPLE.with_name("paper_2c_json.mcap")
 
 runner = CliRunner()
 
@@ -19,9 +24,10 @@ def test_version() -> None:
 
 
 def test_help_lists_commands() -> None:
-    result = runner.invoke(app, ["--help"])
+    result = runner.invoke(app, ["-h"])
     assert result.exit_code == 0
-    assert "demo" in result.stdout
+    for command in ("analyze", "simulate", "info", "import", "demo"):
+        assert command in result.stdout
 
 
 def test_demo_identifies_the_2c_configuration() -> None:
@@ -44,3 +50,62 @@ def test_unknown_configuration_is_a_one_line_error() -> None:
 def test_usage_error_exits_2() -> None:
     result = runner.invoke(app, ["demo", "--duration", "-5"])
     assert result.exit_code == 2
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["analyze", "x.mcap", "--foo"], "No such option: --foo"),
+        (["analyze", "x.mcap"], "Missing option '--out'"),
+        (["simulate", "-o", "x.mcap", "--noise", "loud"], "'loud': use default or none"),
+        (["analyze", "x.mcap", "-o", "r", "--jobs", "0"], "--jobs"),
+        (["analyze", str(SAMPLE), "-o", "r", "--angle", "nonsense"], "no field after the topic"),
+    ],
+)
+def test_every_usage_error_is_one_line_with_exit_2(
+    argv: list[str], expected: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    argv = [str(tmp_path / a) if a in ("x.mcap", "r") else a for a in argv]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("error: ") and expected in lines[0]
+    assert not (tmp_path / "r").exists()
+
+
+def test_analyze_prints_the_estimates_with_units_and_the_warnings(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["analyze", str(SAMPLE), "-o", str(tmp_path / "r"), "--km", "0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "J [kg m^2]" in out and "tau_u [N m]" in out and "recommended bounds" in out
+    assert out.count("not identifiable") == 0
+    short = tmp_path / "short.mcap"  # 3 s of the 2c log: a short segment warns on stderr
+    assert main(["analyze", str(SHORT), "-o", str(tmp_path / "s")]) == 0
+    captured = capsys.readouterr()
+    assert "2c (" in captured.out
+    del short
+
+
+def test_info_on_a_folder_as_json_and_a_suggestion_that_pastes(tmp_path: Path) -> None:
+    import dataclasses
+    import json
+    import shlex
+
+    from benchmarks import axis_sweep
+
+    folder = tmp_path / "bag"
+    folder.mkdir()
+    case = dataclasses.replace(axis_sweep.draw_case(3), duration_s=2.0)
+    axis_sweep.write_mcap(case, folder / "axis.mcap")  # epoch stamps, no km in the log
+    result = runner.invoke(app, ["info", str(folder), "--json"])
+    assert result.exit_code == 0, result.output
+    (doc,) = json.loads(result.stdout)
+    assert doc["start_utc"].startswith("20") and doc["start_utc"].endswith("Z")
+    assert doc["km"] is None
+    args = shlex.split(doc["suggested"])  # quoted: [axis] is no shell glob
+    assert args[args.index("--angle") + 1] == "/joint_states.position[axis]"
+    assert "--km" in args
+    text = runner.invoke(app, ["info", str(SAMPLE)]).stdout
+    assert "km: 0.1 N m/A (metadata)" in text

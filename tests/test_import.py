@@ -201,3 +201,24 @@ def test_unknown_format(tmp_path: Path) -> None:
     )
     assert result.exit_code == 1
     assert "use .csv, .parquet or .mat" in result.stderr
+
+
+def test_time_unit_by_name_and_a_warning_for_an_implausible_rate(
+    tmp_path: Path, table: pd.DataFrame
+) -> None:
+    csv = tmp_path / "run.csv"
+    table.to_csv(csv, index=False)
+    base = ["import", str(csv), "--angle", "angle_deg", "--current", "i_ma", "--time", "t_ms"]
+    # milliseconds read as seconds: a 1 Hz log, and a warning that names the unit
+    result = runner.invoke(app, [*base, "--out", str(tmp_path / "s.mcap")])
+    assert result.exit_code == 0, result.output
+    assert "implies a sample rate of 1 Hz" in result.stderr
+    assert "--time-unit ms" in result.stderr
+    result = runner.invoke(app, [*base, "--time-unit", "ms", "--out", str(tmp_path / "ms.mcap")])
+    assert result.exit_code == 0, result.output
+    assert "warning" not in result.stderr
+    stamps = np.asarray(decode_topics(tmp_path / "ms.mcap")["/camplat/joint_states"]["stamp_ns"])
+    assert np.median(np.diff(stamps)) == pytest.approx(1e6, rel=1e-6)
+    bad = runner.invoke(app, [*base, "--time-unit", "hours", "--out", str(tmp_path / "h.mcap")])
+    assert bad.exit_code == 2
+    assert "--time-unit 'hours'" in bad.stderr

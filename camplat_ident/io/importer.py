@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import __version__
-from camplat_ident.errors import CamplatError
+from camplat_ident.errors import CamplatError, OptionError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
 
@@ -44,6 +44,40 @@ class ImportOptions:
     km: str | None = None
     label: str | None = None
     encoding: str = "ros2"
+
+
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+PLAUSIBLE_RATE_HZ = (10.0, 100_000.0)  # sample rates of a motor axis's logs
+
+
+def time_unit_seconds(text: str) -> float:
+    """``--time-unit``: s, ms, us, ns, or a number of seconds per unit."""
+    if text in TIME_UNITS:
+        return TIME_UNITS[text]
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        msg = f"--time-unit {text!r}: use s, ms, us, ns or seconds per unit (e.g. 0.001)"
+        raise OptionError(msg)
+    return value
+
+
+def rate_warning(time_s: FloatArray, what: str, unit_s: float) -> str | None:
+    """A warning when the median interval of ``time_s`` (s; read with ``unit_s`` seconds per
+    unit) implies an implausible rate, naming the unit that would give a plausible one."""
+    dt = np.diff(time_s[np.isfinite(time_s)])
+    dt = dt[dt > 0]
+    if dt.size == 0:
+        return None
+    rate = 1.0 / float(np.median(dt))
+    lo, hi = PLAUSIBLE_RATE_HZ
+    if lo <= rate <= hi:
+        return None
+    better = [u for u, scale in TIME_UNITS.items() if lo <= rate * unit_s / scale <= hi]
+    hint = f"; is it in {better[0]}? give --time-unit {better[0]}" if better else ""
+    return f"{what} implies a sample rate of {rate:.4g} Hz, outside {lo:g}-{hi:g} Hz{hint}"
 
 
 def read_table(path: Path) -> dict[str, FloatArray | float]:
@@ -162,6 +196,11 @@ def import_table(source: str | Path, out: str | Path, options: ImportOptions) ->
         )
     label = options.label or path.stem
     t0, t1 = float(time_s[keep][0]), float(time_s[keep][-1])
+    warning = (
+        rate_warning(time_s, f"the time column {options.time!r}", options.time_unit_s)
+        if options.time
+        else None
+    )
     meta: dict[str, object] = {
         "source": path.name,
         "angle": f"{options.angle} [{options.angle_unit}]",
@@ -181,6 +220,8 @@ def import_table(source: str | Path, out: str | Path, options: ImportOptions) ->
         profile="ros2" if options.encoding == "ros2" else "",
         library=f"camplat-ident {__version__}",
     )
+    if warning:
+        meta["warnings"] = [warning]  # for the caller; not written into the log
     return meta
 
 

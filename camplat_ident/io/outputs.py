@@ -101,8 +101,9 @@ def bounds_toml(result: AnalysisResult) -> str:
 
 def trajectories_csv(result: AnalysisResult) -> str:
     """Per-sample trajectories (time_s, the kernel's output columns, segment), decimated to at
-    most MAX_TRAJECTORY_ROWS rows in all. Numbers are written with numpy (9 significant
-    digits), several times faster than pandas' per-value float formatting."""
+    most MAX_TRAJECTORY_ROWS rows in all. Numbers are written with numpy, several times faster
+    than pandas' per-value float formatting: time_s with 17 significant digits (it reads back
+    as the same double: epoch stamps keep their sample spacing), the estimates with 9."""
     total = sum(seg.replay.outputs.shape[0] for seg in result.segments)
     stride = max(1, math.ceil(total / MAX_TRAJECTORY_ROWS))
     columns = result.segments[0].replay.columns if result.segments else ()
@@ -112,7 +113,8 @@ def trajectories_csv(result: AnalysisResult) -> str:
         out = seg.replay.outputs[::stride]
         t = seg.t_start_s + seg.replay.sample_index[::stride] * seg.axis.sample_time_s
         block = io.StringIO()
-        np.savetxt(block, np.column_stack([t, out]), fmt="%.9g", delimiter=",")
+        fmt = ["%.17g"] + ["%.9g"] * out.shape[1]
+        np.savetxt(block, np.column_stack([t, out]), fmt=fmt, delimiter=",")
         label = seg.label.replace('"', '""')
         suffix = f',"{label}"\n' if ("," in label or '"' in label) else f",{label}\n"
         buf.write(block.getvalue().replace("\n", suffix))

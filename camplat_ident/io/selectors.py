@@ -17,7 +17,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from camplat_ident.errors import CamplatError
+from camplat_ident.errors import CamplatError, OptionError
 
 _NAME_LISTS = ("name", "names", "joint_names", "interface_names")
 _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[[^\[\]]+\])*)")
@@ -27,6 +27,10 @@ EXAMPLE = "/platform/joint_states.position[yaw]"
 
 class SelectorError(CamplatError):
     """A selector is malformed or does not match the log."""
+
+
+class SelectorSyntaxError(SelectorError, OptionError):
+    """A selector that cannot be read: a usage error (exit 2), not a fact of the log."""
 
 
 @dataclass(frozen=True)
@@ -66,33 +70,33 @@ def parse_selector(text: str, option: str = "selector") -> Selector:
         end = raw.find('"', 1)
         if end < 0:
             msg = f"{option} {text!r}: unterminated quoted topic; {hint}"
-            raise SelectorError(msg)
+            raise SelectorSyntaxError(msg)
         topic, rest = raw[1:end], raw[end + 1 :]
         if not rest.startswith("."):
             msg = f"{option} {text!r}: no field after the topic; {hint}"
-            raise SelectorError(msg)
+            raise SelectorSyntaxError(msg)
         rest = rest[1:]
     else:
         dot = raw.find(".")
         if dot <= 0:
             msg = f"{option} {text!r}: no field after the topic; {hint}"
-            raise SelectorError(msg)
+            raise SelectorSyntaxError(msg)
         topic, rest = raw[:dot], raw[dot + 1 :]
     if not topic:
         msg = f"{option} {text!r}: empty topic; {hint}"
-        raise SelectorError(msg)
+        raise SelectorSyntaxError(msg)
     steps = []
     for part in rest.split("."):
         m = _STEP.fullmatch(part)
         if m is None:
             msg = f"{option} {text!r}: cannot read field {part!r}; {hint}"
-            raise SelectorError(msg)
+            raise SelectorSyntaxError(msg)
         indices: list[int | str] = []
         for idx in _INDEX.findall(m.group(2)):
             token = idx.strip().strip("'\"")
             if not token:
                 msg = f"{option} {text!r}: empty index; {hint}"
-                raise SelectorError(msg)
+                raise SelectorSyntaxError(msg)
             indices.append(int(token) if re.fullmatch(r"-?\d+", token) else token)
         steps.append(Step(m.group(1), tuple(indices)))
     return Selector(topic, tuple(steps))
