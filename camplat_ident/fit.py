@@ -360,6 +360,62 @@ def free_run_fit(
     }
 
 
+@jit
+def _simulate_from(
+    p: FloatArray,
+    km: float,
+    T: float,
+    offset_cos: bool,
+    angle: FloatArray,
+    current: FloatArray,
+    k0: int,
+    out: FloatArray,
+) -> None:
+    """The plant (5) with p, driven by km*current (held over each sample), from the measured
+    angle at k0-1 and the backward-difference velocity there; out[k] for k >= k0."""
+    substeps = 10
+    h = T / substeps
+    phi = angle[k0 - 1]
+    v = (angle[k0 - 1] - angle[k0 - 2]) / T
+    for k in range(k0 - 1, angle.shape[0] - 1):
+        u = km * current[k]
+        for _ in range(substeps):
+            phi, v, _tau = plant_step(phi, v, u, p[0], p[1], p[2], p[3], offset_cos, 0.0, 1.0, h)
+        out[k + 1] = phi
+
+
+BENCHMARK_INIT_SAMPLES = 20  # the nonlinear benchmark's initialisation window (EMPS)
+
+
+def benchmark_simulation_error(
+    p: FloatArray,
+    km: float,
+    angle: FloatArray,
+    current: FloatArray,
+    sample_time_s: float,
+    offset_cos: bool,
+    init_samples: int = BENCHMARK_INIT_SAMPLES,
+) -> float:
+    """RMS position error of a free-run simulation over the whole log, as the nonlinear system
+    identification benchmark scores EMPS: the model, driven by the logged current (the drive
+    command, force = km * vir), simulated from the measured state after ``init_samples``
+    samples, against the measured position over the rest of the log (in the angle's unit;
+    the benchmark quotes mm). The published IDIM-LS parameters give 8.40 mm on
+    DATA_EMPS_PULSES (tests/test_emps.py)."""
+    a = fill_nan(np.asarray(angle, dtype=np.float64))
+    c = fill_nan(np.asarray(current, dtype=np.float64))
+    k0 = max(int(init_samples), 2)
+    if a.size <= k0 + 1 or not (np.all(np.isfinite(p)) and p[0] > 0):
+        return math.nan
+    out = np.empty_like(a)
+    _simulate_from(
+        np.ascontiguousarray(p, dtype=np.float64), km, sample_time_s, offset_cos, a, c, k0, out
+    )
+    err = out[k0:] - a[k0:]
+    ok = np.isfinite(np.asarray(angle, dtype=np.float64)[k0:])
+    return float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan
+
+
 def benchmark_force_error(
     p: FloatArray,
     km: float,

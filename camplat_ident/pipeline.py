@@ -29,7 +29,12 @@ from camplat_ident.analysis import (
     saturation_level,
 )
 from camplat_ident.errors import DataError, OptionError
-from camplat_ident.fit import benchmark_force_error, free_run_fit, torque_fit
+from camplat_ident.fit import (
+    benchmark_force_error,
+    benchmark_simulation_error,
+    free_run_fit,
+    torque_fit,
+)
 from camplat_ident.io.mcap_read import LogInfo, read_signals, scan_log, suggest_selectors
 from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_TOPIC
 from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
@@ -638,11 +643,16 @@ def analyze_logs(
 def _validate(
     path: Path, opts: AnalyzeOptions, segments: list[SegmentAnalysis], say: Callable[[str], None]
 ) -> list[dict[str, Any]]:
-    """Each analysed segment's parameters applied to every piece of a validation log."""
+    """Each analysed segment's parameters, the replay's and the batch fit's (``parameters_from``
+    "LABEL (batch)"), applied to every piece of a validation log."""
     _, pieces, km, T = _read_log(path, dataclasses.replace(opts, labels=()), say)
     rows = []
+    sources = []
     for seg in segments:
-        p = np.array([seg.estimate[name] for name in PARAMS])
+        sources.append((seg.label, seg, np.array([seg.estimate[name] for name in PARAMS])))
+        if seg.batch is not None:
+            sources.append((f"{seg.label} (batch)", seg, seg.batch.p.copy()))
+    for source, seg, p in sources:
         offset_cos = seg.offset_model == OffsetModel.COS
         for i, piece in enumerate(pieces):
             say(f"validating {seg.label} on {path}")
@@ -653,7 +663,7 @@ def _validate(
             free = free_run_fit(p, km, piece.angle, piece.current, T, offset_cos)
             rows.append(
                 {
-                    "parameters_from": seg.label,
+                    "parameters_from": source,
                     "log": str(path),
                     "segment": piece.label or f"segment-{i + 1}",
                     "t_start_s": float(piece.time_s[0]),
@@ -663,6 +673,10 @@ def _validate(
                     ),
                     "relative_torque_error": torque["relative_torque_error"],
                     "free_run_rms_error": free["free_run_rms_error"],
+                    # the benchmark's own metric: the whole log simulated after 20 samples
+                    "simulation_rms_error": benchmark_simulation_error(
+                        p, km, piece.angle, piece.current, T, offset_cos
+                    ),
                 }
             )
     return rows

@@ -320,10 +320,19 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
                 f"{seg.std[name]:>10.2g} {'-' if ref is None else format(ref, '.5g'):>12}  "
                 + (f"[{b[0]:.5g}, {b[1]:.5g}]" if b else "not identifiable")
             )
+    linear = bool(result.segments) and result.segments[0].offset_model == OffsetModel.CONST
     for row in result.validation:
+        sim = row.get("simulation_rms_error")
+        sim_text = (
+            ""
+            if sim is None or sim != sim
+            else f", free-run simulation RMS error {1000 * sim:.2f} mm"
+            if linear
+            else f", free-run simulation RMS error {sim:.4g} rad"
+        )
         lines.append(
             f"validation: {row['parameters_from']} applied to {row['log']} ({row['segment']}): "
-            f"relative force error {100 * row['relative_force_error']:.2f} %"
+            f"relative force error {100 * row['relative_force_error']:.2f} %{sim_text}"
         )
     return lines
 

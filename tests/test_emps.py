@@ -58,12 +58,25 @@ def test_replayed_estimate_matches_the_published_values(emps_report: Path) -> No
     assert seg["warnings"] == []
 
 
+def test_batch_reference_is_within_the_published_two_sigma(emps_report: Path) -> None:
+    """The batch fit (IDIM-IV, cut-off from the data) against the published IDIM-LS values
+    and their 2-sigma (M 0.23 %, Fv 1.1 %, Fc 1.0 %, offset 2.8 %)."""
+    batch = json.loads((emps_report / "summary.json").read_text())["segments"][0]["batch"]
+    two_sigma = {"J": 0.0023, "d": 0.0113, "tau_c": 0.0099, "tau_u": 0.028}
+    for name, value in REFERENCE.items():
+        assert batch["estimate"][name] == pytest.approx(value, rel=two_sigma[name]), name
+
+
 def test_validation_error_is_within_the_benchmark_margin(emps_report: Path) -> None:
     summary = json.loads((emps_report / "summary.json").read_text())
-    (row,) = summary["validation"]
-    assert row["parameters_from"] == "estimation"
-    assert row["segment"] == "validation"
-    assert row["relative_force_error"] < 1.2 * BENCHMARK_VALIDATION_ERROR
+    rows = {row["parameters_from"]: row for row in summary["validation"]}
+    assert set(rows) == {"estimation", "estimation (batch)"}
+    for row in rows.values():
+        assert row["segment"] == "validation"
+        assert row["relative_force_error"] < 1.2 * BENCHMARK_VALIDATION_ERROR
+        # the benchmark's simulation metric, in m: the published parameters give 8.40 mm
+        assert row["simulation_rms_error"] < 1.1 * 8.40e-3
+    row = rows["estimation"]
     est_fit = summary["segments"][0]["fit"]["benchmark_relative_force_error"]
     assert est_fit < 1.2 * 0.040834  # the benchmark's 4.08 % on the estimation run
 
@@ -87,6 +100,18 @@ def test_benchmark_procedure_reproduces_the_published_errors() -> None:
         js = decode_topics(SAMPLES / name)["/camplat/joint_states"]
         err = benchmark_force_error(p, float(KM), js["position"], js["effort"], 1e-3, False)
         assert err == pytest.approx(published, abs=0.001)
+
+
+def test_benchmark_simulation_error_of_the_published_parameters() -> None:
+    """The nonlinear benchmark's EMPS metric: free-run simulation of the published model with
+    vir as the input after a 20-sample initialisation, position RMS error 8.40 mm on the
+    pulses run (our own simulation; about 8.4 mm as the issue measured it independently)."""
+    from camplat_ident.fit import benchmark_simulation_error
+
+    js = decode_topics(SAMPLES / "emps_validation.mcap")["/camplat/joint_states"]
+    p = np.array(list(REFERENCE.values()))
+    err = benchmark_simulation_error(p, float(KM), js["position"], js["effort"], 1e-3, False)
+    assert err == pytest.approx(8.40e-3, abs=0.02e-3)
 
 
 @pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/datasets/emps not present")

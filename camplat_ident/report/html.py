@@ -159,7 +159,8 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
         parts.append(
             "<h2>Validation</h2><table><tr><th>parameters of</th><th>applied to</th>"
             "<th>relative force error</th><th>relative torque error</th>"
-            "<th>free-run RMS error</th></tr>"
+            "<th>free-run RMS error (1 s windows)</th>"
+            "<th>simulation RMS error (whole log)</th></tr>"
         )
         for row in result.validation:
             parts.append(
@@ -167,12 +168,15 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
                 f" {escape(str(row['segment']))}</td>"
                 f"<td class='num'>{_num(100 * row['relative_force_error'], 3)} %</td>"
                 f"<td class='num'>{_num(100 * row['relative_torque_error'], 3)} %</td>"
-                f"<td class='num'>{_num(row['free_run_rms_error'], 3)}</td></tr>"
+                f"<td class='num'>{_num(row['free_run_rms_error'], 3)}</td>"
+                f"<td class='num'>{_num(row.get('simulation_rms_error'), 3)}</td></tr>"
             )
         parts.append(
             "</table><p>Relative force error as the EMPS benchmark computes it "
             "(IDIM-LS procedure: 100 Hz Butterworth, central differences, decimation "
-            "by 10).</p>"
+            "by 10); simulation RMS error as the nonlinear benchmark scores it (the model driven "
+            "by the logged drive command from the measured state after 20 samples, over the "
+            "whole log).</p>"
         )
     parts.append("<h2>Figures</h2>")
     parts.append(_img(figures.get("parameters.png"), "parameter trajectories"))
