@@ -7,41 +7,78 @@ object and as a batch replay over logs that share one compiled per-sample step.
 """
 
 from importlib import metadata as _metadata
+from typing import TYPE_CHECKING
 
 from camplat_ident.errors import CamplatError, DataError, OptionError
-from camplat_ident.model import (
-    AxisConstants,
-    OffsetModel,
-    PlantParams,
-    RegressionForm,
-    params_from_theta,
-    theta_from_params,
-)
-from camplat_ident.online import Counters, Estimate, OnlineEstimator, ReplayResult, replay
-from camplat_ident.options import (
-    BoundsOptions,
-    ControlOptions,
-    EstimatorOptions,
-    FilterOptions,
-    GateOptions,
-    KalmanOptions,
-    ResetOptions,
-    RlsOptions,
-)
 
-_PIPELINE = ("AnalysisResult", "AnalyzeOptions", "analyze_logs", "load_log")
+# Everything else loads when first used: the estimator's modules bring numba (and compile),
+# the analysis brings scipy, the MCAP readers and matplotlib. ``import camplat_ident`` (and the
+# command line's --help) stays light.
+_LAZY = {
+    "AxisConstants": "camplat_ident.model",
+    "OffsetModel": "camplat_ident.model",
+    "PlantParams": "camplat_ident.model",
+    "RegressionForm": "camplat_ident.model",
+    "params_from_theta": "camplat_ident.model",
+    "theta_from_params": "camplat_ident.model",
+    "Counters": "camplat_ident.online",
+    "Estimate": "camplat_ident.online",
+    "OnlineEstimator": "camplat_ident.online",
+    "ReplayResult": "camplat_ident.online",
+    "replay": "camplat_ident.online",
+    "BoundsOptions": "camplat_ident.options",
+    "ControlOptions": "camplat_ident.options",
+    "EstimatorOptions": "camplat_ident.options",
+    "FilterOptions": "camplat_ident.options",
+    "GateOptions": "camplat_ident.options",
+    "KalmanOptions": "camplat_ident.options",
+    "ResetOptions": "camplat_ident.options",
+    "RlsOptions": "camplat_ident.options",
+    "AnalysisResult": "camplat_ident.pipeline",
+    "AnalyzeOptions": "camplat_ident.pipeline",
+    "analyze_logs": "camplat_ident.pipeline",
+    "load_log": "camplat_ident.pipeline",
+}
 
 
 def __getattr__(name: str) -> object:
-    """The analysis API (:mod:`camplat_ident.pipeline`), imported when first used: it brings
-    the MCAP readers, scipy and the figures, which the online estimator does not need."""
-    if name in _PIPELINE:
-        from camplat_ident import pipeline
+    """A public name of the package, imported from its module when first used."""
+    module = _LAZY.get(name)
+    if module is None:
+        msg = f"module 'camplat_ident' has no attribute {name!r}"
+        raise AttributeError(msg)
+    import importlib
 
-        return getattr(pipeline, name)
-    msg = f"module 'camplat_ident' has no attribute {name!r}"
-    raise AttributeError(msg)
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
 
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
+
+if TYPE_CHECKING:  # the static view of the lazy names
+    from camplat_ident.model import (
+        AxisConstants,
+        OffsetModel,
+        PlantParams,
+        RegressionForm,
+        params_from_theta,
+        theta_from_params,
+    )
+    from camplat_ident.online import Counters, Estimate, OnlineEstimator, ReplayResult, replay
+    from camplat_ident.options import (
+        BoundsOptions,
+        ControlOptions,
+        EstimatorOptions,
+        FilterOptions,
+        GateOptions,
+        KalmanOptions,
+        ResetOptions,
+        RlsOptions,
+    )
+    from camplat_ident.pipeline import AnalysisResult, AnalyzeOptions, analyze_logs, load_log
 
 try:
     __version__ = _metadata.version("camplat-ident")

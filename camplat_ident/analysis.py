@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
+from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation.batch import (
     BatchEstimate,
@@ -85,7 +86,6 @@ MIN_UPDATES = 500
 SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
 FIGURE_POINTS = 4000  # points per plotted series
 WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_replay
-MAX_KEPT_ROWS = 100_000  # replay output rows kept per segment (every stride-th sample)
 
 
 @dataclass(frozen=True)

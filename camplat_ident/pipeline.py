@@ -20,7 +20,6 @@ import numpy as np
 from camplat_ident._memory import return_freed_memory
 from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gaps, to_grid
 from camplat_ident.analysis import (
-    MAX_KEPT_ROWS,
     PARAMS,
     SATURATION_FRACTION,
     SegmentAnalysis,
@@ -28,6 +27,7 @@ from camplat_ident.analysis import (
     data_options,
     saturation_level,
 )
+from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.fit import (
     benchmark_force_error,
@@ -35,7 +35,14 @@ from camplat_ident.fit import (
     free_run_fit,
     torque_fit,
 )
-from camplat_ident.io.mcap_read import LogInfo, read_signals, scan_log, suggest_selectors
+from camplat_ident.io.mcap_read import (
+    LogInfo,
+    expand_logs,
+    km_from_metadata,
+    read_signals,
+    scan_log,
+    suggest_selectors,
+)
 from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_TOPIC
 from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
 from camplat_ident.model import AxisConstants, OffsetModel
@@ -250,22 +257,6 @@ def _selection_error(info: LogInfo, path: Path, missing: str) -> SelectorError:
     example = f"camplat-ident analyze {path} --angle {angle} --current {current} --out report"
     msg = f"{path}: cannot tell which field is the {missing}; candidates: {listed}; e.g. {example}"
     return SelectorError(msg)
-
-
-def km_from_metadata(info: LogInfo) -> float | None:
-    """km from the log's ``camplat_ident`` metadata (``km`` or ``truth.km``), if any."""
-    meta = info.camplat_metadata()
-    for value in (
-        meta.get("km"),
-        (meta.get("truth") or {}).get("km") if isinstance(meta.get("truth"), dict) else None,
-    ):
-        try:
-            km = float(value)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            continue
-        if math.isfinite(km) and km > 0:
-            return km
-    return None
 
 
 def _metadata_segments(info: LogInfo) -> list[dict[str, Any]]:
@@ -553,22 +544,6 @@ def _analyze_one(
             )
         out.append((piece.label, seg))
     return log_facts, out, km, T
-
-
-def expand_logs(paths: Sequence[str | Path]) -> list[Path]:
-    """Paths as given, a folder standing for the .mcap files in it (sorted by name)."""
-    out: list[Path] = []
-    for raw in paths:
-        p = Path(raw)
-        if p.is_dir():
-            found = sorted(p.glob("*.mcap"))
-            if not found:
-                msg = f"{p}: folder holds no .mcap file"
-                raise DataError(msg)
-            out.extend(found)
-        else:
-            out.append(p)
-    return out
 
 
 def analyze_logs(

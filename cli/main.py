@@ -17,7 +17,7 @@ import typer
 
 import camplat_ident
 from camplat_ident._memory import return_freed_memory
-from camplat_ident.analysis import MAX_KEPT_ROWS
+from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import CamplatError, OptionError
 
 if TYPE_CHECKING:
@@ -31,6 +31,7 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
+    rich_markup_mode=None,  # plain help: rich's formatter alone costs more than typer's import
 )
 
 EXIT_DATA_ERROR = 1
@@ -60,6 +61,13 @@ def _root(
 EXIT_USAGE_ERROR = 2
 
 
+def _at_least(value: float, minimum: float, option: str) -> None:
+    """A usage error unless value >= minimum (typer's own ``min=`` would import pydantic)."""
+    if not value >= minimum:
+        msg = f"{value!r}: must be >= {minimum:g}"
+        raise typer.BadParameter(msg, param_hint=option)
+
+
 def _fail(err: CamplatError) -> typer.Exit:
     """One line on stderr; exit 2 for an invalid option value, 1 for input or data errors."""
     typer.echo(f"error: {err}", err=True)
@@ -72,7 +80,7 @@ def demo(
         str, typer.Option(help="Built-in camera configuration to simulate: 2c or 4c.")
     ] = "2c",
     duration: Annotated[
-        float, typer.Option(help="Simulated experiment length in seconds.", min=1.0)
+        float, typer.Option(help="Simulated experiment length in seconds (>= 1).")
     ] = 60.0,
     seed: Annotated[int, typer.Option(help="Seed of the sensor noise.")] = 0,
 ) -> None:
@@ -82,6 +90,7 @@ def demo(
     current noise, then a replay of the logged samples) and prints the estimates next to the
     truth.
     """
+    _at_least(duration, 1.0, "--duration")
     from camplat_ident.demo import run_demo
 
     try:
@@ -207,7 +216,7 @@ def analyze(
     ] = None,
     jobs: Annotated[
         int | None,
-        typer.Option("--jobs", help="Processes for several logs (default: all cores).", min=1),
+        typer.Option("--jobs", help="Processes for several logs (default: all cores)."),
     ] = None,
     max_rows: Annotated[
         int,
@@ -215,7 +224,6 @@ def analyze(
             "--max-rows",
             help="Estimate rows kept per segment for results.mcap (every n-th sample beyond; "
             "0: all). The statistics always use every sample.",
-            min=0,
         ),
     ] = MAX_KEPT_ROWS,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress on stderr.")] = False,
@@ -228,6 +236,9 @@ def analyze(
 
     if offset_model not in ("cos", "const"):
         raise typer.BadParameter(f"{offset_model!r}: use cos or const", param_hint="--offset-model")
+    if jobs is not None:
+        _at_least(jobs, 1, "--jobs")
+    _at_least(max_rows, 0, "--max-rows")
     args = ["camplat-ident", "analyze", *map(str, logs), "--out", str(out)]
     given = {
         "--angle": angle,
@@ -405,8 +416,12 @@ def info(
     """Show what a log holds and how to point analyze at it."""
     import json
 
-    from camplat_ident.io.mcap_read import read_info, suggest_selectors
-    from camplat_ident.pipeline import expand_logs, km_from_metadata
+    from camplat_ident.io.mcap_read import (
+        expand_logs,
+        km_from_metadata,
+        read_info,
+        suggest_selectors,
+    )
 
     entries = []
     try:

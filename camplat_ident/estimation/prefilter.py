@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
@@ -40,6 +39,8 @@ def design_lowpass(
             f"{sample_time_s:g} s sample time, got {cutoff_hz!r}"
         )
         raise OptionError(msg)
+    from scipy import signal  # here, not at import: the estimator's import stays light
+
     sos = np.ascontiguousarray(
         signal.butter(order, cutoff_hz, btype="low", fs=1.0 / sample_time_s, output="sos"),
         dtype=np.float64,

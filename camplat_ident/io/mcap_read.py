@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Iterator
+import math
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ import numpy as np
 from mcap.records import Channel, Schema
 from numpy.typing import NDArray
 
-from camplat_ident.errors import CamplatError
+from camplat_ident.errors import CamplatError, DataError
 from camplat_ident.io.mcap_scan import ScanReport, scan
 from camplat_ident.io.selectors import Selector, SelectorError, resolve
 
@@ -550,3 +551,35 @@ def suggest_selectors(info: LogInfo, path: str | Path) -> dict[str, list[str]]:
         except LogError:
             continue
     return out
+
+
+def expand_logs(paths: Sequence[str | Path]) -> list[Path]:
+    """Paths as given, a folder standing for the .mcap files in it (sorted by name)."""
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            found = sorted(p.glob("*.mcap"))
+            if not found:
+                msg = f"{p}: folder holds no .mcap file"
+                raise DataError(msg)
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
+
+
+def km_from_metadata(info: LogInfo) -> float | None:
+    """km from the log's ``camplat_ident`` metadata (``km`` or ``truth.km``), if any."""
+    meta = info.camplat_metadata()
+    for value in (
+        meta.get("km"),
+        (meta.get("truth") or {}).get("km") if isinstance(meta.get("truth"), dict) else None,
+    ):
+        try:
+            km = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(km) and km > 0:
+            return km
+    return None
