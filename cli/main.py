@@ -473,6 +473,65 @@ def info(
         _print_info(doc)
 
 
+@app.command("check-bounds")
+def check_bounds(
+    bounds: Annotated[Path, typer.Argument(help="bounds.toml as analyze writes it.")],
+    config: Annotated[
+        list[str] | None, typer.Option("--config", help="Check only this label (repeatable).")
+    ] = None,
+    rate: Annotated[
+        float | None,
+        typer.Option(help="Sample rate (Hz); default: the file's sample_time_s per label."),
+    ] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="The certificates as JSON.")] = False,
+) -> None:
+    """Certify that the controller is stable for every plant and every estimate in the boxes.
+
+    Exit 0 when every configuration is certified, 1 when one is not (its reason on stderr).
+    """
+    import json
+    import tomllib
+
+    if rate is not None:
+        _at_least(rate, 1e-9, "--rate")
+    from camplat_ident.experiment import load_bounds
+    from camplat_ident.stability import certify
+
+    try:
+        boxes = load_bounds(bounds)
+        table = tomllib.loads(bounds.read_text(encoding="utf-8"))
+        labels = list(config or boxes)
+        unknown = [label for label in labels if label not in boxes]
+        if unknown:
+            msg = f"{bounds}: no configuration {', '.join(unknown)} (has {', '.join(boxes)})"
+            raise OptionError(msg)
+        results = []
+        for label in labels:
+            T = 1.0 / rate if rate else table[label].get("sample_time_s")
+            if not isinstance(T, int | float) or not T > 0:
+                msg = f"{bounds}: [{label}] has no sample_time_s; give --rate HZ"
+                raise OptionError(msg)
+            box = boxes[label]
+            results.append(certify(label, box.J_kgm2, box.d_nms_per_rad, float(T)))
+    except CamplatError as err:
+        raise _fail(err) from None
+    if json_out:
+        typer.echo(json.dumps([c.summary() for c in results], indent=1))
+    else:
+        for c in results:
+            typer.echo(
+                f"{c.label}: {'certified' if c.certified else 'NOT certified'}; {c.reason}; "
+                f"worst damping ratio {c.worst_damping_ratio:.3g}, worst settling time "
+                f"{c.worst_settling_time_s:.3g} s (design t_s {c.nominal_settling_time_s:.3g} s), "
+                f"5 deg/s ramp error {c.ramp_error_rad:.3g} rad; {c.points} pairs checked"
+            )
+    failed = [c for c in results if not c.certified]
+    for c in failed:
+        typer.echo(f"error: {bounds}: [{c.label}] not certified: {c.reason}", err=True)
+    if failed:
+        raise typer.Exit(EXIT_DATA_ERROR)
+
+
 def _utc(ns: int) -> str | None:
     """An epoch time stamp as a UTC date; None for times that count from a log's start."""
     if ns < 10**18:  # before 2001-09-09: not an epoch stamp

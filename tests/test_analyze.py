@@ -370,7 +370,10 @@ def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
     from camplat_ident.io.outputs import write_outputs
 
     write_outputs(result, out)
-    assert tomllib.loads((out / "bounds.toml").read_text()) == {"segment-1": {}}
+    # no bounds, only the sample time the stability check reads
+    assert tomllib.loads((out / "bounds.toml").read_text()) == {
+        "segment-1": {"sample_time_s": 1e-3}
+    }
 
 
 def test_several_logs_jitter_and_dropped_samples(tmp_path: Path) -> None:

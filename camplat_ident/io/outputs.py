@@ -74,11 +74,14 @@ def bounds_toml(result: AnalysisResult) -> str:
         ),
         "# Units: J kg m^2, d N m s/rad, tau_c N m, tau_u N m (linear axes: kg, N s/m, N, N).",
         "# Parameters the data did not excite are left out (not identifiable).",
+        "# sample_time_s: the log's, for `camplat-ident check-bounds` (the stability check).",
         "",
     ]
     by_label: dict[str, dict[str, tuple[float, float]]] = {}
     sources: dict[str, list[str]] = {}
+    sample_time: dict[str, float] = {}
     for seg in result.segments:
+        sample_time.setdefault(seg.label, seg.axis.sample_time_s)
         entry = by_label.setdefault(seg.label, {})
         sources.setdefault(seg.label, []).append(f"{seg.log} {seg.t_start_s:g}-{seg.t_end_s:g} s")
         for name in PARAMS:
@@ -95,6 +98,7 @@ def bounds_toml(result: AnalysisResult) -> str:
             if name in entry:
                 lo, hi = entry[name]
                 lines.append(f"{name} = [{lo!r}, {hi!r}]")
+        lines.append(f"sample_time_s = {sample_time[label]!r}")
         lines.append("")
     return "\n".join(lines)
 
