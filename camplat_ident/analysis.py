@@ -58,6 +58,7 @@ from camplat_ident.fit import (
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams, params_from_theta
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import BoundsOptions, EstimatorOptions
+from camplat_ident.stability import Certificate, certify
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -111,6 +112,7 @@ class SegmentAnalysis:
     facts: dict[str, Any] = field(default_factory=dict)
     friction: dict[str, Any] = field(default_factory=dict)  # see friction_points
     batch: BatchEstimate | None = None  # the batch reference estimate (None: none possible)
+    certificate: Certificate | None = None  # the stability check of the recommended bounds
 
     @property
     def t_start_s(self) -> float:
@@ -139,6 +141,7 @@ class SegmentAnalysis:
             **({"truth": dict(self.truth)} if self.truth else {}),
             **({"facts": dict(self.facts)} if self.facts else {}),
             "batch": self.batch.summary() if self.batch is not None else None,
+            "certificate": self.certificate.summary() if self.certificate is not None else None,
         }
 
     def to_dataframe(self) -> pd.DataFrame:
@@ -316,6 +319,21 @@ def warm_replay(
         except OptionError:
             pass
     return replay(angle, current, axis, warm, stride=stride, on_block=on_block), warm
+
+
+def bounds_certificate(
+    label: str, bounds: dict[str, tuple[float, float] | None], sample_time_s: float
+) -> Certificate | None:
+    """:func:`camplat_ident.stability.certify` of the recommended J and d bounds, a parameter
+    without bounds taking the controller's default range (as ``simulate --bounds`` and
+    ``check-bounds`` read a bounds.toml that leaves it out); None when J's range is not
+    positive."""
+    default = BoundsOptions()
+    J = bounds.get("J") or default.J_kgm2
+    d = bounds.get("d") or default.d_nms_per_rad
+    if not J[0] > 0:
+        return None
+    return certify(label, J, d, sample_time_s)
 
 
 def batch_start(options: EstimatorOptions, batch: BatchEstimate) -> EstimatorOptions | None:
@@ -604,6 +622,13 @@ def assess_segment(
             f"only {n_upd} of {n_samples} samples were informative (axis at rest, saturated "
             "or constant current): estimates are not trustworthy"
         )
+    certificate = bounds_certificate(label, bounds, axis.sample_time_s)
+    if certificate is not None and not certificate.certified:
+        warnings.append(
+            f"the recommended bounds do not certify a stable controller ({certificate.reason}); "
+            "they are flagged, not narrowed: identify again with more excitation or run "
+            "check-bounds on narrower bounds"
+        )
     return SegmentAnalysis(
         label=label,
         log=log,
@@ -627,4 +652,5 @@ def assess_segment(
         facts=facts or {},
         friction=friction,
         batch=batch,
+        certificate=certificate,
     )

@@ -27,7 +27,7 @@ inside the box may slow the loop down to twice the design's slowest settling, no
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,10 +59,19 @@ class Certificate:
     ramp_error_rad: float  # steady-state error of a 5 deg/s ramp at the worst pair
     certified: bool
     reason: str
+    poles: NDArray[np.complex128] = field(default_factory=lambda: np.zeros(0, complex), repr=False)
 
     def summary(self) -> dict[str, object]:
-        """JSON-ready entry."""
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        """JSON-ready entry (without the poles; non-finite numbers as None)."""
+
+        def clean(v: object) -> object:
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            if isinstance(v, tuple):
+                return [clean(x) for x in v]
+            return v
+
+        return {k: clean(v) for k, v in self.__dict__.items() if k != "poles"}
 
 
 def plant_matrices(J: float, d: float, km: float, T: float) -> tuple[FloatArray, FloatArray]:
@@ -138,14 +147,14 @@ def closed_loop(
     return M, np.concatenate([B_p, B_h])
 
 
-def _pole_measures(M: FloatArray, T: float) -> tuple[float, float]:
-    """(spectral radius, smallest damping ratio of the poles)."""
-    z = np.linalg.eigvals(M)
+def _pole_measures(M: FloatArray, T: float) -> tuple[float, float, NDArray[np.complex128]]:
+    """(spectral radius, smallest damping ratio of the poles, the poles)."""
+    z = np.linalg.eigvals(M).astype(np.complex128)
     rho = float(np.max(np.abs(z)))
     s = np.log(z.astype(complex)) / T
     mag = np.abs(s)
     zeta = np.where(mag > 0, -s.real / np.where(mag > 0, mag, 1.0), 1.0)
-    return rho, float(np.min(zeta))
+    return rho, float(np.min(zeta)), z
 
 
 def ramp_error(
@@ -198,12 +207,14 @@ def certify(
     worst = (-1.0, points[0], points[0])
     nominal = 0.0
     worst_zeta = math.inf
+    poles = []
     Q = np.diag(kal.q_diag(km))
     for est in points:
         K_s = predictor_gain(observer_matrices(est[0], est[1], km, T)[0], Q, kal.r_angle_rad2)
         for plant in points:
             M, _ = closed_loop(plant, est, km, T, ctl, kal, K_s)
-            rho, zeta = _pole_measures(M, T)
+            rho, zeta, z = _pole_measures(M, T)
+            poles.append(z)
             if not math.isfinite(rho):
                 rho = math.inf
             worst_zeta = min(worst_zeta, zeta)
@@ -251,4 +262,5 @@ def certify(
         ramp_error_rad=ramp,
         certified=ok,
         reason=reason,
+        poles=np.concatenate(poles),
     )

@@ -142,3 +142,28 @@ def test_a_box_that_certifies_keeps_its_simulated_loops_stable() -> None:
         sensors=SensorOptions(0, 0.0),
     )
     assert not np.all(np.abs(sim.true_angle_rad[-500:] - 0.2) < 0.01)
+
+
+def test_analyze_certifies_each_segments_bounds(tmp_path: Path) -> None:
+    """summary.json carries the certificate (finite numbers only), the report its line and
+    the pole figure; uncertified bounds are flagged by a warning."""
+    import json
+
+    sample = Path(__file__).resolve().parent.parent / "sample_logs" / "paper_2c_4c.mcap"
+    out = tmp_path / "r"
+    result = runner.invoke(app, ["analyze", str(sample), "-o", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    text = (out / "summary.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    for seg in json.loads(text)["segments"]:
+        assert seg["certificate"]["certified"] is True
+        assert seg["certificate"]["points"] == 2401
+    assert (out / "poles.png").stat().st_size > 1000
+    assert (
+        "stability of the recommended bounds: <b>certified</b>" in (out / "report.html").read_text()
+    )
+    from camplat_ident.analysis import bounds_certificate
+
+    wide = bounds_certificate("x", {"J": (1e-5, 1.0), "d": (0.0, 0.1)}, 1e-3)
+    assert wide is not None and not wide.certified
+    assert wide.summary()["worst_settling_time_s"] is None  # inf is not JSON

@@ -197,6 +197,7 @@ def write_outputs(
             name = "friction_offset.png" if i == 0 else f"friction_offset_{i + 1}.png"
             figures[name] = fig.friction_offset_png(seg, linear)
         figures["tracking.png"] = fig.tracking_png(result.segments, linear)
+        figures["poles.png"] = fig.poles_png(result.segments)
         for name, data in figures.items():
             if data is not None:
                 put(name, data)
@@ -209,7 +210,7 @@ def write_outputs(
             os.replace(tmp, out / name)
             written.append(out / name)
         # figures of an earlier run that this run does not make (no reference, fewer segments)
-        for stale in [*out.glob("friction_offset*.png"), out / "tracking.png"]:
+        for stale in [*out.glob("friction_offset*.png"), out / "tracking.png", out / "poles.png"]:
             if stale not in written and stale.exists():
                 stale.unlink()
         return written

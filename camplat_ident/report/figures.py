@@ -96,6 +96,46 @@ def parameters_png(segments: Sequence[SegmentAnalysis], linear: bool = False) ->
     return _png(fig)
 
 
+def poles_png(segments: Sequence[SegmentAnalysis]) -> bytes | None:
+    """The closed-loop poles of every (plant, estimate) pair of each segment's bound box
+    (:mod:`camplat_ident.stability`), near z = 1 where they lie, with the unit circle; None
+    when no segment has a certificate."""
+    certs = [s.certificate for s in segments if s.certificate is not None]
+    if not certs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
+    reach = 0.0
+    for i, cert in enumerate(certs):
+        z = cert.poles[np.isfinite(cert.poles)]
+        near = z[np.abs(z - 1) < 0.2]
+        reach = max(reach, float(np.max(np.abs(near - 1)))) if near.size else reach
+        verdict = "certified" if cert.certified else "NOT certified"
+        ax.plot(
+            z.real,
+            z.imag,
+            ".",
+            ms=2,
+            color=COLORS[i % len(COLORS)],
+            label=f"{cert.label}: {verdict}, max |z| = {cert.worst_spectral_radius:.5f}",
+        )
+    t = np.linspace(0, 2 * np.pi, 2000)
+    ax.plot(np.cos(t), np.sin(t), "k-", lw=0.8, label="unit circle")
+    r = 1.2 * reach if reach > 0 else 0.05
+    ax.set_xlim(1 - r, 1 + 0.3 * r)
+    ax.set_ylim(-0.6 * r, 0.6 * r)
+    ax.set_xlabel("Re z")
+    ax.set_ylabel("Im z")
+    ax.set_title("Closed-loop poles: every plant against every estimate in the box", fontsize=10)
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(True, lw=0.3)
+    return _png(fig)
+
+
 def friction_offset_png(seg: SegmentAnalysis, linear: bool = False) -> bytes:
     """Fig. 3c: km*I over the angle while moving, tau_d_hat, and the identified model."""
     import matplotlib

@@ -153,6 +153,16 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
             f"{_num(fit.get('one_step_rms_error'), 3)} "
             f"{escape(step_unit)}.</p>"
         )
+        cert = seg.certificate
+        if cert is not None:
+            parts.append(
+                f"<p>stability of the recommended bounds: "
+                f"<b>{'certified' if cert.certified else 'NOT certified'}</b>, "
+                f"{escape(cert.reason)}; worst damping ratio {_num(cert.worst_damping_ratio, 3)}, "
+                f"worst settling time {_num(cert.worst_settling_time_s, 3)} s against the "
+                f"design's t_s {_num(cert.nominal_settling_time_s, 3)} s; {cert.points} "
+                "(plant, estimate) pairs of the J, d box (camplat-ident check-bounds).</p>"
+            )
         for w in seg.warnings:
             parts.append(f"<p class='warn'>warning: {escape(w)}</p>")
     if result.validation:
@@ -183,6 +193,7 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
     for key in sorted(k for k in figures if k.startswith("friction_offset")):
         parts.append(_img(figures[key], "friction and offset torque"))
     parts.append(_img(figures.get("tracking.png"), "tracking"))
+    parts.append(_img(figures.get("poles.png"), "closed-loop poles over the bound box"))
     parts.append("<h2>Reproduce</h2>")
     parts.append(f"<pre>{escape(result.command)}</pre>")
     parts.append(f"<p>Recommended bounds, {escape(BOUNDS_RULE)}; see the README.</p></body></html>")
