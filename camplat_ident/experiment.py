@@ -98,7 +98,8 @@ def load_config(spec: str) -> SegmentConfig:
 
 
 def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
-    """Per-label plant-parameter bounds from a bounds.toml (as ``analyze`` writes it).
+    """Per-label plant-parameter bounds from a bounds.toml (as ``analyze`` writes it), or from
+    a ROS 2 parameter file (.yaml, as ``check-bounds --export`` writes it).
 
     Format: one table per segment label, with ``J``, ``d``, ``tau_c``, ``tau_u`` as ``[min, max]``
     pairs in SI units; a parameter left out keeps the default range::
@@ -110,6 +111,10 @@ def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
         tau_u = [-0.012, -0.008]
     """
     p = Path(path)
+    if p.suffix.lower() in (".yaml", ".yml"):  # a ROS 2 parameter file (check-bounds --export)
+        from camplat_ident.io.ros2_params import read_ros2_params
+
+        return read_ros2_params(p)
     table = _read_toml(p, "bounds")
     out: dict[str, BoundsOptions] = {}
     defaults = BoundsOptions()

@@ -484,6 +484,13 @@ def check_bounds(
         typer.Option(help="Sample rate (Hz); default: the file's sample_time_s per label."),
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="The certificates as JSON.")] = False,
+    export: Annotated[
+        Path | None,
+        typer.Option(help="Write the certified configurations as a ROS 2 parameter file."),
+    ] = None,
+    node: Annotated[
+        str, typer.Option(help="Node name of the parameter file.")
+    ] = "camplat_controller",
 ) -> None:
     """Certify that the controller is stable for every plant and every estimate in the boxes.
 
@@ -526,6 +533,19 @@ def check_bounds(
                 f"5 deg/s ramp error {c.ramp_error_rad:.3g} rad; {c.points} pairs checked"
             )
     failed = [c for c in results if not c.certified]
+    if export is not None:
+        from camplat_ident.io.ros2_params import ros2_params_text
+
+        entries = [(c.label, boxes[c.label], c.sample_time_s, True) for c in results if c.certified]
+        tmp = export.with_name(export.name + ".tmp")
+        try:
+            tmp.write_text(ros2_params_text(entries, node), encoding="utf-8")
+            tmp.replace(export)
+        except OSError as err:
+            tmp.unlink(missing_ok=True)
+            typer.echo(f"error: {export}: cannot write ({err.strerror})", err=True)
+            raise typer.Exit(EXIT_DATA_ERROR) from None
+        typer.echo(f"wrote {export}: {len(entries)} certified configuration(s), node {node}")
     for c in failed:
         typer.echo(f"error: {bounds}: [{c.label}] not certified: {c.reason}", err=True)
     if failed:

@@ -167,3 +167,27 @@ def test_analyze_certifies_each_segments_bounds(tmp_path: Path) -> None:
     wide = bounds_certificate("x", {"J": (1e-5, 1.0), "d": (0.0, 0.1)}, 1e-3)
     assert wide is not None and not wide.certified
     assert wide.summary()["worst_settling_time_s"] is None  # inf is not JSON
+
+
+def test_certified_bounds_round_trip_through_a_ros2_parameter_file(tmp_path: Path) -> None:
+    """check-bounds --export writes what simulate --bounds (load_bounds) reads back."""
+    from camplat_ident.experiment import load_bounds
+
+    sample = Path(__file__).resolve().parent.parent / "reports" / "paper_2c_4c" / "bounds.toml"
+    params = tmp_path / "gimbal.yaml"
+    result = runner.invoke(
+        app, ["check-bounds", str(sample), "--export", str(params), "--node", "gimbal"]
+    )
+    assert result.exit_code == 0, result.output
+    text = params.read_text()
+    assert "gimbal:\n  ros__parameters:\n" in text
+    assert load_bounds(params) == load_bounds(sample)
+    sim = runner.invoke(
+        app,
+        ["simulate", "-o", str(tmp_path / "s.mcap"), "--duration", "2", "--bounds", str(params)],
+    )
+    assert sim.exit_code == 0, sim.output
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("node:\n  ros__parameters:\n    labels: [a]\n")
+    result = runner.invoke(app, ["check-bounds", str(bad)])
+    assert result.exit_code == 1 and "not a camplat-ident parameter file" in result.stderr
