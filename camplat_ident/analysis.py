@@ -55,7 +55,13 @@ from camplat_ident.fit import (
     torque_fit,
     velocities,
 )
-from camplat_ident.model import AxisConstants, OffsetModel, PlantParams, params_from_theta
+from camplat_ident.model import (
+    AxisConstants,
+    OffsetModel,
+    PlantParams,
+    linear_state_space,
+    params_from_theta,
+)
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import BoundsOptions, EstimatorOptions
 from camplat_ident.stability import Certificate, certify
@@ -143,6 +149,32 @@ class SegmentAnalysis:
             "batch": self.batch.summary() if self.batch is not None else None,
             "certificate": self.certificate.summary() if self.certificate is not None else None,
         }
+
+    def parameters(self, which: str = "replay") -> FloatArray:
+        """(J, d, tau_c, tau_u): the replayed estimate or (``which="batch"``) the batch fit's."""
+        if which == "batch":
+            if self.batch is None:
+                msg = f"segment {self.label}: no batch estimate (too few moving samples)"
+                raise OptionError(msg)
+            return self.batch.p.copy()
+        if which != "replay":
+            msg = f"which must be 'replay' or 'batch', got {which!r}"
+            raise OptionError(msg)
+        return np.array([self.estimate[name] for name in PARAMS])
+
+    def to_control(self, which: str = "replay") -> Any:
+        """The identified linear part as a python-control ``StateSpace`` (x = (phi, phi_d),
+        input the current in A, output phi; :func:`camplat_ident.model.linear_state_space`);
+        ``control.ss2tf`` of it is km/(J s^2 + d s). Needs ``pip install
+        'camplat-ident[control]'``. Friction and unbalance are not in it (a torque
+        disturbance: -tau_c sgn(phi_d) - tau_u g(phi))."""
+        try:
+            import control
+        except ImportError as err:
+            msg = "python-control is not installed: pip install 'camplat-ident[control]'"
+            raise OptionError(msg) from err
+        p = self.parameters(which)
+        return control.ss(*linear_state_space(p[0], p[1], self.axis.km_nm_per_a))
 
     def to_dataframe(self) -> pd.DataFrame:
         """Per-sample trajectories (time_s index) of this segment."""

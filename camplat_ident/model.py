@@ -52,6 +52,22 @@ N_PARAMS = 4
 """Number of physical parameters p = (J, d, tau_c, tau_u), eq. (21)."""
 
 
+def linear_state_space(
+    J: float, d: float, km: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The linear part of (5) in continuous time: x = (phi, phi_d), input the current (A),
+    output phi; (A, B, C, D) with A = [[0, 1], [0, -d/J]], B = [[0], [km/J]].
+
+    The rest of (5), -tau_c*sgn(phi_d) - tau_u*g(phi), acts as a torque disturbance
+    (divide by km for its current); its transfer function is km/(J s^2 + d s).
+    """
+    A = np.array([[0.0, 1.0], [0.0, -d / J]])
+    B = np.array([[0.0], [km / J]])
+    C = np.array([[1.0, 0.0]])
+    D = np.zeros((1, 1))
+    return A, B, C, D
+
+
 def parameter_units(linear: bool) -> dict[str, str]:
     """SI units of (J, d, tau_c, tau_u): a rotary axis's, or a linear axis's (M, Fv, Fc,
     offset)."""

@@ -227,6 +227,9 @@ def analyze(
         ),
     ] = MAX_KEPT_ROWS,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress on stderr.")] = False,
+    export: Annotated[
+        Path | None, typer.Option(help="Also write the identified models as JSON here.")
+    ] = None,
 ) -> None:
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
     figures, summary and bounds."""
@@ -284,6 +287,8 @@ def analyze(
             jobs=jobs or os.cpu_count() or 1,
         )
         write_outputs(result, out, progress)
+        if export is not None:
+            _write_model(export, result)
     except CamplatError as err:
         raise _fail(err) from None
     if not quiet:
@@ -292,6 +297,22 @@ def analyze(
     for line in _summary_lines(result):
         typer.echo(line)
     typer.echo(f"wrote {out}/report.html, summary.json, bounds.toml")
+
+
+def _write_model(path: Path, result: AnalysisResult) -> None:
+    """analyze --export: the model document, written under a temporary name and renamed."""
+    import json
+
+    from camplat_ident.io.outputs import OutputError, model_document
+
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(model_document(result), indent=1), encoding="utf-8")
+        tmp.replace(path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        msg = f"{path}: cannot write the model ({err.strerror})"
+        raise OutputError(msg) from err
 
 
 def _warnings_of(result: AnalysisResult) -> list[str]:

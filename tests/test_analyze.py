@@ -455,3 +455,32 @@ def test_km_multiplies_every_estimate_and_bound(log10_factor: float) -> None:
 @functools.cache
 def _km_result(km: float) -> AnalysisResult:
     return analyze_logs([SAMPLE], AnalyzeOptions(km=km))
+
+
+def test_model_export_and_the_python_control_conversion(tmp_path: Path) -> None:
+    """analyze --export writes the documented layout; the linear part is km/(J s^2 + d s),
+    checked against python-control's own conversion of the StateSpace."""
+    import control
+
+    model = tmp_path / "model.json"
+    result = runner.invoke(
+        app, ["analyze", str(SAMPLE), "-o", str(tmp_path / "r"), "--export", str(model), "--quiet"]
+    )
+    assert result.exit_code == 0, result.output
+    doc = json.loads(model.read_text())
+    assert doc["layout"] == "camplat-ident model 1"
+    seg_doc = doc["segments"][0]
+    assert set(seg_doc["models"]) == {"replay", "batch"}
+    J = seg_doc["models"]["replay"]["parameters"]["J"]
+    d = seg_doc["models"]["replay"]["parameters"]["d"]
+    assert seg_doc["models"]["replay"]["transfer_function"]["den"] == [J, d, 0.0]
+    seg = _km_result(0.1).segments[0]
+    tf = control.ss2tf(seg.to_control())
+    num, den = np.ravel(tf.num[0][0]), np.ravel(tf.den[0][0])
+    np.testing.assert_allclose(num / den[0], [0.1 / seg.estimate["J"]], rtol=1e-9)
+    np.testing.assert_allclose(
+        den / den[0], [1.0, seg.estimate["d"] / seg.estimate["J"], 0.0], rtol=1e-9, atol=1e-12
+    )
+    assert control.ss2tf(seg.to_control("batch")).den[0][0][1] == pytest.approx(
+        seg.batch.p[1] / seg.batch.p[0], rel=1e-9
+    )

@@ -103,6 +103,57 @@ def bounds_toml(result: AnalysisResult) -> str:
     return "\n".join(lines)
 
 
+MODEL_LAYOUT = "camplat-ident model 1"
+
+
+def model_document(result: AnalysisResult) -> dict[str, Any]:
+    """The identified models in the layout of ``analyze --export`` (README, "Model export"):
+    per segment the plant (5) with both estimates, their std, the bounds and the certificate,
+    and the linear part as continuous state-space matrices and a transfer function."""
+    from camplat_ident.model import linear_state_space
+
+    segments = []
+    for seg in result.segments:
+        models = {}
+        for which in ("replay", "batch"):
+            if which == "batch" and seg.batch is None:
+                continue
+            p = seg.parameters(which)
+            A, B, C, D = linear_state_space(p[0], p[1], seg.axis.km_nm_per_a)
+            models[which] = {
+                "parameters": dict(zip(PARAMS, map(float, p), strict=True)),
+                "state_space": {"A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist()},
+                "transfer_function": {
+                    "num": [seg.axis.km_nm_per_a],
+                    "den": [float(p[0]), float(p[1]), 0.0],
+                },
+            }
+        segments.append(
+            {
+                "label": seg.label,
+                "log": seg.log,
+                "km": seg.axis.km_nm_per_a,
+                "sample_time_s": seg.axis.sample_time_s,
+                "offset": "cos(phi)" if seg.offset_model == OffsetModel.COS else "constant",
+                "std": dict(seg.std),
+                "bounds": {k: (list(v) if v else None) for k, v in seg.bounds.items()},
+                "certificate": seg.certificate.summary() if seg.certificate else None,
+                "models": models,
+            }
+        )
+    return {
+        "layout": MODEL_LAYOUT,
+        "model": "J*phi_dd = km*I - d*phi_d - tau_c*sgn(phi_d) - tau_u*g(phi)",
+        "state": ["phi", "phi_d"],
+        "input": "current (A; drive units for linear axes)",
+        "output": "phi (rad; m for linear axes)",
+        "linear_part": "x' = A x + B I, y = C x: friction and offset act as a torque "
+        "disturbance -tau_c*sgn(phi_d) - tau_u*g(phi) (divide by km for its current)",
+        "tool": f"camplat-ident {__version__}",
+        "segments": segments,
+    }
+
+
 def trajectories_csv(result: AnalysisResult) -> str:
     """Per-sample trajectories (time_s, the kernel's output columns, segment), decimated to at
     most MAX_TRAJECTORY_ROWS rows in all. Numbers are written with numpy, several times faster
