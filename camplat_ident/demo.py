@@ -24,14 +24,23 @@ def run_demo(config: str, *, duration_s: float = 60.0, seed: int = 0) -> list[st
         plant, axis, paper_reference(duration_s, axis.sample_time_s), seed=seed
     )
     result = replay(sim.angle_rad, sim.current_a, axis)
+    from camplat_ident.estimation.batch import batch_estimate
+
+    batch = batch_estimate(sim.angle_rad, sim.current_a, axis.sample_time_s, axis.km_nm_per_a)
     truth = plant.params.as_array()
     names = ("J (kg m^2)", "d (N m s/rad)", "tau_c (N m)", "tau_u (N m)")
     c = result.counters
     lines = [
         f"configuration {config}: {duration_s:g} s at 1 kHz, 16-bit encoder, "
         f"{c.n_updates} RLS updates, {c.n_gated} gated samples, {c.n_resets} resets",
-        f"{'parameter':<16}{'truth':>12}{'estimate':>12}{'error':>9}",
+        f"the plant has a bearing torque ripple of {plant.ripple_nm:g} N m that the model leaves "
+        "out (the README's accuracy table is for a plant without it)",
+        f"{'parameter':<16}{'truth':>12}{'replay':>12}{'error':>9}{'batch':>12}{'error':>9}",
     ]
-    for name, true, est in zip(names, truth, result.final, strict=True):
-        lines.append(f"{name:<16}{true:>12.5g}{est:>12.5g}{100 * (est / true - 1):>8.1f}%")
+    b = batch.p if batch is not None else [float("nan")] * 4
+    for name, true, est, ref in zip(names, truth, result.final, b, strict=True):
+        lines.append(
+            f"{name:<16}{true:>12.5g}{est:>12.5g}{100 * (est / true - 1):>8.1f}%"
+            f"{ref:>12.5g}{100 * (ref / true - 1):>8.1f}%"
+        )
     return lines

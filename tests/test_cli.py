@@ -34,9 +34,10 @@ def test_demo_identifies_the_2c_configuration() -> None:
     result = runner.invoke(app, ["demo", "--duration", "30"])
     assert result.exit_code == 0, result.output
     errors = [float(e) for e in re.findall(r"(-?\d+\.\d)%", result.stdout)]
-    assert len(errors) == 4
-    assert abs(errors[0]) < 10  # J, with unmodelled bearing ripple in the simulated plant
+    assert len(errors) == 8  # replay and batch for each parameter
+    assert abs(errors[0]) < 10 and abs(errors[1]) < 10  # J, with unmodelled bearing ripple
     assert all(abs(e) < 20 for e in errors)
+    assert "ripple" in result.stdout
 
 
 def test_unknown_configuration_is_a_one_line_error() -> None:
