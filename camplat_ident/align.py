@@ -65,35 +65,46 @@ def clean_signal(
 
 
 def estimate_sample_time(time_s: FloatArray) -> float:
-    """The log's sample time, robust to stamp jitter, lost messages and bursts.
+    """The log's sample time, robust to stamp jitter, a wandering stamp delay, lost messages
+    and bursts.
 
-    Model: message k was sampled at t_ref + (phase + s_k) T, s_k an integer slot, and stamped with
-    jitter (up to 0.8 sample peak to peak, or ~0.25 sample RMS); some messages are lost (slots
-    skipped), some arrive late and are stamped nearly together. T is the least-squares slope of
-    stamp over slot; the difficulty is the slots, as a lost message and a wrong T look alike
-    locally, and any slot assignment made with a T that drifts half a sample over the messages
-    assigned is consistent with that wrong T. So the slots are only assigned where the drift
-    stays far below half a sample:
+    Model: message k was sampled at t_ref + s_k T, s_k an integer slot, and stamped with a
+    delay that is either jitter (up to 0.8 sample peak to peak, or ~0.25 sample RMS) or
+    wanders slowly within such a band (a bounded random walk: the robot logs' 2-12 ms
+    intervals at 100 Hz); some messages are lost (slots skipped), some arrive late and are
+    stamped nearly together. T is the least-squares slope of stamp over slot; the difficulty
+    is the slots. One global phase (round (t_k - t_ref)/T - phase) slips a cycle wherever the
+    wandering delay and a slightly wrong T together reach half a sample, and a window's fit
+    extrapolated to a larger window carries the walk's slope with it. So the slots come from
+    the local phase:
 
-    1. coarse T: median of 10-step intervals (lost messages and jitter shift it by up to a
-       few %: this was the old estimate's error, which the slot fit then kept);
-    2. comb fit on up to 2048 consecutive messages: the T within 1/1.15..1.15 of the coarse one
-       that maximises |sum exp(2 pi i t_k / T)| (phase locking: lost messages do not matter,
-       jitter only lowers the peak, to 0.23 of the messages for +-0.4 sample), on a grid of 1/4
-       of the peak width, refined by a parabola; the coarse T if the peak is below
-       COMB_SIGNIFICANCE times the mean power (a few hundred messages or fewer, or RMS jitter
-       beyond ~0.3 sample: the peak may be noise);
-    3. slots s_k = round((t_k - t_ref)/T - phase) and the line t(s) by least squares, repeated
-       until it stays (:func:`_fit_slots`), on a window growing 4 (8 from 65536 messages on)
-       times per round about the comb's until it holds the whole log. The extrapolated drift
-       at the new window's ends is ~7 sigma/sqrt(n) samples (sigma the RMS jitter in samples),
-       a few hundredths of a sample.
+    1. coarse T: median of 10-step intervals (lost messages shift it by up to a few %);
+    2. band scan (:func:`_scan_sample_time`): the T within 1/1.15..1.15 of the coarse one at
+       which the stamps' phases, window by window, leave the emptiest arc (a delay bounded to
+       0.8 sample leaves 0.2 free; a wrong T smears the phases over the circle); windows of
+       64, then 512, then 4096 consecutive messages, each level searching +-1.5 plateau widths
+       about the last, so T ends within ~1e-4. (The coherent comb it replaces locks on
+       sidebands of a walking delay: 0.6-2 % off on the robot logs.) The coarse T is returned
+       when no arc is clearly emptier than the rest (RMS jitter beyond ~0.35 sample);
+    3. slots from the local phase (:func:`_local_slot_fit`): in blocks of 256 (then 1024)
+       messages, the rounding boundary of a block is placed from the three blocks about it,
+       where consecutive messages are least often put into one slot or two slots apart (order
+       tells a delay that jumps back by 0.8 sample from one that creeps on by 0.2, which
+       phases alone cannot), or opposite the phases' mean when that is as good (a tight core
+       with outliers); the boundary is unwrapped from block to block, so slots step by whole
+       samples only where messages are lost, and a wrong T or a wandering delay is followed.
+       Then the least-squares slope, pooled over the runs between gaps of 50 samples; again
+       with the new T until the line moves by less than 0.001 sample at the log's ends.
 
-    Measured: within 0.01 % from 1000 messages on (0.0001 % from 100 000) for +-0.4 sample
-    uniform jitter, delay ramps of up to 0.8 sample, gaussian jitter of up to 0.25 sample RMS,
-    up to 5 % lost and bursts; see tests/test_align_rate.py. A rate within 0.01 % of a whole
-    number of Hz is snapped to it. Linear in the log's length (3.6 M stamps: ~0.1 s). Stamps
-    in any order; non-finite ones are ignored.
+    Measured (tests/test_align_rate.py): within 0.001 % for +-0.4 sample uniform jitter,
+    delay ramps of up to 0.8 sample, gaussian jitter of up to 0.25 sample RMS, up to 5 % lost
+    and bursts at 5000-6000 messages (0.006 % at 1000); 0.002 % on the mixed stamps of
+    benchmarks/axis_sweep.py (tight jitter, up to 15 % of the messages within +-0.8 sample,
+    runs of lost messages); a bounded random walk of the delay over +-0.4 sample reads as the
+    true slots' least-squares slope does (0.0012 % on the robot logs, where the old comb fit
+    read 0.6-2 % off), the walk's own trend over the log being the limit. A rate within
+    0.01 % of a whole number of Hz is snapped to it. Linear in the log's length (3.6 M
+    stamps: ~0.2 s). Stamps in any order; non-finite ones are ignored.
     """
     T = _fit_sample_time(time_s)
     rate = 1.0 / T
@@ -118,33 +129,39 @@ def _fit_sample_time(time_s: FloatArray) -> float:
         ten = _intervals(t, 10) / 10.0
         T = float(np.median(ten[ten > 0])) if (ten > 0).any() else T
     coarse = T
-    lo, hi = _comb_window(t, T)
-    t_ref = float(t[(lo + hi) // 2])
-    if hi - lo >= MIN_COMB_MESSAGES:
-        T = _comb_peak(t[lo:hi], t_ref, T)
-    phase = _circular_phase(t[lo:hi], t_ref, T)
-    while True:
-        T, phase = _fit_line(t, lo, hi, t_ref, T, phase)
-        if hi - lo == t.size:
+    if t.size >= MIN_SCAN_MESSAGES:
+        scanned = _scan_sample_time(t, T)
+        if scanned is None:  # no phase structure to fit: the intervals' median is all there is
+            return coarse
+        T = scanned
+    t_ref = float(t[t.size // 2])
+    span = float(t[-1] - t[0])
+    for block in SLOT_BLOCKS:
+        b = _local_slot_fit(t, t_ref, T, block, SEGMENT_GAP)
+        if not (math.isfinite(b) and abs(b) < 0.5):
             break
-        n = min(t.size, (hi - lo) * (4 if hi - lo < 65536 else 8))
-        lo = min(max(0, (lo + hi) // 2 - n // 2), t.size - n)
-        hi = lo + n
-        centre = float(t[(lo + hi) // 2])  # the line's phase moved to the new window's centre
-        shifted = phase - (centre - t_ref) / T
-        phase = shifted - round(shifted)
-        t_ref = centre
+        T *= 1.0 + b
+        if abs(b) * span / T < 1e-3:  # the line moves by far less than a sample at the ends
+            break
     if not 0.5 * coarse < T < 2.0 * coarse:  # cannot happen with one message per slot
         T = coarse
     return T
 
 
 MAX_INTERVALS = 1 << 17  # intervals whose median starts the sample-time fit
-COMB_MESSAGES = 2048  # messages of the comb fit (step 2 of estimate_sample_time)
-MIN_COMB_MESSAGES = 32  # fewer (a short log): the slot fit starts from the coarse estimate
-COMB_RANGE = 1.15  # the comb searches T within coarse/1.15 .. coarse*1.15
-COMB_SIGNIFICANCE = 8.0  # a comb peak below 8 times the mean power may be noise: coarse T kept
-FIT_ROUNDS = 12  # iterations of the weighted slot fit per window
+MIN_SCAN_MESSAGES = 32  # fewer (a short log): the slot fit starts from the coarse estimate
+PHASE_BINS = 64  # phase resolution (per sample) of the band scan and of the slot boundaries
+# band scan levels: (messages per window, windows, grid step in plateau widths 1/messages)
+SCAN_LEVELS: tuple[tuple[int, int, float], ...] = ((64, 128, 0.25), (512, 16, 0.1), (4096, 2, 0.1))
+SCAN_RANGE = 1.15  # the first level searches T within coarse/1.15 .. coarse*1.15
+SCAN_REFINE = 1.5  # a level searches +-1.5 of the last level's plateau widths about its T
+SCAN_ARC = 8  # width (bins) of the arc whose emptiness the scan maximises (0.125 sample)
+SCAN_SIGNIFICANCE = 0.9  # emptiest arc not below 0.9 of its mean over T: no structure, coarse T
+SLOT_BLOCKS = (256, 1024, 1024)  # block sizes of the local-phase slot fits, in turn
+SEGMENT_GAP = 50.0  # samples without a message that end a run of the slot fit (as the pipeline)
+SPLIT_COST = 2  # a pair of messages put into one slot costs twice a skipped slot
+BOUNDARY_NOISE = (2.0, 4.0)  # a boundary costing <= best + a sqrt(best) + b is as good as best
+MEAN_NOISE = (3.0, 8.0)  # the same for the boundary opposite the phases' mean (preferred)
 
 
 def _intervals(t: FloatArray, lag: int) -> FloatArray:
@@ -162,150 +179,243 @@ def _is_sorted(t: FloatArray) -> bool:
     return True
 
 
-def _comb_window(t: FloatArray, sample_time_s: float) -> tuple[int, int]:
-    """[lo, hi): up to COMB_MESSAGES consecutive messages spanning at most 4 times as many samples
-    (the comb's cost is messages x span): of the windows in the middle, at 1/4, at 3/4 and at
-    the ends of the log, the one of the shortest span, cut at 4 * COMB_MESSAGES samples after its
-    first message. The middle one when spans tie: the slot fit grows from it both ways."""
-    m = min(COMB_MESSAGES, t.size)
-    starts = [min(max(0, t.size * q // 4 - m // 2), t.size - m) for q in (2, 1, 3, 0, 4)]
-    lo = min(starts, key=lambda s: float(t[s + m - 1] - t[s]))  # the first of equal spans
-    hi = lo + m
-    limit = float(t[lo]) + 4 * COMB_MESSAGES * sample_time_s
-    if t[hi - 1] > limit:
-        hi = max(lo + 1, int(np.searchsorted(t[lo:hi], limit, side="right")) + lo)
-    return lo, hi
+def _scan_sample_time(t: FloatArray, sample_time_s: float) -> float | None:
+    """Step 2 of estimate_sample_time: the band scan over SCAN_LEVELS, from the coarse T. None
+    when the first level finds no arc clearly emptier than at any T (see SCAN_SIGNIFICANCE).
 
-
-def _comb_peak(ts: FloatArray, t_ref: float, sample_time_s: float) -> float:
-    """The sample time within sample_time_s/COMB_RANGE .. *COMB_RANGE that maximises the comb
-    |sum_k exp(2 pi i (ts_k - t_ref) / T)|: a grid of a quarter peak width, then a parabola
-    through the best point and its neighbours. sample_time_s itself when the peak is not
-    COMB_SIGNIFICANCE times the mean power (jitter near half a sample RMS, few messages)."""
-    span = float(ts[-1] - ts[0]) / sample_time_s  # in samples
-    dr = 0.25 / max(span, 1.0)  # peak width 1/span in r = coarse T / T
-    r_lo = 1.0 / COMB_RANGE
-    n_r = int((COMB_RANGE - r_lo) / dr) + 1
-    power = np.empty(n_r)
-    _comb_power(ts, t_ref, sample_time_s, r_lo, dr, power)
-    j = int(np.argmax(power))
-    if power[j] < COMB_SIGNIFICANCE * float(np.mean(power)):
-        return sample_time_s
-    shift = 0.0
-    if 0 < j < n_r - 1:
-        a, b, c = np.sqrt(power[j - 1 : j + 2])
-        curvature = a - 2.0 * b + c
-        shift = 0.5 * (a - c) / curvature if curvature < 0 else 0.0
-    return sample_time_s / (r_lo + (j + shift) * dr)
-
-
-@jit
-def _comb_power(
-    ts: FloatArray, t_ref: float, sample_time_s: float, r_lo: float, dr: float, out: FloatArray
-) -> None:
-    """out[j] = |sum_k exp(2 pi i r_j x_k)|^2, r_j = r_lo + j dr, x_k = (ts_k - t_ref)/T.
-
-    exp(2 pi i r_j x_k) by recurrence over j (one complex product per term); two partial sums
-    so that the products of consecutive messages overlap."""
-    m = ts.shape[0]
-    zr = np.empty(m)
-    zi = np.empty(m)
-    wr = np.empty(m)
-    wi = np.empty(m)
-    for k in range(m):
-        x = 2.0 * np.pi * (ts[k] - t_ref) / sample_time_s
-        zr[k] = np.cos(r_lo * x)
-        zi[k] = np.sin(r_lo * x)
-        wr[k] = np.cos(dr * x)
-        wi[k] = np.sin(dr * x)
-    for j in range(out.shape[0]):
-        sr0 = 0.0
-        si0 = 0.0
-        sr1 = 0.0
-        si1 = 0.0
-        for k in range(0, m - 1, 2):
-            a0 = zr[k]
-            b0 = zi[k]
-            a1 = zr[k + 1]
-            b1 = zi[k + 1]
-            sr0 += a0
-            si0 += b0
-            sr1 += a1
-            si1 += b1
-            zr[k] = a0 * wr[k] - b0 * wi[k]
-            zi[k] = a0 * wi[k] + b0 * wr[k]
-            zr[k + 1] = a1 * wr[k + 1] - b1 * wi[k + 1]
-            zi[k + 1] = a1 * wi[k + 1] + b1 * wr[k + 1]
-        if m % 2:
-            a0 = zr[m - 1]
-            b0 = zi[m - 1]
-            sr0 += a0
-            si0 += b0
-            zr[m - 1] = a0 * wr[m - 1] - b0 * wi[m - 1]
-            zi[m - 1] = a0 * wi[m - 1] + b0 * wr[m - 1]
-        s_r = sr0 + sr1
-        s_i = si0 + si1
-        out[j] = s_r * s_r + s_i * s_i
-
-
-def _circular_phase(ts: FloatArray, t_ref: float, sample_time_s: float) -> float:
-    """The messages' mean phase on the clock t_ref + k*T, in samples within [-0.5, 0.5]."""
-    x = 2.0 * np.pi * (ts - t_ref) / sample_time_s
-    return float(np.arctan2(np.sin(x).sum(), np.cos(x).sum()) / (2.0 * np.pi))
-
-
-def _fit_line(
-    t: FloatArray, lo: int, hi: int, t_ref: float, sample_time_s: float, phase: float
-) -> tuple[float, float]:
-    """(T, phase) of the least-squares line through the stamps of t[lo:hi] over their slots,
-    with the slots and weights taken again from each new line until it stays (at most
-    FIT_ROUNDS rounds): a slot is the integer nearest to (t_k - t_ref)/T - phase."""
+    At each level, windows of M consecutive messages evenly spread over the log, and for each
+    candidate r = T_last / T on a grid of ``step``/M, the summed count of each window's
+    emptiest arc of SCAN_ARC bins (:func:`_arc_counts`). Delays bounded to a band narrower
+    than a sample leave it empty while the drift over a window, M |r - 1|, stays below the
+    free part of the sample: a plateau of width ~1/M about the true T, whose middle (the run
+    of counts within noise of the least, smoothed over neighbours) is the level's T."""
     T = sample_time_s
-    reach = max(abs(float(t[lo]) - t_ref), abs(float(t[hi - 1]) - t_ref)) / T + 1.0
-    for _ in range(FIT_ROUNDS):
-        b, a = _fit_slots(t, lo, hi, t_ref, T, phase)
-        if not (math.isfinite(b) and abs(b) < 0.5):
+    lo, hi = 1.0 / SCAN_RANGE, SCAN_RANGE
+    for level, (m, k, step) in enumerate(SCAN_LEVELS):
+        if level and m > 2 * t.size:
             break
-        T *= 1.0 + b
-        phase = a / (1.0 + b)
-        if abs(b) * reach < 1e-3:  # the line moves by far less than a sample at its ends
-            break
-    return T, phase
+        m = min(m, t.size)
+        k = max(1, min(k, t.size // m))
+        starts = np.unique(np.linspace(0, t.size - m, k).astype(np.int64))
+        dr = step / m
+        n_r = int((hi - lo) / dr) + 1
+        counts = np.empty(n_r)
+        _arc_counts(t, starts, m, T, lo, dr, counts)
+        smooth = counts.copy()
+        smooth[1:-1] = 0.25 * counts[:-2] + 0.5 * counts[1:-1] + 0.25 * counts[2:]
+        best = float(smooth.min())
+        if level == 0 and best >= SCAN_SIGNIFICANCE * float(counts.mean()):
+            return None
+        tol = best + 2.0 * math.sqrt(best) + 1.0
+        j = int(np.argmin(smooth))
+        a, e = j, j
+        while a > 0 and smooth[a - 1] <= tol:
+            a -= 1
+        while e < n_r - 1 and smooth[e + 1] <= tol:
+            e += 1
+        T /= lo + 0.5 * (a + e) * dr
+        lo, hi = 1.0 - SCAN_REFINE / m, 1.0 + SCAN_REFINE / m
+    return T
 
 
 @jit
-def _fit_slots(
-    t: FloatArray, lo: int, hi: int, t_ref: float, sample_time_s: float, phase: float
-) -> tuple[float, float]:
-    """(b, a): least-squares line r = a + b s of the offsets r_k = x_k - s_k, x_k = (t_k -
-    t_ref)/T, over the slots s_k = rint(x_k - phase), k in [lo, hi); so x = a + (1 + b) s, the
-    line's sample time is T(1 + b) and its phase a/(1 + b). NaN when the messages share one
-    slot. (A stamp rounded to the wrong slot, jitter beyond half a sample, moves the line
-    less than its offset would: the fit converges geometrically, by 1 - density of the
-    offsets at +-0.5 per round, 0.57 for gaussian jitter of 0.25 sample RMS.)"""
-    rate = 1.0 / sample_time_s
-    s0 = np.rint((t[(lo + hi) // 2] - t_ref) * rate - phase)  # centre: small sums
-    n = hi - lo
-    ss = 0.0
-    sr = 0.0
-    sss = 0.0
-    ssr = 0.0
+def _arc_counts(
+    t: FloatArray,
+    starts: IntArray,
+    m: int,
+    sample_time_s: float,
+    r_lo: float,
+    dr: float,
+    out: FloatArray,
+) -> None:
+    """out[j] = sum over the windows t[s:s+m], s in starts, of the fewest of their messages
+    in any arc of SCAN_ARC of PHASE_BINS bins of the phase (t - t[s]) r_j / T, r_j = r_lo +
+    j dr."""
+    nb = PHASE_BINS
+    hist = np.zeros(nb, dtype=np.int64)
+    x = np.empty(m)
+    out[:] = 0.0
+    for s in starts:
+        for k in range(m):
+            x[k] = (t[s + k] - t[s]) / sample_time_s
+        for j in range(out.shape[0]):
+            r = r_lo + j * dr
+            hist[:] = 0
+            for k in range(m):
+                p = x[k] * r
+                b = int((p - math.floor(p)) * nb)
+                hist[min(b, nb - 1)] += 1
+            c = 0
+            for i in range(SCAN_ARC):
+                c += hist[i]
+            fewest = c
+            for i in range(nb):
+                c += hist[(i + SCAN_ARC) % nb] - hist[i]
+                fewest = min(fewest, c)
+            out[j] += fewest
+
+
+@jit
+def _add_on_arc(cost: IntArray, f0: float, length: float, v: int) -> None:
+    """cost[i] += v for the boundary bins b_i = (i + 1/2)/PHASE_BINS in the arc (f0, f0 +
+    length] (f0 in [0, 1), length < 1), as differences: cost is cumulated later."""
+    nb = PHASE_BINS
+    i0 = math.ceil(f0 * nb - 0.5)
+    i1 = math.floor((f0 + length) * nb - 0.5)
+    if i1 < i0:
+        return
+    if i0 >= nb:
+        i0 -= nb
+        i1 -= nb
+    cost[i0] += v
+    if i1 + 1 < nb:
+        cost[i1 + 1] -= v
+    else:  # wraps around
+        cost[0] += v
+        cost[i1 + 1 - nb] -= v
+
+
+@jit
+def _block_costs(
+    t: FloatArray, lo: int, hi: int, first: int, t_ref: float, rate: float, out: IntArray
+) -> None:
+    """Costs of the rounding boundaries for the messages t[lo:hi] (and the pair before lo
+    unless lo is the run's ``first``), in the differences form of :func:`_add_on_arc`:
+    out[:PHASE_BINS] the differences, out[PHASE_BINS] a cost on every bin, out[PHASE_BINS +
+    1:] the histogram of the messages' phases.
+
+    With the boundary at b, slots are s = rint(x - b + 1/2), x = (t - t_ref)/T, and a pair of
+    consecutive messages with x1 - x0 = q + f (q whole, f in [0, 1)) steps by q + 1 slots
+    where b lies in the arc (x0, x0 + f] (mod 1), by q elsewhere. A step of 0 (one slot for
+    both) costs SPLIT_COST, a step of q > 1 costs q - 1 (lost messages, or a slot skipped)."""
+    nb = PHASE_BINS
+    out[:] = 0
+    x0 = (t[lo - 1] - t_ref) * rate if lo > first else 0.0
     for k in range(lo, hi):
-        x = (t[k] - t_ref) * rate
-        s = np.rint(x - phase)
-        r = x - s
-        s -= s0
-        ss += s
-        sr += r
-        sss += s * s
-        ssr += s * r
-    ms = ss / n
-    mr = sr / n
-    var = sss / n - ms * ms
-    if not var > 0.0:
-        return np.nan, np.nan
-    b = (ssr / n - ms * mr) / var
-    return b, mr - b * ms - b * s0  # r = mr + b (s - s0 - ms)
+        x1 = (t[k] - t_ref) * rate
+        f1 = x1 - math.floor(x1)
+        out[nb + 1 + min(int(f1 * nb), nb - 1)] += 1
+        if k > first:
+            d = x1 - x0
+            f0 = x0 - math.floor(x0)
+            if d < 1.0:
+                out[nb] += SPLIT_COST
+                _add_on_arc(out, f0, d, -SPLIT_COST)
+            else:
+                q = math.floor(d)
+                out[nb] += int(q) - 1
+                _add_on_arc(out, f0, d - q, 1)
+        x0 = x1
+
+
+@jit
+def _slot_centre(window: IntArray, smooth: FloatArray) -> float:
+    """The slots' centre phase (samples, in [-1/2, 1/2)) of a window's boundary costs and
+    phase histogram (:func:`_block_costs`, summed over its blocks): the rounding boundary
+    opposite the phases' circular mean if it costs within MEAN_NOISE of the least (a tight
+    core, jitter about a centre), else the cost-weighted circular mean of the boundaries
+    within BOUNDARY_NOISE of the least (a band that order, not phase, tells: a walking delay);
+    the phases' mean when every boundary costs the same (regular stamps)."""
+    nb = PHASE_BINS
+    c = window[nb]
+    cost = np.empty(nb)
+    for i in range(nb):
+        c += window[i]
+        cost[i] = c
+    cs = 0.0
+    sn = 0.0
+    for i in range(nb):
+        ang = 2.0 * math.pi * (i + 0.5) / nb
+        cs += window[nb + 1 + i] * math.cos(ang)
+        sn += window[nb + 1 + i] * math.sin(ang)
+    mean = math.atan2(sn, cs) / (2.0 * math.pi)
+    for i in range(nb):  # smoothed over neighbours (weights 1, 2, 1)
+        smooth[i] = cost[(i - 1) % nb] + 2.0 * cost[i] + cost[(i + 1) % nb]
+    best = smooth.min()
+    if smooth.max() <= best + 1e-9:
+        return mean
+    opposite = mean + 0.5
+    i = math.floor((opposite - math.floor(opposite)) * nb) % nb
+    if smooth[i] <= best + MEAN_NOISE[0] * math.sqrt(best) + MEAN_NOISE[1]:
+        return mean
+    limit = best + BOUNDARY_NOISE[0] * math.sqrt(best) + BOUNDARY_NOISE[1]
+    cs = 0.0
+    sn = 0.0
+    for i in range(nb):
+        if smooth[i] <= limit:
+            w = limit - smooth[i] + 1e-3
+            ang = 2.0 * math.pi * (i + 0.5) / nb
+            cs += w * math.cos(ang)
+            sn += w * math.sin(ang)
+    boundary = math.atan2(sn, cs) / (2.0 * math.pi)
+    centre = boundary - 0.5
+    return centre - math.floor(centre + 0.5)
+
+
+@jit
+def _local_slot_fit(
+    t: FloatArray, t_ref: float, sample_time_s: float, block: int, gap: float
+) -> float:
+    """b: the least-squares slope of the offsets r = x - s over the slots s (x = (t - t_ref)/T),
+    so the sample time is T (1 + b); NaN when there is no spread of slots.
+
+    Runs between intervals longer than ``gap`` samples are fitted with their own intercept.
+    In a run, blocks of ``block`` messages get slots s = rint(x - C) with C the slots' centre
+    phase from the block and its neighbours (:func:`_slot_centre`), unwrapped from the last
+    block's (the nearest branch): the boundary follows a wandering delay and the drift of a
+    wrong T, and slots step by whole samples only where messages are lost."""
+    n = t.shape[0]
+    nb = PHASE_BINS
+    rate = 1.0 / sample_time_s
+    ring = np.zeros((3, 2 * nb + 1), dtype=np.int64)
+    window = np.zeros(2 * nb + 1, dtype=np.int64)
+    smooth = np.empty(nb)
+    sxy = 0.0
+    sxx = 0.0
+    a = 0
+    while a < n:
+        e = a + 1
+        while e < n and (t[e] - t[e - 1]) * rate <= gap:
+            e += 1
+        n_blocks = (e - a + block - 1) // block
+        centre = 0.0
+        s0 = 0.0
+        m = 0
+        ss = 0.0
+        sr = 0.0
+        sss = 0.0
+        ssr = 0.0
+        _block_costs(t, a, min(e, a + block), a, t_ref, rate, ring[0])
+        for j in range(n_blocks):
+            lo = a + j * block
+            hi = min(e, lo + block)
+            if j + 1 < n_blocks:
+                _block_costs(t, hi, min(e, hi + block), a, t_ref, rate, ring[(j + 1) % 3])
+            window[:] = 0
+            for q in range(max(0, j - 1), min(n_blocks, j + 2)):
+                window += ring[q % 3]
+            c = _slot_centre(window, smooth)
+            d = c - centre
+            centre = c if j == 0 else centre + d - math.floor(d + 0.5)
+            for k in range(lo, hi):
+                x = (t[k] - t_ref) * rate
+                s = np.rint(x - centre)
+                if m == 0:
+                    s0 = s  # slots from the run's first: small sums
+                r = x - s
+                s -= s0
+                m += 1
+                ss += s
+                sr += r
+                sss += s * s
+                ssr += s * r
+        if m > 1:
+            sxy += ssr - ss * sr / m
+            sxx += sss - ss * ss / m
+        a = e
+    if not sxx > 0.0:
+        return np.nan
+    return sxy / sxx
 
 
 @jit

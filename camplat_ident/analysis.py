@@ -80,7 +80,8 @@ EXCITATION_RATIO = {"J": 2.0, "d": 0.5, "tau_c": 0.5, "tau_u": 0.5}  # without a
 # within max(TRUST_STD x std, TRUST_REL x |p|, TRUST_TORQUE x torque RMS / regressor RMS)
 BOUNDS_RULE = (
     "with a batch fit: p_batch +- (4*std_batch + r*|p_batch|), widened to include p_replay "
-    "when the two estimates agree within 4 combined std + r*|p_batch| (else a warning); "
+    "when the two estimates agree within 4 combined std + r*|p_batch|, else (with a warning) "
+    "to include p_replay +- (4*std_replay + shift + r*|p_replay|); "
     "without one: p_replay +- (4*std_replay + shift + r*|p_replay|); "
     "r = max(3 %, 1.25 x relative torque error of the batch fit)"
 )
@@ -619,8 +620,12 @@ def assess_segment(
             elif agree:  # the batch interval, widened to the replayed estimate
                 lo = min(b_p[j] - h_batch, p_hat[j])
                 hi = max(b_p[j] + h_batch, p_hat[j])
-            else:  # the replay is off its own data's batch fit: bounds from the batch alone
-                lo, hi = b_p[j] - h_batch, b_p[j] + h_batch
+            else:
+                # they disagree: which one the data's unmodelled dynamics bias is not known
+                # (the batch fit is off on a long log of the paper's rig with bearing ripple,
+                # the replay on closed loops with noisy currents), so both intervals
+                lo = min(b_p[j] - h_batch, p_hat[j] - h_replay)
+                hi = max(b_p[j] + h_batch, p_hat[j] + h_replay)
             centre = b_p[j] if batch is not None else p_hat[j]
             if name == "J":
                 lo = max(lo, 0.1 * centre)
@@ -646,8 +651,7 @@ def assess_segment(
         if batch is not None and excited and not agree:
             warnings.append(
                 f"{name}: the replayed estimate {p_hat[j]:.4g} and the batch estimate "
-                f"{b_p[j]:.4g} disagree beyond their uncertainty; the bounds follow the batch "
-                "estimate"
+                f"{b_p[j]:.4g} disagree beyond their uncertainty; the bounds cover both"
             )
     if n_upd < MIN_UPDATES:
         warnings.append(

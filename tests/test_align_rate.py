@@ -3,7 +3,9 @@
 Messages are sampled on a uniform clock and stamped with jitter: uniform +-0.4 sample (at
 100 Hz: 2-18 ms intervals), delay ramps of up to 0.8 sample (the robot's 2-12 ms intervals),
 gaussian jitter up to 0.25 sample RMS, lost messages and bursts (messages held back, then
-stamped nearly together). All seeded.
+stamped nearly together); and a delay that wanders, a bounded random walk over +-0.4 sample
+(the independent generator's robot logs, benchmarks/axis_sweep.py, and walks made here). All
+seeded.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from benchmarks import axis_sweep
 from camplat_ident.align import Grid, _fit_sample_time, estimate_sample_time, to_grid
 from camplat_ident.errors import DataError
 
@@ -79,6 +82,38 @@ def make_stamps(
     return Stamps(t[order], keep[order], start_s, T)
 
 
+def walk_stamps(
+    seed: int, n: int, rate_hz: float, *, walk: str, step: float = 0.0, drop: float = 0.0
+) -> Stamps:
+    """n samples at rate_hz, stamped with a delay that is a bounded random walk within +-0.4
+    sample: ``walk`` "gauss", steps N(0, step^2) reflected at the bounds; "creep", the robot
+    logs' pattern (benchmarks/axis_sweep.py, stamp_model "walk"): 70 % of messages keep the
+    delay, 25 % move it later by U(0, 0.2), 5 % earlier by U(0.2, 0.8), clipped to the bounds.
+    ``drop``: fraction lost."""
+    rng = np.random.default_rng((seed, 7))
+    e = np.empty(n)
+    cur = rng.uniform(-0.4, 0.4)
+    for i in range(n):
+        if walk == "gauss":
+            cur += rng.normal(0.0, step)
+            cur = 0.8 - cur if cur > 0.4 else (-0.8 - cur if cur < -0.4 else cur)
+        else:
+            u = rng.uniform()
+            cur += 0.0 if u < 0.7 else (rng.uniform(0, 0.2) if u < 0.95 else -rng.uniform(0.2, 0.8))
+            cur = min(max(cur, -0.4), 0.4)
+        e[i] = cur
+    keep = np.flatnonzero(rng.uniform(size=n) >= drop)
+    T = 1.0 / rate_hz
+    return Stamps((keep + e[keep]) * T, keep, 0.0, T)
+
+
+def true_slot_slope(s: Stamps) -> float:
+    """The least-squares slope of stamp over the true sample index: the best any slot
+    assignment can do (a slow walk's trend over the log reads as a slope)."""
+    k = s.index - s.index.mean()
+    return float(np.dot(k, s.time_s - s.time_s.mean()) / np.dot(k, k))
+
+
 def rel_error(s: Stamps) -> float:
     """|T_fit / T - 1| without the snap to whole Hz."""
     return abs(_fit_sample_time(s.time_s) / s.sample_time_s - 1.0)
@@ -141,6 +176,64 @@ def test_bursts() -> None:
         assert rel_error(calm) < 1e-4
         assert rel_error(wild) < 1e-4
         assert estimate_sample_time(wild.time_s) == 1e-3
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_robot_joint_logs_of_the_independent_generator_read_10_ms(seed: int) -> None:
+    """benchmarks/axis_sweep.robot_joint_100hz: 100 Hz, intervals 2.0-12.0 ms (median 10.0),
+    the delay a bounded random walk within +-4 ms. The comb fit then global-phase slots read
+    0.010060, 0.010214, 0.009986 s (0.6-2 % off); the local phase reads them as the true slots'
+    least-squares slope does (measured within 0.0012 %)."""
+    idx, st = axis_sweep.make_stamps(axis_sweep.robot_joint_100hz(seed))
+    dt = np.diff(st)
+    assert dt.min() > 0.0019 and dt.max() < 0.01201 and abs(np.median(dt) - 0.010) < 1e-6
+    t = st - st[0]
+    T = _fit_sample_time(t)
+    assert abs(T / 0.01 - 1.0) < 1e-4
+    best = true_slot_slope(Stamps(t, idx, 0.0, 0.01))
+    assert abs(T / best - 1.0) < 1e-9  # every message in its own slot
+    assert estimate_sample_time(t) == 0.01
+    g = to_grid(0.0, float(t[-1]), 0.01, (t, idx * 1.0), (t, idx * 1.0))
+    finite = np.isfinite(g.angle)
+    assert g.n_dropped == 0 and finite.sum() >= idx.size - 1  # (the last may be past t1)
+    np.testing.assert_array_equal(g.angle[finite], idx[0] + np.flatnonzero(finite))
+
+
+def test_the_independent_generators_mixed_stamps_read_their_rate() -> None:
+    """benchmarks/axis_sweep.draw_case 0..59: 100-2000 Hz, a tight core of jitter with up to
+    15 % of the messages uniform within up to +-0.8 sample, up to 2 % lost in runs of 1-3,
+    some with bursts (measured within 0.002 %)."""
+    for seed in range(60):
+        case = axis_sweep.draw_case(seed)
+        _, st = axis_sweep.make_stamps(case)
+        assert abs(_fit_sample_time(st - st[0]) * case.rate_hz - 1.0) < 1e-4, seed
+        assert estimate_sample_time(st - st[0]) == 1.0 / case.rate_hz
+
+
+@pytest.mark.parametrize("drop", [0.0, 0.02])
+@pytest.mark.parametrize(
+    ("walk", "step"),
+    [("gauss", 0.05), ("gauss", 0.1), ("creep", 0.0)],
+    ids=["slow", "fast", "creep"],
+)
+def test_a_delay_that_walks_within_0_4_sample(walk: str, step: float, drop: float) -> None:
+    """A bounded random walk of the delay over +-0.4 sample, with and without lost messages:
+    the messages get their own slots (the fit is the true slots' slope, within one message a
+    slot off), so the error is the walk's own trend over the log (here within 0.002 %; the
+    comb fit and global-phase slots read up to 2.4 % off), and to_grid puts each message into
+    its sample's slot."""
+    for seed in SEEDS:
+        s = walk_stamps(seed, 6000, 100.0, walk=walk, step=step, drop=drop)
+        T = _fit_sample_time(s.time_s)
+        assert abs(T / s.sample_time_s - 1.0) < 1e-4
+        assert abs(T / true_slot_slope(s) - 1.0) < 1e-6  # one message off a slot: 1e-7
+        assert estimate_sample_time(s.time_s) == 0.01
+        t0, t1 = float(s.sampled_at()[0]), float(s.sampled_at()[-1])
+        index, g = _grid_of(s, t0, t1)
+        lost = np.setdiff1d(np.arange(s.index[0], s.index[-1] + 1), s.index) - s.index[0]
+        assert np.array_equal(np.flatnonzero(np.isnan(g.angle)), lost)
+        finite = np.isfinite(g.angle)
+        np.testing.assert_array_equal(index[finite], s.index[0] + np.flatnonzero(finite))
 
 
 def test_a_rate_of_no_whole_number_of_hz_is_not_snapped() -> None:

@@ -54,6 +54,7 @@ BoolArray = NDArray[np.bool_]
 N_P = 4
 PSD_SEGMENT = 4096  # samples per Welch segment
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
+TIMING_SAMPLES = 600_000  # samples on which the current's timing is chosen (the log's head)
 
 
 @dataclass(frozen=True)
@@ -577,16 +578,26 @@ def batch_estimate(
     # velocity noise of the filtered angle: sqrt(int_0^fc (2 pi f)^2 floor df); rest below 5x
     v_noise = 2.0 * math.pi * math.sqrt(floor * cutoff**3 / 3.0)
     rest = max(5.0 * v_noise, 1e-12)
-    fits = [
-        _least_squares(phi, cur, valid, sos, km, offset_cos, T, held, cutoff, rest, opts)
-        for held in ((True, False) if held_current is None else (held_current,))
-    ]
+    if held_current is None:
+        # the current's timing: the one that explains more of the torque, judged on at most
+        # TIMING_SAMPLES samples (a long log's columns are big: one full fit, not two)
+        m = min(n, TIMING_SAMPLES)
+        trial = [
+            _least_squares(
+                phi[:m], cur[:m], valid[:m], sos, km, offset_cos, T, held, cutoff, rest, opts
+            )
+            for held in (True, False)
+        ]
+        scored = [(f.rel, f.held_current) for f in trial if f is not None and math.isfinite(f.rel)]
+        held_current = min(scored)[1] if scored else True
+        del trial
+    ls_or_none = _least_squares(
+        phi, cur, valid, sos, km, offset_cos, T, held_current, cutoff, rest, opts
+    )
     del phi, cur, valid
-    found = [f for f in fits if f is not None]
-    if not found:
+    if ls_or_none is None:
         return None
-    ls = min(found, key=lambda f: f.rel if math.isfinite(f.rel) else math.inf)
-    del fits, found
+    ls = ls_or_none
     p, cov, method, rel, rms = ls.p, ls.cov, "LS", ls.rel, ls.rms
     if opts.instrumental:
         iv = _instrumental(ls.cols, km, ls.use, ls.p, ls.scale, cutoff, opts)
