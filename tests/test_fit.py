@@ -83,9 +83,12 @@ def test_free_run_windows_are_capped_and_spread() -> None:
     T = 1e-3
     n = (fit.MAX_WINDOWS * 3) * 100 + 5
     t = np.arange(n) * T
-    angle = 0.1 * np.sin(t)
+    # the axis rests for the first 90 % and oscillates in the last 10 %: only windows spread
+    # over the whole log (not the first MAX_WINDOWS, a third of it) see an error
+    angle = np.where(t > 0.9 * t[-1], 0.1 * np.sin(50 * (t - 0.9 * t[-1])), 0.0)
     out = fit.free_run_fit(np.array([0.01, 0.01, 0.0, 0.0]), 0.1, angle, np.zeros(n), T, False, 0.1)
     assert out["n_windows"] == fit.MAX_WINDOWS
+    assert out["free_run_rms_error"] > 1e-3
 
 
 @pytest.mark.parametrize("n", [2, 3, 10, 1001])

@@ -157,19 +157,30 @@ def _random_spd(rng: np.random.Generator, n: int) -> NDArray[np.float64]:
 def test_projection_is_idempotent_and_inside_bounds() -> None:
     rng = np.random.default_rng(5)
     work = (np.zeros(5, np.int64), np.zeros(5), np.zeros((5, 5)), np.zeros(5))
+    differs_from_clip = 0
     for _ in range(500):
         n = int(rng.integers(4, 6))
         P = _random_spd(rng, n)
         lo = rng.uniform(-1, 0, n)
         hi = lo + rng.uniform(0.1, 1, n)
         theta = rng.uniform(-2, 2, n)
+        start = theta.copy()
         active = project(theta, P, lo, hi, n, *work)
         assert np.all(theta >= lo)
         assert np.all(theta <= hi)
+        # (18): the step lies in the span of P's columns of the components on their bounds
+        # (the P^-1-metric projection), which a plain clip, moving only those, does not
+        on_bound = np.flatnonzero(np.isclose(theta, lo) | np.isclose(theta, hi))
+        step = theta - start
+        if on_bound.size and np.any(step):
+            z = np.linalg.lstsq(P[:, on_bound], step, rcond=None)[0]
+            np.testing.assert_allclose(P[:, on_bound] @ z, step, atol=1e-9)
+            differs_from_clip += not np.allclose(theta, np.clip(start, lo, hi))
         again = theta.copy()
         assert project(again, P, lo, hi, n, *work) == 0
         np.testing.assert_array_equal(again, theta)
         assert active <= n
+    assert differs_from_clip > 150  # with correlated P it is no clip (a clip would give 0)
 
 
 def test_projection_single_violation_is_eq_18() -> None:

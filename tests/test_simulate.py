@@ -166,13 +166,11 @@ def test_kalman_estimates_against_truth_topic(tmp_path: Path) -> None:
 
 
 def test_same_seed_same_data_other_seed_differs(tmp_path: Path) -> None:
-    opts = ExperimentOptions(duration_s=1.0, seed=11)
     paths = []
     for i, seed in enumerate((11, 11, 12)):
         exp = run_experiment([load_config("2c")], ExperimentOptions(duration_s=1.0, seed=seed))
         paths.append(tmp_path / f"{i}.mcap")
         write_experiment(paths[-1], exp)
-    assert opts.seed == 11
     assert paths[0].read_bytes() == paths[1].read_bytes()
     a, c = decode_topics(paths[0]), decode_topics(paths[2])
     assert not np.array_equal(

@@ -33,6 +33,16 @@ def _num(x: Any, digits: int = 4) -> str:
     return f"{x:.{digits}g}"
 
 
+def _when(t_s: float) -> str:
+    """A segment time: a UTC date for epoch stamps (after 2001), else seconds of the log."""
+    if t_s < 1e9:
+        return f"{_num(t_s)} s"
+    import datetime as dt
+
+    stamp = dt.datetime.fromtimestamp(t_s, tz=dt.UTC)
+    return stamp.isoformat(timespec="milliseconds").replace("+00:00", " UTC")
+
+
 def _img(png: bytes | None, alt: str) -> str:
     if png is None:
         return ""
@@ -103,8 +113,8 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
     parts.append("<h2>Segments</h2>")
     for seg in result.segments:
         parts.append(
-            f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_num(seg.t_start_s)}–"
-            f"{_num(seg.t_end_s)} s, {seg.time_s.size} samples, "
+            f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_when(seg.t_start_s)} to "
+            f"{_when(seg.t_end_s)}, {seg.time_s.size} samples, "
             f"{seg.quality['n_updates']} informative RLS updates, "
             f"{seg.quality['resets']} resets.</p>"
         )
