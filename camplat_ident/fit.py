@@ -275,7 +275,7 @@ def torque_fit(
 
 
 @jit
-def _free_run(
+def free_run_windows(
     p: FloatArray,
     km: float,
     T: float,
@@ -334,7 +334,7 @@ def free_run_fit(
     if starts.size > MAX_WINDOWS:
         starts = starts[np.linspace(0, starts.size - 1, MAX_WINDOWS).round().astype(np.int64)]
     out = np.empty((starts.size, length))
-    _free_run(
+    free_run_windows(
         np.ascontiguousarray(p, dtype=np.float64),
         km,
         sample_time_s,
@@ -360,30 +360,6 @@ def free_run_fit(
     }
 
 
-@jit
-def _simulate_from(
-    p: FloatArray,
-    km: float,
-    T: float,
-    offset_cos: bool,
-    angle: FloatArray,
-    current: FloatArray,
-    k0: int,
-    out: FloatArray,
-) -> None:
-    """The plant (5) with p, driven by km*current (held over each sample), from the measured
-    angle at k0-1 and the backward-difference velocity there; out[k] for k >= k0."""
-    substeps = 10
-    h = T / substeps
-    phi = angle[k0 - 1]
-    v = (angle[k0 - 1] - angle[k0 - 2]) / T
-    for k in range(k0 - 1, angle.shape[0] - 1):
-        u = km * current[k]
-        for _ in range(substeps):
-            phi, v, _tau = plant_step(phi, v, u, p[0], p[1], p[2], p[3], offset_cos, 0.0, 1.0, h)
-        out[k + 1] = phi
-
-
 BENCHMARK_INIT_SAMPLES = 20  # the nonlinear benchmark's initialisation window (EMPS)
 
 
@@ -407,11 +383,23 @@ def benchmark_simulation_error(
     k0 = max(int(init_samples), 2)
     if a.size <= k0 + 1 or not (np.all(np.isfinite(p)) and p[0] > 0):
         return math.nan
-    out = np.empty_like(a)
-    _simulate_from(
-        np.ascontiguousarray(p, dtype=np.float64), km, sample_time_s, offset_cos, a, c, k0, out
+    # one window from sample k0-1, its velocity the backward difference there
+    start = np.array([k0 - 1], dtype=np.int64)
+    out = np.empty((1, a.size - k0 + 1))
+    v0 = np.array([(a[k0 - 1] - a[k0 - 2]) / sample_time_s])
+    free_run_windows(
+        np.ascontiguousarray(p, dtype=np.float64),
+        km,
+        sample_time_s,
+        offset_cos,
+        a[start],
+        v0,
+        start,
+        out.shape[1],
+        c,
+        out,
     )
-    err = out[k0:] - a[k0:]
+    err = out[0, 1:] - a[k0:]
     ok = np.isfinite(np.asarray(angle, dtype=np.float64)[k0:])
     return float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan
 

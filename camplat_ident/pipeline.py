@@ -624,9 +624,9 @@ def _validate(
     rows = []
     sources = []
     for seg in segments:
-        sources.append((seg.label, seg, np.array([seg.estimate[name] for name in PARAMS])))
+        sources.append((seg.label, seg, seg.parameters("replay")))
         if seg.batch is not None:
-            sources.append((f"{seg.label} (batch)", seg, seg.batch.p.copy()))
+            sources.append((f"{seg.label} (batch)", seg, seg.parameters("batch")))
     for source, seg, p in sources:
         offset_cos = seg.offset_model == OffsetModel.COS
         for i, piece in enumerate(pieces):

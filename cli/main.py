@@ -333,7 +333,7 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
     for seg in result.segments:
         units = parameter_units(seg.offset_model == OffsetModel.CONST)
         batch = (
-            dict(zip(PARAM_NAMES, seg.batch.p.tolist(), strict=True))
+            dict(zip(PARAM_NAMES, seg.parameters("batch").tolist(), strict=True))
             if seg.batch is not None
             else {}
         )

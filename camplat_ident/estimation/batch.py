@@ -45,8 +45,14 @@ from scipy import signal
 
 from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
-from camplat_ident.fit import acceleration_at, fill_nan, filtfilt_bounded, velocity_at
-from camplat_ident.plant import plant_step
+from camplat_ident.fit import (
+    acceleration_at,
+    fill_nan,
+    filtfilt_bounded,
+    free_run_windows,
+    velocities,
+    velocity_at,
+)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -365,7 +371,6 @@ def _scores(
         hist[pos] = e
 
 
-@jit
 def _simulate_windows(
     p: FloatArray,
     km: float,
@@ -377,20 +382,31 @@ def _simulate_windows(
     out: FloatArray,
 ) -> None:
     """The model simulated from the filtered measured state every ``window`` samples, driven
-    by the (filtered) current: out[k] is its angle (10 exact substeps per sample)."""
+    by the (filtered) current: out[k] is its angle (fit.free_run_windows, the free-run fit's
+    simulator: 10 exact substeps per sample)."""
     n = phi_f.shape[0]
-    substeps = 10
-    hs = T / substeps
-    phi = 0.0
-    v = 0.0
-    for k in range(n):
-        if k % window == 0:
-            phi = phi_f[k]
-            v = velocity_at(phi_f, k, T)
-        out[k] = phi
-        u = km * current[k]
-        for _ in range(substeps):
-            phi, v, _tau = plant_step(phi, v, u, p[0], p[1], p[2], p[3], offset_cos, 0.0, 1.0, hs)
+    full = n - n % window
+    for first, count, length in (
+        (0, full // window, window),
+        (full, 1 if n > full else 0, n - full),
+    ):
+        if count == 0:
+            continue
+        starts = first + length * np.arange(count, dtype=np.int64)
+        block = np.empty((count, length))
+        free_run_windows(
+            p,
+            km,
+            T,
+            offset_cos,
+            phi_f[starts],
+            velocities(phi_f, starts, T),
+            starts,
+            length,
+            current,
+            block,
+        )
+        out[first : first + count * length] = block.ravel()
 
 
 def _solve(A: FloatArray, b: FloatArray, scale: FloatArray) -> tuple[FloatArray, float] | None:
