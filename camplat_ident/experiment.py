@@ -97,9 +97,12 @@ def load_config(spec: str) -> SegmentConfig:
     return SegmentConfig(str(table.get("label", path.stem)), plant)
 
 
-def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
-    """Per-label plant-parameter bounds from a bounds.toml (as ``analyze`` writes it), or from
-    a ROS 2 parameter file (.yaml, as ``check-bounds --export`` writes it).
+def load_bounds_file(
+    path: str | Path,
+) -> tuple[dict[str, BoundsOptions], dict[str, float]]:
+    """Per-label plant-parameter bounds, and the sample times the file gives, from a
+    bounds.toml (as ``analyze`` writes it) or a ROS 2 parameter file (.yaml, as
+    ``check-bounds --export`` writes it).
 
     Format: one table per segment label, with ``J``, ``d``, ``tau_c``, ``tau_u`` as ``[min, max]``
     pairs in SI units; a parameter left out keeps the default range::
@@ -117,6 +120,7 @@ def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
         return read_ros2_params(p)
     table = _read_toml(p, "bounds")
     out: dict[str, BoundsOptions] = {}
+    times: dict[str, float] = {}
     defaults = BoundsOptions()
     for label, entry in table.items():
         if not isinstance(entry, dict):
@@ -133,7 +137,15 @@ def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
         except (KeyError, TypeError, ValueError) as err:
             msg = f"{p}: [{label}] needs J, d, tau_c, tau_u as [min, max] pairs ({err})"
             raise DataError(msg) from err
-    return out
+        t = entry.get("sample_time_s")
+        if isinstance(t, int | float) and not isinstance(t, bool) and t > 0:
+            times[label] = float(t)
+    return out, times
+
+
+def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:
+    """Per-label plant-parameter bounds of a bounds file (:func:`load_bounds_file`)."""
+    return load_bounds_file(path)[0]
 
 
 def _pair(entry: dict[str, Any], key: str) -> tuple[float, float]:

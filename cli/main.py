@@ -518,16 +518,14 @@ def check_bounds(
     Exit 0 when every configuration is certified, 1 when one is not (its reason on stderr).
     """
     import json
-    import tomllib
 
     if rate is not None:
         _at_least(rate, 1e-9, "--rate")
-    from camplat_ident.experiment import load_bounds
+    from camplat_ident.experiment import load_bounds_file
     from camplat_ident.stability import certify
 
     try:
-        boxes = load_bounds(bounds)
-        table = tomllib.loads(bounds.read_text(encoding="utf-8"))
+        boxes, sample_times = load_bounds_file(bounds)
         labels = list(config or boxes)
         unknown = [label for label in labels if label not in boxes]
         if unknown:
@@ -535,8 +533,8 @@ def check_bounds(
             raise OptionError(msg)
         results = []
         for label in labels:
-            T = 1.0 / rate if rate else table[label].get("sample_time_s")
-            if not isinstance(T, int | float) or not T > 0:
+            T = 1.0 / rate if rate else sample_times.get(label)
+            if T is None:
                 msg = f"{bounds}: [{label}] has no sample_time_s; give --rate HZ"
                 raise OptionError(msg)
             box = boxes[label]

@@ -182,6 +182,9 @@ def test_certified_bounds_round_trip_through_a_ros2_parameter_file(tmp_path: Pat
     text = params.read_text()
     assert "gimbal:\n  ros__parameters:\n" in text
     assert load_bounds(params) == load_bounds(sample)
+    again = runner.invoke(app, ["check-bounds", str(params)])  # its sample times too
+    assert again.exit_code == 0, again.output
+    assert again.stdout.count(": certified;") == 2
     sim = runner.invoke(
         app,
         ["simulate", "-o", str(tmp_path / "s.mcap"), "--duration", "2", "--bounds", str(params)],

@@ -54,8 +54,9 @@ def ros2_params_text(
     return header + body
 
 
-def read_ros2_params(path: Path) -> dict[str, BoundsOptions]:
-    """Per-label bounds from a parameter file in the layout above (its first node)."""
+def read_ros2_params(path: Path) -> tuple[dict[str, BoundsOptions], dict[str, float]]:
+    """Per-label bounds and sample times from a parameter file in the layout above (its
+    first node)."""
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
@@ -69,6 +70,7 @@ def read_ros2_params(path: Path) -> dict[str, BoundsOptions]:
         params = node["ros__parameters"]
         labels = [str(v) for v in params["labels"]]
         out = {}
+        times = {label: float(t) for label, t in zip(labels, params["sample_time_s"], strict=True)}
         for i, label in enumerate(labels):
             pairs = {
                 name: (float(params[f"{name}_min"][i]), float(params[f"{name}_max"][i]))
@@ -83,4 +85,4 @@ def read_ros2_params(path: Path) -> dict[str, BoundsOptions]:
             f"J_kgm2_min, ...): {err}"
         )
         raise DataError(msg) from err
-    return out
+    return out, times
