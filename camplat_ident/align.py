@@ -468,6 +468,38 @@ class Grid:
     reference: FloatArray | None
     n_dropped: int
     jitter_s: float
+    latency_s: FloatArray | None = None  # the angle messages' log_time - stamp (s), held
+
+
+@dataclass(frozen=True)
+class SampleStamps:
+    """The exact times of a segment's samples, in integer ns as the log holds them.
+
+    Sample k's stamp (on the time base the analysis used) is ``first_ns + round(k*T*1e9)``;
+    the log_time of the angle message it came from is that plus ``latency_s[k]`` (a sample
+    without its own message, a dropped one, takes the median latency).
+    """
+
+    first_ns: int
+    sample_time_s: float
+    latency_s: FloatArray | None = None
+
+    def stamp_ns(self, index: IntArray) -> IntArray:
+        """Stamps (ns) of the samples ``index``."""
+        step = np.asarray(index, dtype=np.float64) * (self.sample_time_s * 1e9)
+        return self.first_ns + np.rint(step).astype(np.int64)
+
+    def log_time_ns(self, index: IntArray) -> IntArray:
+        """log_time (ns) of the source messages of the samples ``index``."""
+        stamp = self.stamp_ns(index)
+        if self.latency_s is None:
+            return stamp
+        lat = self.latency_s[np.asarray(index)]
+        bad = ~np.isfinite(lat)
+        if bad.any():
+            finite = self.latency_s[np.isfinite(self.latency_s)]
+            lat = np.where(bad, float(np.median(finite)) if finite.size else 0.0, lat)
+        return stamp + np.rint(lat * 1e9).astype(np.int64)
 
 
 def message_slots(ts: FloatArray, t0: float, sample_time_s: float) -> IntArray:
@@ -735,8 +767,10 @@ def to_grid(
     angle: tuple[FloatArray, FloatArray],
     current: tuple[FloatArray, FloatArray],
     reference: tuple[FloatArray, FloatArray] | None = None,
+    latency: FloatArray | None = None,
 ) -> Grid:
-    """Resample onto t0 + k*T within [t0, t1].
+    """Resample onto t0 + k*T within [t0, t1]; ``latency`` (one value per angle message, its
+    log_time - stamp) goes onto the grid as the current does (``Grid.latency_s``).
 
     A signal with one message per sample (its median interval is T) is snapped: each message
     goes to its own slot, unchanged, so stamp jitter does not distort the differences the
@@ -796,4 +830,5 @@ def to_grid(
     if dropped.any():  # (c may be a view of the caller's array: never written to)
         c = np.where(dropped, np.nan, c)
     r = resample(reference) if reference is not None else None
-    return Grid(grid, a, c, r, int(dropped.sum()), jitter)
+    lat = resample((ta, latency)) if latency is not None else None
+    return Grid(grid, a, c, r, int(dropped.sum()), jitter, lat)

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
+from camplat_ident.align import SampleStamps
 from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation.batch import (
@@ -120,6 +121,7 @@ class SegmentAnalysis:
     friction: dict[str, Any] = field(default_factory=dict)  # see friction_points
     batch: BatchEstimate | None = None  # the batch reference estimate (None: none possible)
     certificate: Certificate | None = None  # the stability check of the recommended bounds
+    stamps: SampleStamps | None = None  # the samples' exact stamps and log times (ns)
 
     @property
     def t_start_s(self) -> float:

@@ -18,7 +18,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from camplat_ident._memory import return_freed_memory
-from camplat_ident.align import clean_signal, estimate_sample_time, split_at_gaps, to_grid
+from camplat_ident.align import (
+    SampleStamps,
+    clean_signal,
+    estimate_sample_time,
+    split_at_gaps,
+    to_grid,
+)
 from camplat_ident.analysis import (
     PARAMS,
     SATURATION_FRACTION,
@@ -281,6 +287,7 @@ class _Piece:
     reference: np.ndarray | None
     dropped: int
     jitter_s: float
+    stamps: SampleStamps | None = None
 
 
 def _scaled(values: np.ndarray, scale: float) -> np.ndarray:
@@ -338,7 +345,8 @@ def _read_log(
 ) -> tuple[LogFacts, list[_Piece], float, float]:
     """Read, select, clean and grid one log; split it into pieces. Returns facts, pieces, km, T."""
     say(f"reading {path}")
-    scan = scan_log(path, _likely_selectors(opts), opts.time_source)
+    likely = _likely_selectors(opts)
+    scan = scan_log(path, likely, opts.time_source, likely[0] if likely else None)
     info = scan.info
     default = (
         _joint_state_default(info, path) if opts.angle is None or opts.current is None else None
@@ -363,7 +371,7 @@ def _read_log(
             "(N m/A, e.g. --km 0.1)"
         )
         raise DataError(msg)
-    signals = read_signals(path, selectors, opts.time_source, scan=scan)
+    signals = read_signals(path, selectors, opts.time_source, scan=scan, latency_of=selectors[0])
     del scan  # its columns are in the signals now
     log_warnings: list[str] = list(info.scan.warnings())
     counts: dict[str, int] = {}
@@ -381,6 +389,12 @@ def _read_log(
             msg = f"{path}: {sig.selector} has only {t.size} usable samples"
             raise DataError(msg)
         cleaned.append((t, v))
+    latency = signals[0].latency_s  # per angle message, cleaned as the angle was
+    if latency is not None and cleaned[0][0] is not signals[0].time_s:
+        angle = signals[0]
+        latency = clean_signal(angle.time_s, np.where(np.isfinite(angle.values), latency, np.nan))[
+            1
+        ]
     scale_angle = ANGLE_UNITS[opts.angle_unit]
     scale_current = CURRENT_UNITS[opts.current_unit]
     ta, va = cleaned[0][0], _scaled(cleaned[0][1], scale_angle)
@@ -436,7 +450,7 @@ def _read_log(
             )
             label = str(meta["label"]) if meta and "label" in meta else None
             truth = ({k: float(meta[k]) for k in PARAMS if k in meta} or None) if meta else None
-            grid = to_grid(lo, hi - T, T, (ta, va), (tc, vc), ref)
+            grid = to_grid(lo, hi - T, T, (ta, va), (tc, vc), ref, latency)
             pieces.append(
                 _Piece(
                     label,
@@ -447,6 +461,7 @@ def _read_log(
                     grid.reference,
                     grid.n_dropped,
                     grid.jitter_s,
+                    SampleStamps(signals[0].origin_ns + round(lo * 1e9), T, grid.latency_s),
                 )
             )
     jitter = float(np.mean([p.jitter_s for p in pieces])) if pieces else 0.0
@@ -537,6 +552,7 @@ def _analyze_one(
             {"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
             opts.max_rows,
         )
+        seg = dataclasses.replace(seg, stamps=piece.stamps)
         if piece.dropped:
             seg = _with_warning(
                 seg,

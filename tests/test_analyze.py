@@ -123,6 +123,53 @@ def test_trajectories_and_results_mcap(sample_report: Path) -> None:
     np.testing.assert_allclose(est["j_hat"], df["J_hat"].to_numpy(), rtol=1e-8)
 
 
+def test_results_mcap_keeps_source_log_times_and_exact_epoch_stamps(tmp_path: Path) -> None:
+    """An epoch-stamped log with a varying recorder latency: every estimate's header.stamp is
+    its sample's stamp to the nanosecond and its log_time its source message's log_time;
+    the summary and the bounds ride along in the metadata."""
+    from camplat_ident.io.mcap_write import ChannelData, write_mcap
+    from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
+
+    sim = lf.experiment(6.0).segments[0].sim
+    n = sim.angle_rad.size
+    rng = np.random.default_rng(5)
+    stamp = 1_765_000_000_123_456_789 + np.arange(n, dtype=np.int64) * 1_000_000
+    latency = rng.integers(200_000, 3_000_000, n)  # 0.2-3 ms from sampling to recording
+    log = tmp_path / "epoch.mcap"
+    write_mcap(
+        log,
+        [
+            ChannelData(
+                "/js",
+                "cdr",
+                JOINT_STATE.name,
+                "ros2msg",
+                JOINT_STATE.msgdef.encode(),
+                stamp + latency,
+                stamp,
+                encode_joint_states("ros2", stamp, sim.angle_rad, sim.current_a),
+            )
+        ],
+        metadata={"camplat_ident": {"km": "0.1"}},
+    )
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["analyze", str(log), "-o", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    est = decode_topics(out / "results.mcap")["/camplat_ident/estimates"]
+    assert est["stamp_ns"].size == n
+    order = np.argsort(est["stamp_ns"])
+    np.testing.assert_array_equal(est["stamp_ns"][order], stamp)
+    np.testing.assert_array_equal(est["log_time_ns"][order], stamp + latency)
+    from mcap.reader import make_reader
+
+    with (out / "results.mcap").open("rb") as f:
+        meta = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+    assert json.loads(meta["camplat_ident.summary"]["summary.json"]) == json.loads(
+        (out / "summary.json").read_text()
+    )
+    assert meta["camplat_ident.bounds"]["bounds.toml"] == (out / "bounds.toml").read_text()
+
+
 def test_figures_and_report(sample_report: Path) -> None:
     for name in ("parameters.png", "friction_offset.png", "tracking.png"):
         data = (sample_report / name).read_bytes()

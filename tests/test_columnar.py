@@ -21,14 +21,50 @@ CONFORMANCE = ROOT.parent / "shared" / "datasets" / "mcap-conformance"
 def both(path: Path, texts: list[str], time_source: str = "auto") -> None:
     sels = [parse_selector(t) for t in texts]
     info = read_info(path)
-    fast = _read_fast(path, info, sels, time_source)
+    fast = _read_fast(path, info, sels, time_source, latency_of=sels[0])
     assert fast is not None, "the columnar reader should handle these layouts"
-    stock = _read_stock(path, info, sels, time_source)
+    stock = _read_stock(path, info, sels, time_source, latency_of=sels[0])
     for f, s in zip(fast, stock, strict=True):
         np.testing.assert_array_equal(f.values, s.values)
         np.testing.assert_array_equal(f.time_s, s.time_s)
         assert f.origin_ns == s.origin_ns
         assert f.time_source == s.time_source
+    assert fast[0].latency_s is not None and stock[0].latency_s is not None
+    np.testing.assert_array_equal(fast[0].latency_s, stock[0].latency_s)
+
+
+def test_epoch_stamps_to_the_nanosecond(tmp_path: Path) -> None:
+    """Odd-nanosecond epoch stamps and a recorder latency: the columnar reader keeps every
+    nanosecond (it once rounded stamps through float64, 256 ns at 1.7e18 ns)."""
+    from camplat_ident.io.mcap_write import ChannelData, write_mcap
+    from camplat_ident.io.messages import encode_joint_states
+
+    n = 5000
+    rng = np.random.default_rng(1)
+    stamp = 1_765_000_000_123_456_789 + np.arange(n, dtype=np.int64) * 1_000_003
+    log_time = stamp + rng.integers(200_000, 3_000_000, n)
+    path = tmp_path / "epoch.mcap"
+    payloads = encode_joint_states("ros2", stamp, rng.normal(size=n), rng.normal(size=n))
+    channel = ChannelData(
+        "/js",
+        "cdr",
+        JOINT_STATE.name,
+        "ros2msg",
+        JOINT_STATE.msgdef.encode(),
+        log_time,
+        stamp,
+        payloads,
+    )
+    write_mcap(path, [channel])
+    both(path, ["/js.position[yaw]", "/js.effort[yaw]"])
+    sel = parse_selector("/js.position[yaw]")
+    (angle,) = read_signals(path, [sel], latency_of=sel)
+    assert angle.origin_ns == stamp[0] and angle.latency_s is not None
+    got = angle.origin_ns + np.rint(angle.time_s * 1e9).astype(np.int64)
+    got_log = got + np.rint(angle.latency_s * 1e9).astype(np.int64)
+    order = np.argsort(got)  # messages come in log_time order, not in stamp order
+    np.testing.assert_array_equal(got[order], stamp)
+    np.testing.assert_array_equal(got_log[order], log_time)
 
 
 @pytest.mark.parametrize("name", ["paper_2c_4c.mcap", "emps_estimation.mcap"])

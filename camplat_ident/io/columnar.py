@@ -79,7 +79,15 @@ def plan_for(selector: Selector, schema: Schema | None, channel: Channel) -> Pla
 
 @jit
 def _u32(buf: NDArray[np.uint8], p: int) -> int:
-    return int(buf[p]) | (int(buf[p + 1]) << 8) | (int(buf[p + 2]) << 16) | (int(buf[p + 3]) << 24)
+    """Little-endian uint32 at p, as int64: numba's int() of a uint8 is a uint64, and uint64
+    mixed with int64 is float64 (which rounded epoch stamps to 256 ns)."""
+    value = (
+        np.int64(buf[p])
+        | (np.int64(buf[p + 1]) << 8)
+        | (np.int64(buf[p + 2]) << 16)
+        | (np.int64(buf[p + 3]) << 24)
+    )
+    return int(value)
 
 
 @jit
@@ -387,6 +395,9 @@ class Column:
     times_ns: Growing = field(default_factory=lambda: Growing(np.int64))
     values: Growing = field(default_factory=lambda: Growing(np.float64))
     sources: set[str] = field(default_factory=set)  # time bases used: header, publish, log
+    # log_time - time (s) of each message, kept for one selector only (``latency_of``): the
+    # results log stamps each estimate with its source message's log_time
+    latency: Growing | None = None
     unparsed: int = 0  # messages this reader cannot parse: the stock decoders read the log
     no_header: bool = False  # time source "header" asked for, and a message has no stamp
     leader: Column | None = None
@@ -405,6 +416,11 @@ class Column:
         if self.leader is None:
             self.times_ns.extend(times_ns)
         self.values.extend(values)
+
+    def add_latency(self, times_ns: IntArray, log_ns: IntArray) -> None:
+        """Record log_time - time of the messages just added (if this column keeps them)."""
+        if self.latency is not None:
+            self.latency.extend((log_ns - times_ns).astype(np.float64) * 1e-9)
 
     def times_size(self) -> int:
         return self.values.size if self.leader is not None else self.times_ns.size
@@ -519,6 +535,7 @@ def read_columns(
     stats: ChannelStats | None = None,
     time_source: str = "auto",
     workers: int | None = None,
+    latency_of: Selector | None = None,
 ) -> tuple[dict[Selector, Column], dict[int, tuple[Schema | None, Channel]]]:
     """One pass over the file: gather the fields of the selectors whose layout is supported.
 
@@ -529,7 +546,8 @@ def read_columns(
     (header.stamp where the layout has one, else the publish time where it is set, else the
     log time). With ``stats`` given, every channel's messages are counted there; the header
     and metadata go into ``report``. Chunks are decompressed and CRC-checked ahead in
-    ``workers`` threads (default: one when there are two cores or more).
+    ``workers`` threads (default: one when there are two cores or more). The column of
+    ``latency_of`` also keeps each message's log_time - time (``Column.latency``, s).
     """
     if workers is None:
         workers = 1 if (os.cpu_count() or 1) > 1 else 0
@@ -537,6 +555,8 @@ def read_columns(
     channels: dict[int, tuple[Schema | None, Channel]] = {}
     plan_of: dict[int, list[tuple[Selector, Plan | None]]] = {}
     columns = {sel: Column() for sels in plans.values() for sel in sels}
+    if latency_of in columns:
+        columns[latency_of].latency = Growing(np.float64)
 
     def register(channel: Channel) -> None:
         schema = schemas.get(channel.schema_id)
@@ -608,6 +628,7 @@ def read_columns(
                         idx = s[good][:, None] + 4 + np.arange(plan.width)
                         vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
                     col.add(t := times_of(col, None, logs, pubs), vals, given.get(id(col.leader)))
+                    col.add_latency(t, logs)
                     given[id(col)] = t
                     continue
                 key = (plan.index, plan.name)
@@ -636,11 +657,13 @@ def read_columns(
                         vals[:, plan.array],
                         given.get(id(col.leader)),
                     )
+                    col.add_latency(t, logs)
                     given[id(col)] = t
                     continue
                 col.unparsed += int((~good).sum())
                 t = times_of(col, stamp[good], logs[good], pubs[good])
                 col.add(t, vals[good, plan.array], given.get(id(col.leader)))
+                col.add_latency(t, logs[good])
                 given[id(col)] = t
 
     loose: list[Message] = []

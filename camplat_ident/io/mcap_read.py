@@ -102,6 +102,9 @@ class Signal:
         "header", "publish" or "log", the time base actually used.
     origin_ns : int
         The time (ns) that time_s counts from; the same for all signals of one read.
+    latency_s : (n,) float64 or None
+        Each message's log_time minus its time on the chosen base (s): read for the signal
+        asked for as ``latency_of`` only (the results log stamps estimates with it).
     """
 
     selector: Selector
@@ -109,6 +112,7 @@ class Signal:
     values: NDArray[np.float64]
     time_source: str
     origin_ns: int = 0
+    latency_s: NDArray[np.float64] | None = None
 
 
 def _open(path: Path) -> Any:
@@ -163,7 +167,10 @@ def _same_memory(a: NDArray[Any], b: NDArray[Any]) -> bool:
 
 
 def _scan_all(
-    path: Path, plans: dict[str, tuple[Selector, ...]], time_source: str = "auto"
+    path: Path,
+    plans: dict[str, tuple[Selector, ...]],
+    time_source: str = "auto",
+    latency_of: Selector | None = None,
 ) -> tuple[LogInfo, dict[Selector, Any]]:
     """One compiled pass over the chunks: the log's facts and the columns of ``plans``."""
     from camplat_ident.io.columnar import ChannelStats, read_columns
@@ -171,7 +178,9 @@ def _scan_all(
     report = ScanReport()
     stats = ChannelStats()
     with _open(path) as f:
-        columns, channels = read_columns(f, plans, report, stats, time_source)
+        columns, channels = read_columns(
+            f, plans, report, stats, time_source, latency_of=latency_of
+        )
     if report.header is None and not channels:
         msg = f"{path}: cannot read the log ({report.stop_reason or 'no records'})"
         raise LogError(msg)
@@ -214,18 +223,21 @@ class LogScan:
     selectors: tuple[Selector, ...]
     time_source: str
     columns: dict[Selector, Any]
+    latency_of: Selector | None = None
 
 
 def scan_log(
     path: str | Path,
     selectors: list[Selector] | tuple[Selector, ...] = (),
     time_source: str = "auto",
+    latency_of: Selector | None = None,
 ) -> LogScan:
     """The log's facts and, in the same pass, the columns of ``selectors`` (those that exist;
-    a guess of the selectors costs nothing when it turns out wrong)."""
+    a guess of the selectors costs nothing when it turns out wrong); ``latency_of``: the
+    selector whose messages' log_time - time is kept too (see :class:`Signal`)."""
     _check_time_source(time_source)
-    info, columns = _scan_all(Path(path), _plans(list(selectors)), time_source)
-    return LogScan(info, tuple(selectors), time_source, columns)
+    info, columns = _scan_all(Path(path), _plans(list(selectors)), time_source, latency_of)
+    return LogScan(info, tuple(selectors), time_source, columns, latency_of)
 
 
 def read_info(path: str | Path) -> LogInfo:
@@ -382,8 +394,10 @@ def read_signals(
     fast: bool = True,
     info: LogInfo | None = None,
     scan: LogScan | None = None,
+    latency_of: Selector | None = None,
 ) -> list[Signal]:
-    """Extract each selector's values and times from a log.
+    """Extract each selector's values and times from a log (and, for ``latency_of``, its
+    messages' log_time - time: :class:`Signal`).
 
     Common layouts (JointState, Float64/32 in CDR) are read by the columnar reader; everything
     else, and any message it cannot parse, by the stock decoders, with the same result.
@@ -401,10 +415,14 @@ def read_signals(
     columns = None
     if scan is not None:
         info = scan.info
-        if scan.time_source == time_source and all(sel in scan.selectors for sel in selectors):
+        if (
+            scan.time_source == time_source
+            and all(sel in scan.selectors for sel in selectors)
+            and scan.latency_of == latency_of
+        ):
             columns = scan.columns
     if info is None:  # one pass for the facts and the columns together
-        scan = scan_log(path, selectors if fast else [], time_source)
+        scan = scan_log(path, selectors if fast else [], time_source, latency_of)
         info, columns = scan.info, (scan.columns if fast else None)
     for sel in selectors:
         if info.channel(sel.topic) is None:
@@ -417,10 +435,10 @@ def read_signals(
             )
             raise SelectorError(msg)
     if fast:
-        signals = _read_fast(Path(path), info, selectors, time_source, columns)
+        signals = _read_fast(Path(path), info, selectors, time_source, columns, latency_of)
         if signals is not None:
             return signals
-    return _read_stock(path, info, selectors, time_source)
+    return _read_stock(path, info, selectors, time_source, latency_of)
 
 
 def _read_fast(
@@ -429,10 +447,11 @@ def _read_fast(
     selectors: list[Selector],
     time_source: str,
     columns: dict[Selector, Any] | None = None,
+    latency_of: Selector | None = None,
 ) -> list[Signal] | None:
     """The columnar path; None when some selector's layout is not supported."""
     if columns is None:
-        columns = _scan_all(path, _plans(selectors), time_source)[1]
+        columns = _scan_all(path, _plans(selectors), time_source, latency_of)[1]
     if any(columns[sel].unparsed for sel in selectors):
         return None
     out = []
@@ -453,17 +472,23 @@ def _read_fast(
         if same is not None and (_same_memory(same, t) or np.array_equal(same, t)):
             t = same
         shared.setdefault(sel.topic, t)
-        out.append(Signal(sel, np.zeros(0), values, src))
+        latency = col.latency.view() if col.latency is not None and sel == latency_of else None
+        out.append(Signal(sel, np.zeros(0), values, src, latency_s=latency))
         stamps_ns.append(t)
     return _relative(out, stamps_ns)
 
 
 def _read_stock(
-    path: str | Path, info: LogInfo, selectors: list[Selector], time_source: str
+    path: str | Path,
+    info: LogInfo,
+    selectors: list[Selector],
+    time_source: str,
+    latency_of: Selector | None = None,
 ) -> list[Signal]:
     """Decode every message with the stock decoders and resolve the selectors."""
     topics = sorted({s.topic for s in selectors})
     times: list[list[float]] = [[] for _ in selectors]
+    logs: list[list[int]] = [[] for _ in selectors]
     values: list[list[float]] = [[] for _ in selectors]
     sources: list[set[str]] = [set() for _ in selectors]
     for channel, message, decoded in iter_decoded(path, topics):
@@ -498,6 +523,7 @@ def _read_stock(
             else:
                 t, src = message.log_time, "log"
             times[i].append(t)
+            logs[i].append(message.log_time)
             values[i].append(number)
             sources[i].add(src)
     out = []
@@ -506,7 +532,19 @@ def _read_stock(
             msg = f"{info.path}: topic {sel.topic} has no messages"
             raise SelectorError(msg)
         src = sources[i].pop() if len(sources[i]) == 1 else "mixed"
-        out.append(Signal(sel, np.zeros(0), np.asarray(values[i], dtype=np.float64), src))
+        latency = None
+        if sel == latency_of:
+            delay = np.asarray(logs[i], dtype=np.int64) - np.asarray(times[i], dtype=np.int64)
+            latency = delay.astype(np.float64) * 1e-9
+        out.append(
+            Signal(
+                sel,
+                np.zeros(0),
+                np.asarray(values[i], dtype=np.float64),
+                src,
+                latency_s=latency,
+            )
+        )
     return _relative(out, [np.asarray(t, dtype=np.int64) for t in times])
 
 

@@ -177,16 +177,26 @@ def trajectories_csv(result: AnalysisResult) -> str:
 
 
 def _results_channels(result: AnalysisResult) -> list[ChannelData]:
-    stamps, cols, resets = [], [], []
+    """The estimates as one channel: header.stamp the sample's own stamp and log_time its
+    source angle message's log_time, both in exact integer ns (a log without exact stamps,
+    arrays given from Python, falls back to the float seconds)."""
+    stamps, logs, cols, resets = [], [], [], []
     for seg in result.segments:
         out = seg.replay.outputs
-        t = seg.t_start_s + seg.replay.sample_index * seg.axis.sample_time_s
-        stamps.append(np.round(t * 1e9).astype(np.int64))
+        index = seg.replay.sample_index
+        if seg.stamps is not None:
+            stamps.append(seg.stamps.stamp_ns(index))
+            logs.append(seg.stamps.log_time_ns(index))
+        else:
+            t = seg.t_start_s + index * seg.axis.sample_time_s
+            stamps.append(np.round(t * 1e9).astype(np.int64))
+            logs.append(stamps[-1])
         cols.append(m.estimate_columns(out))
         resets.append(out[:, kernel.OUT_RESETS].astype(np.int64))
     stamp = np.concatenate(stamps)
     columns = [np.ascontiguousarray(np.concatenate(c)) for c in zip(*cols, strict=True)]
     payloads = m.encode_estimates("ros2", stamp, columns, np.concatenate(resets))
+    log_time = np.concatenate(logs)
     return [
         ChannelData(
             RESULTS_TOPIC,
@@ -194,7 +204,7 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
             m.ESTIMATES.name,
             "ros2msg",
             m.ESTIMATES.msgdef.encode(),
-            stamp,
+            log_time,
             stamp,
             payloads,
         )
@@ -229,8 +239,9 @@ def write_outputs(
 
     try:
         say("writing outputs")
-        put("summary.json", summary_json(result).encode())
-        put("bounds.toml", bounds_toml(result).encode())
+        summary_text, bounds_text = summary_json(result), bounds_toml(result)
+        put("summary.json", summary_text.encode())
+        put("bounds.toml", bounds_text.encode())
         put("trajectories.csv", trajectories_csv(result).encode())
         tmp_mcap = out / f".results.mcap.{os.getpid()}.part"
         temps["results.mcap"] = str(tmp_mcap)
@@ -238,7 +249,14 @@ def write_outputs(
             tmp_mcap,
             _results_channels(result),
             library=f"camplat-ident {__version__}",
-            metadata={"camplat_ident": {"source": ", ".join(f.path for f in result.logs)}},
+            metadata={
+                "camplat_ident": {
+                    "source": ", ".join(f.path for f in result.logs),
+                    "tool": f"camplat-ident {__version__}",
+                },
+                "camplat_ident.summary": {"summary.json": summary_text},
+                "camplat_ident.bounds": {"bounds.toml": bounds_text},
+            },
         )
         say("drawing figures")
         figures: dict[str, bytes | None] = {
