@@ -49,12 +49,15 @@ from camplat_ident.estimation.batch import (
 )
 from camplat_ident.fit import (
     benchmark_force_error,
+    compare_windows,
     free_run_fit,
     gradient,
+    residual_autocorrelation,
     smoothed_signals,
     steady_directions,
     torque_fit,
     velocities,
+    window_starts,
 )
 from camplat_ident.model import (
     AxisConstants,
@@ -94,6 +97,7 @@ TRUST_TORQUE = 0.5
 MIN_UPDATES = 500
 SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
 FIGURE_POINTS = 4000  # points per plotted series
+FREE_RUN_WINDOW_S = 1.0  # windows of the free-run fit and of validation.png (compare)
 WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_replay
 
 
@@ -122,6 +126,13 @@ class SegmentAnalysis:
     batch: BatchEstimate | None = None  # the batch reference estimate (None: none possible)
     certificate: Certificate | None = None  # the stability check of the recommended bounds
     stamps: SampleStamps | None = None  # the samples' exact stamps and log times (ns)
+    # the head of the segment replayed from the default initial guess, as the online object
+    # starts on the platform (Fig. 2's convergence; the reported replay starts warm)
+    cold_start: ReplayResult | None = None
+    # MATLAB's compare and resid: free-run windows simulated with the online estimate at their
+    # start (fit.compare_windows) and the torque residual's autocorrelation
+    compare: tuple[dict[str, Any], ...] = ()
+    residual: dict[str, Any] | None = None
 
     @property
     def t_start_s(self) -> float:
@@ -417,9 +428,12 @@ def batch_start(options: EstimatorOptions, batch: BatchEstimate) -> EstimatorOpt
 class _Updates:
     """The informative updates of a replay, gathered block by block (replay's ``on_block``):
     sample index, p_hat (float32, 16 bytes instead of the 184 of a full output row) and the
-    a-priori error, and how many had a positive velocity estimate."""
+    a-priori error, and how many had a positive velocity estimate; and p_hat after each
+    sample of ``watch`` (``watched``, NaN until seen)."""
 
-    def __init__(self, n_samples: int) -> None:
+    def __init__(self, n_samples: int, watch: NDArray[np.int64] | None = None) -> None:
+        self.watch = np.zeros(0, dtype=np.int64) if watch is None else watch
+        self.watched = np.full((self.watch.size, 4), np.nan)
         self.index = np.empty(n_samples, dtype=np.int64 if n_samples >= 2**31 else np.int32)
         self.p = np.empty((n_samples, 4), dtype=np.float32)  # pages touched only when written
         self.eps = np.empty(n_samples, dtype=np.float32)
@@ -434,6 +448,9 @@ class _Updates:
         self.eps[c : c + m] = rows[upd, kernel.OUT_EPS]
         self.n_positive_velocity += int((rows[upd, kernel.OUT_VEL] > 0).sum())
         self.count += m
+        if self.watch.size:
+            seen = (self.watch >= k0) & (self.watch < k0 + rows.shape[0])
+            self.watched[seen] = rows[self.watch[seen] - k0, kernel.OUT_J : kernel.OUT_TU + 1]
 
 
 def assess_segment(
@@ -466,8 +483,19 @@ def assess_segment(
         offset_cos,
         BatchOptions(saturation_current_a=options.gate.saturation_current_a),
     )
-    updates = _Updates(n_samples)
+    length = round(FREE_RUN_WINDOW_S / axis.sample_time_s)
+    starts = window_starts(n_samples, length)
+    # the compare windows are simulated with the estimate before their first sample
+    updates = _Updates(n_samples, np.maximum(starts - 1, 0))
     stride = 1 if max_rows is None else max(1, math.ceil(n_samples / max(max_rows, 2)))
+    head = min(n_samples, WARMUP_SAMPLES)
+    cold = replay(
+        angle_rad[:head],
+        current_a[:head],
+        axis,
+        options,
+        stride=max(1, math.ceil(head / FIGURE_POINTS)),
+    )
     started = batch_start(options, batch) if batch is not None else None
     if started is not None:
         options = started
@@ -517,6 +545,7 @@ def assess_segment(
     std = np.sqrt(s_cov**2 + np.nan_to_num(s_traj) ** 2)
     p_late = updates.p[int(0.75 * n_upd)].astype(np.float64) if n_upd else None
     frac_pos = updates.n_positive_velocity / n_upd if n_upd else 0.0
+    window_p = updates.watched
     del updates, p_conv, upd_idx, ramp  # the fits below need the memory
     fit: dict[str, Any] = {
         "one_step_rms_error": math.sqrt(sigma2) if np.isfinite(sigma2) else None,
@@ -527,9 +556,29 @@ def assess_segment(
     km = axis.km_nm_per_a
     gate = options.gate.min_speed_rad_s
     fit.update(torque_fit(p_hat, km, angle_rad, current_a, T, offset_cos, gate, cutoff, smoothed))
-    fit.update(free_run_fit(p_hat, km, angle_rad, current_a, T, offset_cos, 1.0, cutoff, smoothed))
+    fit.update(
+        free_run_fit(
+            p_hat, km, angle_rad, current_a, T, offset_cos, FREE_RUN_WINDOW_S, cutoff, smoothed
+        )
+    )
     friction = friction_points(smoothed, T, km, p_hat, phases[0] if phases else None)
+    compare = compare_windows(
+        window_p,
+        km,
+        angle_rad,
+        current_a,
+        T,
+        offset_cos,
+        starts,
+        length,
+        cutoff,
+        smoothed,
+    )
     del smoothed
+    fit["compare_fit_percent"] = [w["fit_percent"] for w in compare]
+    residual = residual_autocorrelation(
+        p_hat, km, angle_rad, current_a, T, offset_cos, gate, cutoff
+    )
     fit["benchmark_relative_force_error"] = benchmark_force_error(
         p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos
     )
@@ -691,4 +740,7 @@ def assess_segment(
         friction=friction,
         batch=batch,
         certificate=certificate,
+        cold_start=cold,
+        compare=tuple(compare),
+        residual=residual,
     )

@@ -443,3 +443,119 @@ def benchmark_force_error(
     f = decimated(km * fill_nan(current)[49:])
     model = np.column_stack(cols) @ np.asarray(p, dtype=np.float64)
     return float(np.linalg.norm(f - model) / np.linalg.norm(f))
+
+
+COMPARE_WINDOWS = 3  # free-run windows shown per segment in validation.png
+RESIDUAL_MAX_LAG_S = 0.5  # lags of the residual autocorrelation shown
+RESIDUAL_SAMPLES = 400_000  # samples (the segment's middle) the autocorrelation is taken on
+RESIDUAL_BAND_Z = 2.576  # the 99 % band of a white residual: +-z/sqrt(N)
+
+
+def window_starts(n: int, length: int, n_windows: int = COMPARE_WINDOWS) -> NDArray[np.int64]:
+    """First samples of ``n_windows`` windows of ``length`` samples, each centred in one of
+    n_windows equal parts of n samples (none at the very start, where a replay converges)."""
+    if n < length + 2 or n_windows < 1:
+        return np.zeros(0, dtype=np.int64)
+    part = (n - length) / n_windows
+    return np.array([round(part * (w + 0.5)) for w in range(n_windows)], dtype=np.int64)
+
+
+def compare_windows(
+    parameters: FloatArray,
+    km: float,
+    angle: FloatArray,
+    current: FloatArray,
+    sample_time_s: float,
+    offset_cos: bool,
+    starts: NDArray[np.int64],
+    length: int,
+    cutoff_hz: float = 20.0,
+    smoothed: tuple[FloatArray, FloatArray] | None = None,
+) -> list[dict[str, Any]]:
+    """MATLAB's ``compare``: the identified plant simulated from the measured state over the
+    windows ``starts`` (``length`` samples each), against the measured angle.
+
+    ``parameters`` is (4,), one model, or (len(starts), 4), one per window (the online
+    estimate at the window's first sample has seen no sample of the window: a held-out
+    prediction). Returns per window ``start`` (sample), ``time_s`` (from the window's
+    start), ``measured``, ``simulated`` (angle) and ``fit_percent``, MATLAB's NRMSE fit
+    100 (1 - ||y - y_sim|| / ||y - mean y||). ``smoothed``: :func:`smoothed_signals`.
+    """
+    if starts.size == 0:
+        return []
+    phi_s, _ = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
+    cur = fill_nan(current)
+    meas = fill_nan(angle)
+    table = np.asarray(parameters, dtype=np.float64)
+    out: list[dict[str, Any]] = []
+    for w, k0 in enumerate(starts):
+        p = np.ascontiguousarray(table if table.ndim == 1 else table[w])
+        if not (np.all(np.isfinite(p)) and p[0] > 0):
+            continue
+        sim = np.empty((1, length))
+        one = starts[w : w + 1]
+        v0 = velocities(phi_s, one, sample_time_s)
+        free_run_windows(p, km, sample_time_s, offset_cos, phi_s[one], v0, one, length, cur, sim)
+        y = meas[k0 : k0 + length]
+        spread = float(np.linalg.norm(y - y.mean()))
+        miss = float(np.linalg.norm(y - sim[0]))
+        out.append(
+            {
+                "start": int(k0),
+                "time_s": np.arange(length) * sample_time_s,
+                "measured": y.copy(),
+                "simulated": sim[0],
+                "fit_percent": 100.0 * (1.0 - miss / spread) if spread > 0 else math.nan,
+            }
+        )
+    return out
+
+
+def residual_autocorrelation(
+    parameters: FloatArray,
+    km: float,
+    angle: FloatArray,
+    current: FloatArray,
+    sample_time_s: float,
+    offset_cos: bool,
+    min_speed: float,
+    cutoff_hz: float = 20.0,
+    max_lag_s: float = RESIDUAL_MAX_LAG_S,
+    max_samples: int = RESIDUAL_SAMPLES,
+) -> dict[str, Any] | None:
+    """MATLAB's ``resid``: the autocorrelation of the torque residual km*I - tau_model (the
+    torque fit's, samples where the axis moves) at lags 0..max_lag_s, and the 99 % band of a
+    white residual, +-2.58/sqrt(N). A residual outside the band at short lags is coloured:
+    filtering and unmodelled dynamics; the covariance of the bounds accounts for it.
+
+    Taken on at most ``max_samples`` samples from the middle of the signal; None when fewer
+    than 100 moving samples.
+    """
+    n = angle.size
+    if n > max_samples:
+        a0 = (n - max_samples) // 2
+        angle, current = angle[a0 : a0 + max_samples], current[a0 : a0 + max_samples]
+    phi, v, acc, cur = smoothed_derivatives(angle, current, sample_time_s, cutoff_hz)
+    p = np.asarray(parameters, dtype=np.float64)
+    g = np.cos(phi) if offset_cos else np.ones_like(phi)
+    e = km * cur - (p[0] * acc + p[1] * v + p[2] * np.sign(v) + p[3] * g)
+    moving = (np.abs(v) > min_speed) & np.isfinite(angle) & np.isfinite(current)
+    count = int(moving.sum())
+    if count < 100:
+        return None
+    e = np.where(moving, e - e[moving].mean(), 0.0)
+    m = moving.astype(np.float64)
+    max_lag = max(1, min(round(max_lag_s / sample_time_s), count // 4))
+    # all lags at once by FFT: sum_k e_k e_{k+l} over pairs where both samples move
+    size = 1 << math.ceil(math.log2(2 * e.size))
+    fe, fm = np.fft.rfft(e, size), np.fft.rfft(m, size)
+    num = np.fft.irfft(fe * np.conj(fe), size)[: max_lag + 1]
+    pairs = np.fft.irfft(fm * np.conj(fm), size)[: max_lag + 1]
+    pairs = np.maximum(np.rint(pairs), 1.0)
+    acf = (num / pairs) / (num[0] / pairs[0])
+    return {
+        "lag_s": np.arange(max_lag + 1) * sample_time_s,
+        "acf": acf,
+        "band": RESIDUAL_BAND_Z / math.sqrt(count),
+        "n_samples": count,
+    }

@@ -26,6 +26,7 @@ from camplat_ident.align import (
     to_grid,
 )
 from camplat_ident.analysis import (
+    FREE_RUN_WINDOW_S,
     PARAMS,
     SATURATION_FRACTION,
     SegmentAnalysis,
@@ -38,8 +39,10 @@ from camplat_ident.errors import DataError, OptionError
 from camplat_ident.fit import (
     benchmark_force_error,
     benchmark_simulation_error,
+    compare_windows,
     free_run_fit,
     torque_fit,
+    window_starts,
 )
 from camplat_ident.io.mcap_read import (
     LogInfo,
@@ -149,6 +152,8 @@ class AnalysisResult:
     command: str = ""
     warnings: tuple[str, ...] = field(default=())
     validation: tuple[dict[str, Any], ...] = field(default=())
+    # per validation row: the free-run windows of fit.compare_windows (validation.png)
+    validation_windows: tuple[dict[str, Any], ...] = field(default=())
 
     def summary(self) -> dict[str, Any]:
         """The content of summary.json."""
@@ -619,7 +624,11 @@ def analyze_logs(
     top_warnings = [w for f in facts for w in f.warnings]
     if len({round(k, 12) for k in kms}) > 1:
         top_warnings.append(f"logs disagree on km: {sorted(set(kms))}")
-    validation = [row for v in validate for row in _validate(Path(v), opts, segments, say)]
+    validation, traces = [], []
+    for v in validate:
+        rows, windows = _validate(Path(v), opts, segments, say)
+        validation.extend(rows)
+        traces.extend(windows)
     return AnalysisResult(
         kms[0],
         float(np.median(sample_times)),
@@ -628,16 +637,19 @@ def analyze_logs(
         command,
         tuple(top_warnings),
         tuple(validation),
+        tuple(traces),
     )
 
 
 def _validate(
     path: Path, opts: AnalyzeOptions, segments: list[SegmentAnalysis], say: Callable[[str], None]
-) -> list[dict[str, Any]]:
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Each analysed segment's parameters, the replay's and the batch fit's (``parameters_from``
-    "LABEL (batch)"), applied to every piece of a validation log."""
+    "LABEL (batch)"), applied to every piece of a validation log: the rows of
+    ``AnalysisResult.validation`` and the compare windows (``validation_windows``)."""
     _, pieces, km, T = _read_log(path, dataclasses.replace(opts, labels=()), say)
     rows = []
+    traces = []
     sources = []
     for seg in segments:
         sources.append((seg.label, seg, seg.parameters("replay")))
@@ -652,11 +664,31 @@ def _validate(
             ).gate.min_speed_rad_s
             torque = torque_fit(p, km, piece.angle, piece.current, T, offset_cos, gate)
             free = free_run_fit(p, km, piece.angle, piece.current, T, offset_cos)
+            length = round(FREE_RUN_WINDOW_S / T)
+            windows = compare_windows(
+                p,
+                km,
+                piece.angle,
+                piece.current,
+                T,
+                offset_cos,
+                window_starts(piece.angle.size, length),
+                length,
+            )
+            segment = piece.label or f"segment-{i + 1}"
+            traces.append(
+                {
+                    "parameters_from": source,
+                    "log": str(path),
+                    "segment": segment,
+                    "windows": windows,
+                }
+            )
             rows.append(
                 {
                     "parameters_from": source,
                     "log": str(path),
-                    "segment": piece.label or f"segment-{i + 1}",
+                    "segment": segment,
                     "t_start_s": float(piece.time_s[0]),
                     "t_end_s": float(piece.time_s[-1]),
                     "relative_force_error": benchmark_force_error(
@@ -668,9 +700,10 @@ def _validate(
                     "simulation_rms_error": benchmark_simulation_error(
                         p, km, piece.angle, piece.current, T, offset_cos
                     ),
+                    "compare_fit_percent": [w["fit_percent"] for w in windows],
                 }
             )
-    return rows
+    return rows, traces
 
 
 def _with_warning(seg: SegmentAnalysis, text: str) -> SegmentAnalysis:

@@ -230,6 +230,10 @@ def analyze(
     export: Annotated[
         Path | None, typer.Option(help="Also write the identified models as JSON here.")
     ] = None,
+    dpi: Annotated[
+        int, typer.Option(help="Resolution of the PNG figures (e.g. 300 for print).")
+    ] = 110,
+    svg: Annotated[bool, typer.Option("--svg", help="Also write each figure as SVG.")] = False,
 ) -> None:
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
     figures, summary and bounds."""
@@ -242,6 +246,7 @@ def analyze(
     if jobs is not None:
         _at_least(jobs, 1, "--jobs")
     _at_least(max_rows, 0, "--max-rows")
+    _at_least(dpi, 20, "--dpi")
     args = ["camplat-ident", "analyze", *map(str, logs), "--out", str(out)]
     given = {
         "--angle": angle,
@@ -286,7 +291,7 @@ def analyze(
             validate=validate or (),
             jobs=jobs or os.cpu_count() or 1,
         )
-        write_outputs(result, out, progress)
+        write_outputs(result, out, progress, dpi=dpi, svg=svg)
         if export is not None:
             _write_model(export, result)
     except CamplatError as err:

@@ -171,14 +171,123 @@ def test_results_mcap_keeps_source_log_times_and_exact_epoch_stamps(tmp_path: Pa
 
 
 def test_figures_and_report(sample_report: Path) -> None:
-    for name in ("parameters.png", "friction_offset.png", "tracking.png"):
+    for name in ("parameters.png", "friction_offset.png", "tracking.png", "validation.png"):
         data = (sample_report / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     html = (sample_report / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 3
+    assert html.count("data:image/png;base64,") >= 5
+    # the verdict first, then warnings, results, figures; the log's facts after the results
+    order = [html.index(h) for h in ("<h2>Verdict", "<h2>Results per segment", "<h2>Figures")]
+    assert order == sorted(order) and html.index("<h2>Logs: facts") > order[-1]
+    assert "check-bounds bounds.toml --config 2c" in html
+    assert "simulate --out check.mcap --config 4c --bounds bounds.toml" in html
     assert 'src="http' not in html and "<link" not in html  # self-contained
     assert "camplat-ident analyze" in html  # the reproducing command
     assert "/camplat/joint_states" in html and "2c" in html
+
+
+def test_report_lists_each_warning_once_and_says_what_to_do(tmp_path: Path) -> None:
+    """A segment whose unbalance is not excited: the verdict withholds its bounds and names
+    the experiment that would identify it; every warning appears once."""
+    from camplat_ident.report.html import _NEXT_EXPERIMENT
+
+    exp = lf.experiment(6.0)
+    log = tmp_path / "short.mcap"
+    write_experiment(log, exp)
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["analyze", str(log), "-o", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    html = (out / "report.html").read_text()
+    import html as html_lib
+
+    text = html_lib.unescape(html)
+    for seg in summary["segments"]:
+        for w in seg["warnings"]:
+            assert text.count(f"{seg['label']}: {w}") == 1
+        for name, b in seg["bounds"].items():
+            if b is None:
+                assert _NEXT_EXPERIMENT[name] in text
+
+
+def test_fig3c_shows_both_directions_when_the_log_has_them(tmp_path: Path) -> None:
+    from camplat_ident.report import figures
+
+    exp = run_experiment(
+        [load_config("2c")], ExperimentOptions(duration_s=12.0, profile="ramp", seed=2)
+    )
+    log = tmp_path / "ramp.mcap"
+    write_experiment(log, exp)
+    (seg,) = analyze_logs([log]).segments
+    assert {d["sign"] for d in seg.friction["directions"]} == {1, -1}
+    fig = figures.friction_offset_figure(seg)
+    top, below = fig.axes[:2]
+    labels = top.get_legend_handles_labels()[1]
+    assert "km·I, moving +" in labels and "km·I, moving −" in labels
+    assert sum(lab.startswith("model, moving") for lab in labels) == 2
+    assert below.get_legend_handles_labels()[1] == ["τ̂d (Kalman)"]  # on its own axis
+    assert "g(φ) = cos φ" in top.get_title()
+    figures.close(fig)
+
+
+def test_svg_and_dpi(tmp_path: Path) -> None:
+    log = tmp_path / "short.mcap"
+    write_experiment(log, lf.experiment(6.0))
+    sizes = {}
+    for dpi in (60, 200):
+        out = tmp_path / f"out{dpi}"
+        args = ["analyze", str(log), "-o", str(out), "--quiet", "--dpi", str(dpi), "--svg"]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        for stem in ("parameters", "friction_offset", "validation", "poles"):
+            svg = (out / f"{stem}.svg").read_text()
+            assert svg.lstrip().startswith("<?xml") and "<svg" in svg
+        from PIL import Image
+
+        with Image.open(out / "parameters.png") as image:
+            sizes[dpi] = image.size
+    assert sizes[200][0] == pytest.approx(sizes[60][0] * 200 / 60, rel=0.02)
+    out = tmp_path / "out60"  # a later run without --svg removes the stale SVGs
+    assert runner.invoke(app, ["analyze", str(log), "-o", str(out), "--quiet"]).exit_code == 0
+    assert not list(out.glob("*.svg"))
+    bad = runner.invoke(app, ["analyze", str(log), "-o", str(out), "--dpi", "0"])
+    assert bad.exit_code == 2
+
+
+def test_cold_start_and_compare_windows() -> None:
+    """Fig. 2's cold start begins at the default initial guess, as the online object does;
+    the compare windows are simulated with the online estimate at their first sample."""
+    from camplat_ident import kernel
+    from camplat_ident.fit import compare_windows
+    from camplat_ident.options import EstimatorOptions
+
+    result = analyze_logs([SAMPLE])
+    every_row = analyze_logs([SAMPLE], AnalyzeOptions(max_rows=None))
+    guess = EstimatorOptions().rls.initial
+    for seg, whole in zip(result.segments, every_row.segments, strict=True):
+        assert seg.cold_start is not None
+        first = seg.cold_start.outputs[0, kernel.OUT_J : kernel.OUT_J + 4]
+        np.testing.assert_allclose(first, guess.as_array(), rtol=1e-12)
+        assert len(seg.compare) == 3
+        w = seg.compare[1]
+        p = whole.replay.outputs[w["start"] - 1, kernel.OUT_J : kernel.OUT_J + 4]
+        length = w["measured"].size
+        again = compare_windows(
+            p,
+            seg.axis.km_nm_per_a,
+            seg.angle_rad,
+            seg.current_a,
+            seg.axis.sample_time_s,
+            True,
+            np.array([w["start"]]),
+            length,
+            seg.batch.cutoff_hz if seg.batch else 20.0,
+        )
+        np.testing.assert_array_equal(again[0]["simulated"], w["simulated"])
+        np.testing.assert_array_equal(w["measured"], seg.angle_rad[w["start"] :][:length])
+        resid = seg.residual
+        assert resid is not None and resid["acf"][0] == pytest.approx(1.0)
+        assert resid["band"] == pytest.approx(2.576 / math.sqrt(resid["n_samples"]))
 
 
 def test_python_api_dataframes() -> None:

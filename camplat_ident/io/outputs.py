@@ -212,10 +212,16 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
 
 
 def write_outputs(
-    result: AnalysisResult, out_dir: str | Path, progress: Callable[[str], None] | None = None
+    result: AnalysisResult,
+    out_dir: str | Path,
+    progress: Callable[[str], None] | None = None,
+    *,
+    dpi: int | None = None,
+    svg: bool = False,
 ) -> list[Path]:
-    """Write summary.json, bounds.toml, trajectories.csv, results.mcap, the figures and
-    report.html into ``out_dir`` (created if missing); returns the paths written."""
+    """Write summary.json, bounds.toml, trajectories.csv, results.mcap, the figures (PNG at
+    ``dpi``, default figures.DEFAULT_DPI; with ``svg`` an SVG beside each) and report.html
+    into ``out_dir`` (created if missing); returns the paths written."""
     from camplat_ident.report import figures as fig
     from camplat_ident.report.html import render
 
@@ -259,17 +265,25 @@ def write_outputs(
             },
         )
         say("drawing figures")
-        figures: dict[str, bytes | None] = {
-            "parameters.png": fig.parameters_png(result.segments, linear)
-        }
+        made = {"parameters": fig.parameters_figure(result.segments, linear)}
         for i, seg in enumerate(result.segments):
-            name = "friction_offset.png" if i == 0 else f"friction_offset_{i + 1}.png"
-            figures[name] = fig.friction_offset_png(seg, linear)
-        figures["tracking.png"] = fig.tracking_png(result.segments, linear)
-        figures["poles.png"] = fig.poles_png(result.segments)
-        for name, data in figures.items():
-            if data is not None:
-                put(name, data)
+            made[f"friction_offset_{i + 1}" if i else "friction_offset"] = (
+                fig.friction_offset_figure(seg, linear)
+            )
+        made["tracking"] = fig.tracking_figure(result.segments, linear)
+        made["validation"] = fig.validation_figure(
+            result.segments, result.validation_windows, linear
+        )
+        made["poles"] = fig.poles_figure(result.segments)
+        figures: dict[str, bytes | None] = {}
+        for stem, figure in made.items():
+            if figure is None:
+                continue
+            figures[f"{stem}.png"] = fig.encode(figure, "png", dpi or fig.DEFAULT_DPI)
+            put(f"{stem}.png", figures[f"{stem}.png"])
+            if svg:
+                put(f"{stem}.svg", fig.encode(figure, "svg"))
+            fig.close(figure)
         put("report.html", render(result, figures, linear).encode())
         umask = os.umask(0)
         os.umask(umask)
@@ -279,7 +293,13 @@ def write_outputs(
             os.replace(tmp, out / name)
             written.append(out / name)
         # figures of an earlier run that this run does not make (no reference, fewer segments)
-        for stale in [*out.glob("friction_offset*.png"), out / "tracking.png", out / "poles.png"]:
+        # (figures of this tool only: friction_offset*, and the other stems, PNG or SVG)
+        for stale in [
+            *out.glob("friction_offset*.png"),
+            *out.glob("friction_offset*.svg"),
+            *(out / f"{name}.png" for name in ("tracking", "poles", "validation")),
+            *(out / f"{name}.svg" for name in ("parameters", "tracking", "poles", "validation")),
+        ]:
             if stale not in written and stale.exists():
                 stale.unlink()
         return written

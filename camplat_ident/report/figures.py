@@ -1,10 +1,18 @@
-"""The report's figures, as PNG bytes (matplotlib, Agg backend, imported on use).
+"""The report's figures (matplotlib, Agg backend, imported on use): each function returns a
+matplotlib Figure (or None), :func:`encode` makes PNG or SVG bytes of it.
 
 parameters.png       Fig. 2: J_hat, d_hat, tau_c_hat, tau_u_hat over time per segment, the
-                     recommended bounds shaded, the truth dashed when the log states it.
-friction_offset.png  Fig. 3c: km*I over the angle while the axis moves, tau_d_hat, and the
-                     identified friction/offset model for both directions.
+                     recommended bounds shaded, the truth dashed when the log states it, and
+                     the cold start (the default initial guess, as on the platform) thin.
+friction_offset.png  Fig. 3c: km*I over the angle at constant velocity in each direction with
+                     the identified friction/offset model; below, the Kalman disturbance
+                     estimate tau_d_hat on its own axis.
 tracking.png         Fig. 3a/b: a step and a ramp of the reference with the angle, and errors.
+validation.png       MATLAB's compare and resid: measured and free-run simulated angle on
+                     windows (the online estimate at each window's start; the final estimate
+                     on --validate logs), and the torque residual's autocorrelation with the
+                     99 % band of a white residual.
+poles.png            The closed-loop poles over the recommended bound box.
 
 Plotted series are decimated to at most a few thousand points, so figure time does not grow
 with the log length.
@@ -14,6 +22,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -50,31 +59,60 @@ def _step(n: int) -> int:
     return max(1, n // MAX_POINTS)
 
 
-def _png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    import matplotlib.pyplot as plt
+DEFAULT_DPI = 110  # screen; --dpi 300 for print
 
-    plt.close(fig)
+
+def encode(fig: Any, fmt: str = "png", dpi: int = DEFAULT_DPI) -> bytes:
+    """The figure as PNG (at ``dpi``) or SVG bytes (vector; text kept as text)."""
+    import matplotlib
+
+    buf = io.BytesIO()
+    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "camplat-ident"}):
+        fig.savefig(buf, format=fmt, dpi=dpi, metadata={"Date": None} if fmt == "svg" else None)
     return buf.getvalue()
 
 
-def parameters_png(segments: Sequence[SegmentAnalysis], linear: bool = False) -> bytes:
-    """Fig. 2: parameter trajectories per segment with bounds and truth."""
+def close(fig: Any) -> None:
+    """Free a figure made here."""
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False) -> Any:
+    """Fig. 2: parameter trajectories per segment with bounds, truth and the cold start."""
+    plt = _pyplot()
     units, names = _units(linear), _names(linear)
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, layout="constrained")
     for si, seg in enumerate(segments):
         color = COLORS[si % len(COLORS)]
-        t = seg.t_start_s + seg.replay.sample_index * seg.axis.sample_time_s
+        T = seg.axis.sample_time_s
+        t = seg.t_start_s + seg.replay.sample_index * T
         k = _step(t.size)
+        cold = seg.cold_start
         for j, (ax, name) in enumerate(zip(axes, PARAMS, strict=True)):
             y = seg.replay.outputs[:, kernel.OUT_J + j]
-            ax.plot(t[::k], y[::k], color=color, lw=1.2, label=seg.label if j == 0 else None)
+            first = j == 0
+            ax.plot(t[::k], y[::k], color=color, lw=1.4, label=seg.label if first else None)
+            if cold is not None:
+                tc = seg.t_start_s + cold.sample_index * T
+                ax.plot(
+                    tc,
+                    cold.outputs[:, kernel.OUT_J + j],
+                    color=color,
+                    lw=0.8,
+                    ls=":",
+                    label=f"{seg.label}: cold start" if first else None,
+                )
             b = seg.bounds[name]
             if b is not None:
                 ax.fill_between([t[0], t[-1]], b[0], b[1], color=color, alpha=0.12, lw=0)
@@ -89,26 +127,26 @@ def parameters_png(segments: Sequence[SegmentAnalysis], linear: bool = False) ->
         if lows and highs:
             span = max(highs) - min(lows)
             ax.set_ylim(min(lows) - 0.5 * span, max(highs) + 0.5 * span)
-    axes[0].legend(loc="upper right", fontsize=8, title="segment (bounds shaded, truth dashed)")
+    fig.legend(
+        loc="outside right upper",
+        fontsize=8,
+        title="segment\n(bounds shaded,\ntruth dashed,\ncold start dotted)",
+        title_fontsize=8,
+    )
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("Estimated plant parameters (cf. Fig. 2)")
-    fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def poles_png(segments: Sequence[SegmentAnalysis]) -> bytes | None:
+def poles_figure(segments: Sequence[SegmentAnalysis]) -> Any:
     """The closed-loop poles of every (plant, estimate) pair of each segment's bound box
     (:mod:`camplat_ident.stability`), near z = 1 where they lie, with the unit circle; None
     when no segment has a certificate."""
     certs = [s.certificate for s in segments if s.certificate is not None]
     if not certs:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.8), layout="constrained")
     reach = 0.0
     for i, cert in enumerate(certs):
         z = cert.poles[np.isfinite(cert.poles)]
@@ -120,6 +158,7 @@ def poles_png(segments: Sequence[SegmentAnalysis]) -> bytes | None:
             z.imag,
             ".",
             ms=2,
+            rasterized=True,  # thousands of poles: an image inside the SVG
             color=COLORS[i % len(COLORS)],
             label=f"{cert.label}: {verdict}, max |z| = {cert.worst_spectral_radius:.5f}",
         )
@@ -131,75 +170,98 @@ def poles_png(segments: Sequence[SegmentAnalysis]) -> bytes | None:
     ax.set_xlabel("Re z")
     ax.set_ylabel("Im z")
     ax.set_title("Closed-loop poles: every plant against every estimate in the box", fontsize=10)
-    ax.legend(loc="upper left", fontsize=8)
+    fig.legend(loc="outside lower center", fontsize=8, ncols=2)
     ax.grid(True, lw=0.3)
-    return _png(fig)
+    return fig
 
 
-def friction_offset_png(seg: SegmentAnalysis, linear: bool = False) -> bytes:
-    """Fig. 3c: km*I over the angle while moving, tau_d_hat, and the identified model."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
+    """Fig. 3c: km*I over the angle at constant velocity per direction with the identified
+    model; the Kalman disturbance estimate below it on its own axis."""
+    plt = _pyplot()
     units = _units(linear)
     p = [seg.estimate[n] for n in PARAMS]
-    points = seg.friction or _friction_of(seg)
-    fig, ax = plt.subplots(figsize=(9, 5))
+    points = seg.friction
+    if not points or points.get("phi_range") is None:
+        return None
+    cos = seg.offset_model == OffsetModel.COS
+    g_text = "g(φ) = cos φ" if cos else "g = 1 (constant offset)"
+    fig, (ax, ax_d) = plt.subplots(
+        2, 1, figsize=(10, 7), sharex=True, height_ratios=(2, 1), layout="constrained"
+    )
     shown: list[np.ndarray] = []
+    seen = {d["sign"] for d in points["directions"]}
     for d in points["directions"]:
         sign = d["sign"]
-        color, label = ("black", "km·I, moving +") if sign > 0 else ("gray", "km·I, moving −")
-        ax.plot(d["phi"], d["torque"], ".", ms=1.5, color=color, label=label)
+        arrow = "+" if sign > 0 else "−"
+        color = "black" if sign > 0 else "tab:gray"
+        ax.plot(
+            d["phi"],
+            d["torque"],
+            ".",
+            ms=1.5,
+            color=color,
+            label=f"km·I, moving {arrow}",
+            rasterized=True,
+        )
         shown.append(d["torque"])
         lo, hi = points["phi_range"]
         grid = np.linspace(lo, hi, 200)
-        g = np.cos(grid) if seg.offset_model == OffsetModel.COS else np.ones_like(grid)
+        g = np.cos(grid) if cos else np.ones_like(grid)
         model = p[1] * sign * d["speed"] + p[2] * sign + p[3] * g
         ax.plot(
             grid,
             model,
             color="tab:red" if sign > 0 else "tab:orange",
-            lw=1.5,
-            label=f"model d·v + τc·sgn(v) + τu·g(φ), v {'+' if sign > 0 else '−'}",
+            lw=1.8,
+            label=f"model, moving {arrow} at {d['speed']:.3g} {units['angle']}/s",
         )
         shown.append(model)
-    idx = points["index"]
-    out_idx = np.clip(
-        np.searchsorted(seg.replay.sample_index, idx), 0, seg.replay.outputs.shape[0] - 1
-    )
-    tau_d = seg.replay.outputs[out_idx, kernel.OUT_TAUD]
-    ax.plot(points["phi"], tau_d, ".", ms=1, color="tab:green", label="τd estimate (Kalman)")
-    shown.append(tau_d)
-    values = np.concatenate(shown)
+    missing = [arrow for sign, arrow in ((1, "+"), (-1, "−")) if sign not in seen]
+    if missing:
+        ax.text(
+            0.01,
+            0.02,
+            "no constant-velocity motion in the "
+            + " or ".join(missing)
+            + " direction in this segment",
+            transform=ax.transAxes,
+            fontsize=8,
+            color="tab:gray",
+        )
+    values = np.concatenate(shown) if shown else np.zeros(0)
     values = values[np.isfinite(values)]
     if values.size:
         lo, hi = np.percentile(values, [0.5, 99.5])
         pad = 0.2 * (hi - lo) + 1e-12
         ax.set_ylim(lo - pad, hi + pad)
     ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel(f"angle [{units['angle']}]")
     ax.set_ylabel(f"torque [{units['torque']}]")
     ax.set_title(
-        f"Friction and offset torque at constant velocity, segment {seg.label} (cf. Fig. 3c)"
+        f"Friction and offset torque at constant velocity, segment {seg.label} (cf. Fig. 3c)\n"
+        f"model: d·v + τc·sgn(v) + τu·g(φ), {g_text}",
+        fontsize=10,
     )
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best", markerscale=6)
-    fig.tight_layout()
-    return _png(fig)
-
-
-def _friction_of(seg: SegmentAnalysis) -> dict[str, Any]:
-    """friction_points of a segment made without them (assess_segment stores them)."""
-    from camplat_ident.analysis import _phases, friction_points
-    from camplat_ident.fit import smoothed_signals
-
-    T = seg.axis.sample_time_s
-    smoothed = smoothed_signals(seg.angle_rad, seg.current_a, T, 20.0)
-    phases = _phases(seg.reference_rad, T)
-    p = np.array([seg.estimate[n] for n in PARAMS])
-    return friction_points(smoothed, T, seg.axis.km_nm_per_a, p, phases[0] if phases else None)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), markerscale=6)
+    idx = points["index"]
+    out_idx = np.clip(
+        np.searchsorted(seg.replay.sample_index, idx), 0, seg.replay.outputs.shape[0] - 1
+    )
+    tau_d = seg.replay.outputs[out_idx, kernel.OUT_TAUD]
+    ax_d.plot(
+        points["phi"], tau_d, ".", ms=1, color="tab:green", label="τ̂d (Kalman)", rasterized=True
+    )
+    ax_d.axhline(0.0, color="k", lw=0.5)
+    ax_d.set_ylabel(f"τ̂d [{units['torque']}]")
+    ax_d.set_title(
+        "Kalman disturbance estimate: the torque the model's feed-forward leaves", fontsize=9
+    )
+    ax_d.grid(alpha=0.3)
+    ax_d.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), markerscale=6)
+    ax_d.set_xlabel(f"angle [{units['angle']}]")
+    return fig
 
 
 def _windows(ref: NDArray[np.float64], T: float) -> tuple[slice | None, slice | None]:
@@ -224,18 +286,14 @@ def _windows(ref: NDArray[np.float64], T: float) -> tuple[slice | None, slice | 
     return step, ramp
 
 
-def tracking_png(segments: Sequence[SegmentAnalysis], linear: bool = False) -> bytes | None:
+def tracking_figure(segments: Sequence[SegmentAnalysis], linear: bool = False) -> Any:
     """Fig. 3a/b: one step and one ramp per segment with their tracking errors."""
     segs = [s for s in segments if s.reference_rad is not None]
     if not segs:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     units = _units(linear)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex="col")
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex="col", layout="constrained")
     for si, seg in enumerate(segs):
         assert seg.reference_rad is not None
         color = COLORS[si % len(COLORS)]
@@ -257,9 +315,87 @@ def tracking_png(segments: Sequence[SegmentAnalysis], linear: bool = False) -> b
         ax.set_ylabel(f"error [{units['angle']}]")
         ax.set_xlabel("time in window [s]")
         ax.grid(alpha=0.3)
-    if axes[0, 0].get_legend_handles_labels()[0]:
-        axes[0, 0].legend(fontsize=8, title="reference dashed")
-    elif axes[0, 1].get_legend_handles_labels()[0]:
-        axes[0, 1].legend(fontsize=8, title="reference dashed")
-    fig.tight_layout()
-    return _png(fig)
+    handles = axes[0, 0].get_legend_handles_labels()[0] or axes[0, 1].get_legend_handles_labels()[0]
+    if handles:
+        fig.legend(handles=handles, loc="outside right upper", fontsize=8, title="reference dashed")
+    return fig
+
+
+def validation_figure(
+    segments: Sequence[SegmentAnalysis],
+    validation_windows: Sequence[dict[str, Any]] = (),
+    linear: bool = False,
+) -> Any:
+    """MATLAB's compare and resid: per segment its free-run windows (simulated with the online
+    estimate at each window's start) and the torque residual's autocorrelation; then each
+    --validate log's windows under the final estimate. None when there is nothing to show."""
+    rows: list[tuple[str, Sequence[dict[str, Any]], dict[str, Any] | None]] = [
+        (
+            f"{s.label}: simulated with the online estimate at each window's start",
+            s.compare,
+            s.residual,
+        )
+        for s in segments
+        if s.compare or s.residual
+    ]
+    rows += [
+        (
+            f"{v['parameters_from']} on {Path(v['log']).name} {v['segment']} (held out)",
+            v["windows"],
+            None,
+        )
+        for v in validation_windows
+        if v["windows"] and not str(v["parameters_from"]).endswith("(batch)")
+    ]
+    if not rows:
+        return None
+    plt = _pyplot()
+    units = _units(linear)
+    n_win = max(len(w) for _, w, _ in rows) or 1
+    fig, axes = plt.subplots(
+        len(rows),
+        n_win + 1,
+        figsize=(3.2 * (n_win + 1), 2.4 * len(rows) + 0.6),
+        squeeze=False,
+        layout="constrained",
+    )
+    for r, (title, windows, residual) in enumerate(rows):
+        for c in range(n_win):
+            ax = axes[r, c]
+            if c >= len(windows):
+                ax.set_visible(False)
+                continue
+            w = windows[c]
+            ax.plot(w["time_s"], w["measured"], color="black", lw=1.2, label="measured")
+            ax.plot(w["time_s"], w["simulated"], color="tab:red", lw=1.0, label="simulated")
+            fit_text = f"fit {w['fit_percent']:.0f} %"
+            if c == 0:  # the row's title above its first window
+                ax.set_title(f"{title}\n{fit_text}", fontsize=8, loc="left")
+            else:
+                ax.set_title(f"\n{fit_text}", fontsize=8)
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=7)
+            if c == 0:
+                ax.set_ylabel(f"angle [{units['angle']}]", fontsize=8)
+            if r == len(rows) - 1:
+                ax.set_xlabel("time in window [s]", fontsize=8)
+        ax = axes[r, n_win]
+        if residual is None:
+            ax.set_visible(False)
+            continue
+        lag_ms = 1e3 * residual["lag_s"]
+        ax.plot(lag_ms, residual["acf"], color="tab:blue", lw=1.0)
+        ax.axhspan(-residual["band"], residual["band"], color="tab:blue", alpha=0.15, lw=0)
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_title("torque residual autocorrelation\n(99 % band of a white residual)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        if r == len(rows) - 1 or axes[-1, n_win].get_visible() is False:
+            ax.set_xlabel("lag [ms]", fontsize=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8)
+    fig.suptitle(
+        "Validation: free-run simulation from the measured state (compare) and residual (resid)",
+        fontsize=10,
+    )
+    return fig

@@ -50,18 +50,138 @@ def _img(png: bytes | None, alt: str) -> str:
     return f'<p><img alt="{escape(alt)}" src="data:image/png;base64,{data}"></p>'
 
 
+_NEXT_EXPERIMENT = {
+    "J": "steps or a chirp: J shows in the acceleration",
+    "d": "ramps at two or more speeds: d shows in how the torque grows with speed",
+    "tau_c": "constant-speed motion in both directions: tau_c is the jump between them",
+    "tau_u": "motion over a wider angle in both directions: tau_u shows in how the torque "
+    "changes with g(phi)",
+}
+
+
+def _units_names(linear: bool) -> tuple[dict[str, str], dict[str, str]]:
+    if linear:
+        return (
+            {"J": "kg", "d": "N s/m", "tau_c": "N", "tau_u": "N"},
+            {"J": "M", "d": "Fv", "tau_c": "Fc", "tau_u": "offset"},
+        )
+    return (
+        {"J": "kg m²", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m"},
+        {"J": "J", "d": "d", "tau_c": "τc", "tau_u": "τu"},
+    )
+
+
+def _all_warnings(result: AnalysisResult) -> list[str]:
+    """Every warning once: the run's, each log's, each segment's (prefixed with its label)."""
+    seen: dict[str, None] = {}
+    for w in result.warnings:
+        seen.setdefault(w)
+    for f in result.logs:
+        for w in f.warnings:
+            seen.setdefault(f"{f.path}: {w}")
+    for seg in result.segments:
+        for w in seg.warnings:
+            seen.setdefault(f"{seg.label}: {w}")
+    return list(seen)
+
+
+def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
+    """The engineer's summary per segment: what was identified, how far to trust it, what to
+    do next."""
+    units, names = _units_names(linear)
+    builtin = {"2c", "4c"}
+    parts = ["<h2>Verdict</h2>"]
+    for seg in result.segments:
+        identified = [n for n in PARAMS if seg.bounds[n] is not None]
+        missing = [n for n in PARAMS if seg.bounds[n] is None]
+        err = seg.fit.get("relative_torque_error")
+        allowance = seg.quality.get("model_error_allowance")
+        cert = seg.certificate
+        parts.append(
+            f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_when(seg.t_start_s)} to "
+            f"{_when(seg.t_end_s)}. <b>Identified: "
+            + (", ".join(escape(names[n]) for n in identified) or "nothing")
+            + "</b>"
+            + (
+                "; <b>not identifiable: " + ", ".join(escape(names[n]) for n in missing) + "</b>"
+                if missing
+                else ""
+            )
+            + ".</p><table><tr><th>parameter</th><th>estimate</th><th>± std</th>"
+            "<th>recommended bounds</th></tr>"
+        )
+        for n in PARAMS:
+            b = seg.bounds[n]
+            bounds = f"{_num(b[0])} … {_num(b[1])}" if b else "withheld"
+            parts.append(
+                f"<tr><td>{escape(names[n])} [{escape(units[n])}]</td>"
+                f"<td class='num'>{_num(seg.estimate[n])}</td>"
+                f"<td class='num'>{_num(seg.std[n], 2)}</td><td class='num'>{bounds}</td></tr>"
+            )
+        parts.append("</table><ul>")
+        if err is not None and math.isfinite(err):
+            parts.append(
+                f"<li>How far to trust it: the model leaves {_num(100 * err, 2)} % of the RMS "
+                f"torque unexplained (relative torque error {_num(err, 3)} while the axis "
+                "moves: encoder and current noise after differentiation, and dynamics the "
+                "model lacks, such as ripple or elasticity). "
+                + (
+                    f"The bounds therefore add a model-error allowance r = "
+                    f"{_num(100 * allowance, 2)} % of each parameter to 4 std (1.25 times the "
+                    "batch fit's relative torque error"
+                    + (
+                        f", {_num(seg.batch.relative_torque_error, 3)}"
+                        if seg.batch is not None
+                        else ""
+                    )
+                    + ", at least 3 %): the std measures the noise, not how wrong the "
+                    "model's form is."
+                    if allowance
+                    else ""
+                )
+                + "</li>"
+            )
+        if cert is not None:
+            parts.append(
+                "<li>Stability: the controller designed from any estimate in the J, d box "
+                + (
+                    "keeps every plant of the box stable with margin (<b>certified</b>)"
+                    if cert.certified
+                    else f"is <b>not certified</b> ({escape(cert.reason)})"
+                )
+                + ".</li>"
+            )
+        for n in missing:
+            parts.append(
+                f"<li>{escape(names[n])}: run another experiment with "
+                f"{escape(_NEXT_EXPERIMENT[n])}.</li>"
+            )
+        if not seg.quality.get("both_directions", True):
+            parts.append(
+                "<li>The axis moved in one direction only: Coulomb friction and the offset "
+                "cannot be told apart; move both ways.</li>"
+            )
+        config = seg.label if seg.label in builtin else "PLANT.toml"
+        parts.append(
+            "<li>Next: the bounds are in <code>bounds.toml</code> beside this report, table "
+            f"<code>[{escape(seg.label)}]</code>. Check them with <code>camplat-ident "
+            f"check-bounds bounds.toml --config {escape(seg.label)}</code>; try them in "
+            f"closed loop with <code>camplat-ident simulate --out check.mcap --config "
+            f"{escape(config)} --bounds bounds.toml</code>"
+            + (
+                f" (a plant file whose label is {escape(seg.label)})"
+                if config == "PLANT.toml"
+                else ""
+            )
+            + ".</li></ul>"
+        )
+    return parts
+
+
 def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: bool) -> str:
-    """The report page."""
-    units = (
-        {"J": "kg", "d": "N s/m", "tau_c": "N", "tau_u": "N"}
-        if linear
-        else {"J": "kg m²", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m"}
-    )
-    names = (
-        {"J": "M", "d": "Fv", "tau_c": "Fc", "tau_u": "offset"}
-        if linear
-        else {"J": "J", "d": "d", "tau_c": "τc", "tau_u": "τu"}
-    )
+    """The report page: the verdict first, then the warnings (once), the results per
+    segment, the figures, the validation, the logs' facts and metadata, the command."""
+    units, names = _units_names(linear)
     parts = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
         "<title>camplat-ident report</title>",
@@ -70,47 +190,14 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
         f"<p>km = {_num(result.km)} {'N/V' if linear else 'N m/A'}, sample time "
         f"{_num(result.sample_time_s)} s, {len(result.segments)} segment(s), camplat-ident "
         f"{escape(__version__)}.</p>",
+        *_verdict(result, linear),
     ]
-    for w in result.warnings:
-        parts.append(f"<p class='warn'>warning: {escape(w)}</p>")
-    parts.append("<h2>Logs</h2>")
-    for f in result.logs:
-        info = f.info
-        duration = (info.end_ns - info.start_ns) * 1e-9
-        parts.append(f"<h3>{escape(f.path)}</h3>")
-        parts.append(
-            f"<p>duration {_num(duration)} s, rate {_num(1 / f.sample_time_s)} Hz, time base "
-            f"{escape(f.time_source)}, angle <code>{escape(f.angle)}</code>, current "
-            f"<code>{escape(f.current)}</code>"
-            + (f", reference <code>{escape(f.reference)}</code>" if f.reference else "")
-            + f", jitter {_num(f.jitter_s)} s, gaps: "
-            + (", ".join(f"{_num(a)}–{_num(b)} s" for a, b in f.gaps) or "none")
-            + f". Profile {escape(info.profile or '–')}, "
-            + f"written by {escape(info.library or '–')}.</p>"
-        )
-        parts.append(
-            "<table><tr><th>topic</th><th>type</th><th>encoding</th><th>messages</th>"
-            "<th>rate [Hz]</th></tr>"
-        )
-        for c in info.channels:
-            parts.append(
-                f"<tr><td>{escape(c.topic)}</td><td>{escape(c.schema_name)}</td>"
-                f"<td>{escape(c.message_encoding)}</td><td class='num'>{c.count}</td>"
-                f"<td class='num'>{_num(c.rate_hz)}</td></tr>"
-            )
-        parts.append("</table>")
-        if info.metadata:
-            parts.append("<p>metadata:</p><ul>")
-            for name, values in info.metadata.items():
-                for key, value in values.items():
-                    text = value if len(value) < 400 else value[:400] + "…"
-                    parts.append(
-                        f"<li>{escape(name)}.{escape(key)}: <code>{escape(text)}</code></li>"
-                    )
-            parts.append("</ul>")
-        for w in f.warnings:
-            parts.append(f"<p class='warn'>warning: {escape(w)}</p>")
-    parts.append("<h2>Segments</h2>")
+    warnings = _all_warnings(result)
+    if warnings:
+        parts.append("<h2>Warnings</h2><ul>")
+        parts.extend(f"<li class='warn'>{escape(w)}</li>" for w in warnings)
+        parts.append("</ul>")
+    parts.append("<h2>Results per segment</h2>")
     for seg in result.segments:
         parts.append(
             f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_when(seg.t_start_s)} to "
@@ -173,14 +260,19 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
                 f"design's t_s {_num(cert.nominal_settling_time_s, 3)} s; {cert.points} "
                 "(plant, estimate) pairs of the J, d box (camplat-ident check-bounds).</p>"
             )
-        for w in seg.warnings:
-            parts.append(f"<p class='warn'>warning: {escape(w)}</p>")
+    parts.append("<h2>Figures</h2>")
+    parts.append(_img(figures.get("parameters.png"), "parameter trajectories"))
+    for key in sorted(k for k in figures if k.startswith("friction_offset")):
+        parts.append(_img(figures[key], "friction and offset torque"))
+    parts.append(_img(figures.get("tracking.png"), "tracking"))
+    parts.append(_img(figures.get("validation.png"), "validation: compare and resid"))
+    parts.append(_img(figures.get("poles.png"), "closed-loop poles over the bound box"))
     if result.validation:
         parts.append(
             "<h2>Validation</h2><table><tr><th>parameters of</th><th>applied to</th>"
             "<th>relative force error</th><th>relative torque error</th>"
             "<th>free-run RMS error (1 s windows)</th>"
-            "<th>simulation RMS error (whole log)</th></tr>"
+            "<th>simulation RMS error (whole log)</th><th>compare fit (1 s windows)</th></tr>"
         )
         for row in result.validation:
             parts.append(
@@ -189,7 +281,10 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
                 f"<td class='num'>{_num(100 * row['relative_force_error'], 3)} %</td>"
                 f"<td class='num'>{_num(100 * row['relative_torque_error'], 3)} %</td>"
                 f"<td class='num'>{_num(row['free_run_rms_error'], 3)}</td>"
-                f"<td class='num'>{_num(row.get('simulation_rms_error'), 3)}</td></tr>"
+                f"<td class='num'>{_num(row.get('simulation_rms_error'), 3)}</td>"
+                f"<td class='num'>"
+                + ", ".join(f"{_num(x, 3)} %" for x in row.get("compare_fit_percent", ()))
+                + "</td></tr>"
             )
         parts.append(
             "</table><p>Relative force error as the EMPS benchmark computes it "
@@ -198,12 +293,41 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
             "by the logged drive command from the measured state after 20 samples, over the "
             "whole log).</p>"
         )
-    parts.append("<h2>Figures</h2>")
-    parts.append(_img(figures.get("parameters.png"), "parameter trajectories"))
-    for key in sorted(k for k in figures if k.startswith("friction_offset")):
-        parts.append(_img(figures[key], "friction and offset torque"))
-    parts.append(_img(figures.get("tracking.png"), "tracking"))
-    parts.append(_img(figures.get("poles.png"), "closed-loop poles over the bound box"))
+    parts.append("<h2>Logs: facts and metadata</h2>")
+    for f in result.logs:
+        info = f.info
+        duration = (info.end_ns - info.start_ns) * 1e-9
+        parts.append(f"<h3>{escape(f.path)}</h3>")
+        parts.append(
+            f"<p>duration {_num(duration)} s, rate {_num(1 / f.sample_time_s)} Hz, time base "
+            f"{escape(f.time_source)}, angle <code>{escape(f.angle)}</code>, current "
+            f"<code>{escape(f.current)}</code>"
+            + (f", reference <code>{escape(f.reference)}</code>" if f.reference else "")
+            + f", jitter {_num(f.jitter_s)} s, gaps: "
+            + (", ".join(f"{_num(a)}–{_num(b)} s" for a, b in f.gaps) or "none")
+            + f". Profile {escape(info.profile or '–')}, "
+            + f"written by {escape(info.library or '–')}.</p>"
+        )
+        parts.append(
+            "<table><tr><th>topic</th><th>type</th><th>encoding</th><th>messages</th>"
+            "<th>rate [Hz]</th></tr>"
+        )
+        for c in info.channels:
+            parts.append(
+                f"<tr><td>{escape(c.topic)}</td><td>{escape(c.schema_name)}</td>"
+                f"<td>{escape(c.message_encoding)}</td><td class='num'>{c.count}</td>"
+                f"<td class='num'>{_num(c.rate_hz)}</td></tr>"
+            )
+        parts.append("</table>")
+        if info.metadata:
+            parts.append("<p>metadata:</p><ul>")
+            for name, values in info.metadata.items():
+                for key, value in values.items():
+                    text = value if len(value) < 400 else value[:400] + "…"
+                    parts.append(
+                        f"<li>{escape(name)}.{escape(key)}: <code>{escape(text)}</code></li>"
+                    )
+            parts.append("</ul>")
     parts.append("<h2>Reproduce</h2>")
     parts.append(f"<pre>{escape(result.command)}</pre>")
     parts.append(f"<p>Recommended bounds, {escape(BOUNDS_RULE)}; see the README.</p></body></html>")
