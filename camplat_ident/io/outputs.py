@@ -279,8 +279,9 @@ def write_outputs(
         for stem, figure in made.items():
             if figure is None:
                 continue
-            figures[f"{stem}.png"] = fig.encode(figure, "png", dpi or fig.DEFAULT_DPI)
-            put(f"{stem}.png", figures[f"{stem}.png"])
+            png = fig.encode(figure, "png", dpi or fig.DEFAULT_DPI)
+            figures[f"{stem}.png"] = png
+            put(f"{stem}.png", png)
             if svg:
                 put(f"{stem}.svg", fig.encode(figure, "svg"))
             fig.close(figure)
