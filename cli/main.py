@@ -234,6 +234,13 @@ def analyze(
         int, typer.Option(help="Resolution of the PNG figures (e.g. 300 for print).")
     ] = 110,
     svg: Annotated[bool, typer.Option("--svg", help="Also write each figure as SVG.")] = False,
+    history: Annotated[
+        Path | None,
+        typer.Option(
+            "--history",
+            help="Append the results to this DuckDB fleet history (created on first use).",
+        ),
+    ] = None,
 ) -> None:
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
     figures, summary and bounds."""
@@ -294,14 +301,42 @@ def analyze(
         write_outputs(result, out, progress, dpi=dpi, svg=svg)
         if export is not None:
             _write_model(export, result)
+        wear = _append_history(history, result) if history is not None else []
     except CamplatError as err:
         raise _fail(err) from None
     if not quiet:
-        for text in _warnings_of(result):
+        for text in [*_warnings_of(result), *wear]:
             typer.echo(f"warning: {text}", err=True)
     for line in _summary_lines(result):
         typer.echo(line)
     typer.echo(f"wrote {out}/report.html, summary.json, bounds.toml")
+
+
+def _joint_of(selector: str) -> str:
+    """The joint a selector names (``/js.position[yaw]`` -> yaw), else ""."""
+    import re
+
+    found = re.search(r"\[([^\]]*[^\]0-9][^\]]*)\]$", selector)
+    return found.group(1).strip("'\"") if found else ""
+
+
+def _append_history(path: Path, result: AnalysisResult) -> list[str]:
+    """Append the run's rows to the fleet history; its friction-wear warnings for the joints
+    and labels of this run."""
+    import json
+
+    from camplat_ident import __version__
+    from camplat_ident.history import append, read, rows_from_summary, wear_warnings
+    from camplat_ident.io.outputs import summary_json
+
+    summary = json.loads(summary_json(result))
+    starts = {f.path: f.info.start_ns for f in result.logs}
+    joints = {_joint_of(f.angle) for f in result.logs}
+    joint = joints.pop() if len(joints) == 1 else ""
+    rows = rows_from_summary(summary, tool_version=__version__, log_start_ns=starts, joint=joint)
+    append(path, rows)
+    frame = read(path, joint=joint)
+    return wear_warnings(frame[frame["label"].isin({row.label for row in rows})])
 
 
 def _write_model(path: Path, result: AnalysisResult) -> None:
@@ -497,6 +532,55 @@ def info(
         return
     for doc in documents:
         _print_info(doc)
+
+
+@app.command("history")
+def history_(
+    database: Annotated[Path, typer.Argument(help="DuckDB history (analyze --history).")],
+    joint: Annotated[str | None, typer.Option(help="Only this joint.")] = None,
+    label: Annotated[str | None, typer.Option(help="Only this label.")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="The rows as JSON.")] = False,
+    plot: Annotated[
+        Path | None, typer.Option(help="Draw each parameter over log time (PNG).")
+    ] = None,
+    parquet: Annotated[Path | None, typer.Option(help="Export the rows as Parquet.")] = None,
+) -> None:
+    """List the fleet history: the estimates of every analysed log over time."""
+    from camplat_ident.history import export_parquet, plot_history, read, wear_warnings
+
+    try:
+        frame = read(database, joint=joint, label=label)
+        if plot is not None:
+            from camplat_ident.report.figures import close
+
+            close(plot_history(frame, plot))
+        if parquet is not None:
+            export_parquet(database, parquet, joint=joint, label=label)
+    except CamplatError as err:
+        raise _fail(err) from None
+    if json_out:  # numbers as Python writes them (round-trip exact), times as ISO 8601
+        import json
+
+        import pandas as pd
+
+        def plain(value: Any) -> Any:
+            if value is None or (not isinstance(value, str) and pd.isna(value)):
+                return None  # NULL, NaN, NaT
+            if hasattr(value, "isoformat"):
+                return value.isoformat()
+            return value.item() if hasattr(value, "item") else value
+
+        records = [
+            {key: plain(value) for key, value in row.items()}
+            for row in frame.astype(object).to_dict(orient="records")
+        ]
+        typer.echo(json.dumps(records, indent=1))
+    else:
+        shown = ["kind", "log", "log_start", "joint", "label", "J", "d", "tau_c", "tau_u"]
+        with_bounds = [c for c in ("certified", "relative_torque_error") if c in frame]
+        typer.echo(frame[shown + with_bounds].to_string(index=False) if len(frame) else "empty")
+    for text in wear_warnings(frame):
+        typer.echo(f"warning: {text}", err=True)
 
 
 @app.command("check-bounds")

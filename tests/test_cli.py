@@ -110,3 +110,53 @@ def test_info_on_a_folder_as_json_and_a_suggestion_that_pastes(tmp_path: Path) -
     assert "--km" in args
     text = runner.invoke(app, ["info", str(SAMPLE)]).stdout
     assert "km: 0.1 N m/A (metadata)" in text
+
+
+def test_history_round_trip_through_the_commands(tmp_path: Path) -> None:
+    """analyze --history appends one row per segment; history lists them (JSON), draws the
+    trend and exports Parquet; a second run of the same log adds its rows after the first."""
+    import json
+
+    import pandas as pd
+
+    db = tmp_path / "fleet.duckdb"
+    for run in range(2):
+        out = tmp_path / f"out{run}"
+        result = runner.invoke(
+            app, ["analyze", str(SHORT), "-o", str(out), "--quiet", "--history", str(db)]
+        )
+        assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out0" / "summary.json").read_text())
+    listed = runner.invoke(app, ["history", str(db), "--json"])
+    assert listed.exit_code == 0, listed.output
+    rows = json.loads(listed.stdout)
+    segments = summary["segments"]
+    assert len(rows) == 2 * len(segments)
+    for row, seg in zip(rows, segments + segments, strict=True):
+        assert row["kind"] == "segment" and row["label"] == seg["label"]
+        assert row["joint"] == "yaw"
+        for name in ("J", "d", "tau_c", "tau_u"):
+            assert row[name] == seg["estimate"][name]
+            lo, hi = seg["bounds"][name] or (None, None)
+            assert (row[f"{name}_lo"], row[f"{name}_hi"]) == (lo, hi)
+    png, parquet = tmp_path / "trend.png", tmp_path / "rows.parquet"
+    drawn = runner.invoke(
+        app,
+        [
+            "history",
+            str(db),
+            "--label",
+            segments[0]["label"],
+            "--plot",
+            str(png),
+            "--parquet",
+            str(parquet),
+        ],
+    )
+    assert drawn.exit_code == 0, drawn.output
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(pd.read_parquet(parquet)) == 2
+    not_db = tmp_path / "x.duckdb"
+    not_db.write_text("hello")
+    bad = runner.invoke(app, ["history", str(not_db)])
+    assert bad.exit_code == 1 and "\n" not in bad.output.strip()
