@@ -68,6 +68,19 @@ def _at_least(value: float, minimum: float, option: str) -> None:
         raise typer.BadParameter(msg, param_hint=option)
 
 
+def _compile_notice(quiet: bool) -> None:
+    """One line on stderr when numba compiles (the first run after an install)."""
+    if quiet:
+        return
+    from camplat_ident._jit import announce_compiling
+
+    announce_compiling(
+        lambda text: typer.echo(text, err=True),
+        "compiling the numerical kernels: the first run after an install takes about 20 s "
+        "longer; later runs load them from numba's cache",
+    )
+
+
 def _fail(err: CamplatError) -> typer.Exit:
     """One line on stderr; exit 2 for an invalid option value, 1 for input or data errors."""
     typer.echo(f"error: {err}", err=True)
@@ -93,6 +106,7 @@ def demo(
     _at_least(duration, 1.0, "--duration")
     from camplat_ident.demo import run_demo
 
+    _compile_notice(False)
     try:
         lines = run_demo(config, duration_s=duration, seed=seed)
     except CamplatError as err:
@@ -141,6 +155,7 @@ def simulate(
         raise typer.BadParameter(f"{noise!r}: use default or none", param_hint="--noise")
     if encoding not in ("ros2", "json"):
         raise typer.BadParameter(f"{encoding!r}: use ros2 or json", param_hint="--encoding")
+    _compile_notice(False)
     try:
         configs = [load_config(c) for c in (config or ["2c"])]
         options = ExperimentOptions(
@@ -276,6 +291,7 @@ def analyze(
         args += ["--validate", str(other)]
     command = " ".join(shlex.quote(a) for a in args)
     progress = None if quiet else stderr_progress
+    _compile_notice(quiet)
     try:
         options = AnalyzeOptions(
             angle=angle,

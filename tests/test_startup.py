@@ -37,3 +37,50 @@ def test_the_lazy_names_resolve() -> None:
     for name in camplat_ident.__all__:
         assert getattr(camplat_ident, name) is not None
     assert set(camplat_ident.__all__) <= set(dir(camplat_ident))
+
+
+PROBE = """
+import numpy as np
+from camplat_ident import _jit
+from camplat_ident.fit import velocity_at
+said = []
+_jit.announce_compiling(said.append, "compiling")
+velocity_at(np.arange(5.0), 2, 0.5)
+stats = velocity_at.stats
+print(said, sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
+"""
+
+
+def test_an_unwritable_install_compiles_once(tmp_path: Path) -> None:
+    """Where the package's __pycache__ cannot be written (a read-only site-packages; here each
+    __pycache__ is a file, which stops root too), numba keeps the compiled code in its per-user
+    cache: the second run loads it and announces nothing; the first run announces the compile
+    once."""
+    import shutil
+
+    site = tmp_path / "site"
+    shutil.copytree(
+        ROOT / "camplat_ident", site / "camplat_ident", ignore=shutil.ignore_patterns("__pycache__")
+    )
+    for package in [site / "camplat_ident", *(p for p in (site / "camplat_ident").iterdir())]:
+        if package.is_dir():
+            (package / "__pycache__").write_text("not a directory")
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "HOME": str(tmp_path / "home"),
+        "PYTHONPATH": str(site),
+        "PYTHONDONTWRITEBYTECODE": "1",
+    }
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", PROBE],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split("\n")[-2]
+        for _ in range(2)
+    ]
+    assert runs == ["['compiling'] 0 1", "[] 1 0"]  # (announced, cache hits, cache misses)
+    assert list((tmp_path / "home").rglob("*.nbi")), "the per-user cache holds the index"
