@@ -20,19 +20,6 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 
-@dataclass(frozen=True)
-class TimeStats:
-    """Facts about a signal's time stamps."""
-
-    n_messages: int
-    n_nonfinite: int
-    n_duplicate: int
-    n_backwards: int
-    n_dropped: int
-    jitter_s: float
-    sample_time_s: float
-
-
 def clean_signal(
     time_s: FloatArray, values: FloatArray
 ) -> tuple[FloatArray, FloatArray, dict[str, int]]:

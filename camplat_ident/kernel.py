@@ -69,15 +69,15 @@ I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF 
 N_I = 13
 # float state slots
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
-S_K1, S_K2, S_W1, S_W2, S_OMEGA0, S_TS, S_IFF, S_YF = range(7, 15)
-S_A11, S_A12, S_B1 = range(15, 18)  # Kalman model entries for the current estimates
-S_SHORT_E2, S_DEV_SHORT, S_V2_LONG, S_V2_WEIGHT, S_QMIN, S_V2_PEAK, S_DEADBAND = range(18, 25)
-N_SF = 25
+S_K1, S_K2, S_W1, S_W2 = range(7, 11)  # controller gains (34)-(40)
+S_A11, S_A12, S_B1 = range(11, 14)  # Kalman model entries for the current estimates
+S_SHORT_E2, S_DEV_SHORT, S_V2_LONG, S_V2_WEIGHT, S_QMIN, S_V2_PEAK, S_DEADBAND = range(14, 21)
+N_SF = 21
 # integer state slots
 C_N_HIST, C_FILTER_READY, C_SINCE_BAD, C_DECIM, C_N_UPDATES, C_N_RESETS = range(6)
 C_N_NONFINITE, C_SINCE_RESET, C_STARTED, C_BOUNDS_CODE, C_N_GATED = range(6, 11)
-C_N_SAMPLES, C_UPDATED, C_N_DIVERGED, C_SINCE_RESTART, C_SINCE_START = range(11, 16)
-N_SI = 16
+C_N_SAMPLES, C_N_DIVERGED, C_SINCE_RESTART, C_SINCE_START = range(11, 15)
+N_SI = 15
 
 OUTPUT_COLUMNS: tuple[str, ...] = (
     "theta_0",
@@ -144,7 +144,7 @@ class State(NamedTuple):
     si: IntArray  # (N_SI,) integer scalars
     # work space
     raw: FloatArray  # (N_COLS,) raw y and regressor row
-    frow: FloatArray  # (MAX_THETA,) filtered regressor row (filtered y is sf[S_YF])
+    frow: FloatArray  # (MAX_THETA,) filtered regressor row
     g: FloatArray  # (MAX_THETA,)
     X: FloatArray  # (MAX_THETA, MAX_THETA)
     Xs: FloatArray  # (4, 4)
@@ -311,13 +311,11 @@ def _refresh(
             prev = p_ctrl[j]
             limit = step * (abs(prev) + abs(target))
             p_ctrl[j] = min(max(target, prev - limit), prev + limit)
-    k1, k2, w1, w2, omega0, t_s = controller_gains(p_ctrl[0], p_ctrl[1], km, f[F_LAMBDA], f[F_ZETA])
+    k1, k2, w1, w2, _, _ = controller_gains(p_ctrl[0], p_ctrl[1], km, f[F_LAMBDA], f[F_ZETA])
     sf[S_K1] = k1
     sf[S_K2] = k2
     sf[S_W1] = w1
     sf[S_W2] = w2
-    sf[S_OMEGA0] = omega0
-    sf[S_TS] = t_s
     a11, a12, b1 = model_entries(p_ctrl[0], p_ctrl[1], km, f[F_T])
     sf[S_A11] = a11
     sf[S_A12] = a12
@@ -440,7 +438,6 @@ def _run(
         i_ff = (
             p_ctrl[2] * sgn_deadband(v_hat, sf[S_DEADBAND]) + p_ctrl[3] * _offset_fn(om, phi_pred)
         ) / km
-        sf[S_IFF] = i_ff
         if not valid:
             si[C_N_NONFINITE] += 1
             if si[C_STARTED] != 0:
@@ -617,7 +614,6 @@ def _run(
             sf[S_I2] = sf[S_I1]
             sf[S_I1] = cur
             si[C_N_HIST] += 1
-        si[C_UPDATED] = 1 if updated else 0
         # outputs
         rel = k - k_start
         if rel % stride == 0:

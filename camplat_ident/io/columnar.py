@@ -27,6 +27,7 @@ import lz4.frame
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from numpy.typing import NDArray
 
@@ -45,6 +46,18 @@ FLOAT_NAMES = {
     "std_msgs/Float32": 4,
 }
 _ARRAYS = {"position": 0, "velocity": 1, "effort": 2}
+
+
+# MCAP opcodes as plain ints (the compiled record indexer compares bytes with them)
+_OP_HEADER = int(Opcode.HEADER)
+_OP_FOOTER = int(Opcode.FOOTER)
+_OP_SCHEMA = int(Opcode.SCHEMA)
+_OP_CHANNEL = int(Opcode.CHANNEL)
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_OP_CHUNK = int(Opcode.CHUNK)
+_OP_METADATA = int(Opcode.METADATA)
+# a Message record's body: channel_id u16, sequence u32, log_time u64, publish_time u64, data
+_MSG_LOG_TIME, _MSG_PUBLISH_TIME, _MSG_DATA = 6, 14, 22
 
 
 @dataclass(frozen=True)
@@ -118,16 +131,16 @@ def index_records(
         body = pos + 9
         if rec_len < 0 or body + rec_len > n:
             return -1
-        if op == 5 and rec_len >= 22:
+        if op == _OP_MESSAGE and rec_len >= _MSG_DATA:
             if count >= channel_id.shape[0]:
                 return -2
             channel_id[count] = int(buf[body]) | (int(buf[body + 1]) << 8)
-            log_time[count] = _u64(buf, body + 6)
-            publish_time[count] = _u64(buf, body + 14)
-            start[count] = body + 22
-            length[count] = rec_len - 22
+            log_time[count] = _u64(buf, body + _MSG_LOG_TIME)
+            publish_time[count] = _u64(buf, body + _MSG_PUBLISH_TIME)
+            start[count] = body + _MSG_DATA
+            length[count] = rec_len - _MSG_DATA
             count += 1
-        elif op == 3 or op == 4:
+        elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (compiled: no tuple)
             definitions[0] += 1
         pos = body + rec_len
     return count
@@ -258,8 +271,14 @@ def parse_joint_states(
         ok[m] = True
 
 
-_WANTED = {0x01: Header, 0x03: Schema, 0x04: Channel, 0x05: Message, 0x06: Chunk, 0x0C: Metadata}
-_FOOTER = 0x02
+_WANTED = {
+    _OP_HEADER: Header,
+    _OP_SCHEMA: Schema,
+    _OP_CHANNEL: Channel,
+    _OP_MESSAGE: Message,
+    _OP_CHUNK: Chunk,
+    _OP_METADATA: Metadata,
+}
 
 
 def iter_top_records(stream: BinaryIO) -> Iterator[object]:
@@ -285,7 +304,7 @@ def iter_top_records(stream: BinaryIO) -> Iterator[object]:
             msg = f"record length {length} is not plausible"
             raise ValueError(msg)
         cls: Any = _WANTED.get(op)
-        if op == _FOOTER:
+        if op == _OP_FOOTER:
             stream.read(length)
             yield "footer"
             return
@@ -436,7 +455,8 @@ class Column:
 
 
 RESERVOIR = 8192  # intervals kept per channel for its median interval
-# rows of ChannelStats.ints
+# rows of ChannelStats.ints: message count, first and last log time, the previous message's
+# log time, intervals skipped since the last kept one, intervals kept, the keeping step
 _COUNT, _FIRST, _LAST, _PREV, _SKIP, _KEPT, _STEP = range(7)
 
 
@@ -505,27 +525,27 @@ def _accumulate(
         if s < 0:
             continue  # messages of unknown channels are not counted
         t = log_time[m]
-        if ints[0, s] == 0:
-            ints[1, s] = t
-            ints[2, s] = t
+        if ints[_COUNT, s] == 0:
+            ints[_FIRST, s] = t
+            ints[_LAST, s] = t
         else:
-            ints[1, s] = min(ints[1, s], t)
-            ints[2, s] = max(ints[2, s], t)
-            dt = t - ints[3, s]
+            ints[_FIRST, s] = min(ints[_FIRST, s], t)
+            ints[_LAST, s] = max(ints[_LAST, s], t)
+            dt = t - ints[_PREV, s]
             if dt > 0:
-                ints[4, s] += 1
-                if ints[4, s] >= ints[6, s]:
-                    ints[4, s] = 0
-                    if ints[5, s] == size:  # full: keep every other one, double the step
+                ints[_SKIP, s] += 1
+                if ints[_SKIP, s] >= ints[_STEP, s]:
+                    ints[_SKIP, s] = 0
+                    if ints[_KEPT, s] == size:  # full: keep every other one, double the step
                         half = size // 2
                         for i in range(half):
                             res[s, i] = res[s, 2 * i + 1]
-                        ints[5, s] = half
-                        ints[6, s] *= 2
-                    res[s, ints[5, s]] = dt
-                    ints[5, s] += 1
-        ints[0, s] += 1
-        ints[3, s] = t
+                        ints[_KEPT, s] = half
+                        ints[_STEP, s] *= 2
+                    res[s, ints[_KEPT, s]] = dt
+                    ints[_KEPT, s] += 1
+        ints[_COUNT, s] += 1
+        ints[_PREV, s] = t
 
 
 def read_columns(
@@ -742,9 +762,9 @@ def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register
         op = data[pos]
         length = int.from_bytes(data[pos + 1 : pos + 9], "little")
         body = pos + 9
-        if op in (3, 4):
+        if op in (_OP_SCHEMA, _OP_CHANNEL):
             stream = ReadDataStream(io.BytesIO(data[body : body + length]))
-            if op == 3:
+            if op == _OP_SCHEMA:
                 schema = Schema.read(stream)
                 schemas[schema.id] = schema
             else:
