@@ -232,15 +232,23 @@ def _integrated_autocorrelation(e: FloatArray, max_lag: int = 500) -> float:
     return tau
 
 
-def _phases(
-    reference: FloatArray | None, sample_time_s: float
-) -> tuple[NDArray[np.bool_], str] | None:
-    """Ramp-phase mask from the reference: 1e-3 < |phi_ref_dot| < 1 rad/s."""
+RAMP_RATE_RAD_S = (1e-3, 1.0)  # a reference moving between these rates is in a ramp phase;
+# faster than the upper one it steps (the paper's experiment: 5 deg/s ramps, 15 deg steps)
+
+
+def ramp_phases(reference: FloatArray | None, sample_time_s: float) -> NDArray[np.bool_] | None:
+    """Ramp-phase mask from the reference: RAMP_RATE_RAD_S[0] < |phi_ref_dot| < [1]."""
     if reference is None or not np.isfinite(reference).any():
         return None
     rate = gradient(reference, sample_time_s)
     np.abs(rate, out=rate)
-    return (rate > 1e-3) & (rate < 1.0), "reference"
+    low, high = RAMP_RATE_RAD_S
+    return (rate > low) & (rate < high)
+
+
+def saturated_samples(current: FloatArray, peak: float) -> int:
+    """How many samples sit at the saturation level ``peak`` (SATURATION_FRACTION of it)."""
+    return int((np.abs(current) >= SATURATION_FRACTION * peak).sum())
 
 
 def saturation_level(current: FloatArray) -> float | None:
@@ -517,8 +525,8 @@ def assess_segment(
     sigma2 = float(np.mean(e**2)) if e.size else math.nan
     tau_int = _integrated_autocorrelation(e)
     del e
-    phases = _phases(reference_rad, T)
-    ramp = phases[0][upd_idx[half:]] if phases is not None else None
+    ramp_mask = ramp_phases(reference_rad, T)
+    ramp = ramp_mask[upd_idx[half:]] if ramp_mask is not None else None
     by_phase = ramp is not None and 0.1 * n_conv < ramp.sum() < 0.9 * n_conv
     s_traj = np.full(4, np.nan)
     shift = np.zeros(4)
@@ -561,7 +569,7 @@ def assess_segment(
             p_hat, km, angle_rad, current_a, T, offset_cos, FREE_RUN_WINDOW_S, cutoff, smoothed
         )
     )
-    friction = friction_points(smoothed, T, km, p_hat, phases[0] if phases else None)
+    friction = friction_points(smoothed, T, km, p_hat, ramp_mask)
     compare = compare_windows(
         window_p,
         km,

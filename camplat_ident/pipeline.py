@@ -28,10 +28,10 @@ from camplat_ident.align import (
 from camplat_ident.analysis import (
     FREE_RUN_WINDOW_S,
     PARAMS,
-    SATURATION_FRACTION,
     SegmentAnalysis,
     assess_segment,
     data_options,
+    saturated_samples,
     saturation_level,
 )
 from camplat_ident.defaults import MAX_KEPT_ROWS
@@ -47,6 +47,7 @@ from camplat_ident.fit import (
 from camplat_ident.io.mcap_read import (
     LogInfo,
     expand_logs,
+    guess_selectors,
     km_from_metadata,
     read_signals,
     scan_log,
@@ -257,14 +258,9 @@ def _selection_error(info: LogInfo, path: Path, missing: str) -> SelectorError:
     suggestions = suggest_selectors(info, path)
     fields = [s for values in suggestions.values() for s in values]
     listed = ", ".join(fields[:12]) if fields else "no numeric fields"
-    angle = next(
-        (f for f in fields if "position" in f or "angle" in f),
-        fields[0] if fields else "TOPIC.FIELD",
-    )
-    current = next(
-        (f for f in fields if "effort" in f or "current" in f),
-        next((f for f in fields if f != angle), "TOPIC.FIELD"),
-    )
+    angle, current = guess_selectors(fields)
+    angle = angle or (fields[0] if fields else "TOPIC.FIELD")
+    current = current or next((f for f in fields if f != angle), "TOPIC.FIELD")
     example = f"camplat-ident analyze {path} --angle {angle} --current {current} --out report"
     msg = f"{path}: cannot tell which field is the {missing}; candidates: {listed}; e.g. {example}"
     return SelectorError(msg)
@@ -325,7 +321,7 @@ def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) 
     out = []
     peak = saturation_level(current)
     if peak is not None:
-        count = int((np.abs(current) >= SATURATION_FRACTION * peak).sum())
+        count = saturated_samples(current, peak)
         out.append(
             f"current saturates at +-{peak:.4g} for {count} samples; these samples "
             "carry no torque information and are skipped"

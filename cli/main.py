@@ -495,6 +495,7 @@ def info(
 
     from camplat_ident.io.mcap_read import (
         expand_logs,
+        guess_selectors,
         km_from_metadata,
         read_info,
         suggest_selectors,
@@ -511,8 +512,7 @@ def info(
     documents = []
     for log, facts, suggestions, km in entries:
         fields = [f for values in suggestions.values() for f in values]
-        angle = next((f for f in fields if ".position[" in f), None)
-        current = next((f for f in fields if ".effort[" in f), None)
+        angle, current = guess_selectors(fields)
         suggested = None
         if angle and current:
             args = ["camplat-ident", "analyze", str(log), "--angle", angle, "--current", current]

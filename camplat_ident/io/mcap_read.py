@@ -591,6 +591,19 @@ def suggest_selectors(info: LogInfo, path: str | Path) -> dict[str, list[str]]:
     return out
 
 
+def guess_selectors(fields: Sequence[str]) -> tuple[str | None, str | None]:
+    """The likely angle and current among candidate selectors (:func:`suggest_selectors`): a
+    JointState's position and effort, else a field named like an angle (position, angle) and
+    one named like a current (effort, current); None where there is none."""
+
+    def first(*names: str) -> str | None:
+        return next((f for name in names for f in fields if name in f), None)
+
+    angle = first(".position[") or first("position", "angle")
+    current = first(".effort[") or first("effort", "current")
+    return angle, (current if current != angle else None)
+
+
 def expand_logs(paths: Sequence[str | Path]) -> list[Path]:
     """Paths as given, a folder standing for the .mcap files in it (sorted by name)."""
     out: list[Path] = []

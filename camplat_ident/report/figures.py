@@ -29,7 +29,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident.analysis import FIGURE_POINTS, PARAMS, SegmentAnalysis
+from camplat_ident.analysis import (
+    FIGURE_POINTS,
+    PARAMS,
+    RAMP_RATE_RAD_S,
+    SegmentAnalysis,
+    ramp_phases,
+)
 from camplat_ident.model import OffsetModel
 
 MAX_POINTS = FIGURE_POINTS
@@ -265,22 +271,18 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
 
 
 def _windows(ref: NDArray[np.float64], T: float) -> tuple[slice | None, slice | None]:
-    from camplat_ident.fit import gradient
-
+    """A step of the reference (faster than the ramps) and a ramp, each with some context."""
     step_size = np.diff(ref)  # (in place below: a long log's columns are big)
     np.abs(step_size, out=step_size)
-    jumps = np.flatnonzero(step_size > 1.0 * T)  # faster than 1 rad/s: a step
+    jumps = np.flatnonzero(step_size > RAMP_RATE_RAD_S[1] * T)
     del step_size
-    rate = gradient(ref, T)
-    np.abs(rate, out=rate)
     step = None
     if jumps.size:
         k = int(jumps[len(jumps) // 2])
         step = slice(max(0, k - round(0.2 / T)), min(ref.size, k + round(1.0 / T)))
-    ramp_mask = (rate > 1e-3) & (rate < 1.0)
-    del rate
+    ramp_mask = ramp_phases(ref, T)
     ramp = None
-    if ramp_mask.any():
+    if ramp_mask is not None and ramp_mask.any():
         k = int(np.flatnonzero(ramp_mask)[ramp_mask.sum() // 2])
         ramp = slice(max(0, k - round(2.0 / T)), min(ref.size, k + round(2.0 / T)))
     return step, ramp
