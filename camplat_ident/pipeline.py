@@ -34,6 +34,8 @@ from camplat_ident.analysis import (
     saturated_samples,
     saturation_level,
 )
+from camplat_ident.configurations import Configuration
+from camplat_ident.configurations import group as group_configurations
 from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.fit import (
@@ -155,13 +157,23 @@ class AnalysisResult:
     validation: tuple[dict[str, Any], ...] = field(default=())
     # per validation row: the free-run windows of fit.compare_windows (validation.png)
     validation_windows: tuple[dict[str, Any], ...] = field(default=())
+    configurations: tuple[Configuration, ...] = field(default=())  # see configurations.py
+    segment_configuration: tuple[str, ...] = field(default=())  # each segment's configuration
 
     def summary(self) -> dict[str, Any]:
         """The content of summary.json."""
         return {
             "km": self.km,
             "sample_time_s": self.sample_time_s,
-            "segments": [s.summary_entry() for s in self.segments],
+            "segments": [
+                {**s.summary_entry(), "configuration": c}
+                for s, c in zip(
+                    self.segments,
+                    self.segment_configuration or [s.label for s in self.segments],
+                    strict=True,
+                )
+            ],
+            "configurations": [c.summary_entry() for c in self.configurations],
             "logs": [
                 {
                     "log": f.path,
@@ -600,11 +612,13 @@ def analyze_logs(
     kms: list[float] = []
     sample_times: list[float] = []
     label_queue = list(opts.labels)
+    labelled: list[bool] = []  # the segment's label names its configuration
     for log_facts, pieces, km, T in per_log:
         facts.append(log_facts)
         kms.append(km)
         sample_times.append(T)
         for meta_label, seg in pieces:
+            labelled.append(bool(label_queue) or meta_label is not None)
             label = (
                 label_queue.pop(0)
                 if label_queue
@@ -620,6 +634,9 @@ def analyze_logs(
     top_warnings = [w for f in facts for w in f.warnings]
     if len({round(k, 12) for k in kms}) > 1:
         top_warnings.append(f"logs disagree on km: {sorted(set(kms))}")
+    configs, of_segment = group_configurations(segments, labelled)
+    for config in configs:
+        top_warnings.extend(config.disagreements)
     validation, traces = [], []
     for v in validate:
         rows, windows = _validate(Path(v), opts, segments, say)
@@ -634,6 +651,8 @@ def analyze_logs(
         tuple(top_warnings),
         tuple(validation),
         tuple(traces),
+        tuple(configs),
+        tuple(of_segment),
     )
 
 

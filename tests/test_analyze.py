@@ -528,7 +528,7 @@ def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
     write_outputs(result, out)
     # no bounds, only the sample time the stability check reads
     assert tomllib.loads((out / "bounds.toml").read_text()) == {
-        "segment-1": {"sample_time_s": 1e-3}
+        "config-1": {"sample_time_s": 1e-3}
     }
 
 

@@ -129,9 +129,12 @@ def test_history_round_trip_through_the_commands(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "out0" / "summary.json").read_text())
     listed = runner.invoke(app, ["history", str(db), "--json"])
     assert listed.exit_code == 0, listed.output
-    rows = json.loads(listed.stdout)
+    every = json.loads(listed.stdout)
+    rows = [r for r in every if r["kind"] == "segment"]
+    configs = [r for r in every if r["kind"] == "configuration"]
     segments = summary["segments"]
     assert len(rows) == 2 * len(segments)
+    assert [c["label"] for c in configs] == 2 * [c["label"] for c in summary["configurations"]]
     for row, seg in zip(rows, segments + segments, strict=True):
         assert row["kind"] == "segment" and row["label"] == seg["label"]
         assert row["joint"] == "yaw"
@@ -155,7 +158,7 @@ def test_history_round_trip_through_the_commands(tmp_path: Path) -> None:
     )
     assert drawn.exit_code == 0, drawn.output
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert len(pd.read_parquet(parquet)) == 2
+    assert len(pd.read_parquet(parquet)) == 4  # two runs: a segment and its configuration
     not_db = tmp_path / "x.duckdb"
     not_db.write_text("hello")
     bad = runner.invoke(app, ["history", str(not_db)])

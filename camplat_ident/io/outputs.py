@@ -62,7 +62,8 @@ def _toml_key(label: str) -> str:
 
 
 def bounds_toml(result: AnalysisResult) -> str:
-    """bounds.toml in the form ``simulate --bounds`` reads (one table per label)."""
+    """bounds.toml in the form ``simulate --bounds`` reads: one table per configuration (the
+    hull of its segments' bounds; :mod:`camplat_ident.configurations`)."""
     lines = [
         f"# Recommended plant-parameter bounds from camplat-ident {__version__}.",
         "# Made by: " + result.command.replace("\n", " "),
@@ -77,28 +78,20 @@ def bounds_toml(result: AnalysisResult) -> str:
         "# sample_time_s: the log's, for `camplat-ident check-bounds` (the stability check).",
         "",
     ]
-    by_label: dict[str, dict[str, tuple[float, float]]] = {}
-    sources: dict[str, list[str]] = {}
-    sample_time: dict[str, float] = {}
-    for seg in result.segments:
-        sample_time.setdefault(seg.label, seg.axis.sample_time_s)
-        entry = by_label.setdefault(seg.label, {})
-        sources.setdefault(seg.label, []).append(f"{seg.log} {seg.t_start_s:g}-{seg.t_end_s:g} s")
+    configs = result.configurations
+    if not configs:  # a result made by hand: one configuration per label
+        from camplat_ident.configurations import group
+
+        configs = tuple(group(result.segments, [True] * len(result.segments))[0])
+    for config in configs:
+        sources = "; ".join(f"{m.log} {m.t_start_s:g}-{m.t_end_s:g} s" for m in config.members)
+        lines.append(f"# from {sources}")
+        lines.append(f"[{_toml_key(config.label)}]")
         for name in PARAMS:
-            b = seg.bounds[name]
-            if b is None:
-                continue
-            if name in entry:  # the same label in several segments: the hull of their bounds
-                b = (min(entry[name][0], b[0]), max(entry[name][1], b[1]))
-            entry[name] = b
-    for label, entry in by_label.items():
-        lines.append(f"# from {'; '.join(sources[label])}")
-        lines.append(f"[{_toml_key(label)}]")
-        for name in PARAMS:
-            if name in entry:
-                lo, hi = entry[name]
-                lines.append(f"{name} = [{lo!r}, {hi!r}]")
-        lines.append(f"sample_time_s = {sample_time[label]!r}")
+            b = config.bounds[name]
+            if b is not None:
+                lines.append(f"{name} = [{b[0]!r}, {b[1]!r}]")
+        lines.append(f"sample_time_s = {config.sample_time_s!r}")
         lines.append("")
     return "\n".join(lines)
 

@@ -86,20 +86,29 @@ def _all_warnings(result: AnalysisResult) -> list[str]:
 
 
 def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
-    """The engineer's summary per segment: what was identified, how far to trust it, what to
-    do next."""
+    """The engineer's summary per configuration: what was identified, how far to trust it,
+    what to do next."""
+    from camplat_ident.configurations import group
+
     units, names = _units_names(linear)
     builtin = {"2c", "4c"}
+    configs = result.configurations or tuple(
+        group(result.segments, [True] * len(result.segments))[0]
+    )
     parts = ["<h2>Verdict</h2>"]
-    for seg in result.segments:
-        identified = [n for n in PARAMS if seg.bounds[n] is not None]
-        missing = [n for n in PARAMS if seg.bounds[n] is None]
-        err = seg.fit.get("relative_torque_error")
-        allowance = seg.quality.get("model_error_allowance")
-        cert = seg.certificate
+    for config in configs:
+        members = [result.segments[i] for i in config.index] or list(result.segments)
+        identified = [n for n in PARAMS if config.bounds[n] is not None]
+        missing = [n for n in PARAMS if config.bounds[n] is None]
+        where = "; ".join(
+            f"{escape(m.log)}, {_when(m.t_start_s)} to {_when(m.t_end_s)}" for m in config.members
+        )
+        grouped = (
+            "" if config.labelled or len(members) == 1 else " (grouped: their estimates agree)"
+        )
         parts.append(
-            f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_when(seg.t_start_s)} to "
-            f"{_when(seg.t_end_s)}. <b>Identified: "
+            f"<h3>{escape(config.label)}</h3><p>{len(members)} segment(s){grouped}: {where}. "
+            "<b>Identified: "
             + (", ".join(escape(names[n]) for n in identified) or "nothing")
             + "</b>"
             + (
@@ -111,20 +120,24 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
             "<th>recommended bounds</th></tr>"
         )
         for n in PARAMS:
-            b = seg.bounds[n]
+            b = config.bounds[n]
             bounds = f"{_num(b[0])} … {_num(b[1])}" if b else "withheld"
             parts.append(
                 f"<tr><td>{escape(names[n])} [{escape(units[n])}]</td>"
-                f"<td class='num'>{_num(seg.estimate[n])}</td>"
-                f"<td class='num'>{_num(seg.std[n], 2)}</td><td class='num'>{bounds}</td></tr>"
+                f"<td class='num'>{_num(config.estimate[n])}</td>"
+                f"<td class='num'>{_num(config.std[n], 2)}</td><td class='num'>{bounds}</td></tr>"
             )
         parts.append("</table><ul>")
-        if err is not None and math.isfinite(err):
+        for seg in members:
+            err = seg.fit.get("relative_torque_error")
+            allowance = seg.quality.get("model_error_allowance")
+            if err is None or not math.isfinite(err):
+                continue
             parts.append(
-                f"<li>How far to trust it: the model leaves {_num(100 * err, 2)} % of the RMS "
-                f"torque unexplained (relative torque error {_num(err, 3)} while the axis "
-                "moves: encoder and current noise after differentiation, and dynamics the "
-                "model lacks, such as ripple or elasticity). "
+                f"<li>How far to trust {escape(seg.label)}: the model leaves "
+                f"{_num(100 * err, 2)} % of the RMS torque unexplained (relative torque error "
+                f"{_num(err, 3)} while the axis moves: encoder and current noise after "
+                "differentiation, and dynamics the model lacks, such as ripple or elasticity). "
                 + (
                     f"The bounds therefore add a model-error allowance r = "
                     f"{_num(100 * allowance, 2)} % of each parameter to 4 std (1.25 times the "
@@ -141,6 +154,9 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
                 )
                 + "</li>"
             )
+        for text in config.disagreements:
+            parts.append(f"<li class='warn'>{escape(text)}</li>")
+        cert = config.certificate
         if cert is not None:
             parts.append(
                 "<li>Stability: the controller designed from any estimate in the J, d box "
@@ -156,23 +172,20 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
                 f"<li>{escape(names[n])}: run another experiment with "
                 f"{escape(_NEXT_EXPERIMENT[n])}.</li>"
             )
-        if not seg.quality.get("both_directions", True):
+        if not all(seg.quality.get("both_directions", True) for seg in members):
             parts.append(
                 "<li>The axis moved in one direction only: Coulomb friction and the offset "
                 "cannot be told apart; move both ways.</li>"
             )
-        config = seg.label if seg.label in builtin else "PLANT.toml"
+        label = config.label
+        plant = label if label in builtin else "PLANT.toml"
         parts.append(
             "<li>Next: the bounds are in <code>bounds.toml</code> beside this report, table "
-            f"<code>[{escape(seg.label)}]</code>. Check them with <code>camplat-ident "
-            f"check-bounds bounds.toml --config {escape(seg.label)}</code>; try them in "
+            f"<code>[{escape(label)}]</code>. Check them with <code>camplat-ident "
+            f"check-bounds bounds.toml --config {escape(label)}</code>; try them in "
             f"closed loop with <code>camplat-ident simulate --out check.mcap --config "
-            f"{escape(config)} --bounds bounds.toml</code>"
-            + (
-                f" (a plant file whose label is {escape(seg.label)})"
-                if config == "PLANT.toml"
-                else ""
-            )
+            f"{escape(plant)} --bounds bounds.toml</code>"
+            + (f" (a plant file whose label is {escape(label)})" if plant == "PLANT.toml" else "")
             + ".</li></ul>"
         )
     return parts

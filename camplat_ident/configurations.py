@@ -1,0 +1,200 @@
+"""Camera configurations: the segments of one run (all its logs) that are the same axis.
+
+A configuration is what the controller's bounds are for: the platform with one camera. A run
+of several logs, or one continuous log with camera exchanges, holds each configuration in one
+or more segments. They are grouped:
+
+1. by label, where a segment has one (the log's metadata, or ``--label``);
+2. else by the consistency of their estimates: a segment joins the first configuration (in
+   order of first appearance) with each of whose members it agrees, and starts the next one
+   (``config-1``, ``config-2``, ...) otherwise. Two segments agree when, for every parameter
+   both have bounds for, each one's estimate lies within the other's recommended bounds. The
+   bounds carry each segment's uncertainty and its model-error allowance, so segments of one
+   configuration agree and a camera exchange (a J that changes by more than the bounds'
+   width) does not.
+
+Per configuration: the estimate is the members' estimates weighted by their information
+(1/std^2, per parameter), its std 1/sqrt(sum of 1/std^2); the bounds are the hull of the
+members' bounds (each member's bounds hold for its own data, so the configuration's must hold
+for all of them); members of a labelled configuration that do not agree are reported, not
+silently merged. A configuration's bounds are certified again (``stability.certify``) when
+they differ from its one member's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from camplat_ident.analysis import PARAMS, SegmentAnalysis, bounds_certificate
+from camplat_ident.stability import Certificate
+
+Bounds = dict[str, tuple[float, float] | None]
+
+
+@dataclass(frozen=True)
+class Member:
+    """One segment of a configuration: its log and time range (s, the log's time base)."""
+
+    log: str
+    t_start_s: float
+    t_end_s: float
+    segment: str  # the segment's label
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """A camera configuration: its member segments and their combined estimate."""
+
+    label: str
+    members: tuple[Member, ...]
+    estimate: dict[str, float]
+    std: dict[str, float]
+    bounds: Bounds
+    sample_time_s: float
+    disagreements: tuple[str, ...] = ()
+    certificate: Certificate | None = None
+    labelled: bool = True  # grouped by a label (metadata, --label), not by consistency
+    index: tuple[int, ...] = field(default=())  # positions of the members in the run
+
+    def summary_entry(self) -> dict[str, Any]:
+        """This configuration's entry of summary.json ``configurations[]``."""
+        return {
+            "label": self.label,
+            "grouped_by": "label" if self.labelled else "consistency",
+            "members": [
+                {"log": m.log, "t_start_s": m.t_start_s, "t_end_s": m.t_end_s, "segment": m.segment}
+                for m in self.members
+            ],
+            "estimate": dict(self.estimate),
+            "std": dict(self.std),
+            "bounds": {k: (list(v) if v is not None else None) for k, v in self.bounds.items()},
+            "sample_time_s": self.sample_time_s,
+            "disagreements": list(self.disagreements),
+            "certificate": self.certificate.summary() if self.certificate is not None else None,
+        }
+
+
+def agree(a: SegmentAnalysis, b: SegmentAnalysis) -> tuple[bool, list[str]]:
+    """Whether two segments agree (module docstring), and the parameters where they do not;
+    False without any parameter that both have bounds for (nothing to compare)."""
+    compared, differ = 0, []
+    for name in PARAMS:
+        ba, bb = a.bounds[name], b.bounds[name]
+        if ba is None or bb is None:
+            continue
+        compared += 1
+        pa, pb = a.estimate[name], b.estimate[name]
+        if not (bb[0] <= pa <= bb[1] and ba[0] <= pb <= ba[1]):
+            differ.append(name)
+    return compared > 0 and not differ, differ
+
+
+def _combine(members: Sequence[SegmentAnalysis]) -> tuple[dict[str, float], dict[str, float]]:
+    estimate, std = {}, {}
+    for name in PARAMS:
+        pairs = [
+            (s.estimate[name], s.std[name])
+            for s in members
+            if math.isfinite(s.estimate[name]) and math.isfinite(s.std[name]) and s.std[name] > 0
+        ]
+        if not pairs:
+            estimate[name], std[name] = members[0].estimate[name], members[0].std[name]
+            continue
+        weights = [1.0 / sd**2 for _, sd in pairs]
+        total = sum(weights)
+        estimate[name] = sum(w * p for w, (p, _) in zip(weights, pairs, strict=True)) / total
+        std[name] = 1.0 / math.sqrt(total)
+    return estimate, std
+
+
+def _hull(members: Sequence[SegmentAnalysis]) -> Bounds:
+    out: Bounds = {}
+    for name in PARAMS:
+        known = [s.bounds[name] for s in members if s.bounds[name] is not None]
+        out[name] = (
+            (min(b[0] for b in known if b), max(b[1] for b in known if b)) if known else None
+        )
+    return out
+
+
+def _where(seg: SegmentAnalysis) -> str:
+    return f"{seg.log} {seg.t_start_s:g}-{seg.t_end_s:g} s"
+
+
+def _disagreements(label: str, members: Sequence[SegmentAnalysis]) -> list[str]:
+    out = []
+    for i, a in enumerate(members):
+        for b in members[i + 1 :]:
+            _, names = agree(a, b)
+            if names:
+                values = ", ".join(f"{n} {a.estimate[n]:.4g} vs {b.estimate[n]:.4g}" for n in names)
+                out.append(
+                    f"configuration {label}: {_where(a)} and {_where(b)} disagree beyond their "
+                    f"bounds ({values}); a changed axis, or a mislabelled log?"
+                )
+    return out
+
+
+def group(
+    segments: Sequence[SegmentAnalysis], labelled: Sequence[bool]
+) -> tuple[list[Configuration], list[str]]:
+    """The configurations of a run's segments (in order of first appearance) and, per
+    segment, the label of its configuration. ``labelled[i]``: segment i has a label of its own
+    (metadata or ``--label``) that names its configuration."""
+    groups: list[tuple[str, bool, list[int]]] = []
+    by_label: dict[str, int] = {}
+    auto = 0
+    for i, seg in enumerate(segments):
+        if labelled[i]:
+            if seg.label not in by_label:
+                by_label[seg.label] = len(groups)
+                groups.append((seg.label, True, []))
+            groups[by_label[seg.label]][2].append(i)
+            continue
+        home = next(
+            (
+                g
+                for g, (_, named, idx) in enumerate(groups)
+                if not named and all(agree(seg, segments[j])[0] for j in idx)
+            ),
+            None,
+        )
+        if home is None:
+            auto += 1
+            name = f"config-{auto}"
+            while name in by_label:  # a metadata label of that name: keep them apart
+                auto += 1
+                name = f"config-{auto}"
+            by_label[name] = len(groups)
+            groups.append((name, False, [i]))
+        else:
+            groups[home][2].append(i)
+    configs = []
+    of_segment = [""] * len(segments)
+    for label, named, idx in groups:
+        members = [segments[i] for i in idx]
+        for i in idx:
+            of_segment[i] = label
+        estimate, std = _combine(members)
+        bounds = _hull(members)
+        T = members[0].axis.sample_time_s
+        same = len(members) == 1 and members[0].label == label
+        cert = members[0].certificate if same else bounds_certificate(label, bounds, T)
+        configs.append(
+            Configuration(
+                label=label,
+                members=tuple(Member(s.log, s.t_start_s, s.t_end_s, s.label) for s in members),
+                estimate=estimate,
+                std=std,
+                bounds=bounds,
+                sample_time_s=T,
+                disagreements=tuple(_disagreements(label, members)) if named else (),
+                certificate=cert,
+                labelled=named,
+                index=tuple(idx),
+            )
+        )
+    return configs, of_segment

@@ -1,0 +1,81 @@
+"""Configurations over several logs: grouped by label, else by the consistency of their
+estimates; logs from the independent generator (benchmarks/continuous_logs.py)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from benchmarks import continuous_logs as cl
+from camplat_ident.configurations import agree
+from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
+from cli.main import app
+
+PARAMS = ("J", "d", "tau_c", "tau_u")
+Logs = tuple[list[Path], list[dict[str, float]]]
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> Logs:
+    """A only, B only, and A again (other motion and noise): 20 s each."""
+    out = tmp_path_factory.mktemp("configs")
+    only_a, only_b, _ = cl.three_logs(3, phase_s=20.0)
+    again = cl.no_change(3, minutes=20.0 / 60.0)
+    paths, truths = [], []
+    for case in (only_a, only_b, again):
+        path = out / f"{case.name}.mcap"
+        cl.write_case(case, path)
+        paths.append(path)
+        truths.append(cl.truth(case)[0])
+    return paths, truths
+
+
+def test_two_configurations_from_three_logs(logs: Logs, tmp_path: Path) -> None:
+    paths, truths = logs
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        app, ["analyze", *map(str, paths), "-o", str(out), "--km", "0.1", "--quiet", "--jobs", "1"]
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    configs = summary["configurations"]
+    assert [c["label"] for c in configs] == ["config-1", "config-2"]
+    assert [s["configuration"] for s in summary["segments"]] == ["config-1", "config-2", "config-1"]
+    assert [len(c["members"]) for c in configs] == [2, 1]
+    assert all(c["grouped_by"] == "consistency" for c in configs)
+    for config, truth in zip(configs, truths[:2], strict=True):
+        assert config["estimate"]["J"] == pytest.approx(truth["J"], rel=0.10)  # issue 8's
+        assert config["estimate"]["d"] == pytest.approx(truth["d"], rel=0.25)
+        for name in PARAMS:
+            lo, hi = config["bounds"][name]
+            assert lo <= truth[name] <= hi, (config["label"], name)
+    members = [s for s in summary["segments"] if s["configuration"] == "config-1"]
+    # the information-weighted mean lies between the members; its std is below each one's
+    js = sorted(s["estimate"]["J"] for s in members)
+    assert js[0] <= configs[0]["estimate"]["J"] <= js[1]
+    assert configs[0]["std"]["J"] < min(s["std"]["J"] for s in members)
+    # the hull of the members' bounds
+    assert configs[0]["bounds"]["J"] == [
+        min(s["bounds"]["J"][0] for s in members),
+        max(s["bounds"]["J"][1] for s in members),
+    ]
+    table = tomllib.loads((out / "bounds.toml").read_text())
+    assert set(table) == {"config-1", "config-2"}
+    assert table["config-2"]["J"] == configs[1]["bounds"]["J"]
+
+
+def test_labels_group_and_disagreement_is_reported(logs: Logs) -> None:
+    """Labelled segments form configurations by label; A and B under one label are reported as
+    disagreeing, not silently merged into one estimate without a word."""
+    paths, _ = logs
+    result = analyze_logs(paths, AnalyzeOptions(km=0.1, labels=("cam", "cam", "other")))
+    assert [c.label for c in result.configurations] == ["cam", "other"]
+    cam = result.configurations[0]
+    assert len(cam.members) == 2 and cam.disagreements
+    assert any("disagree beyond their bounds" in w for w in result.warnings)
+    a, b, again = result.segments
+    assert agree(a, again)[0] and not agree(a, b)[0]
