@@ -538,12 +538,21 @@ def load_log(path: str | Path, options: AnalyzeOptions | None = None) -> pd.Data
 
 
 def _analyze_one(
-    path: Path, opts: AnalyzeOptions, say: Callable[[str], None] | None = None
+    path: Path | str, opts: AnalyzeOptions, say: Callable[[str], None] | None = None
 ) -> tuple[LogFacts, list[tuple[str | None, SegmentAnalysis]], float, float]:
-    """Read and assess one log; segments carry their metadata label (or None) beside them.
+    """Read and assess one log (a path, or an fsspec URL: read from a local copy, reported
+    under the URL); segments carry their metadata label (or None) beside them.
 
-    Module-level so that worker processes can run it (``analyze_logs(jobs=N)``).
+    Module-level so that worker processes can run it (``analyze_logs(jobs=N)``, a Dask
+    cluster).
     """
+    if isinstance(path, str):
+        from camplat_ident.io.remote import local_copy
+
+        with local_copy(path) as local:
+            facts, segments, km, T = _analyze_one(local, opts, say)
+        named = [(label, dataclasses.replace(seg, log=path)) for label, seg in segments]
+        return dataclasses.replace(facts, path=path), named, km, T
     report = say or (lambda _: None)
     log_facts, pieces, km, T = _read_log(path, opts, report)
     est_opts = opts.estimator_options()
@@ -583,12 +592,14 @@ def analyze_logs(
     command: str = "",
     validate: Sequence[str | Path] = (),
     jobs: int = 1,
+    scheduler: str | None = None,
 ) -> AnalysisResult:
-    """Analyse one or more logs (a folder: its .mcap files); with ``validate``, score the
-    parameters on other logs. ``jobs`` > 1 analyses several logs in parallel processes; the
-    result is the same as a serial run. Under glibc this fixes the process's mmap threshold
-    (:func:`camplat_ident._memory.return_freed_memory`) so that freed columns of a long log
-    go back to the system.
+    """Analyse one or more logs (a folder: its .mcap files; paths or fsspec URLs); with
+    ``validate``, score the parameters on other logs. ``jobs`` > 1 analyses several logs in
+    parallel processes, ``scheduler`` on a Dask cluster (:mod:`camplat_ident.fleet`: "local"
+    or an address); the result is the same as a serial run. Under glibc this fixes the
+    process's mmap threshold (:func:`camplat_ident._memory.return_freed_memory`) so that freed
+    columns of a long log go back to the system.
 
     Raises
     ------
@@ -599,7 +610,11 @@ def analyze_logs(
     say = progress or (lambda _: None)
     return_freed_memory()
     logs = expand_logs(paths)
-    if jobs > 1 and len(logs) > 1:
+    if scheduler is not None:
+        from camplat_ident.fleet import map_logs
+
+        per_log = map_logs(_analyze_one, logs, opts, scheduler, jobs, say)
+    elif jobs > 1 and len(logs) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         say(f"analysing {len(logs)} logs in {min(jobs, len(logs))} processes")

@@ -191,7 +191,11 @@ def simulate(
 @app.command()
 def analyze(
     logs: Annotated[
-        list[Path], typer.Argument(help="MCAP log(s) or folders of them, in time order.")
+        list[str],
+        typer.Argument(
+            help="MCAP log(s) or folders of them, in time order; paths or fsspec URLs "
+            "(s3://, memory://, ...)."
+        ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Directory for the report and outputs.")],
     angle: Annotated[
@@ -232,6 +236,13 @@ def analyze(
     jobs: Annotated[
         int | None,
         typer.Option("--jobs", help="Processes for several logs (default: all cores)."),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            help="Run the per-log work on a Dask cluster: local (--jobs workers) or the "
+            "scheduler's address, tcp://host:8786."
+        ),
     ] = None,
     max_rows: Annotated[
         int,
@@ -313,6 +324,7 @@ def analyze(
             command=command,
             validate=validate or (),
             jobs=jobs or os.cpu_count() or 1,
+            scheduler=scheduler,
         )
         write_outputs(result, out, progress, dpi=dpi, svg=svg)
         if export is not None:

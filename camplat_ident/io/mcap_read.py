@@ -605,9 +605,19 @@ def guess_selectors(fields: Sequence[str]) -> tuple[str | None, str | None]:
 
 
 def expand_logs(paths: Sequence[str | Path]) -> list[Path]:
-    """Paths as given, a folder standing for the .mcap files in it (sorted by name)."""
+    """Paths as given, a folder standing for the .mcap files in it (sorted by name). An fsspec
+    URL (s3://, memory://, ...; :mod:`camplat_ident.io.remote`) stays a URL (a ``str``), a
+    folder URL stands for its .mcap files; ``file://`` is a path."""
+    from camplat_ident.io.remote import expand_url, is_url, local_path
+
     out: list[Path] = []
     for raw in paths:
+        if isinstance(raw, str) and is_url(raw):
+            local = local_path(raw)
+            if local is None:
+                out.extend(expand_url(raw))  # type: ignore[arg-type]  # URLs stay strings
+                continue
+            raw = local
         p = Path(raw)
         if p.is_dir():
             found = sorted(p.glob("*.mcap"))
