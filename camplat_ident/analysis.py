@@ -133,6 +133,7 @@ class SegmentAnalysis:
     # start (fit.compare_windows) and the torque residual's autocorrelation
     compare: tuple[dict[str, Any], ...] = ()
     residual: dict[str, Any] | None = None
+    joint: str = ""  # the joint of a several-joint analysis (--joint), else ""
 
     @property
     def t_start_s(self) -> float:
@@ -162,6 +163,7 @@ class SegmentAnalysis:
             **({"facts": dict(self.facts)} if self.facts else {}),
             "batch": self.batch.summary() if self.batch is not None else None,
             "certificate": self.certificate.summary() if self.certificate is not None else None,
+            **({"joint": self.joint} if self.joint else {}),
         }
 
     def parameters(self, which: str = "replay") -> FloatArray:

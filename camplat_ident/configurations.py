@@ -58,6 +58,12 @@ class Configuration:
     certificate: Certificate | None = None
     labelled: bool = True  # grouped by a label (metadata, --label), not by consistency
     index: tuple[int, ...] = field(default=())  # positions of the members in the run
+    joint: str = ""  # the joint of a several-joint analysis (--joint), else ""
+
+    @property
+    def table(self) -> str:
+        """Its table name in bounds.toml: the label, or JOINT.LABEL for a joint."""
+        return f"{self.joint}.{self.label}" if self.joint else self.label
 
     def summary_entry(self) -> dict[str, Any]:
         """This configuration's entry of summary.json ``configurations[]``."""
@@ -74,6 +80,7 @@ class Configuration:
             "sample_time_s": self.sample_time_s,
             "disagreements": list(self.disagreements),
             "certificate": self.certificate.summary() if self.certificate is not None else None,
+            **({"joint": self.joint} if self.joint else {}),
         }
 
 

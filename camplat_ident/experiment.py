@@ -104,8 +104,9 @@ def load_bounds_file(
     bounds.toml (as ``analyze`` writes it) or a ROS 2 parameter file (.yaml, as
     ``check-bounds --export`` writes it).
 
-    Format: one table per segment label, with ``J``, ``d``, ``tau_c``, ``tau_u`` as ``[min, max]``
-    pairs in SI units; a parameter left out keeps the default range::
+    Format: one table per configuration label (``[JOINT.LABEL]`` for several joints: label
+    ``JOINT.LABEL``), with ``J``, ``d``, ``tau_c``, ``tau_u`` as ``[min, max]`` pairs in SI
+    units; a parameter left out keeps the default range::
 
         [2c]
         J = [0.0018, 0.0022]
@@ -118,7 +119,7 @@ def load_bounds_file(
         from camplat_ident.io.ros2_params import read_ros2_params
 
         return read_ros2_params(p)
-    table = _read_toml(p, "bounds")
+    table = _flatten_joints(_read_toml(p, "bounds"))
     out: dict[str, BoundsOptions] = {}
     times: dict[str, float] = {}
     defaults = BoundsOptions()
@@ -141,6 +142,21 @@ def load_bounds_file(
         if isinstance(t, int | float) and not isinstance(t, bool) and t > 0:
             times[label] = float(t)
     return out, times
+
+
+def _flatten_joints(table: dict[str, Any]) -> dict[str, Any]:
+    """A several-joint bounds.toml nests ``[JOINT.LABEL]`` tables: their labels are
+    ``JOINT.LABEL``."""
+    out: dict[str, Any] = {}
+    for key, entry in table.items():
+        nested = (
+            isinstance(entry, dict) and entry and all(isinstance(v, dict) for v in entry.values())
+        )
+        if nested:
+            out.update({f"{key}.{label}": sub for label, sub in entry.items()})
+        else:
+            out[key] = entry
+    return out
 
 
 def load_bounds(path: str | Path) -> dict[str, BoundsOptions]:

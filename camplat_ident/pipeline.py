@@ -51,6 +51,7 @@ from camplat_ident.io.mcap_read import (
     expand_logs,
     guess_selectors,
     km_from_metadata,
+    read_info,
     read_signals,
     scan_log,
     suggest_selectors,
@@ -91,6 +92,10 @@ class AnalyzeOptions:
     gap_s: float | None = None
     estimator: EstimatorOptions | None = None
     max_rows: int | None = MAX_KEPT_ROWS  # replay rows kept per segment (None: all)
+    # several joints of a JointState log (``--joint``): each analysed on its own, with
+    # position as the angle and effort as the current; ("all",) for every joint of the log
+    joints: tuple[str, ...] = ()
+    joint_km: tuple[tuple[str, float], ...] = ()  # (joint, km) pairs: km per joint
 
     def __post_init__(self) -> None:
         if self.angle_unit not in ANGLE_UNITS:
@@ -112,6 +117,16 @@ class AnalyzeOptions:
         ):
             if text is not None:
                 parse_selector(text, option)  # a malformed selector is a usage error, at once
+        for joint, value in self.joint_km:
+            if not (math.isfinite(value) and value > 0):
+                msg = f"--km {joint}={value!r}: km must be > 0 (N m/A)"
+                raise OptionError(msg)
+        if self.joints and (self.angle or self.current):
+            msg = (
+                "--joint and --angle/--current exclude each other: --joint takes each "
+                "joint's position and effort"
+            )
+            raise OptionError(msg)
         if self.max_rows is not None and self.max_rows < 2:
             msg = f"max_rows must be >= 2 or None (every row), got {self.max_rows!r}"
             raise OptionError(msg)
@@ -608,6 +623,8 @@ def analyze_logs(
     """
     opts = options or AnalyzeOptions()
     say = progress or (lambda _: None)
+    if opts.joints:
+        return _analyze_joints(paths, opts, say, command, validate, jobs, scheduler)
     return_freed_memory()
     logs = expand_logs(paths)
     if scheduler is not None:
@@ -668,6 +685,93 @@ def analyze_logs(
         tuple(traces),
         tuple(configs),
         tuple(of_segment),
+    )
+
+
+def _joint_names(path: Path | str) -> tuple[str, list[str]]:
+    """The JointState topic of a log and the names of its joints that have both a position
+    and an effort."""
+    if isinstance(path, str):
+        from camplat_ident.io.remote import local_copy
+
+        with local_copy(path) as local:
+            return _joint_names(local)
+    info = read_info(path)
+    topics = [c for c in info.channels if c.schema_name in JOINT_STATE_TYPES and c.count]
+    if len(topics) != 1:
+        found = ", ".join(c.topic for c in topics) or "none"
+        msg = f"{path}: --joint needs one JointState topic; found {found}"
+        raise SelectorError(msg)
+    topic = topics[0].topic
+    fields = suggest_selectors(info, path).get(topic, [])
+    prefix = f"{topic}.position["
+    names = [f[len(prefix) : -1] for f in fields if f.startswith(prefix) and f.endswith("]")]
+    return topic, [n for n in names if f"{topic}.effort[{n}]" in fields]
+
+
+def _analyze_joints(
+    paths: Sequence[str | Path],
+    opts: AnalyzeOptions,
+    say: Callable[[str], None],
+    command: str,
+    validate: Sequence[str | Path],
+    jobs: int,
+    scheduler: str | None,
+) -> AnalysisResult:
+    """``--joint``: each joint analysed as its own axis (position = angle, effort = current,
+    its own km), the results side by side; segments and configurations carry their joint."""
+    logs = expand_logs(paths)
+    topic, available = _joint_names(logs[0])
+    wanted = available if opts.joints == ("all",) else list(opts.joints)
+    unknown = [j for j in wanted if j not in available]
+    if unknown or not wanted:
+        msg = (
+            f"{logs[0]}: no joint {', '.join(unknown) or '(none with position and effort)'} in "
+            f"{topic}; joints: {', '.join(available) or 'none'}"
+        )
+        raise SelectorError(msg)
+    km_of = dict(opts.joint_km)
+    parts = []
+    for joint in wanted:
+        say(f"joint {joint}")
+        one = dataclasses.replace(
+            opts,
+            joints=(),
+            joint_km=(),
+            angle=f"{topic}.position[{joint}]",
+            current=f"{topic}.effort[{joint}]",
+            km=km_of.get(joint, opts.km),
+        )
+        result = analyze_logs(
+            logs,
+            one,
+            progress=say,
+            command=command,
+            validate=validate,
+            jobs=jobs,
+            scheduler=scheduler,
+        )
+        parts.append(
+            dataclasses.replace(
+                result,
+                segments=tuple(dataclasses.replace(s, joint=joint) for s in result.segments),
+                configurations=tuple(
+                    dataclasses.replace(c, joint=joint) for c in result.configurations
+                ),
+            )
+        )
+    first = parts[0]
+    return AnalysisResult(
+        first.km,
+        first.sample_time_s,
+        tuple(s for r in parts for s in r.segments),
+        tuple(f for r in parts for f in r.logs),
+        command,
+        tuple(w for r in parts for w in r.warnings),
+        tuple(v for r in parts for v in r.validation),
+        tuple(v for r in parts for v in r.validation_windows),
+        tuple(c for r in parts for c in r.configurations),
+        tuple(c for r in parts for c in r.segment_configuration),
     )
 
 

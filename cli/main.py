@@ -208,7 +208,19 @@ def analyze(
     angle_unit: Annotated[str, typer.Option(help="rad or deg.")] = "rad",
     current_unit: Annotated[str, typer.Option(help="A or mA.")] = "A",
     km: Annotated[
-        float | None, typer.Option(help="Torque constant (N m/A); default: from the log.")
+        list[str] | None,
+        typer.Option(
+            help="Torque constant (N m/A); default: from the log. With --joint, JOINT=VALUE "
+            "per joint (repeatable); a plain value applies to every joint."
+        ),
+    ] = None,
+    joint: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--joint",
+            help="Analyse this joint of a JointState log (position = angle, effort = "
+            "current; repeatable), or all of them: --joint all.",
+        ),
     ] = None,
     time: Annotated[
         str,
@@ -287,7 +299,7 @@ def analyze(
         "--reference": reference,
         "--angle-unit": None if angle_unit == "rad" else angle_unit,
         "--current-unit": None if current_unit == "A" else current_unit,
-        "--km": None if km is None else repr(km),
+        "--km": None,
         "--time": None if time == "auto" else time,
         "--rate": None if rate is None else repr(rate),
         "--offset-model": None if offset_model == "cos" else offset_model,
@@ -296,11 +308,16 @@ def analyze(
     for flag, value in given.items():
         if value is not None:
             args += [flag, value]
+    for value in km or ():
+        args += ["--km", value]
+    for name in joint or ():
+        args += ["--joint", name]
     for name in label or ():
         args += ["--label", name]
     for other in validate or ():
         args += ["--validate", str(other)]
     command = " ".join(shlex.quote(a) for a in args)
+    plain_km, joint_km = _km_values(km or [], bool(joint))
     progress = None if quiet else stderr_progress
     _compile_notice(quiet)
     try:
@@ -310,7 +327,9 @@ def analyze(
             reference=reference,
             angle_unit=angle_unit,
             current_unit=current_unit,
-            km=km,
+            km=plain_km,
+            joints=tuple(joint or ()),
+            joint_km=tuple(joint_km.items()),
             time_source=time,
             rate_hz=rate,
             labels=tuple(label or ()),
@@ -340,6 +359,29 @@ def analyze(
     typer.echo(f"wrote {out}/report.html, summary.json, bounds.toml")
 
 
+def _km_values(values: list[str], joints: bool) -> tuple[float | None, dict[str, float]]:
+    """--km: one plain value (N m/A) and, with --joint, JOINT=VALUE pairs."""
+    plain: float | None = None
+    per_joint: dict[str, float] = {}
+    for text in values:
+        name, sep, number = text.rpartition("=")
+        try:
+            value = float(number)
+        except ValueError:
+            raise typer.BadParameter(
+                f"{text!r}: a number (N m/A) or JOINT=NUMBER", param_hint="--km"
+            ) from None
+        if sep and not joints:
+            raise typer.BadParameter(f"{text!r}: JOINT=VALUE needs --joint", param_hint="--km")
+        if sep:
+            per_joint[name] = value
+        elif plain is not None:
+            raise typer.BadParameter("give one plain value", param_hint="--km")
+        else:
+            plain = value
+    return plain, per_joint
+
+
 def _joint_of(selector: str) -> str:
     """The joint a selector names (``/js.position[yaw]`` -> yaw), else ""."""
     import re
@@ -363,7 +405,7 @@ def _append_history(path: Path, result: AnalysisResult) -> list[str]:
     joint = joints.pop() if len(joints) == 1 else ""
     rows = rows_from_summary(summary, tool_version=__version__, log_start_ns=starts, joint=joint)
     append(path, rows)
-    frame = read(path, joint=joint)
+    frame = read(path, joint=joint or None)
     return wear_warnings(frame[frame["label"].isin({row.label for row in rows})])
 
 
@@ -405,8 +447,9 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
             if seg.batch is not None
             else {}
         )
+        name = f"{seg.joint} {seg.label}" if seg.joint else seg.label
         lines.append(
-            f"{seg.label} ({seg.log}, {seg.t_end_s - seg.t_start_s:.3f} s, "
+            f"{name} ({seg.log}, {seg.t_end_s - seg.t_start_s:.3f} s, "
             f"{seg.time_s.size} samples):"
         )
         lines.append(

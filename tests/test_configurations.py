@@ -79,3 +79,59 @@ def test_labels_group_and_disagreement_is_reported(logs: Logs) -> None:
     assert any("disagree beyond their bounds" in w for w in result.warnings)
     a, b, again = result.segments
     assert agree(a, again)[0] and not agree(a, b)[0]
+
+
+def test_several_joints(tmp_path: Path) -> None:
+    """--joint all on a JointState log of two moving joints (each the paper's experiment, 2c
+    and 4c, with its own km): each joint its own segments, configurations and bounds tables
+    [JOINT.LABEL], which simulate --bounds reads as labels JOINT.LABEL."""
+    from mcap_ros2.writer import Writer
+
+    from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
+    from camplat_ident.io.messages import JOINT_STATE
+
+    runs = {
+        name: run_experiment([load_config(config)], ExperimentOptions(duration_s=8.0, seed=s))
+        for name, config, s in (("pitch", "4c", 4), ("yaw", "2c", 5))
+    }
+    sims = {name: exp.segments[0].sim for name, exp in runs.items()}
+    km = {"pitch": 0.2, "yaw": 0.1}  # pitch's current is half: the same torque at km 0.2
+    log = tmp_path / "two.mcap"
+    with log.open("wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(JOINT_STATE.name, JOINT_STATE.msgdef)
+        yaw = sims["yaw"]
+        for k in range(yaw.angle_rad.size):
+            t = round(yaw.time_s[k] * 1e9)
+            w.write_message(
+                "/robot/joint_states",
+                schema,
+                {
+                    "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": ""},
+                    "name": ["pitch", "yaw"],
+                    "position": [float(sims["pitch"].angle_rad[k]), float(yaw.angle_rad[k])],
+                    "velocity": [],
+                    "effort": [float(sims["pitch"].current_a[k]) / 2, float(yaw.current_a[k])],
+                },
+                log_time=t,
+                publish_time=t,
+            )
+        w.finish()
+    out = tmp_path / "out"
+    args = ["analyze", str(log), "-o", str(out), "--quiet", "--joint", "all"]
+    per_joint = [x for name, value in km.items() for x in ("--km", f"{name}={value}")]
+    result = CliRunner().invoke(app, [*args, *per_joint])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert [s["joint"] for s in summary["segments"]] == ["pitch", "yaw"]
+    assert [c["joint"] for c in summary["configurations"]] == ["pitch", "yaw"]
+    for seg in summary["segments"]:
+        truth = runs[seg["joint"]].segments[0].config.plant.params
+        assert seg["estimate"]["J"] == pytest.approx(truth.J_kgm2, rel=0.1)
+    table = tomllib.loads((out / "bounds.toml").read_text())
+    assert set(table) == {"pitch", "yaw"} and set(table["yaw"]) == {"config-1"}
+    assert set(load_bounds(out / "bounds.toml")) == {"pitch.config-1", "yaw.config-1"}
+    bad = CliRunner().invoke(app, [*args[:-1], "elbow"])
+    assert bad.exit_code == 1 and "joints: pitch, yaw" in bad.output
+    mixed = CliRunner().invoke(app, [*args, "--angle", "/robot/joint_states.position[yaw]"])
+    assert mixed.exit_code == 2

@@ -86,7 +86,8 @@ def bounds_toml(result: AnalysisResult) -> str:
     for config in configs:
         sources = "; ".join(f"{m.log} {m.t_start_s:g}-{m.t_end_s:g} s" for m in config.members)
         lines.append(f"# from {sources}")
-        lines.append(f"[{_toml_key(config.label)}]")
+        key = _toml_key(config.label)
+        lines.append(f"[{_toml_key(config.joint)}.{key}]" if config.joint else f"[{key}]")
         for name in PARAMS:
             b = config.bounds[name]
             if b is not None:
