@@ -134,6 +134,7 @@ class SegmentAnalysis:
     compare: tuple[dict[str, Any], ...] = ()
     residual: dict[str, Any] | None = None
     joint: str = ""  # the joint of a several-joint analysis (--joint), else ""
+    split_reason: str = "start"  # why the segment begins: start, gap, metadata, rest, change
 
     @property
     def t_start_s(self) -> float:
@@ -152,6 +153,7 @@ class SegmentAnalysis:
             "log": self.log,
             "t_start_s": self.t_start_s,
             "t_end_s": self.t_end_s,
+            "split_reason": self.split_reason,
             "n_samples": int(self.time_s.size),
             "estimate": dict(self.estimate),
             "std": dict(self.std),
@@ -442,6 +444,10 @@ class _Updates:
     sample of ``watch`` (``watched``, NaN until seen)."""
 
     def __init__(self, n_samples: int, watch: NDArray[np.int64] | None = None) -> None:
+        # every reset: (its sample, informative updates before it, p_hat just before it)
+        self.resets: list[tuple[int, int, FloatArray]] = []
+        self._resets = 0.0
+        self._last_p = np.full(4, np.nan)
         self.watch = np.zeros(0, dtype=np.int64) if watch is None else watch
         self.watched = np.full((self.watch.size, 4), np.nan)
         self.index = np.empty(n_samples, dtype=np.int64 if n_samples >= 2**31 else np.int32)
@@ -458,6 +464,14 @@ class _Updates:
         self.eps[c : c + m] = rows[upd, kernel.OUT_EPS]
         self.n_positive_velocity += int((rows[upd, kernel.OUT_VEL] > 0).sum())
         self.count += m
+        resets = rows[:, kernel.OUT_RESETS]
+        if rows.shape[0] and resets[-1] > self._resets:
+            for i in np.flatnonzero(np.diff(np.concatenate([[self._resets], resets])) > 0):
+                before = rows[i - 1, kernel.OUT_J : kernel.OUT_TU + 1] if i else self._last_p
+                self.resets.append((k0 + int(i), c + int((upd < i).sum()), before.copy()))
+        if rows.shape[0]:
+            self._resets = float(resets[-1])
+            self._last_p = rows[-1, kernel.OUT_J : kernel.OUT_TU + 1].copy()
         if self.watch.size:
             seen = (self.watch >= k0) & (self.watch < k0 + rows.shape[0])
             self.watched[seen] = rows[self.watch[seen] - k0, kernel.OUT_J : kernel.OUT_TU + 1]
@@ -519,6 +533,19 @@ def assess_segment(
     upd_idx = updates.index[:n_upd]
     p_hat = result.final
     T = axis.sample_time_s
+    # resets in the last quarter of the updates: the estimate after them has not converged
+    # again (the convergence check below compares with the estimate at three quarters), so
+    # the estimate before the first of them is reported
+    tail = n_upd - max(MIN_UPDATES, n_upd // 4)
+    late = [r for r in updates.resets if r[1] > tail and np.all(np.isfinite(r[2]))]
+    if late:
+        at, before, p_before = late[0]
+        p_hat = np.asarray(p_before, dtype=np.float64)
+        warnings.append(
+            f"{len(late)} reset(s) from {time_s[at] - time_s[0]:.3f} s into the segment left "
+            f"{n_upd - before} of {n_upd} informative updates after them; the estimate before "
+            "them is reported"
+        )
     # converged half of the updates (one parameter at a time: a long log's columns are big)
     half = n_upd // 2
     p_conv = updates.p[half:n_upd]  # float32 view

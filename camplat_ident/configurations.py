@@ -14,7 +14,9 @@ or more segments. They are grouped:
    width) does not.
 
 Per configuration: the estimate is the members' estimates weighted by their information
-(1/std^2, per parameter), its std 1/sqrt(sum of 1/std^2); the bounds are the hull of the
+(1/std^2, per parameter), its std 1/sqrt(sum of 1/std^2), taking each member's batch fit where
+it has one (the offline reference, whose covariance accounts for the residual's correlation;
+a replay can end off after a late reset: issue 11), else its replay; the bounds are the hull of the
 members' bounds (each member's bounds hold for its own data, so the configuration's must hold
 for all of them); members of a labelled configuration that do not agree are reported, not
 silently merged. A configuration's bounds are certified again (``stability.certify``) when
@@ -27,6 +29,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from camplat_ident.analysis import PARAMS, SegmentAnalysis, bounds_certificate
 from camplat_ident.stability import Certificate
@@ -99,16 +103,23 @@ def agree(a: SegmentAnalysis, b: SegmentAnalysis) -> tuple[bool, list[str]]:
     return compared > 0 and not differ, differ
 
 
+def _member_estimate(seg: SegmentAnalysis) -> list[tuple[float, float]]:
+    """(estimate, std) per parameter: the batch fit's where there is one (the offline reference
+    with its block-sandwich covariance), else the replay's."""
+    if seg.batch is not None:
+        sd = np.sqrt(np.clip(np.diag(seg.batch.cov), 0.0, None))
+        return [(float(p), float(s)) for p, s in zip(seg.batch.p, sd, strict=True)]
+    return [(seg.estimate[n], seg.std[n]) for n in PARAMS]
+
+
 def _combine(members: Sequence[SegmentAnalysis]) -> tuple[dict[str, float], dict[str, float]]:
     estimate, std = {}, {}
-    for name in PARAMS:
-        pairs = [
-            (s.estimate[name], s.std[name])
-            for s in members
-            if math.isfinite(s.estimate[name]) and math.isfinite(s.std[name]) and s.std[name] > 0
-        ]
+    rows = [_member_estimate(s) for s in members]
+    for j, name in enumerate(PARAMS):
+        pairs = [row[j] for row in rows if math.isfinite(row[j][0]) and math.isfinite(row[j][1])]
+        pairs = [(p, sd) for p, sd in pairs if sd > 0]
         if not pairs:
-            estimate[name], std[name] = members[0].estimate[name], members[0].std[name]
+            estimate[name], std[name] = rows[0][j]
             continue
         weights = [1.0 / sd**2 for _, sd in pairs]
         total = sum(weights)

@@ -42,6 +42,7 @@ from camplat_ident.fit import (
     benchmark_force_error,
     benchmark_simulation_error,
     compare_windows,
+    fill_nan,
     free_run_fit,
     torque_fit,
     window_starts,
@@ -67,6 +68,8 @@ if TYPE_CHECKING:
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 CURRENT_UNITS = {"A": 1.0, "mA": 1e-3}
 JOINT_STATE_TYPES = ("sensor_msgs/msg/JointState", "sensor_msgs/JointState")
+SPLIT_MODES = ("auto", "gaps", "none")
+MIN_SEGMENT_SAMPLES = 20  # shorter pieces are skipped (with a warning)
 
 # Projection bounds for replaying logs of unknown axes: wide enough for a camera platform as
 # for a 100 kg linear axis, so that only nonsense is projected away.
@@ -96,6 +99,10 @@ class AnalyzeOptions:
     # position as the angle and effort as the current; ("all",) for every joint of the log
     joints: tuple[str, ...] = ()
     joint_km: tuple[tuple[str, float], ...] = ()  # (joint, km) pairs: km per joint
+    # where segments begin (--split): "auto" also at rests and parameter changes
+    # (camplat_ident.segmentation), "gaps" at message gaps and metadata times only, "none"
+    # nowhere (one segment per log; gaps become dropped samples)
+    split: str = "auto"
 
     def __post_init__(self) -> None:
         if self.angle_unit not in ANGLE_UNITS:
@@ -126,6 +133,9 @@ class AnalyzeOptions:
                 "--joint and --angle/--current exclude each other: --joint takes each "
                 "joint's position and effort"
             )
+            raise OptionError(msg)
+        if self.split not in SPLIT_MODES:
+            msg = f"--split {self.split!r}: use one of {', '.join(SPLIT_MODES)}"
             raise OptionError(msg)
         if self.max_rows is not None and self.max_rows < 2:
             msg = f"max_rows must be >= 2 or None (every row), got {self.max_rows!r}"
@@ -316,6 +326,44 @@ class _Piece:
     dropped: int
     jitter_s: float
     stamps: SampleStamps | None = None
+    split_reason: str = "start"  # why the piece begins: start, gap, metadata, rest, change
+
+    def part(self, a: int, b: int, reason: str) -> _Piece:
+        """Samples [a, b) as a piece of their own."""
+        ref = self.reference[a:b] if self.reference is not None else None
+        return _Piece(
+            self.label,
+            self.truth,
+            self.time_s[a:b],
+            self.angle[a:b],
+            self.current[a:b],
+            ref,
+            int(np.isnan(self.angle[a:b]).sum()),
+            self.jitter_s,
+            self.stamps.part(a, b) if self.stamps is not None else None,
+            reason,
+        )
+
+
+def _split_piece(piece: _Piece, km: float, T: float, warnings: list[str]) -> list[_Piece]:
+    """A piece cut at its rests and parameter changes (:mod:`camplat_ident.segmentation`);
+    the rests are dropped."""
+    from camplat_ident.segmentation import find_splits, segment_ranges
+
+    splits = find_splits(fill_nan(piece.angle), fill_nan(piece.current), T, km)
+    if not splits:
+        return [piece]
+    out = []
+    for a, b in segment_ranges(piece.angle.size, splits):
+        after = [s for s in splits if (s.rest[1] if s.rest else s.index) == a]
+        reason = after[0].reason if after and a > 0 else piece.split_reason
+        if b - a < MIN_SEGMENT_SAMPLES:
+            warnings.append(
+                f"skipped a {(b - a) * T:.3f} s piece at {piece.time_s[a]:.3f} s (too short)"
+            )
+            continue
+        out.append(piece.part(a, b, reason))
+    return out
 
 
 def _scaled(values: np.ndarray, scale: float) -> np.ndarray:
@@ -445,14 +493,14 @@ def _read_log(
     origin_s = signals[0].origin_ns * 1e-9  # signal times count from here (see Signal)
     T = 1.0 / opts.rate_hz if opts.rate_hz else estimate_sample_time(ta)
     gap_s = opts.gap_s if opts.gap_s is not None else max(0.2, 50 * T)
-    runs = split_at_gaps(ta, gap_s)
+    runs = split_at_gaps(ta, gap_s) if opts.split != "none" else [(0, ta.size)]
     gaps = [(origin_s + float(ta[b - 1]), origin_s + float(ta[b])) for (_, b) in runs[:-1]]
     meta_segments = [
         {**s, **{k: float(s[k]) - origin_s for k in ("t_start_s", "t_end_s") if k in s}}
         for s in _metadata_segments(info)
     ]
     pieces: list[_Piece] = []
-    for a, b in runs:
+    for ri, (a, b) in enumerate(runs):
         t0, t1 = float(ta[a]), float(ta[b - 1])
         cuts = sorted(
             {
@@ -461,9 +509,10 @@ def _read_log(
                 if "t_start_s" in s and t0 < float(s["t_start_s"]) < t1
             }
         )
-        edges = [t0, *cuts, t1 + T]
-        for lo, hi in itertools.pairwise(edges):
-            if hi - T - lo < 20 * T:
+        edges = [t0, *(cuts if opts.split != "none" else []), t1 + T]
+        for ei, (lo, hi) in enumerate(itertools.pairwise(edges)):
+            reason = "metadata" if ei else ("gap" if ri else "start")
+            if hi - T - lo < MIN_SEGMENT_SAMPLES * T:
                 log_warnings.append(f"skipped a {hi - lo:.3f} s piece at {lo:.3f} s (too short)")
                 continue
             meta = next(
@@ -479,19 +528,23 @@ def _read_log(
             label = str(meta["label"]) if meta and "label" in meta else None
             truth = ({k: float(meta[k]) for k in PARAMS if k in meta} or None) if meta else None
             grid = to_grid(lo, hi - T, T, (ta, va), (tc, vc), ref, latency)
-            pieces.append(
-                _Piece(
-                    label,
-                    truth,
-                    origin_s + grid.time_s,
-                    grid.angle,
-                    grid.current,
-                    grid.reference,
-                    grid.n_dropped,
-                    grid.jitter_s,
-                    SampleStamps(signals[0].origin_ns + round(lo * 1e9), T, grid.latency_s),
-                )
+            piece = _Piece(
+                label,
+                truth,
+                origin_s + grid.time_s,
+                grid.angle,
+                grid.current,
+                grid.reference,
+                grid.n_dropped,
+                grid.jitter_s,
+                SampleStamps(signals[0].origin_ns + round(lo * 1e9), T, grid.latency_s),
+                reason,
             )
+            # metadata segments are the log's own word on its configurations: kept whole
+            if opts.split == "auto" and label is None:
+                pieces.extend(_split_piece(piece, km, T, log_warnings))
+            else:
+                pieces.append(piece)
     jitter = float(np.mean([p.jitter_s for p in pieces])) if pieces else 0.0
     facts = LogFacts(
         str(path),
@@ -589,7 +642,7 @@ def _analyze_one(
             {"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
             opts.max_rows,
         )
-        seg = dataclasses.replace(seg, stamps=piece.stamps)
+        seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)
         if piece.dropped:
             seg = _with_warning(
                 seg,

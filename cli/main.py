@@ -234,6 +234,13 @@ def analyze(
     label: Annotated[
         list[str] | None, typer.Option("--label", help="Segment names in order (repeatable).")
     ] = None,
+    split: Annotated[
+        str,
+        typer.Option(
+            help="Where segments begin: auto (gaps, metadata, rests and parameter changes), "
+            "gaps (gaps and metadata only) or none (one segment per log)."
+        ),
+    ] = "auto",
     offset_model: Annotated[
         str, typer.Option(help="cos: tau_u*cos(phi) (rotary); const: a constant (linear axes).")
     ] = "cos",
@@ -304,6 +311,7 @@ def analyze(
         "--rate": None if rate is None else repr(rate),
         "--offset-model": None if offset_model == "cos" else offset_model,
         "--max-rows": None if max_rows == MAX_KEPT_ROWS else str(max_rows),
+        "--split": None if split == "auto" else split,
     }
     for flag, value in given.items():
         if value is not None:
@@ -329,6 +337,7 @@ def analyze(
             current_unit=current_unit,
             km=plain_km,
             joints=tuple(joint or ()),
+            split=split,
             joint_km=tuple(joint_km.items()),
             time_source=time,
             rate_hz=rate,

@@ -54,10 +54,11 @@ def test_two_configurations_from_three_logs(logs: Logs, tmp_path: Path) -> None:
             lo, hi = config["bounds"][name]
             assert lo <= truth[name] <= hi, (config["label"], name)
     members = [s for s in summary["segments"] if s["configuration"] == "config-1"]
-    # the information-weighted mean lies between the members; its std is below each one's
-    js = sorted(s["estimate"]["J"] for s in members)
+    # the information-weighted mean of the members' batch fits lies between them, and its std
+    # is below each one's
+    js = sorted(s["batch"]["estimate"]["J"] for s in members)
     assert js[0] <= configs[0]["estimate"]["J"] <= js[1]
-    assert configs[0]["std"]["J"] < min(s["std"]["J"] for s in members)
+    assert configs[0]["std"]["J"] < min(s["batch"]["std"]["J"] for s in members)
     # the hull of the members' bounds
     assert configs[0]["bounds"]["J"] == [
         min(s["bounds"]["J"][0] for s in members),
@@ -135,3 +136,37 @@ def test_several_joints(tmp_path: Path) -> None:
     assert bad.exit_code == 1 and "joints: pitch, yaw" in bad.output
     mixed = CliRunner().invoke(app, [*args, "--angle", "/robot/joint_states.position[yaw]"])
     assert mixed.exit_code == 2
+
+
+@pytest.mark.parametrize(
+    ("case", "reasons"),
+    [
+        ("swap_with_rest", ["start", "rest"]),
+        ("swap_without_rest", ["start", "change"]),
+        ("no_change", ["start"]),
+    ],
+)
+def test_continuous_logs_split_into_configurations(
+    case: str, reasons: list[str], tmp_path: Path
+) -> None:
+    """One continuous log (no gaps, no metadata): --split auto finds the camera exchange at the
+    rest or, without one, at the change of the parameters; one configuration stays one
+    segment. The configurations match the generator's truth."""
+    made = {
+        "swap_with_rest": lambda: cl.swap_with_rest(11, phase_s=25.0, rest_s=5.0),
+        "swap_without_rest": lambda: cl.swap_without_rest(12, phase_s=25.0),
+        "no_change": lambda: cl.no_change(13, minutes=1.0),
+    }[case]()
+    path = tmp_path / f"{case}.mcap"
+    cl.write_case(made, path)
+    truths = [t for t in cl.truth(made) if t["kind"] == "move"]
+    result = analyze_logs([path], AnalyzeOptions(km=0.1))
+    assert [s.split_reason for s in result.segments] == reasons
+    assert len(result.configurations) == len(truths)
+    for config, truth in zip(result.configurations, truths, strict=True):
+        assert config.estimate["J"] == pytest.approx(truth["J"], rel=0.1)
+    t0 = result.segments[0].t_start_s  # the log's first sample: the generator's t = 0
+    for seg, truth in zip(result.segments, truths, strict=True):
+        assert seg.t_start_s - t0 == pytest.approx(truth["t_start_s"], abs=1.0)
+    gaps_only = analyze_logs([path], AnalyzeOptions(km=0.1, split="gaps"))
+    assert len(gaps_only.segments) == 1

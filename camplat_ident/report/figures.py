@@ -94,15 +94,32 @@ def _pyplot() -> Any:
     return plt
 
 
+def _origin(segments: Sequence[SegmentAnalysis]) -> float:
+    """Where the time axis starts: 0 for logs that count from 0, the first sample for epoch
+    stamps (seconds since 1970 would print as an offset of 1.7e9)."""
+    first = min((s.t_start_s for s in segments), default=0.0)
+    return first if first > 1e8 else 0.0
+
+
+def _time_label(segments: Sequence[SegmentAnalysis], t0: float) -> str:
+    if t0 == 0.0:
+        return "time [s]"
+    import datetime as dt
+
+    when = dt.datetime.fromtimestamp(t0, tz=dt.UTC).isoformat(timespec="seconds")
+    return f"time since {when.replace('+00:00', ' UTC')} [s]"
+
+
 def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False) -> Any:
     """Fig. 2: parameter trajectories per segment with bounds, truth and the cold start."""
     plt = _pyplot()
     units, names = _units(linear), _names(linear)
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, layout="constrained")
+    t0 = _origin(segments)
     for si, seg in enumerate(segments):
         color = COLORS[si % len(COLORS)]
         T = seg.axis.sample_time_s
-        t = seg.t_start_s + seg.replay.sample_index * T
+        t = seg.t_start_s - t0 + seg.replay.sample_index * T
         k = _step(t.size)
         cold = seg.cold_start
         for j, (ax, name) in enumerate(zip(axes, PARAMS, strict=True)):
@@ -110,7 +127,7 @@ def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False)
             first = j == 0
             ax.plot(t[::k], y[::k], color=color, lw=1.4, label=seg.label if first else None)
             if cold is not None:
-                tc = seg.t_start_s + cold.sample_index * T
+                tc = seg.t_start_s - t0 + cold.sample_index * T
                 ax.plot(
                     tc,
                     cold.outputs[:, kernel.OUT_J + j],
@@ -139,7 +156,19 @@ def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False)
         title="segment\n(bounds shaded,\ntruth dashed,\ncold start dotted)",
         title_fontsize=8,
     )
-    axes[-1].set_xlabel("time [s]")
+    for seg in segments[1:]:  # where each segment begins, and why (summary: split_reason)
+        for ax in axes:
+            ax.axvline(seg.t_start_s - t0, color="0.4", lw=0.8, ls="--")
+        axes[0].annotate(
+            seg.split_reason,
+            (seg.t_start_s - t0, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(2, -10),
+            textcoords="offset points",
+            fontsize=7,
+            color="0.3",
+        )
+    axes[-1].set_xlabel(_time_label(segments, t0))
     fig.suptitle("Estimated plant parameters (cf. Fig. 2)")
     return fig
 
