@@ -363,6 +363,12 @@ def _split_piece(piece: _Piece, km: float, T: float, warnings: list[str]) -> lis
             )
             continue
         out.append(piece.part(a, b, reason))
+    if not out:  # at rest throughout: kept whole, for the verdict "not identifiable"
+        warnings.append(
+            f"the axis rests throughout the {piece.angle.size * T:.3f} s piece at "
+            f"{piece.time_s[0]:.3f} s; analysed whole"
+        )
+        return [piece]
     return out
 
 

@@ -104,3 +104,35 @@ def test_no_acceleration_leaves_the_inertia_undetermined() -> None:
     est = bt.batch_estimate(angle, current, T, KM)
     assert est is None or est.std[0] > 0.5 * abs(est.p[0])
     assert bt.batch_estimate(np.zeros(n), np.zeros(n), T, KM) is None
+
+
+def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
+    """batch_estimate filters sgn(v) and cos(phi) block by block and keeps them at the fitted
+    samples only; that equals filtfilt of the whole columns bit for bit (a log of several
+    filter blocks), and the streamed Welch spectrum equals scipy's."""
+    from camplat_ident.fit import FILTER_BLOCK, filtfilt_bounded
+
+    exp = run_experiment(
+        [load_config("2c")], ExperimentOptions(duration_s=3.5 * FILTER_BLOCK / 1000.0, seed=8)
+    )
+    sim = exp.segments[0].sim
+    angle, current = sim.angle_rad.copy(), sim.current_a.copy()
+    T = exp.axis.sample_time_s
+    cutoff, floor = bt.choose_cutoff(angle, T)
+    sos = signal.butter(4, cutoff, fs=1 / T, output="sos")
+    rest = 5.0 * 2.0 * np.pi * np.sqrt(floor * cutoff**3 / 3.0)
+    valid = np.isfinite(angle) & np.isfinite(current)
+    streamed = bt._filter_angle(angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions())
+    assert streamed is not None
+    phi, use, _, sgn, g = streamed
+    whole_phi = filtfilt_bounded(sos, angle.copy())
+    whole_sgn = filtfilt_bounded(sos, np.sign(np.gradient(whole_phi, T)))
+    whole_g = filtfilt_bounded(sos, np.cos(whole_phi))
+    np.testing.assert_array_equal(phi, whole_phi)
+    np.testing.assert_array_equal(sgn, whole_sgn[use])
+    np.testing.assert_array_equal(g, whole_g[use])
+    seg = int(min(bt.PSD_SEGMENT, max(64, angle.size // 8)))
+    f0, p0 = signal.welch(angle, fs=1 / T, nperseg=seg, detrend="linear")
+    f1, p1 = bt._welch(angle, 1 / T, seg, bt.PSD_MAX_SAMPLES)
+    np.testing.assert_array_equal(f0, f1)
+    np.testing.assert_allclose(p1, p0, rtol=1e-11)

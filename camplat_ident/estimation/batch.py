@@ -28,8 +28,12 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    them). Iterated from the LS estimate; kept only when it converges and its simulation stays
    physical.
 
-Memory is linear and small: the fit accumulates the normal equations in one compiled pass and
-the block scores in a second one, so a long log costs the two filtered columns.
+A long log costs two columns of its length, the filtered angle and torque, and a byte a sample
+for the masks: sgn(v) and g are filtered block by block (the forward pass's state kept at each
+block's start, so that the values are the whole signal's filtfilt to the bit) and kept at the
+fitted samples only; the spectrum is averaged a few segments at a time; the normal equations
+and the block scores are compiled passes; the instruments are simulated only in the windows
+they are used in, up to their last sample used there.
 
 Everything is in the axis's own units: a linear axis (m, N, kg) works the same way.
 """
@@ -37,6 +41,7 @@ Everything is in the axis's own units: a linear axis (m, N, kg) works the same w
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,11 +51,10 @@ from scipy import signal
 from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
 from camplat_ident.fit import (
+    FILTER_BLOCK,
     acceleration_at,
-    fill_nan,
     filtfilt_bounded,
     free_run_windows,
-    velocities,
     velocity_at,
 )
 
@@ -184,25 +188,118 @@ class BatchEstimate:
         }
 
 
-def encoder_quantum(angle: FloatArray) -> float:
-    """The encoder step: the typical smallest nonzero change between consecutive samples."""
-    finite = np.isfinite(angle)
-    steps = np.diff(angle if finite.all() else angle[finite])
-    np.abs(steps, out=steps)
-    steps = steps[steps > 0]
-    if steps.size == 0:
+@jit
+def _positive_steps(angle: FloatArray, out: FloatArray) -> int:
+    """out[:m] = the nonzero |differences| between consecutive finite samples; returns m."""
+    m = 0
+    have = False
+    prev = 0.0
+    for k in range(angle.shape[0]):
+        x = angle[k]
+        if not math.isfinite(x):
+            continue
+        if have:
+            s = abs(x - prev)
+            if s > 0:
+                out[m] = s
+                m += 1
+        prev = x
+        have = True
+    return m
+
+
+def encoder_quantum(angle: FloatArray, scratch: FloatArray | None = None) -> float:
+    """The encoder step: the typical smallest nonzero change between consecutive samples.
+
+    ``scratch``: an array of at least len(angle) - 1 float64 it may overwrite (else one is
+    allocated).
+    """
+    x = np.asarray(angle, dtype=np.float64)
+    size = max(x.size - 1, 0)
+    steps = np.empty(size) if scratch is None or scratch.size < size else scratch[:size]
+    m = _positive_steps(x, steps)
+    if m == 0:
         return 0.0
-    small = steps[steps <= np.percentile(steps, 5)]
+    steps = steps[:m]
+    small = steps[steps <= np.percentile(steps, 5, overwrite_input=True)]
     return float(np.median(small))
 
 
-def _spread_segments(x: FloatArray, max_samples: int, seg: int) -> FloatArray:
-    """At most ``max_samples`` of x, as whole Welch segments evenly spread over it."""
-    if x.size <= max_samples:
-        return x
-    n_seg = max_samples // seg
-    starts = np.linspace(0, x.size - seg, n_seg).astype(np.int64)
-    return np.concatenate([x[s : s + seg] for s in starts])
+@jit
+def _detrended_frames(
+    angle: FloatArray,
+    pieces: NDArray[np.int64],
+    seg: int,
+    hop: int,
+    first: int,
+    t: FloatArray,
+    win: FloatArray,
+    out: FloatArray,
+) -> None:
+    """out[i] = the frame first + i of Welch's segments (start (first + i) * hop of x, x the
+    ``pieces`` of ``seg`` samples of ``angle`` end to end, or ``angle`` itself when there are
+    none), less its least-squares line (``t`` centred, sum t^2 = 1), times the window."""
+    for i in range(out.shape[0]):
+        p0 = (first + i) * hop
+        row = out[i]
+        for j in range(seg):
+            p = p0 + j
+            row[j] = angle[pieces[p // seg] + p % seg] if pieces.shape[0] else angle[p]
+        m = 0.0
+        for j in range(seg):
+            m += row[j]
+        m /= seg
+        dm = 0.0  # one refinement: the mean to the last bits
+        for j in range(seg):
+            dm += row[j] - m
+        m += dm / seg
+        slope = 0.0
+        for j in range(seg):
+            slope += t[j] * (row[j] - m)
+        for j in range(seg):
+            row[j] = (row[j] - m - slope * t[j]) * win[j]
+
+
+@jit
+def _add_power(spec: NDArray[np.complex128], acc: FloatArray) -> None:
+    """acc += sum over the rows of |spec|^2."""
+    for i in range(spec.shape[0]):
+        for j in range(spec.shape[1]):
+            s = spec[i, j]
+            acc[j] += s.real * s.real + s.imag * s.imag
+
+
+def _welch(
+    angle: FloatArray, fs: float, seg: int, max_samples: int
+) -> tuple[FloatArray, FloatArray]:
+    """``signal.welch(x, fs, nperseg=seg, detrend="linear")`` (Hann window, half overlap) of
+    x = at most ``max_samples`` samples of ``angle``: whole segments of ``seg`` samples evenly
+    spread over it, end to end. A few segments at a time (scipy holds every segment's
+    spectrum and detrends them one by one); the same estimate to rounding."""
+    n = angle.size
+    if n > max_samples:
+        pieces = np.linspace(0, n - seg, max_samples // seg).astype(np.int64)
+        total = pieces.size * seg
+    else:
+        pieces = np.zeros(0, dtype=np.int64)
+        total = n
+    noverlap = seg // 2
+    hop = seg - noverlap
+    n_frames = (total - noverlap) // hop
+    win = signal.get_window("hann", seg)
+    t = np.arange(seg, dtype=np.float64)
+    t -= 0.5 * (seg - 1)
+    t /= math.sqrt(float(t @ t))
+    acc = np.zeros(seg // 2 + 1)
+    frames = np.empty((max(1, min(n_frames, (1 << 17) // seg)), seg))
+    for f0 in range(0, n_frames, frames.shape[0]):
+        block = frames[: min(frames.shape[0], n_frames - f0)]
+        _detrended_frames(angle, pieces, seg, hop, f0, t, win, block)
+        _add_power(np.fft.rfft(block, axis=1), acc)
+    pxx = acc / (n_frames * fs * float(win @ win))
+    pxx[1 : None if seg % 2 else -1] *= 2.0  # one-sided
+    f = np.asarray(np.fft.rfftfreq(seg, 1.0 / fs), dtype=np.float64)
+    return f, pxx
 
 
 def choose_cutoff(
@@ -214,8 +311,11 @@ def choose_cutoff(
     """
     fs = 1.0 / sample_time_s
     seg = int(min(PSD_SEGMENT, max(64, angle.size // 8)))
-    x = _spread_segments(angle, PSD_MAX_SAMPLES, seg)
-    f, pxx = signal.welch(x, fs=fs, nperseg=seg, detrend="linear")
+    x = np.asarray(angle, dtype=np.float64)
+    if x.size < seg:  # shorter than a segment: scipy's own (one shortened segment)
+        f, pxx = signal.welch(x, fs=fs, nperseg=seg, detrend="linear")
+    else:
+        f, pxx = _welch(x, fs, seg, PSD_MAX_SAMPLES)
     q = encoder_quantum(angle) if quantum is None else quantum
     floor_q = 2.0 * q * q / 12.0 / fs  # white quantisation noise, one-sided
     top = pxx[f >= 0.8 * f[-1]]
@@ -237,29 +337,136 @@ def choose_cutoff(
     return float(min(max(f_cut, lo), hi)), floor
 
 
+# --- compiled passes over a long log (each allocates nothing of its length) ---------------
+
+
 @jit
-def _rest_distance(moving: BoolArray, out: NDArray[np.int32]) -> None:
-    """out[k] = samples to the nearest sample that is not ``moving`` (capped at 2^30)."""
-    n = moving.shape[0]
+def _fill_gaps(x: FloatArray, out: FloatArray) -> None:
+    """out = fit.fill_nan(x): non-finite samples linearly interpolated between the finite
+    neighbours (np.interp's arithmetic), held at the ends; zeros when none is finite."""
+    n = x.shape[0]
+    prev = -1
+    k = 0
+    while k < n:
+        if math.isfinite(x[k]):
+            out[k] = x[k]
+            prev = k
+            k += 1
+            continue
+        nxt = k
+        while nxt < n and not math.isfinite(x[nxt]):
+            nxt += 1
+        if prev < 0 or nxt == n:
+            held = 0.0 if prev < 0 and nxt == n else (x[nxt] if prev < 0 else x[prev])
+            for j in range(k, nxt):
+                out[j] = held
+        else:
+            x0 = float(prev)
+            x1 = float(nxt)
+            y0 = x[prev]
+            y1 = x[nxt]
+            slope = (y1 - y0) / (x1 - x0)
+            for j in range(k, nxt):
+                r = slope * (float(j) - x0) + y0
+                if math.isnan(r):
+                    r = slope * (float(j) - x1) + y1
+                    if math.isnan(r) and y0 == y1:
+                        r = y0
+                out[j] = r
+        k = nxt
+
+
+@jit
+def _valid_samples(
+    angle: FloatArray, current: FloatArray, saturation: float, out: BoolArray
+) -> int:
+    """out[k]: angle and current finite and |current| below ``saturation``. Returns the count
+    of samples with both finite (saturated or not)."""
+    count = 0
+    for k in range(angle.shape[0]):
+        c = current[k]
+        both = math.isfinite(angle[k]) and math.isfinite(c)
+        count += both
+        out[k] = both and abs(c) < saturation
+    return count
+
+
+@jit
+def _hold(cur: FloatArray) -> None:
+    """cur[k] = (cur[k-1] + cur[k]) / 2 for k >= 1, in place."""
+    for k in range(cur.shape[0] - 1, 0, -1):
+        cur[k] = (cur[k] + cur[k - 1]) * 0.5
+
+
+@jit
+def _is_moving(phi: FloatArray, valid: BoolArray, k: int, h: float, rest: float) -> bool:
+    v = velocity_at(phi, k, h) if phi.shape[0] > 1 else 0.0
+    return abs(v) > rest and valid[k]
+
+
+@jit
+def _mask(
+    phi: FloatArray, valid: BoolArray, h: float, rest: float, margin: int, edge: int, use: BoolArray
+) -> int:
+    """use[k]: more than ``margin`` samples from the nearest sample at rest or not valid, and
+    ``edge`` samples or more from the ends (module docstring, step 4). Returns the count."""
+    n = phi.shape[0]
     big = 1 << 30
     d = big
     for k in range(n):
-        d = 0 if not moving[k] else min(d + 1, big)
-        out[k] = d
+        d = min(d + 1, big) if _is_moving(phi, valid, k, h, rest) else 0
+        use[k] = d > margin
     d = big
+    count = 0
     for k in range(n - 1, -1, -1):
-        d = 0 if not moving[k] else min(d + 1, big)
-        out[k] = min(out[k], d)
+        d = min(d + 1, big) if _is_moving(phi, valid, k, h, rest) else 0
+        u = use[k] and d > margin and edge <= k < n - edge
+        use[k] = u
+        count += u
+    return count
 
 
 @jit
-def _row(phi: FloatArray, sgn: FloatArray, g: FloatArray, k: int, h: float, w: FloatArray) -> None:
-    """Regressor row k: acceleration and velocity of ``phi`` (central differences), the
-    (filtered) sgn(v) column and the (filtered) offset column (empty ``g``: 1)."""
+def _velocity_signs(phi: FloatArray, a: int, h: float, out: FloatArray) -> None:
+    """out[j] = np.sign(np.gradient(phi, h))[a + j]."""
+    for j in range(out.shape[0]):
+        v = velocity_at(phi, a + j, h)
+        out[j] = 1.0 if v > 0 else (-1.0 if v < 0 else (0.0 if v == 0 else v))
+
+
+@jit
+def _gather(use: BoolArray, a: int, values: FloatArray, out: FloatArray, rank: int) -> None:
+    """out[rank + i] = values[j] for the i-th j with use[a + j]."""
+    for j in range(values.shape[0]):
+        if use[a + j]:
+            out[rank] = values[j]
+            rank += 1
+
+
+@jit
+def _ranks(use: BoolArray, starts: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Number of ``use`` samples before each of ``starts`` (ascending)."""
+    out = np.empty(starts.shape[0], dtype=np.int64)
+    r = 0
+    k = 0
+    for i in range(starts.shape[0]):
+        while k < starts[i]:
+            r += use[k]
+            k += 1
+        out[i] = r
+    return out
+
+
+@jit
+def _row(
+    phi: FloatArray, sgn: FloatArray, g: FloatArray, r: int, k: int, h: float, w: FloatArray
+) -> None:
+    """Regressor row of sample k, the r-th fitted one: acceleration and velocity of ``phi``
+    (central differences), the filtered sgn(v) and offset columns (empty ``g``: 1)."""
     w[0] = acceleration_at(phi, k, h)
     w[1] = velocity_at(phi, k, h)
-    w[2] = sgn[k]
-    w[3] = g[k] if g.shape[0] else 1.0
+    w[2] = sgn[r]
+    w[3] = g[r] if g.shape[0] else 1.0
 
 
 @jit
@@ -273,24 +480,14 @@ def _instrument_row(phi: FloatArray, k: int, h: float, offset_cos: bool, w: Floa
 
 
 @jit
-def _rows(
-    phi: FloatArray,
-    sgn: FloatArray,
-    g: FloatArray,
-    inst: FloatArray,
-    k: int,
-    h: float,
-    offset_cos: bool,
-    w: FloatArray,
-    z: FloatArray,
+def _accumulate(
+    w: FloatArray, z: FloatArray, y: float, A: FloatArray, b: FloatArray, sq: FloatArray
 ) -> None:
-    """Regressor row k into w and instrument row k into z (z = w without instruments)."""
-    _row(phi, sgn, g, k, h, w)
-    if inst.shape[0] == 0:
-        for i in range(N_P):
-            z[i] = w[i]
-    else:
-        _instrument_row(inst, k, h, offset_cos, z)
+    for i in range(N_P):
+        sq[i] += w[i] * w[i]
+        b[i] += z[i] * y
+        for j in range(N_P):
+            A[i, j] += z[i] * w[j]
 
 
 @jit
@@ -298,115 +495,309 @@ def _normal_equations(
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
-    inst: FloatArray,
     y: FloatArray,
     use: BoolArray,
     h: float,
-    offset_cos: bool,
     A: FloatArray,
     b: FloatArray,
     sq: FloatArray,
 ) -> int:
-    """A = Z'W, b = Z'y over the ``use`` samples (Z from ``inst``, W from ``phi``); sq: sums
-    of squares of W's columns. Returns the count. ``inst`` of size 0: Z = W (least squares)."""
+    """A = W'W, b = W'y over the ``use`` samples; sq: sums of squares of W's columns.
+    Returns the count."""
     w = np.zeros(N_P)
-    z = np.zeros(N_P)
-    n = 0
+    r = 0
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
-        _rows(phi, sgn, g, inst, k, h, offset_cos, w, z)
-        n += 1
-        for i in range(N_P):
-            sq[i] += w[i] * w[i]
-            b[i] += z[i] * y[k]
-            for j in range(N_P):
-                A[i, j] += z[i] * w[j]
-    return n
+        _row(phi, sgn, g, r, k, h, w)
+        r += 1
+        _accumulate(w, w, y[k], A, b, sq)
+    return r
 
 
 @jit
-def _scores(
+def _iv_windows(use: BoolArray, window: int) -> tuple[NDArray[np.int64], int]:
+    """Per window of ``window`` samples, the phase of its last sample the instruments are
+    used at (``use`` and 3 samples or more from the window's ends), -1 when none; the count
+    of such samples."""
+    n = use.shape[0]
+    last = np.full((n + window - 1) // window, -1, dtype=np.int64)
+    count = 0
+    for k in range(n):
+        ph = k % window
+        if use[k] and 3 <= ph < window - 3:
+            last[k // window] = ph
+            count += 1
+    return last, count
+
+
+@jit
+def _iv_normal_equations(
+    p: FloatArray,
+    km: float,
+    h: float,
+    offset_cos: bool,
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
-    inst: FloatArray,
+    y: FloatArray,
+    use: BoolArray,
+    window: int,
+    last: NDArray[np.int64],
+    offsets: NDArray[np.int64],
+    sims: FloatArray,
+    A: FloatArray,
+    b: FloatArray,
+    sq: FloatArray,
+) -> bool:
+    """A = Z'W, b = Z'y with the instruments Z from the model simulated (fit.free_run_windows)
+    from the filtered measured state at each window's start, driven by the filtered current,
+    up to 2 samples past the window's last used sample (the rest does not enter); the
+    simulated angles into ``sims`` (window by window from ``offsets``). False (and stopped)
+    when a simulated angle is not finite."""
+    n = phi.shape[0]
+    cur = np.empty(window)
+    phi0 = np.empty(1)
+    v0 = np.empty(1)
+    first = np.zeros(1, dtype=np.int64)
+    out = np.empty((1, window))
+    w = np.zeros(N_P)
+    z = np.zeros(N_P)
+    r = 0
+    slot = 0
+    for wi in range(last.shape[0]):
+        start = wi * window
+        stop = min(start + window, n)
+        if last[wi] < 0:
+            for k in range(start, stop):
+                r += use[k]
+            continue
+        length = last[wi] + 3
+        for j in range(length):
+            cur[j] = y[start + j] / km
+        phi0[0] = phi[start]
+        v0[0] = velocity_at(phi, start, h)
+        free_run_windows(p, km, h, offset_cos, phi0, v0, first, length, cur, out)
+        sim = sims[offsets[slot] : offsets[slot + 1]]
+        slot += 1
+        for j in range(length):
+            s = out[0, j]
+            if not math.isfinite(s):
+                return False
+            sim[j] = s
+        for k in range(start, stop):
+            if not use[k]:
+                continue
+            rr = r
+            r += 1
+            ph = k - start
+            if ph < 3 or ph >= window - 3:
+                continue
+            _row(phi, sgn, g, rr, k, h, w)
+            _instrument_row(sim, ph, h, offset_cos, z)
+            _accumulate(w, z, y[k], A, b, sq)
+    return True
+
+
+@jit
+def _score(
+    e: float,
+    z: FloatArray,
+    y: float,
+    bi: int,
+    S: FloatArray,
+    stats: bool,
+    e_stats: FloatArray,
+    lag_sums: FloatArray,
+    hist: FloatArray,
+    fine: BoolArray,
+    head: int,
+    gap: int,
+) -> int:
+    """Add the residual e of a fitted sample (score z e to block bi; with ``stats`` e^2, y^2
+    and the lag products, see _ls_scores) after ``gap`` samples not fitted. ``hist`` holds
+    the last n_lag residuals twice over, newest first from ``head`` (contiguous reads); 0
+    (``fine`` False) where the sample was not fitted or its residual not finite. Returns the
+    new head."""
+    for i in range(N_P):
+        S[bi, i] += z[i] * e
+    if not stats:
+        return head
+    e_stats[0] += e * e
+    e_stats[1] += y * y
+    n_lag = lag_sums.shape[0]
+    if n_lag == 0:
+        return head
+    if gap >= n_lag:
+        hist[:] = 0.0
+        fine[:] = False
+    else:
+        for _ in range(gap):
+            head = head - 1 if head > 0 else n_lag - 1
+            hist[head] = 0.0
+            hist[head + n_lag] = 0.0
+            fine[head] = False
+            fine[head + n_lag] = False
+    lag_sums[0] += e * e
+    ok = math.isfinite(e)
+    if ok:
+        for lag in range(1, n_lag):
+            lag_sums[lag] += e * hist[head + lag]
+    else:
+        for lag in range(1, n_lag):
+            if fine[head + lag]:
+                lag_sums[lag] += e * hist[head + lag]
+    head = head - 1 if head > 0 else n_lag - 1
+    hist[head] = e if ok else 0.0
+    hist[head + n_lag] = hist[head]
+    fine[head] = ok
+    fine[head + n_lag] = ok
+    return head
+
+
+@jit
+def _ls_scores(
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
+    y: FloatArray,
+    use: BoolArray,
+    h: float,
+    p: FloatArray,
+    edges: NDArray[np.int64],
+    S: FloatArray,
+    stats: bool,
+    e_stats: FloatArray,
+    lag_sums: FloatArray,
+) -> None:
+    """Per block b of the fitted samples (ranks edges[b] .. edges[b+1]): S[b] = sum W_k e_k,
+    e = y - W p. With ``stats``: e_stats = (sum e^2, sum y^2), lag_sums[0] = sum e_k^2 and
+    lag_sums[l] = sum of e_k e_{k-l-1} (l >= 1) over fitted samples whose predecessor is
+    fitted too."""
+    n_lag = lag_sums.shape[0]
+    hist = np.zeros(2 * n_lag)
+    fine = np.zeros(2 * n_lag, dtype=np.bool_)
+    head = 0
+    w = np.zeros(N_P)
+    n_blocks = S.shape[0]
+    r = 0
+    bi = 0
+    before = -1
+    for k in range(phi.shape[0]):
+        if not use[k]:
+            continue
+        _row(phi, sgn, g, r, k, h, w)
+        e = y[k]
+        for i in range(N_P):
+            e -= w[i] * p[i]
+        while bi + 1 < n_blocks and r >= edges[bi + 1]:
+            bi += 1
+        r += 1
+        head = _score(e, w, y[k], bi, S, stats, e_stats, lag_sums, hist, fine, head, k - before - 1)
+        before = k
+
+
+@jit
+def _iv_scores(
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
     y: FloatArray,
     use: BoolArray,
     h: float,
     offset_cos: bool,
     p: FloatArray,
-    block_of: NDArray[np.int64],
+    window: int,
+    last: NDArray[np.int64],
+    offsets: NDArray[np.int64],
+    sims: FloatArray,
+    edges: NDArray[np.int64],
     S: FloatArray,
+    stats: bool,
     e_stats: FloatArray,
     lag_sums: FloatArray,
 ) -> None:
-    """Per block b: S[b] = sum Z_k e_k; e_stats = (sum e^2, sum y^2); lag_sums[l] = sum of
-    e_k e_{k-l} over fitted samples whose lag-l predecessor is fitted too."""
+    """_ls_scores with the instruments: S[b] = sum Z_k e_k over the samples the instruments
+    are used at, Z from the simulated angles ``sims`` (_iv_normal_equations)."""
+    n = phi.shape[0]
+    n_lag = lag_sums.shape[0]
+    hist = np.zeros(2 * n_lag)
+    fine = np.zeros(2 * n_lag, dtype=np.bool_)
+    head = 0
     w = np.zeros(N_P)
     z = np.zeros(N_P)
-    n_lag = lag_sums.shape[0]
-    hist = np.zeros(n_lag)  # residuals of the previous samples (ring), NaN when not fitted
-    for i in range(n_lag):
-        hist[i] = math.nan
-    pos = 0
-    for k in range(phi.shape[0]):
-        if not use[k]:
-            e = math.nan
-        else:
-            _rows(phi, sgn, g, inst, k, h, offset_cos, w, z)
+    n_blocks = S.shape[0]
+    r = 0
+    q = 0
+    bi = 0
+    slot = 0
+    before = -1
+    for wi in range(last.shape[0]):
+        start = wi * window
+        stop = min(start + window, n)
+        if last[wi] < 0:
+            for k in range(start, stop):
+                r += use[k]
+            continue
+        sim = sims[offsets[slot] : offsets[slot + 1]]
+        slot += 1
+        for k in range(start, stop):
+            if not use[k]:
+                continue
+            rr = r
+            r += 1
+            ph = k - start
+            if ph < 3 or ph >= window - 3:
+                continue
+            _row(phi, sgn, g, rr, k, h, w)
+            _instrument_row(sim, ph, h, offset_cos, z)
             e = y[k]
             for i in range(N_P):
                 e -= w[i] * p[i]
-            bk = block_of[k]
-            for i in range(N_P):
-                S[bk, i] += z[i] * e
-            e_stats[0] += e * e
-            e_stats[1] += y[k] * y[k]
-            for lag in range(n_lag):
-                prev = hist[(pos - lag) % n_lag] if lag > 0 else e
-                if math.isfinite(prev):
-                    lag_sums[lag] += e * prev
-        pos = (pos + 1) % n_lag
-        hist[pos] = e
+            while bi + 1 < n_blocks and q >= edges[bi + 1]:
+                bi += 1
+            q += 1
+            head = _score(
+                e, z, y[k], bi, S, stats, e_stats, lag_sums, hist, fine, head, k - before - 1
+            )
+            before = k
 
 
-def _simulate_windows(
-    p: FloatArray,
-    km: float,
-    T: float,
-    offset_cos: bool,
-    phi_f: FloatArray,
-    current: FloatArray,
-    window: int,
+def _filtfilt_at(
+    sos: FloatArray,
+    n: int,
+    source: Callable[[int, int], FloatArray],
+    use: BoolArray,
     out: FloatArray,
 ) -> None:
-    """The model simulated from the filtered measured state every ``window`` samples, driven
-    by the (filtered) current: out[k] is its angle (fit.free_run_windows, the free-run fit's
-    simulator: 10 exact substeps per sample)."""
-    n = phi_f.shape[0]
-    full = n - n % window
-    for first, count, length in (
-        (0, full // window, window),
-        (full, 1 if n > full else 0, n - full),
-    ):
-        if count == 0:
-            continue
-        starts = first + length * np.arange(count, dtype=np.int64)
-        block = np.empty((count, length))
-        free_run_windows(
-            p,
-            km,
-            T,
-            offset_cos,
-            phi_f[starts],
-            velocities(phi_f, starts, T),
-            starts,
-            length,
-            current,
-            block,
-        )
-        out[first : first + count * length] = block.ravel()
+    """out[r] = filtfilt_bounded(sos, x)[k] for the r-th k with use[k], where
+    x[a:b] = source(a, b): the same recursion block by block, without x or its filtered
+    copy. The forward pass runs twice (its state saved at each block's start), the
+    backward pass once from the end."""
+    ntaps = 2 * sos.shape[0] + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps
+    if n <= edge + 1:
+        _gather(use, 0, filtfilt_bounded(sos, source(0, n)), out, 0)
+        return
+    zi = signal.sosfilt_zi(sos)
+    x = source(0, edge + 1)
+    left = 2 * x[0] - x[edge:0:-1]
+    _, z = signal.sosfilt(sos, left, zi=zi * left[0])
+    starts = np.arange(0, n, FILTER_BLOCK, dtype=np.int64)
+    states = []
+    for first in starts.tolist():
+        states.append(z)
+        _, z = signal.sosfilt(sos, source(first, min(first + FILTER_BLOCK, n)), zi=z)
+    x = source(n - edge - 1, n)
+    right = 2 * x[-1] - x[-2::-1]
+    tail, z = signal.sosfilt(sos, right, zi=z)
+    _, z = signal.sosfilt(sos, tail[::-1], zi=zi * tail[-1])
+    ranks = _ranks(use, starts)
+    for i in range(starts.size - 1, -1, -1):
+        first = int(starts[i])
+        forward, _ = signal.sosfilt(sos, source(first, min(first + FILTER_BLOCK, n)), zi=states[i])
+        back, z = signal.sosfilt(sos, forward[::-1], zi=z)
+        _gather(use, first, back[::-1], out, int(ranks[i]))
 
 
 def _solve(A: FloatArray, b: FloatArray, scale: FloatArray) -> tuple[FloatArray, float] | None:
@@ -422,120 +813,165 @@ def _solve(A: FloatArray, b: FloatArray, scale: FloatArray) -> tuple[FloatArray,
     return ps / scale, float(sv[0] / sv[-1])
 
 
-def _fit_mask(
-    phi_f: FloatArray,
-    valid: BoolArray,
-    T: float,
-    cutoff_hz: float,
-    rest_speed: float,
-    options: BatchOptions,
-) -> BoolArray:
-    """Samples that enter the fit (module docstring, step 4)."""
-    n = phi_f.size
-    v = np.gradient(phi_f, T) if n > 1 else np.zeros(n)
-    moving = np.abs(v) > rest_speed
-    moving &= valid
+def _margins(cutoff_hz: float, T: float, options: BatchOptions) -> tuple[int, int]:
+    """Samples left out around rest and at the segment's ends (module docstring, step 4)."""
     margin = max(3, math.ceil(options.reversal_margin_periods / (cutoff_hz * T)))
-    dist = np.empty(n, dtype=np.int32)
-    _rest_distance(moving, dist)
-    use = dist > margin
     edge = max(5, math.ceil(2.0 / (cutoff_hz * T)))
-    use[:edge] = False
-    use[n - edge :] = False
-    return use
+    return margin, edge
 
 
 @dataclass(frozen=True)
-class _Columns:
-    """The filtered signals a fit reads: angle (its differences give acceleration and
-    velocity), the filtered sgn(v) and offset columns (``g`` empty: 1) and the torque."""
+class _Fit:
+    """What a fit reads: the filtered angle (its differences give acceleration and velocity)
+    and torque km*I_f, the samples fitted (``use``) and, at those samples only, in order, the
+    filtered sgn(v) and offset columns (``g`` empty: 1)."""
 
     phi: FloatArray
+    y: FloatArray
+    use: BoolArray
+    n_use: int
     sgn: FloatArray
     g: FloatArray
-    y: FloatArray
     offset_cos: bool
     T: float
+    held_current: bool
 
 
-def _columns(
+def _filter_angle(
     phi: FloatArray,
-    cur: FloatArray,
+    valid: BoolArray,
     sos: FloatArray,
-    km: float,
     offset_cos: bool,
     T: float,
-    held_current: bool,
-) -> _Columns:
-    """Filter in parallel: the angle, sgn(v) of the filtered angle, g(filtered angle) and the
-    current all through the same zero-phase low-pass (``phi`` and ``cur`` are overwritten)."""
+    cutoff: float,
+    rest: float,
+    opts: BatchOptions,
+) -> tuple[FloatArray, BoolArray, int, FloatArray, FloatArray] | None:
+    """The angle through the zero-phase low-pass (``phi`` is overwritten), the samples that
+    enter the fit and, at those only, in order, sgn(v) and g of the filtered angle through
+    the same low-pass: (phi_f, use, n_use, sgn, g), or None when too few can be fitted."""
+    phi = filtfilt_bounded(sos, phi, out=phi)
+    n = phi.size
+    margin, edge = _margins(cutoff, T, opts)
+    use = np.empty(n, dtype=np.bool_)
+    n_use = _mask(phi, valid, T, rest, margin, edge, use)
+    if n_use < max(50, 10 * N_P):
+        return None
+    buf = np.empty(FILTER_BLOCK)
+
+    def signs(a: int, b: int) -> FloatArray:
+        out = buf[: b - a]
+        _velocity_signs(phi, a, T, out)
+        return out
+
+    def cosines(a: int, b: int) -> FloatArray:
+        return np.cos(phi[a:b], out=buf[: b - a])
+
+    sgn = np.empty(n_use)
+    _filtfilt_at(sos, n, signs, use, sgn)
+    g = np.zeros(0)
+    if offset_cos:
+        g = np.empty(n_use)
+        _filtfilt_at(sos, n, cosines, use, g)
+    return phi, use, n_use, sgn, g
+
+
+def _filter_torque(cur: FloatArray, sos: FloatArray, km: float, held_current: bool) -> FloatArray:
+    """km times the current through the same low-pass (``cur`` is overwritten)."""
     if held_current:
         # a current held over [k, k+1) and the central second difference at k: the torque
         # the difference sees is (I_{k-1} + I_k)/2 (exact for the double integrator)
-        cur[1:] += cur[:-1]
-        cur[1:] *= 0.5
-    filtfilt_bounded(sos, phi, out=phi)
-    filtfilt_bounded(sos, cur, out=cur)
-    sgn = np.sign(np.gradient(phi, T)) if phi.size > 1 else np.zeros(phi.size)
-    filtfilt_bounded(sos, sgn, out=sgn)
-    g = np.zeros(0)
-    if offset_cos:
-        g = np.cos(phi)
-        filtfilt_bounded(sos, g, out=g)
+        _hold(cur)
+    cur = filtfilt_bounded(sos, cur, out=cur)
     cur *= km
-    return _Columns(phi, sgn, g, cur, offset_cos, T)
+    return cur
+
+
+@dataclass(frozen=True)
+class _Instruments:
+    """The instruments' simulation (_iv_normal_equations): window length, each window's last
+    used phase (-1: none), the simulated angles of the windows used, the count used."""
+
+    window: int
+    last: NDArray[np.int64]
+    offsets: NDArray[np.int64]
+    sims: FloatArray
+    n_use: int
+
+
+_NO_INSTRUMENTS = _Instruments(
+    0, np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(0), 0
+)
 
 
 @dataclass(frozen=True)
 class _LeastSquares:
-    cols: _Columns
-    use: BoolArray
+    fit: _Fit
     A: FloatArray
     scale: FloatArray
     p: FloatArray
     condition: float
-    cov: FloatArray
-    rel: float
-    rms: float
-    tau: float
-    held_current: bool
 
 
-def _least_squares(
-    phi_raw: FloatArray,
-    cur_raw: FloatArray,
-    use_raw: BoolArray,
-    sos: FloatArray,
-    km: float,
-    offset_cos: bool,
-    T: float,
-    held_current: bool,
-    cutoff: float,
-    rest: float,
-    opts: BatchOptions,
-) -> _LeastSquares | None:
-    cols = _columns(phi_raw.copy(), cur_raw.copy(), sos, km, offset_cos, T, held_current)
-    use = _fit_mask(cols.phi, use_raw, T, cutoff, rest, opts)
-    n_use = int(use.sum())
-    if n_use < max(50, 10 * N_P):
-        return None
+def _least_squares(fit: _Fit) -> _LeastSquares | None:
     A = np.zeros((N_P, N_P))
     b = np.zeros(N_P)
     sq = np.zeros(N_P)
-    _normal_equations(
-        cols.phi, cols.sgn, cols.g, _NO_INSTRUMENT, cols.y, use, T, offset_cos, A, b, sq
-    )
-    scale = np.sqrt(sq / n_use)
+    _normal_equations(fit.phi, fit.sgn, fit.g, fit.y, fit.use, fit.T, A, b, sq)
+    scale = np.sqrt(sq / fit.n_use)
     scale[scale <= 0] = 1.0
     solved = _solve(A, b, scale)
     if solved is None:
         return None
     p, cond_a = solved
-    cov, rel, rms, tau = _covariance(cols, _NO_INSTRUMENT, use, p, A, opts)
-    # cond(W) from cond(W'W)
-    return _LeastSquares(
-        cols, use, A, scale, p, math.sqrt(cond_a), cov, rel, rms, tau, held_current
-    )
+    return _LeastSquares(fit, A, scale, p, math.sqrt(cond_a))  # cond(W) from cond(W'W)
+
+
+def _run_scores(
+    fit: _Fit,
+    inst: _Instruments,
+    p: FloatArray,
+    n_blocks: int,
+    n_use: int,
+    stats: bool,
+    e_stats: FloatArray,
+    lag_sums: FloatArray,
+) -> FloatArray:
+    S = np.zeros((n_blocks, N_P))
+    edges = np.linspace(0, n_use, n_blocks + 1).astype(np.int64)
+    lags = lag_sums if stats else lag_sums[:0]
+    if inst.window == 0:
+        _ls_scores(
+            fit.phi, fit.sgn, fit.g, fit.y, fit.use, fit.T, p, edges, S, stats, e_stats, lags
+        )
+    else:
+        _iv_scores(
+            fit.phi,
+            fit.sgn,
+            fit.g,
+            fit.y,
+            fit.use,
+            fit.T,
+            fit.offset_cos,
+            p,
+            inst.window,
+            inst.last,
+            inst.offsets,
+            inst.sims,
+            edges,
+            S,
+            stats,
+            e_stats,
+            lags,
+        )
+    return S
+
+
+def _relative_error(fit: _Fit, p: FloatArray) -> float:
+    """||km I_f - W p|| / ||km I_f|| over the fitted samples."""
+    e_stats = np.zeros(2)
+    _run_scores(fit, _NO_INSTRUMENTS, p, 1, fit.n_use, True, e_stats, np.zeros(0))
+    return math.sqrt(e_stats[0] / e_stats[1]) if e_stats[1] > 0 else math.nan
 
 
 def batch_estimate(
@@ -579,47 +1015,68 @@ def batch_estimate(
     n = a.size
     if n < 100 or c.size != n:
         return None
-    valid = np.isfinite(a) & np.isfinite(c)
-    if valid.sum() < 100:
+    valid = np.empty(n, dtype=np.bool_)
+    if _valid_samples(a, c, opts.saturation_current_a, valid) < 100:
         return None
-    phi = fill_nan(a, copy=True)
-    cur = fill_nan(c, copy=True)
+    phi = np.empty(n)
+    _fill_gaps(a, phi)
+    cur = np.empty(n)  # first the quantum's scratch
     fs = 1.0 / T
     notes: list[str] = []
-    cutoff, floor = choose_cutoff(phi, T, opts.snr)
+    cutoff, floor = choose_cutoff(phi, T, opts.snr, encoder_quantum(phi, scratch=cur))
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
     sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")
-    valid &= np.abs(cur) < opts.saturation_current_a
+    _fill_gaps(c, cur)
     # velocity noise of the filtered angle: sqrt(int_0^fc (2 pi f)^2 floor df); rest below 5x
     v_noise = 2.0 * math.pi * math.sqrt(floor * cutoff**3 / 3.0)
     rest = max(5.0 * v_noise, 1e-12)
     if held_current is None:
         # the current's timing: the one that explains more of the torque, judged on at most
-        # TIMING_SAMPLES samples (a long log's columns are big: one full fit, not two)
+        # TIMING_SAMPLES samples (the log's head, filtered on its own)
         m = min(n, TIMING_SAMPLES)
-        trial = [
-            _least_squares(
-                phi[:m], cur[:m], valid[:m], sos, km, offset_cos, T, held, cutoff, rest, opts
-            )
-            for held in (True, False)
-        ]
-        scored = [(f.rel, f.held_current) for f in trial if f is not None and math.isfinite(f.rel)]
+        scored = []
+        head = _filter_angle(phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts)
+        if head is not None:  # the angle's columns are the same for both timings
+            for held in (True, False):
+                y = _filter_torque(cur[:m].copy(), sos, km, held)
+                trial = _Fit(head[0], y, head[1], head[2], head[3], head[4], offset_cos, T, held)
+                trial_ls = _least_squares(trial)
+                if trial_ls is not None:
+                    rel = _relative_error(trial, trial_ls.p)
+                    if math.isfinite(rel):
+                        scored.append((rel, held))
+                del y, trial, trial_ls
+        del head
         held_current = min(scored)[1] if scored else True
-        del trial
-    ls_or_none = _least_squares(
-        phi, cur, valid, sos, km, offset_cos, T, held_current, cutoff, rest, opts
-    )
-    del phi, cur, valid
-    if ls_or_none is None:
+    angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts)
+    del valid
+    if angle_fit is None:
         return None
-    ls = ls_or_none
-    p, cov, method, rel, rms = ls.p, ls.cov, "LS", ls.rel, ls.rms
+    phi_f, use, n_use, sgn, g = angle_fit
+    del angle_fit, phi
+    fit = _Fit(
+        phi_f,
+        _filter_torque(cur, sos, km, held_current),
+        use,
+        n_use,
+        sgn,
+        g,
+        offset_cos,
+        T,
+        held_current,
+    )
+    del cur
+    ls = _least_squares(fit)
+    if ls is None:
+        return None
+    cov_ls, rel, rms, tau = _covariance(fit, _NO_INSTRUMENTS, fit.n_use, ls.p, ls.A, opts)
+    p, cov, method = ls.p, cov_ls, "LS"
     if opts.instrumental:
-        iv = _instrumental(ls.cols, km, ls.use, ls.p, ls.scale, cutoff, opts)
+        iv = _instrumental(fit, km, ls.p, ls.scale, cutoff, opts)
         if iv is not None:
-            p_iv, A_iv, inst, use_iv = iv
-            cov_iv, rel_iv, rms_iv, _ = _covariance(ls.cols, inst, use_iv, p_iv, A_iv, opts)
+            p_iv, A_iv, inst = iv
+            cov_iv, rel_iv, rms_iv, _ = _covariance(fit, inst, inst.n_use, p_iv, A_iv, opts)
             p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
         else:
             notes.append("instrumental-variable refinement did not converge; least squares kept")
@@ -627,65 +1084,43 @@ def batch_estimate(
         p=p,
         cov=cov,
         p_ls=ls.p,
-        cov_ls=ls.cov,
+        cov_ls=cov_ls,
         method=method,
         cutoff_hz=float(cutoff),
         n_samples=n,
-        n_fitted=int(ls.use.sum()),
+        n_fitted=fit.n_use,
         relative_torque_error=rel,
         torque_rms_error=rms,
         condition_number=ls.condition,
-        correlation_samples=ls.tau,
+        correlation_samples=tau,
         regressor_rms=ls.scale.copy(),
         rest_speed=rest,
-        held_current=ls.held_current,
+        held_current=fit.held_current,
         notes=tuple(notes),
     )
 
 
-_NO_INSTRUMENT = np.zeros(0)
-
-
 def _covariance(
-    cols: _Columns,
-    inst: FloatArray,
-    use: BoolArray,
+    fit: _Fit,
+    inst: _Instruments,
+    n_use: int,
     p: FloatArray,
     A: FloatArray,
     opts: BatchOptions,
 ) -> tuple[FloatArray, float, float, float]:
     """Sandwich covariance over blocks; relative torque error, its RMS, correlation time."""
-    idx = np.flatnonzero(use)
-    n_use = idx.size
     max_lag = 200
     lag_sums = np.zeros(max_lag)
+    e_stats = np.zeros(2)
     # first pass with the block count at its maximum; the correlation time then sets blocks
-    # of at least 5 correlation times (fewer blocks when the residual is slow)
+    # of at least 5 correlation times (fewer blocks when the residual is slow); the residual
+    # statistics are those of the first pass, the second recomputes the block scores only
     tau = 1.0
+    S = np.zeros((0, N_P))
     for _ in range(2):
         n_blocks = int(max(8, min(opts.n_blocks, n_use // max(1, math.ceil(5 * tau)))))
-        block_of = np.zeros(use.size, dtype=np.int64)
-        edges = np.linspace(0, n_use, n_blocks + 1).astype(np.int64)
-        for bi in range(n_blocks):
-            block_of[idx[edges[bi] : edges[bi + 1]]] = bi
-        S = np.zeros((n_blocks, N_P))
-        e_stats = np.zeros(2)
-        lag_sums[:] = 0.0
-        _scores(
-            cols.phi,
-            cols.sgn,
-            cols.g,
-            inst,
-            cols.y,
-            use,
-            cols.T,
-            cols.offset_cos,
-            p,
-            block_of,
-            S,
-            e_stats,
-            lag_sums,
-        )
+        if n_blocks != S.shape[0]:
+            S = _run_scores(fit, inst, p, n_blocks, n_use, S.shape[0] == 0, e_stats, lag_sums)
         rho = lag_sums / lag_sums[0] if lag_sums[0] > 0 else np.zeros(max_lag)
         new_tau = 1.0
         for lag in range(1, max_lag):
@@ -708,39 +1143,51 @@ def _covariance(
 
 
 def _instrumental(
-    cols: _Columns,
+    fit: _Fit,
     km: float,
-    use: BoolArray,
     p0: FloatArray,
     scale: FloatArray,
     cutoff: float,
     opts: BatchOptions,
-) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray] | None:
-    """IV iterations from p0: (p, Z'W, instrument angle, samples used), or None when they do
+) -> tuple[FloatArray, FloatArray, _Instruments] | None:
+    """IV iterations from p0: (p, Z'W, the instruments' simulation), or None when they do
     not settle or the simulation leaves the physical range."""
     if not (np.all(np.isfinite(p0)) and p0[0] > 0):
         return None
-    T = cols.T
+    T = fit.T
     window_s = opts.iv_window_s or min(max(50.0 / cutoff, 0.1), 2.0)
     window = max(20, round(window_s / T))
     # the instruments' differences must not straddle a restart of the simulation
-    phase = np.arange(cols.phi.size) % window
-    use = use & (phase >= 3) & (phase < window - 3)
-    del phase
+    last, n_use = _iv_windows(fit.use, window)
+    lengths = last[last >= 0] + 3
+    offsets = np.zeros(lengths.size + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    inst = _Instruments(window, last, offsets, np.empty(int(offsets[-1])), n_use)
     p = p0.copy()
-    sim = np.empty_like(cols.phi)
     A = np.zeros((N_P, N_P))
-    current = cols.y / km
     for _ in range(max(1, opts.iv_iterations)):
-        _simulate_windows(p, km, T, cols.offset_cos, cols.phi, current, window, sim)
-        if not np.all(np.isfinite(sim)):
-            return None
         A[:] = 0.0
         b = np.zeros(N_P)
         sq = np.zeros(N_P)
-        _normal_equations(
-            cols.phi, cols.sgn, cols.g, sim, cols.y, use, T, cols.offset_cos, A, b, sq
-        )
+        if not _iv_normal_equations(
+            p,
+            km,
+            T,
+            fit.offset_cos,
+            fit.phi,
+            fit.sgn,
+            fit.g,
+            fit.y,
+            fit.use,
+            window,
+            last,
+            offsets,
+            inst.sims,
+            A,
+            b,
+            sq,
+        ):
+            return None
         solved = _solve(A, b, scale)
         if solved is None:
             return None
@@ -751,4 +1198,4 @@ def _instrumental(
         p = new
         if step < 1e-3:
             break
-    return p, A, sim, use
+    return p, A, inst
