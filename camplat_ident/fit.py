@@ -478,12 +478,14 @@ def compare_windows(
     ``parameters`` is (4,), one model, or (len(starts), 4), one per window (the online
     estimate at the window's first sample has seen no sample of the window: a held-out
     prediction). Returns per window ``start`` (sample), ``time_s`` (from the window's
-    start), ``measured``, ``simulated`` (angle) and ``fit_percent``, MATLAB's NRMSE fit
-    100 (1 - ||y - y_sim|| / ||y - mean y||). ``smoothed``: :func:`smoothed_signals`.
+    start), ``measured``, ``simulated`` (angle), ``fit_percent``, MATLAB's NRMSE fit
+    100 (1 - ||y - y_sim|| / ||y - mean y||), and the torque over the window: ``torque``
+    (km*I, low-passed) and ``torque_model`` (the model's torque along the measured motion,
+    as the torque fit computes it). ``smoothed``: :func:`smoothed_signals`.
     """
     if starts.size == 0:
         return []
-    phi_s, _ = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
+    phi_s, cur_s = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
     cur = fill_nan(current)
     meas = fill_nan(angle)
     table = np.asarray(parameters, dtype=np.float64)
@@ -499,6 +501,10 @@ def compare_windows(
         y = meas[k0 : k0 + length]
         spread = float(np.linalg.norm(y - y.mean()))
         miss = float(np.linalg.norm(y - sim[0]))
+        ph = phi_s[k0 : k0 + length]
+        v = np.gradient(ph, sample_time_s)
+        acc = np.gradient(v, sample_time_s)
+        g = np.cos(ph) if offset_cos else np.ones_like(ph)
         out.append(
             {
                 "start": int(k0),
@@ -506,6 +512,8 @@ def compare_windows(
                 "measured": y.copy(),
                 "simulated": sim[0],
                 "fit_percent": 100.0 * (1.0 - miss / spread) if spread > 0 else math.nan,
+                "torque": km * cur_s[k0 : k0 + length],
+                "torque_model": p[0] * acc + p[1] * v + p[2] * np.sign(v) + p[3] * g,
             }
         )
     return out

@@ -384,33 +384,41 @@ def validation_figure(
     units = _units(linear)
     n_win = max(len(w) for _, w, _ in rows) or 1
     fig, axes = plt.subplots(
-        len(rows),
+        2 * len(rows),
         n_win + 1,
-        figsize=(3.2 * (n_win + 1), 2.4 * len(rows) + 0.6),
+        figsize=(3.2 * (n_win + 1), 3.6 * len(rows) + 0.6),
         squeeze=False,
         layout="constrained",
+        height_ratios=[3, 2] * len(rows),
     )
     for r, (title, windows, residual) in enumerate(rows):
+        top, low = 2 * r, 2 * r + 1
         for c in range(n_win):
-            ax = axes[r, c]
+            ax, ax_t = axes[top, c], axes[low, c]
             if c >= len(windows):
                 ax.set_visible(False)
+                ax_t.set_visible(False)
                 continue
             w = windows[c]
             ax.plot(w["time_s"], w["measured"], color="black", lw=1.2, label="measured")
-            ax.plot(w["time_s"], w["simulated"], color="tab:red", lw=1.0, label="simulated")
+            ax.plot(w["time_s"], w["simulated"], color="tab:red", lw=1.0, label="model")
             fit_text = f"fit {w['fit_percent']:.0f} %"
             if c == 0:  # the row's title above its first window
                 ax.set_title(f"{title}\n{fit_text}", fontsize=8, loc="left")
             else:
                 ax.set_title(f"\n{fit_text}", fontsize=8)
-            ax.grid(alpha=0.3)
-            ax.tick_params(labelsize=7)
+            ax_t.plot(w["time_s"], w["torque"], color="black", lw=1.0)
+            ax_t.plot(w["time_s"], w["torque_model"], color="tab:red", lw=0.8)
+            for a in (ax, ax_t):
+                a.grid(alpha=0.3)
+                a.tick_params(labelsize=7)
             if c == 0:
-                ax.set_ylabel(f"angle [{units['angle']}]", fontsize=8)
+                ax.set_ylabel(f"angle [{units['angle']}]\n(free run)", fontsize=8)
+                ax_t.set_ylabel(f"torque [{units['torque']}]\n(along the motion)", fontsize=8)
             if r == len(rows) - 1:
-                ax.set_xlabel("time in window [s]", fontsize=8)
-        ax = axes[r, n_win]
+                ax_t.set_xlabel("time in window [s]", fontsize=8)
+        ax = axes[top, n_win]
+        axes[low, n_win].set_visible(False)
         if residual is None:
             ax.set_visible(False)
             continue
@@ -421,8 +429,7 @@ def validation_figure(
         ax.set_title("torque residual autocorrelation\n(99 % band of a white residual)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-        if r == len(rows) - 1 or axes[-1, n_win].get_visible() is False:
-            ax.set_xlabel("lag [ms]", fontsize=8)
+        ax.set_xlabel("lag [ms]", fontsize=8)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8)
     fig.suptitle(
