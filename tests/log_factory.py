@@ -61,25 +61,34 @@ def float64_topics(
         w.finish()
 
 
-def two_joint_states(path: Path, exp: Experiment) -> None:
-    """A JointState with two joints ("pitch" first) and a header stamp."""
+def two_joint_states(
+    path: Path,
+    exp: Experiment,
+    pitch: tuple[np.ndarray, np.ndarray] | None = None,
+    topic: str = "/platform/joint_states",
+) -> None:
+    """A JointState with two joints ("pitch" first) and a header stamp: yaw is the
+    experiment's angle and current, pitch (position, effort) still at 0.1 rad and 0 unless
+    given."""
     from camplat_ident.io.messages import JOINT_STATE
 
     sim = exp.segments[0].sim
+    n = sim.angle_rad.size
+    pitch_angle, pitch_effort = pitch or (np.full(n, 0.1), np.zeros(n))
     with path.open("wb") as f:
         w = Ros2Writer(f)
         schema = w.register_msgdef(JOINT_STATE.name, JOINT_STATE.msgdef)
-        for k in range(sim.angle_rad.size):
+        for k in range(n):
             t = round(sim.time_s[k] * 1e9)
             w.write_message(
-                "/platform/joint_states",
+                topic,
                 schema,
                 {
                     "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": ""},
                     "name": ["pitch", "yaw"],
-                    "position": [0.1, float(sim.angle_rad[k])],
+                    "position": [float(pitch_angle[k]), float(sim.angle_rad[k])],
                     "velocity": [],
-                    "effort": [0.0, float(sim.current_a[k])],
+                    "effort": [float(pitch_effort[k]), float(sim.current_a[k])],
                 },
                 log_time=t,
                 publish_time=t,
@@ -218,12 +227,14 @@ def joint_state_log(
     metadata: dict[str, dict[str, str]] | None = None,
     chunk_bytes: int = 1 << 20,
     log_time_ns: np.ndarray | None = None,
+    stamp_ns: np.ndarray | None = None,
 ) -> None:
-    """A one-topic JointState log (position = angle, effort = current) by the bulk writer."""
+    """A one-topic JointState log (position = angle, effort = current) by the bulk writer;
+    header stamps ``stamp_ns`` if given (exact), else ``time_s`` rounded to ns."""
     from camplat_ident.io.mcap_write import ChannelData, write_mcap
     from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
 
-    stamp = np.round(time_s * 1e9).astype(np.int64)
+    stamp = np.round(time_s * 1e9).astype(np.int64) if stamp_ns is None else stamp_ns
     log_time = stamp if log_time_ns is None else log_time_ns
     payloads = encode_joint_states("ros2", stamp, angle, current)
     channel = ChannelData(

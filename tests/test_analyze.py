@@ -127,30 +127,20 @@ def test_results_mcap_keeps_source_log_times_and_exact_epoch_stamps(tmp_path: Pa
     """An epoch-stamped log with a varying recorder latency: every estimate's header.stamp is
     its sample's stamp to the nanosecond and its log_time its source message's log_time;
     the summary and the bounds ride along in the metadata."""
-    from camplat_ident.io.mcap_write import ChannelData, write_mcap
-    from camplat_ident.io.messages import JOINT_STATE, encode_joint_states
-
     sim = lf.experiment(6.0).segments[0].sim
     n = sim.angle_rad.size
     rng = np.random.default_rng(5)
     stamp = 1_765_000_000_123_456_789 + np.arange(n, dtype=np.int64) * 1_000_000
     latency = rng.integers(200_000, 3_000_000, n)  # 0.2-3 ms from sampling to recording
     log = tmp_path / "epoch.mcap"
-    write_mcap(
+    lf.joint_state_log(
         log,
-        [
-            ChannelData(
-                "/js",
-                "cdr",
-                JOINT_STATE.name,
-                "ros2msg",
-                JOINT_STATE.msgdef.encode(),
-                stamp + latency,
-                stamp,
-                encode_joint_states("ros2", stamp, sim.angle_rad, sim.current_a),
-            )
-        ],
+        sim.time_s,
+        sim.angle_rad,
+        sim.current_a,
         metadata={"camplat_ident": {"km": "0.1"}},
+        log_time_ns=stamp + latency,
+        stamp_ns=stamp,
     )
     out = tmp_path / "out"
     result = runner.invoke(app, ["analyze", str(log), "-o", str(out), "--quiet"])
@@ -527,9 +517,7 @@ def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
 
     write_outputs(result, out)
     # no bounds, only the sample time the stability check reads
-    assert tomllib.loads((out / "bounds.toml").read_text()) == {
-        "config-1": {"sample_time_s": 1e-3}
-    }
+    assert tomllib.loads((out / "bounds.toml").read_text()) == {"config-1": {"sample_time_s": 1e-3}}
 
 
 def test_several_logs_jitter_and_dropped_samples(tmp_path: Path) -> None:

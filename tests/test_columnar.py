@@ -36,26 +36,13 @@ def both(path: Path, texts: list[str], time_source: str = "auto") -> None:
 def test_epoch_stamps_to_the_nanosecond(tmp_path: Path) -> None:
     """Odd-nanosecond epoch stamps and a recorder latency: the columnar reader keeps every
     nanosecond (it once rounded stamps through float64, 256 ns at 1.7e18 ns)."""
-    from camplat_ident.io.mcap_write import ChannelData, write_mcap
-    from camplat_ident.io.messages import encode_joint_states
-
     n = 5000
     rng = np.random.default_rng(1)
     stamp = 1_765_000_000_123_456_789 + np.arange(n, dtype=np.int64) * 1_000_003
     log_time = stamp + rng.integers(200_000, 3_000_000, n)
     path = tmp_path / "epoch.mcap"
-    payloads = encode_joint_states("ros2", stamp, rng.normal(size=n), rng.normal(size=n))
-    channel = ChannelData(
-        "/js",
-        "cdr",
-        JOINT_STATE.name,
-        "ros2msg",
-        JOINT_STATE.msgdef.encode(),
-        log_time,
-        stamp,
-        payloads,
-    )
-    write_mcap(path, [channel])
+    values = rng.normal(size=n)
+    lf.joint_state_log(path, np.zeros(n), values, -values, log_time_ns=log_time, stamp_ns=stamp)
     both(path, ["/js.position[yaw]", "/js.effort[yaw]"])
     sel = parse_selector("/js.position[yaw]")
     (angle,) = read_signals(path, [sel], latency_of=sel)

@@ -86,38 +86,19 @@ def test_several_joints(tmp_path: Path) -> None:
     """--joint all on a JointState log of two moving joints (each the paper's experiment, 2c
     and 4c, with its own km): each joint its own segments, configurations and bounds tables
     [JOINT.LABEL], which simulate --bounds reads as labels JOINT.LABEL."""
-    from mcap_ros2.writer import Writer
-
     from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
-    from camplat_ident.io.messages import JOINT_STATE
+    from tests import log_factory as lf
 
     runs = {
         name: run_experiment([load_config(config)], ExperimentOptions(duration_s=8.0, seed=s))
         for name, config, s in (("pitch", "4c", 4), ("yaw", "2c", 5))
     }
-    sims = {name: exp.segments[0].sim for name, exp in runs.items()}
     km = {"pitch": 0.2, "yaw": 0.1}  # pitch's current is half: the same torque at km 0.2
+    pitch = runs["pitch"].segments[0].sim
     log = tmp_path / "two.mcap"
-    with log.open("wb") as f:
-        w = Writer(f)
-        schema = w.register_msgdef(JOINT_STATE.name, JOINT_STATE.msgdef)
-        yaw = sims["yaw"]
-        for k in range(yaw.angle_rad.size):
-            t = round(yaw.time_s[k] * 1e9)
-            w.write_message(
-                "/robot/joint_states",
-                schema,
-                {
-                    "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": ""},
-                    "name": ["pitch", "yaw"],
-                    "position": [float(sims["pitch"].angle_rad[k]), float(yaw.angle_rad[k])],
-                    "velocity": [],
-                    "effort": [float(sims["pitch"].current_a[k]) / 2, float(yaw.current_a[k])],
-                },
-                log_time=t,
-                publish_time=t,
-            )
-        w.finish()
+    lf.two_joint_states(
+        log, runs["yaw"], (pitch.angle_rad, pitch.current_a / 2), topic="/robot/joint_states"
+    )
     out = tmp_path / "out"
     args = ["analyze", str(log), "-o", str(out), "--quiet", "--joint", "all"]
     per_joint = [x for name, value in km.items() for x in ("--km", f"{name}={value}")]
