@@ -8,7 +8,8 @@ or more segments. They are grouped:
 2. else by the consistency of their estimates: a segment joins the first configuration (in
    order of first appearance) with each of whose members it agrees, and starts the next one
    (``config-1``, ``config-2``, ...) otherwise. Two segments agree when, for every parameter
-   both have bounds for, each one's estimate lies within the other's recommended bounds. The
+   both have bounds for, each one's estimate (its batch fit's where it has one: the offline
+   reference the bounds are centred on) lies within the other's recommended bounds. The
    bounds carry each segment's uncertainty and its model-error allowance, so segments of one
    configuration agree and a camera exchange (a J that changes by more than the bounds'
    width) does not.
@@ -89,15 +90,17 @@ class Configuration:
 
 
 def agree(a: SegmentAnalysis, b: SegmentAnalysis) -> tuple[bool, list[str]]:
-    """Whether two segments agree (module docstring), and the parameters where they do not;
+    """Whether two segments agree (module docstring: each one's estimate, its batch fit's
+    where it has one, within the other's bounds), and the parameters where they do not;
     False without any parameter that both have bounds for (nothing to compare)."""
+    pa_all, pb_all = _member_estimate(a), _member_estimate(b)
     compared, differ = 0, []
-    for name in PARAMS:
+    for j, name in enumerate(PARAMS):
         ba, bb = a.bounds[name], b.bounds[name]
         if ba is None or bb is None:
             continue
         compared += 1
-        pa, pb = a.estimate[name], b.estimate[name]
+        pa, pb = pa_all[j][0], pb_all[j][0]
         if not (bb[0] <= pa <= bb[1] and ba[0] <= pb <= ba[1]):
             differ.append(name)
     return compared > 0 and not differ, differ

@@ -21,17 +21,15 @@ Logs = tuple[list[Path], list[dict[str, float]]]
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> Logs:
-    """A only, B only, and A again (other motion and noise): 20 s each."""
+    """The generator's three logs of one axis: A only, B only, and A, a rest, B (20 s of
+    motion each); the truths of A and B."""
     out = tmp_path_factory.mktemp("configs")
-    only_a, only_b, _ = cl.three_logs(3, phase_s=20.0)
-    again = cl.no_change(3, minutes=20.0 / 60.0)
-    paths, truths = [], []
-    for case in (only_a, only_b, again):
-        path = out / f"{case.name}.mcap"
-        cl.write_case(case, path)
-        paths.append(path)
-        truths.append(cl.truth(case)[0])
-    return paths, truths
+    cases = cl.three_logs(3, phase_s=20.0, rest_s=5.0)
+    paths = []
+    for case in cases:
+        paths.append(out / f"{case.name}.mcap")
+        cl.write_case(case, paths[-1])
+    return paths, [cl.truth(cases[0])[0], cl.truth(cases[1])[0]]
 
 
 def test_two_configurations_from_three_logs(logs: Logs, tmp_path: Path) -> None:
@@ -44,16 +42,24 @@ def test_two_configurations_from_three_logs(logs: Logs, tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     configs = summary["configurations"]
     assert [c["label"] for c in configs] == ["config-1", "config-2"]
-    assert [s["configuration"] for s in summary["segments"]] == ["config-1", "config-2", "config-1"]
-    assert [len(c["members"]) for c in configs] == [2, 1]
+    segments = summary["segments"]
+    assert [s["configuration"] for s in segments] == [
+        "config-1",
+        "config-2",
+        "config-1",
+        "config-2",
+    ]
+    assert [s["split_reason"] for s in segments] == ["start", "start", "start", "rest"]
+    assert [len(c["members"]) for c in configs] == [2, 2]
     assert all(c["grouped_by"] == "consistency" for c in configs)
-    for config, truth in zip(configs, truths[:2], strict=True):
-        assert config["estimate"]["J"] == pytest.approx(truth["J"], rel=0.10)  # issue 8's
-        assert config["estimate"]["d"] == pytest.approx(truth["d"], rel=0.25)
+    for config, truth in zip(configs, truths, strict=True):
+        assert config["estimate"]["J"] == pytest.approx(truth["J"], rel=0.05)  # issue 8's
+        for name in ("d", "tau_c", "tau_u"):
+            assert config["estimate"][name] == pytest.approx(truth[name], rel=0.10), name
         for name in PARAMS:
             lo, hi = config["bounds"][name]
             assert lo <= truth[name] <= hi, (config["label"], name)
-    members = [s for s in summary["segments"] if s["configuration"] == "config-1"]
+    members = [s for s in segments if s["configuration"] == "config-1"]
     # the information-weighted mean of the members' batch fits lies between them, and its std
     # is below each one's
     js = sorted(s["batch"]["estimate"]["J"] for s in members)
@@ -73,13 +79,14 @@ def test_labels_group_and_disagreement_is_reported(logs: Logs) -> None:
     """Labelled segments form configurations by label; A and B under one label are reported as
     disagreeing, not silently merged into one estimate without a word."""
     paths, _ = logs
-    result = analyze_logs(paths, AnalyzeOptions(km=0.1, labels=("cam", "cam", "other")))
+    labels = ("cam", "cam", "cam", "other")  # A and B under one label
+    result = analyze_logs(paths, AnalyzeOptions(km=0.1, labels=labels))
     assert [c.label for c in result.configurations] == ["cam", "other"]
     cam = result.configurations[0]
-    assert len(cam.members) == 2 and cam.disagreements
+    assert len(cam.members) == 3 and cam.disagreements
     assert any("disagree beyond their bounds" in w for w in result.warnings)
-    a, b, again = result.segments
-    assert agree(a, again)[0] and not agree(a, b)[0]
+    a, b, again, b_again = result.segments
+    assert agree(a, again)[0] and agree(b, b_again)[0] and not agree(a, b)[0]
 
 
 def test_several_joints(tmp_path: Path) -> None:
