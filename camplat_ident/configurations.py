@@ -4,7 +4,7 @@ A configuration is what the controller's bounds are for: the platform with one c
 of several logs, or one continuous log with camera exchanges, holds each configuration in one
 or more segments. They are grouped:
 
-1. by label, where a segment has one (the log's metadata, or ``--label``);
+1. by label, where a segment has one (the log's metadata);
 2. else by the consistency of their estimates: a segment joins the first configuration (in
    order of first appearance) with each of whose members it agrees, and starts the next one
    (``config-1``, ``config-2``, ...) otherwise. Two segments agree when, for every parameter
@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from camplat_ident.analysis import PARAMS, SegmentAnalysis, bounds_certificate
+from camplat_ident.errors import OptionError
 from camplat_ident.stability import Certificate
 
 Bounds = dict[str, tuple[float, float] | None]
@@ -160,11 +161,14 @@ def _disagreements(label: str, members: Sequence[SegmentAnalysis]) -> list[str]:
 
 
 def group(
-    segments: Sequence[SegmentAnalysis], labelled: Sequence[bool]
+    segments: Sequence[SegmentAnalysis],
+    labelled: Sequence[bool],
+    names: Sequence[str] = (),
 ) -> tuple[list[Configuration], list[str]]:
     """The configurations of a run's segments (in order of first appearance) and, per
     segment, the label of its configuration. ``labelled[i]``: segment i has a label of its own
-    (metadata or ``--label``) that names its configuration."""
+    (the log's metadata) that names its configuration; ``names`` (``--label``) rename the
+    configurations in order of first appearance."""
     groups: list[tuple[str, bool, list[int]]] = []
     by_label: dict[str, int] = {}
     auto = 0
@@ -193,10 +197,18 @@ def group(
             groups.append((name, False, [i]))
         else:
             groups[home][2].append(i)
+    if len(names) > len(groups):
+        msg = f"--label given {len(names)} times but only {len(groups)} configurations found"
+        raise OptionError(msg)
+    groups = [
+        (names[g] if g < len(names) else label, named or g < len(names), idx)
+        for g, (label, named, idx) in enumerate(groups)
+    ]
     configs = []
     of_segment = [""] * len(segments)
-    for label, named, idx in groups:
+    for g, (label, named, idx) in enumerate(groups):
         members = [segments[i] for i in idx]
+        renamed = g < len(names)  # its segments take its name
         for i in idx:
             of_segment[i] = label
         estimate, std = _combine(members)
@@ -207,7 +219,10 @@ def group(
         configs.append(
             Configuration(
                 label=label,
-                members=tuple(Member(s.log, s.t_start_s, s.t_end_s, s.label) for s in members),
+                members=tuple(
+                    Member(s.log, s.t_start_s, s.t_end_s, label if renamed else s.label)
+                    for s in members
+                ),
                 estimate=estimate,
                 std=std,
                 bounds=bounds,

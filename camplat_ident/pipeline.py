@@ -702,30 +702,27 @@ def analyze_logs(
     facts: list[LogFacts] = []
     kms: list[float] = []
     sample_times: list[float] = []
-    label_queue = list(opts.labels)
-    labelled: list[bool] = []  # the segment's label names its configuration
+    labelled: list[bool] = []  # the segment's metadata label names its configuration
     for log_facts, pieces, km, T in per_log:
         facts.append(log_facts)
         kms.append(km)
         sample_times.append(T)
         for meta_label, seg in pieces:
-            labelled.append(bool(label_queue) or meta_label is not None)
-            label = (
-                label_queue.pop(0)
-                if label_queue
-                else (meta_label or f"segment-{len(segments) + 1}")
-            )
+            labelled.append(meta_label is not None)
+            label = meta_label or f"segment-{len(segments) + 1}"
             segments.append(dataclasses.replace(seg, label=label))
     if not segments:
         msg = "no segment long enough to analyse in " + ", ".join(str(p) for p in logs)
         raise DataError(msg)
-    if label_queue:
-        msg = f"--label given {len(opts.labels)} times but only {len(segments)} segments found"
-        raise OptionError(msg)
     top_warnings = [w for f in facts for w in f.warnings]
     if len({round(k, 12) for k in kms}) > 1:
         top_warnings.append(f"logs disagree on km: {sorted(set(kms))}")
-    configs, of_segment = group_configurations(segments, labelled)
+    configs, of_segment = group_configurations(segments, labelled, opts.labels)
+    if opts.labels:  # --label names configurations: their segments carry the name
+        segments = [
+            dataclasses.replace(seg, label=name) if name != seg.label else seg
+            for seg, name in zip(segments, of_segment, strict=True)
+        ]
     for config in configs:
         top_warnings.extend(config.disagreements)
     validation, traces = [], []

@@ -232,7 +232,10 @@ def analyze(
         float | None, typer.Option(help="Sample rate (Hz); default: estimated.")
     ] = None,
     label: Annotated[
-        list[str] | None, typer.Option("--label", help="Segment names in order (repeatable).")
+        list[str] | None,
+        typer.Option(
+            "--label", help="Configuration names in order of first appearance (repeatable)."
+        ),
     ] = None,
     split: Annotated[
         str,
@@ -458,8 +461,7 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
         )
         name = f"{seg.joint} {seg.label}" if seg.joint else seg.label
         lines.append(
-            f"{name} ({seg.log}, {seg.t_end_s - seg.t_start_s:.3f} s, "
-            f"{seg.time_s.size} samples):"
+            f"{name} ({seg.log}, {seg.t_end_s - seg.t_start_s:.3f} s, {seg.time_s.size} samples):"
         )
         lines.append(
             f"  {'parameter':<20} {'estimate':>12} {'std':>10} {'batch':>12}  recommended bounds"

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from benchmarks import continuous_logs as cl
 from camplat_ident.configurations import agree
+from camplat_ident.errors import OptionError
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 from cli.main import app
 
@@ -75,18 +76,29 @@ def test_two_configurations_from_three_logs(logs: Logs, tmp_path: Path) -> None:
     assert table["config-2"]["J"] == configs[1]["bounds"]["J"]
 
 
-def test_labels_group_and_disagreement_is_reported(logs: Logs) -> None:
-    """Labelled segments form configurations by label; A and B under one label are reported as
-    disagreeing, not silently merged into one estimate without a word."""
+def test_labels_name_configurations_and_disagreement_is_reported(logs: Logs) -> None:
+    """--label names the configurations in order of first appearance (their segments take the
+    name); segments under one metadata label that do not agree are reported, not silently
+    merged."""
+    import dataclasses
+
+    from camplat_ident.configurations import group
+
     paths, _ = logs
-    labels = ("cam", "cam", "cam", "other")  # A and B under one label
-    result = analyze_logs(paths, AnalyzeOptions(km=0.1, labels=labels))
-    assert [c.label for c in result.configurations] == ["cam", "other"]
-    cam = result.configurations[0]
-    assert len(cam.members) == 3 and cam.disagreements
-    assert any("disagree beyond their bounds" in w for w in result.warnings)
+    result = analyze_logs(paths, AnalyzeOptions(km=0.1, labels=("light", "heavy")))
+    assert [c.label for c in result.configurations] == ["light", "heavy"]
+    assert [s.label for s in result.segments] == ["light", "heavy", "light", "heavy"]
+    assert [m.segment for m in result.configurations[1].members] == ["heavy", "heavy"]
+    with pytest.raises(OptionError, match="only 2 configurations"):
+        analyze_logs(paths[:2], AnalyzeOptions(km=0.1, labels=("a", "b", "c")))
     a, b, again, b_again = result.segments
     assert agree(a, again)[0] and agree(b, b_again)[0] and not agree(a, b)[0]
+    # A and B under one metadata label "cam"
+    segs = [dataclasses.replace(s, label="cam") for s in (a, b, again)] + [b_again]
+    configs, _ = group(segs, [True, True, True, False])
+    assert [c.label for c in configs] == ["cam", "config-1"]
+    assert len(configs[0].members) == 3
+    assert any("disagree beyond their bounds" in w for w in configs[0].disagreements)
 
 
 def test_several_joints(tmp_path: Path) -> None:
