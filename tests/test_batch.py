@@ -47,16 +47,27 @@ def test_noisy_estimate_lies_within_its_uncertainty() -> None:
 
 
 def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
-    """The compiled normal equations against np.linalg.lstsq of the explicit regressor."""
+    """The compiled normal equations against np.linalg.lstsq of the explicit regressor, built
+    here from the whole-signal filtering (held current, zero-phase filtered angle, current,
+    sgn(v) and cos(phi); the fit's mask)."""
+    from camplat_ident.fit import filtfilt_bounded
+
     angle, current, _ = _run("4c", 2, 10.0, noise=True)
     cutoff, floor = bt.choose_cutoff(angle, T)
     sos = signal.butter(4, cutoff, fs=1 / T, output="sos")
-    cols = bt._columns(angle.copy(), current.copy(), sos, KM, True, T, True)
     rest = 5 * 2 * np.pi * np.sqrt(floor * cutoff**3 / 3)
-    use = bt._fit_mask(cols.phi, np.ones(angle.size, bool), T, cutoff, rest, bt.BatchOptions())
-    v = np.gradient(cols.phi, T)
-    W = np.column_stack([np.gradient(v, T), v, cols.sgn, cols.g])[use]
-    expected = np.linalg.lstsq(W, cols.y[use], rcond=None)[0]
+    valid = np.ones(angle.size, bool)
+    streamed = bt._filter_angle(angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions())
+    assert streamed is not None
+    phi, use = streamed[0], streamed[1]
+    held = current.copy()
+    held[1:] = (current[1:] + current[:-1]) * 0.5  # the drive holds I_{k-1} over the interval
+    y = KM * filtfilt_bounded(sos, held)
+    v = np.gradient(phi, T)
+    sgn = filtfilt_bounded(sos, np.sign(v))
+    g = filtfilt_bounded(sos, np.cos(phi))
+    W = np.column_stack([np.gradient(v, T), v, sgn, g])[use]
+    expected = np.linalg.lstsq(W, y[use], rcond=None)[0]
     est = bt.batch_estimate(angle, current, T, KM, held_current=True)
     assert est is not None
     np.testing.assert_allclose(est.p_ls, expected, rtol=1e-9)

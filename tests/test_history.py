@@ -42,8 +42,22 @@ WHEN = datetime(2025, 6, 1, 12, 0, 0, tzinfo=UTC)
 
 
 def example_summary() -> dict[str, Any]:
+    """The committed example's summary.json, segments only (its configurations are
+    test_configurations_of_the_example's; the other tests count segment rows)."""
     summary: dict[str, Any] = json.loads(EXAMPLE.read_text())
+    summary.pop("configurations", None)
     return summary
+
+
+def test_configurations_of_the_example() -> None:
+    summary: dict[str, Any] = json.loads(EXAMPLE.read_text())
+    rows = rows_from_summary(summary, tool_version="0.1.0", joint="yaw", analysed_at=WHEN)
+    configs = [r for r in rows if r.kind == "configuration"]
+    assert [c.label for c in configs] == [c["label"] for c in summary["configurations"]]
+    for row, config in zip(configs, summary["configurations"], strict=True):
+        assert (row.J, row.J_std) == (config["estimate"]["J"], config["std"]["J"])
+        assert [row.J_lo, row.J_hi] == config["bounds"]["J"]
+        assert json.loads(row.members or "[]")[0]["log"] == config["members"][0]["log"]
 
 
 def synthetic_summary(log: str = "fleet/cam7_day1.mcap", tau_c: float = 0.0102) -> dict[str, Any]:
