@@ -658,6 +658,16 @@ def _analyze_one(
     return log_facts, out, km, T
 
 
+def _single_threaded_blas() -> None:
+    """A worker process's BLAS/OpenMP pools at one thread: each worker is one of ``jobs``
+    processes, and their default pools (one thread per core each) oversubscribe the cores:
+    ``--jobs 2`` took 0.59x the serial time for 100 short logs, 2.0x with one thread each
+    (benchmarks/bench_fleet.py). Dask's workers get the same from distributed's defaults."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+
+
 def analyze_logs(
     paths: Sequence[str | Path],
     options: AnalyzeOptions | None = None,
@@ -694,7 +704,9 @@ def analyze_logs(
         from concurrent.futures import ProcessPoolExecutor
 
         say(f"analysing {len(logs)} logs in {min(jobs, len(logs))} processes")
-        with ProcessPoolExecutor(max_workers=min(jobs, len(logs))) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(jobs, len(logs)), initializer=_single_threaded_blas
+        ) as pool:
             per_log = list(pool.map(_analyze_one, logs, [opts] * len(logs)))
     else:
         per_log = [_analyze_one(p, opts, say) for p in logs]
