@@ -75,13 +75,6 @@ if TYPE_CHECKING:
 
 FloatArray = NDArray[np.float64]
 PARAMS = ("J", "d", "tau_c", "tau_u")
-BOUNDS_K = 4.0
-BOUNDS_MODEL_ALLOWANCE = 0.03  # the least model-error allowance r
-BOUNDS_MODEL_FACTOR = 1.25  # r = max(BOUNDS_MODEL_ALLOWANCE, this x relative torque error)
-MAX_RELATIVE_STD = 0.5  # a parameter with a larger relative std is not identifiable
-EXCITATION_RATIO = {"J": 2.0, "d": 0.5, "tau_c": 0.5, "tau_u": 0.5}  # without a batch estimate
-# the replay's trust box around the batch estimate: J within a factor TRUST_J_FACTOR, the others
-# within max(TRUST_STD x std, TRUST_REL x |p|, TRUST_TORQUE x torque RMS / regressor RMS)
 BOUNDS_RULE = (
     "with a batch fit: p_batch +- (4*std_batch + r*|p_batch|), widened to include p_replay "
     "when the two estimates agree within 4 combined std + r*|p_batch|, else (with a warning) "
@@ -90,11 +83,63 @@ BOUNDS_RULE = (
     "r = max(3 %, 1.25 x relative torque error of the batch fit)"
 )
 """The recommended-bounds rule in one line (bounds.toml, report.html and the README say this)."""
-TRUST_J_FACTOR = 2.0
-TRUST_STD = 8.0
-TRUST_REL = 0.5
-TRUST_TORQUE = 0.5
-MIN_UPDATES = 500
+
+
+@dataclass(frozen=True)
+class AssessmentOptions:
+    """The thresholds of the assessment (identifiability, bounds, trust box, convergence), in
+    one record with their defaults; see the module docstring and BOUNDS_RULE for the rules.
+
+    Attributes
+    ----------
+    bounds_k : float
+        K, the std multiple of the bounds. Default 4.
+    model_allowance : float
+        The least model-error allowance r (share of |p|). Default 0.03.
+    model_factor : float
+        r = max(model_allowance, model_factor x the batch fit's relative torque error).
+        Default 1.25.
+    max_relative_std : float
+        A parameter with a larger relative std is not identifiable. Default 0.5.
+    excitation_ratio : tuple of 4 floats
+        Without a batch fit, (J, d, tau_c, tau_u)'s torque must reach this multiple of the
+        unexplained torque. Default (2, 0.5, 0.5, 0.5).
+    trust_j_factor, trust_std, trust_rel, trust_torque : float
+        The replay's trust box around the batch estimate: J within a factor trust_j_factor,
+        the others within max(trust_std x std, trust_rel x |p|, trust_torque x torque RMS /
+        regressor RMS). Defaults 2, 8, 0.5, 0.5.
+    min_updates : int
+        Informative RLS updates below which the replay says nothing. Default 500.
+    information_gain : float
+        The final RLS covariance over its initial value must fall below this for every
+        parameter (the data informed the estimate). Default 1e-2.
+    convergence : float
+        Converged: the estimate moved by at most this share in the last quarter. Default 0.05.
+    direction_share : (float, float)
+        Both directions of motion: the share of updates with a positive velocity lies
+        strictly between these. Default (0.05, 0.95).
+    phase_share : (float, float)
+        The shift is taken between the step and ramp phases when the ramp's share of the
+        converged updates lies strictly between these. Default (0.1, 0.9).
+    """
+
+    bounds_k: float = 4.0
+    model_allowance: float = 0.03
+    model_factor: float = 1.25
+    max_relative_std: float = 0.5
+    excitation_ratio: tuple[float, float, float, float] = (2.0, 0.5, 0.5, 0.5)
+    trust_j_factor: float = 2.0
+    trust_std: float = 8.0
+    trust_rel: float = 0.5
+    trust_torque: float = 0.5
+    min_updates: int = 500
+    information_gain: float = 1e-2
+    convergence: float = 0.05
+    direction_share: tuple[float, float] = (0.05, 0.95)
+    phase_share: tuple[float, float] = (0.1, 0.9)
+
+
+ASSESSMENT = AssessmentOptions()  # the defaults analyze uses
 SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
 FIGURE_POINTS = 4000  # points per plotted series
 FREE_RUN_WINDOW_S = 1.0  # windows of the free-run fit and of validation.png (compare)
@@ -366,7 +411,7 @@ def warm_replay(
     first = replay(angle[:head], current[:head], axis, options, stride=head)  # final only
     p = first.final
     warm = options
-    if np.all(np.isfinite(p)) and p[0] > 0 and first.counters.n_updates >= MIN_UPDATES:
+    if np.all(np.isfinite(p)) and p[0] > 0 and first.counters.n_updates >= ASSESSMENT.min_updates:
         bounds = options.bounds.as_rows()
         clipped = [min(max(float(v), lo), hi) for v, (lo, hi) in zip(p, bounds, strict=True)]
         try:
@@ -394,26 +439,30 @@ def bounds_certificate(
     return certify(label, J, d, sample_time_s)
 
 
-def batch_start(options: EstimatorOptions, batch: BatchEstimate) -> EstimatorOptions | None:
+def batch_start(
+    options: EstimatorOptions, batch: BatchEstimate, assessment: AssessmentOptions = ASSESSMENT
+) -> EstimatorOptions | None:
     """The replay's options when it starts from the batch estimate, or None when that is not
     physical.
 
     theta0 = theta(p_batch), and the projection bounds (20) are a trust box around p_batch:
-    J within a factor TRUST_J_FACTOR, the others within max(TRUST_STD std, TRUST_REL |p|,
-    TRUST_TORQUE torque RMS / regressor RMS); Coulomb friction stays >= 0 when the batch
-    estimate is positive. (22) and (23) then keep theta inside. The input filter's cut-off is
-    the batch fit's (the motion's bandwidth against the sensor's noise, instead of a camera
-    platform's 20 Hz); the current's timing stays ``RlsOptions.held_current`` (on EMPS the
-    replay is best with it, although the batch fit takes the current as sampled).
+    J within a factor trust_j_factor, the others within max(trust_std std, trust_rel |p|,
+    trust_torque torque RMS / regressor RMS) (:class:`AssessmentOptions`); Coulomb friction
+    stays >= 0 when the batch estimate is positive. (22) and (23) then keep theta inside. The
+    input filter's cut-off is the batch fit's (the motion's bandwidth against the sensor's
+    noise, instead of a camera platform's 20 Hz); the current's timing stays
+    ``RlsOptions.held_current`` (on EMPS the replay is best with it, although the batch fit
+    takes the current as sampled).
     """
+    a = assessment
     p = batch.p
     if not (np.all(np.isfinite(p)) and p[0] > 0 and np.all(np.isfinite(batch.std))):
         return None
-    rows: list[tuple[float, float]] = [(p[0] / TRUST_J_FACTOR, p[0] * TRUST_J_FACTOR)]
+    rows: list[tuple[float, float]] = [(p[0] / a.trust_j_factor, p[0] * a.trust_j_factor)]
     torque = batch.torque_rms_error / max(batch.relative_torque_error, 1e-12)
     for j in range(1, 4):
-        reach = TRUST_TORQUE * torque / batch.regressor_rms[j] if batch.regressor_rms[j] else 0.0
-        half = max(TRUST_STD * batch.std[j], TRUST_REL * abs(p[j]), reach)
+        reach = a.trust_torque * torque / batch.regressor_rms[j] if batch.regressor_rms[j] else 0.0
+        half = max(a.trust_std * batch.std[j], a.trust_rel * abs(p[j]), reach)
         lo, hi = p[j] - half, p[j] + half
         if j == 2 and p[j] > 0:
             lo = max(lo, 0.0)
@@ -489,6 +538,8 @@ def assess_segment(
     truth: dict[str, float] | None = None,
     facts: dict[str, Any] | None = None,
     max_rows: int | None = MAX_KEPT_ROWS,
+    *,
+    assessment: AssessmentOptions = ASSESSMENT,
 ) -> SegmentAnalysis:
     """Replay a segment (warm-started, gate from the data) and assess the result.
 
@@ -496,6 +547,7 @@ def assess_segment(
     stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
     grow with the log.
     """
+    a = assessment
     options = data_options(options, angle_rad, axis.sample_time_s, current_a)
     n_samples = angle_rad.size
     offset_cos = options.rls.offset_model == OffsetModel.COS
@@ -520,7 +572,7 @@ def assess_segment(
         options,
         stride=max(1, math.ceil(head / FIGURE_POINTS)),
     )
-    started = batch_start(options, batch) if batch is not None else None
+    started = batch_start(options, batch, a) if batch is not None else None
     if started is not None:
         options = started
         result = replay(angle_rad, current_a, axis, options, stride=stride, on_block=updates)
@@ -536,7 +588,7 @@ def assess_segment(
     # resets in the last quarter of the updates: the estimate after them has not converged
     # again (the convergence check below compares with the estimate at three quarters), so
     # the estimate before the first of them is reported
-    tail = n_upd - max(MIN_UPDATES, n_upd // 4)
+    tail = n_upd - max(a.min_updates, n_upd // 4)
     late = [r for r in updates.resets if r[1] > tail and np.all(np.isfinite(r[2]))]
     if late:
         at, before, p_before = late[0]
@@ -556,11 +608,13 @@ def assess_segment(
     del e
     ramp_mask = ramp_phases(reference_rad, T)
     ramp = ramp_mask[upd_idx[half:]] if ramp_mask is not None else None
-    by_phase = ramp is not None and 0.1 * n_conv < ramp.sum() < 0.9 * n_conv
+    by_phase = (
+        ramp is not None and a.phase_share[0] * n_conv < ramp.sum() < a.phase_share[1] * n_conv
+    )
     s_traj = np.full(4, np.nan)
     shift = np.zeros(4)
     shift_basis = "none"
-    if n_upd >= 2 * MIN_UPDATES:
+    if n_upd >= 2 * a.min_updates:
         shift_basis = "step vs ramp phases" if by_phase else "halves of the converged part"
     for j in range(4):
         col = p_conv[:, j].astype(np.float64)  # a copy: the medians may reorder it
@@ -620,7 +674,7 @@ def assess_segment(
         p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos
     )
     # quality
-    both_directions = 0.05 < frac_pos < 0.95
+    both_directions = a.direction_share[0] < frac_pos < a.direction_share[1]
     p0 = options.rls.p0
     n = options.rls.form.n_theta
     info_gain = np.diag(result.covariance) / p0
@@ -643,8 +697,8 @@ def assess_segment(
         batch.relative_torque_error if batch is not None else fit.get("relative_torque_error")
     )
     allowance = max(
-        BOUNDS_MODEL_ALLOWANCE,
-        BOUNDS_MODEL_FACTOR * rel_torque
+        a.model_allowance,
+        a.model_factor * rel_torque
         if rel_torque is not None and math.isfinite(rel_torque)
         else 0.0,
     )
@@ -652,7 +706,7 @@ def assess_segment(
     quality["information_basis"] = "batch covariance" if batch is not None else "replay"
     b_p = batch.p if batch is not None else np.full(4, np.nan)
     b_std = batch.std if batch is not None else np.full(4, np.nan)
-    enough = n_upd >= MIN_UPDATES or (batch is not None and batch.n_fitted >= MIN_UPDATES)
+    enough = n_upd >= a.min_updates or (batch is not None and batch.n_fitted >= a.min_updates)
     for j, name in enumerate(PARAMS):
         ratio = (
             abs(p_hat[j]) * regressor_rms[j] / unexplained
@@ -660,21 +714,21 @@ def assess_segment(
             else math.nan
         )
         s_replay = math.hypot(s_cov[j], float(np.nan_to_num(s_traj[j])))
-        h_replay = BOUNDS_K * s_replay + shift[j] + allowance * abs(p_hat[j])
+        h_replay = a.bounds_k * s_replay + shift[j] + allowance * abs(p_hat[j])
         if batch is not None:
             # information from the batch fit: its covariance and its model error
             scale = max(abs(b_p[j]), 1e-300)
             info_rel_std = float(b_std[j]) / scale
-            h_batch = BOUNDS_K * float(b_std[j]) + allowance * abs(b_p[j])
+            h_batch = a.bounds_k * float(b_std[j]) + allowance * abs(b_p[j])
             agree = (
                 abs(p_hat[j] - b_p[j])
-                <= BOUNDS_K * math.hypot(float(b_std[j]), s_replay) + allowance * scale
+                <= a.bounds_k * math.hypot(float(b_std[j]), s_replay) + allowance * scale
             )
             excited = (
                 enough
                 and bool(np.isfinite(b_p[j]))
                 and (both_directions or name in ("J", "d"))
-                and info_rel_std < MAX_RELATIVE_STD
+                and info_rel_std < a.max_relative_std
             )
         else:
             info_rel_std = float(rel_std[j])
@@ -683,15 +737,15 @@ def assess_segment(
             excited = (
                 enough
                 and bool(np.isfinite(p_hat[j]))
-                and bool(np.all(info_gain[:n] < 1e-2))
+                and bool(np.all(info_gain[:n] < a.information_gain))
                 and (both_directions or name in ("J", "d"))
-                and info_rel_std < MAX_RELATIVE_STD
-                and (not math.isfinite(ratio) or ratio >= EXCITATION_RATIO[name])
+                and info_rel_std < a.max_relative_std
+                and (not math.isfinite(ratio) or ratio >= a.excitation_ratio[j])
             )
         if name == "J":
             excited = excited and (b_p[0] > 0 if batch is not None else p_hat[0] > 0)
         change = abs(p_hat[j] - p_late[j]) if p_late is not None else math.inf
-        converged = bool(change <= 0.05 * abs(p_hat[j]) + 1e-12)
+        converged = bool(change <= a.convergence * abs(p_hat[j]) + 1e-12)
         quality[name] = {
             "excited": bool(excited),
             "converged": converged,
@@ -725,9 +779,9 @@ def assess_segment(
             why = [f"{n_upd} informative updates"]
             if not (both_directions or name in ("J", "d")):
                 why.append("motion in one direction")
-            if info_rel_std >= MAX_RELATIVE_STD:
+            if info_rel_std >= a.max_relative_std:
                 why.append(f"relative std {info_rel_std:.2g}")
-            if batch is None and math.isfinite(ratio) and ratio < EXCITATION_RATIO[name]:
+            if batch is None and math.isfinite(ratio) and ratio < a.excitation_ratio[j]:
                 why.append(f"its torque is {ratio:.2g} times the unexplained torque")
             warnings.append(
                 f"{name} is not identifiable from this segment (too little excitation: "
@@ -741,7 +795,7 @@ def assess_segment(
                 f"{name}: the replayed estimate {p_hat[j]:.4g} and the batch estimate "
                 f"{b_p[j]:.4g} disagree beyond their uncertainty; the bounds cover both"
             )
-    if n_upd < MIN_UPDATES:
+    if n_upd < a.min_updates:
         warnings.append(
             f"only {n_upd} of {n_samples} samples were informative (axis at rest, saturated "
             "or constant current): estimates are not trustworthy"
