@@ -170,3 +170,18 @@ def test_continuous_logs_split_into_configurations(
         assert seg.t_start_s - t0 == pytest.approx(truth["t_start_s"], abs=1.0)
     gaps_only = analyze_logs([path], AnalyzeOptions(km=0.1, split="gaps"))
     assert len(gaps_only.segments) == 1
+
+
+def test_split_none_keeps_one_segment_per_log() -> None:
+    """--split none: the sample log's exchange gap (5 s without messages) becomes dropped
+    samples of one segment instead of a second segment."""
+    sample = Path(__file__).resolve().parent.parent / "sample_logs" / "paper_2c_4c.mcap"
+    split = analyze_logs([sample], AnalyzeOptions(max_rows=2000))
+    whole = analyze_logs([sample], AnalyzeOptions(max_rows=2000, split="none"))
+    assert [s.split_reason for s in split.segments] == ["start", "gap"]
+    (seg,) = whole.segments
+    assert seg.split_reason == "start"
+    gap = split.segments[1].t_start_s - split.segments[0].t_end_s
+    assert seg.facts["dropped_samples"] == round(gap / seg.axis.sample_time_s) - 1
+    with pytest.raises(OptionError, match="--split"):
+        AnalyzeOptions(split="rests")
