@@ -135,10 +135,8 @@ def _combine(members: Sequence[SegmentAnalysis]) -> tuple[dict[str, float], dict
 def _hull(members: Sequence[SegmentAnalysis]) -> Bounds:
     out: Bounds = {}
     for name in PARAMS:
-        known = [s.bounds[name] for s in members if s.bounds[name] is not None]
-        out[name] = (
-            (min(b[0] for b in known if b), max(b[1] for b in known if b)) if known else None
-        )
+        known = [b for s in members if (b := s.bounds[name]) is not None]
+        out[name] = (min(b[0] for b in known), max(b[1] for b in known)) if known else None
     return out
 
 

@@ -523,7 +523,8 @@ def _read_stock(
             else:
                 t, src = message.log_time, "log"
             times[i].append(t)
-            logs[i].append(message.log_time)
+            if sel == latency_of:
+                logs[i].append(message.log_time)
             values[i].append(number)
             sources[i].add(src)
     out = []

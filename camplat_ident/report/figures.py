@@ -37,6 +37,7 @@ from camplat_ident.analysis import (
     ramp_phases,
 )
 from camplat_ident.model import OffsetModel
+from camplat_ident.report import EPOCH_AFTER_S, utc_text
 
 MAX_POINTS = FIGURE_POINTS
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
@@ -98,16 +99,13 @@ def _origin(segments: Sequence[SegmentAnalysis]) -> float:
     """Where the time axis starts: 0 for logs that count from 0, the first sample for epoch
     stamps (seconds since 1970 would print as an offset of 1.7e9)."""
     first = min((s.t_start_s for s in segments), default=0.0)
-    return first if first > 1e8 else 0.0
+    return first if first >= EPOCH_AFTER_S else 0.0
 
 
-def _time_label(segments: Sequence[SegmentAnalysis], t0: float) -> str:
+def _time_label(t0: float) -> str:
     if t0 == 0.0:
         return "time [s]"
-    import datetime as dt
-
-    when = dt.datetime.fromtimestamp(t0, tz=dt.UTC).isoformat(timespec="seconds")
-    return f"time since {when.replace('+00:00', ' UTC')} [s]"
+    return f"time since {utc_text(t0, 'seconds')} [s]"
 
 
 def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False) -> Any:
@@ -168,7 +166,7 @@ def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False)
             fontsize=7,
             color="0.3",
         )
-    axes[-1].set_xlabel(_time_label(segments, t0))
+    axes[-1].set_xlabel(_time_label(t0))
     fig.suptitle("Estimated plant parameters (cf. Fig. 2)")
     return fig
 

@@ -14,6 +14,7 @@ from typing import Any
 from camplat_ident import __version__
 from camplat_ident.analysis import BOUNDS_RULE, PARAMS
 from camplat_ident.pipeline import AnalysisResult
+from camplat_ident.report import EPOCH_AFTER_S, utc_text
 
 _CSS = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -35,12 +36,7 @@ def _num(x: Any, digits: int = 4) -> str:
 
 def _when(t_s: float) -> str:
     """A segment time: a UTC date for epoch stamps (after 2001), else seconds of the log."""
-    if t_s < 1e9:
-        return f"{_num(t_s)} s"
-    import datetime as dt
-
-    stamp = dt.datetime.fromtimestamp(t_s, tz=dt.UTC)
-    return stamp.isoformat(timespec="milliseconds").replace("+00:00", " UTC")
+    return utc_text(t_s) if t_s >= EPOCH_AFTER_S else f"{_num(t_s)} s"
 
 
 def _img(png: bytes | None, alt: str) -> str:
