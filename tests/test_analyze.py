@@ -177,11 +177,13 @@ def test_figures_and_report(sample_report: Path) -> None:
 
 
 def test_report_lists_each_warning_once_and_says_what_to_do(tmp_path: Path) -> None:
-    """A segment whose unbalance is not excited: the verdict withholds its bounds and names
-    the experiment that would identify it; every warning appears once."""
+    """A segment that only ramps upwards for 4 s: the verdict withholds its bounds and names
+    the experiment that would identify each parameter; every warning appears once."""
     from camplat_ident.report.html import _NEXT_EXPERIMENT
 
-    exp = lf.experiment(6.0)
+    exp = run_experiment(
+        [load_config("2c")], ExperimentOptions(duration_s=4.0, profile="ramp", seed=1)
+    )
     log = tmp_path / "short.mcap"
     write_experiment(log, exp)
     out = tmp_path / "out"
@@ -192,6 +194,8 @@ def test_report_lists_each_warning_once_and_says_what_to_do(tmp_path: Path) -> N
     import html as html_lib
 
     text = html_lib.unescape(html)
+    withheld = [n for seg in summary["segments"] for n, b in seg["bounds"].items() if b is None]
+    assert withheld and any(seg["warnings"] for seg in summary["segments"])  # not vacuous
     for seg in summary["segments"]:
         for w in seg["warnings"]:
             assert text.count(f"{seg['label']}: {w}") == 1
