@@ -144,6 +144,10 @@ SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak i
 FIGURE_POINTS = 4000  # points per plotted series
 FREE_RUN_WINDOW_S = 1.0  # windows of the free-run fit and of validation.png (compare)
 WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_replay
+# data_options: what the gate and the Kalman filter take from the data
+REST_COUNTS_PER_S = 20.0  # encoder counts per second below which the axis is at rest
+REST_SPEED_SHARE = 0.005  # ... or this share of the RMS speed
+DISTURBANCE_TIME_S = 0.1  # the disturbance's rate may change by its RMS scale in this time
 
 
 @dataclass(frozen=True)
@@ -362,12 +366,21 @@ def data_options(
     sample_time_s: float,
     current: FloatArray | None = None,
 ) -> EstimatorOptions:
-    """The gate's thresholds from the data, in the axis's own units.
+    """The gate's thresholds and the Kalman filter's noise from the data, in the axis's own
+    units (the defaults are a camera platform's: a 16-bit encoder, currents of about 1 A).
 
-    min_speed = max(20 encoder counts per second, 0.5 % of the RMS speed): below it the axis is
-    taken as at rest. A fixed default in rad/s would gate half the motion of a linear axis in
-    m/s, or take stiction rests of a coarse encoder for motion. A current that saturates (see
-    :func:`saturation_level`) is gated at 99.9 % of its limit.
+    - min_speed = max(REST_COUNTS_PER_S encoder counts per second, REST_SPEED_SHARE of the
+      RMS speed): below it the axis is taken as at rest or reversing, where Coulomb friction
+      is set-valued and the regression's sgn(v) is unreliable. A fixed default in rad/s would
+      gate half the motion of a linear axis in m/s, or take stiction rests of a coarse encoder
+      for motion.
+    - a current that saturates (see :func:`saturation_level`) is gated at 99.9 % of its
+      limit.
+    - the Kalman filter's disturbance process noise per sample, (I_rms/t)^2 * T/t with
+      t = DISTURBANCE_TIME_S: the torque disturbance's rate may change by its whole RMS
+      current scale within t, whatever the drive's current and the rate (the default is a
+      fixed 1e-2 (A/s)^2 per sample, a hundredth of this for a 1 A drive at 1 kHz: it made
+      the Kalman velocity lag on fast axes and fast steps).
     """
     ok = np.isfinite(angle)
     finite = angle if ok.all() else angle[ok]
@@ -378,16 +391,27 @@ def data_options(
     step *= step  # (in place: a long log's columns are big)
     rms = float(np.sqrt(np.mean(step))) / sample_time_s
     del step
-    threshold = max(20.0 * encoder_quantum(finite), 0.005 * rms)
+    quantum = encoder_quantum(finite)
+    threshold = max(REST_COUNTS_PER_S * quantum, REST_SPEED_SHARE * rms)
     gate = base.gate
     if math.isfinite(threshold) and threshold > 0:
         gate = dataclasses.replace(gate, min_speed_rad_s=threshold)
-    peak = saturation_level(current) if current is not None else None
-    if peak is not None:
-        gate = dataclasses.replace(
-            gate, saturation_current_a=min(gate.saturation_current_a, SATURATION_FRACTION * peak)
-        )
-    return dataclasses.replace(base, gate=gate)
+    kalman = base.kalman
+    if current is not None:
+        peak = saturation_level(current)
+        if peak is not None:
+            gate = dataclasses.replace(
+                gate,
+                saturation_current_a=min(gate.saturation_current_a, SATURATION_FRACTION * peak),
+            )
+        fin = current[np.isfinite(current)]
+        i_rms = float(np.sqrt(np.mean(fin * fin))) if fin.size else 0.0
+        if i_rms > 0:
+            t = DISTURBANCE_TIME_S
+            kalman = dataclasses.replace(
+                kalman, q_tau_d_dot_a2_per_s2=(i_rms / t) ** 2 * sample_time_s / t
+            )
+    return dataclasses.replace(base, gate=gate, kalman=kalman)
 
 
 def warm_replay(

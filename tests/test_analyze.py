@@ -625,6 +625,8 @@ def test_model_export_and_the_python_control_conversion(tmp_path: Path) -> None:
     seg = _km_result(0.1).segments[0]
     tf = control.ss2tf(seg.to_control())
     num, den = np.ravel(tf.num[0][0]), np.ravel(tf.den[0][0])
+    # ss2tf may leave a leading coefficient of round-off size (-8.9e-16 s + 47.7)
+    num = np.trim_zeros(np.where(np.abs(num) < 1e-12 * np.abs(num).max(), 0.0, num), "f")
     np.testing.assert_allclose(num / den[0], [0.1 / seg.estimate["J"]], rtol=1e-9)
     np.testing.assert_allclose(
         den / den[0], [1.0, seg.estimate["d"] / seg.estimate["J"], 0.0], rtol=1e-9, atol=1e-12
