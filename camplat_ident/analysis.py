@@ -24,6 +24,9 @@ few informative samples, one-directional motion (tau_c, tau_u) and a relative st
 a parameter counts as not excited when its torque contribution |p_hat|*rms(regressor) is below
 a multiple of the torque the model leaves unexplained: 2 for J (identified from accelerations
 alone; a ramp-only log has too little of them), 0.5 for d, tau_c, tau_u.
+
+With the harmonic offset model a fifth parameter, tau_v (the sin(phi) torque), is assessed
+and bounded as tau_u is (its excitation ratio is tau_u's).
 """
 
 from __future__ import annotations
@@ -74,7 +77,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
 FloatArray = NDArray[np.float64]
-PARAMS = ("J", "d", "tau_c", "tau_u")
+PARAMS = ("J", "d", "tau_c", "tau_u")  # the cos and const models'; OffsetModel.names in general
 BOUNDS_RULE = (
     "with a batch fit: p_batch +- (4*std_batch + r*|p_batch|), widened to include p_replay "
     "when the two estimates agree within 4 combined std + r*|p_batch|, else (with a warning) "
@@ -214,7 +217,8 @@ class SegmentAnalysis:
         }
 
     def parameters(self, which: str = "replay") -> FloatArray:
-        """(J, d, tau_c, tau_u): the replayed estimate or (``which="batch"``) the batch fit's."""
+        """(J, d, tau_c, tau_u[, tau_v]): the replayed estimate or (``which="batch"``) the
+        batch fit's."""
         if which == "batch":
             if self.batch is None:
                 msg = f"segment {self.label}: no batch estimate (too few moving samples)"
@@ -223,7 +227,7 @@ class SegmentAnalysis:
         if which != "replay":
             msg = f"which must be 'replay' or 'batch', got {which!r}"
             raise OptionError(msg)
-        return np.array([self.estimate[name] for name in PARAMS])
+        return np.array([self.estimate[name] for name in self.offset_model.names])
 
     def to_control(self, which: str = "replay") -> Any:
         """The identified linear part as a python-control ``StateSpace`` (x = (phi, phi_d),
@@ -250,16 +254,17 @@ class SegmentAnalysis:
 def _p_jacobian(theta: FloatArray, axis: AxisConstants, options: EstimatorOptions) -> FloatArray:
     """d p / d theta by central differences."""
     form = options.rls.form
+    om = options.rls.offset_model
     n = theta.size
-    G = np.empty((4, n))
+    G = np.empty((om.n_params, n))
     for i in range(n):
         h = 1e-6 * max(abs(theta[i]), 1e-9)
         up, down = theta.copy(), theta.copy()
         up[i] += h
         down[i] -= h
-        G[:, i] = (params_from_theta(up, axis, form) - params_from_theta(down, axis, form)) / (
-            2 * h
-        )
+        G[:, i] = (
+            params_from_theta(up, axis, form, om) - params_from_theta(down, axis, form, om)
+        ) / (2 * h)
     return G
 
 
@@ -412,10 +417,10 @@ def warm_replay(
     p = first.final
     warm = options
     if np.all(np.isfinite(p)) and p[0] > 0 and first.counters.n_updates >= ASSESSMENT.min_updates:
-        bounds = options.bounds.as_rows()
+        bounds = options.bounds.as_rows(p.size)
         clipped = [min(max(float(v), lo), hi) for v, (lo, hi) in zip(p, bounds, strict=True)]
         try:
-            initial = PlantParams(*clipped)
+            initial = PlantParams.from_array(np.array(clipped))
             warm = dataclasses.replace(
                 options, rls=dataclasses.replace(options.rls, initial=initial)
             )
@@ -460,7 +465,7 @@ def batch_start(
         return None
     rows: list[tuple[float, float]] = [(p[0] / a.trust_j_factor, p[0] * a.trust_j_factor)]
     torque = batch.torque_rms_error / max(batch.relative_torque_error, 1e-12)
-    for j in range(1, 4):
+    for j in range(1, p.size):  # with tau_v (harmonic) as the fifth
         reach = a.trust_torque * torque / batch.regressor_rms[j] if batch.regressor_rms[j] else 0.0
         half = max(a.trust_std * batch.std[j], a.trust_rel * abs(p[j]), reach)
         lo, hi = p[j] - half, p[j] + half
@@ -475,6 +480,7 @@ def batch_start(
             d_nms_per_rad=rows[1],
             tau_c_nm=rows[2],
             tau_u_nm=rows[3],
+            **({"tau_v_nm": rows[4]} if len(rows) > 4 else {}),
         )
     except OptionError:
         return None
@@ -490,17 +496,26 @@ class _Updates:
     """The informative updates of a replay, gathered block by block (replay's ``on_block``):
     sample index, p_hat (float32, 16 bytes instead of the 184 of a full output row) and the
     a-priori error, and how many had a positive velocity estimate; and p_hat after each
-    sample of ``watch`` (``watched``, NaN until seen)."""
+    sample of ``watch`` (``watched``, NaN until seen). p_hat has ``n_params`` entries (5
+    with the harmonic model's tau_v)."""
 
-    def __init__(self, n_samples: int, watch: NDArray[np.int64] | None = None) -> None:
+    def __init__(
+        self, n_samples: int, watch: NDArray[np.int64] | None = None, n_params: int = 4
+    ) -> None:
         # every reset: (its sample, informative updates before it, p_hat just before it)
         self.resets: list[tuple[int, int, FloatArray]] = []
         self._resets = 0.0
-        self._last_p = np.full(4, np.nan)
+        self._cols: Any = (
+            slice(kernel.OUT_J, kernel.OUT_TU + 1)
+            if n_params == 4
+            else list(kernel.OUT_P_COLUMNS[:n_params])
+        )
+        self._last_p = np.full(n_params, np.nan)
         self.watch = np.zeros(0, dtype=np.int64) if watch is None else watch
-        self.watched = np.full((self.watch.size, 4), np.nan)
+        self.watched = np.full((self.watch.size, n_params), np.nan)
         self.index = np.empty(n_samples, dtype=np.int64 if n_samples >= 2**31 else np.int32)
-        self.p = np.empty((n_samples, 4), dtype=np.float32)  # pages touched only when written
+        # pages touched only when written
+        self.p = np.empty((n_samples, n_params), dtype=np.float32)
         self.eps = np.empty(n_samples, dtype=np.float32)
         self.count = 0
         self.n_positive_velocity = 0
@@ -509,21 +524,21 @@ class _Updates:
         upd = np.flatnonzero(rows[:, kernel.OUT_UPDATED] == 1.0)
         c, m = self.count, upd.size
         self.index[c : c + m] = upd + k0
-        self.p[c : c + m] = rows[upd, kernel.OUT_J : kernel.OUT_TU + 1]
+        self.p[c : c + m] = rows[upd][:, self._cols]
         self.eps[c : c + m] = rows[upd, kernel.OUT_EPS]
         self.n_positive_velocity += int((rows[upd, kernel.OUT_VEL] > 0).sum())
         self.count += m
         resets = rows[:, kernel.OUT_RESETS]
         if rows.shape[0] and resets[-1] > self._resets:
             for i in np.flatnonzero(np.diff(np.concatenate([[self._resets], resets])) > 0):
-                before = rows[i - 1, kernel.OUT_J : kernel.OUT_TU + 1] if i else self._last_p
+                before = rows[i - 1, self._cols] if i else self._last_p
                 self.resets.append((k0 + int(i), c + int((upd < i).sum()), before.copy()))
         if rows.shape[0]:
             self._resets = float(resets[-1])
-            self._last_p = rows[-1, kernel.OUT_J : kernel.OUT_TU + 1].copy()
+            self._last_p = rows[-1, self._cols].copy()
         if self.watch.size:
             seen = (self.watch >= k0) & (self.watch < k0 + rows.shape[0])
-            self.watched[seen] = rows[self.watch[seen] - k0, kernel.OUT_J : kernel.OUT_TU + 1]
+            self.watched[seen] = rows[self.watch[seen] - k0][:, self._cols]
 
 
 def assess_segment(
@@ -550,7 +565,10 @@ def assess_segment(
     a = assessment
     options = data_options(options, angle_rad, axis.sample_time_s, current_a)
     n_samples = angle_rad.size
-    offset_cos = options.rls.offset_model == OffsetModel.COS
+    offset_model = options.rls.offset_model
+    names = offset_model.names
+    n_p = len(names)
+    offset_cos = offset_model != OffsetModel.CONST  # the harmonic model has cos(phi) too
     batch = batch_estimate(
         angle_rad,
         current_a,
@@ -558,11 +576,12 @@ def assess_segment(
         axis.km_nm_per_a,
         offset_cos,
         BatchOptions(saturation_current_a=options.gate.saturation_current_a),
+        harmonic=offset_model == OffsetModel.HARMONIC,
     )
     length = round(FREE_RUN_WINDOW_S / axis.sample_time_s)
     starts = window_starts(n_samples, length)
     # the compare windows are simulated with the estimate before their first sample
-    updates = _Updates(n_samples, np.maximum(starts - 1, 0))
+    updates = _Updates(n_samples, np.maximum(starts - 1, 0), n_p)
     stride = 1 if max_rows is None else max(1, math.ceil(n_samples / max(max_rows, 2)))
     head = min(n_samples, WARMUP_SAMPLES)
     cold = replay(
@@ -611,12 +630,12 @@ def assess_segment(
     by_phase = (
         ramp is not None and a.phase_share[0] * n_conv < ramp.sum() < a.phase_share[1] * n_conv
     )
-    s_traj = np.full(4, np.nan)
-    shift = np.zeros(4)
+    s_traj = np.full(n_p, np.nan)
+    shift = np.zeros(n_p)
     shift_basis = "none"
     if n_upd >= 2 * a.min_updates:
         shift_basis = "step vs ramp phases" if by_phase else "halves of the converged part"
-    for j in range(4):
+    for j in range(n_p):
         col = p_conv[:, j].astype(np.float64)  # a copy: the medians may reorder it
         if n_conv > 1:
             s_traj[j] = col.std()
@@ -676,7 +695,7 @@ def assess_segment(
     # quality
     both_directions = a.direction_share[0] < frac_pos < a.direction_share[1]
     p0 = options.rls.p0
-    n = options.rls.form.n_theta
+    n = result.theta.size
     info_gain = np.diag(result.covariance) / p0
     rel_std = std / np.maximum(np.abs(p_hat), 1e-300)
     quality: dict[str, Any] = {
@@ -692,7 +711,7 @@ def assess_segment(
     stds: dict[str, float] = {}
     bounds: dict[str, tuple[float, float] | None] = {}
     unexplained = fit.get("torque_rms_error")
-    regressor_rms = fit.get("regressor_rms") or [math.nan] * 4
+    regressor_rms = fit.get("regressor_rms") or [math.nan] * n_p
     rel_torque = (
         batch.relative_torque_error if batch is not None else fit.get("relative_torque_error")
     )
@@ -704,10 +723,12 @@ def assess_segment(
     )
     quality["model_error_allowance"] = allowance
     quality["information_basis"] = "batch covariance" if batch is not None else "replay"
-    b_p = batch.p if batch is not None else np.full(4, np.nan)
-    b_std = batch.std if batch is not None else np.full(4, np.nan)
+    b_p = batch.p if batch is not None else np.full(n_p, np.nan)
+    b_std = batch.std if batch is not None else np.full(n_p, np.nan)
+    # tau_v (harmonic) is excited as tau_u is
+    ratios = (*a.excitation_ratio, a.excitation_ratio[3])
     enough = n_upd >= a.min_updates or (batch is not None and batch.n_fitted >= a.min_updates)
-    for j, name in enumerate(PARAMS):
+    for j, name in enumerate(names):
         ratio = (
             abs(p_hat[j]) * regressor_rms[j] / unexplained
             if unexplained and math.isfinite(regressor_rms[j])
@@ -740,7 +761,7 @@ def assess_segment(
                 and bool(np.all(info_gain[:n] < a.information_gain))
                 and (both_directions or name in ("J", "d"))
                 and info_rel_std < a.max_relative_std
-                and (not math.isfinite(ratio) or ratio >= a.excitation_ratio[j])
+                and (not math.isfinite(ratio) or ratio >= ratios[j])
             )
         if name == "J":
             excited = excited and (b_p[0] > 0 if batch is not None else p_hat[0] > 0)
@@ -781,7 +802,7 @@ def assess_segment(
                 why.append("motion in one direction")
             if info_rel_std >= a.max_relative_std:
                 why.append(f"relative std {info_rel_std:.2g}")
-            if batch is None and math.isfinite(ratio) and ratio < a.excitation_ratio[j]:
+            if batch is None and math.isfinite(ratio) and ratio < ratios[j]:
                 why.append(f"its torque is {ratio:.2g} times the unexplained torque")
             warnings.append(
                 f"{name} is not identifiable from this segment (too little excitation: "

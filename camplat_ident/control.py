@@ -61,6 +61,7 @@ def control_current(
     tau_d_hat: float,
     tau_c_hat: float,
     tau_u_hat: float,
+    tau_v_hat: float,
     offset_cos: bool,
     km: float,
     deadband: float,
@@ -70,16 +71,15 @@ def control_current(
 
     r_k = w1*phi_ref_k + w2*(phi_ref_{k+1} - phi_ref_k)/T and
     u_k = r_k - k1*phi_hat - k2*phi_d_hat + tau_d_hat/km + tau_c_hat/km*sgn(phi_d_hat)
-          + tau_u_hat/km*g(phi_hat), clipped to +-current_limit.
+          + tau_u_hat/km*g(phi_hat) + tau_v_hat/km*sin(phi_hat), clipped to +-current_limit
+    (tau_v_hat: the harmonic offset model's sin(phi) term, 0 for the others).
     """
     r = w1 * ref + w2 * (ref_next - ref) / T
     g = math.cos(phi_hat) if offset_cos else 1.0
-    u = (
-        r
-        - k1 * phi_hat
-        - k2 * phi_d_hat
-        + (tau_d_hat + tau_c_hat * sgn_deadband(phi_d_hat, deadband) + tau_u_hat * g) / km
-    )
+    tau = tau_d_hat + tau_c_hat * sgn_deadband(phi_d_hat, deadband) + tau_u_hat * g
+    if tau_v_hat != 0.0:
+        tau += tau_v_hat * math.sin(phi_hat)
+    u = r - k1 * phi_hat - k2 * phi_d_hat + tau / km
     return min(max(u, -current_limit), current_limit)
 
 

@@ -7,6 +7,7 @@ an exchange gap without messages. Times are seconds from the start of the log.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tomllib
@@ -32,6 +33,8 @@ from camplat_ident.simulate import (
 
 FloatArray = NDArray[np.float64]
 PROFILES = ("paper", "square", "ramp", "chirp")
+OFFSET_MODELS = {m.name.lower(): m for m in OffsetModel}
+"""The offset models by their TOML and command-line names: cos, const, harmonic."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,8 @@ def load_config(spec: str) -> SegmentConfig:
 
     The TOML file holds ``label`` (optional, default: the file name), ``J`` (kg m^2), ``d``
     (N m s/rad), ``tau_c`` (N m), ``tau_u`` (N m), and optionally ``ripple`` (N m),
-    ``ripple_per_rad`` and ``offset_model`` ("cos" or "const").
+    ``ripple_per_rad``, ``offset_model`` ("cos", "const" or "harmonic") and, with "harmonic",
+    ``tau_v`` (N m, the sin(phi) torque; default 0).
     """
     if spec in BUILTIN_CONFIGS:
         return SegmentConfig(spec, BUILTIN_CONFIGS[spec])
@@ -79,12 +83,21 @@ def load_config(spec: str) -> SegmentConfig:
         )
         raise DataError(msg)
     try:
+        name = str(table.get("offset_model", "cos"))
+        offset = OFFSET_MODELS.get(name)
+        if offset is None:
+            msg = f"{spec}: offset_model {name!r}: use {', '.join(OFFSET_MODELS)}"
+            raise DataError(msg)
+        if "tau_v" in table and offset != OffsetModel.HARMONIC:
+            msg = f'{spec}: tau_v needs offset_model = "harmonic" (got {name!r})'
+            raise DataError(msg)
         params = PlantParams(
-            float(table["J"]), float(table["d"]), float(table["tau_c"]), float(table["tau_u"])
+            float(table["J"]),
+            float(table["d"]),
+            float(table["tau_c"]),
+            float(table["tau_u"]),
+            float(table.get("tau_v", 0.0)),
         )
-        offset = {"cos": OffsetModel.COS, "const": OffsetModel.CONST}[
-            str(table.get("offset_model", "cos"))
-        ]
         plant = TruePlant(
             params,
             offset,
@@ -105,8 +118,9 @@ def load_bounds_file(
     ``check-bounds --export`` writes it).
 
     Format: one table per configuration label (``[JOINT.LABEL]`` for several joints: label
-    ``JOINT.LABEL``), with ``J``, ``d``, ``tau_c``, ``tau_u`` as ``[min, max]`` pairs in SI
-    units; a parameter left out keeps the default range::
+    ``JOINT.LABEL``), with ``J``, ``d``, ``tau_c``, ``tau_u`` (and ``tau_v`` for the harmonic
+    offset model) as ``[min, max]`` pairs in SI units; a parameter left out keeps the default
+    range::
 
         [2c]
         J = [0.0018, 0.0022]
@@ -134,6 +148,7 @@ def load_bounds_file(
                 d_nms_per_rad=_pair(entry, "d") if "d" in entry else defaults.d_nms_per_rad,
                 tau_c_nm=_pair(entry, "tau_c") if "tau_c" in entry else defaults.tau_c_nm,
                 tau_u_nm=_pair(entry, "tau_u") if "tau_u" in entry else defaults.tau_u_nm,
+                tau_v_nm=_pair(entry, "tau_v") if "tau_v" in entry else defaults.tau_v_nm,
             )
         except (KeyError, TypeError, ValueError) as err:
             msg = f"{p}: [{label}] needs J, d, tau_c, tau_u as [min, max] pairs ({err})"
@@ -289,6 +304,11 @@ class Experiment:
                         "d": s.config.plant.params.d_nms_per_rad,
                         "tau_c": s.config.plant.params.tau_c_nm,
                         "tau_u": s.config.plant.params.tau_u_nm,
+                        **(
+                            {"tau_v": s.config.plant.params.tau_v_nm}
+                            if s.config.plant.offset_model == OffsetModel.HARMONIC
+                            else {}
+                        ),
                         "offset_model": s.config.plant.offset_model.name.lower(),
                         "ripple_nm": s.config.plant.ripple_nm,
                     }
@@ -313,6 +333,11 @@ def run_experiment(configs: list[SegmentConfig], options: ExperimentOptions) -> 
     for index, config in enumerate(configs):
         bounds = options.bounds.get(config.label)
         opts = EstimatorOptions(bounds=bounds) if bounds is not None else EstimatorOptions()
+        if config.plant.offset_model == OffsetModel.HARMONIC:
+            # the controller's estimator models (and compensates) the plant's sin(phi) torque
+            opts = dataclasses.replace(
+                opts, rls=dataclasses.replace(opts.rls, offset_model=OffsetModel.HARMONIC)
+            )
         ref = reference_profile(options.profile, options.duration_s, axis.sample_time_s)
         sim = simulate_closed_loop(
             config.plant, axis, ref, options=opts, sensors=sensors, seed=options.seed + index

@@ -167,8 +167,10 @@ def _torque_sums(
 ) -> None:
     """Over the samples that move faster than min_speed, with a finite logged angle and
     current, 5 samples or more from the ends: count, sum of squared error, of squared
-    measured torque, and of each squared regressor (acceleration, velocity, sgn, offset)."""
+    measured torque, and of each squared regressor (acceleration, velocity, sgn, offset and,
+    when p has tau_v (the harmonic offset model) and ``sums`` an 8th slot, sin(phi))."""
     n = phi.shape[0]
+    harmonic = p.shape[0] > 4
     for k in range(5, n - 5):
         v = velocity_at(phi, k, h)
         if not (abs(v) > min_speed and np.isfinite(angle[k]) and np.isfinite(current[k])):
@@ -178,6 +180,10 @@ def _torque_sums(
         sgn = np.sign(v)
         measured = km * cur[k]
         err = p[0] * acc + p[1] * v + p[2] * sgn + p[3] * g - measured
+        if harmonic:
+            s = math.sin(phi[k])
+            err += p[4] * s
+            sums[7] += s * s
         sums[0] += 1.0
         sums[1] += err * err
         sums[2] += measured * measured
@@ -243,7 +249,8 @@ def torque_fit(
     and cutoff, if at hand.
     """
     phi, cur = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
-    sums = np.zeros(7)
+    n_p = np.asarray(p).size
+    sums = np.zeros(3 + n_p)
     if phi.size >= 2:
         _torque_sums(
             np.asarray(p, dtype=np.float64),
@@ -263,14 +270,14 @@ def torque_fit(
             "relative_torque_error": math.nan,
             "torque_rms_error": math.nan,
             "n_samples": 0,
-            "regressor_rms": [math.nan] * 4,
+            "regressor_rms": [math.nan] * n_p,
         }
     return {
         "relative_torque_error": float(math.sqrt(sums[1]) / math.sqrt(sums[2])),
         "torque_rms_error": float(math.sqrt(sums[1] / n)),
         "n_samples": int(n),
         # RMS of each regressor (acceleration, velocity, sgn, offset term) where it was fitted
-        "regressor_rms": [float(math.sqrt(sums[3 + i] / n)) for i in range(4)],
+        "regressor_rms": [float(math.sqrt(sums[3 + i] / n)) for i in range(n_p)],
     }
 
 
@@ -289,6 +296,7 @@ def free_run_windows(
 ) -> None:
     substeps = 10
     h = T / substeps
+    tau_v = p[4] if p.shape[0] > 4 else 0.0  # the harmonic offset model's sin(phi) term
     for w in range(starts.shape[0]):
         phi = phi0[w]
         v = v0[w]
@@ -298,7 +306,7 @@ def free_run_windows(
             u = current[k0 + k]
             for _ in range(substeps):
                 phi, v, _tau = plant_step(
-                    phi, v, km * u, p[0], p[1], p[2], p[3], offset_cos, 0.0, 1.0, h
+                    phi, v, km * u, p[0], p[1], p[2], p[3], tau_v, offset_cos, 0.0, 1.0, h
                 )
 
 
@@ -434,7 +442,11 @@ def benchmark_force_error(
     # one full-length column at a time beside qf, decimated as soon as it is made: qdd, qd,
     # sgn(qd) (the np.gradient numbers, from the compiled derivatives), then g(qf) in place
     cols = [decimated(derivative(qf, sample_time_s, kind, 49)) for kind in (2, 1, 3)]
-    if offset_cos:
+    if np.asarray(p).size > 4:  # the harmonic offset model: cos and sin columns
+        cols.append(decimated(np.cos(qf[49:])))
+        np.sin(qf, out=qf)
+        cols.append(decimated(qf[49:]))
+    elif offset_cos:
         np.cos(qf, out=qf)
         cols.append(decimated(qf[49:]))
     else:
@@ -505,6 +517,9 @@ def compare_windows(
         v = np.gradient(ph, sample_time_s)
         acc = np.gradient(v, sample_time_s)
         g = np.cos(ph) if offset_cos else np.ones_like(ph)
+        model = p[0] * acc + p[1] * v + p[2] * np.sign(v) + p[3] * g
+        if p.size > 4:
+            model += p[4] * np.sin(ph)
         out.append(
             {
                 "start": int(k0),
@@ -513,7 +528,7 @@ def compare_windows(
                 "simulated": sim[0],
                 "fit_percent": 100.0 * (1.0 - miss / spread) if spread > 0 else math.nan,
                 "torque": km * cur_s[k0 : k0 + length],
-                "torque_model": p[0] * acc + p[1] * v + p[2] * np.sign(v) + p[3] * g,
+                "torque_model": model,
             }
         )
     return out
@@ -547,6 +562,8 @@ def residual_autocorrelation(
     p = np.asarray(parameters, dtype=np.float64)
     g = np.cos(phi) if offset_cos else np.ones_like(phi)
     e = km * cur - (p[0] * acc + p[1] * v + p[2] * np.sign(v) + p[3] * g)
+    if p.size > 4:  # the harmonic offset model's tau_v*sin(phi)
+        e -= p[4] * np.sin(phi)
     moving = (np.abs(v) > min_speed) & np.isfinite(angle) & np.isfinite(current)
     count = int(moving.sum())
     if count < 100:

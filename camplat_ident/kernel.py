@@ -49,14 +49,21 @@ from camplat_ident.estimation.rls import (
     trace,
     violates,
 )
-from camplat_ident.model import AxisConstants, PlantParams, p_from_theta_into, theta_from_params
+from camplat_ident.model import (
+    MAX_PARAMS,
+    AxisConstants,
+    PlantParams,
+    p_from_theta_into,
+    theta_from_params,
+    theta_size,
+)
 from camplat_ident.options import EstimatorOptions
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-MAX_THETA = 5
-N_COLS = MAX_THETA + 1  # y and up to five regressor columns
+MAX_THETA = 6  # the paper's form with the harmonic offset model's sin(phi) column
+N_COLS = MAX_THETA + 1  # y and up to six regressor columns
 
 # float configuration slots
 F_T, F_KM, F_P0, F_Q, F_TRACE_MAX, F_K_SIGMA, F_RMS_BETA, F_ALPHA_MIN, F_ALPHA_MAX = range(9)
@@ -66,7 +73,8 @@ N_F = 19
 # integer configuration slots
 I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
 I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF = range(6, 13)
-N_I = 13
+I_NP = 13  # number of plant parameters: 4, or 5 with the harmonic model's tau_v
+N_I = 14
 # float state slots
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
 S_K1, S_K2, S_W1, S_W2 = range(7, 11)  # controller gains (34)-(40)
@@ -103,13 +111,20 @@ OUTPUT_COLUMNS: tuple[str, ...] = (
     "w2",
     "current_ff",
     "valid",
+    "theta_5",
+    "tau_v_hat",
 )
-"""Names of the per-sample output columns of :func:`update` (see :data:`OUT_THETA` etc.)."""
+"""Names of the per-sample output columns of :func:`update` (see :data:`OUT_THETA` etc.).
+theta_5 (the paper's form with the harmonic offset model) and tau_v_hat (0 unless harmonic)
+come last, so the earlier columns keep their places."""
 
 OUT_THETA = 0
 OUT_J, OUT_D, OUT_TC, OUT_TU, OUT_TRACE, OUT_EPS, OUT_RESETS, OUT_UPDATED = range(5, 13)
 OUT_PHI, OUT_VEL, OUT_TAUD, OUT_TAUDD, OUT_K1, OUT_K2, OUT_W1, OUT_W2 = range(13, 21)
 OUT_IFF, OUT_VALID = 21, 22
+OUT_THETA5, OUT_TV = 23, 24
+OUT_P_COLUMNS = (OUT_J, OUT_D, OUT_TC, OUT_TU, OUT_TV)
+"""The output column of each entry of p = (J, d, tau_c, tau_u, tau_v)."""
 N_OUT = len(OUTPUT_COLUMNS)
 
 
@@ -119,8 +134,8 @@ class Config(NamedTuple):
     f: FloatArray  # (N_F,)
     i: IntArray  # (N_I,)
     theta0: FloatArray  # (MAX_THETA,)
-    p_min: FloatArray  # (4,)
-    p_max: FloatArray  # (4,)
+    p_min: FloatArray  # (MAX_PARAMS,)
+    p_max: FloatArray  # (MAX_PARAMS,)
     sos: FloatArray  # (n_sections, 6)
     zi_unit: FloatArray  # (n_sections, 2)
     q_s: FloatArray  # (4,)
@@ -136,8 +151,8 @@ class State(NamedTuple):
     Ps: FloatArray  # (4, 4)
     Ks: FloatArray  # (4,) last Kalman predictor gain
     zf: FloatArray  # (N_COLS, n_sections, 2) filter states
-    p_hat: FloatArray  # (4,) p(theta_hat)
-    p_ctrl: FloatArray  # (4,) p_hat clipped to the bounds, used by feedforward and control
+    p_hat: FloatArray  # (MAX_PARAMS,) p(theta_hat); tau_v 0 unless harmonic
+    p_ctrl: FloatArray  # (MAX_PARAMS,) p_hat clipped to the bounds, for feedforward and control
     lo: FloatArray  # (MAX_THETA,) theta bounds of the last projection
     hi: FloatArray  # (MAX_THETA,)
     sf: FloatArray  # (N_SF,) float scalars
@@ -148,9 +163,9 @@ class State(NamedTuple):
     g: FloatArray  # (MAX_THETA,)
     X: FloatArray  # (MAX_THETA, MAX_THETA)
     Xs: FloatArray  # (4, 4)
-    eff_min: FloatArray  # (4,)
-    eff_max: FloatArray  # (4,)
-    p_corner: FloatArray  # (4,)
+    eff_min: FloatArray  # (MAX_PARAMS,)
+    eff_max: FloatArray  # (MAX_PARAMS,)
+    p_corner: FloatArray  # (MAX_PARAMS,)
     th_corner: FloatArray  # (MAX_THETA,)
     active: IntArray  # (MAX_THETA,)
     target: FloatArray  # (MAX_THETA,)
@@ -192,7 +207,10 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i = np.zeros(N_I, dtype=np.int64)
     i[I_FORM] = int(rls.form)
     i[I_OFFSET] = int(rls.offset_model)
-    i[I_NTHETA] = rls.form.n_theta
+    n_theta = theta_size(rls.form, rls.offset_model)
+    n_p = rls.offset_model.n_params
+    i[I_NTHETA] = n_theta
+    i[I_NP] = n_p
     i[I_RESET_ON] = int(reset.enabled)
     i[I_WARMUP] = reset.warmup_updates
     i[I_HOLDOFF] = reset.holdoff_updates
@@ -204,13 +222,15 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_SIGN_DIFF] = int(rls.sign_from_difference)
     # at least 2: a row holds the currents of the two previous samples
     i[I_GATE_HOLDOFF] = max(2, math.ceil(gate.holdoff_s / T - 1e-9))
-    rows = np.array(bounds.as_rows())
+    rows = np.array(bounds.as_rows(MAX_PARAMS))
     initial = rls.initial
     if bounds.enabled:
         # start inside the bounds, so that no estimate is ever outside them
-        initial = PlantParams.from_array(np.clip(initial.as_array(), rows[:, 0], rows[:, 1]))
+        initial = PlantParams.from_array(
+            np.clip(initial.as_array(n_p), rows[:n_p, 0], rows[:n_p, 1])
+        )
     theta0 = np.full(MAX_THETA, np.nan)
-    theta0[: rls.form.n_theta] = theta_from_params(initial, axis, rls.form)
+    theta0[:n_theta] = theta_from_params(initial, axis, rls.form, rls.offset_model)
     if filt.enabled:
         sos, zi_unit = design_lowpass(filt.order, filt.cutoff_hz, T)
     else:
@@ -241,8 +261,8 @@ def new_state(cfg: Config) -> State:
         Ps=np.diag(cfg.p0_s).astype(np.float64),
         Ks=np.zeros(4),
         zf=np.zeros((N_COLS, cfg.sos.shape[0], 2)),
-        p_hat=np.zeros(4),
-        p_ctrl=np.zeros(4),
+        p_hat=np.zeros(MAX_PARAMS),
+        p_ctrl=np.zeros(MAX_PARAMS),
         lo=np.full(MAX_THETA, -np.inf),
         hi=np.full(MAX_THETA, np.inf),
         sf=np.zeros(N_SF),
@@ -252,9 +272,9 @@ def new_state(cfg: Config) -> State:
         g=np.zeros(MAX_THETA),
         X=np.zeros((MAX_THETA, MAX_THETA)),
         Xs=np.zeros((4, 4)),
-        eff_min=np.zeros(4),
-        eff_max=np.zeros(4),
-        p_corner=np.zeros(4),
+        eff_min=np.zeros(MAX_PARAMS),
+        eff_max=np.zeros(MAX_PARAMS),
+        p_corner=np.zeros(MAX_PARAMS),
         th_corner=np.zeros(MAX_THETA),
         active=np.zeros(MAX_THETA, dtype=np.int64),
         target=np.zeros(MAX_THETA),
@@ -295,10 +315,10 @@ def _refresh(
     in every sample.
     """
     km = f[F_KM]
-    p_from_theta_into(i[I_FORM], km, f[F_T], theta, p_hat)
+    p_from_theta_into(i[I_FORM], i[I_NP], km, f[F_T], theta, p_hat)
     step = f[F_TRUST_STEP]
     warmup = i[I_WARMUP]
-    for j in range(4):
+    for j in range(i[I_NP]):
         v = p_hat[j]
         if not math.isfinite(v):
             v = p_max[j] if j == 0 else 0.5 * (p_min[j] + p_max[j])
@@ -328,7 +348,17 @@ def _refresh(
 
 @jit
 def _offset_fn(offset_model: int, phi: float) -> float:
-    return math.cos(phi) if offset_model == 0 else 1.0
+    """g(phi) of the tau_u term: cos(phi) (COS, HARMONIC) or 1 (CONST)."""
+    return 1.0 if offset_model == 1 else math.cos(phi)
+
+
+@jit
+def _offset_torque(offset_model: int, p: FloatArray, phi: float) -> float:
+    """The position-dependent torque of p at phi: tau_u*g(phi), + tau_v*sin(phi) (HARMONIC)."""
+    tau: float = p[3] * _offset_fn(offset_model, phi)
+    if offset_model == 2:
+        tau += p[4] * math.sin(phi)
+    return tau
 
 
 @jit
@@ -348,16 +378,22 @@ def _build_row(
         raw[3] = sf[S_I2]
         raw[4] = -sgn_v
         raw[5] = -_offset_fn(om, phi2)
+        if om == 2:
+            raw[6] = -math.sin(phi2)
     else:
         raw[0] = (phi - 2.0 * phi1 + phi2) / (T * T)
         if form == 1:
             raw[1] = -(phi1 - phi2) / T
             raw[2] = sf[S_I2]
             raw[4] = -_offset_fn(om, phi2)
+            if om == 2:
+                raw[5] = -math.sin(phi2)
         else:
             raw[1] = -(phi - phi2) / (2.0 * T)
             raw[2] = 0.5 * (sf[S_I1] + sf[S_I2]) if i[I_HELD] != 0 else sf[S_I1]
             raw[4] = -_offset_fn(om, phi1)
+            if om == 2:
+                raw[5] = -math.sin(phi1)
         raw[3] = -sgn_v
 
 
@@ -436,7 +472,7 @@ def _run(
         tau_dd_pred = x[3]
         # feedforward (24) from the estimates before this sample
         i_ff = (
-            p_ctrl[2] * sgn_deadband(v_hat, sf[S_DEADBAND]) + p_ctrl[3] * _offset_fn(om, phi_pred)
+            p_ctrl[2] * sgn_deadband(v_hat, sf[S_DEADBAND]) + _offset_torque(om, p_ctrl, phi_pred)
         ) / km
         if not valid:
             si[C_N_NONFINITE] += 1
@@ -507,7 +543,7 @@ def _run(
                     )
                     i_ff = (
                         p_ctrl[2] * sgn_deadband(x[1], sf[S_DEADBAND])
-                        + p_ctrl[3] * _offset_fn(om, phi)
+                        + _offset_torque(om, p_ctrl, phi)
                     ) / km
                     v_hat = x[1]
             # Kalman predictor (33) with u_bar = I - I_ff (NOTES 6)
@@ -587,8 +623,8 @@ def _run(
                     sf[S_EPS] = eps
                     # projection (17)-(23), theta bounds recomputed when (22) changes the box
                     if i[I_PROJ_ON] != 0:
-                        p_from_theta_into(i[I_FORM], km, T, theta, p_hat)
-                        code = _bounds_code(p_hat, p_min, p_max)
+                        p_from_theta_into(i[I_FORM], i[I_NP], km, T, theta, p_hat)
+                        code = _bounds_code(p_hat, p_min, p_max, i[I_NP])
                         if code != si[C_BOUNDS_CODE]:
                             si[C_BOUNDS_CODE] = theta_bounds_from_p_bounds(
                                 i[I_FORM],
@@ -626,12 +662,14 @@ def _run(
         out[r, OUT_VEL] = v_hat
         out[r, OUT_TAUD] = tau_d_pred
         out[r, OUT_TAUDD] = tau_dd_pred
-        for c in range(MAX_THETA):
+        for c in range(MAX_THETA - 1):
             out[r, OUT_THETA + c] = theta[c]
+        out[r, OUT_THETA5] = theta[MAX_THETA - 1]
         out[r, OUT_J] = p_hat[0]
         out[r, OUT_D] = p_hat[1]
         out[r, OUT_TC] = p_hat[2]
         out[r, OUT_TU] = p_hat[3]
+        out[r, OUT_TV] = p_hat[4]
         out[r, OUT_TRACE] = trace(P, n)
         out[r, OUT_EPS] = sf[S_EPS] if updated else math.nan
         out[r, OUT_RESETS] = si[C_N_RESETS]
@@ -687,11 +725,12 @@ def _restart(
 
 
 @jit
-def _bounds_code(p_hat: FloatArray, p_min: FloatArray, p_max: FloatArray) -> int:
-    """Which parameters (22) collapses, and to which limit, as a number in 0..80."""
+def _bounds_code(p_hat: FloatArray, p_min: FloatArray, p_max: FloatArray, n_p: int) -> int:
+    """Which of the n_p parameters (22) collapses, and to which limit, as a number in
+    0..3^n_p - 1."""
     code = 0
     scale = 1
-    for j in range(4):
+    for j in range(n_p):
         if p_hat[j] > p_max[j]:
             code += scale
         elif p_hat[j] < p_min[j]:
@@ -724,7 +763,8 @@ def _command(
         x[2],
         p_ctrl[2],
         p_ctrl[3],
-        i[I_OFFSET] == 0,
+        p_ctrl[4] if i[I_OFFSET] == 2 else 0.0,
+        i[I_OFFSET] != 1,
         f[F_KM],
         sf[S_DEADBAND],
         f[F_I_LIMIT],

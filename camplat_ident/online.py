@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from camplat_ident import kernel
 from camplat_ident.errors import DataError, OptionError
-from camplat_ident.model import AxisConstants
+from camplat_ident.model import AxisConstants, theta_size
 from camplat_ident.options import EstimatorOptions
 
 if TYPE_CHECKING:
@@ -49,6 +49,7 @@ class Estimate:
     trace_p: float
     resets: int
     updated: bool
+    tau_v_nm: float = 0.0  # the harmonic offset model's sin(phi) torque (N m), else 0
 
 
 @dataclass(frozen=True)
@@ -116,12 +117,14 @@ class OnlineEstimator:
     @property
     def theta(self) -> FloatArray:
         """Copy of the current regression parameter estimate theta_hat."""
-        return self._state.theta[: self._options.rls.form.n_theta].copy()
+        return self._state.theta[
+            : theta_size(self._options.rls.form, self._options.rls.offset_model)
+        ].copy()
 
     @property
     def covariance(self) -> FloatArray:
         """Copy of the current RLS covariance P."""
-        n = self._options.rls.form.n_theta
+        n = theta_size(self._options.rls.form, self._options.rls.offset_model)
         return self._state.P[:n, :n].copy()
 
     @property
@@ -161,6 +164,7 @@ class OnlineEstimator:
             trace_p=float(row[kernel.OUT_TRACE]),
             resets=int(row[kernel.OUT_RESETS]),
             updated=bool(row[kernel.OUT_UPDATED]),
+            tau_v_nm=float(row[kernel.OUT_TV]),
         )
 
 
@@ -179,6 +183,8 @@ class ReplayResult:
     counters : Counters
     theta : final theta_hat
     covariance : final P
+    n_params : int
+        Entries of p: 4, or 5 (with tau_v) for the harmonic offset model.
     """
 
     outputs: FloatArray
@@ -188,6 +194,7 @@ class ReplayResult:
     theta: FloatArray
     covariance: FloatArray
     columns: tuple[str, ...] = field(default=kernel.OUTPUT_COLUMNS)
+    n_params: int = 4
 
     def column(self, name: str) -> FloatArray:
         """One output column by name (a read-only view)."""
@@ -200,8 +207,8 @@ class ReplayResult:
 
     @property
     def final(self) -> FloatArray:
-        """p_hat = (J, d, tau_c, tau_u) after the last sample."""
-        return self.outputs[-1, kernel.OUT_J : kernel.OUT_TU + 1].copy()
+        """p_hat = (J, d, tau_c, tau_u[, tau_v]) after the last sample."""
+        return self.outputs[-1, list(kernel.OUT_P_COLUMNS[: self.n_params])]
 
     def to_dataframe(self) -> pd.DataFrame:
         """The outputs as a pandas DataFrame indexed by time (s from the first sample)."""
@@ -286,7 +293,7 @@ def replay(
         index = np.append(index, angle.size - 1)
     out.setflags(write=False)
     index.setflags(write=False)
-    n = opts.rls.form.n_theta
+    n = theta_size(opts.rls.form, opts.rls.offset_model)
     return ReplayResult(
         outputs=out,
         sample_index=index,
@@ -294,4 +301,5 @@ def replay(
         counters=_counters(st),
         theta=st.theta[:n].copy(),
         covariance=st.P[:n, :n].copy(),
+        n_params=opts.rls.offset_model.n_params,
     )

@@ -69,7 +69,9 @@ class RlsOptions:
     form : RegressionForm
         Regression the RLS runs on; default ``ALIGNED`` (NOTES 4b). See :mod:`camplat_ident.model`.
     offset_model : OffsetModel
-        ``COS``: tau_u*cos(phi) as in the paper; ``CONST``: constant offset (linear axes).
+        ``COS``: tau_u*cos(phi) as in the paper; ``CONST``: constant offset (linear axes);
+        ``HARMONIC``: tau_u*cos(phi) + tau_v*sin(phi) (an unbalance at any phase; theta and p
+        get one more entry, see :mod:`camplat_ident.model`).
     p0 : float
         Initial covariance P0 = p0*I, in units of theta^2. Default 1e4 (reduced forms).
     q : float
@@ -191,7 +193,8 @@ class ResetOptions:
 class BoundsOptions:
     """Plant-parameter bounds (20) for projection (17)-(23) and for a safe control law.
 
-    Theta bounds follow from these through all 2^4 corners (23), after the bound adaptation (22).
+    Theta bounds follow from these through all 2^4 corners (23) (2^5 with the harmonic offset
+    model's tau_v), after the bound adaptation (22).
     The control law always uses J_hat and d_hat clipped to these bounds, even with projection off.
 
     Attributes
@@ -200,6 +203,8 @@ class BoundsOptions:
         Apply parameter projection. Default True.
     J_kgm2, d_nms_per_rad, tau_c_nm, tau_u_nm : (float, float)
         (min, max) of each plant parameter. J_min must be > 0.
+    tau_v_nm : (float, float)
+        (min, max) of tau_v, used by the harmonic offset model only.
     """
 
     enabled: bool = True
@@ -207,16 +212,18 @@ class BoundsOptions:
     d_nms_per_rad: tuple[float, float] = (0.0, 1.0)
     tau_c_nm: tuple[float, float] = (0.0, 1.0)
     tau_u_nm: tuple[float, float] = (-1.0, 1.0)
+    tau_v_nm: tuple[float, float] = (-1.0, 1.0)
 
     def __post_init__(self) -> None:
         _flag("enabled", self.enabled)
-        for name in ("J_kgm2", "d_nms_per_rad", "tau_c_nm", "tau_u_nm"):
+        for name in ("J_kgm2", "d_nms_per_rad", "tau_c_nm", "tau_u_nm", "tau_v_nm"):
             _interval(self, name)
         _require(self.J_kgm2[0] > 0.0, "J_kgm2", self.J_kgm2, "a range with min > 0")
 
-    def as_rows(self) -> tuple[tuple[float, float], ...]:
-        """Bounds in the order (J, d, tau_c, tau_u)."""
-        return (self.J_kgm2, self.d_nms_per_rad, self.tau_c_nm, self.tau_u_nm)
+    def as_rows(self, n_params: int = 4) -> tuple[tuple[float, float], ...]:
+        """Bounds in the order (J, d, tau_c, tau_u), with tau_v's for ``n_params`` 5."""
+        rows = (self.J_kgm2, self.d_nms_per_rad, self.tau_c_nm, self.tau_u_nm, self.tau_v_nm)
+        return rows[:n_params]
 
 
 @dataclass(frozen=True)

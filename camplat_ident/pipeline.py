@@ -27,7 +27,6 @@ from camplat_ident.align import (
 )
 from camplat_ident.analysis import (
     FREE_RUN_WINDOW_S,
-    PARAMS,
     SegmentAnalysis,
     assess_segment,
     data_options,
@@ -59,7 +58,7 @@ from camplat_ident.io.mcap_read import (
 )
 from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_TOPIC
 from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
-from camplat_ident.model import AxisConstants, OffsetModel
+from camplat_ident.model import PARAMETER_NAMES, AxisConstants, OffsetModel
 from camplat_ident.options import BoundsOptions, EstimatorOptions, RlsOptions
 
 if TYPE_CHECKING:
@@ -74,7 +73,11 @@ MIN_SEGMENT_SAMPLES = 20  # shorter pieces are skipped (with a warning)
 # Projection bounds for replaying logs of unknown axes: wide enough for a camera platform as
 # for a 100 kg linear axis, so that only nonsense is projected away.
 ANALYSIS_BOUNDS = BoundsOptions(
-    J_kgm2=(1e-7, 1e4), d_nms_per_rad=(-1e4, 1e4), tau_c_nm=(0.0, 1e4), tau_u_nm=(-1e4, 1e4)
+    J_kgm2=(1e-7, 1e4),
+    d_nms_per_rad=(-1e4, 1e4),
+    tau_c_nm=(0.0, 1e4),
+    tau_u_nm=(-1e4, 1e4),
+    tau_v_nm=(-1e4, 1e4),
 )
 
 
@@ -221,7 +224,8 @@ class AnalysisResult:
         }
 
     def to_dataframe(self) -> pd.DataFrame:
-        """One row per segment: estimates, std and bounds of J, d, tau_c, tau_u."""
+        """One row per segment: estimates, std and bounds of J, d, tau_c, tau_u (and tau_v
+        when a segment has the harmonic offset model)."""
         import pandas as pd
 
         rows = []
@@ -233,7 +237,7 @@ class AnalysisResult:
                 "t_end_s": s.t_end_s,
                 "n_samples": int(s.time_s.size),
             }
-            for name in PARAMS:
+            for name in s.offset_model.names:
                 row[name] = s.estimate[name]
                 row[f"{name}_std"] = s.std[name]
                 b = s.bounds[name]
@@ -532,7 +536,11 @@ def _read_log(
                 None,
             )
             label = str(meta["label"]) if meta and "label" in meta else None
-            truth = ({k: float(meta[k]) for k in PARAMS if k in meta} or None) if meta else None
+            truth = (
+                ({k: float(meta[k]) for k in PARAMETER_NAMES if k in meta} or None)
+                if meta
+                else None
+            )
             grid = to_grid(lo, hi - T, T, (ta, va), (tc, vc), ref, latency)
             piece = _Piece(
                 label,
@@ -858,7 +866,7 @@ def _validate(
         if seg.batch is not None:
             sources.append((f"{seg.label} (batch)", seg, seg.parameters("batch")))
     for source, seg, p in sources:
-        offset_cos = seg.offset_model == OffsetModel.COS
+        offset_cos = seg.offset_model != OffsetModel.CONST  # harmonic: cos and sin (p[4])
         for i, piece in enumerate(pieces):
             say(f"validating {seg.label} on {path}")
             gate = data_options(

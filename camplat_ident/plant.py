@@ -59,6 +59,7 @@ def plant_step(
     d: float,
     tau_c: float,
     tau_u: float,
+    tau_v: float,
     offset_cos: bool,
     ripple_nm: float,
     ripple_per_rad: float,
@@ -73,7 +74,10 @@ def plant_step(
         of the step: friction + offset + ripple, with the sign in which (5) subtracts it.
     """
     g = math.cos(phi) if offset_cos else 1.0
-    tau_pos = tau_u * g + ripple_nm * math.sin(ripple_per_rad * phi)
+    tau_off = tau_u * g
+    if tau_v != 0.0:  # the harmonic offset model's sin(phi) term (5)
+        tau_off += tau_v * math.sin(phi)
+    tau_pos = tau_off + ripple_nm * math.sin(ripple_per_rad * phi)
     drive = torque_nm - tau_pos
     if v == 0.0:
         if abs(drive) <= tau_c:

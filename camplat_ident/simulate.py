@@ -67,7 +67,8 @@ class TruePlant:
     ----------
     params : PlantParams
     offset_model : OffsetModel
-        Position-dependent term of the true plant.
+        Position-dependent term of the true plant (HARMONIC: params.tau_v_nm*sin(phi) too;
+        a non-zero tau_v_nm needs it).
     ripple_nm : float
         Amplitude of tau_r*sin(n_r*phi) (N m). Default 0.
     ripple_per_rad : float
@@ -78,6 +79,14 @@ class TruePlant:
     offset_model: OffsetModel = OffsetModel.COS
     ripple_nm: float = 0.0
     ripple_per_rad: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.params.tau_v_nm != 0.0 and self.offset_model != OffsetModel.HARMONIC:
+            msg = (
+                f"tau_v_nm = {self.params.tau_v_nm!r} needs offset_model HARMONIC, "
+                f"got {self.offset_model.name}"
+            )
+            raise OptionError(msg)
 
 
 @dataclass(frozen=True)
@@ -215,6 +224,7 @@ def _closed_loop(
                 p[seg, 1],
                 p[seg, 2],
                 p[seg, 3],
+                p[seg, 4],
                 offset_cos,
                 ripple_nm,
                 ripple_per_rad,
@@ -266,7 +276,7 @@ def simulate_closed_loop(
     rng = np.random.default_rng(seed)
     noise = rng.normal(0.0, sens.current_noise_a, n) if sens.current_noise_a > 0 else np.zeros(n)
     quantum = 2.0 * np.pi / sens.counts_per_rev if sens.counts_per_rev > 0 else 0.0
-    params = np.array([plant.params.as_array()] + [p.as_array() for _, p in changes])
+    params = np.array([plant.params.as_array(5)] + [p.as_array(5) for _, p in changes])
     switch_at = np.array([0] + [round(t / axis.sample_time_s) for t, _ in changes], dtype=np.int64)
     if np.any(np.diff(switch_at) < 0):
         msg = f"changes must be in increasing time order, got times {[t for t, _ in changes]}"
@@ -278,7 +288,7 @@ def simulate_closed_loop(
         st,
         params,
         switch_at,
-        plant.offset_model == OffsetModel.COS,
+        plant.offset_model != OffsetModel.CONST,
         plant.ripple_nm,
         plant.ripple_per_rad,
         axis.km_nm_per_a,

@@ -135,7 +135,7 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     valid = np.isfinite(angle) & np.isfinite(current)
     streamed = bt._filter_angle(angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions())
     assert streamed is not None
-    phi, use, _, sgn, g = streamed
+    phi, use, _, sgn, g, _ = streamed
     whole_phi = filtfilt_bounded(sos, angle.copy())
     whole_sgn = filtfilt_bounded(sos, np.sign(np.gradient(whole_phi, T)))
     whole_g = filtfilt_bounded(sos, np.cos(whole_phi))

@@ -42,7 +42,7 @@ def _run_loop(J: float, d: float, d_hat: float, ref: np.ndarray) -> np.ndarray:
     for k in range(ref.size - 1):
         out[k] = phi
         u = control_current(
-            ref[k], ref[k + 1], T, k1, k2, w1, w2, phi, v, 0.0, 0.0, 0.0, True, km, 0.0, 1e9
+            ref[k], ref[k + 1], T, k1, k2, w1, w2, phi, v, 0.0, 0.0, 0.0, 0.0, True, km, 0.0, 1e9
         )
         phi, v = phi + T * v, v + T / J * (km * u - d * v)
     return out

@@ -1,5 +1,8 @@
 """Batch reference estimate of (J, d, tau_c, tau_u): the EMPS benchmark's IDIM-LS for any axis.
 
+With the harmonic offset model (``harmonic=True``) p is (J, d, tau_c, tau_u, tau_v) and W has a
+fifth column, sin(phi) filtered as cos(phi) is.
+
 The recursive pipeline of the paper is what the platform computes online; this module computes,
 from the same segment, the estimate an identification engineer would compute offline, as a
 reference beside it (and as the replay's starting point and trust box in ``analyze``):
@@ -57,11 +60,12 @@ from camplat_ident.fit import (
     free_run_windows,
     velocity_at,
 )
+from camplat_ident.model import PARAMETER_NAMES
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-N_P = 4
+N_P = 4  # parameters of the cos and const offset models; the harmonic one has a fifth
 PSD_SEGMENT = 4096  # samples per Welch segment
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
 TIMING_SAMPLES = 600_000  # samples on which the current's timing is chosen (the log's head)
@@ -170,7 +174,7 @@ class BatchEstimate:
 
     def summary(self) -> dict[str, object]:
         """JSON-ready entry (summary.json ``segments[].batch``)."""
-        names = ("J", "d", "tau_c", "tau_u")
+        names = PARAMETER_NAMES[: self.p.size]
         return {
             "method": self.method,
             "estimate": {n: float(v) for n, v in zip(names, self.p, strict=True)},
@@ -459,34 +463,48 @@ def _ranks(use: BoolArray, starts: NDArray[np.int64]) -> NDArray[np.int64]:
 
 @jit
 def _row(
-    phi: FloatArray, sgn: FloatArray, g: FloatArray, r: int, k: int, h: float, w: FloatArray
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
+    gs: FloatArray,
+    r: int,
+    k: int,
+    h: float,
+    w: FloatArray,
 ) -> None:
     """Regressor row of sample k, the r-th fitted one: acceleration and velocity of ``phi``
-    (central differences), the filtered sgn(v) and offset columns (empty ``g``: 1)."""
+    (central differences), the filtered sgn(v) and offset columns (empty ``g``: 1), and for
+    a 5-entry ``w`` (harmonic offset model) the filtered sin(phi) column ``gs``."""
     w[0] = acceleration_at(phi, k, h)
     w[1] = velocity_at(phi, k, h)
     w[2] = sgn[r]
     w[3] = g[r] if g.shape[0] else 1.0
+    if w.shape[0] > N_P:
+        w[4] = gs[r]
 
 
 @jit
 def _instrument_row(phi: FloatArray, k: int, h: float, offset_cos: bool, w: FloatArray) -> None:
-    """Instrument row k from a simulated angle: its acceleration, velocity, sgn, g."""
+    """Instrument row k from a simulated angle: its acceleration, velocity, sgn, g (and
+    sin(phi) for a 5-entry ``w``, the harmonic offset model)."""
     v = velocity_at(phi, k, h)
     w[0] = acceleration_at(phi, k, h)
     w[1] = v
     w[2] = 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
     w[3] = math.cos(phi[k]) if offset_cos else 1.0
+    if w.shape[0] > N_P:
+        w[4] = math.sin(phi[k])
 
 
 @jit
 def _accumulate(
     w: FloatArray, z: FloatArray, y: float, A: FloatArray, b: FloatArray, sq: FloatArray
 ) -> None:
-    for i in range(N_P):
+    m = w.shape[0]
+    for i in range(m):
         sq[i] += w[i] * w[i]
         b[i] += z[i] * y
-        for j in range(N_P):
+        for j in range(m):
             A[i, j] += z[i] * w[j]
 
 
@@ -495,6 +513,7 @@ def _normal_equations(
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
+    gs: FloatArray,
     y: FloatArray,
     use: BoolArray,
     h: float,
@@ -502,14 +521,14 @@ def _normal_equations(
     b: FloatArray,
     sq: FloatArray,
 ) -> int:
-    """A = W'W, b = W'y over the ``use`` samples; sq: sums of squares of W's columns.
-    Returns the count."""
-    w = np.zeros(N_P)
+    """A = W'W, b = W'y over the ``use`` samples; sq: sums of squares of W's columns (as many
+    as A has). Returns the count."""
+    w = np.zeros(A.shape[0])
     r = 0
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
-        _row(phi, sgn, g, r, k, h, w)
+        _row(phi, sgn, g, gs, r, k, h, w)
         r += 1
         _accumulate(w, w, y[k], A, b, sq)
     return r
@@ -540,6 +559,7 @@ def _iv_normal_equations(
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
+    gs: FloatArray,
     y: FloatArray,
     use: BoolArray,
     window: int,
@@ -561,8 +581,8 @@ def _iv_normal_equations(
     v0 = np.empty(1)
     first = np.zeros(1, dtype=np.int64)
     out = np.empty((1, window))
-    w = np.zeros(N_P)
-    z = np.zeros(N_P)
+    w = np.zeros(A.shape[0])
+    z = np.zeros(A.shape[0])
     r = 0
     slot = 0
     for wi in range(last.shape[0]):
@@ -593,7 +613,7 @@ def _iv_normal_equations(
             ph = k - start
             if ph < 3 or ph >= window - 3:
                 continue
-            _row(phi, sgn, g, rr, k, h, w)
+            _row(phi, sgn, g, gs, rr, k, h, w)
             _instrument_row(sim, ph, h, offset_cos, z)
             _accumulate(w, z, y[k], A, b, sq)
     return True
@@ -619,7 +639,7 @@ def _score(
     the last n_lag residuals twice over, newest first from ``head`` (contiguous reads); 0
     (``fine`` False) where the sample was not fitted or its residual not finite. Returns the
     new head."""
-    for i in range(N_P):
+    for i in range(S.shape[1]):
         S[bi, i] += z[i] * e
     if not stats:
         return head
@@ -660,6 +680,7 @@ def _ls_scores(
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
+    gs: FloatArray,
     y: FloatArray,
     use: BoolArray,
     h: float,
@@ -678,7 +699,8 @@ def _ls_scores(
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
     head = 0
-    w = np.zeros(N_P)
+    m = p.shape[0]
+    w = np.zeros(m)
     n_blocks = S.shape[0]
     r = 0
     bi = 0
@@ -686,9 +708,9 @@ def _ls_scores(
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
-        _row(phi, sgn, g, r, k, h, w)
+        _row(phi, sgn, g, gs, r, k, h, w)
         e = y[k]
-        for i in range(N_P):
+        for i in range(m):
             e -= w[i] * p[i]
         while bi + 1 < n_blocks and r >= edges[bi + 1]:
             bi += 1
@@ -702,6 +724,7 @@ def _iv_scores(
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
+    gs: FloatArray,
     y: FloatArray,
     use: BoolArray,
     h: float,
@@ -724,8 +747,9 @@ def _iv_scores(
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
     head = 0
-    w = np.zeros(N_P)
-    z = np.zeros(N_P)
+    m = p.shape[0]
+    w = np.zeros(m)
+    z = np.zeros(m)
     n_blocks = S.shape[0]
     r = 0
     q = 0
@@ -749,10 +773,10 @@ def _iv_scores(
             ph = k - start
             if ph < 3 or ph >= window - 3:
                 continue
-            _row(phi, sgn, g, rr, k, h, w)
+            _row(phi, sgn, g, gs, rr, k, h, w)
             _instrument_row(sim, ph, h, offset_cos, z)
             e = y[k]
-            for i in range(N_P):
+            for i in range(m):
                 e -= w[i] * p[i]
             while bi + 1 < n_blocks and q >= edges[bi + 1]:
                 bi += 1
@@ -824,7 +848,8 @@ def _margins(cutoff_hz: float, T: float, options: BatchOptions) -> tuple[int, in
 class _Fit:
     """What a fit reads: the filtered angle (its differences give acceleration and velocity)
     and torque km*I_f, the samples fitted (``use``) and, at those samples only, in order, the
-    filtered sgn(v) and offset columns (``g`` empty: 1)."""
+    filtered sgn(v) and offset columns (``g`` empty: 1; ``gs``, sin(phi), empty unless
+    harmonic)."""
 
     phi: FloatArray
     y: FloatArray
@@ -835,6 +860,13 @@ class _Fit:
     offset_cos: bool
     T: float
     held_current: bool
+    gs: FloatArray = field(default_factory=lambda: np.zeros(0))
+    harmonic: bool = False
+
+    @property
+    def n_p(self) -> int:
+        """Columns of W: 5 for the harmonic offset model, else 4."""
+        return N_P + 1 if self.harmonic else N_P
 
 
 def _filter_angle(
@@ -846,10 +878,12 @@ def _filter_angle(
     cutoff: float,
     rest: float,
     opts: BatchOptions,
-) -> tuple[FloatArray, BoolArray, int, FloatArray, FloatArray] | None:
+    harmonic: bool = False,
+) -> tuple[FloatArray, BoolArray, int, FloatArray, FloatArray, FloatArray] | None:
     """The angle through the zero-phase low-pass (``phi`` is overwritten), the samples that
-    enter the fit and, at those only, in order, sgn(v) and g of the filtered angle through
-    the same low-pass: (phi_f, use, n_use, sgn, g), or None when too few can be fitted."""
+    enter the fit and, at those only, in order, sgn(v), g and (``harmonic``) sin of the
+    filtered angle through the same low-pass: (phi_f, use, n_use, sgn, g, gs), or None when
+    too few can be fitted."""
     phi = filtfilt_bounded(sos, phi, out=phi)
     n = phi.size
     margin, edge = _margins(cutoff, T, opts)
@@ -867,13 +901,20 @@ def _filter_angle(
     def cosines(a: int, b: int) -> FloatArray:
         return np.cos(phi[a:b], out=buf[: b - a])
 
+    def sines(a: int, b: int) -> FloatArray:
+        return np.sin(phi[a:b], out=buf[: b - a])
+
     sgn = np.empty(n_use)
     _filtfilt_at(sos, n, signs, use, sgn)
     g = np.zeros(0)
     if offset_cos:
         g = np.empty(n_use)
         _filtfilt_at(sos, n, cosines, use, g)
-    return phi, use, n_use, sgn, g
+    gs = np.zeros(0)
+    if harmonic:
+        gs = np.empty(n_use)
+        _filtfilt_at(sos, n, sines, use, gs)
+    return phi, use, n_use, sgn, g, gs
 
 
 def _filter_torque(cur: FloatArray, sos: FloatArray, km: float, held_current: bool) -> FloatArray:
@@ -914,10 +955,10 @@ class _LeastSquares:
 
 
 def _least_squares(fit: _Fit) -> _LeastSquares | None:
-    A = np.zeros((N_P, N_P))
-    b = np.zeros(N_P)
-    sq = np.zeros(N_P)
-    _normal_equations(fit.phi, fit.sgn, fit.g, fit.y, fit.use, fit.T, A, b, sq)
+    A = np.zeros((fit.n_p, fit.n_p))
+    b = np.zeros(fit.n_p)
+    sq = np.zeros(fit.n_p)
+    _normal_equations(fit.phi, fit.sgn, fit.g, fit.gs, fit.y, fit.use, fit.T, A, b, sq)
     scale = np.sqrt(sq / fit.n_use)
     scale[scale <= 0] = 1.0
     solved = _solve(A, b, scale)
@@ -937,18 +978,31 @@ def _run_scores(
     e_stats: FloatArray,
     lag_sums: FloatArray,
 ) -> FloatArray:
-    S = np.zeros((n_blocks, N_P))
+    S = np.zeros((n_blocks, fit.n_p))
     edges = np.linspace(0, n_use, n_blocks + 1).astype(np.int64)
     lags = lag_sums if stats else lag_sums[:0]
     if inst.window == 0:
         _ls_scores(
-            fit.phi, fit.sgn, fit.g, fit.y, fit.use, fit.T, p, edges, S, stats, e_stats, lags
+            fit.phi,
+            fit.sgn,
+            fit.g,
+            fit.gs,
+            fit.y,
+            fit.use,
+            fit.T,
+            p,
+            edges,
+            S,
+            stats,
+            e_stats,
+            lags,
         )
     else:
         _iv_scores(
             fit.phi,
             fit.sgn,
             fit.g,
+            fit.gs,
             fit.y,
             fit.use,
             fit.T,
@@ -982,6 +1036,8 @@ def batch_estimate(
     offset_cos: bool = True,
     options: BatchOptions | None = None,
     held_current: bool | None = None,
+    *,
+    harmonic: bool = False,
 ) -> BatchEstimate | None:
     """IDIM-LS (and -IV) estimate of p = (J, d, tau_c, tau_u) from one uniform segment.
 
@@ -1000,6 +1056,9 @@ def batch_estimate(
         at t_k sees is then (I_{k-1} + I_k)/2. False: I_k is the current at t_k. None (default):
         both are fitted and the one that explains more of the torque is kept
         (``BatchEstimate.held_current``).
+    harmonic : bool
+        The harmonic offset model: tau_u*cos(phi) + tau_v*sin(phi) (``offset_cos`` is then
+        taken as True), p = (J, d, tau_c, tau_u, tau_v).
 
     Returns
     -------
@@ -1009,6 +1068,7 @@ def batch_estimate(
         offset inseparable).
     """
     opts = options or BatchOptions()
+    offset_cos = offset_cos or harmonic
     T = float(sample_time_s)
     a = np.asarray(angle, dtype=np.float64)
     c = np.asarray(current, dtype=np.float64)
@@ -1036,11 +1096,25 @@ def batch_estimate(
         # TIMING_SAMPLES samples (the log's head, filtered on its own)
         m = min(n, TIMING_SAMPLES)
         scored = []
-        head = _filter_angle(phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts)
+        head = _filter_angle(
+            phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts, harmonic
+        )
         if head is not None:  # the angle's columns are the same for both timings
             for held in (True, False):
                 y = _filter_torque(cur[:m].copy(), sos, km, held)
-                trial = _Fit(head[0], y, head[1], head[2], head[3], head[4], offset_cos, T, held)
+                trial = _Fit(
+                    head[0],
+                    y,
+                    head[1],
+                    head[2],
+                    head[3],
+                    head[4],
+                    offset_cos,
+                    T,
+                    held,
+                    head[5],
+                    harmonic,
+                )
                 trial_ls = _least_squares(trial)
                 if trial_ls is not None:
                     rel = _relative_error(trial, trial_ls.p)
@@ -1049,11 +1123,11 @@ def batch_estimate(
                 del y, trial, trial_ls
         del head
         held_current = min(scored)[1] if scored else True
-    angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts)
+    angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, harmonic)
     del valid
     if angle_fit is None:
         return None
-    phi_f, use, n_use, sgn, g = angle_fit
+    phi_f, use, n_use, sgn, g, gs = angle_fit
     del angle_fit, phi
     fit = _Fit(
         phi_f,
@@ -1065,6 +1139,8 @@ def batch_estimate(
         offset_cos,
         T,
         held_current,
+        gs,
+        harmonic,
     )
     del cur
     ls = _least_squares(fit)
@@ -1116,7 +1192,8 @@ def _covariance(
     # of at least 5 correlation times (fewer blocks when the residual is slow); the residual
     # statistics are those of the first pass, the second recomputes the block scores only
     tau = 1.0
-    S = np.zeros((0, N_P))
+    m = p.size
+    S = np.zeros((0, m))
     for _ in range(2):
         n_blocks = int(max(8, min(opts.n_blocks, n_use // max(1, math.ceil(5 * tau)))))
         if n_blocks != S.shape[0]:
@@ -1131,11 +1208,11 @@ def _covariance(
             tau = new_tau
             break
         tau = new_tau
-    meat = S.T @ S * (n_blocks / max(n_blocks - N_P, 1))
+    meat = S.T @ S * (n_blocks / max(n_blocks - m, 1))
     try:
         A_inv = np.linalg.inv(A)
     except np.linalg.LinAlgError:
-        A_inv = np.full((N_P, N_P), np.nan)
+        A_inv = np.full((m, m), np.nan)
     cov = A_inv @ meat @ A_inv.T
     rel = math.sqrt(e_stats[0] / e_stats[1]) if e_stats[1] > 0 else math.nan
     rms = math.sqrt(e_stats[0] / n_use)
@@ -1164,11 +1241,12 @@ def _instrumental(
     np.cumsum(lengths, out=offsets[1:])
     inst = _Instruments(window, last, offsets, np.empty(int(offsets[-1])), n_use)
     p = p0.copy()
-    A = np.zeros((N_P, N_P))
+    m = fit.n_p
+    A = np.zeros((m, m))
     for _ in range(max(1, opts.iv_iterations)):
         A[:] = 0.0
-        b = np.zeros(N_P)
-        sq = np.zeros(N_P)
+        b = np.zeros(m)
+        sq = np.zeros(m)
         if not _iv_normal_equations(
             p,
             km,
@@ -1177,6 +1255,7 @@ def _instrumental(
             fit.phi,
             fit.sgn,
             fit.g,
+            fit.gs,
             fit.y,
             fit.use,
             window,

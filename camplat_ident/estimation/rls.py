@@ -1,8 +1,9 @@
 """RLS (12) in Joseph form, covariance modification (13)-(14), resetting (15), projection (17)-(23).
 
 All functions are numba-compiled scalar loops over caller-owned arrays (no allocation), so the
-kernel can call them per sample. ``n`` is the number of regression parameters (4 or 5); arrays
-may be larger and only their leading ``n`` entries are used.
+kernel can call them per sample. ``n`` is the number of regression parameters (4 or 5, one more
+with the harmonic offset model); arrays may be larger and only their leading ``n`` entries are
+used.
 """
 
 from __future__ import annotations
@@ -139,14 +140,18 @@ def theta_bounds_from_p_bounds(
 
     For each p_hat(j) above p_max(j) the bounds of this step collapse to p_max(j); below
     p_min(j), to p_min(j) (NOTES 8). theta(p) of (8) is then evaluated at all 2^4 corners of the
-    resulting box and ``lo``/``hi`` get the componentwise min/max.
+    resulting box (2^5 with the harmonic offset model's tau_v) and ``lo``/``hi`` get the
+    componentwise min/max. The number of plant parameters follows from ``form`` and ``n``: the
+    paper's form carries 4 in 5 entries of theta, the reduced forms 4 in 4; one more entry is
+    tau_v's.
 
-    Returns a code in 0..80 that identifies the collapsed box (3 states per parameter), so a
-    caller can skip the corner evaluation when the code has not changed.
+    Returns a code in 0..3^n_p - 1 that identifies the collapsed box (3 states per parameter),
+    so a caller can skip the corner evaluation when the code has not changed.
     """
+    n_p = n - 1 if form == 0 else n
     code = 0
     scale = 1
-    for j in range(4):
+    for j in range(n_p):
         eff_min[j] = p_min[j]
         eff_max[j] = p_max[j]
         if p_hat[j] > p_max[j]:
@@ -159,10 +164,10 @@ def theta_bounds_from_p_bounds(
     for i in range(n):
         lo[i] = math.inf
         hi[i] = -math.inf
-    for corner in range(16):
-        for j in range(4):
+    for corner in range(1 << n_p):
+        for j in range(n_p):
             p_corner[j] = eff_max[j] if (corner >> j) & 1 else eff_min[j]
-        theta_from_p_into(form, km, T, p_corner, th_corner)
+        theta_from_p_into(form, n_p, km, T, p_corner, th_corner)
         for i in range(n):
             v = th_corner[i]
             lo[i] = min(lo[i], v)
