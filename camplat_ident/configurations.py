@@ -33,8 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from camplat_ident.analysis import PARAMS, SegmentAnalysis, bounds_certificate
+from camplat_ident.analysis import SegmentAnalysis, bounds_certificate
 from camplat_ident.errors import OptionError
+from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.stability import Certificate
 
 Bounds = dict[str, tuple[float, float] | None]
@@ -90,13 +91,18 @@ class Configuration:
         }
 
 
+def _names(segments: Sequence[SegmentAnalysis]) -> tuple[str, ...]:
+    """The parameters all of ``segments`` estimate (tau_v only when all are harmonic)."""
+    return PARAMETER_NAMES[: min(len(s.offset_model.names) for s in segments)]
+
+
 def agree(a: SegmentAnalysis, b: SegmentAnalysis) -> tuple[bool, list[str]]:
     """Whether two segments agree (module docstring: each one's estimate, its batch fit's
     where it has one, within the other's bounds), and the parameters where they do not;
     False without any parameter that both have bounds for (nothing to compare)."""
     pa_all, pb_all = _member_estimate(a), _member_estimate(b)
     compared, differ = 0, []
-    for j, name in enumerate(PARAMS):
+    for j, name in enumerate(_names((a, b))):
         ba, bb = a.bounds[name], b.bounds[name]
         if ba is None or bb is None:
             continue
@@ -113,13 +119,13 @@ def _member_estimate(seg: SegmentAnalysis) -> list[tuple[float, float]]:
     if seg.batch is not None:
         sd = np.sqrt(np.clip(np.diag(seg.batch.cov), 0.0, None))
         return [(float(p), float(s)) for p, s in zip(seg.batch.p, sd, strict=True)]
-    return [(seg.estimate[n], seg.std[n]) for n in PARAMS]
+    return [(seg.estimate[n], seg.std[n]) for n in seg.offset_model.names]
 
 
 def _combine(members: Sequence[SegmentAnalysis]) -> tuple[dict[str, float], dict[str, float]]:
     estimate, std = {}, {}
     rows = [_member_estimate(s) for s in members]
-    for j, name in enumerate(PARAMS):
+    for j, name in enumerate(_names(members)):
         pairs = [row[j] for row in rows if math.isfinite(row[j][0]) and math.isfinite(row[j][1])]
         pairs = [(p, sd) for p, sd in pairs if sd > 0]
         if not pairs:
@@ -134,7 +140,7 @@ def _combine(members: Sequence[SegmentAnalysis]) -> tuple[dict[str, float], dict
 
 def _hull(members: Sequence[SegmentAnalysis]) -> Bounds:
     out: Bounds = {}
-    for name in PARAMS:
+    for name in _names(members):
         known = [b for s in members if (b := s.bounds[name]) is not None]
         out[name] = (min(b[0] for b in known), max(b[1] for b in known)) if known else None
     return out

@@ -87,12 +87,13 @@ def linear_state_space(
     return A, B, C, D
 
 
-def parameter_units(linear: bool) -> dict[str, str]:
-    """SI units of (J, d, tau_c, tau_u, tau_v): a rotary axis's, or a linear axis's (M, Fv,
-    Fc, offset; a linear axis has no tau_v)."""
+def parameter_units(linear: bool, harmonic: bool = False) -> dict[str, str]:
+    """SI units of (J, d, tau_c, tau_u): a rotary axis's, or a linear axis's (M, Fv, Fc,
+    offset); with ``harmonic`` tau_v's too (N m)."""
     if linear:
         return {"J": "kg", "d": "N s/m", "tau_c": "N", "tau_u": "N"}
-    return {"J": "kg m^2", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m", "tau_v": "N m"}
+    units = {"J": "kg m^2", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m"}
+    return {**units, "tau_v": "N m"} if harmonic else units
 
 
 class RegressionForm(enum.IntEnum):

@@ -122,8 +122,9 @@ def simulate(
         list[str] | None,
         typer.Option(
             "--config",
-            help="Camera configuration: 2c, 4c or a .toml file; repeat for segments in sequence "
-            "with a camera exchange between them.",
+            help="Camera configuration: 2c, 4c or a .toml file (J, d, tau_c, tau_u; optional "
+            'offset_model = "cos", "const" or "harmonic", with tau_v for harmonic); repeat for '
+            "segments in sequence with a camera exchange between them.",
         ),
     ] = None,
     duration: Annotated[float, typer.Option(help="Length of each segment (s).")] = 60.0,
@@ -245,7 +246,11 @@ def analyze(
         ),
     ] = "auto",
     offset_model: Annotated[
-        str, typer.Option(help="cos: tau_u*cos(phi) (rotary); const: a constant (linear axes).")
+        str,
+        typer.Option(
+            help="cos: tau_u*cos(phi) (rotary); const: a constant (linear axes); harmonic: "
+            "tau_u*cos(phi) + tau_v*sin(phi) (an unbalance at any phase)."
+        ),
     ] = "cos",
     validate: Annotated[
         list[Path] | None,
@@ -292,12 +297,14 @@ def analyze(
 ) -> None:
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
     figures, summary and bounds."""
+    from camplat_ident.experiment import OFFSET_MODELS
     from camplat_ident.io.outputs import write_outputs
-    from camplat_ident.model import OffsetModel
     from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
 
-    if offset_model not in ("cos", "const"):
-        raise typer.BadParameter(f"{offset_model!r}: use cos or const", param_hint="--offset-model")
+    if offset_model not in OFFSET_MODELS:
+        raise typer.BadParameter(
+            f"{offset_model!r}: use {', '.join(OFFSET_MODELS)}", param_hint="--offset-model"
+        )
     if jobs is not None:
         _at_least(jobs, 1, "--jobs")
     _at_least(max_rows, 0, "--max-rows")
@@ -345,7 +352,7 @@ def analyze(
             time_source=time,
             rate_hz=rate,
             labels=tuple(label or ()),
-            offset_model=OffsetModel.COS if offset_model == "cos" else OffsetModel.CONST,
+            offset_model=OFFSET_MODELS[offset_model],
             max_rows=max_rows or None,
         )
         result = analyze_logs(
@@ -448,14 +455,15 @@ def _warnings_of(result: AnalysisResult) -> list[str]:
 def _summary_lines(result: AnalysisResult) -> list[str]:
     """The terminal's table: per segment each parameter with its unit, the replayed estimate,
     its std, the batch reference and the recommended bounds (or why there are none)."""
-    from camplat_ident.analysis import PARAMS as PARAM_NAMES
     from camplat_ident.model import OffsetModel, parameter_units
 
     lines = []
     for seg in result.segments:
-        units = parameter_units(seg.offset_model == OffsetModel.CONST)
+        units = parameter_units(
+            seg.offset_model == OffsetModel.CONST, seg.offset_model == OffsetModel.HARMONIC
+        )
         batch = (
-            dict(zip(PARAM_NAMES, seg.parameters("batch").tolist(), strict=True))
+            dict(zip(seg.offset_model.names, seg.parameters("batch").tolist(), strict=True))
             if seg.batch is not None
             else {}
         )

@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
-from camplat_ident.analysis import BOUNDS_RULE, PARAMS
+from camplat_ident.analysis import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
-from camplat_ident.model import OffsetModel
+from camplat_ident.model import PARAMETER_NAMES, OffsetModel
 from camplat_ident.pipeline import AnalysisResult
 
 MAX_TRAJECTORY_ROWS = 50_000  # CSV formatting costs ~20 us a row: decimate beyond this
@@ -74,6 +74,11 @@ def bounds_toml(result: AnalysisResult) -> str:
             subsequent_indent="#   ",
         ),
         "# Units: J kg m^2, d N m s/rad, tau_c N m, tau_u N m (linear axes: kg, N s/m, N, N).",
+        *(
+            ["# tau_v N m: the sin(phi) torque of --offset-model harmonic (tau_u the cos(phi))."]
+            if any(s.offset_model == OffsetModel.HARMONIC for s in result.segments)
+            else []
+        ),
         "# Parameters the data did not excite are left out (not identifiable).",
         "# sample_time_s: the log's, for `camplat-ident check-bounds` (the stability check).",
         "",
@@ -88,8 +93,8 @@ def bounds_toml(result: AnalysisResult) -> str:
         lines.append(f"# from {sources}")
         key = _toml_key(config.label)
         lines.append(f"[{_toml_key(config.joint)}.{key}]" if config.joint else f"[{key}]")
-        for name in PARAMS:
-            b = config.bounds[name]
+        for name in PARAMETER_NAMES:
+            b = config.bounds.get(name)
             if b is not None:
                 lines.append(f"{name} = [{b[0]!r}, {b[1]!r}]")
         lines.append(f"sample_time_s = {config.sample_time_s!r}")
@@ -98,6 +103,12 @@ def bounds_toml(result: AnalysisResult) -> str:
 
 
 MODEL_LAYOUT = "camplat-ident model 1"
+OFFSET_TEXT = {
+    OffsetModel.COS: "cos(phi)",
+    OffsetModel.CONST: "constant",
+    OffsetModel.HARMONIC: "tau_u*cos(phi) + tau_v*sin(phi)",
+}
+"""The ``offset`` entry of the model export per offset model."""
 
 
 def model_document(result: AnalysisResult) -> dict[str, Any]:
@@ -115,7 +126,7 @@ def model_document(result: AnalysisResult) -> dict[str, Any]:
             p = seg.parameters(which)
             A, B, C, D = linear_state_space(p[0], p[1], seg.axis.km_nm_per_a)
             models[which] = {
-                "parameters": dict(zip(PARAMS, map(float, p), strict=True)),
+                "parameters": dict(zip(seg.offset_model.names, map(float, p), strict=True)),
                 "state_space": {"A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist()},
                 "transfer_function": {
                     "num": [seg.axis.km_nm_per_a],
@@ -128,7 +139,7 @@ def model_document(result: AnalysisResult) -> dict[str, Any]:
                 "log": seg.log,
                 "km": seg.axis.km_nm_per_a,
                 "sample_time_s": seg.axis.sample_time_s,
-                "offset": "cos(phi)" if seg.offset_model == OffsetModel.COS else "constant",
+                "offset": OFFSET_TEXT[seg.offset_model],
                 "std": dict(seg.std),
                 "bounds": {k: (list(v) if v else None) for k, v in seg.bounds.items()},
                 "certificate": seg.certificate.summary() if seg.certificate else None,
@@ -156,10 +167,14 @@ def trajectories_csv(result: AnalysisResult) -> str:
     total = sum(seg.replay.outputs.shape[0] for seg in result.segments)
     stride = max(1, math.ceil(total / MAX_TRAJECTORY_ROWS))
     columns = result.segments[0].replay.columns if result.segments else ()
+    # theta_5 and tau_v_hat only when a segment has the harmonic offset model (they are NaN
+    # and 0 otherwise): the file keeps its columns for the others
+    if not any(s.offset_model == OffsetModel.HARMONIC for s in result.segments):
+        columns = columns[: kernel.OUT_THETA5]
     buf = io.StringIO()
     buf.write(",".join(("time_s", *columns, "segment")) + "\n")
     for seg in result.segments:
-        out = seg.replay.outputs[::stride]
+        out = seg.replay.outputs[::stride, : len(columns)]
         t = seg.t_start_s + seg.replay.sample_index[::stride] * seg.axis.sample_time_s
         block = io.StringIO()
         fmt = ["%.17g"] + ["%.9g"] * out.shape[1]

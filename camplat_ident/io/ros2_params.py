@@ -13,6 +13,8 @@ Layout (one node; parallel arrays, one entry per configuration, in SI units)::
         tau_c_nm_max: [...]
         tau_u_nm_min: [...]
         tau_u_nm_max: [...]
+        tau_v_nm_min: [...]   # only when a configuration bounds tau_v (--offset-model harmonic)
+        tau_v_nm_max: [...]
         sample_time_s: [0.001, 0.001]
         certified: [true, true]
 
@@ -33,6 +35,7 @@ from camplat_ident.errors import DataError
 from camplat_ident.options import BoundsOptions
 
 FIELDS = ("J_kgm2", "d_nms_per_rad", "tau_c_nm", "tau_u_nm")
+HARMONIC_FIELD = "tau_v_nm"  # written when a configuration bounds it, optional when read
 DEFAULT_NODE = "camplat_controller"
 
 
@@ -41,7 +44,9 @@ def ros2_params_text(
 ) -> str:
     """The parameter file of (label, bounds, sample time, certified) entries."""
     params: dict[str, object] = {"labels": [label for label, *_ in entries]}
-    for name in FIELDS:
+    default_v = BoundsOptions().tau_v_nm
+    harmonic = any(b.tau_v_nm != default_v for _, b, _, _ in entries)
+    for name in (*FIELDS, HARMONIC_FIELD) if harmonic else FIELDS:
         params[f"{name}_min"] = [float(getattr(b, name)[0]) for _, b, _, _ in entries]
         params[f"{name}_max"] = [float(getattr(b, name)[1]) for _, b, _, _ in entries]
     params["sample_time_s"] = [float(t) for _, _, t, _ in entries]
@@ -74,7 +79,8 @@ def read_ros2_params(path: Path) -> tuple[dict[str, BoundsOptions], dict[str, fl
         for i, label in enumerate(labels):
             pairs = {
                 name: (float(params[f"{name}_min"][i]), float(params[f"{name}_max"][i]))
-                for name in FIELDS
+                for name in (*FIELDS, HARMONIC_FIELD)
+                if name in FIELDS or f"{name}_min" in params
             }
             if not all(math.isfinite(v) for pair in pairs.values() for v in pair):
                 raise ValueError(f"non-finite bound for {label}")

@@ -51,6 +51,7 @@ def _units(linear: bool) -> dict[str, str]:
         "d": "N m s/rad",
         "tau_c": "N m",
         "tau_u": "N m",
+        "tau_v": "N m",
         "angle": "rad",
         "torque": "N m",
     }
@@ -59,7 +60,13 @@ def _units(linear: bool) -> dict[str, str]:
 def _names(linear: bool) -> dict[str, str]:
     if linear:
         return {"J": "mass M", "d": "viscous Fv", "tau_c": "Coulomb Fc", "tau_u": "offset"}
-    return {"J": "inertia J", "d": "viscous d", "tau_c": "Coulomb τc", "tau_u": "unbalance τu"}
+    return {
+        "J": "inertia J",
+        "d": "viscous d",
+        "tau_c": "Coulomb τc",
+        "tau_u": "unbalance τu",
+        "tau_v": "unbalance τv (sin φ)",
+    }
 
 
 def _step(n: int) -> int:
@@ -112,7 +119,10 @@ def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False)
     """Fig. 2: parameter trajectories per segment with bounds, truth and the cold start."""
     plt = _pyplot()
     units, names = _units(linear), _names(linear)
-    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, layout="constrained")
+    # a fifth panel for tau_v when a segment has the harmonic offset model
+    shown = max((s.offset_model.names for s in segments), key=len, default=PARAMS)
+    rows = len(shown)
+    fig, axes = plt.subplots(rows, 1, figsize=(10, 9 * rows / 4), sharex=True, layout="constrained")
     t0 = _origin(segments)
     for si, seg in enumerate(segments):
         color = COLORS[si % len(COLORS)]
@@ -120,29 +130,32 @@ def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False)
         t = seg.t_start_s - t0 + seg.replay.sample_index * T
         k = _step(t.size)
         cold = seg.cold_start
-        for j, (ax, name) in enumerate(zip(axes, PARAMS, strict=True)):
-            y = seg.replay.outputs[:, kernel.OUT_J + j]
+        for j, (ax, name) in enumerate(zip(axes, shown, strict=True)):
+            if name not in seg.estimate:
+                continue
+            column = kernel.OUT_P_COLUMNS[j]
+            y = seg.replay.outputs[:, column]
             first = j == 0
             ax.plot(t[::k], y[::k], color=color, lw=1.4, label=seg.label if first else None)
             if cold is not None:
                 tc = seg.t_start_s - t0 + cold.sample_index * T
                 ax.plot(
                     tc,
-                    cold.outputs[:, kernel.OUT_J + j],
+                    cold.outputs[:, column],
                     color=color,
                     lw=0.8,
                     ls=":",
                     label=f"{seg.label}: cold start" if first else None,
                 )
-            b = seg.bounds[name]
+            b = seg.bounds.get(name)
             if b is not None:
                 ax.fill_between([t[0], t[-1]], b[0], b[1], color=color, alpha=0.12, lw=0)
             if seg.truth and name in seg.truth:
                 ax.hlines(seg.truth[name], t[0], t[-1], colors=color, linestyles="--", lw=1)
-    for ax, name in zip(axes, PARAMS, strict=True):
+    for ax, name in zip(axes, shown, strict=True):
         ax.set_ylabel(f"{names[name]}\n[{units[name]}]")
         ax.grid(alpha=0.3)
-        known = [b for b in (s.bounds[name] for s in segments) if b is not None]
+        known = [b for b in (s.bounds.get(name) for s in segments) if b is not None]
         lows = [b[0] for b in known]
         highs = [b[1] for b in known]
         if lows and highs:
@@ -213,11 +226,12 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
     model; the Kalman disturbance estimate below it on its own axis."""
     plt = _pyplot()
     units = _units(linear)
-    p = [seg.estimate[n] for n in PARAMS]
+    p = [seg.estimate[n] for n in seg.offset_model.names]
     points = seg.friction
     if not points or points.get("phi_range") is None:
         return None
-    cos = seg.offset_model == OffsetModel.COS
+    cos = seg.offset_model != OffsetModel.CONST
+    harmonic = seg.offset_model == OffsetModel.HARMONIC
     g_text = "g(φ) = cos φ" if cos else "g = 1 (constant offset)"
     fig, (ax, ax_d) = plt.subplots(
         2, 1, figsize=(10, 7), sharex=True, height_ratios=(2, 1), layout="constrained"
@@ -242,6 +256,8 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
         grid = np.linspace(lo, hi, 200)
         g = np.cos(grid) if cos else np.ones_like(grid)
         model = p[1] * sign * d["speed"] + p[2] * sign + p[3] * g
+        if harmonic:
+            model = model + p[4] * np.sin(grid)
         ax.plot(
             grid,
             model,
@@ -272,7 +288,8 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
     ax.set_ylabel(f"torque [{units['torque']}]")
     ax.set_title(
         f"Friction and offset torque at constant velocity, segment {seg.label} (cf. Fig. 3c)\n"
-        f"model: d·v + τc·sgn(v) + τu·g(φ), {g_text}",
+        f"model: d·v + τc·sgn(v) + "
+        + ("τu·cos φ + τv·sin φ (harmonic)" if harmonic else f"τu·g(φ), {g_text}"),
         fontsize=10,
     )
     ax.grid(alpha=0.3)

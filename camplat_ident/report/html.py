@@ -12,7 +12,8 @@ from html import escape
 from typing import Any
 
 from camplat_ident import __version__
-from camplat_ident.analysis import BOUNDS_RULE, PARAMS
+from camplat_ident.analysis import BOUNDS_RULE
+from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.pipeline import AnalysisResult
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
 
@@ -52,6 +53,8 @@ _NEXT_EXPERIMENT = {
     "tau_c": "constant-speed motion in both directions: tau_c is the jump between them",
     "tau_u": "motion over a wider angle in both directions: tau_u shows in how the torque "
     "changes with g(phi)",
+    "tau_v": "motion over a wider angle in both directions: tau_v shows in how the torque "
+    "changes with sin(phi), apart from cos(phi)'s tau_u",
 }
 
 
@@ -62,8 +65,8 @@ def _units_names(linear: bool) -> tuple[dict[str, str], dict[str, str]]:
             {"J": "M", "d": "Fv", "tau_c": "Fc", "tau_u": "offset"},
         )
     return (
-        {"J": "kg m²", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m"},
-        {"J": "J", "d": "d", "tau_c": "τc", "tau_u": "τu"},
+        {"J": "kg m²", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m", "tau_v": "N m"},
+        {"J": "J", "d": "d", "tau_c": "τc", "tau_u": "τu", "tau_v": "τv"},
     )
 
 
@@ -94,8 +97,9 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
     parts = ["<h2>Verdict</h2>"]
     for config in configs:
         members = [result.segments[i] for i in config.index] or list(result.segments)
-        identified = [n for n in PARAMS if config.bounds[n] is not None]
-        missing = [n for n in PARAMS if config.bounds[n] is None]
+        present = [n for n in PARAMETER_NAMES if n in config.bounds]  # tau_v: harmonic
+        identified = [n for n in present if config.bounds[n] is not None]
+        missing = [n for n in present if config.bounds[n] is None]
         where = "; ".join(
             f"{escape(m.log)}, {_when(m.t_start_s)} to {_when(m.t_end_s)}" for m in config.members
         )
@@ -115,7 +119,7 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
             + ".</p><table><tr><th>parameter</th><th>estimate</th><th>± std</th>"
             "<th>recommended bounds</th></tr>"
         )
-        for n in PARAMS:
+        for n in present:
             b = config.bounds[n]
             bounds = f"{_num(b[0])} … {_num(b[1])}" if b else "withheld"
             parts.append(
@@ -222,7 +226,7 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
             + "</tr>"
         )
         batch: Any = seg.batch.summary() if seg.batch is not None else None
-        for name in PARAMS:
+        for name in seg.offset_model.names:
             b = seg.bounds[name]
             q = seg.quality[name]
             truth = f"<td class='num'>{_num(seg.truth.get(name))}</td>" if seg.truth else ""
