@@ -279,8 +279,10 @@ def test_bounds_toml_round_trip(harmonic_log: Path, harmonic_report: Path, tmp_p
     out = tmp_path / "again.mcap"
     sim = runner.invoke(
         app,
-        ["simulate", "--out", str(out), "--config", str(cfg), "--duration", "3"]
-        + ["--bounds", str(harmonic_report / "bounds.toml")],
+        [
+            *("simulate", "--out", str(out), "--config", str(cfg), "--duration", "3"),
+            *("--bounds", str(harmonic_report / "bounds.toml")),
+        ],
     )
     assert sim.exit_code == 0, sim.output
 
