@@ -11,6 +11,8 @@ Units (the same as in ``summary.json``):
 * ``d``: viscous friction in N m s/rad;
 * ``tau_c``: Coulomb friction torque in N m;
 * ``tau_u``: offset (unbalance) torque in N m;
+* ``tau_v``: the sin(phi) unbalance torque of ``--offset-model harmonic`` in N m (NULL for the
+  other models);
 * ``*_std``: one standard deviation, in the unit of the parameter;
 * ``*_lo``, ``*_hi``: the certified bounds, in the unit of the parameter, NULL where the
   analysis withheld them;
@@ -22,6 +24,8 @@ Units (the same as in ``summary.json``):
 The file holds two tables: ``schema_info(version INTEGER)`` with one row, and ``estimates``
 (see :data:`COLUMNS`). The schema is versioned: a file with a newer or an unknown schema, or a
 file that is not a DuckDB database, is refused with :class:`HistoryError` and never modified.
+A file of schema 1 (before tau_v) is read as if its tau_v columns were NULL, and the first
+append to it adds them (schema 2, in the append's transaction).
 All rows of one :func:`append` are written in one transaction, so a failure leaves the file as
 it was.
 
@@ -62,13 +66,17 @@ __all__ = [
     "wear_warnings",
 ]
 
-SCHEMA_VERSION = 1
-"""The version of the history schema this module writes and reads."""
+SCHEMA_VERSION = 2
+"""The version of the history schema this module writes and reads (2: with tau_v's columns;
+files of version 1 are read, and migrated by an append)."""
 
 PARAMETERS = ("J", "d", "tau_c", "tau_u")
 """The identified parameters, in the order of the paper."""
 
-UNITS = {"J": "kg m²", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m"}
+HARMONIC = "tau_v"
+"""The harmonic offset model's fifth parameter (its columns come last, schema 2)."""
+
+UNITS = {"J": "kg m²", "d": "N m s/rad", "tau_c": "N m", "tau_u": "N m", "tau_v": "N m"}
 """The unit of each parameter (and of its std and bounds)."""
 
 FRICTION = ("d", "tau_c")
@@ -102,6 +110,15 @@ _COLUMN_SPEC: tuple[tuple[str, str, str, str], ...] = (
     ("tool_version", "VARCHAR", "NOT NULL", "camplat-ident version"),
     ("analysed_at", "TIMESTAMP", "NOT NULL", "UTC"),
 )
+# schema 2: tau_v of the harmonic offset model, last (ALTER TABLE ADD COLUMN appends)
+_HARMONIC_SPEC: tuple[tuple[str, str, str, str], ...] = (
+    (HARMONIC, "DOUBLE", "", "N m; --offset-model harmonic only, else NULL"),
+    (f"{HARMONIC}_std", "DOUBLE", "", "one std, N m"),
+    (f"{HARMONIC}_lo", "DOUBLE", "", "certified bound, N m; NULL if withheld"),
+    (f"{HARMONIC}_hi", "DOUBLE", "", "certified bound, N m; NULL if withheld"),
+)
+_V1_COLUMNS = {name: sql_type for name, sql_type, _, _ in _COLUMN_SPEC}
+_COLUMN_SPEC = (*_COLUMN_SPEC, *_HARMONIC_SPEC)
 
 COLUMNS: dict[str, str] = {name: sql_type for name, sql_type, _, _ in _COLUMN_SPEC}
 """The columns of the ``estimates`` table and their DuckDB types, in table order."""
@@ -160,6 +177,10 @@ class HistoryRow:
     members: str | None
     tool_version: str
     analysed_at: datetime = field(default_factory=lambda: datetime.now(UTC))
+    tau_v: float | None = None
+    tau_v_std: float | None = None
+    tau_v_lo: float | None = None
+    tau_v_hi: float | None = None
 
     @property
     def log_start(self) -> datetime | None:
@@ -267,7 +288,7 @@ def _row(
         msg = f"summary field {where}.n_samples is {n_samples!r}, not an integer"
         raise HistoryError(msg)
     values: dict[str, Any] = {}
-    for p in PARAMETERS:
+    for p in (*PARAMETERS, HARMONIC) if HARMONIC in estimate else PARAMETERS:
         values[p] = _number(estimate.get(p), f"{where}.estimate.{p}")
         values[f"{p}_std"] = _number(std.get(p), f"{where}.std.{p}")
         values[f"{p}_lo"], values[f"{p}_hi"] = _bound_pair(bounds.get(p), f"{where}.bounds.{p}")
@@ -462,7 +483,10 @@ def _connect(path: Path, *, read_only: bool) -> duckdb.DuckDBPyConnection:
 def _has_schema(con: duckdb.DuckDBPyConnection, path: Path) -> bool:
     """True for a history of this schema version, False for a database without tables.
 
-    Raises HistoryError for a newer or an unknown schema (or tables of something else).
+    A file of schema 1 is brought to this version: with a writable connection by adding
+    tau_v's columns (in the caller's transaction), read-only by a TEMP view of its table with
+    them NULL. Raises HistoryError for a newer or an unknown schema (or tables of something
+    else).
     """
     tables = {
         str(name)
@@ -498,10 +522,10 @@ def _has_schema(con: duckdb.DuckDBPyConnection, path: Path) -> bool:
             f"({SCHEMA_VERSION}); upgrade camplat-ident or use another history file"
         )
         raise HistoryError(msg)
-    if version != SCHEMA_VERSION:
+    if version not in (1, SCHEMA_VERSION):
         msg = (
             f"{path}: unknown history schema version {version} (this camplat-ident reads "
-            f"{SCHEMA_VERSION}); {what_to_do}"
+            f"1 and {SCHEMA_VERSION}); {what_to_do}"
         )
         raise HistoryError(msg)
     found = con.execute(
@@ -509,13 +533,35 @@ def _has_schema(con: duckdb.DuckDBPyConnection, path: Path) -> bool:
         "WHERE database_name = current_database() AND schema_name = 'main' "
         "AND table_name = 'estimates' ORDER BY column_index"
     ).fetchall()
-    if [(str(n), str(t)) for n, t in found] != list(COLUMNS.items()):
+    expected = _V1_COLUMNS if version == 1 else COLUMNS
+    if [(str(n), str(t)) for n, t in found] != list(expected.items()):
         msg = (
             f"{path}: unknown schema (schema version {version} but the estimates table has "
             f"other columns); {what_to_do}"
         )
         raise HistoryError(msg)
+    if version == 1:
+        _upgrade_v1(con)
     return True
+
+
+def _upgrade_v1(con: duckdb.DuckDBPyConnection) -> None:
+    """Schema 1 -> 2: tau_v's columns, added to the file (a writable connection) or, on a
+    read-only one, to a TEMP view that shadows the file's table."""
+    import duckdb
+
+    try:
+        for name, sql_type, _, comment in _HARMONIC_SPEC:
+            con.execute(f'ALTER TABLE main.estimates ADD COLUMN "{name}" {sql_type}')
+            con.execute(f"COMMENT ON COLUMN main.estimates.\"{name}\" IS '{comment}'")
+        con.execute(f"UPDATE main.schema_info SET version = {SCHEMA_VERSION}")
+    except duckdb.Error:  # read-only
+        (db,) = con.execute("SELECT current_database()").fetchone() or ("",)
+        quoted = str(db).replace('"', '""')
+        extra = ", ".join(f'NULL::{t} AS "{n}"' for n, t, _, _ in _HARMONIC_SPEC)
+        con.execute(
+            f'CREATE TEMP VIEW estimates AS SELECT *, {extra} FROM "{quoted}".main.estimates'
+        )
 
 
 def _utc_naive(when: datetime) -> datetime:

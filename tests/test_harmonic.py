@@ -302,3 +302,35 @@ def test_bad_harmonic_input(tmp_path: Path) -> None:
     )
     assert result.exit_code != 0
     assert "use cos, const, harmonic" in result.output
+
+
+def test_history_keeps_tau_v_and_reads_schema_1(harmonic_report: Path, tmp_path: Path) -> None:
+    import duckdb
+
+    from camplat_ident.history import COLUMNS, SCHEMA_VERSION, append, read, rows_from_summary
+
+    summary = json.loads((harmonic_report / "summary.json").read_text())
+    rows = rows_from_summary(summary, tool_version="test")
+    seg = summary["segments"][0]
+    db = tmp_path / "history.duckdb"
+    append(db, rows)
+    frame = read(db, kind="segment")
+    assert frame["tau_v"].iloc[0] == seg["estimate"]["tau_v"]
+    assert [frame["tau_v_lo"].iloc[0], frame["tau_v_hi"].iloc[0]] == seg["bounds"]["tau_v"]
+    # a file of schema 1 (before tau_v): read with tau_v NULL, migrated by the next append
+    old = tmp_path / "old.duckdb"
+    append(old, rows)
+    with duckdb.connect(str(old)) as con:
+        for name in ("tau_v", "tau_v_std", "tau_v_lo", "tau_v_hi"):
+            con.execute(f'ALTER TABLE estimates DROP COLUMN "{name}"')
+        con.execute("UPDATE schema_info SET version = 1")
+    before = read(old)
+    assert list(before.columns) == list(COLUMNS) and before["tau_v"].isna().all()
+    with duckdb.connect(str(old), read_only=True) as con:  # reading left it as it was
+        assert con.execute("SELECT version FROM schema_info").fetchall() == [(1,)]
+    append(old, rows)
+    after = read(old)
+    assert len(after) == 2 * len(rows)
+    assert after["tau_v"].notna().sum() == sum(r.tau_v is not None for r in rows)
+    with duckdb.connect(str(old), read_only=True) as con:
+        assert con.execute("SELECT version FROM schema_info").fetchall() == [(SCHEMA_VERSION,)]
