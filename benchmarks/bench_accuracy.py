@@ -5,14 +5,17 @@ integrator, controller, sensors and stock MCAP writer; written by a helper that 
 the estimator). Each log is analysed as a user would, with only ``--km`` (and
 ``--offset-model const`` for linear axes), and both estimators are compared with the truth:
 the replayed pipeline (``summary.json`` ``estimate``) and the batch reference (``batch``).
+Harmonic cases (an unbalance at a phase, tau_v != 0) are analysed with
+``--offset-model harmonic``.
 
     .venv/bin/python -m benchmarks.bench_accuracy [--n 60] [--first-seed 0] [--jobs 2]
 
 Seeds below ``--tuning`` (default 20) are the ones the estimator was tuned on; the others are
 held out and reported apart. Logs are cached in ``benchmarks/.cache/sweep/``. Errors: J, d,
-tau_c relative to the truth, tau_u relative to max(|tau_u|, 0.3 tau_c). A case passes when
-J is within 5 % and d, tau_c, tau_u within 10 %. Harmonic cases (an unbalance at a phase,
-tau_v != 0) are listed but not scored: the cos model cannot represent them.
+tau_c relative to the truth, tau_u and tau_v relative to max(|tau_u|, |tau_v|, 0.3 tau_c)
+(the unbalance's amplitude; tau_v = 0 but for harmonic cases, where this is max(|tau_u|,
+0.3 tau_c) as the sweep scores). A case passes when J is within 5 % and d, tau_c, tau_u (and
+tau_v for harmonic cases) within 10 %.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from benchmarks import axis_sweep
 
 CACHE = Path(__file__).resolve().parent / ".cache" / "sweep"
 PARAMS = ("J", "d", "tau_c", "tau_u")
-LIMITS = {"J": 0.05, "d": 0.10, "tau_c": 0.10, "tau_u": 0.10}
+HARMONIC_PARAMS = (*PARAMS, "tau_v")
+LIMITS = {"J": 0.05, "d": 0.10, "tau_c": 0.10, "tau_u": 0.10, "tau_v": 0.10}
 
 
 @dataclass(frozen=True)
@@ -50,19 +54,24 @@ class CaseResult:
     sample_time_error: float
     error: str = ""
 
+    @property
+    def params(self) -> tuple[str, ...]:
+        """The parameters scored: with tau_v for a harmonic case."""
+        return HARMONIC_PARAMS if "tau_v" in self.bounds_given else PARAMS
+
     def passed(self, which: str = "replay") -> bool:
         """J within 5 %, the others within 10 %."""
         errors = self.replay_error if which == "replay" else self.batch_error
-        return bool(errors) and all(abs(errors.get(k, math.inf)) <= LIMITS[k] for k in PARAMS)
+        return bool(errors) and all(abs(errors.get(k, math.inf)) <= LIMITS[k] for k in self.params)
 
 
 def relative_errors(estimate: dict[str, float], truth: dict[str, float]) -> dict[str, float]:
-    """Errors as the sweep scores them (tau_u against max(|tau_u|, 0.3 tau_c))."""
+    """Errors as the sweep scores them (tau_u, and tau_v where ``estimate`` has it, against
+    max(|tau_u|, |tau_v|, 0.3 tau_c))."""
     out = {}
-    for k in PARAMS:
-        scale = (
-            max(abs(truth["tau_u"]), 0.3 * abs(truth["tau_c"])) if k == "tau_u" else abs(truth[k])
-        )
+    amplitude = max(abs(truth["tau_u"]), abs(truth.get("tau_v", 0.0)), 0.3 * abs(truth["tau_c"]))
+    for k in HARMONIC_PARAMS if "tau_v" in estimate else PARAMS:
+        scale = amplitude if k in ("tau_u", "tau_v") else abs(truth[k])
         out[k] = (estimate[k] - truth[k]) / scale
     return out
 
@@ -86,8 +95,10 @@ def analyse(case: axis_sweep.AxisCase) -> CaseResult:
 
     truth = case.truth()
     label = f"{case.kind} J={truth['J']:.3g} {case.rate_hz:g}Hz {case.profile}"
-    scored = case.offset_model != "harmonic"
-    offset = OffsetModel.CONST if case.offset_model == "const" else OffsetModel.COS
+    scored = True
+    offset = {"const": OffsetModel.CONST, "harmonic": OffsetModel.HARMONIC}.get(
+        case.offset_model, OffsetModel.COS
+    )
     try:
         result = analyze_logs([log_for(case)], AnalyzeOptions(km=case.km, offset_model=offset))
     except CamplatError as err:
@@ -95,10 +106,9 @@ def analyse(case: axis_sweep.AxisCase) -> CaseResult:
     seg = max(result.segments, key=lambda s: s.time_s.size)
     replay_err = relative_errors(seg.estimate, truth)
     batch_err = relative_errors(seg.batch.summary()["estimate"], truth) if seg.batch else {}  # type: ignore[arg-type]
-    given = {k: seg.bounds[k] is not None for k in PARAMS}
-    contain = {
-        k: bool(b[0] <= truth[k] <= b[1]) for k in PARAMS if (b := seg.bounds[k]) is not None
-    }
+    names = seg.offset_model.names
+    given = {k: seg.bounds[k] is not None for k in names}
+    contain = {k: bool(b[0] <= truth[k] <= b[1]) for k in names if (b := seg.bounds[k]) is not None}
     jb = seg.bounds["J"]
     half = (jb[1] - jb[0]) / 2 / truth["J"] if jb else math.nan
     return CaseResult(
@@ -130,13 +140,19 @@ def report(results: list[CaseResult], tuning: int) -> dict[str, Any]:
     for r in results:
         n_given = sum(r.bounds_given.values())
         n_in = sum(r.bounds_contain.values())
-        flag = "" if r.scored else "  (harmonic: not scored)"
+        flag = "" if r.scored else "  (not scored)"
+        if "tau_v" in r.replay_error or "tau_v" in r.batch_error:
+            flag += "  harmonic tau_v: replay " + " batch ".join(
+                f"{100 * e['tau_v']:+.1f}%" if "tau_v" in e else "-"
+                for e in (r.replay_error, r.batch_error)
+            )
         if r.error:
             print(f"{r.seed:>4} {r.label:<34} error: {r.error}")
             continue
         print(
             f"{r.seed:>4} {r.label:<34} {_fmt(r.replay_error)} {_fmt(r.batch_error)} "
-            f"{n_in}/{n_given}/4 {100 * r.j_half_width:4.1f}% {100 * r.sample_time_error:+.3f}%"
+            f"{n_in}/{n_given}/{len(r.params)} {100 * r.j_half_width:4.1f}% "
+            f"{100 * r.sample_time_error:+.3f}%"
             f"{' DIVERGED' if r.divergences else ''}{flag}"
         )
     counts: dict[str, Any] = {}
@@ -156,7 +172,7 @@ def report(results: list[CaseResult], tuning: int) -> dict[str, Any]:
             "replay_pass": sum(r.passed("replay") for r in scored),
             "batch_pass": sum(r.passed("batch") for r in scored),
             "bounds_given": given,
-            "bounds_of": 4 * len(scored),
+            "bounds_of": sum(len(r.params) for r in scored),
             "bounds_contain": inside,
             "median_J_half_width": statistics.median(widths) if widths else math.nan,
             "divergences": sum(r.divergences for r in scored),

@@ -667,6 +667,8 @@ def history_(
         typer.echo(json.dumps(records, indent=1))
     else:
         shown = ["kind", "log", "log_start", "joint", "label", "J", "d", "tau_c", "tau_u"]
+        if "tau_v" in frame and frame["tau_v"].notna().any():  # --offset-model harmonic
+            shown.append("tau_v")
         with_bounds = [c for c in ("certified", "relative_torque_error") if c in frame]
         typer.echo(frame[shown + with_bounds].to_string(index=False) if len(frame) else "empty")
     for text in wear_warnings(frame):
