@@ -4,7 +4,8 @@ Logs of axes made by the independent generator ``benchmarks/axis_sweep.py`` (not
 package's simulator), analysed with only km given, as a user would: the batch estimate within
 J 5 % and the others 10 %, every recommended bound present and containing the truth, the
 replay finite and without a divergence restart. Seeds 3 and 17 are tuning cases, 38 and 53
-held out.
+held out; 54 is a harmonic axis (an unbalance at a phase: ``--offset-model harmonic``, tau_v
+scored too).
 """
 
 from __future__ import annotations
@@ -14,23 +15,26 @@ from pathlib import Path
 import pytest
 
 from benchmarks import axis_sweep
-from benchmarks.bench_accuracy import LIMITS, PARAMS, relative_errors
+from benchmarks.bench_accuracy import LIMITS, relative_errors
 from camplat_ident.model import OffsetModel
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 
 
-@pytest.mark.parametrize("seed", [3, 17, 38, 53])
+@pytest.mark.parametrize("seed", [3, 17, 38, 53, 54])
 def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     case = axis_sweep.draw_case(seed)
     log = tmp_path / f"axis-{seed}.mcap"
     axis_sweep.write_mcap(case, log)
-    offset = OffsetModel.CONST if case.offset_model == "const" else OffsetModel.COS
+    offset = {"const": OffsetModel.CONST, "harmonic": OffsetModel.HARMONIC}.get(
+        case.offset_model, OffsetModel.COS
+    )
     result = analyze_logs([log], AnalyzeOptions(km=case.km, offset_model=offset))
     (seg,) = result.segments
     truth = case.truth()
     assert seg.batch is not None
     errors = relative_errors(seg.batch.summary()["estimate"], truth)  # type: ignore[arg-type]
-    for name in PARAMS:
+    assert set(errors) == set(offset.names)
+    for name in offset.names:
         assert abs(errors[name]) <= LIMITS[name], (name, errors)
         bounds = seg.bounds[name]
         assert bounds is not None, name
