@@ -353,11 +353,12 @@ def _offset_fn(offset_model: int, phi: float) -> float:
 
 
 @jit
-def _offset_torque(offset_model: int, p: FloatArray, phi: float) -> float:
-    """The position-dependent torque of p at phi: tau_u*g(phi), + tau_v*sin(phi) (HARMONIC)."""
-    tau: float = p[3] * _offset_fn(offset_model, phi)
+def _offset_torque(offset_model: int, tau_u: float, tau_v: float, phi: float) -> float:
+    """The position-dependent torque at phi: tau_u*g(phi), + tau_v*sin(phi) (HARMONIC).
+    Scalars, not p's array: an array argument of a per-sample call is reference-counted."""
+    tau = tau_u * _offset_fn(offset_model, phi)
     if offset_model == 2:
-        tau += p[4] * math.sin(phi)
+        tau += tau_v * math.sin(phi)
     return tau
 
 
@@ -472,7 +473,8 @@ def _run(
         tau_dd_pred = x[3]
         # feedforward (24) from the estimates before this sample
         i_ff = (
-            p_ctrl[2] * sgn_deadband(v_hat, sf[S_DEADBAND]) + _offset_torque(om, p_ctrl, phi_pred)
+            p_ctrl[2] * sgn_deadband(v_hat, sf[S_DEADBAND])
+            + _offset_torque(om, p_ctrl[3], p_ctrl[4], phi_pred)
         ) / km
         if not valid:
             si[C_N_NONFINITE] += 1
@@ -543,7 +545,7 @@ def _run(
                     )
                     i_ff = (
                         p_ctrl[2] * sgn_deadband(x[1], sf[S_DEADBAND])
-                        + _offset_torque(om, p_ctrl, phi)
+                        + _offset_torque(om, p_ctrl[3], p_ctrl[4], phi)
                     ) / km
                     v_hat = x[1]
             # Kalman predictor (33) with u_bar = I - I_ff (NOTES 6)
