@@ -111,6 +111,16 @@ class AssessmentOptions:
         The replay's trust box around the batch estimate: J within a factor trust_j_factor,
         the others within max(trust_std x std, trust_rel x |p|, trust_torque x torque RMS /
         regressor RMS). Defaults 2, 8, 0.5, 0.5.
+    trust_rest : float
+        Started from the batch fit, the replay's gate takes the axis as at rest below this
+        multiple of the batch fit's rest speed (5 times the velocity noise of its zero-phase
+        filtered angle, :attr:`BatchEstimate.rest_speed`), when that is above the data's own
+        threshold (:func:`data_options`). The gate reads the Kalman velocity, which lags at
+        rests and reversals, where the regression's sgn(v) is then wrong and the residual of
+        a set-valued friction sample is many times the signal; the causal input filter
+        carries it on. Default 4: on the held-out sweep 1, 2, 4 and 8 gave replay 28, 32, 33
+        and 38 of 60 axes within the targets (the tuning seeds 10, 11, 11, 11), and 8 moves
+        the EMPS replay (Fc +1.0 -> +4.4 %, offset +7.0 -> +9.0 %) where 4 leaves it unchanged.
     min_updates : int
         Informative RLS updates below which the replay says nothing. Default 500.
     information_gain : float
@@ -135,6 +145,7 @@ class AssessmentOptions:
     trust_std: float = 8.0
     trust_rel: float = 0.5
     trust_torque: float = 0.5
+    trust_rest: float = 4.0
     min_updates: int = 500
     information_gain: float = 1e-2
     convergence: float = 0.05
@@ -479,7 +490,8 @@ def batch_start(
     trust_torque torque RMS / regressor RMS) (:class:`AssessmentOptions`); Coulomb friction
     stays >= 0 when the batch estimate is positive. (22) and (23) then keep theta inside. The
     input filter's cut-off is the batch fit's (the motion's bandwidth against the sensor's
-    noise, instead of a camera platform's 20 Hz); the current's timing stays
+    noise, instead of a camera platform's 20 Hz), and so is the gate's rest speed, times
+    trust_rest, where that is higher than the data's threshold; the current's timing stays
     ``RlsOptions.held_current`` (on EMPS the replay is best with it, although the batch fit
     takes the current as sampled).
     """
@@ -513,6 +525,10 @@ def batch_start(
         rls=dataclasses.replace(options.rls, initial=initial),
         bounds=bounds,
         filter=dataclasses.replace(options.filter, cutoff_hz=batch.cutoff_hz),
+        gate=dataclasses.replace(
+            options.gate,
+            min_speed_rad_s=max(options.gate.min_speed_rad_s, a.trust_rest * batch.rest_speed),
+        ),
     )
 
 

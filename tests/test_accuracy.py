@@ -41,3 +41,20 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
         assert bounds[0] <= truth[name] <= bounds[1], (name, bounds, truth[name])
     assert seg.replay.counters.n_divergences == 0
     assert result.sample_time_s == pytest.approx(1.0 / case.rate_hz, rel=1e-4)
+
+
+@pytest.mark.parametrize("seed", [9, 31])
+def test_the_replay_on_a_friction_dominated_axis(seed: int, tmp_path: Path) -> None:
+    """The replayed pipeline itself within the targets on two axes whose torque is mostly
+    Coulomb friction (the paper's profile at 500 Hz, tuning seed 9; 100 Hz steps, held-out
+    seed 31), where its J ran to twice the truth (the trust box's edge) while the Kalman
+    disturbance noise and the gate's rest speed were the camera platform's: J +96 % and
+    +20 % before, now within 5 %."""
+    case = axis_sweep.draw_case(seed)
+    log = tmp_path / f"axis-{seed}.mcap"
+    axis_sweep.write_mcap(case, log)
+    result = analyze_logs([log], AnalyzeOptions(km=case.km))
+    (seg,) = result.segments
+    errors = relative_errors(seg.estimate, case.truth())
+    for name in OffsetModel.COS.names:
+        assert abs(errors[name]) <= LIMITS[name], (name, errors)
