@@ -34,7 +34,7 @@ _LAZY = {
     "KalmanOptions": "camplat_ident.options",
     "ResetOptions": "camplat_ident.options",
     "RlsOptions": "camplat_ident.options",
-    "AnalysisResult": "camplat_ident.pipeline",
+    "AnalysisResult": "camplat_ident.results",
     "AnalyzeOptions": "camplat_ident.pipeline",
     "analyze_logs": "camplat_ident.pipeline",
     "load_log": "camplat_ident.pipeline",
@@ -78,7 +78,8 @@ if TYPE_CHECKING:  # the static view of the lazy names
         ResetOptions,
         RlsOptions,
     )
-    from camplat_ident.pipeline import AnalysisResult, AnalyzeOptions, analyze_logs, load_log
+    from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, load_log
+    from camplat_ident.results import AnalysisResult
 
 try:
     __version__ = _metadata.version("camplat-ident")

@@ -34,14 +34,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident.align import SampleStamps
 from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation.batch import (
@@ -66,15 +65,12 @@ from camplat_ident.model import (
     AxisConstants,
     OffsetModel,
     PlantParams,
-    linear_state_space,
     params_from_theta,
 )
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import BoundsOptions, EstimatorOptions
+from camplat_ident.results import SegmentAnalysis
 from camplat_ident.stability import Certificate, certify
-
-if TYPE_CHECKING:
-    import pandas as pd
 
 FloatArray = NDArray[np.float64]
 PARAMS = ("J", "d", "tau_c", "tau_u")  # the cos and const models'; OffsetModel.names in general
@@ -151,108 +147,6 @@ WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_re
 REST_COUNTS_PER_S = 20.0  # encoder counts per second below which the axis is at rest
 REST_SPEED_SHARE = 0.005  # ... or this share of the RMS speed
 DISTURBANCE_TIME_S = 0.1  # the disturbance's rate may change by its RMS scale in this time
-
-
-@dataclass(frozen=True)
-class SegmentAnalysis:
-    """The analysis of one segment of a log (see the module docstring for the bounds rule)."""
-
-    label: str
-    log: str
-    axis: AxisConstants
-    offset_model: OffsetModel
-    time_s: FloatArray
-    angle_rad: FloatArray
-    current_a: FloatArray
-    reference_rad: FloatArray | None
-    replay: ReplayResult
-    estimate: dict[str, float]
-    std: dict[str, float]
-    bounds: dict[str, tuple[float, float] | None]
-    fit: dict[str, Any]
-    quality: dict[str, Any]
-    warnings: tuple[str, ...]
-    truth: dict[str, float] | None = None
-    facts: dict[str, Any] = field(default_factory=dict)
-    friction: dict[str, Any] = field(default_factory=dict)  # see friction_points
-    batch: BatchEstimate | None = None  # the batch reference estimate (None: none possible)
-    certificate: Certificate | None = None  # the stability check of the recommended bounds
-    stamps: SampleStamps | None = None  # the samples' exact stamps and log times (ns)
-    # the head of the segment replayed from the default initial guess, as the online object
-    # starts on the platform (Fig. 2's convergence; the reported replay starts warm)
-    cold_start: ReplayResult | None = None
-    # MATLAB's compare and resid: free-run windows simulated with the online estimate at their
-    # start (fit.compare_windows) and the torque residual's autocorrelation
-    compare: tuple[dict[str, Any], ...] = ()
-    residual: dict[str, Any] | None = None
-    joint: str = ""  # the joint of a several-joint analysis (--joint), else ""
-    split_reason: str = "start"  # why the segment begins: start, gap, metadata, rest, change
-
-    @property
-    def t_start_s(self) -> float:
-        """First sample time."""
-        return float(self.time_s[0])
-
-    @property
-    def t_end_s(self) -> float:
-        """Last sample time."""
-        return float(self.time_s[-1])
-
-    def summary_entry(self) -> dict[str, Any]:
-        """This segment's entry of summary.json."""
-        return {
-            "label": self.label,
-            "log": self.log,
-            "t_start_s": self.t_start_s,
-            "t_end_s": self.t_end_s,
-            "split_reason": self.split_reason,
-            "n_samples": int(self.time_s.size),
-            "estimate": dict(self.estimate),
-            "std": dict(self.std),
-            "bounds": {k: (list(v) if v is not None else None) for k, v in self.bounds.items()},
-            "fit": dict(self.fit),
-            "quality": dict(self.quality),
-            "warnings": list(self.warnings),
-            **({"truth": dict(self.truth)} if self.truth else {}),
-            **({"facts": dict(self.facts)} if self.facts else {}),
-            "batch": self.batch.summary() if self.batch is not None else None,
-            "certificate": self.certificate.summary() if self.certificate is not None else None,
-            **({"joint": self.joint} if self.joint else {}),
-        }
-
-    def parameters(self, which: str = "replay") -> FloatArray:
-        """(J, d, tau_c, tau_u[, tau_v]): the replayed estimate or (``which="batch"``) the
-        batch fit's."""
-        if which == "batch":
-            if self.batch is None:
-                msg = f"segment {self.label}: no batch estimate (too few moving samples)"
-                raise OptionError(msg)
-            return self.batch.p.copy()
-        if which != "replay":
-            msg = f"which must be 'replay' or 'batch', got {which!r}"
-            raise OptionError(msg)
-        return np.array([self.estimate[name] for name in self.offset_model.names])
-
-    def to_control(self, which: str = "replay") -> Any:
-        """The identified linear part as a python-control ``StateSpace`` (x = (phi, phi_d),
-        input the current in A, output phi; :func:`camplat_ident.model.linear_state_space`);
-        ``control.ss2tf`` of it is km/(J s^2 + d s). Needs ``pip install
-        'camplat-ident[control]'``. Friction and unbalance are not in it (a torque
-        disturbance: -tau_c sgn(phi_d) - tau_u g(phi))."""
-        try:
-            import control
-        except ImportError as err:
-            msg = "python-control is not installed: pip install 'camplat-ident[control]'"
-            raise OptionError(msg) from err
-        p = self.parameters(which)
-        return control.ss(*linear_state_space(p[0], p[1], self.axis.km_nm_per_a))
-
-    def to_dataframe(self) -> pd.DataFrame:
-        """Per-sample trajectories (time_s index) of this segment."""
-        df = self.replay.to_dataframe()
-        df.index = df.index + self.t_start_s
-        df.insert(0, "segment", self.label)
-        return df
 
 
 def _p_jacobian(theta: FloatArray, axis: AxisConstants, options: EstimatorOptions) -> FloatArray:

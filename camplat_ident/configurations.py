@@ -28,67 +28,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
-from camplat_ident.analysis import SegmentAnalysis, bounds_certificate
+from camplat_ident.analysis import bounds_certificate
 from camplat_ident.errors import OptionError
 from camplat_ident.model import PARAMETER_NAMES
-from camplat_ident.stability import Certificate
-
-Bounds = dict[str, tuple[float, float] | None]
-
-
-@dataclass(frozen=True)
-class Member:
-    """One segment of a configuration: its log and time range (s, the log's time base)."""
-
-    log: str
-    t_start_s: float
-    t_end_s: float
-    segment: str  # the segment's label
-
-
-@dataclass(frozen=True)
-class Configuration:
-    """A camera configuration: its member segments and their combined estimate."""
-
-    label: str
-    members: tuple[Member, ...]
-    estimate: dict[str, float]
-    std: dict[str, float]
-    bounds: Bounds
-    sample_time_s: float
-    disagreements: tuple[str, ...] = ()
-    certificate: Certificate | None = None
-    labelled: bool = True  # grouped by a label (metadata, --label), not by consistency
-    index: tuple[int, ...] = field(default=())  # positions of the members in the run
-    joint: str = ""  # the joint of a several-joint analysis (--joint), else ""
-
-    @property
-    def table(self) -> str:
-        """Its table name in bounds.toml: the label, or JOINT.LABEL for a joint."""
-        return f"{self.joint}.{self.label}" if self.joint else self.label
-
-    def summary_entry(self) -> dict[str, Any]:
-        """This configuration's entry of summary.json ``configurations[]``."""
-        return {
-            "label": self.label,
-            "grouped_by": "label" if self.labelled else "consistency",
-            "members": [
-                {"log": m.log, "t_start_s": m.t_start_s, "t_end_s": m.t_end_s, "segment": m.segment}
-                for m in self.members
-            ],
-            "estimate": dict(self.estimate),
-            "std": dict(self.std),
-            "bounds": {k: (list(v) if v is not None else None) for k, v in self.bounds.items()},
-            "sample_time_s": self.sample_time_s,
-            "disagreements": list(self.disagreements),
-            "certificate": self.certificate.summary() if self.certificate is not None else None,
-            **({"joint": self.joint} if self.joint else {}),
-        }
+from camplat_ident.results import Bounds, Configuration, Member, SegmentAnalysis
 
 
 def _names(segments: Sequence[SegmentAnalysis]) -> tuple[str, ...]:

@@ -11,7 +11,7 @@ import itertools
 import math
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,13 +27,11 @@ from camplat_ident.align import (
 )
 from camplat_ident.analysis import (
     FREE_RUN_WINDOW_S,
-    SegmentAnalysis,
     assess_segment,
     data_options,
     saturated_samples,
     saturation_level,
 )
-from camplat_ident.configurations import Configuration
 from camplat_ident.configurations import group as group_configurations
 from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import DataError, OptionError
@@ -60,6 +58,7 @@ from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_
 from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
 from camplat_ident.model import PARAMETER_NAMES, AxisConstants, OffsetModel
 from camplat_ident.options import BoundsOptions, EstimatorOptions, RlsOptions
+from camplat_ident.results import AnalysisResult, LogFacts, SegmentAnalysis
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -151,106 +150,6 @@ class AnalyzeOptions:
         return EstimatorOptions(
             rls=RlsOptions(offset_model=self.offset_model), bounds=ANALYSIS_BOUNDS
         )
-
-
-@dataclass(frozen=True)
-class LogFacts:
-    """What was found in one log, for the report."""
-
-    path: str
-    info: LogInfo
-    angle: str
-    current: str
-    reference: str | None
-    time_source: str
-    sample_time_s: float
-    n_messages: dict[str, int]
-    counts: dict[str, int]
-    gaps: list[tuple[float, float]]
-    jitter_s: float
-    warnings: list[str]
-    integrity: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class AnalysisResult:
-    """All segments of all logs analysed, with the facts of each log."""
-
-    km: float
-    sample_time_s: float
-    segments: tuple[SegmentAnalysis, ...]
-    logs: tuple[LogFacts, ...]
-    command: str = ""
-    warnings: tuple[str, ...] = field(default=())
-    validation: tuple[dict[str, Any], ...] = field(default=())
-    # per validation row: the free-run windows of fit.compare_windows (validation.png)
-    validation_windows: tuple[dict[str, Any], ...] = field(default=())
-    configurations: tuple[Configuration, ...] = field(default=())  # see configurations.py
-    segment_configuration: tuple[str, ...] = field(default=())  # each segment's configuration
-
-    def summary(self) -> dict[str, Any]:
-        """The content of summary.json."""
-        return {
-            "km": self.km,
-            "sample_time_s": self.sample_time_s,
-            "segments": [
-                {**s.summary_entry(), "configuration": c}
-                for s, c in zip(
-                    self.segments,
-                    self.segment_configuration or [s.label for s in self.segments],
-                    strict=True,
-                )
-            ],
-            "configurations": [c.summary_entry() for c in self.configurations],
-            "logs": [
-                {
-                    "log": f.path,
-                    "angle": f.angle,
-                    "current": f.current,
-                    "reference": f.reference,
-                    "time_source": f.time_source,
-                    "sample_time_s": f.sample_time_s,
-                    "counts": f.counts,
-                    "gaps": [list(g) for g in f.gaps],
-                    "jitter_s": f.jitter_s,
-                    "integrity": f.integrity,
-                    "warnings": f.warnings,
-                }
-                for f in self.logs
-            ],
-            "warnings": list(self.warnings),
-            "validation": [dict(v) for v in self.validation],
-            "command": self.command,
-        }
-
-    def to_dataframe(self) -> pd.DataFrame:
-        """One row per segment: estimates, std and bounds of J, d, tau_c, tau_u (and tau_v
-        when a segment has the harmonic offset model)."""
-        import pandas as pd
-
-        rows = []
-        for s in self.segments:
-            row: dict[str, Any] = {
-                "label": s.label,
-                "log": s.log,
-                "t_start_s": s.t_start_s,
-                "t_end_s": s.t_end_s,
-                "n_samples": int(s.time_s.size),
-            }
-            for name in s.offset_model.names:
-                row[name] = s.estimate[name]
-                row[f"{name}_std"] = s.std[name]
-                b = s.bounds[name]
-                row[f"{name}_min"] = b[0] if b else math.nan
-                row[f"{name}_max"] = b[1] if b else math.nan
-            rows.append(row)
-        return pd.DataFrame(rows).set_index("label")
-
-    def trajectories(self) -> pd.DataFrame:
-        """Per-sample trajectories of all segments (time_s index, a ``segment`` column)."""
-        import pandas as pd
-
-        return pd.concat([s.to_dataframe() for s in self.segments])
 
 
 def _joint_state_default(info: LogInfo, path: Path) -> tuple[str, str, str | None] | None:

@@ -21,7 +21,7 @@ from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import CamplatError, OptionError
 
 if TYPE_CHECKING:
-    from camplat_ident.pipeline import AnalysisResult
+    from camplat_ident.results import AnalysisResult
 
 app = typer.Typer(
     name="camplat-ident",

@@ -26,7 +26,7 @@ from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
 from camplat_ident.model import PARAMETER_NAMES, OffsetModel
-from camplat_ident.pipeline import AnalysisResult
+from camplat_ident.results import AnalysisResult
 
 MAX_TRAJECTORY_ROWS = 50_000  # CSV formatting costs ~20 us a row: decimate beyond this
 RESULTS_TOPIC = "/camplat_ident/estimates"

@@ -33,11 +33,11 @@ from camplat_ident.analysis import (
     FIGURE_POINTS,
     PARAMS,
     RAMP_RATE_RAD_S,
-    SegmentAnalysis,
     ramp_phases,
 )
 from camplat_ident.model import OffsetModel
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
+from camplat_ident.results import SegmentAnalysis
 
 MAX_POINTS = FIGURE_POINTS
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")

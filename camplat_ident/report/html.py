@@ -14,8 +14,8 @@ from typing import Any
 from camplat_ident import __version__
 from camplat_ident.analysis import BOUNDS_RULE
 from camplat_ident.model import PARAMETER_NAMES
-from camplat_ident.pipeline import AnalysisResult
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
+from camplat_ident.results import AnalysisResult
 
 _CSS = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
