@@ -1,7 +1,8 @@
 """analyze: from MCAP logs to segment analyses (read -> select -> align -> segment -> assess).
 
-The command line calls :func:`analyze_logs` and then :func:`camplat_ident.io.outputs.write_outputs`;
-notebooks call :func:`analyze_logs` and use the DataFrames of the result.
+The command line calls :func:`analyze_logs` and then
+:func:`camplat_ident.report.outputs.write_outputs`; notebooks call :func:`analyze_logs` and use
+the DataFrames of the result.
 """
 
 from __future__ import annotations

@@ -150,7 +150,7 @@ def simulate(
 ) -> None:
     """Write a synthetic log of the paper's closed-loop experiment (sec. VII) as MCAP."""
     from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
-    from camplat_ident.io.simlog import write_experiment
+    from camplat_ident.simlog import write_experiment
 
     if noise not in ("default", "none"):
         raise typer.BadParameter(f"{noise!r}: use default or none", param_hint="--noise")
@@ -298,8 +298,8 @@ def analyze(
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
     figures, summary and bounds."""
     from camplat_ident.experiment import OFFSET_MODELS
-    from camplat_ident.io.outputs import write_outputs
     from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
+    from camplat_ident.report.outputs import write_outputs
 
     if offset_model not in OFFSET_MODELS:
         raise typer.BadParameter(
@@ -416,7 +416,7 @@ def _append_history(path: Path, result: AnalysisResult) -> list[str]:
 
     from camplat_ident import __version__
     from camplat_ident.history import append, read, rows_from_summary, wear_warnings
-    from camplat_ident.io.outputs import summary_json
+    from camplat_ident.report.outputs import summary_json
 
     summary = json.loads(summary_json(result))
     starts = {f.path: f.info.start_ns for f in result.logs}
@@ -432,7 +432,7 @@ def _write_model(path: Path, result: AnalysisResult) -> None:
     """analyze --export: the model document, written under a temporary name and renamed."""
     import json
 
-    from camplat_ident.io.outputs import OutputError, model_document
+    from camplat_ident.report.outputs import OutputError, model_document
 
     tmp = path.with_name(path.name + ".tmp")
     try:
@@ -524,7 +524,7 @@ def import_(
     encoding: Annotated[str, typer.Option(help="ros2 (CDR) or json.")] = "ros2",
 ) -> None:
     """Turn a CSV, Parquet or .mat table into an MCAP log that analyze reads directly."""
-    from camplat_ident.io.importer import ImportOptions, import_table, time_unit_seconds
+    from camplat_ident.importer import ImportOptions, import_table, time_unit_seconds
 
     if encoding not in ("ros2", "json"):
         raise typer.BadParameter(f"{encoding!r}: use ros2 or json", param_hint="--encoding")

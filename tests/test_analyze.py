@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
-from camplat_ident.io.simlog import write_experiment
 from camplat_ident.pipeline import AnalysisResult, AnalyzeOptions, analyze_logs
+from camplat_ident.simlog import write_experiment
 from cli.main import app
 from tests import log_factory as lf
 from tests.mcap_decode import decode_topics
@@ -517,7 +517,7 @@ def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
     assert all(not seg.quality[name]["excited"] for name in PARAMS)
     assert any("not identifiable" in w for w in seg.warnings)
     out = tmp_path / "out"
-    from camplat_ident.io.outputs import write_outputs
+    from camplat_ident.report.outputs import write_outputs
 
     write_outputs(result, out)
     # no bounds, only the sample time the stability check reads

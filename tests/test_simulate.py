@@ -19,8 +19,8 @@ from camplat_ident.experiment import (
     reference_profile,
     run_experiment,
 )
-from camplat_ident.io.simlog import write_experiment
 from camplat_ident.options import BoundsOptions
+from camplat_ident.simlog import write_experiment
 from cli.main import app
 from tests.mcap_decode import decode_topics, truth_metadata
 

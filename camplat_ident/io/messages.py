@@ -22,6 +22,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -85,22 +86,29 @@ TRUTH_MSGDEF = (
 )
 
 
-def estimate_columns(outputs: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-    """The Estimates message fields (ESTIMATES_FIELDS order) from kernel output rows."""
-    from camplat_ident import kernel
+ESTIMATES_SOURCE = {
+    "j_hat": "J_hat",
+    "d_hat": "d_hat",
+    "tau_c_hat": "tau_c_hat",
+    "tau_u_hat": "tau_u_hat",
+    "tau_d_hat": "tau_d_hat",
+    "k1": "k1",
+    "k2": "k2",
+    "trace_p": "trace_P",
+    "phi_dot_hat": "phi_dot_hat",
+}
+"""The estimator's output column (camplat_ident.kernel.OUTPUT_COLUMNS) of each Estimates field."""
 
-    source = {
-        "j_hat": kernel.OUT_J,
-        "d_hat": kernel.OUT_D,
-        "tau_c_hat": kernel.OUT_TC,
-        "tau_u_hat": kernel.OUT_TU,
-        "tau_d_hat": kernel.OUT_TAUD,
-        "k1": kernel.OUT_K1,
-        "k2": kernel.OUT_K2,
-        "trace_p": kernel.OUT_TRACE,
-        "phi_dot_hat": kernel.OUT_VEL,
-    }
-    return [np.ascontiguousarray(outputs[:, source[name]]) for name in ESTIMATES_FIELDS]
+
+def estimate_columns(
+    outputs: NDArray[np.float64], columns: Sequence[str]
+) -> list[NDArray[np.float64]]:
+    """The Estimates message fields (ESTIMATES_FIELDS order) from estimator output rows whose
+    columns are named ``columns`` (the kernel's OUTPUT_COLUMNS, ReplayResult.columns)."""
+    return [
+        np.ascontiguousarray(outputs[:, columns.index(ESTIMATES_SOURCE[name])])
+        for name in ESTIMATES_FIELDS
+    ]
 
 
 @dataclass(frozen=True)

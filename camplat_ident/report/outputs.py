@@ -200,7 +200,7 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
             t = seg.t_start_s + index * seg.axis.sample_time_s
             stamps.append(np.round(t * 1e9).astype(np.int64))
             logs.append(stamps[-1])
-        cols.append(m.estimate_columns(out))
+        cols.append(m.estimate_columns(out, seg.replay.columns))
         resets.append(out[:, kernel.OUT_RESETS].astype(np.int64))
     stamp = np.concatenate(stamps)
     columns = [np.ascontiguousarray(np.concatenate(c)) for c in zip(*cols, strict=True)]

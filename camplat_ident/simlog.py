@@ -1,4 +1,5 @@
-"""Write a simulated experiment as an MCAP log in the project's layout (see io.messages)."""
+"""``camplat-ident simulate``'s log: a simulated experiment as an MCAP log in the project's
+layout (see io.messages)."""
 
 from __future__ import annotations
 
@@ -42,10 +43,8 @@ def write_experiment(path: str | os.PathLike[str], exp: Experiment, encoding: st
     ref_rate = _concat(
         [np.diff(np.append(s.sim.reference_rad, s.sim.reference_rad[-1])) / T for s in segs]
     )
-    estimates = [
-        _concat(list(cols))
-        for cols in zip(*(m.estimate_columns(s.sim.estimates) for s in segs), strict=True)
-    ]
+    per_segment = [m.estimate_columns(s.sim.estimates, kernel.OUTPUT_COLUMNS) for s in segs]
+    estimates = [_concat(list(cols)) for cols in zip(*per_segment, strict=True)]
     resets = np.concatenate([s.sim.estimates[:, kernel.OUT_RESETS] for s in segs]).astype(np.int64)
     payloads = {
         m.JOINT_STATES_TOPIC: (
