@@ -1,4 +1,7 @@
-"""Log I/O: MCAP writing (bulk) and reading, message layouts, bounds files.
+"""Log formats: MCAP reading and (bulk) writing, message layouts, selectors, ROS 2 parameter
+files, remote logs.
 
-Only I/O lives here; numerics import nothing from this package.
+Format modules only: they import nothing above io but the errors and option records, and the
+numerics import nothing from this package. The command jobs that use them live with what they
+serve (report.outputs, simlog, importer); tests/test_layers.py checks the direction.
 """

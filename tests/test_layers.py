@@ -1,0 +1,186 @@
+"""The layers import one way (README, "Layout"): cli -> pipeline -> {report, jobs, io, numerics}.
+
+Each module's imports are read from its source (ast, the lazy imports inside functions too),
+so an upward import fails here before it can make a cycle or pull the command line's
+dependencies into the numerics.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+NUMERICS = {
+    "camplat_ident._jit",
+    "camplat_ident.errors",
+    "camplat_ident.defaults",
+    "camplat_ident.model",
+    "camplat_ident.options",
+    "camplat_ident.control",
+    "camplat_ident.kernel",
+    "camplat_ident.online",
+    "camplat_ident.plant",
+    "camplat_ident.simulate",
+    "camplat_ident.fit",
+    "camplat_ident.align",
+    "camplat_ident.stability",
+    "camplat_ident.segmentation",
+}
+RESULTS = {"camplat_ident.results"}
+ASSESSMENT = {"camplat_ident.analysis", "camplat_ident.configurations"}
+JOBS = {
+    "camplat_ident.simlog",
+    "camplat_ident.importer",
+    "camplat_ident.experiment",
+    "camplat_ident.demo",
+    "camplat_ident.history",
+    "camplat_ident.fleet",
+    "camplat_ident._memory",
+}
+IO_RECORDS = {"camplat_ident.errors", "camplat_ident._jit", "camplat_ident.options"}
+
+
+def _layer(module: str) -> str:
+    if module in ("camplat_ident", "camplat_ident.pipeline"):
+        return module.rsplit(".", 1)[-1]
+    if module.startswith("cli"):
+        return "cli"
+    if module.startswith("camplat_ident.estimation") or module in NUMERICS:
+        return "numerics"
+    if module.startswith("camplat_ident.io"):
+        return "io"
+    if module.startswith("camplat_ident.report"):
+        return "report"
+    for name, members in (("results", RESULTS), ("assessment", ASSESSMENT), ("jobs", JOBS)):
+        if module in members:
+            return name
+    msg = f"{module}: in no layer; add it to tests/test_layers.py (and README's Layout)"
+    raise AssertionError(msg)
+
+
+# the layers each layer may import (besides itself)
+ALLOWED = {
+    "numerics": {"numerics"},
+    "results": {"numerics"},
+    "assessment": {"numerics", "results"},
+    "io": set(),  # and IO_RECORDS
+    "report": {"numerics", "results", "assessment", "io", "camplat_ident"},
+    "jobs": {"numerics", "results", "assessment", "io", "camplat_ident"},
+    "pipeline": {"numerics", "results", "assessment", "io", "report", "jobs", "camplat_ident"},
+    "cli": {"numerics", "results", "io", "report", "jobs", "pipeline", "camplat_ident"},
+    "camplat_ident": {"numerics", "results", "pipeline"},
+}
+
+
+def _modules() -> list[tuple[str, Path]]:
+    found = []
+    for package in ("camplat_ident", "cli"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            found.append((".".join(parts), path))
+    return found
+
+
+MODULES = dict(_modules())
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    test = node.test
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def _imports(path: Path) -> Iterator[tuple[str, str | None, bool, int]]:
+    """(module, name or None, under TYPE_CHECKING, line) of each camplat_ident/cli import."""
+
+    def visit(node: ast.AST, typing_only: bool) -> Iterator[tuple[str, str | None, bool, int]]:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and _is_type_checking(child):
+                for stmt in child.body:
+                    yield from visit_one(stmt, True)
+                for stmt in child.orelse:
+                    yield from visit_one(stmt, typing_only)
+            else:
+                yield from visit_one(child, typing_only)
+
+    def visit_one(node: ast.AST, typing_only: bool) -> Iterator[tuple[str, str | None, bool, int]]:
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, None, typing_only, node.lineno
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:
+                yield node.module, alias.name, typing_only, node.lineno
+        yield from visit(node, typing_only)
+
+    yield from visit(ast.parse(path.read_text(encoding="utf-8")), False)
+
+
+def _targets(module: str, name: str | None) -> str | None:
+    """The project module an import reaches (``from a import b`` reaches a.b if that is one)."""
+    if module.split(".")[0] not in ("camplat_ident", "cli"):
+        return None
+    if name is not None and f"{module}.{name}" in MODULES:
+        return f"{module}.{name}"
+    return module
+
+
+def _violations(module: str, path: Path) -> list[str]:
+    layer = _layer(module)
+    found = []
+    for imported, name, typing_only, line in _imports(path):
+        target = _targets(imported, name)
+        if target is None or target == module:
+            continue
+        where = f"{path.name}:{line} imports {target}"
+        other = _layer(target)
+        if layer == "io":
+            ok = other == "io" or target in IO_RECORDS
+        elif layer == "results" and typing_only:
+            ok = other in {"numerics", "io"}  # annotations may name io's records (LogInfo)
+        else:
+            ok = other == layer or other in ALLOWED[layer]
+        if not ok:
+            found.append(f"{where} ({layer} -> {other})")
+        private = (
+            name is not None
+            and name.startswith("_")
+            and not name.endswith("__")  # __version__ is public
+            and target == imported
+        )
+        package = target.rsplit(".", 1)[0] if target.count(".") > 1 else target
+        if private and not module.startswith(package):
+            found.append(f"{where}: the private name {name} from outside its package")
+    return found
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_imports_point_down(module: str) -> None:
+    assert _violations(module, MODULES[module]) == []
+
+
+def test_the_rule_sees_an_upward_import(tmp_path: Path) -> None:
+    """The check itself: io importing the pipeline, lazily and typing-only, is caught."""
+    bad = tmp_path / "bad.py"
+    bad.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n"
+        "    from camplat_ident.pipeline import AnalysisResult\n"
+        "def f():\n"
+        "    from camplat_ident import kernel\n"
+        "    from camplat_ident.analysis import _Updates\n",
+        encoding="utf-8",
+    )
+    found = _violations("camplat_ident.io.bad", bad)
+    assert len(found) == 4, found
+    assert "io -> pipeline" in found[0]
+    assert "io -> numerics" in found[1]
+    assert "io -> assessment" in found[2]
+    assert "private name _Updates" in found[3]
