@@ -26,7 +26,7 @@ from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
 from camplat_ident.model import PARAMETER_NAMES, OffsetModel
-from camplat_ident.pipeline import AnalysisResult
+from camplat_ident.results import AnalysisResult
 
 MAX_TRAJECTORY_ROWS = 50_000  # CSV formatting costs ~20 us a row: decimate beyond this
 RESULTS_TOPIC = "/camplat_ident/estimates"
@@ -200,7 +200,7 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
             t = seg.t_start_s + index * seg.axis.sample_time_s
             stamps.append(np.round(t * 1e9).astype(np.int64))
             logs.append(stamps[-1])
-        cols.append(m.estimate_columns(out))
+        cols.append(m.estimate_columns(out, seg.replay.columns))
         resets.append(out[:, kernel.OUT_RESETS].astype(np.int64))
     stamp = np.concatenate(stamps)
     columns = [np.ascontiguousarray(np.concatenate(c)) for c in zip(*cols, strict=True)]
