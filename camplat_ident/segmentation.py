@@ -129,8 +129,8 @@ from scipy.special import ndtr, stdtrit
 
 from camplat_ident._jit import jit
 from camplat_ident.errors import DataError, OptionError
-from camplat_ident.estimation.batch import choose_cutoff, encoder_quantum
-from camplat_ident.fit import acceleration_at, filtfilt_bounded, gradient, velocity_at
+from camplat_ident.estimation.batch import choose_cutoff, encoder_quantum, regressor_row
+from camplat_ident.fit import filtfilt_bounded, gradient
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -546,19 +546,6 @@ def _rest_distance(moving: BoolArray, out: NDArray[np.int32]) -> None:
 
 
 @jit
-def _row(
-    phi: FloatArray, sgn: FloatArray, g: FloatArray, gs: FloatArray, k: int, h: float, w: FloatArray
-) -> None:
-    """Regressor row k: acceleration, velocity (central differences of the filtered angle),
-    the filtered sgn(v), cos(phi) and sin(phi)."""
-    w[0] = acceleration_at(phi, k, h)
-    w[1] = velocity_at(phi, k, h)
-    w[2] = sgn[k]
-    w[3] = g[k]
-    w[4] = gs[k]
-
-
-@jit
 def _block_sums(
     phi: FloatArray,
     sgn: FloatArray,
@@ -580,7 +567,7 @@ def _block_sums(
         if not use[k]:
             continue
         b = k // block
-        _row(phi, sgn, g, gs, k, h, w)
+        regressor_row(phi, sgn, g, gs, k, k, h, w)
         yk = y[k]
         for i in range(N_COL):
             c[b, i] += w[i] * yk
@@ -611,7 +598,7 @@ def _window_rows(
             X[r, :] = 0.0
             yv[r] = 0.0
             continue
-        _row(phi, sgn, g, gs, k, h, w)
+        regressor_row(phi, sgn, g, gs, k, k, h, w)
         X[r, :] = w
         yv[r] = y[k]
 

@@ -462,7 +462,7 @@ def _ranks(use: BoolArray, starts: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 @jit
-def _row(
+def regressor_row(
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
@@ -528,7 +528,7 @@ def _normal_equations(
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
-        _row(phi, sgn, g, gs, r, k, h, w)
+        regressor_row(phi, sgn, g, gs, r, k, h, w)
         r += 1
         _accumulate(w, w, y[k], A, b, sq)
     return r
@@ -613,7 +613,7 @@ def _iv_normal_equations(
             ph = k - start
             if ph < 3 or ph >= window - 3:
                 continue
-            _row(phi, sgn, g, gs, rr, k, h, w)
+            regressor_row(phi, sgn, g, gs, rr, k, h, w)
             _instrument_row(sim, ph, h, offset_cos, z)
             _accumulate(w, z, y[k], A, b, sq)
     return True
@@ -708,7 +708,7 @@ def _ls_scores(
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
-        _row(phi, sgn, g, gs, r, k, h, w)
+        regressor_row(phi, sgn, g, gs, r, k, h, w)
         e = y[k]
         for i in range(m):
             e -= w[i] * p[i]
@@ -773,7 +773,7 @@ def _iv_scores(
             ph = k - start
             if ph < 3 or ph >= window - 3:
                 continue
-            _row(phi, sgn, g, gs, rr, k, h, w)
+            regressor_row(phi, sgn, g, gs, rr, k, h, w)
             _instrument_row(sim, ph, h, offset_cos, z)
             e = y[k]
             for i in range(m):
