@@ -36,7 +36,7 @@ from benchmarks.bench_ingest import CACHE, _log
 
 def _columns(minutes: float) -> tuple[Path, Path, float, float, bool, float]:
     """Paths of the cached angle and current, T, km, offset_cos, saturation level."""
-    from camplat_ident.analysis import data_options
+    from camplat_ident.analysis.assess import data_options
     from camplat_ident.model import OffsetModel
     from camplat_ident.pipeline import AnalyzeOptions, load_log
 

@@ -17,9 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from camplat_ident.experiment import ExperimentOptions, load_config, run_experiment
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
-from camplat_ident.simlog import write_experiment
+from camplat_ident.simulation.experiment import ExperimentOptions, load_config, run_experiment
+from camplat_ident.simulation.log import write_experiment
 
 
 def _median_seconds(run: object, repeats: int) -> float:

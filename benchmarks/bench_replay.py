@@ -18,7 +18,7 @@ import numpy as np
 
 from benchmarks.numpy_pipeline import numpy_replay
 from camplat_ident import AxisConstants, EstimatorOptions, replay
-from camplat_ident.simulate import (
+from camplat_ident.simulation.closed_loop import (
     BUILTIN_CONFIGS,
     BUILTIN_KM_NM_PER_A,
     paper_reference,

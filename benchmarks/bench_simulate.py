@@ -18,9 +18,9 @@ from pathlib import Path
 
 from mcap_ros2.writer import Writer
 
-from camplat_ident.experiment import ExperimentOptions, load_config, run_experiment
 from camplat_ident.io import messages as m
-from camplat_ident.simlog import write_experiment
+from camplat_ident.simulation.experiment import ExperimentOptions, load_config, run_experiment
+from camplat_ident.simulation.log import write_experiment
 
 
 def _stock_write(exp_slice: dict[str, list[dict[str, object]]]) -> float:

@@ -19,24 +19,22 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from camplat_ident._memory import return_freed_memory
-from camplat_ident.align import (
+from camplat_ident.analysis.align import (
     SampleStamps,
     clean_signal,
     estimate_sample_time,
     split_at_gaps,
     to_grid,
 )
-from camplat_ident.analysis import (
+from camplat_ident.analysis.assess import (
     FREE_RUN_WINDOW_S,
     assess_segment,
     data_options,
     saturated_samples,
     saturation_level,
 )
-from camplat_ident.configurations import group as group_configurations
-from camplat_ident.defaults import MAX_KEPT_ROWS
-from camplat_ident.errors import DataError, OptionError
-from camplat_ident.fit import (
+from camplat_ident.analysis.configurations import group as group_configurations
+from camplat_ident.analysis.fit import (
     benchmark_force_error,
     benchmark_simulation_error,
     compare_windows,
@@ -45,6 +43,8 @@ from camplat_ident.fit import (
     torque_fit,
     window_starts,
 )
+from camplat_ident.defaults import MAX_KEPT_ROWS
+from camplat_ident.errors import DataError, OptionError
 from camplat_ident.io.mcap_read import (
     LogInfo,
     expand_logs,
@@ -103,7 +103,7 @@ class AnalyzeOptions:
     joints: tuple[str, ...] = ()
     joint_km: tuple[tuple[str, float], ...] = ()  # (joint, km) pairs: km per joint
     # where segments begin (--split): "auto" also at rests and parameter changes
-    # (camplat_ident.segmentation), "gaps" at message gaps and metadata times only, "none"
+    # (camplat_ident.analysis.segmentation), "gaps" at message gaps and metadata times only, "none"
     # nowhere (one segment per log; gaps become dropped samples)
     split: str = "auto"
 
@@ -250,9 +250,9 @@ class _Piece:
 
 
 def _split_piece(piece: _Piece, km: float, T: float, warnings: list[str]) -> list[_Piece]:
-    """A piece cut at its rests and parameter changes (:mod:`camplat_ident.segmentation`);
+    """A piece cut at its rests and parameter changes (:mod:`camplat_ident.analysis.segmentation`);
     the rests are dropped."""
-    from camplat_ident.segmentation import find_splits, segment_ranges
+    from camplat_ident.analysis.segmentation import find_splits, segment_ranges
 
     splits = find_splits(fill_nan(piece.angle), fill_nan(piece.current), T, km)
     if not splits:

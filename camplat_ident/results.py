@@ -4,8 +4,8 @@ the whole result of ``analyze``.
 These records are what the pipeline returns and what the report and the outputs read. They
 import only the numerics and their records (model, online, estimation, stability, align),
 never io, report, pipeline or the command line, so every layer above the numerics can use
-them. Their old homes (``camplat_ident.analysis.SegmentAnalysis``,
-``camplat_ident.configurations.Configuration``, ``camplat_ident.pipeline.AnalysisResult``
+them. Their old homes (``camplat_ident.analysis.assess.SegmentAnalysis``,
+``camplat_ident.analysis.configurations.Configuration``, ``camplat_ident.pipeline.AnalysisResult``
 and ``LogFacts``) still import them from here.
 """
 
@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from camplat_ident.align import SampleStamps
+from camplat_ident.analysis.align import SampleStamps
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation.batch import BatchEstimate
 from camplat_ident.model import AxisConstants, OffsetModel, linear_state_space
@@ -36,7 +36,10 @@ Bounds = dict[str, tuple[float, float] | None]
 
 @dataclass(frozen=True)
 class SegmentAnalysis:
-    """The analysis of one segment of a log (:mod:`camplat_ident.analysis` has the bounds rule)."""
+    """The analysis of one segment of a log.
+
+    :mod:`camplat_ident.analysis.assess` has the bounds rule.
+    """
 
     label: str
     log: str

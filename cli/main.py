@@ -104,7 +104,7 @@ def demo(
     truth.
     """
     _at_least(duration, 1.0, "--duration")
-    from camplat_ident.demo import run_demo
+    from camplat_ident.simulation.demo import run_demo
 
     _compile_notice(False)
     try:
@@ -149,8 +149,13 @@ def simulate(
     ] = 0.0,
 ) -> None:
     """Write a synthetic log of the paper's closed-loop experiment (sec. VII) as MCAP."""
-    from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
-    from camplat_ident.simlog import write_experiment
+    from camplat_ident.simulation.experiment import (
+        ExperimentOptions,
+        load_bounds,
+        load_config,
+        run_experiment,
+    )
+    from camplat_ident.simulation.log import write_experiment
 
     if noise not in ("default", "none"):
         raise typer.BadParameter(f"{noise!r}: use default or none", param_hint="--noise")
@@ -297,9 +302,9 @@ def analyze(
 ) -> None:
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
     figures, summary and bounds."""
-    from camplat_ident.experiment import OFFSET_MODELS
     from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
     from camplat_ident.report.outputs import write_outputs
+    from camplat_ident.simulation.experiment import OFFSET_MODELS
 
     if offset_model not in OFFSET_MODELS:
         raise typer.BadParameter(
@@ -702,7 +707,7 @@ def check_bounds(
 
     if rate is not None:
         _at_least(rate, 1e-9, "--rate")
-    from camplat_ident.experiment import load_bounds_file
+    from camplat_ident.simulation.experiment import load_bounds_file
     from camplat_ident.stability import certify
 
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from camplat_ident import AxisConstants, PlantParams
-from camplat_ident.simulate import (
+from camplat_ident.simulation.closed_loop import (
     BUILTIN_KM_NM_PER_A,
     SimulationResult,
     TruePlant,

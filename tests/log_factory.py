@@ -10,7 +10,12 @@ import numpy as np
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from camplat_ident.experiment import Experiment, ExperimentOptions, load_config, run_experiment
+from camplat_ident.simulation.experiment import (
+    Experiment,
+    ExperimentOptions,
+    load_config,
+    run_experiment,
+)
 
 FLOAT64 = "float64 data\n"
 DYNAMIC = (

@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from benchmarks import axis_sweep
-from camplat_ident.align import Grid, _fit_sample_time, estimate_sample_time, to_grid
+from camplat_ident.analysis.align import Grid, _fit_sample_time, estimate_sample_time, to_grid
 from camplat_ident.errors import DataError
 
 

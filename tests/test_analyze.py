@@ -14,9 +14,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
 from camplat_ident.pipeline import AnalysisResult, AnalyzeOptions, analyze_logs
-from camplat_ident.simlog import write_experiment
+from camplat_ident.simulation.experiment import (
+    ExperimentOptions,
+    load_bounds,
+    load_config,
+    run_experiment,
+)
+from camplat_ident.simulation.log import write_experiment
 from cli.main import app
 from tests import log_factory as lf
 from tests.mcap_decode import decode_topics
@@ -252,7 +257,7 @@ def test_cold_start_and_compare_windows() -> None:
     """Fig. 2's cold start begins at the default initial guess, as the online object does;
     the compare windows are simulated with the online estimate at their first sample."""
     from camplat_ident import kernel
-    from camplat_ident.fit import compare_windows
+    from camplat_ident.analysis.fit import compare_windows
     from camplat_ident.options import EstimatorOptions
 
     result = analyze_logs([SAMPLE])
@@ -383,7 +388,7 @@ def test_encodings_and_selectors(tmp_path: Path, writer: object, angle: str, cur
 
 
 def run_sim_replay(exp: object) -> float:
-    from camplat_ident.analysis import assess_segment
+    from camplat_ident.analysis.assess import assess_segment
     from camplat_ident.pipeline import AnalyzeOptions
 
     seg = exp.segments[0]  # type: ignore[attr-defined]

@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner, Result
 
 from camplat_ident import EstimatorOptions, replay
-from camplat_ident.analysis import SATURATION_FRACTION, data_options
+from camplat_ident.analysis.assess import SATURATION_FRACTION, data_options
 from camplat_ident.errors import CamplatError
 from camplat_ident.io.mcap_read import read_info
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs

@@ -11,7 +11,12 @@ import pytest
 from scipy import signal
 
 from camplat_ident.estimation import batch as bt
-from camplat_ident.experiment import ExperimentOptions, SegmentConfig, load_config, run_experiment
+from camplat_ident.simulation.experiment import (
+    ExperimentOptions,
+    SegmentConfig,
+    load_config,
+    run_experiment,
+)
 
 KM = 0.1
 T = 1e-3
@@ -50,7 +55,7 @@ def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
     """The compiled normal equations against np.linalg.lstsq of the explicit regressor, built
     here from the whole-signal filtering (held current, zero-phase filtered angle, current,
     sgn(v) and cos(phi); the fit's mask)."""
-    from camplat_ident.fit import filtfilt_bounded
+    from camplat_ident.analysis.fit import filtfilt_bounded
 
     angle, current, _ = _run("4c", 2, 10.0, noise=True)
     cutoff, floor = bt.choose_cutoff(angle, T)
@@ -121,7 +126,7 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     """batch_estimate filters sgn(v) and cos(phi) block by block and keeps them at the fitted
     samples only; that equals filtfilt of the whole columns bit for bit (a log of several
     filter blocks), and the streamed Welch spectrum equals scipy's."""
-    from camplat_ident.fit import FILTER_BLOCK, filtfilt_bounded
+    from camplat_ident.analysis.fit import FILTER_BLOCK, filtfilt_bounded
 
     exp = run_experiment(
         [load_config("2c")], ExperimentOptions(duration_s=3.5 * FILTER_BLOCK / 1000.0, seed=8)

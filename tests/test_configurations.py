@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from benchmarks import continuous_logs as cl
-from camplat_ident.configurations import agree
+from camplat_ident.analysis.configurations import agree
 from camplat_ident.errors import OptionError
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 from cli.main import app
@@ -82,7 +82,7 @@ def test_labels_name_configurations_and_disagreement_is_reported(logs: Logs) -> 
     merged."""
     import dataclasses
 
-    from camplat_ident.configurations import group
+    from camplat_ident.analysis.configurations import group
 
     paths, _ = logs
     result = analyze_logs(paths, AnalyzeOptions(km=0.1, labels=("light", "heavy")))
@@ -105,7 +105,12 @@ def test_several_joints(tmp_path: Path) -> None:
     """--joint all on a JointState log of two moving joints (each the paper's experiment, 2c
     and 4c, with its own km): each joint its own segments, configurations and bounds tables
     [JOINT.LABEL], which simulate --bounds reads as labels JOINT.LABEL."""
-    from camplat_ident.experiment import ExperimentOptions, load_bounds, load_config, run_experiment
+    from camplat_ident.simulation.experiment import (
+        ExperimentOptions,
+        load_bounds,
+        load_config,
+        run_experiment,
+    )
     from tests import log_factory as lf
 
     runs = {

@@ -90,7 +90,7 @@ def test_report_reads_as_a_linear_axis(emps_report: Path) -> None:
 
 def test_benchmark_procedure_reproduces_the_published_errors() -> None:
     """benchmark_force_error with the published parameters gives the published 4.08/5.98 %."""
-    from camplat_ident.fit import benchmark_force_error
+    from camplat_ident.analysis.fit import benchmark_force_error
 
     p = np.array(list(REFERENCE.values()))
     for name, published in (
@@ -106,7 +106,7 @@ def test_benchmark_simulation_error_of_the_published_parameters() -> None:
     """The nonlinear benchmark's EMPS metric: free-run simulation of the published model with
     vir as the input after a 20-sample initialisation, position RMS error 8.40 mm on the
     pulses run (our own simulation; about 8.4 mm as the issue measured it independently)."""
-    from camplat_ident.fit import benchmark_simulation_error
+    from camplat_ident.analysis.fit import benchmark_simulation_error
 
     js = decode_topics(SAMPLES / "emps_validation.mcap")["/camplat/joint_states"]
     p = np.array(list(REFERENCE.values()))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from camplat_ident import fit
+from camplat_ident.analysis import fit
 
 
 @pytest.mark.parametrize("n", [31, 1000, fit.FILTER_BLOCK, fit.FILTER_BLOCK + 1, 200_003])

@@ -31,7 +31,6 @@ from camplat_ident import (
     replay,
 )
 from camplat_ident.errors import DataError, OptionError
-from camplat_ident.experiment import load_bounds_file, load_config
 from camplat_ident.model import (
     OffsetModel,
     PlantParams,
@@ -39,14 +38,15 @@ from camplat_ident.model import (
     theta_from_params,
     theta_size,
 )
-from camplat_ident.plant import plant_step
-from camplat_ident.simulate import (
+from camplat_ident.simulation.closed_loop import (
     SensorOptions,
     SimulationResult,
     TruePlant,
     paper_reference,
     simulate_closed_loop,
 )
+from camplat_ident.simulation.experiment import load_bounds_file, load_config
+from camplat_ident.simulation.plant import plant_step
 from cli.main import app
 from tests.conftest import AXIS
 

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.linalg
 
 from camplat_ident.estimation.kalman import discrete_model, kalman_predict_step, model_entries
-from camplat_ident.simulate import SimulationResult
+from camplat_ident.simulation.closed_loop import SimulationResult
 from tests.conftest import AXIS, TRUTH_2C
 
 

@@ -16,6 +16,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 NUMERICS = {
+    "camplat_ident.analysis",  # the subpackages' __init__: docstrings only
+    "camplat_ident.simulation",
     "camplat_ident._jit",
     "camplat_ident.errors",
     "camplat_ident.defaults",
@@ -24,20 +26,20 @@ NUMERICS = {
     "camplat_ident.control",
     "camplat_ident.kernel",
     "camplat_ident.online",
-    "camplat_ident.plant",
-    "camplat_ident.simulate",
-    "camplat_ident.fit",
-    "camplat_ident.align",
+    "camplat_ident.simulation.plant",
+    "camplat_ident.simulation.closed_loop",
+    "camplat_ident.analysis.fit",
+    "camplat_ident.analysis.align",
     "camplat_ident.stability",
-    "camplat_ident.segmentation",
+    "camplat_ident.analysis.segmentation",
 }
 RESULTS = {"camplat_ident.results"}
-ASSESSMENT = {"camplat_ident.analysis", "camplat_ident.configurations"}
+ASSESSMENT = {"camplat_ident.analysis.assess", "camplat_ident.analysis.configurations"}
 JOBS = {
-    "camplat_ident.simlog",
+    "camplat_ident.simulation.log",
     "camplat_ident.importer",
-    "camplat_ident.experiment",
-    "camplat_ident.demo",
+    "camplat_ident.simulation.experiment",
+    "camplat_ident.simulation.demo",
     "camplat_ident.history",
     "camplat_ident.fleet",
     "camplat_ident._memory",
@@ -175,7 +177,7 @@ def test_the_rule_sees_an_upward_import(tmp_path: Path) -> None:
         "    from camplat_ident.pipeline import AnalysisResult\n"
         "def f():\n"
         "    from camplat_ident import kernel\n"
-        "    from camplat_ident.analysis import _Updates\n",
+        "    from camplat_ident.analysis.assess import _Updates\n",
         encoding="utf-8",
     )
     found = _violations("camplat_ident.io.bad", bad)

@@ -7,7 +7,7 @@ import pytest
 
 from benchmarks.numpy_pipeline import numpy_replay
 from camplat_ident import BoundsOptions, EstimatorOptions, replay
-from camplat_ident.simulate import SimulationResult
+from camplat_ident.simulation.closed_loop import SimulationResult
 from tests.conftest import AXIS
 
 TIGHT = BoundsOptions(

@@ -19,7 +19,7 @@ from camplat_ident import (
     kernel,
     replay,
 )
-from camplat_ident.simulate import (
+from camplat_ident.simulation.closed_loop import (
     BUILTIN_CONFIGS,
     SensorOptions,
     SimulationResult,

@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from camplat_ident import AxisConstants, EstimatorOptions, replay
-from camplat_ident.align import message_slots, to_grid
+from camplat_ident.analysis.align import message_slots, to_grid
 from camplat_ident.io.selectors import Selector, SelectorError, Step, parse_selector
 
 identifier = st.from_regex(r"[a-z_][a-z0-9_]{0,8}", fullmatch=True)

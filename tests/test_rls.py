@@ -24,7 +24,7 @@ from camplat_ident.estimation.rls import (
     theta_bounds_from_p_bounds,
 )
 from camplat_ident.model import theta_from_params
-from camplat_ident.simulate import SimulationResult
+from camplat_ident.simulation.closed_loop import SimulationResult
 from tests.conftest import AXIS
 
 

@@ -1,4 +1,4 @@
-"""camplat_ident.segmentation on the independent continuous-log generator.
+"""camplat_ident.analysis.segmentation on the independent continuous-log generator.
 
 benchmarks/continuous_logs.py shares no code with camplat_ident; its simulated angle and
 current (1 kHz, uniformly sampled) go straight into find_splits. Seeds 0-4 only (the ones the
@@ -26,8 +26,7 @@ from benchmarks.continuous_logs import (
     three_logs,
     truth,
 )
-from camplat_ident.errors import DataError, OptionError
-from camplat_ident.segmentation import (
+from camplat_ident.analysis.segmentation import (
     Split,
     SplitOptions,
     _still_mask,
@@ -35,6 +34,7 @@ from camplat_ident.segmentation import (
     rest_thresholds,
     segment_ranges,
 )
+from camplat_ident.errors import DataError, OptionError
 
 PHASE_S = 25.0
 REST_S = 5.0

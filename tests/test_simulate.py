@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 
 from camplat_ident import kernel
 from camplat_ident.errors import DataError, OptionError
-from camplat_ident.experiment import (
+from camplat_ident.options import BoundsOptions
+from camplat_ident.simulation.experiment import (
     Experiment,
     ExperimentOptions,
     load_bounds,
@@ -19,8 +20,7 @@ from camplat_ident.experiment import (
     reference_profile,
     run_experiment,
 )
-from camplat_ident.options import BoundsOptions
-from camplat_ident.simlog import write_experiment
+from camplat_ident.simulation.log import write_experiment
 from cli.main import app
 from tests.mcap_decode import decode_topics, truth_metadata
 

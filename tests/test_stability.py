@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from camplat_ident.control import controller_gains, desired_polynomial
 from camplat_ident.model import AxisConstants, PlantParams
 from camplat_ident.options import BoundsOptions, ControlOptions, EstimatorOptions, KalmanOptions
-from camplat_ident.simulate import SensorOptions, TruePlant, simulate_closed_loop
+from camplat_ident.simulation.closed_loop import SensorOptions, TruePlant, simulate_closed_loop
 from camplat_ident.stability import (
     certify,
     closed_loop,
@@ -162,7 +162,7 @@ def test_analyze_certifies_each_segments_bounds(tmp_path: Path) -> None:
     assert (
         "stability of the recommended bounds: <b>certified</b>" in (out / "report.html").read_text()
     )
-    from camplat_ident.analysis import bounds_certificate
+    from camplat_ident.analysis.assess import bounds_certificate
 
     wide = bounds_certificate("x", {"J": (1e-5, 1.0), "d": (0.0, 0.1)}, 1e-3)
     assert wide is not None and not wide.certified
@@ -171,7 +171,7 @@ def test_analyze_certifies_each_segments_bounds(tmp_path: Path) -> None:
 
 def test_certified_bounds_round_trip_through_a_ros2_parameter_file(tmp_path: Path) -> None:
     """check-bounds --export writes what simulate --bounds (load_bounds) reads back."""
-    from camplat_ident.experiment import load_bounds
+    from camplat_ident.simulation.experiment import load_bounds
 
     sample = Path(__file__).resolve().parent.parent / "reports" / "paper_2c_4c" / "bounds.toml"
     params = tmp_path / "gimbal.yaml"

@@ -42,7 +42,7 @@ def test_the_lazy_names_resolve() -> None:
 PROBE = """
 import numpy as np
 from camplat_ident import _jit
-from camplat_ident.fit import velocity_at
+from camplat_ident.analysis.fit import velocity_at
 said = []
 _jit.announce_compiling(said.append, "compiling")
 velocity_at(np.arange(5.0), 2, 0.5)

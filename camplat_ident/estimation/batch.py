@@ -52,14 +52,14 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from camplat_ident._jit import jit
-from camplat_ident.errors import OptionError
-from camplat_ident.fit import (
+from camplat_ident.analysis.fit import (
     FILTER_BLOCK,
     acceleration_at,
     filtfilt_bounded,
     free_run_windows,
     velocity_at,
 )
+from camplat_ident.errors import OptionError
 from camplat_ident.model import PARAMETER_NAMES
 
 FloatArray = NDArray[np.float64]

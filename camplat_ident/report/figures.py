@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident.analysis import (
+from camplat_ident.analysis.assess import (
     FIGURE_POINTS,
     PARAMS,
     RAMP_RATE_RAD_S,

@@ -12,7 +12,7 @@ from html import escape
 from typing import Any
 
 from camplat_ident import __version__
-from camplat_ident.analysis import BOUNDS_RULE
+from camplat_ident.analysis.assess import BOUNDS_RULE
 from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
 from camplat_ident.results import AnalysisResult
@@ -87,7 +87,7 @@ def _all_warnings(result: AnalysisResult) -> list[str]:
 def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
     """The engineer's summary per configuration: what was identified, how far to trust it,
     what to do next."""
-    from camplat_ident.configurations import group
+    from camplat_ident.analysis.configurations import group
 
     units, names = _units_names(linear)
     builtin = {"2c", "4c"}

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
-from camplat_ident.analysis import BOUNDS_RULE
+from camplat_ident.analysis.assess import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
@@ -63,7 +63,7 @@ def _toml_key(label: str) -> str:
 
 def bounds_toml(result: AnalysisResult) -> str:
     """bounds.toml in the form ``simulate --bounds`` reads: one table per configuration (the
-    hull of its segments' bounds; :mod:`camplat_ident.configurations`)."""
+    hull of its segments' bounds; :mod:`camplat_ident.analysis.configurations`)."""
     lines = [
         f"# Recommended plant-parameter bounds from camplat-ident {__version__}.",
         "# Made by: " + result.command.replace("\n", " "),
@@ -85,7 +85,7 @@ def bounds_toml(result: AnalysisResult) -> str:
     ]
     configs = result.configurations
     if not configs:  # a result made by hand: one configuration per label
-        from camplat_ident.configurations import group
+        from camplat_ident.analysis.configurations import group
 
         configs = tuple(group(result.segments, [True] * len(result.segments))[0])
     for config in configs:

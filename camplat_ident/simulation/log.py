@@ -10,9 +10,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import __version__, kernel
-from camplat_ident.experiment import Experiment
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
+from camplat_ident.simulation.experiment import Experiment
 
 METADATA_NAME = "camplat_ident"
 LOG_LATENCY_NS = 200_000

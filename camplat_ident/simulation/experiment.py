@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
 from camplat_ident.options import BoundsOptions, EstimatorOptions
-from camplat_ident.simulate import (
+from camplat_ident.simulation.closed_loop import (
     BUILTIN_CONFIGS,
     BUILTIN_KM_NM_PER_A,
     SensorOptions,

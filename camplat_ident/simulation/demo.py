@@ -5,7 +5,7 @@ from __future__ import annotations
 from camplat_ident.errors import OptionError
 from camplat_ident.model import AxisConstants
 from camplat_ident.online import replay
-from camplat_ident.simulate import (
+from camplat_ident.simulation.closed_loop import (
     BUILTIN_CONFIGS,
     BUILTIN_KM_NM_PER_A,
     paper_reference,

@@ -41,15 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident.defaults import MAX_KEPT_ROWS
-from camplat_ident.errors import OptionError
-from camplat_ident.estimation.batch import (
-    BatchEstimate,
-    BatchOptions,
-    batch_estimate,
-    encoder_quantum,
-)
-from camplat_ident.fit import (
+from camplat_ident.analysis.fit import (
     benchmark_force_error,
     compare_windows,
     free_run_fit,
@@ -60,6 +52,14 @@ from camplat_ident.fit import (
     torque_fit,
     velocities,
     window_starts,
+)
+from camplat_ident.defaults import MAX_KEPT_ROWS
+from camplat_ident.errors import OptionError
+from camplat_ident.estimation.batch import (
+    BatchEstimate,
+    BatchOptions,
+    batch_estimate,
+    encoder_quantum,
 )
 from camplat_ident.model import (
     AxisConstants,
@@ -237,8 +237,8 @@ def friction_points(
 ) -> dict[str, Any]:
     """The samples of Fig. 3c: km*I over the angle at constant velocity, per direction.
 
-    ``smoothed``: :func:`camplat_ident.fit.smoothed_signals`. Constant velocity is
-    :func:`camplat_ident.fit.steady_directions`. Returns ``phi_range`` (of all samples),
+    ``smoothed``: :func:`camplat_ident.analysis.fit.smoothed_signals`. Constant velocity is
+    :func:`camplat_ident.analysis.fit.steady_directions`. Returns ``phi_range`` (of all samples),
     ``index`` and ``phi`` (every few of the steady samples, for tau_d_hat) and, per direction
     (+1, -1) driven at constant speed in 50 samples or more, ``sign``, ``speed`` (median |v|),
     ``phi`` and ``torque`` at up to ``max_points`` of its samples.

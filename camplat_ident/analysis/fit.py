@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from camplat_ident._jit import jit
-from camplat_ident.plant import plant_step
+from camplat_ident.simulation.plant import plant_step
 
 FloatArray = NDArray[np.float64]
 

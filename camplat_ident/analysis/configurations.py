@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from camplat_ident.analysis import bounds_certificate
+from camplat_ident.analysis.assess import bounds_certificate
 from camplat_ident.errors import OptionError
 from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.results import Bounds, Configuration, Member, SegmentAnalysis
