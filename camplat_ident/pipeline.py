@@ -59,7 +59,13 @@ from camplat_ident.io.messages import JOINT_NAME, JOINT_STATES_TOPIC, REFERENCE_
 from camplat_ident.io.selectors import Selector, SelectorError, parse_selector
 from camplat_ident.model import PARAMETER_NAMES, AxisConstants, OffsetModel
 from camplat_ident.options import BoundsOptions, EstimatorOptions, RlsOptions
-from camplat_ident.results import AnalysisResult, LogFacts, SegmentAnalysis
+from camplat_ident.results import (
+    AnalysisResult,
+    LogFacts,
+    SegmentAnalysis,
+    ValidationRow,
+    ValidationTrace,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -546,15 +552,15 @@ def _analyze_one(
         seg = assess_segment(
             piece.label or "",
             str(path),
-            piece.time_s,
-            piece.angle,
-            piece.current,
-            piece.reference,
-            AxisConstants(km, T),
-            est_opts,
-            piece.truth,
-            {"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
-            opts.max_rows,
+            time_s=piece.time_s,
+            angle_rad=piece.angle,
+            current_a=piece.current,
+            reference_rad=piece.reference,
+            axis=AxisConstants(km, T),
+            options=est_opts,
+            truth=piece.truth,
+            facts={"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
+            max_rows=opts.max_rows,
         )
         seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)
         if piece.dropped:
@@ -753,13 +759,13 @@ def _analyze_joints(
 
 def _validate(
     path: Path, opts: AnalyzeOptions, segments: list[SegmentAnalysis], say: Callable[[str], None]
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+) -> tuple[list[ValidationRow], list[ValidationTrace]]:
     """Each analysed segment's parameters, the replay's and the batch fit's (``parameters_from``
     "LABEL (batch)"), applied to every piece of a validation log: the rows of
     ``AnalysisResult.validation`` and the compare windows (``validation_windows``)."""
     _, pieces, km, T = _read_log(path, dataclasses.replace(opts, labels=()), say)
-    rows = []
-    traces = []
+    rows: list[ValidationRow] = []
+    traces: list[ValidationTrace] = []
     sources = []
     for seg in segments:
         sources.append((seg.label, seg, seg.parameters("replay")))
@@ -786,32 +792,24 @@ def _validate(
                 length,
             )
             segment = piece.label or f"segment-{i + 1}"
-            traces.append(
-                {
-                    "parameters_from": source,
-                    "log": str(path),
-                    "segment": segment,
-                    "windows": windows,
-                }
-            )
+            traces.append(ValidationTrace(source, str(path), segment, tuple(windows)))
             rows.append(
-                {
-                    "parameters_from": source,
-                    "log": str(path),
-                    "segment": segment,
-                    "t_start_s": float(piece.time_s[0]),
-                    "t_end_s": float(piece.time_s[-1]),
-                    "relative_force_error": benchmark_force_error(
+                ValidationRow(
+                    parameters_from=source,
+                    log=str(path),
+                    segment=segment,
+                    t_start_s=float(piece.time_s[0]),
+                    t_end_s=float(piece.time_s[-1]),
+                    relative_force_error=benchmark_force_error(
                         p, km, piece.angle, piece.current, T, offset_cos
                     ),
-                    "relative_torque_error": torque["relative_torque_error"],
-                    "free_run_rms_error": free["free_run_rms_error"],
-                    # the benchmark's own metric: the whole log simulated after 20 samples
-                    "simulation_rms_error": benchmark_simulation_error(
+                    relative_torque_error=torque.relative_torque_error,
+                    free_run_rms_error=free.free_run_rms_error,
+                    simulation_rms_error=benchmark_simulation_error(
                         p, km, piece.angle, piece.current, T, offset_cos
                     ),
-                    "compare_fit_percent": [w["fit_percent"] for w in windows],
-                }
+                    compare_fit_percent=tuple(w.fit_percent for w in windows),
+                )
             )
     return rows, traces
 

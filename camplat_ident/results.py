@@ -11,6 +11,7 @@ and ``LogFacts``) still import them from here.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -19,6 +20,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident.analysis.align import SampleStamps
+from camplat_ident.analysis.fit import (
+    CompareWindow,
+    FreeRunFit,
+    ResidualAutocorrelation,
+    TorqueFit,
+)
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation.batch import BatchEstimate
 from camplat_ident.model import AxisConstants, OffsetModel, linear_state_space
@@ -32,6 +39,146 @@ if TYPE_CHECKING:
 
 FloatArray = NDArray[np.float64]
 Bounds = dict[str, tuple[float, float] | None]
+
+
+@dataclass(frozen=True)
+class SegmentFit:
+    """How well the reported estimate explains its segment (summary.json ``segments[].fit``).
+
+    The one-step error is the RLS's, in the regression form's unit; the torque and free-run
+    measures are :class:`~camplat_ident.analysis.fit.TorqueFit` and
+    :class:`~camplat_ident.analysis.fit.FreeRunFit` of the estimate on the segment; the
+    compare fits are the free-run windows' (each simulated with the online estimate at its
+    start); the benchmark's relative force error is the EMPS benchmark's measure.
+    """
+
+    one_step_rms_error: float
+    one_step_error_unit: str
+    relative_torque_error: float
+    torque_rms_error: float
+    n_samples: int
+    regressor_rms: tuple[float, ...]
+    free_run_rms_error: float
+    free_run_relative_error: float
+    window_s: float
+    n_windows: int
+    compare_fit_percent: tuple[float, ...]
+    benchmark_relative_force_error: float
+
+    @classmethod
+    def of(
+        cls,
+        *,
+        one_step_rms_error: float,
+        one_step_error_unit: str,
+        torque: TorqueFit,
+        free_run: FreeRunFit,
+        compare_fit_percent: tuple[float, ...],
+        benchmark_relative_force_error: float,
+    ) -> SegmentFit:
+        """The record from its parts."""
+        return cls(
+            one_step_rms_error=one_step_rms_error,
+            one_step_error_unit=one_step_error_unit,
+            **dataclasses.asdict(torque),
+            **dataclasses.asdict(free_run),
+            compare_fit_percent=compare_fit_percent,
+            benchmark_relative_force_error=benchmark_relative_force_error,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """summary.json's entry: the fields in order, NaN as None."""
+        return {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in dataclasses.asdict(self).items()
+        }
+
+
+@dataclass(frozen=True)
+class ParameterQuality:
+    """How far one parameter's estimate can be trusted (``segments[].quality.NAME``)."""
+
+    excited: bool  # identifiable: bounds are recommended
+    converged: bool  # moved less than the convergence share in the last quarter
+    relative_std: float | None  # the replay's std over |estimate|
+    batch_relative_std: float | None  # the batch fit's (None: no batch fit)
+    replay_agrees_with_batch: bool | None  # within their uncertainty (None: no batch fit)
+    excitation_ratio: float | None  # its torque over the unexplained torque
+
+
+@dataclass(frozen=True)
+class SegmentQuality:
+    """The replay's updates and the identifiability of each parameter
+    (summary.json ``segments[].quality``: these fields, then one entry per parameter)."""
+
+    n_updates: int  # informative RLS updates
+    update_fraction: float  # of the samples
+    resets: int
+    nonfinite_samples: int
+    both_directions: bool  # the axis moved both ways (needed for tau_c, tau_u)
+    error_correlation_samples: float  # integrated autocorrelation time of the RLS error
+    shift_basis: str  # what the estimate's shift compares (step vs ramp phases, halves)
+    model_error_allowance: float  # the bounds rule's relative model error
+    information_basis: str  # "batch covariance" or "replay"
+    parameters: dict[str, ParameterQuality]  # by name, in the offset model's order
+
+    def summary(self) -> dict[str, Any]:
+        """summary.json's entry."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)[:-1]}
+        out.update({name: dataclasses.asdict(q) for name, q in self.parameters.items()})
+        return out
+
+
+@dataclass(frozen=True)
+class FrictionDirection:
+    """The samples of one direction driven at constant speed (Fig. 3c)."""
+
+    sign: int  # +1 or -1
+    speed: float  # median |v|
+    phi: FloatArray
+    torque: FloatArray  # km*I
+
+
+@dataclass(frozen=True)
+class FrictionPoints:
+    """Fig. 3c's samples: km*I over the angle at constant velocity, per direction."""
+
+    phi_range: tuple[float, float] | None  # of all samples (None: no finite angle)
+    directions: tuple[FrictionDirection, ...]
+    index: NDArray[np.int64]  # every few of the steady samples (for tau_d_hat)
+    phi: FloatArray  # their angle
+
+
+@dataclass(frozen=True)
+class ValidationRow:
+    """One row of ``AnalysisResult.validation`` (summary.json ``validation[]``): a segment's
+    parameters (the replay's or, ``parameters_from`` "LABEL (batch)", the batch fit's)
+    applied to a piece of a --validate log."""
+
+    parameters_from: str
+    log: str
+    segment: str
+    t_start_s: float
+    t_end_s: float
+    relative_force_error: float  # the EMPS benchmark's
+    relative_torque_error: float
+    free_run_rms_error: float
+    simulation_rms_error: float  # the benchmark's: the whole log simulated after 20 samples
+    compare_fit_percent: tuple[float, ...]
+
+    def summary(self) -> dict[str, Any]:
+        """summary.json's entry."""
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class ValidationTrace:
+    """The compare windows of a validation row (validation.png)."""
+
+    parameters_from: str
+    log: str
+    segment: str
+    windows: tuple[CompareWindow, ...]
 
 
 @dataclass(frozen=True)
@@ -53,12 +200,12 @@ class SegmentAnalysis:
     estimate: dict[str, float]
     std: dict[str, float]
     bounds: dict[str, tuple[float, float] | None]
-    fit: dict[str, Any]
-    quality: dict[str, Any]
+    fit: SegmentFit
+    quality: SegmentQuality
     warnings: tuple[str, ...]
     truth: dict[str, float] | None = None
     facts: dict[str, Any] = field(default_factory=dict)
-    friction: dict[str, Any] = field(default_factory=dict)  # see friction_points
+    friction: FrictionPoints | None = None  # Fig. 3c's samples (assess.friction_points)
     batch: BatchEstimate | None = None  # the batch reference estimate (None: none possible)
     certificate: Certificate | None = None  # the stability check of the recommended bounds
     stamps: SampleStamps | None = None  # the samples' exact stamps and log times (ns)
@@ -67,8 +214,8 @@ class SegmentAnalysis:
     cold_start: ReplayResult | None = None
     # MATLAB's compare and resid: free-run windows simulated with the online estimate at their
     # start (fit.compare_windows) and the torque residual's autocorrelation
-    compare: tuple[dict[str, Any], ...] = ()
-    residual: dict[str, Any] | None = None
+    compare: tuple[CompareWindow, ...] = ()
+    residual: ResidualAutocorrelation | None = None
     joint: str = ""  # the joint of a several-joint analysis (--joint), else ""
     split_reason: str = "start"  # why the segment begins: start, gap, metadata, rest, change
 
@@ -94,8 +241,8 @@ class SegmentAnalysis:
             "estimate": dict(self.estimate),
             "std": dict(self.std),
             "bounds": {k: (list(v) if v is not None else None) for k, v in self.bounds.items()},
-            "fit": dict(self.fit),
-            "quality": dict(self.quality),
+            "fit": self.fit.summary(),
+            "quality": self.quality.summary(),
             "warnings": list(self.warnings),
             **({"truth": dict(self.truth)} if self.truth else {}),
             **({"facts": dict(self.facts)} if self.facts else {}),
@@ -218,9 +365,9 @@ class AnalysisResult:
     logs: tuple[LogFacts, ...]
     command: str = ""
     warnings: tuple[str, ...] = field(default=())
-    validation: tuple[dict[str, Any], ...] = field(default=())
+    validation: tuple[ValidationRow, ...] = field(default=())
     # per validation row: the free-run windows of fit.compare_windows (validation.png)
-    validation_windows: tuple[dict[str, Any], ...] = field(default=())
+    validation_windows: tuple[ValidationTrace, ...] = field(default=())
     configurations: tuple[Configuration, ...] = field(default=())  # see configurations.py
     segment_configuration: tuple[str, ...] = field(default=())  # each segment's configuration
 
@@ -255,7 +402,7 @@ class AnalysisResult:
                 for f in self.logs
             ],
             "warnings": list(self.warnings),
-            "validation": [dict(v) for v in self.validation],
+            "validation": [v.summary() for v in self.validation],
             "command": self.command,
         }
 

@@ -7,6 +7,7 @@ error); the library only raises.
 
 from __future__ import annotations
 
+import math
 import os
 import shlex
 import sys
@@ -489,17 +490,17 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
             )
     linear = bool(result.segments) and result.segments[0].offset_model == OffsetModel.CONST
     for row in result.validation:
-        sim = row.get("simulation_rms_error")
+        sim = row.simulation_rms_error
         sim_text = (
             ""
-            if sim is None or sim != sim
+            if not math.isfinite(sim)
             else f", free-run simulation RMS error {1000 * sim:.2f} mm"
             if linear
             else f", free-run simulation RMS error {sim:.4g} rad"
         )
         lines.append(
-            f"validation: {row['parameters_from']} applied to {row['log']} ({row['segment']}): "
-            f"relative force error {100 * row['relative_force_error']:.2f} %{sim_text}"
+            f"validation: {row.parameters_from} applied to {row.log} ({row.segment}): "
+            f"relative force error {100 * row.relative_force_error:.2f} %{sim_text}"
         )
     return lines
 

@@ -218,7 +218,7 @@ def test_fig3c_shows_both_directions_when_the_log_has_them(tmp_path: Path) -> No
     log = tmp_path / "ramp.mcap"
     write_experiment(log, exp)
     (seg,) = analyze_logs([log]).segments
-    assert {d["sign"] for d in seg.friction["directions"]} == {1, -1}
+    assert {d.sign for d in seg.friction.directions} == {1, -1}
     fig = figures.friction_offset_figure(seg)
     top, below = fig.axes[:2]
     labels = top.get_legend_handles_labels()[1]
@@ -269,8 +269,8 @@ def test_cold_start_and_compare_windows() -> None:
         np.testing.assert_allclose(first, guess.as_array(), rtol=1e-12)
         assert len(seg.compare) == 3
         w = seg.compare[1]
-        p = whole.replay.outputs[w["start"] - 1, kernel.OUT_J : kernel.OUT_J + 4]
-        length = w["measured"].size
+        p = whole.replay.outputs[w.start - 1, kernel.OUT_J : kernel.OUT_J + 4]
+        length = w.measured.size
         again = compare_windows(
             p,
             seg.axis.km_nm_per_a,
@@ -278,15 +278,15 @@ def test_cold_start_and_compare_windows() -> None:
             seg.current_a,
             seg.axis.sample_time_s,
             True,
-            np.array([w["start"]]),
+            np.array([w.start]),
             length,
             seg.batch.cutoff_hz if seg.batch else 20.0,
         )
-        np.testing.assert_array_equal(again[0]["simulated"], w["simulated"])
-        np.testing.assert_array_equal(w["measured"], seg.angle_rad[w["start"] :][:length])
+        np.testing.assert_array_equal(again[0].simulated, w.simulated)
+        np.testing.assert_array_equal(w.measured, seg.angle_rad[w.start :][:length])
         resid = seg.residual
-        assert resid is not None and resid["acf"][0] == pytest.approx(1.0)
-        assert resid["band"] == pytest.approx(2.576 / math.sqrt(resid["n_samples"]))
+        assert resid is not None and resid.acf[0] == pytest.approx(1.0)
+        assert resid.band == pytest.approx(2.576 / math.sqrt(resid.n_samples))
 
 
 def test_python_api_dataframes() -> None:
@@ -396,13 +396,13 @@ def run_sim_replay(exp: object) -> float:
     a = assess_segment(
         "x",
         "x",
-        sim.time_s,
-        sim.angle_rad,
-        sim.current_a,
-        None,
-        exp.axis,
-        AnalyzeOptions().estimator_options(),
-    )  # type: ignore[attr-defined]
+        time_s=sim.time_s,
+        angle_rad=sim.angle_rad,
+        current_a=sim.current_a,
+        reference_rad=None,
+        axis=exp.axis,
+        options=AnalyzeOptions().estimator_options(),
+    )
     return a.estimate["J"]
 
 
@@ -519,7 +519,7 @@ def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
     result = analyze_logs([path], AnalyzeOptions(km=0.1))
     seg = result.segments[0]
     assert all(seg.bounds[name] is None for name in PARAMS)
-    assert all(not seg.quality[name]["excited"] for name in PARAMS)
+    assert all(not seg.quality.parameters[name].excited for name in PARAMS)
     assert any("not identifiable" in w for w in seg.warnings)
     out = tmp_path / "out"
     from camplat_ident.report.outputs import write_outputs
@@ -602,7 +602,7 @@ def test_km_multiplies_every_estimate_and_bound(log10_factor: float) -> None:
             lo_b, hi_b = b.bounds[name] or (math.nan, math.nan)
             assert lo_b == pytest.approx(factor * lo_a, rel=1e-6, abs=1e-12 * factor)
             assert hi_b == pytest.approx(factor * hi_a, rel=1e-6)
-        assert a.quality["n_updates"] == b.quality["n_updates"]
+        assert a.quality.n_updates == b.quality.n_updates
 
 
 @functools.cache

@@ -70,12 +70,12 @@ def test_torque_fit_is_the_masked_numpy_formula() -> None:
     regressors = [acc, v, np.sign(v), np.cos(phi)]
     model = sum(pj * r for pj, r in zip(p, regressors, strict=True))
     err = (model - 0.1 * cur)[use]
-    assert out["n_samples"] == int(use.sum())
-    assert out["relative_torque_error"] == pytest.approx(
+    assert out.n_samples == int(use.sum())
+    assert out.relative_torque_error == pytest.approx(
         np.linalg.norm(err) / np.linalg.norm(0.1 * cur[use]), 1e-12
     )
-    assert out["torque_rms_error"] == pytest.approx(np.sqrt(np.mean(err**2)), 1e-12)
-    for got, r in zip(out["regressor_rms"], regressors, strict=True):
+    assert out.torque_rms_error == pytest.approx(np.sqrt(np.mean(err**2)), 1e-12)
+    for got, r in zip(out.regressor_rms, regressors, strict=True):
         assert got == pytest.approx(np.sqrt(np.mean(r[use] ** 2)), 1e-12)
 
 
@@ -87,8 +87,8 @@ def test_free_run_windows_are_capped_and_spread() -> None:
     # over the whole log (not the first MAX_WINDOWS, a third of it) see an error
     angle = np.where(t > 0.9 * t[-1], 0.1 * np.sin(50 * (t - 0.9 * t[-1])), 0.0)
     out = fit.free_run_fit(np.array([0.01, 0.01, 0.0, 0.0]), 0.1, angle, np.zeros(n), T, False, 0.1)
-    assert out["n_windows"] == fit.MAX_WINDOWS
-    assert out["free_run_rms_error"] > 1e-3
+    assert out.n_windows == fit.MAX_WINDOWS
+    assert out.free_run_rms_error > 1e-3
 
 
 @pytest.mark.parametrize("n", [2, 3, 10, 1001])

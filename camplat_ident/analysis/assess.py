@@ -42,6 +42,8 @@ from numpy.typing import NDArray
 
 from camplat_ident import kernel
 from camplat_ident.analysis.fit import (
+    CompareWindow,
+    ResidualAutocorrelation,
     benchmark_force_error,
     compare_windows,
     free_run_fit,
@@ -69,7 +71,14 @@ from camplat_ident.model import (
 )
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import BoundsOptions, EstimatorOptions
-from camplat_ident.results import SegmentAnalysis
+from camplat_ident.results import (
+    FrictionDirection,
+    FrictionPoints,
+    ParameterQuality,
+    SegmentAnalysis,
+    SegmentFit,
+    SegmentQuality,
+)
 from camplat_ident.stability import Certificate, certify
 
 FloatArray = NDArray[np.float64]
@@ -234,7 +243,7 @@ def friction_points(
     p_hat: FloatArray,
     ramp: NDArray[np.bool_] | None = None,
     max_points: int = FIGURE_POINTS,
-) -> dict[str, Any]:
+) -> FrictionPoints:
     """The samples of Fig. 3c: km*I over the angle at constant velocity, per direction.
 
     ``smoothed``: :func:`camplat_ident.analysis.fit.smoothed_signals`. Constant velocity is
@@ -249,11 +258,9 @@ def friction_points(
         phi, sample_time_s, float(p_hat[0]), float(p_hat[2]), no_ramp if ramp is None else ramp
     )
     finite = phi[np.isfinite(phi)]
-    out: dict[str, Any] = {
-        "phi_range": (float(finite.min()), float(finite.max())) if finite.size else None,
-        "directions": [],
-    }
+    phi_range = (float(finite.min()), float(finite.max())) if finite.size else None
     del finite
+    directions = []
     for sign in (1, -1):
         idx = np.flatnonzero(dirs == sign)
         if idx.size < 50:  # this direction was not driven at constant speed
@@ -261,13 +268,10 @@ def friction_points(
         spread = idx[:: max(1, idx.size // 100_000)]  # the median of 100 000 evenly spread
         speed = float(np.median(np.abs(velocities(phi, spread, sample_time_s))))
         idx = idx[:: max(1, idx.size // max_points)]
-        out["directions"].append(
-            {"sign": sign, "speed": speed, "phi": phi[idx], "torque": km * cur[idx]}
-        )
+        directions.append(FrictionDirection(sign, speed, phi[idx], km * cur[idx]))
     idx = np.flatnonzero(dirs)
-    out["index"] = idx[:: max(1, idx.size // max_points)]
-    out["phi"] = phi[out["index"]]
-    return out
+    idx = idx[:: max(1, idx.size // max_points)]
+    return FrictionPoints(phi_range, tuple(directions), idx, phi[idx])
 
 
 def data_options(
@@ -475,78 +479,48 @@ class _Updates:
             self.watched[seen] = rows[self.watch[seen] - k0][:, self._cols]
 
 
-def assess_segment(
-    label: str,
-    log: str,
+@dataclass(frozen=True)
+class _ReplayStatistics:
+    """What the assessment takes from a replay's informative updates (:class:`_Updates`)."""
+
+    p_hat: FloatArray  # the reported estimate (before late resets, see _replay_statistics)
+    late_reset_warning: str | None
+    n_updates: int
+    sigma2: float  # mean square a-priori error of the converged half of the updates
+    tau_int: float  # its integrated autocorrelation time (samples)
+    s_cov: FloatArray  # std of p from the RLS covariance, scaled by sigma2 and tau_int
+    s_traj: FloatArray  # std of p over the converged half (NaN: fewer than two updates)
+    shift: FloatArray  # |median difference| of p between the two parts of shift_basis
+    shift_basis: str
+    p_late: FloatArray | None  # p_hat at three quarters of the updates
+    positive_share: float  # of the updates with a positive velocity estimate
+
+
+def _replay_statistics(
+    updates: _Updates,
+    result: ReplayResult,
+    *,
     time_s: FloatArray,
-    angle_rad: FloatArray,
-    current_a: FloatArray,
-    reference_rad: FloatArray | None,
+    ramp_mask: NDArray[np.bool_] | None,
     axis: AxisConstants,
     options: EstimatorOptions,
-    truth: dict[str, float] | None = None,
-    facts: dict[str, Any] | None = None,
-    max_rows: int | None = MAX_KEPT_ROWS,
-    *,
-    assessment: AssessmentOptions = ASSESSMENT,
-) -> SegmentAnalysis:
-    """Replay a segment (warm-started, gate from the data) and assess the result.
-
-    The statistics use every sample; the replay outputs kept in the result are every
-    stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
-    grow with the log.
-    """
-    a = assessment
-    options = data_options(options, angle_rad, axis.sample_time_s, current_a)
-    n_samples = angle_rad.size
-    offset_model = options.rls.offset_model
-    names = offset_model.names
-    n_p = len(names)
-    offset_cos = offset_model != OffsetModel.CONST  # the harmonic model has cos(phi) too
-    batch = batch_estimate(
-        angle_rad,
-        current_a,
-        axis.sample_time_s,
-        axis.km_nm_per_a,
-        offset_cos,
-        BatchOptions(saturation_current_a=options.gate.saturation_current_a),
-        harmonic=offset_model == OffsetModel.HARMONIC,
-    )
-    length = round(FREE_RUN_WINDOW_S / axis.sample_time_s)
-    starts = window_starts(n_samples, length)
-    # the compare windows are simulated with the estimate before their first sample
-    updates = _Updates(n_samples, np.maximum(starts - 1, 0), n_p)
-    stride = 1 if max_rows is None else max(1, math.ceil(n_samples / max(max_rows, 2)))
-    head = min(n_samples, WARMUP_SAMPLES)
-    cold = replay(
-        angle_rad[:head],
-        current_a[:head],
-        axis,
-        options,
-        stride=max(1, math.ceil(head / FIGURE_POINTS)),
-    )
-    started = batch_start(options, batch, a) if batch is not None else None
-    if started is not None:
-        options = started
-        result = replay(angle_rad, current_a, axis, options, stride=stride, on_block=updates)
-    else:
-        result, options = warm_replay(
-            angle_rad, current_a, axis, options, stride=stride, on_block=updates
-        )
-    warnings: list[str] = []
+    a: AssessmentOptions,
+) -> _ReplayStatistics:
+    """The estimate, its spread and its drift over the replay's converged half."""
+    n_p = updates.p.shape[1]
     n_upd = updates.count
     upd_idx = updates.index[:n_upd]
     p_hat = result.final
-    T = axis.sample_time_s
     # resets in the last quarter of the updates: the estimate after them has not converged
-    # again (the convergence check below compares with the estimate at three quarters), so
-    # the estimate before the first of them is reported
+    # again (the convergence check compares with the estimate at three quarters), so the
+    # estimate before the first of them is reported
     tail = n_upd - max(a.min_updates, n_upd // 4)
     late = [r for r in updates.resets if r[1] > tail and np.all(np.isfinite(r[2]))]
+    warning = None
     if late:
         at, before, p_before = late[0]
         p_hat = np.asarray(p_before, dtype=np.float64)
-        warnings.append(
+        warning = (
             f"{len(late)} reset(s) from {time_s[at] - time_s[0]:.3f} s into the segment left "
             f"{n_upd - before} of {n_upd} informative updates after them; the estimate before "
             "them is reported"
@@ -559,7 +533,6 @@ def assess_segment(
     sigma2 = float(np.mean(e**2)) if e.size else math.nan
     tau_int = _integrated_autocorrelation(e)
     del e
-    ramp_mask = ramp_phases(reference_rad, T)
     ramp = ramp_mask[upd_idx[half:]] if ramp_mask is not None else None
     by_phase = (
         ramp is not None and a.phase_share[0] * n_conv < ramp.sum() < a.phase_share[1] * n_conv
@@ -585,78 +558,113 @@ def assess_segment(
         )
     G = _p_jacobian(result.theta, axis, options)
     cov_p = sigma2 * tau_int * (G @ result.covariance @ G.T)
-    s_cov = np.sqrt(np.clip(np.diag(cov_p), 0.0, None))
-    std = np.sqrt(s_cov**2 + np.nan_to_num(s_traj) ** 2)
-    p_late = updates.p[int(0.75 * n_upd)].astype(np.float64) if n_upd else None
-    frac_pos = updates.n_positive_velocity / n_upd if n_upd else 0.0
-    window_p = updates.watched
-    del updates, p_conv, upd_idx, ramp  # the fits below need the memory
-    fit: dict[str, Any] = {
-        "one_step_rms_error": math.sqrt(sigma2) if np.isfinite(sigma2) else None,
-        "one_step_error_unit": "rad/s^2" if options.rls.form != 0 else "rad",
-    }
-    cutoff = batch.cutoff_hz if batch is not None else options.filter.cutoff_hz
-    smoothed = smoothed_signals(angle_rad, current_a, T, cutoff)
-    km = axis.km_nm_per_a
-    gate = options.gate.min_speed_rad_s
-    fit.update(torque_fit(p_hat, km, angle_rad, current_a, T, offset_cos, gate, cutoff, smoothed))
-    fit.update(
-        free_run_fit(
-            p_hat, km, angle_rad, current_a, T, offset_cos, FREE_RUN_WINDOW_S, cutoff, smoothed
-        )
+    return _ReplayStatistics(
+        p_hat=p_hat,
+        late_reset_warning=warning,
+        n_updates=n_upd,
+        sigma2=sigma2,
+        tau_int=tau_int,
+        s_cov=np.sqrt(np.clip(np.diag(cov_p), 0.0, None)),
+        s_traj=s_traj,
+        shift=shift,
+        shift_basis=shift_basis,
+        p_late=updates.p[int(0.75 * n_upd)].astype(np.float64) if n_upd else None,
+        positive_share=updates.n_positive_velocity / n_upd if n_upd else 0.0,
+    )
+
+
+def _fit_measures(
+    stats: _ReplayStatistics,
+    window_p: FloatArray,
+    *,
+    angle_rad: FloatArray,
+    current_a: FloatArray,
+    axis: AxisConstants,
+    offset_cos: bool,
+    cutoff_hz: float,
+    gate_rad_s: float,
+    form: int,
+    ramp_mask: NDArray[np.bool_] | None,
+    starts: NDArray[np.int64],
+    length: int,
+) -> tuple[SegmentFit, FrictionPoints, list[CompareWindow], ResidualAutocorrelation | None]:
+    """How well the estimate explains the segment: the torque and free-run fits, Fig. 3c's
+    samples, the compare windows (each with the online estimate ``window_p`` at its start)
+    and the residual's autocorrelation."""
+    p_hat, T, km = stats.p_hat, axis.sample_time_s, axis.km_nm_per_a
+    smoothed = smoothed_signals(angle_rad, current_a, T, cutoff_hz)
+    torque = torque_fit(
+        p_hat, km, angle_rad, current_a, T, offset_cos, gate_rad_s, cutoff_hz, smoothed
+    )
+    free_run = free_run_fit(
+        p_hat, km, angle_rad, current_a, T, offset_cos, FREE_RUN_WINDOW_S, cutoff_hz, smoothed
     )
     friction = friction_points(smoothed, T, km, p_hat, ramp_mask)
     compare = compare_windows(
-        window_p,
-        km,
-        angle_rad,
-        current_a,
-        T,
-        offset_cos,
-        starts,
-        length,
-        cutoff,
-        smoothed,
+        window_p, km, angle_rad, current_a, T, offset_cos, starts, length, cutoff_hz, smoothed
     )
     del smoothed
-    fit["compare_fit_percent"] = [w["fit_percent"] for w in compare]
     residual = residual_autocorrelation(
-        p_hat, km, angle_rad, current_a, T, offset_cos, gate, cutoff
+        p_hat, km, angle_rad, current_a, T, offset_cos, gate_rad_s, cutoff_hz
     )
-    fit["benchmark_relative_force_error"] = benchmark_force_error(
-        p_hat, axis.km_nm_per_a, angle_rad, current_a, T, offset_cos
+    sigma2 = stats.sigma2
+    fit = SegmentFit.of(
+        one_step_rms_error=math.sqrt(sigma2) if np.isfinite(sigma2) else math.nan,
+        one_step_error_unit="rad/s^2" if form != 0 else "rad",
+        torque=torque,
+        free_run=free_run,
+        compare_fit_percent=tuple(w.fit_percent for w in compare),
+        benchmark_relative_force_error=benchmark_force_error(
+            p_hat, km, angle_rad, current_a, T, offset_cos
+        ),
     )
-    # quality
-    both_directions = a.direction_share[0] < frac_pos < a.direction_share[1]
-    p0 = options.rls.p0
+    return fit, friction, compare, residual
+
+
+@dataclass(frozen=True)
+class _Verdict:
+    """Per parameter: the estimate, its std, the recommended bounds and the quality."""
+
+    estimate: dict[str, float]
+    std: dict[str, float]
+    bounds: dict[str, tuple[float, float] | None]
+    quality: dict[str, ParameterQuality]
+    allowance: float  # the model-error allowance of the bounds rule
+    warnings: tuple[str, ...]
+
+
+def _identify(
+    stats: _ReplayStatistics,
+    fit: SegmentFit,
+    batch: BatchEstimate | None,
+    result: ReplayResult,
+    *,
+    names: tuple[str, ...],
+    p0: float,
+    both_directions: bool,
+    a: AssessmentOptions,
+) -> _Verdict:
+    """Identifiability and the recommended bounds of each parameter (the bounds rule,
+    BOUNDS_RULE): from the batch fit's information where there is one, else the replay's."""
+    p_hat, s_cov, s_traj, shift = stats.p_hat, stats.s_cov, stats.s_traj, stats.shift
+    n_upd, p_late = stats.n_updates, stats.p_late
+    n_p = len(names)
     n = result.theta.size
+    std = np.sqrt(s_cov**2 + np.nan_to_num(s_traj) ** 2)
     info_gain = np.diag(result.covariance) / p0
     rel_std = std / np.maximum(np.abs(p_hat), 1e-300)
-    quality: dict[str, Any] = {
-        "n_updates": n_upd,
-        "update_fraction": n_upd / max(n_samples, 1),
-        "resets": int(result.counters.n_resets),
-        "nonfinite_samples": int(result.counters.n_nonfinite),
-        "both_directions": both_directions,
-        "error_correlation_samples": tau_int,
-        "shift_basis": shift_basis,
-    }
+    warnings: list[str] = []
     estimate: dict[str, float] = {}
     stds: dict[str, float] = {}
     bounds: dict[str, tuple[float, float] | None] = {}
-    unexplained = fit.get("torque_rms_error")
-    regressor_rms = fit.get("regressor_rms") or [math.nan] * n_p
-    rel_torque = (
-        batch.relative_torque_error if batch is not None else fit.get("relative_torque_error")
-    )
+    unexplained = fit.torque_rms_error
+    regressor_rms = fit.regressor_rms
+    rel_torque = batch.relative_torque_error if batch is not None else fit.relative_torque_error
     allowance = max(
         a.model_allowance,
-        a.model_factor * rel_torque
-        if rel_torque is not None and math.isfinite(rel_torque)
-        else 0.0,
+        a.model_factor * rel_torque if math.isfinite(rel_torque) else 0.0,
     )
-    quality["model_error_allowance"] = allowance
-    quality["information_basis"] = "batch covariance" if batch is not None else "replay"
+    per_parameter: dict[str, ParameterQuality] = {}
     b_p = batch.p if batch is not None else np.full(n_p, np.nan)
     b_std = batch.std if batch is not None else np.full(n_p, np.nan)
     # tau_v (harmonic) is excited as tau_u is
@@ -701,14 +709,14 @@ def assess_segment(
             excited = excited and (b_p[0] > 0 if batch is not None else p_hat[0] > 0)
         change = abs(p_hat[j] - p_late[j]) if p_late is not None else math.inf
         converged = bool(change <= a.convergence * abs(p_hat[j]) + 1e-12)
-        quality[name] = {
-            "excited": bool(excited),
-            "converged": converged,
-            "relative_std": float(rel_std[j]) if np.isfinite(rel_std[j]) else None,
-            "batch_relative_std": info_rel_std if batch is not None else None,
-            "replay_agrees_with_batch": bool(agree) if batch is not None else None,
-            "excitation_ratio": float(ratio) if math.isfinite(ratio) else None,
-        }
+        per_parameter[name] = ParameterQuality(
+            excited=bool(excited),
+            converged=converged,
+            relative_std=float(rel_std[j]) if np.isfinite(rel_std[j]) else None,
+            batch_relative_std=info_rel_std if batch is not None else None,
+            replay_agrees_with_batch=bool(agree) if batch is not None else None,
+            excitation_ratio=float(ratio) if math.isfinite(ratio) else None,
+        )
         estimate[name] = float(p_hat[j])
         stds[name] = float(std[j])
         if excited:
@@ -750,12 +758,113 @@ def assess_segment(
                 f"{name}: the replayed estimate {p_hat[j]:.4g} and the batch estimate "
                 f"{b_p[j]:.4g} disagree beyond their uncertainty; the bounds cover both"
             )
+    return _Verdict(estimate, stds, bounds, per_parameter, allowance, tuple(warnings))
+
+
+def assess_segment(
+    label: str,
+    log: str,
+    *,
+    time_s: FloatArray,
+    angle_rad: FloatArray,
+    current_a: FloatArray,
+    reference_rad: FloatArray | None,
+    axis: AxisConstants,
+    options: EstimatorOptions,
+    truth: dict[str, float] | None = None,
+    facts: dict[str, Any] | None = None,
+    max_rows: int | None = MAX_KEPT_ROWS,
+    assessment: AssessmentOptions = ASSESSMENT,
+) -> SegmentAnalysis:
+    """Replay a segment (warm-started, gate from the data) and assess the result.
+
+    The phases: the options from the data, the batch reference fit, the replay (from the
+    batch fit, else warm-started) with its cold start, the statistics of its updates
+    (:func:`_replay_statistics`), the fit measures (:func:`_fit_measures`), identifiability
+    and bounds (:func:`_identify`) and the bounds' stability certificate.
+
+    The statistics use every sample; the replay outputs kept in the result are every
+    stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
+    grow with the log.
+    """
+    a = assessment
+    T = axis.sample_time_s
+    options = data_options(options, angle_rad, T, current_a)
+    n_samples = angle_rad.size
+    offset_model = options.rls.offset_model
+    names = offset_model.names
+    offset_cos = offset_model != OffsetModel.CONST  # the harmonic model has cos(phi) too
+    batch = batch_estimate(
+        angle_rad,
+        current_a,
+        T,
+        axis.km_nm_per_a,
+        offset_cos,
+        BatchOptions(saturation_current_a=options.gate.saturation_current_a),
+        harmonic=offset_model == OffsetModel.HARMONIC,
+    )
+    length = round(FREE_RUN_WINDOW_S / T)
+    starts = window_starts(n_samples, length)
+    # the compare windows are simulated with the estimate before their first sample
+    updates = _Updates(n_samples, np.maximum(starts - 1, 0), len(names))
+    stride = 1 if max_rows is None else max(1, math.ceil(n_samples / max(max_rows, 2)))
+    head = min(n_samples, WARMUP_SAMPLES)
+    cold = replay(
+        angle_rad[:head],
+        current_a[:head],
+        axis,
+        options,
+        stride=max(1, math.ceil(head / FIGURE_POINTS)),
+    )
+    started = batch_start(options, batch, a) if batch is not None else None
+    if started is not None:
+        options = started
+        result = replay(angle_rad, current_a, axis, options, stride=stride, on_block=updates)
+    else:
+        result, options = warm_replay(
+            angle_rad, current_a, axis, options, stride=stride, on_block=updates
+        )
+    ramp_mask = ramp_phases(reference_rad, T)
+    stats = _replay_statistics(
+        updates, result, time_s=time_s, ramp_mask=ramp_mask, axis=axis, options=options, a=a
+    )
+    window_p = updates.watched
+    del updates  # the fits below need the memory
+    fit, friction, compare, residual = _fit_measures(
+        stats,
+        window_p,
+        angle_rad=angle_rad,
+        current_a=current_a,
+        axis=axis,
+        offset_cos=offset_cos,
+        cutoff_hz=batch.cutoff_hz if batch is not None else options.filter.cutoff_hz,
+        gate_rad_s=options.gate.min_speed_rad_s,
+        form=options.rls.form,
+        ramp_mask=ramp_mask,
+        starts=starts,
+        length=length,
+    )
+    both_directions = a.direction_share[0] < stats.positive_share < a.direction_share[1]
+    verdict = _identify(
+        stats,
+        fit,
+        batch,
+        result,
+        names=names,
+        p0=options.rls.p0,
+        both_directions=both_directions,
+        a=a,
+    )
+    n_upd = stats.n_updates
+    warnings = [stats.late_reset_warning] if stats.late_reset_warning else []
+    warnings += verdict.warnings
     if n_upd < a.min_updates:
         warnings.append(
             f"only {n_upd} of {n_samples} samples were informative (axis at rest, saturated "
             "or constant current): estimates are not trustworthy"
         )
-    certificate = bounds_certificate(label, bounds, axis.sample_time_s)
+    bounds = verdict.bounds
+    certificate = bounds_certificate(label, bounds, T)
     if certificate is not None and not certificate.certified:
         warnings.append(
             f"the recommended bounds do not certify a stable controller ({certificate.reason}); "
@@ -766,20 +875,28 @@ def assess_segment(
         label=label,
         log=log,
         axis=axis,
-        offset_model=options.rls.offset_model,
+        offset_model=offset_model,
         time_s=time_s,
         angle_rad=angle_rad,
         current_a=current_a,
         reference_rad=reference_rad,
         replay=result,
-        estimate=estimate,
-        std=stds,
+        estimate=verdict.estimate,
+        std=verdict.std,
         bounds=bounds,
-        fit={
-            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in fit.items()
-        },
-        quality=quality,
+        fit=fit,
+        quality=SegmentQuality(
+            n_updates=n_upd,
+            update_fraction=n_upd / max(n_samples, 1),
+            resets=int(result.counters.n_resets),
+            nonfinite_samples=int(result.counters.n_nonfinite),
+            both_directions=both_directions,
+            error_correlation_samples=stats.tau_int,
+            shift_basis=stats.shift_basis,
+            model_error_allowance=verdict.allowance,
+            information_basis="batch covariance" if batch is not None else "replay",
+            parameters=verdict.quality,
+        ),
         warnings=tuple(warnings),
         truth=truth,
         facts=facts or {},

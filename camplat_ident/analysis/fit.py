@@ -17,7 +17,7 @@ free run
 from __future__ import annotations
 
 import math
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +27,51 @@ from camplat_ident._jit import jit
 from camplat_ident.simulation.plant import plant_step
 
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TorqueFit:
+    """:func:`torque_fit`: how well a model's torque explains km*I where the axis moves."""
+
+    relative_torque_error: float  # ||tau_model - km*I|| / ||km*I|| (NaN: under 10 samples)
+    torque_rms_error: float  # N m (N for a linear axis)
+    n_samples: int  # the moving, finite samples compared
+    # RMS of each regressor (acceleration, velocity, sgn, offset terms) where it was fitted
+    regressor_rms: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class FreeRunFit:
+    """:func:`free_run_fit`: the identified plant simulated over windows from the measured
+    state, against the measured angle."""
+
+    free_run_rms_error: float  # rad (m)
+    free_run_relative_error: float  # to the RMS excursion within the windows
+    window_s: float
+    n_windows: int
+
+
+@dataclass(frozen=True)
+class CompareWindow:
+    """One window of :func:`compare_windows` (MATLAB's ``compare``)."""
+
+    start: int  # first sample
+    time_s: FloatArray  # from the window's start
+    measured: FloatArray  # angle
+    simulated: FloatArray  # angle of the free-run simulation
+    fit_percent: float  # NRMSE fit, 100 (1 - ||y - y_sim|| / ||y - mean y||)
+    torque: FloatArray  # km*I, low-passed
+    torque_model: FloatArray  # the model's torque along the measured motion
+
+
+@dataclass(frozen=True)
+class ResidualAutocorrelation:
+    """:func:`residual_autocorrelation` (MATLAB's ``resid``)."""
+
+    lag_s: FloatArray
+    acf: FloatArray  # autocorrelation of the torque residual, 1 at lag 0
+    band: float  # the 99 % band of a white residual, +-band
+    n_samples: int  # moving samples it was taken on
 
 
 FILTER_BLOCK = 1 << 16  # samples per sosfilt call in filtfilt_bounded
@@ -241,7 +286,7 @@ def torque_fit(
     min_speed: float,
     cutoff_hz: float = 20.0,
     smoothed: tuple[FloatArray, FloatArray] | None = None,
-) -> dict[str, Any]:
+) -> TorqueFit:
     """Relative torque error and its RMS (N m) of the model p = (J, d, tau_c, tau_u).
 
     Over the samples where the axis moves (smoothed speed above ``min_speed``) and the logged
@@ -266,19 +311,13 @@ def torque_fit(
         )
     n = sums[0]
     if n < 10:
-        return {
-            "relative_torque_error": math.nan,
-            "torque_rms_error": math.nan,
-            "n_samples": 0,
-            "regressor_rms": [math.nan] * n_p,
-        }
-    return {
-        "relative_torque_error": float(math.sqrt(sums[1]) / math.sqrt(sums[2])),
-        "torque_rms_error": float(math.sqrt(sums[1] / n)),
-        "n_samples": int(n),
-        # RMS of each regressor (acceleration, velocity, sgn, offset term) where it was fitted
-        "regressor_rms": [float(math.sqrt(sums[3 + i] / n)) for i in range(n_p)],
-    }
+        return TorqueFit(math.nan, math.nan, 0, (math.nan,) * n_p)
+    return TorqueFit(
+        relative_torque_error=float(math.sqrt(sums[1]) / math.sqrt(sums[2])),
+        torque_rms_error=float(math.sqrt(sums[1] / n)),
+        n_samples=int(n),
+        regressor_rms=tuple(float(math.sqrt(sums[3 + i] / n)) for i in range(n_p)),
+    )
 
 
 @jit
@@ -320,7 +359,7 @@ def free_run_fit(
     window_s: float = 1.0,
     cutoff_hz: float = 20.0,
     smoothed: tuple[FloatArray, FloatArray] | None = None,
-) -> dict[str, float]:
+) -> FreeRunFit:
     """RMS angle error of the identified plant simulated over windows from the measured state.
 
     Windows follow each other from the start; beyond MAX_WINDOWS, that many evenly spread
@@ -329,12 +368,7 @@ def free_run_fit(
     length = round(window_s / sample_time_s)
     n = angle.size
     if n < length + 2 or not np.isfinite(p).all() or p[0] <= 0:
-        return {
-            "free_run_rms_error": math.nan,
-            "free_run_relative_error": math.nan,
-            "window_s": window_s,
-            "n_windows": 0,
-        }
+        return FreeRunFit(math.nan, math.nan, window_s, 0)
     phi_s, _ = smoothed or smoothed_signals(angle, current, sample_time_s, cutoff_hz)
     cur = fill_nan(current)
     meas = fill_nan(angle)
@@ -360,12 +394,12 @@ def free_run_fit(
     ok = np.isfinite(angle[idx])
     rms = float(np.sqrt(np.mean(err[ok] ** 2)))
     scale = float(np.sqrt(np.mean(excursion[ok] ** 2)))
-    return {
-        "free_run_rms_error": rms,
-        "free_run_relative_error": rms / scale if scale > 0 else math.nan,
-        "window_s": window_s,
-        "n_windows": int(starts.size),
-    }
+    return FreeRunFit(
+        free_run_rms_error=rms,
+        free_run_relative_error=rms / scale if scale > 0 else math.nan,
+        window_s=window_s,
+        n_windows=int(starts.size),
+    )
 
 
 BENCHMARK_INIT_SAMPLES = 20  # the nonlinear benchmark's initialisation window (EMPS)
@@ -483,17 +517,14 @@ def compare_windows(
     length: int,
     cutoff_hz: float = 20.0,
     smoothed: tuple[FloatArray, FloatArray] | None = None,
-) -> list[dict[str, Any]]:
+) -> list[CompareWindow]:
     """MATLAB's ``compare``: the identified plant simulated from the measured state over the
     windows ``starts`` (``length`` samples each), against the measured angle.
 
     ``parameters`` is (4,), one model, or (len(starts), 4), one per window (the online
     estimate at the window's first sample has seen no sample of the window: a held-out
-    prediction). Returns per window ``start`` (sample), ``time_s`` (from the window's
-    start), ``measured``, ``simulated`` (angle), ``fit_percent``, MATLAB's NRMSE fit
-    100 (1 - ||y - y_sim|| / ||y - mean y||), and the torque over the window: ``torque``
-    (km*I, low-passed) and ``torque_model`` (the model's torque along the measured motion,
-    as the torque fit computes it). ``smoothed``: :func:`smoothed_signals`.
+    prediction). Returns a :class:`CompareWindow` per window whose parameters are finite
+    with J > 0. ``smoothed``: :func:`smoothed_signals`.
     """
     if starts.size == 0:
         return []
@@ -501,7 +532,7 @@ def compare_windows(
     cur = fill_nan(current)
     meas = fill_nan(angle)
     table = np.asarray(parameters, dtype=np.float64)
-    out: list[dict[str, Any]] = []
+    out: list[CompareWindow] = []
     for w, k0 in enumerate(starts):
         p = np.ascontiguousarray(table if table.ndim == 1 else table[w])
         if not (np.all(np.isfinite(p)) and p[0] > 0):
@@ -521,15 +552,15 @@ def compare_windows(
         if p.size > 4:
             model += p[4] * np.sin(ph)
         out.append(
-            {
-                "start": int(k0),
-                "time_s": np.arange(length) * sample_time_s,
-                "measured": y.copy(),
-                "simulated": sim[0],
-                "fit_percent": 100.0 * (1.0 - miss / spread) if spread > 0 else math.nan,
-                "torque": km * cur_s[k0 : k0 + length],
-                "torque_model": model,
-            }
+            CompareWindow(
+                start=int(k0),
+                time_s=np.arange(length, dtype=np.float64) * sample_time_s,
+                measured=y.copy(),
+                simulated=sim[0],
+                fit_percent=100.0 * (1.0 - miss / spread) if spread > 0 else math.nan,
+                torque=km * cur_s[k0 : k0 + length],
+                torque_model=model,
+            )
         )
     return out
 
@@ -545,7 +576,7 @@ def residual_autocorrelation(
     cutoff_hz: float = 20.0,
     max_lag_s: float = RESIDUAL_MAX_LAG_S,
     max_samples: int = RESIDUAL_SAMPLES,
-) -> dict[str, Any] | None:
+) -> ResidualAutocorrelation | None:
     """MATLAB's ``resid``: the autocorrelation of the torque residual km*I - tau_model (the
     torque fit's, samples where the axis moves) at lags 0..max_lag_s, and the 99 % band of a
     white residual, +-2.58/sqrt(N). A residual outside the band at short lags is coloured:
@@ -578,9 +609,9 @@ def residual_autocorrelation(
     pairs = np.fft.irfft(fm * np.conj(fm), size)[: max_lag + 1]
     pairs = np.maximum(np.rint(pairs), 1.0)
     acf = (num / pairs) / (num[0] / pairs[0])
-    return {
-        "lag_s": np.arange(max_lag + 1) * sample_time_s,
-        "acf": acf,
-        "band": RESIDUAL_BAND_Z / math.sqrt(count),
-        "n_samples": count,
-    }
+    return ResidualAutocorrelation(
+        lag_s=np.arange(max_lag + 1, dtype=np.float64) * sample_time_s,
+        acf=acf,
+        band=RESIDUAL_BAND_Z / math.sqrt(count),
+        n_samples=count,
+    )

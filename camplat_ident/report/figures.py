@@ -35,9 +35,10 @@ from camplat_ident.analysis.assess import (
     RAMP_RATE_RAD_S,
     ramp_phases,
 )
+from camplat_ident.analysis.fit import CompareWindow, ResidualAutocorrelation
 from camplat_ident.model import OffsetModel
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
-from camplat_ident.results import SegmentAnalysis
+from camplat_ident.results import SegmentAnalysis, ValidationTrace
 
 MAX_POINTS = FIGURE_POINTS
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
@@ -228,7 +229,7 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
     units = _units(linear)
     p = [seg.estimate[n] for n in seg.offset_model.names]
     points = seg.friction
-    if not points or points.get("phi_range") is None:
+    if points is None or points.phi_range is None:
         return None
     cos = seg.offset_model != OffsetModel.CONST
     harmonic = seg.offset_model == OffsetModel.HARMONIC
@@ -237,25 +238,25 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
         2, 1, figsize=(10, 7), sharex=True, height_ratios=(2, 1), layout="constrained"
     )
     shown: list[np.ndarray] = []
-    seen = {d["sign"] for d in points["directions"]}
-    for d in points["directions"]:
-        sign = d["sign"]
+    seen = {d.sign for d in points.directions}
+    for d in points.directions:
+        sign = d.sign
         arrow = "+" if sign > 0 else "−"
         color = "black" if sign > 0 else "tab:gray"
         ax.plot(
-            d["phi"],
-            d["torque"],
+            d.phi,
+            d.torque,
             ".",
             ms=1.5,
             color=color,
             label=f"km·I, moving {arrow}",
             rasterized=True,
         )
-        shown.append(d["torque"])
-        lo, hi = points["phi_range"]
+        shown.append(d.torque)
+        lo, hi = points.phi_range
         grid = np.linspace(lo, hi, 200)
         g = np.cos(grid) if cos else np.ones_like(grid)
-        model = p[1] * sign * d["speed"] + p[2] * sign + p[3] * g
+        model = p[1] * sign * d.speed + p[2] * sign + p[3] * g
         if harmonic:
             model = model + p[4] * np.sin(grid)
         ax.plot(
@@ -263,7 +264,7 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
             model,
             color="tab:red" if sign > 0 else "tab:orange",
             lw=1.8,
-            label=f"model, moving {arrow} at {d['speed']:.3g} {units['angle']}/s",
+            label=f"model, moving {arrow} at {d.speed:.3g} {units['angle']}/s",
         )
         shown.append(model)
     missing = [arrow for sign, arrow in ((1, "+"), (-1, "−")) if sign not in seen]
@@ -295,14 +296,12 @@ def friction_offset_figure(seg: SegmentAnalysis, linear: bool = False) -> Any:
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), markerscale=6)
-    idx = points["index"]
+    idx = points.index
     out_idx = np.clip(
         np.searchsorted(seg.replay.sample_index, idx), 0, seg.replay.outputs.shape[0] - 1
     )
     tau_d = seg.replay.outputs[out_idx, kernel.OUT_TAUD]
-    ax_d.plot(
-        points["phi"], tau_d, ".", ms=1, color="tab:green", label="τ̂d (Kalman)", rasterized=True
-    )
+    ax_d.plot(points.phi, tau_d, ".", ms=1, color="tab:green", label="τ̂d (Kalman)", rasterized=True)
     ax_d.axhline(0.0, color="k", lw=0.5)
     ax_d.set_ylabel(f"τ̂d [{units['torque']}]")
     ax_d.set_title(
@@ -369,13 +368,13 @@ def tracking_figure(segments: Sequence[SegmentAnalysis], linear: bool = False) -
 
 def validation_figure(
     segments: Sequence[SegmentAnalysis],
-    validation_windows: Sequence[dict[str, Any]] = (),
+    validation_windows: Sequence[ValidationTrace] = (),
     linear: bool = False,
 ) -> Any:
     """MATLAB's compare and resid: per segment its free-run windows (simulated with the online
     estimate at each window's start) and the torque residual's autocorrelation; then each
     --validate log's windows under the final estimate. None when there is nothing to show."""
-    rows: list[tuple[str, Sequence[dict[str, Any]], dict[str, Any] | None]] = [
+    rows: list[tuple[str, Sequence[CompareWindow], ResidualAutocorrelation | None]] = [
         (
             f"{s.label}: simulated with the online estimate at each window's start",
             s.compare,
@@ -386,12 +385,12 @@ def validation_figure(
     ]
     rows += [
         (
-            f"{v['parameters_from']} on {Path(v['log']).name} {v['segment']} (held out)",
-            v["windows"],
+            f"{v.parameters_from} on {Path(v.log).name} {v.segment} (held out)",
+            v.windows,
             None,
         )
         for v in validation_windows
-        if v["windows"] and not str(v["parameters_from"]).endswith("(batch)")
+        if v.windows and not v.parameters_from.endswith("(batch)")
     ]
     if not rows:
         return None
@@ -415,15 +414,15 @@ def validation_figure(
                 ax_t.set_visible(False)
                 continue
             w = windows[c]
-            ax.plot(w["time_s"], w["measured"], color="black", lw=1.2, label="measured")
-            ax.plot(w["time_s"], w["simulated"], color="tab:red", lw=1.0, label="model")
-            fit_text = f"fit {w['fit_percent']:.0f} %"
+            ax.plot(w.time_s, w.measured, color="black", lw=1.2, label="measured")
+            ax.plot(w.time_s, w.simulated, color="tab:red", lw=1.0, label="model")
+            fit_text = f"fit {w.fit_percent:.0f} %"
             if c == 0:  # the row's title above its first window
                 ax.set_title(f"{title}\n{fit_text}", fontsize=8, loc="left")
             else:
                 ax.set_title(f"\n{fit_text}", fontsize=8)
-            ax_t.plot(w["time_s"], w["torque"], color="black", lw=1.0)
-            ax_t.plot(w["time_s"], w["torque_model"], color="tab:red", lw=0.8)
+            ax_t.plot(w.time_s, w.torque, color="black", lw=1.0)
+            ax_t.plot(w.time_s, w.torque_model, color="tab:red", lw=0.8)
             for a in (ax, ax_t):
                 a.grid(alpha=0.3)
                 a.tick_params(labelsize=7)
@@ -437,9 +436,9 @@ def validation_figure(
         if residual is None:
             ax.set_visible(False)
             continue
-        lag_ms = 1e3 * residual["lag_s"]
-        ax.plot(lag_ms, residual["acf"], color="tab:blue", lw=1.0)
-        ax.axhspan(-residual["band"], residual["band"], color="tab:blue", alpha=0.15, lw=0)
+        lag_ms = 1e3 * residual.lag_s
+        ax.plot(lag_ms, residual.acf, color="tab:blue", lw=1.0)
+        ax.axhspan(-residual.band, residual.band, color="tab:blue", alpha=0.15, lw=0)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_title("torque residual autocorrelation\n(99 % band of a white residual)", fontsize=8)
         ax.tick_params(labelsize=7)

@@ -129,9 +129,9 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
             )
         parts.append("</table><ul>")
         for seg in members:
-            err = seg.fit.get("relative_torque_error")
-            allowance = seg.quality.get("model_error_allowance")
-            if err is None or not math.isfinite(err):
+            err = seg.fit.relative_torque_error
+            allowance = seg.quality.model_error_allowance
+            if not math.isfinite(err):
                 continue
             parts.append(
                 f"<li>How far to trust {escape(seg.label)}: the model leaves "
@@ -172,7 +172,7 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
                 f"<li>{escape(names[n])}: run another experiment with "
                 f"{escape(_NEXT_EXPERIMENT[n])}.</li>"
             )
-        if not all(seg.quality.get("both_directions", True) for seg in members):
+        if not all(seg.quality.both_directions for seg in members):
             parts.append(
                 "<li>The axis moved in one direction only: Coulomb friction and the offset "
                 "cannot be told apart; move both ways.</li>"
@@ -215,8 +215,8 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
         parts.append(
             f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_when(seg.t_start_s)} to "
             f"{_when(seg.t_end_s)}, {seg.time_s.size} samples, "
-            f"{seg.quality['n_updates']} informative RLS updates, "
-            f"{seg.quality['resets']} resets.</p>"
+            f"{seg.quality.n_updates} informative RLS updates, "
+            f"{seg.quality.resets} resets.</p>"
         )
         parts.append(
             "<table><tr><th>parameter</th><th>estimate (replay)</th><th>± std</th>"
@@ -228,7 +228,7 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
         batch: Any = seg.batch.summary() if seg.batch is not None else None
         for name in seg.offset_model.names:
             b = seg.bounds[name]
-            q = seg.quality[name]
+            q = seg.quality.parameters[name]
             truth = f"<td class='num'>{_num(seg.truth.get(name))}</td>" if seg.truth else ""
             parts.append(
                 f"<tr><td>{escape(names[name])} [{escape(units[name])}]</td>"
@@ -238,7 +238,7 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
                 f"<td class='num'>{_num(batch['std'][name], 2) if batch else '–'}</td>"
                 f"<td class='num'>{_num(b[0]) if b else 'not identifiable'}</td>"
                 f"<td class='num'>{_num(b[1]) if b else '–'}</td>"
-                f"<td>{_num(q['excited'])}</td><td>{_num(q['converged'])}</td>{truth}</tr>"
+                f"<td>{_num(q.excited)}</td><td>{_num(q.converged)}</td>{truth}</tr>"
             )
         parts.append("</table>")
         if batch:
@@ -250,17 +250,17 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
                 "fitted.</p>"
             )
         fit = seg.fit
-        step_unit = str(fit.get("one_step_error_unit"))
+        step_unit = fit.one_step_error_unit
         if linear:
             step_unit = step_unit.replace("rad", "m")
         parts.append(
             "<p>fit: relative torque error "
-            f"{_num(fit.get('relative_torque_error'), 3)} "
-            f"(RMS {_num(fit.get('torque_rms_error'), 3)} "
-            f"{escape(units['tau_c'])}), free-run angle error over {_num(fit.get('window_s'))} s "
-            f"windows {_num(fit.get('free_run_rms_error'), 3)} (relative "
-            f"{_num(fit.get('free_run_relative_error'), 3)}), one-step RMS error "
-            f"{_num(fit.get('one_step_rms_error'), 3)} "
+            f"{_num(fit.relative_torque_error, 3)} "
+            f"(RMS {_num(fit.torque_rms_error, 3)} "
+            f"{escape(units['tau_c'])}), free-run angle error over {_num(fit.window_s)} s "
+            f"windows {_num(fit.free_run_rms_error, 3)} (relative "
+            f"{_num(fit.free_run_relative_error, 3)}), one-step RMS error "
+            f"{_num(fit.one_step_rms_error, 3)} "
             f"{escape(step_unit)}.</p>"
         )
         cert = seg.certificate
@@ -289,14 +289,14 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
         )
         for row in result.validation:
             parts.append(
-                f"<tr><td>{escape(str(row['parameters_from']))}</td><td>{escape(str(row['log']))}"
-                f" {escape(str(row['segment']))}</td>"
-                f"<td class='num'>{_num(100 * row['relative_force_error'], 3)} %</td>"
-                f"<td class='num'>{_num(100 * row['relative_torque_error'], 3)} %</td>"
-                f"<td class='num'>{_num(row['free_run_rms_error'], 3)}</td>"
-                f"<td class='num'>{_num(row.get('simulation_rms_error'), 3)}</td>"
+                f"<tr><td>{escape(row.parameters_from)}</td><td>{escape(row.log)}"
+                f" {escape(row.segment)}</td>"
+                f"<td class='num'>{_num(100 * row.relative_force_error, 3)} %</td>"
+                f"<td class='num'>{_num(100 * row.relative_torque_error, 3)} %</td>"
+                f"<td class='num'>{_num(row.free_run_rms_error, 3)}</td>"
+                f"<td class='num'>{_num(row.simulation_rms_error, 3)}</td>"
                 f"<td class='num'>"
-                + ", ".join(f"{_num(x, 3)} %" for x in row.get("compare_fit_percent", ()))
+                + ", ".join(f"{_num(x, 3)} %" for x in row.compare_fit_percent)
                 + "</td></tr>"
             )
         parts.append(
