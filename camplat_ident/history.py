@@ -776,7 +776,8 @@ _PLOT_COLUMNS = (
 
 
 def plot_history(frame: pd.DataFrame, out_png: str | os.PathLike[str]) -> Figure:
-    """Draw J, d, tau_c and tau_u over log start time (4 panels) and save a PNG.
+    """Draw J, d, tau_c and tau_u over log start time (4 panels; a fifth for tau_v when a row
+    has the harmonic offset model's tau_v) and save a PNG.
 
     ``frame`` is a DataFrame from :func:`read`. Each (kind, joint, label) is one line with
     markers and error bars of ±2 std; where bounds exist, the band of the earliest row with
@@ -791,8 +792,11 @@ def plot_history(frame: pd.DataFrame, out_png: str | os.PathLike[str]) -> Figure
     import numpy as np
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9, 9), layout="constrained")
-    axes = fig.subplots(len(PARAMETERS), 1, sharex=True, squeeze=False)[:, 0]
+    columns = (f"{HARMONIC}{s}" for s in ("", "_std", "_lo", "_hi"))
+    harmonic = all(c in frame.columns for c in columns) and frame[HARMONIC].notna().any()
+    shown = (*PARAMETERS, HARMONIC) if harmonic else PARAMETERS
+    fig = Figure(figsize=(9, 9 * len(shown) / len(PARAMETERS)), layout="constrained")
+    axes = fig.subplots(len(shown), 1, sharex=True, squeeze=False)[:, 0]
     fallback = False
     for gi, (key, rows) in enumerate(_groups(frame)):
         color = f"C{gi % 10}"
@@ -801,7 +805,7 @@ def plot_history(frame: pd.DataFrame, out_png: str | os.PathLike[str]) -> Figure
         unknown = np.isnat(start)
         fallback |= bool(unknown.any())
         x = np.where(unknown, analysed, start)
-        for ax, p in zip(axes, PARAMETERS, strict=True):
+        for ax, p in zip(axes, shown, strict=True):
             y = rows[p].to_numpy(dtype=float)
             err = 2.0 * np.nan_to_num(rows[f"{p}_std"].to_numpy(dtype=float), nan=0.0)
             ax.errorbar(
@@ -811,7 +815,7 @@ def plot_history(frame: pd.DataFrame, out_png: str | os.PathLike[str]) -> Figure
             band = _first_bounds(rows, p)
             if band is not None:
                 ax.axhspan(band[1], band[2], color=color, alpha=0.12, linewidth=0)
-    for ax, p in zip(axes, PARAMETERS, strict=True):
+    for ax, p in zip(axes, shown, strict=True):
         ax.set_ylabel(f"{p} [{UNITS[p]}]")
         ax.grid(True, alpha=0.3)
     fig.autofmt_xdate()

@@ -13,6 +13,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 duckdb = pytest.importorskip("duckdb")
@@ -390,6 +391,22 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
     assert labels == ["pitch 2c (configuration)", "pitch 2c", "4c"]
     with pytest.raises(HistoryError, match="empty"):
         plot_history(frame.iloc[:0], tmp_path / "none.png")
+
+
+def test_plot_history_draws_tau_v_of_the_harmonic_model(tmp_path: Path) -> None:
+    frame = _fleet(tmp_path, 0.0110)
+    assert len(plot_history(frame, tmp_path / "cos.png").axes) == 4  # no tau_v: 4 panels
+    harmonic = frame.copy()
+    harmonic["tau_v"] = np.where(harmonic["label"] == "4c", 0.0021, np.nan)
+    harmonic["tau_v_std"] = 1e-4
+    fig = plot_history(harmonic, tmp_path / "harmonic.png")
+    assert len(fig.axes) == 5
+    assert fig.axes[4].get_ylabel() == "tau_v [N m]"
+    # the data line of each errorbar (its caps are lines too)
+    drawn = np.concatenate([c.lines[0].get_ydata() for c in fig.axes[4].containers])
+    drawn = drawn[np.isfinite(drawn.astype(float))]
+    assert drawn.size == int((harmonic["label"] == "4c").sum())
+    assert np.all(drawn == 0.0021)
 
 
 def test_plot_history_without_log_starts(tmp_path: Path) -> None:
