@@ -15,7 +15,7 @@ from camplat_ident import __version__
 from camplat_ident.analysis.assess import BOUNDS_RULE
 from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
-from camplat_ident.results import AnalysisResult
+from camplat_ident.results import AnalysisResult, LogFacts, SegmentAnalysis
 
 _CSS = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -191,6 +191,146 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
     return parts
 
 
+def _segment_section(
+    seg: SegmentAnalysis, units: dict[str, str], names: dict[str, str], linear: bool
+) -> list[str]:
+    """A segment's results: the replayed and batch estimates with their bounds and quality,
+    the batch fit, the fit measures and the bounds' stability certificate."""
+    parts: list[str] = []
+    parts.append(
+        f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_when(seg.t_start_s)} to "
+        f"{_when(seg.t_end_s)}, {seg.time_s.size} samples, "
+        f"{seg.quality.n_updates} informative RLS updates, "
+        f"{seg.quality.resets} resets.</p>"
+    )
+    parts.append(
+        "<table><tr><th>parameter</th><th>estimate (replay)</th><th>± std</th>"
+        "<th>batch fit</th><th>± std</th>"
+        "<th>recommended min</th><th>max</th><th>excited</th><th>converged</th>"
+        + ("<th>truth</th>" if seg.truth else "")
+        + "</tr>"
+    )
+    batch: Any = seg.batch.summary() if seg.batch is not None else None
+    for name in seg.offset_model.names:
+        b = seg.bounds[name]
+        q = seg.quality.parameters[name]
+        truth = f"<td class='num'>{_num(seg.truth.get(name))}</td>" if seg.truth else ""
+        parts.append(
+            f"<tr><td>{escape(names[name])} [{escape(units[name])}]</td>"
+            f"<td class='num'>{_num(seg.estimate[name])}</td>"
+            f"<td class='num'>{_num(seg.std[name], 2)}</td>"
+            f"<td class='num'>{_num(batch['estimate'][name]) if batch else '–'}</td>"
+            f"<td class='num'>{_num(batch['std'][name], 2) if batch else '–'}</td>"
+            f"<td class='num'>{_num(b[0]) if b else 'not identifiable'}</td>"
+            f"<td class='num'>{_num(b[1]) if b else '–'}</td>"
+            f"<td>{_num(q.excited)}</td><td>{_num(q.converged)}</td>{truth}</tr>"
+        )
+    parts.append("</table>")
+    if batch:
+        parts.append(
+            f"<p>batch fit ({escape(str(batch['method']))}, the EMPS benchmark's IDIM "
+            f"procedure with a {_num(batch['cutoff_hz'], 3)} Hz cut-off from the data): "
+            f"relative torque error {_num(batch['relative_torque_error'], 3)}, condition "
+            f"number {_num(batch['condition_number'], 3)}, {batch['n_fitted']} samples "
+            "fitted.</p>"
+        )
+    fit = seg.fit
+    step_unit = fit.one_step_error_unit
+    if linear:
+        step_unit = step_unit.replace("rad", "m")
+    parts.append(
+        "<p>fit: relative torque error "
+        f"{_num(fit.relative_torque_error, 3)} "
+        f"(RMS {_num(fit.torque_rms_error, 3)} "
+        f"{escape(units['tau_c'])}), free-run angle error over {_num(fit.window_s)} s "
+        f"windows {_num(fit.free_run_rms_error, 3)} (relative "
+        f"{_num(fit.free_run_relative_error, 3)}), one-step RMS error "
+        f"{_num(fit.one_step_rms_error, 3)} "
+        f"{escape(step_unit)}.</p>"
+    )
+    cert = seg.certificate
+    if cert is not None:
+        parts.append(
+            f"<p>stability of the recommended bounds: "
+            f"<b>{'certified' if cert.certified else 'NOT certified'}</b>, "
+            f"{escape(cert.reason)}; worst damping ratio {_num(cert.worst_damping_ratio, 3)}, "
+            f"worst settling time {_num(cert.worst_settling_time_s, 3)} s against the "
+            f"design's t_s {_num(cert.nominal_settling_time_s, 3)} s; {cert.points} "
+            "(plant, estimate) pairs of the J, d box (camplat-ident check-bounds).</p>"
+        )
+    return parts
+
+
+def _validation_section(result: AnalysisResult) -> list[str]:
+    """The --validate table: each segment's parameters applied to the validation logs."""
+    if not result.validation:
+        return []
+    parts: list[str] = []
+    parts.append(
+        "<h2>Validation</h2><table><tr><th>parameters of</th><th>applied to</th>"
+        "<th>relative force error</th><th>relative torque error</th>"
+        "<th>free-run RMS error (1 s windows)</th>"
+        "<th>simulation RMS error (whole log)</th><th>compare fit (1 s windows)</th></tr>"
+    )
+    for row in result.validation:
+        parts.append(
+            f"<tr><td>{escape(row.parameters_from)}</td><td>{escape(row.log)}"
+            f" {escape(row.segment)}</td>"
+            f"<td class='num'>{_num(100 * row.relative_force_error, 3)} %</td>"
+            f"<td class='num'>{_num(100 * row.relative_torque_error, 3)} %</td>"
+            f"<td class='num'>{_num(row.free_run_rms_error, 3)}</td>"
+            f"<td class='num'>{_num(row.simulation_rms_error, 3)}</td>"
+            f"<td class='num'>"
+            + ", ".join(f"{_num(x, 3)} %" for x in row.compare_fit_percent)
+            + "</td></tr>"
+        )
+    parts.append(
+        "</table><p>Relative force error as the EMPS benchmark computes it "
+        "(IDIM-LS procedure: 100 Hz Butterworth, central differences, decimation "
+        "by 10); simulation RMS error as the nonlinear benchmark scores it (the model driven "
+        "by the logged drive command from the measured state after 20 samples, over the "
+        "whole log).</p>"
+    )
+    return parts
+
+
+def _log_section(f: LogFacts) -> list[str]:
+    """A log's facts: duration, rate, time base, selected fields, channels and metadata."""
+    parts: list[str] = []
+    info = f.info
+    duration = (info.end_ns - info.start_ns) * 1e-9
+    parts.append(f"<h3>{escape(f.path)}</h3>")
+    parts.append(
+        f"<p>duration {_num(duration)} s, rate {_num(1 / f.sample_time_s)} Hz, time base "
+        f"{escape(f.time_source)}, angle <code>{escape(f.angle)}</code>, current "
+        f"<code>{escape(f.current)}</code>"
+        + (f", reference <code>{escape(f.reference)}</code>" if f.reference else "")
+        + f", jitter {_num(f.jitter_s)} s, gaps: "
+        + (", ".join(f"{_num(a)}–{_num(b)} s" for a, b in f.gaps) or "none")
+        + f". Profile {escape(info.profile or '–')}, "
+        + f"written by {escape(info.library or '–')}.</p>"
+    )
+    parts.append(
+        "<table><tr><th>topic</th><th>type</th><th>encoding</th><th>messages</th>"
+        "<th>rate [Hz]</th></tr>"
+    )
+    for c in info.channels:
+        parts.append(
+            f"<tr><td>{escape(c.topic)}</td><td>{escape(c.schema_name)}</td>"
+            f"<td>{escape(c.message_encoding)}</td><td class='num'>{c.count}</td>"
+            f"<td class='num'>{_num(c.rate_hz)}</td></tr>"
+        )
+    parts.append("</table>")
+    if info.metadata:
+        parts.append("<p>metadata:</p><ul>")
+        for name, values in info.metadata.items():
+            for key, value in values.items():
+                text = value if len(value) < 400 else value[:400] + "…"
+                parts.append(f"<li>{escape(name)}.{escape(key)}: <code>{escape(text)}</code></li>")
+        parts.append("</ul>")
+    return parts
+
+
 def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: bool) -> str:
     """The report page: the verdict first, then the warnings (once), the results per
     segment, the figures, the validation, the logs' facts and metadata, the command."""
@@ -212,67 +352,7 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
         parts.append("</ul>")
     parts.append("<h2>Results per segment</h2>")
     for seg in result.segments:
-        parts.append(
-            f"<h3>{escape(seg.label)}</h3><p>{escape(seg.log)}, {_when(seg.t_start_s)} to "
-            f"{_when(seg.t_end_s)}, {seg.time_s.size} samples, "
-            f"{seg.quality.n_updates} informative RLS updates, "
-            f"{seg.quality.resets} resets.</p>"
-        )
-        parts.append(
-            "<table><tr><th>parameter</th><th>estimate (replay)</th><th>± std</th>"
-            "<th>batch fit</th><th>± std</th>"
-            "<th>recommended min</th><th>max</th><th>excited</th><th>converged</th>"
-            + ("<th>truth</th>" if seg.truth else "")
-            + "</tr>"
-        )
-        batch: Any = seg.batch.summary() if seg.batch is not None else None
-        for name in seg.offset_model.names:
-            b = seg.bounds[name]
-            q = seg.quality.parameters[name]
-            truth = f"<td class='num'>{_num(seg.truth.get(name))}</td>" if seg.truth else ""
-            parts.append(
-                f"<tr><td>{escape(names[name])} [{escape(units[name])}]</td>"
-                f"<td class='num'>{_num(seg.estimate[name])}</td>"
-                f"<td class='num'>{_num(seg.std[name], 2)}</td>"
-                f"<td class='num'>{_num(batch['estimate'][name]) if batch else '–'}</td>"
-                f"<td class='num'>{_num(batch['std'][name], 2) if batch else '–'}</td>"
-                f"<td class='num'>{_num(b[0]) if b else 'not identifiable'}</td>"
-                f"<td class='num'>{_num(b[1]) if b else '–'}</td>"
-                f"<td>{_num(q.excited)}</td><td>{_num(q.converged)}</td>{truth}</tr>"
-            )
-        parts.append("</table>")
-        if batch:
-            parts.append(
-                f"<p>batch fit ({escape(str(batch['method']))}, the EMPS benchmark's IDIM "
-                f"procedure with a {_num(batch['cutoff_hz'], 3)} Hz cut-off from the data): "
-                f"relative torque error {_num(batch['relative_torque_error'], 3)}, condition "
-                f"number {_num(batch['condition_number'], 3)}, {batch['n_fitted']} samples "
-                "fitted.</p>"
-            )
-        fit = seg.fit
-        step_unit = fit.one_step_error_unit
-        if linear:
-            step_unit = step_unit.replace("rad", "m")
-        parts.append(
-            "<p>fit: relative torque error "
-            f"{_num(fit.relative_torque_error, 3)} "
-            f"(RMS {_num(fit.torque_rms_error, 3)} "
-            f"{escape(units['tau_c'])}), free-run angle error over {_num(fit.window_s)} s "
-            f"windows {_num(fit.free_run_rms_error, 3)} (relative "
-            f"{_num(fit.free_run_relative_error, 3)}), one-step RMS error "
-            f"{_num(fit.one_step_rms_error, 3)} "
-            f"{escape(step_unit)}.</p>"
-        )
-        cert = seg.certificate
-        if cert is not None:
-            parts.append(
-                f"<p>stability of the recommended bounds: "
-                f"<b>{'certified' if cert.certified else 'NOT certified'}</b>, "
-                f"{escape(cert.reason)}; worst damping ratio {_num(cert.worst_damping_ratio, 3)}, "
-                f"worst settling time {_num(cert.worst_settling_time_s, 3)} s against the "
-                f"design's t_s {_num(cert.nominal_settling_time_s, 3)} s; {cert.points} "
-                "(plant, estimate) pairs of the J, d box (camplat-ident check-bounds).</p>"
-            )
+        parts.extend(_segment_section(seg, units, names, linear))
     parts.append("<h2>Figures</h2>")
     parts.append(_img(figures.get("parameters.png"), "parameter trajectories"))
     for key in sorted(k for k in figures if k.startswith("friction_offset")):
@@ -280,67 +360,10 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
     parts.append(_img(figures.get("tracking.png"), "tracking"))
     parts.append(_img(figures.get("validation.png"), "validation: compare and resid"))
     parts.append(_img(figures.get("poles.png"), "closed-loop poles over the bound box"))
-    if result.validation:
-        parts.append(
-            "<h2>Validation</h2><table><tr><th>parameters of</th><th>applied to</th>"
-            "<th>relative force error</th><th>relative torque error</th>"
-            "<th>free-run RMS error (1 s windows)</th>"
-            "<th>simulation RMS error (whole log)</th><th>compare fit (1 s windows)</th></tr>"
-        )
-        for row in result.validation:
-            parts.append(
-                f"<tr><td>{escape(row.parameters_from)}</td><td>{escape(row.log)}"
-                f" {escape(row.segment)}</td>"
-                f"<td class='num'>{_num(100 * row.relative_force_error, 3)} %</td>"
-                f"<td class='num'>{_num(100 * row.relative_torque_error, 3)} %</td>"
-                f"<td class='num'>{_num(row.free_run_rms_error, 3)}</td>"
-                f"<td class='num'>{_num(row.simulation_rms_error, 3)}</td>"
-                f"<td class='num'>"
-                + ", ".join(f"{_num(x, 3)} %" for x in row.compare_fit_percent)
-                + "</td></tr>"
-            )
-        parts.append(
-            "</table><p>Relative force error as the EMPS benchmark computes it "
-            "(IDIM-LS procedure: 100 Hz Butterworth, central differences, decimation "
-            "by 10); simulation RMS error as the nonlinear benchmark scores it (the model driven "
-            "by the logged drive command from the measured state after 20 samples, over the "
-            "whole log).</p>"
-        )
+    parts.extend(_validation_section(result))
     parts.append("<h2>Logs: facts and metadata</h2>")
     for f in result.logs:
-        info = f.info
-        duration = (info.end_ns - info.start_ns) * 1e-9
-        parts.append(f"<h3>{escape(f.path)}</h3>")
-        parts.append(
-            f"<p>duration {_num(duration)} s, rate {_num(1 / f.sample_time_s)} Hz, time base "
-            f"{escape(f.time_source)}, angle <code>{escape(f.angle)}</code>, current "
-            f"<code>{escape(f.current)}</code>"
-            + (f", reference <code>{escape(f.reference)}</code>" if f.reference else "")
-            + f", jitter {_num(f.jitter_s)} s, gaps: "
-            + (", ".join(f"{_num(a)}–{_num(b)} s" for a, b in f.gaps) or "none")
-            + f". Profile {escape(info.profile or '–')}, "
-            + f"written by {escape(info.library or '–')}.</p>"
-        )
-        parts.append(
-            "<table><tr><th>topic</th><th>type</th><th>encoding</th><th>messages</th>"
-            "<th>rate [Hz]</th></tr>"
-        )
-        for c in info.channels:
-            parts.append(
-                f"<tr><td>{escape(c.topic)}</td><td>{escape(c.schema_name)}</td>"
-                f"<td>{escape(c.message_encoding)}</td><td class='num'>{c.count}</td>"
-                f"<td class='num'>{_num(c.rate_hz)}</td></tr>"
-            )
-        parts.append("</table>")
-        if info.metadata:
-            parts.append("<p>metadata:</p><ul>")
-            for name, values in info.metadata.items():
-                for key, value in values.items():
-                    text = value if len(value) < 400 else value[:400] + "…"
-                    parts.append(
-                        f"<li>{escape(name)}.{escape(key)}: <code>{escape(text)}</code></li>"
-                    )
-            parts.append("</ul>")
+        parts.extend(_log_section(f))
     parts.append("<h2>Reproduce</h2>")
     parts.append(f"<pre>{escape(result.command)}</pre>")
     parts.append(f"<p>Recommended bounds, {escape(BOUNDS_RULE)}; see the README.</p></body></html>")
