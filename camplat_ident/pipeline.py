@@ -47,6 +47,7 @@ from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.io.mcap_read import (
     LogInfo,
+    Signal,
     expand_logs,
     guess_selectors,
     km_from_metadata,
@@ -332,14 +333,18 @@ def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) 
     return out
 
 
-def _read_log(
-    path: Path, opts: AnalyzeOptions, say: Callable[[str], None]
-) -> tuple[LogFacts, list[_Piece], float, float]:
-    """Read, select, clean and grid one log; split it into pieces. Returns facts, pieces, km, T."""
-    say(f"reading {path}")
-    likely = _likely_selectors(opts)
-    scan = scan_log(path, likely, opts.time_source, likely[0] if likely else None)
-    info = scan.info
+@dataclass(frozen=True)
+class _Selection:
+    """What analyze reads from a log: the selectors' texts as given or guessed, parsed."""
+
+    angle: str
+    current: str
+    reference: str | None
+    selectors: list[Selector]  # angle, current[, reference]
+
+
+def _selection(path: Path, opts: AnalyzeOptions, info: LogInfo) -> _Selection:
+    """The angle, current and reference fields: the options', else a JointState default."""
     default = (
         _joint_state_default(info, path) if opts.angle is None or opts.current is None else None
     )
@@ -356,16 +361,25 @@ def _read_log(
     ]
     if ref_text:
         selectors.append(parse_selector(ref_text, "--reference"))
-    km = opts.km if opts.km is not None else km_from_metadata(info)
-    if km is None:
-        msg = (
-            f"{path}: no torque constant: the log's metadata has no km; give --km "
-            "(N m/A, e.g. --km 0.1)"
-        )
-        raise DataError(msg)
-    signals = read_signals(path, selectors, opts.time_source, scan=scan, latency_of=selectors[0])
-    del scan  # its columns are in the signals now
-    log_warnings: list[str] = list(info.scan.warnings())
+    return _Selection(angle_text, current_text, ref_text, selectors)
+
+
+@dataclass(frozen=True)
+class _Cleaned:
+    """The selected signals cleaned, in SI units, on their own stamps (s from the origin)."""
+
+    angle: tuple[np.ndarray, np.ndarray]  # (time, angle), unwrapped
+    current: tuple[np.ndarray, np.ndarray]
+    reference: tuple[np.ndarray, np.ndarray] | None
+    latency_s: np.ndarray | None  # per angle sample (log time - stamp), cleaned as the angle
+    counts: dict[str, int]  # removed samples per signal and kind
+
+
+def _cleaned(
+    path: Path, signals: list[Signal], opts: AnalyzeOptions, log_warnings: list[str]
+) -> _Cleaned:
+    """Non-finite, duplicate and out-of-order samples cleaned, units applied, the encoder
+    unwrapped; what looks wrong (units, wraps, stuck encoder, saturation) is warned of."""
     counts: dict[str, int] = {}
     cleaned = []
     for name, sig in zip(("angle", "current", "reference"), signals, strict=False):
@@ -406,8 +420,23 @@ def _read_log(
         log_warnings.append(
             f"current reaches {np.abs(vc).max():.0f} A: is it in mA? use --current-unit mA"
         )
-    origin_s = signals[0].origin_ns * 1e-9  # signal times count from here (see Signal)
-    T = 1.0 / opts.rate_hz if opts.rate_hz else estimate_sample_time(ta)
+    return _Cleaned((ta, va), (tc, vc), ref, latency, counts)
+
+
+def _pieces(
+    signals: _Cleaned,
+    *,
+    info: LogInfo,
+    origin_ns: int,
+    T: float,
+    km: float,
+    opts: AnalyzeOptions,
+    log_warnings: list[str],
+) -> tuple[list[_Piece], list[tuple[float, float]]]:
+    """The signals on the uniform grid, cut at message gaps and metadata segments (and, with
+    ``--split auto``, at rests and parameter changes); and the gaps (log times)."""
+    ta, va = signals.angle
+    origin_s = origin_ns * 1e-9  # signal times count from here (see Signal)
     gap_s = opts.gap_s if opts.gap_s is not None else max(0.2, 50 * T)
     runs = split_at_gaps(ta, gap_s) if opts.split != "none" else [(0, ta.size)]
     gaps = [(origin_s + float(ta[b - 1]), origin_s + float(ta[b])) for (_, b) in runs[:-1]]
@@ -447,7 +476,9 @@ def _read_log(
                 if meta
                 else None
             )
-            grid = to_grid(lo, hi - T, T, (ta, va), (tc, vc), ref, latency)
+            grid = to_grid(
+                lo, hi - T, T, (ta, va), signals.current, signals.reference, signals.latency_s
+            )
             piece = _Piece(
                 label,
                 truth,
@@ -457,7 +488,7 @@ def _read_log(
                 grid.reference,
                 grid.n_dropped,
                 grid.jitter_s,
-                SampleStamps(signals[0].origin_ns + round(lo * 1e9), T, grid.latency_s),
+                SampleStamps(origin_ns + round(lo * 1e9), T, grid.latency_s),
                 reason,
             )
             # metadata segments are the log's own word on its configurations: kept whole
@@ -465,21 +496,58 @@ def _read_log(
                 pieces.extend(_split_piece(piece, km, T, log_warnings))
             else:
                 pieces.append(piece)
+    return pieces, gaps
+
+
+def _read_log(
+    path: Path, opts: AnalyzeOptions, say: Callable[[str], None]
+) -> tuple[LogFacts, list[_Piece], float, float]:
+    """Read, select, clean and grid one log; split it into pieces. Returns facts, pieces, km, T."""
+    say(f"reading {path}")
+    likely = _likely_selectors(opts)
+    scan = scan_log(path, likely, opts.time_source, likely[0] if likely else None)
+    info = scan.info
+    chosen = _selection(path, opts, info)
+    km = opts.km if opts.km is not None else km_from_metadata(info)
+    if km is None:
+        msg = (
+            f"{path}: no torque constant: the log's metadata has no km; give --km "
+            "(N m/A, e.g. --km 0.1)"
+        )
+        raise DataError(msg)
+    selectors = chosen.selectors
+    signals = read_signals(path, selectors, opts.time_source, scan=scan, latency_of=selectors[0])
+    del scan  # its columns are in the signals now
+    log_warnings: list[str] = list(info.scan.warnings())
+    cleaned = _cleaned(path, signals, opts, log_warnings)
+    ta = cleaned.angle[0]
+    T = 1.0 / opts.rate_hz if opts.rate_hz else estimate_sample_time(ta)
+    origin_ns, time_source = signals[0].origin_ns, signals[0].time_source
+    del signals
+    pieces, gaps = _pieces(
+        cleaned,
+        info=info,
+        origin_ns=origin_ns,
+        T=T,
+        km=km,
+        opts=opts,
+        log_warnings=log_warnings,
+    )
     jitter = float(np.mean([p.jitter_s for p in pieces])) if pieces else 0.0
     facts = LogFacts(
-        str(path),
-        info,
-        angle_text,
-        current_text,
-        ref_text,
-        signals[0].time_source,
-        T,
-        {c.topic: c.count for c in info.channels},
-        counts,
-        gaps,
-        jitter,
-        log_warnings,
-        {
+        path=str(path),
+        info=info,
+        angle=chosen.angle,
+        current=chosen.current,
+        reference=chosen.reference,
+        time_source=time_source,
+        sample_time_s=T,
+        n_messages={c.topic: c.count for c in info.channels},
+        counts=cleaned.counts,
+        gaps=gaps,
+        jitter_s=jitter,
+        warnings=log_warnings,
+        integrity={
             "truncated": info.scan.truncated,
             "recovered_until_s": (
                 info.scan.last_log_time_ns * 1e-9
