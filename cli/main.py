@@ -315,32 +315,27 @@ def analyze(
         _at_least(jobs, 1, "--jobs")
     _at_least(max_rows, 0, "--max-rows")
     _at_least(dpi, 20, "--dpi")
-    args = ["camplat-ident", "analyze", *map(str, logs), "--out", str(out)]
-    given = {
-        "--angle": angle,
-        "--current": current,
-        "--reference": reference,
-        "--angle-unit": None if angle_unit == "rad" else angle_unit,
-        "--current-unit": None if current_unit == "A" else current_unit,
-        "--km": None,
-        "--time": None if time == "auto" else time,
-        "--rate": None if rate is None else repr(rate),
-        "--offset-model": None if offset_model == "cos" else offset_model,
-        "--max-rows": None if max_rows == MAX_KEPT_ROWS else str(max_rows),
-        "--split": None if split == "auto" else split,
-    }
-    for flag, value in given.items():
-        if value is not None:
-            args += [flag, value]
-    for value in km or ():
-        args += ["--km", value]
-    for name in joint or ():
-        args += ["--joint", name]
-    for name in label or ():
-        args += ["--label", name]
-    for other in validate or ():
-        args += ["--validate", str(other)]
-    command = " ".join(shlex.quote(a) for a in args)
+    command = _analyze_command(
+        [*map(str, logs), "--out", str(out)],
+        {
+            "--angle": angle,
+            "--current": current,
+            "--reference": reference,
+            "--angle-unit": None if angle_unit == "rad" else angle_unit,
+            "--current-unit": None if current_unit == "A" else current_unit,
+            "--time": None if time == "auto" else time,
+            "--rate": None if rate is None else repr(rate),
+            "--offset-model": None if offset_model == "cos" else offset_model,
+            "--max-rows": None if max_rows == MAX_KEPT_ROWS else str(max_rows),
+            "--split": None if split == "auto" else split,
+        },
+        {
+            "--km": list(km or ()),
+            "--joint": list(joint or ()),
+            "--label": list(label or ()),
+            "--validate": [str(v) for v in validate or ()],
+        },
+    )
     plain_km, joint_km = _km_values(km or [], bool(joint))
     progress = None if quiet else stderr_progress
     _compile_notice(quiet)
@@ -382,6 +377,21 @@ def analyze(
     for line in _summary_lines(result):
         typer.echo(line)
     typer.echo(f"wrote {out}/report.html, summary.json, bounds.toml")
+
+
+def _analyze_command(
+    positional: list[str], given: dict[str, str | None], repeated: dict[str, list[str]]
+) -> str:
+    """The analyze command line as summary.json and the report quote it: the logs and --out,
+    the options that differ from their defaults, then each repeated option's values."""
+    args = ["camplat-ident", "analyze", *positional]
+    for flag, value in given.items():
+        if value is not None:
+            args += [flag, value]
+    for flag, values in repeated.items():
+        for value in values:
+            args += [flag, value]
+    return " ".join(shlex.quote(a) for a in args)
 
 
 def _km_values(values: list[str], joints: bool) -> tuple[float | None, dict[str, float]]:
