@@ -5,7 +5,8 @@
 Builds a closed-loop log of the paper's 2c experiment (1 kHz), replays it through the full
 pipeline (input filter, gate, RLS, covariance modification, resetting, projection, Kalman,
 gains) and prints samples/s (median of the repeats) and the ratio against the numpy loop of
-benchmarks/numpy_pipeline.py timed on a slice of the same log.
+benchmarks/numpy_pipeline.py (the reference written from the paper's equations, without the
+kernel's divergence detector) timed on a slice of the same log.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import time
 
 import numpy as np
 
-from benchmarks.numpy_pipeline import numpy_replay
+from benchmarks.numpy_pipeline import Settings, numpy_replay
 from camplat_ident import AxisConstants, EstimatorOptions, replay
 from camplat_ident.simulate import (
     BUILTIN_CONFIGS,
@@ -52,8 +53,9 @@ def main() -> None:
 
     t_kernel = _median_seconds(lambda: replay(angle, current, axis, opts), args.repeats)
     m = args.numpy_samples
+    settings = Settings.from_options(axis, opts)
     t_numpy = _median_seconds(
-        lambda: numpy_replay(angle[:m], current[:m], axis, opts), max(1, args.repeats // 2)
+        lambda: numpy_replay(angle[:m], current[:m], settings), max(1, args.repeats // 2)
     )
     result = replay(angle, current, axis, opts)
     kernel_rate = angle.size / t_kernel

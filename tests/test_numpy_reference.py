@@ -1,11 +1,11 @@
-"""The compiled kernel against the independent numpy formulation of the benchmark baseline."""
+"""The compiled kernel against the numpy reference written from the paper's equations alone."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from benchmarks.numpy_pipeline import numpy_replay
+from benchmarks.numpy_pipeline import Settings, numpy_replay
 from camplat_ident import BoundsOptions, EstimatorOptions, replay
 from camplat_ident.simulate import SimulationResult
 from tests.conftest import AXIS
@@ -23,7 +23,8 @@ def test_kernel_equals_numpy_formulation(sim_2c: SimulationResult, bounds: Bound
     n = 8000
     angle, current = sim_2c.angle_rad[:n], sim_2c.current_a[:n]
     opts = EstimatorOptions(bounds=bounds)
-    ref = numpy_replay(angle, current, AXIS, opts)
+    run = numpy_replay(angle, current, Settings.from_options(AXIS, opts))
+    ref = np.column_stack([run.p_hat, run.x_pred[:, 2]])
     fast = replay(angle, current, AXIS, opts)
     got = np.column_stack(
         [fast.column(c) for c in ("J_hat", "d_hat", "tau_c_hat", "tau_u_hat", "tau_d_hat")]
