@@ -6,7 +6,8 @@ p_hat, the Kalman prediction, the gains, the feedforward, trace(P), the a-priori
 samples updated and the reset count; at the end P and the gate's counters. Four configurations
 cover the three regression forms, the three offset models, both sign sources, held and sampled
 current, filter orders 2 and 3, decimation, the trust region on and off, the saturation gate,
-and a run where a covariance reset and projection both fire.
+projection where the bound adaptation (22) matters in both directions, and a run where a
+covariance reset and projection both fire.
 
 Tolerance: the kernel and the reference round differently (Joseph against subtractive RLS and
 Kalman updates, transposed direct form II against direct form I filter sections, other
@@ -59,10 +60,13 @@ FLOOR_CAP = 1e-7
 ABS_FLOOR = 1e-13  # of a column's scale: where a 1-ulp input change leaves a column exact
 
 SATURATION_A = 1.5  # the 2c log's steps reach the 2 A limit: some tens of samples above this
+# every bound but tau_v's excludes the truth (2e-3, 1e-2, 1e-2, -1e-2): projection at almost
+# every update. With J_hat below J_min the box collapses onto J_min (22), and only then is
+# tau_c/J_hat below tau_c_min/J
 TIGHT = BoundsOptions(
     J_kgm2=(2.5e-3, 4e-3),
     d_nms_per_rad=(0.0, 0.005),
-    tau_c_nm=(0.0, 0.02),
+    tau_c_nm=(0.015, 0.03),
     tau_u_nm=(-0.005, 0.005),
     tau_v_nm=(-0.002, 0.002),
 )
@@ -90,11 +94,13 @@ CONFIGS = {
 }
 
 # J tripled at 5 s: the reset detector fires (a shorter warm-up and long window than the
-# defaults, for an 8 s log); J's upper bound below the new J: projection too
+# defaults, for an 8 s log). J's upper bound below the new J and tau_c's below the true 0.01:
+# projection too, and one that needs the bound adaptation (22): with J_hat above J_max the box
+# collapses onto J_max, and only then is tau_c/J_hat above tau_c_max/J
 JUMP_OPTIONS = EstimatorOptions(
     rls=RlsOptions(held_current=False),
     reset=ResetOptions(warmup_updates=1000, holdoff_updates=300, rms_window_updates=500),
-    bounds=BoundsOptions(J_kgm2=(1e-3, 5e-3)),
+    bounds=BoundsOptions(J_kgm2=(1e-3, 5e-3), tau_c_nm=(0.0, 0.0075)),
 )
 
 
