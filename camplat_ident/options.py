@@ -329,9 +329,11 @@ class KalmanOptions:
     divergence_ratio : float
         Divergence detector: with dv = phi_d_hat - (phi_k - phi_{k-2})/2T, the filter is taken
         as diverged when the mean of dv^2 over about 10 samples exceeds divergence_ratio^2
-        times the long-run (about ResetOptions.rms_window_updates samples) mean of the
-        difference velocity squared plus that of dv^2: the velocity estimate has left the
-        angle it filters (an estimate far off rebuilt its model). The Kalman state then
+        times a velocity scale: the largest long-run (about ResetOptions.rms_window_updates
+        samples, bias-corrected from the start) mean square of the difference velocity so
+        far, plus (q/T)^2 with q the smallest angle change seen (an encoder step); checked
+        from 100 samples after a start. The velocity estimate has then left the angle it
+        filters (an estimate far off rebuilt its model). The Kalman state then
         restarts from the measured angle and difference velocity and the RLS from theta0
         with P0 (``Counters.n_divergences``). Scale-free: it compares velocities with
         velocities of the same log. Default 30; inf disables it.
