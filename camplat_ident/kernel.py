@@ -445,9 +445,22 @@ def _run(
 
     The online object runs it on one sample, the replay on a whole log, the simulator on one
     sample per control period. Row r of ``out`` receives the outputs of sample k_start +
-    r*stride, and its last row those of sample k_stop - 1. It calls only leaf functions, which
-    numba compiles without reference counting; its own array arguments are counted once per
-    call, not per sample.
+    r*stride, and its last row those of sample k_stop - 1.
+
+    Its phases, in the order of the comments below: feedforward (24), divergence detector,
+    Kalman predictor (33), regression row and input filter, gate and decimation, RLS (12)
+    with covariance modification (13)-(14), reset detector and resetting (15)-(16),
+    projection (17)-(23), estimates and gains, outputs. The rule it follows: what runs in
+    every sample is written here or is a leaf function taking scalars or few arrays
+    (kalman_predict_step and rls_update are inlined by numba); the calls made on an update or
+    a restart only (_refresh, theta_bounds_from_p_bounds, project, _restart) are ordinary
+    calls. Its own array arguments are reference-counted once per call, not per sample.
+
+    It stays one function on purpose: split into phase functions that take the state arrays
+    (numba 0.68, inline="always" as kalman.py does), the 1 M-sample replay of
+    benchmarks/bench_replay.py took 0.95 s instead of 0.29 s (each inlined phase adds
+    reference counting of its array arguments in every sample; 0.59 s with the outputs
+    written here again), and as ordinary calls 0.69 s.
     """
     km = f[F_KM]
     T = f[F_T]
