@@ -846,18 +846,21 @@ def _validate(
             gate = data_options(
                 opts.estimator_options(), piece.angle, T, piece.current
             ).gate.min_speed_rad_s
-            torque = torque_fit(p, km, piece.angle, piece.current, T, offset_cos, gate)
-            free = free_run_fit(p, km, piece.angle, piece.current, T, offset_cos)
+            angle, current = piece.angle, piece.current
+            torque = torque_fit(
+                p, km, angle, current, sample_time_s=T, offset_cos=offset_cos, min_speed=gate
+            )
+            free = free_run_fit(p, km, angle, current, sample_time_s=T, offset_cos=offset_cos)
             length = round(FREE_RUN_WINDOW_S / T)
             windows = compare_windows(
                 p,
                 km,
-                piece.angle,
-                piece.current,
-                T,
-                offset_cos,
-                window_starts(piece.angle.size, length),
-                length,
+                angle,
+                current,
+                sample_time_s=T,
+                offset_cos=offset_cos,
+                starts=window_starts(angle.size, length),
+                length=length,
             )
             segment = piece.label or f"segment-{i + 1}"
             traces.append(ValidationTrace(source, str(path), segment, tuple(windows)))
@@ -869,12 +872,12 @@ def _validate(
                     t_start_s=float(piece.time_s[0]),
                     t_end_s=float(piece.time_s[-1]),
                     relative_force_error=benchmark_force_error(
-                        p, km, piece.angle, piece.current, T, offset_cos
+                        p, km, angle, current, sample_time_s=T, offset_cos=offset_cos
                     ),
                     relative_torque_error=torque.relative_torque_error,
                     free_run_rms_error=free.free_run_rms_error,
                     simulation_rms_error=benchmark_simulation_error(
-                        p, km, piece.angle, piece.current, T, offset_cos
+                        p, km, angle, current, sample_time_s=T, offset_cos=offset_cos
                     ),
                     compare_fit_percent=tuple(w.fit_percent for w in windows),
                 )

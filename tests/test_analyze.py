@@ -276,11 +276,11 @@ def test_cold_start_and_compare_windows() -> None:
             seg.axis.km_nm_per_a,
             seg.angle_rad,
             seg.current_a,
-            seg.axis.sample_time_s,
-            True,
-            np.array([w.start]),
-            length,
-            seg.batch.cutoff_hz if seg.batch else 20.0,
+            sample_time_s=seg.axis.sample_time_s,
+            offset_cos=True,
+            starts=np.array([w.start]),
+            length=length,
+            cutoff_hz=seg.batch.cutoff_hz if seg.batch else 20.0,
         )
         np.testing.assert_array_equal(again[0].simulated, w.simulated)
         np.testing.assert_array_equal(w.measured, seg.angle_rad[w.start :][:length])

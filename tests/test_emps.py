@@ -98,7 +98,9 @@ def test_benchmark_procedure_reproduces_the_published_errors() -> None:
         ("emps_validation.mcap", BENCHMARK_VALIDATION_ERROR),
     ):
         js = decode_topics(SAMPLES / name)["/camplat/joint_states"]
-        err = benchmark_force_error(p, float(KM), js["position"], js["effort"], 1e-3, False)
+        err = benchmark_force_error(
+            p, float(KM), js["position"], js["effort"], sample_time_s=1e-3, offset_cos=False
+        )
         assert err == pytest.approx(published, abs=0.001)
 
 
@@ -110,7 +112,9 @@ def test_benchmark_simulation_error_of_the_published_parameters() -> None:
 
     js = decode_topics(SAMPLES / "emps_validation.mcap")["/camplat/joint_states"]
     p = np.array(list(REFERENCE.values()))
-    err = benchmark_simulation_error(p, float(KM), js["position"], js["effort"], 1e-3, False)
+    err = benchmark_simulation_error(
+        p, float(KM), js["position"], js["effort"], sample_time_s=1e-3, offset_cos=False
+    )
     assert err == pytest.approx(8.40e-3, abs=0.02e-3)
 
 

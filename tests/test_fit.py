@@ -52,7 +52,7 @@ def test_benchmark_force_error_is_the_literal_procedure(offset_cos: bool) -> Non
     p = np.array([0.01, 0.02, 0.03, 0.004])
     current = 5.0 * (p[0] * np.gradient(np.gradient(q, T), T) + p[1] * np.gradient(q, T))
     current += 0.01 * rng.normal(size=t.size)
-    ours = fit.benchmark_force_error(p, 0.2, q, current, T, offset_cos)
+    ours = fit.benchmark_force_error(p, 0.2, q, current, sample_time_s=T, offset_cos=offset_cos)
     assert ours == pytest.approx(_literal_benchmark_error(p, 0.2, q, current, T, offset_cos), 1e-9)
 
 
@@ -63,7 +63,7 @@ def test_torque_fit_is_the_masked_numpy_formula() -> None:
     angle = np.sin(2 * math.pi * 0.5 * t) + 1e-6 * rng.normal(size=t.size)
     current = rng.normal(size=t.size)
     p = np.array([0.02, 0.1, 0.05, -0.03])
-    out = fit.torque_fit(p, 0.1, angle, current, T, True, 0.05)
+    out = fit.torque_fit(p, 0.1, angle, current, sample_time_s=T, offset_cos=True, min_speed=0.05)
     phi, v, acc, cur = fit.smoothed_derivatives(angle, current, T, 20.0)
     use = np.abs(v) > 0.05
     use[:5] = use[-5:] = False
@@ -86,7 +86,15 @@ def test_free_run_windows_are_capped_and_spread() -> None:
     # the axis rests for the first 90 % and oscillates in the last 10 %: only windows spread
     # over the whole log (not the first MAX_WINDOWS, a third of it) see an error
     angle = np.where(t > 0.9 * t[-1], 0.1 * np.sin(50 * (t - 0.9 * t[-1])), 0.0)
-    out = fit.free_run_fit(np.array([0.01, 0.01, 0.0, 0.0]), 0.1, angle, np.zeros(n), T, False, 0.1)
+    out = fit.free_run_fit(
+        np.array([0.01, 0.01, 0.0, 0.0]),
+        0.1,
+        angle,
+        np.zeros(n),
+        sample_time_s=T,
+        offset_cos=False,
+        window_s=0.1,
+    )
     assert out.n_windows == fit.MAX_WINDOWS
     assert out.free_run_rms_error > 1e-3
 

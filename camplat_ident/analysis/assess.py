@@ -593,20 +593,27 @@ def _fit_measures(
     and the residual's autocorrelation."""
     p_hat, T, km = stats.p_hat, axis.sample_time_s, axis.km_nm_per_a
     smoothed = smoothed_signals(angle_rad, current_a, T, cutoff_hz)
+    oc, fc = offset_cos, cutoff_hz
     torque = torque_fit(
-        p_hat, km, angle_rad, current_a, T, offset_cos, gate_rad_s, cutoff_hz, smoothed
-    )
+        p_hat, km, angle_rad, current_a,
+        sample_time_s=T, offset_cos=oc, cutoff_hz=fc, min_speed=gate_rad_s, smoothed=smoothed,
+    )  # fmt: skip
     free_run = free_run_fit(
-        p_hat, km, angle_rad, current_a, T, offset_cos, FREE_RUN_WINDOW_S, cutoff_hz, smoothed
-    )
+        p_hat, km, angle_rad, current_a,
+        sample_time_s=T, offset_cos=oc, cutoff_hz=fc, window_s=FREE_RUN_WINDOW_S,
+        smoothed=smoothed,
+    )  # fmt: skip
     friction = friction_points(smoothed, T, km, p_hat, ramp_mask)
     compare = compare_windows(
-        window_p, km, angle_rad, current_a, T, offset_cos, starts, length, cutoff_hz, smoothed
-    )
+        window_p, km, angle_rad, current_a,
+        sample_time_s=T, offset_cos=oc, cutoff_hz=fc, starts=starts, length=length,
+        smoothed=smoothed,
+    )  # fmt: skip
     del smoothed
     residual = residual_autocorrelation(
-        p_hat, km, angle_rad, current_a, T, offset_cos, gate_rad_s, cutoff_hz
-    )
+        p_hat, km, angle_rad, current_a,
+        sample_time_s=T, offset_cos=oc, cutoff_hz=fc, min_speed=gate_rad_s,
+    )  # fmt: skip
     sigma2 = stats.sigma2
     fit = SegmentFit.of(
         one_step_rms_error=math.sqrt(sigma2) if np.isfinite(sigma2) else math.nan,
@@ -615,7 +622,7 @@ def _fit_measures(
         free_run=free_run,
         compare_fit_percent=tuple(w.fit_percent for w in compare),
         benchmark_relative_force_error=benchmark_force_error(
-            p_hat, km, angle_rad, current_a, T, offset_cos
+            p_hat, km, angle_rad, current_a, sample_time_s=T, offset_cos=offset_cos
         ),
     )
     return fit, friction, compare, residual
