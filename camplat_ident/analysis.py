@@ -49,6 +49,7 @@ from camplat_ident.estimation.batch import (
     batch_estimate,
     encoder_quantum,
 )
+from camplat_ident.estimation.prefilter import settling_time_s
 from camplat_ident.fit import (
     benchmark_force_error,
     compare_windows,
@@ -374,7 +375,10 @@ def bounds_certificate(
 
 
 def batch_start(
-    options: EstimatorOptions, batch: BatchEstimate, assessment: AssessmentOptions = ASSESSMENT
+    options: EstimatorOptions,
+    batch: BatchEstimate,
+    assessment: AssessmentOptions = ASSESSMENT,
+    sample_time_s: float | None = None,
 ) -> EstimatorOptions | None:
     """The replay's options when it starts from the batch estimate, or None when that is not
     physical.
@@ -388,6 +392,17 @@ def batch_start(
     trust_rest, where that is higher than the data's threshold; the current's timing stays
     ``RlsOptions.held_current`` (on EMPS the replay is best with it, although the batch fit
     takes the current as sampled).
+
+    With ``sample_time_s`` the gate also restarts the input filter after every gated sample
+    and checks each row's sign against its own displacement (``GateOptions.restart_filter``,
+    ``sign_check``), and its hold-off is the filter's 2 % settling time
+    (:func:`camplat_ident.estimation.prefilter.settling_time_s`) instead of a camera
+    platform's 50 ms: rows are offered again as soon as the restarted filter runs as in
+    steady state. A small-inertia axis's step transients last a few tens of ms; a fixed
+    hold-off, or a filter that still carries the residual of a rest or a reversal (many times
+    the signal where sgn(v) is set-valued or wrong), left only their biased tails. On the
+    tuning seeds of the sweep (benchmarks/bench_accuracy.py) the replay went from 11 to 17
+    of 20 axes within the targets.
     """
     a = assessment
     p = batch.p
@@ -414,15 +429,24 @@ def batch_start(
         )
     except OptionError:
         return None
+    gate = dataclasses.replace(
+        options.gate,
+        min_speed_rad_s=max(options.gate.min_speed_rad_s, a.trust_rest * batch.rest_speed),
+    )
+    if sample_time_s is not None and options.filter.enabled:
+        try:
+            holdoff = settling_time_s(options.filter.order, batch.cutoff_hz, sample_time_s)
+        except OptionError:
+            return None
+        gate = dataclasses.replace(
+            gate, restart_filter=True, sign_check=True, holdoff_s=min(holdoff, 10.0)
+        )
     return dataclasses.replace(
         options,
         rls=dataclasses.replace(options.rls, initial=initial),
         bounds=bounds,
         filter=dataclasses.replace(options.filter, cutoff_hz=batch.cutoff_hz),
-        gate=dataclasses.replace(
-            options.gate,
-            min_speed_rad_s=max(options.gate.min_speed_rad_s, a.trust_rest * batch.rest_speed),
-        ),
+        gate=gate,
     )
 
 
@@ -525,7 +549,7 @@ def assess_segment(
         options,
         stride=max(1, math.ceil(head / FIGURE_POINTS)),
     )
-    started = batch_start(options, batch, a) if batch is not None else None
+    started = batch_start(options, batch, a, axis.sample_time_s) if batch is not None else None
     if started is not None:
         options = started
         result = replay(angle_rad, current_a, axis, options, stride=stride, on_block=updates)

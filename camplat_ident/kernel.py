@@ -7,7 +7,9 @@ One call of :func:`update` processes one sample (angle phi_k, current I_k):
 3. regression row of the chosen form (model.py), built from the last three angles, the last
    currents and sgn of the Kalman velocity estimate (NOTES 9);
 4. input filter on y and every regressor column, then the gate (axis at rest, saturated current,
-   hold-off while the filter still carries such a sample) and decimation;
+   optionally a row whose displacement contradicts sgn(v); hold-off while the filter still
+   carries such a sample, or, optionally, a restart of the filter from zero after it) and
+   decimation;
 5. if the row is offered: RLS (12), covariance modification (13)-(14), the reset detector
    (15)-(16) and projection (17)-(23);
 6. p_hat = p(theta_hat), then the control gains (37), (38), (40), (47) from p_hat clipped to the
@@ -74,7 +76,8 @@ N_F = 19
 I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
 I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF = range(6, 13)
 I_NP = 13  # number of plant parameters: 4, or 5 with the harmonic model's tau_v
-N_I = 14
+I_GATE_RESTART, I_SIGN_CHECK = 14, 15  # GateOptions.restart_filter, .sign_check
+N_I = 16
 # float state slots
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
 S_K1, S_K2, S_W1, S_W2 = range(7, 11)  # controller gains (34)-(40)
@@ -222,6 +225,8 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_SIGN_DIFF] = int(rls.sign_from_difference)
     # at least 2: a row holds the currents of the two previous samples
     i[I_GATE_HOLDOFF] = max(2, math.ceil(gate.holdoff_s / T - 1e-9))
+    i[I_GATE_RESTART] = int(gate.restart_filter)
+    i[I_SIGN_CHECK] = int(gate.sign_check)
     rows = np.array(bounds.as_rows(MAX_PARAMS))
     initial = rls.initial
     if bounds.enabled:
@@ -581,10 +586,23 @@ def _run(
                 if not row_ok:
                     si[C_FILTER_READY] = 0
                     si[C_SINCE_BAD] = 0
-                # gate: at rest or saturated, and the filter's hold-off after such a sample
+                # gate: at rest or saturated (or, with the sign check, a row whose own
+                # displacement contradicts sgn(v_hat)), and the filter's hold-off after such a
+                # sample
                 offer = row_ok
                 if row_ok and i[I_GATE_ON] != 0:
-                    if abs(v_hat) < f[F_MIN_SPEED] or abs(cur) >= f[F_I_SAT]:
+                    bad = abs(v_hat) < f[F_MIN_SPEED] or abs(cur) >= f[F_I_SAT]
+                    if i[I_SIGN_CHECK] != 0 and not bad:
+                        disp = phi - sf[S_PHI2]
+                        bad = disp * v_hat <= 0.0 and 2.0 * T * abs(v_hat) > sf[S_QMIN]
+                    if i[I_GATE_RESTART] != 0 and (bad or si[C_SINCE_BAD] < 2):
+                        # this row, or one of the two before it, holds a gated sample: the
+                        # filter forgets it and starts again from zero on the next row
+                        for c in range(n + 1):
+                            for sec in range(zf.shape[1]):
+                                zf[c, sec, 0] = 0.0
+                                zf[c, sec, 1] = 0.0
+                    if bad:
                         si[C_SINCE_BAD] = 0
                     else:
                         si[C_SINCE_BAD] += 1

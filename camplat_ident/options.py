@@ -279,15 +279,34 @@ class GateOptions:
     holdoff_s : float
         Default 0.05 s (at most 10 s); at least two samples are always held off, since a row
         holds the currents of the two previous samples.
+    restart_filter : bool
+        Zero the input filter's state after every row that still holds a gated sample (the
+        row of the gated sample and the two after it, whose differences reach back to it):
+        the filtered regression then never carries the residual of a rejected sample, which
+        at rest or at a reversal (set-valued friction, a wrong sgn(v)) is many times the
+        signal and which a hold-off shorter than the filter's memory would let through. The
+        filter starts again from zero on valid rows only, so ``holdoff_s`` need only cover its
+        settling time. Default False (the filter runs through gated rows).
+    sign_check : bool
+        Also gate a sample whose row's own displacement phi_k - phi_{k-2} contradicts the
+        sign of the Kalman velocity the row's sgn(v) is taken from: of the opposite sign, or
+        zero while the velocity estimate claims more than one encoder count (the smallest
+        angle step seen so far) over the row's 2T. A lagging or noisy velocity estimate then
+        cannot put a wrong sgn(v) into the regression; at speeds below a count per 2T the
+        displacement says nothing and the check does not apply. Default False.
     """
 
     enabled: bool = True
     min_speed_rad_s: float = 0.02
     saturation_current_a: float = math.inf
     holdoff_s: float = 0.05
+    restart_filter: bool = False
+    sign_check: bool = False
 
     def __post_init__(self) -> None:
         _flag("enabled", self.enabled)
+        _flag("restart_filter", self.restart_filter)
+        _flag("sign_check", self.sign_check)
         _nonnegative("min_speed_rad_s", self.min_speed_rad_s)
         _require(
             self.saturation_current_a > 0.0,

@@ -58,3 +58,23 @@ def test_the_replay_on_a_friction_dominated_axis(seed: int, tmp_path: Path) -> N
     errors = relative_errors(seg.estimate, case.truth())
     for name in OffsetModel.COS.names:
         assert abs(errors[name]) <= LIMITS[name], (name, errors)
+
+
+@pytest.mark.parametrize("seed", [7, 10])
+def test_the_replay_on_a_small_inertia_axis(seed: int, tmp_path: Path) -> None:
+    """The replayed pipeline within the targets on two small-inertia axes (tuning seeds 7, the
+    paper's profile at 2 kHz with J = 8e-4 kg m^2, and 10, 250 Hz steps with J = 4e-4), whose
+    step transients last a few tens of ms: with the input filter running through rests and
+    reversals and a fixed 50 ms hold-off, the rows offered were the transients' tails, carrying
+    the residual of set-valued friction samples, and J came out +26 % and +60 %. Started from
+    the batch fit, the gate now restarts the filter after every gated sample, holds off for
+    its settling time only and checks sgn(v) against each row's own displacement."""
+    case = axis_sweep.draw_case(seed)
+    log = tmp_path / f"axis-{seed}.mcap"
+    axis_sweep.write_mcap(case, log)
+    result = analyze_logs([log], AnalyzeOptions(km=case.km))
+    (seg,) = result.segments
+    errors = relative_errors(seg.estimate, case.truth())
+    for name in OffsetModel.COS.names:
+        assert abs(errors[name]) <= LIMITS[name], (name, errors)
+    assert seg.replay.counters.n_divergences == 0

@@ -308,3 +308,64 @@ def test_projection_without_active_bound_equals_plain_rls(sim_2c: SimulationResu
     # and the same run with default bounds differs (they are active at the start)
     default = replay(sim_2c.angle_rad, sim_2c.current_a, AXIS, base)
     assert not np.array_equal(default.outputs, on.outputs)
+
+
+@pytest.mark.parametrize("sign_check", [False, True])
+def test_restarted_filter_feeds_rls_only_rows_since_the_last_gated_sample(
+    sim_2c: SimulationResult, sign_check: bool
+) -> None:
+    """GateOptions.restart_filter: the filter's state is zeroed after every row that holds a
+    gated sample (its own and the two after it), so each offered row is the filter run from
+    zero over valid rows only; with sign_check a row whose displacement phi_k - phi_{k-2}
+    contradicts sgn(v_hat) while v_hat claims more than the smallest angle step seen is
+    gated too. RLS without Q, reset and projection then equals regularised least squares on
+    those rows."""
+    from scipy import signal
+
+    from camplat_ident.estimation.prefilter import design_lowpass
+
+    n, p0, min_speed = 20000, 1e4, 0.05
+    T = AXIS.sample_time_s
+    angle, current = sim_2c.angle_rad[:n], sim_2c.current_a[:n]
+    gate = GateOptions(
+        min_speed_rad_s=min_speed, holdoff_s=0.01, restart_filter=True, sign_check=sign_check
+    )
+    opts = EstimatorOptions(
+        rls=RlsOptions(p0=p0, q=0.0),
+        reset=ResetOptions(enabled=False),
+        bounds=BoundsOptions(enabled=False),
+        gate=gate,
+    )
+    result = replay(angle, current, AXIS, opts)
+    v_hat = result.column("phi_dot_hat")
+    Phi, Y = regression_matrix(RegressionForm.ALIGNED, True, angle, current, v_hat, T)
+    k = np.arange(2, n)
+    bad = np.abs(v_hat[k]) < min_speed
+    if sign_check:
+        step = np.abs(np.diff(angle))[1:]  # |phi_k - phi_{k-1}|, k = 2..n-1
+        q_min = np.minimum.accumulate(np.where(step > 0, step, np.inf))
+        disp = angle[k] - angle[k - 2]
+        bad |= (disp * v_hat[k] <= 0) & (2 * T * np.abs(v_hat[k]) > q_min)
+    assert 0 < bad.sum() < bad.size // 2
+    since = np.empty(bad.size, dtype=np.int64)
+    zero = np.empty(bad.size, dtype=bool)
+    c = 0
+    for j, b in enumerate(bad):
+        zero[j] = b or c < 2
+        c = 0 if b else c + 1
+        since[j] = c
+    sos, _ = design_lowpass(2, 20.0, T)
+    rows = np.column_stack([Y, Phi])
+    filtered = np.empty_like(rows)
+    start = 0
+    for stop in [*(np.flatnonzero(zero) + 1), bad.size]:
+        if stop > start:
+            filtered[start:stop] = signal.sosfilt(sos, rows[start:stop], axis=0)
+        start = stop
+    offered = since > max(2, round(0.01 / T))
+    assert result.counters.n_updates == offered.sum()
+    theta0 = theta_from_params(opts.rls.initial, AXIS, RegressionForm.ALIGNED)
+    A = np.vstack([filtered[offered, 1:], np.eye(4) / np.sqrt(p0)])
+    b = np.concatenate([filtered[offered, 0], theta0 / np.sqrt(p0)])
+    expected = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert np.linalg.norm(result.theta - expected) / np.linalg.norm(expected) < 1e-9

@@ -49,6 +49,27 @@ def design_lowpass(
     return sos, zi_unit
 
 
+def settling_time_s(
+    order: int, cutoff_hz: float, sample_time_s: float, tolerance: float = 0.02
+) -> float:
+    """The filter's settling time: from the first sample on, the time after which its step
+    response (from zero state) stays within ``tolerance`` of 1 (the textbook 2 % criterion by
+    default). Rows filtered by a filter restarted from zero are the steady filter's rows from
+    then on, to within that share of a constant input.
+    """
+    sos, _ = design_lowpass(order, cutoff_hz, sample_time_s)
+    from scipy import signal
+
+    n = 64
+    while True:
+        step = signal.sosfilt(sos, np.ones(n))
+        outside = np.flatnonzero(np.abs(step - 1.0) > tolerance)
+        if outside.size == 0 or outside[-1] < n // 2 or n >= 1 << 24:
+            last = int(outside[-1]) + 1 if outside.size else 0
+            return last * sample_time_s
+        n *= 4
+
+
 @jit
 def sos_init(zf: FloatArray, col: int, zi_unit: FloatArray, value: float) -> None:
     """Put the sections of column ``col`` in steady state for a constant input ``value``."""
