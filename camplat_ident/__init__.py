@@ -6,7 +6,6 @@ Kalman filter for the disturbance torque and the adaptive state-space control la
 object and as a batch replay over logs that share one compiled per-sample step.
 """
 
-from importlib import metadata as _metadata
 from typing import TYPE_CHECKING
 
 from camplat_ident.errors import CamplatError, DataError, OptionError
@@ -81,10 +80,9 @@ if TYPE_CHECKING:  # the static view of the lazy names
     from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, load_log
     from camplat_ident.results import AnalysisResult
 
-try:
-    __version__ = _metadata.version("camplat-ident")
-except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
+# the one place of the version (pyproject.toml reads it): importlib.metadata would cost more
+# than the rest of ``import camplat_ident`` and of --version
+__version__ = "0.1.0"
 
 __all__ = [  # noqa: RUF022 (the analysis API last, as it loads on use)
     "AxisConstants",

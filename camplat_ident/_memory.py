@@ -9,22 +9,21 @@ temporary column. A fixed threshold keeps the peak at what is really alive at on
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
-
 M_MMAP_THRESHOLD = -3  # mallopt parameter (glibc malloc.h)
 THRESHOLD_BYTES = 1 << 20
 
 
 def return_freed_memory() -> bool:
-    """Fix glibc's mmap threshold at 1 MiB for this process; False where there is no glibc."""
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
+    """Fix glibc's mmap threshold at 1 MiB for this process; False where there is no glibc.
+
+    libc's symbols are among the process's own (``CDLL(None)``), which saves
+    ``ctypes.util.find_library``'s search (the command line calls this at every start).
+    """
+    import ctypes
+
     try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows)
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError, TypeError):  # not glibc (macOS, Windows)
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int

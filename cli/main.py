@@ -19,12 +19,14 @@ import camplat_ident
 from camplat_ident._memory import return_freed_memory
 from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import CamplatError, OptionError
+from cli.coercion import PlainCommand, PlainGroup
 
 if TYPE_CHECKING:
     from camplat_ident.results import AnalysisResult
 
 app = typer.Typer(
     name="camplat-ident",
+    cls=PlainGroup,
     help="Identify motorised camera platform axes (J, d, tau_c, tau_u) from logs of angle and "
     "motor current, with the adaptive pipeline of the paper.",
     no_args_is_help=True,
@@ -87,7 +89,7 @@ def _fail(err: CamplatError) -> typer.Exit:
     return typer.Exit(EXIT_USAGE_ERROR if isinstance(err, OptionError) else EXIT_DATA_ERROR)
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def demo(
     config: Annotated[
         str, typer.Option(help="Built-in camera configuration to simulate: 2c or 4c.")
@@ -115,7 +117,7 @@ def demo(
         typer.echo(line)
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write.")],
     config: Annotated[
@@ -189,7 +191,7 @@ def simulate(
     )
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def analyze(
     logs: Annotated[
         list[str],
@@ -499,7 +501,7 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
     return lines
 
 
-@app.command("import")
+@app.command("import", cls=PlainCommand)
 def import_(
     source: Annotated[Path, typer.Argument(help="CSV, Parquet or MATLAB .mat table.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write.")],
@@ -557,7 +559,7 @@ def import_(
     )
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def info(
     logs: Annotated[list[Path], typer.Argument(help="MCAP log(s) or folders of them.")],
     json_out: Annotated[
@@ -624,7 +626,7 @@ def info(
         _print_info(doc)
 
 
-@app.command("history")
+@app.command("history", cls=PlainCommand)
 def history_(
     database: Annotated[Path, typer.Argument(help="DuckDB history (analyze --history).")],
     joint: Annotated[str | None, typer.Option(help="Only this joint.")] = None,
@@ -675,7 +677,7 @@ def history_(
         typer.echo(f"warning: {text}", err=True)
 
 
-@app.command("check-bounds")
+@app.command("check-bounds", cls=PlainCommand)
 def check_bounds(
     bounds: Annotated[Path, typer.Argument(help="bounds.toml as analyze writes it.")],
     config: Annotated[

@@ -163,3 +163,30 @@ def test_history_round_trip_through_the_commands(tmp_path: Path) -> None:
     not_db.write_text("hello")
     bad = runner.invoke(app, ["history", str(not_db)])
     assert bad.exit_code == 1 and "\n" not in bad.output.strip()
+
+
+def test_plain_coercion_is_typers() -> None:
+    """Every parameter that cli.coercion coerces without pydantic gets what typer's own
+    coercion gives, for text, existing and missing paths, folders and flags."""
+    import typer
+    from typer._coercion import build_runtime_param
+
+    from cli.coercion import plain_coercion
+
+    group = typer.main.get_command(app)
+    ctx = group.make_context("camplat-ident", ["info", str(SHORT)], resilient_parsing=True)
+    texts = ["x", "", str(SHORT), str(SHORT.parent), "no/such/file.mcap", "-"]
+    checked = set()
+    for command in [group, *group.commands.values()]:  # type: ignore[attr-defined]
+        for param in command.get_params(ctx):
+            plain = plain_coercion(param)
+            if plain is None:
+                continue
+            typer_own = build_runtime_param(param.type_descriptor)
+            many = param.multiple or param.nargs == -1
+            values: list[object] = [True, False] if plain.annotation is bool else texts
+            for value in [None, *([tuple(values), tuple(values[:1])] if many else values)]:
+                assert plain.coerce(value, param, ctx) == typer_own.coerce(value, param, ctx)
+                checked.add(plain.annotation)
+    assert {str, bool, list[str]} <= checked
+    assert any(str(a).endswith("Path]") for a in checked), checked

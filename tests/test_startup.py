@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-HEAVY = ("numba", "scipy", "matplotlib", "pandas", "mcap")
+# pydantic: typer's coercion of parameter values (cli/coercion.py keeps text options from it)
+HEAVY = ("numba", "scipy", "matplotlib", "pandas", "mcap", "pydantic")
 
 
 @pytest.mark.parametrize(
@@ -21,6 +22,7 @@ HEAVY = ("numba", "scipy", "matplotlib", "pandas", "mcap")
         "from cli.main import main; main(['--help'])",
         "from cli.main import main; main(['--version'])",
         "from cli.main import main; main(['analyze', 'x.mcap'])",
+        "from cli.main import main; main(['info', '--help'])",
     ],
 )
 def test_nothing_heavy_is_imported(code: str) -> None:
