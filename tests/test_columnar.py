@@ -304,3 +304,76 @@ def test_writer_takes_read_only_and_writable_payloads(tmp_path: Path) -> None:
     write_mcap(tmp_path / "mixed.mcap", channels)
     info = read_info(tmp_path / "mixed.mcap")
     assert [c.count for c in info.channels] == [10, 10]
+
+
+def test_python_index_gives_the_compiled_facts(tmp_path: Path) -> None:
+    """read_info indexes small logs in Python (no numba): the same channels, counts, times,
+    median intervals, metadata and damage report as the compiled pass, on whole, cut,
+    bit-flipped and overwritten logs, with loose (unchunked) messages too."""
+    import random
+
+    from camplat_ident.errors import CamplatError
+    from camplat_ident.io.mcap_read import _scan_all
+
+    def facts(path: Path, compiled: bool) -> object:
+        try:
+            info = _scan_all(path, {}, compiled=compiled)[0]
+        except CamplatError as err:
+            return str(err)
+        return info.channels, info.metadata, info.profile, info.library, vars(info.scan)
+
+    logs = sorted((ROOT / "sample_logs").glob("*.mcap"))
+    _variable_joint_states(tmp_path / "loose.mcap", chunked=False, indexed=False)
+    logs.append(tmp_path / "loose.mcap")
+    data = (ROOT / "sample_logs" / "paper_2c_json.mcap").read_bytes()
+    rng = random.Random(3)
+    for i in range(30):
+        raw = bytearray(data)
+        if i % 3 == 0:
+            raw[rng.randrange(len(raw))] ^= 1 << rng.randrange(8)
+        elif i % 3 == 1:
+            raw = raw[: rng.randrange(8, len(raw))]
+        else:
+            start = rng.randrange(8, len(raw) - 64)
+            raw[start : start + 64] = rng.randbytes(64)
+        logs.append(tmp_path / f"f{i}.mcap")
+        logs[-1].write_bytes(bytes(raw))
+    for path in logs:
+        assert facts(path, compiled=False) == facts(path, compiled=True), path
+
+
+def test_python_indexer_is_the_compiled_one() -> None:
+    """The two record indexers on a real chunk's records, cut and overwritten anywhere."""
+    import random
+
+    from mcap.records import Chunk
+
+    from camplat_ident.io.columnar import (
+        _index_records_python,
+        _open_chunk,
+        iter_top_records,
+    )
+
+    with (ROOT / "sample_logs" / "paper_2c_4c.mcap").open("rb") as f:
+        chunk = next(r for r in iter_top_records(f) if isinstance(r, Chunk))
+    records = _open_chunk(chunk)
+    assert isinstance(records, bytes)
+    rng = random.Random(5)
+    counts = set()
+    for i in range(40):
+        raw = bytearray(records)
+        if i % 2:
+            raw = raw[: rng.randrange(len(raw))]
+        else:
+            start = rng.randrange(len(raw) - 16)
+            raw[start : start + 16] = rng.randbytes(16)
+        buf = np.frombuffer(bytes(raw), dtype=np.uint8)
+        outs = []
+        for index in (_index_records_python, columnar.index_records):
+            arrays = np.zeros((5, len(raw) // 31 + 1), dtype=np.int64)
+            definitions = np.zeros(1, dtype=np.int64)
+            count = index(buf, *arrays, definitions)
+            outs.append((count, arrays[:, : max(count, 0)].tolist(), definitions.tolist()))
+        assert outs[0] == outs[1], i
+        counts.add(outs[0][0] < 0)
+    assert counts == {True, False}  # damaged and readable buffers both

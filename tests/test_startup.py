@@ -86,3 +86,17 @@ def test_an_unwritable_install_compiles_once(tmp_path: Path) -> None:
     ]
     assert runs == ["['compiling'] 0 1", "[] 1 0"]  # (announced, cache hits, cache misses)
     assert list((tmp_path / "home").rglob("*.nbi")), "the per-user cache holds the index"
+
+
+def test_info_on_a_small_log_loads_no_numba() -> None:
+    """info indexes a small log in Python (io.columnar): numba's import and the loading of
+    compiled code would cost several times the rest of the command."""
+    log = ROOT / "sample_logs" / "paper_2c_json.mcap"
+    probe = (
+        f"from cli.main import main\nassert main(['info', {str(log)!r}]) == 0\nimport sys\n"
+        f"print([m for m in {(*HEAVY[:4], 'pydantic')!r} if m in sys.modules])"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=False
+    )
+    assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout + result.stderr

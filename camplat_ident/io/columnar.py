@@ -15,8 +15,8 @@ Supported (everything else falls back to the stock decoders with the same result
 from __future__ import annotations
 
 import io
-import math
 import os
+import struct
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -31,7 +31,6 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from numpy.typing import NDArray
 
-from camplat_ident._jit import jit
 from camplat_ident.io.crc import crc32
 from camplat_ident.io.mcap_scan import _READ_ERRORS, ScanReport
 from camplat_ident.io.selectors import Selector
@@ -58,6 +57,10 @@ _OP_CHUNK = int(Opcode.CHUNK)
 _OP_METADATA = int(Opcode.METADATA)
 # a Message record's body: channel_id u16, sequence u32, log_time u64, publish_time u64, data
 _MSG_LOG_TIME, _MSG_PUBLISH_TIME, _MSG_DATA = 6, 14, 22
+# a record's opcode and length, a Message's channel id, log and publish time (the 64-bit
+# fields as int64, as the compiled indexer reads them)
+_RECORD_HEAD = struct.Struct("<Bq")
+_MESSAGE_HEAD = struct.Struct("<H4xqq")
 
 
 @dataclass(frozen=True)
@@ -90,26 +93,7 @@ def plan_for(selector: Selector, schema: Schema | None, channel: Channel) -> Pla
     return None
 
 
-@jit
-def _u32(buf: NDArray[np.uint8], p: int) -> int:
-    """Little-endian uint32 at p, as int64: numba's int() of a uint8 is a uint64, and uint64
-    mixed with int64 is float64 (which rounded epoch stamps to 256 ns)."""
-    value = (
-        np.int64(buf[p])
-        | (np.int64(buf[p + 1]) << 8)
-        | (np.int64(buf[p + 2]) << 16)
-        | (np.int64(buf[p + 3]) << 24)
-    )
-    return int(value)
-
-
-@jit
-def _u64(buf: NDArray[np.uint8], p: int) -> int:
-    return _u32(buf, p) | (_u32(buf, p + 4) << 32)
-
-
-@jit
-def index_records(
+def _index_records_python(
     buf: NDArray[np.uint8],
     channel_id: IntArray,
     log_time: IntArray,
@@ -118,157 +102,32 @@ def index_records(
     length: IntArray,
     definitions: IntArray,
 ) -> int:
-    """Message records of a decompressed chunk into the arrays, and the number of Schema and
-    Channel records into definitions[0]; returns the number of messages, or -1 if a record
-    runs past the end (damaged)."""
+    """:func:`columnar_kernels.index_records` in Python, with the same results: for the few
+    chunks of a small log, where loading the compiled code costs more than the whole pass."""
+    data = memoryview(buf)  # type: ignore[arg-type]
     n = buf.shape[0]
+    capacity = channel_id.shape[0]
     pos = 0
-    count = 0
+    found: list[tuple[int, int, int, int, int]] = []
     definitions[0] = 0
     while pos + 9 <= n:
-        op = buf[pos]
-        rec_len = _u64(buf, pos + 1)
+        op, rec_len = _RECORD_HEAD.unpack_from(data, pos)
         body = pos + 9
         if rec_len < 0 or body + rec_len > n:
             return -1
         if op == _OP_MESSAGE and rec_len >= _MSG_DATA:
-            if count >= channel_id.shape[0]:
+            if len(found) >= capacity:
                 return -2
-            channel_id[count] = int(buf[body]) | (int(buf[body + 1]) << 8)
-            log_time[count] = _u64(buf, body + _MSG_LOG_TIME)
-            publish_time[count] = _u64(buf, body + _MSG_PUBLISH_TIME)
-            start[count] = body + _MSG_DATA
-            length[count] = rec_len - _MSG_DATA
-            count += 1
-        elif op == _OP_SCHEMA or op == _OP_CHANNEL:  # noqa: SIM109 (compiled: no tuple)
+            cid, log_ns, publish_ns = _MESSAGE_HEAD.unpack_from(data, body)
+            found.append((cid, log_ns, publish_ns, body + _MSG_DATA, rec_len - _MSG_DATA))
+        elif op in (_OP_SCHEMA, _OP_CHANNEL):
             definitions[0] += 1
         pos = body + rec_len
-    return count
-
-
-@jit
-def seconds_since(times_ns: IntArray, origin_ns: int) -> FloatArray:
-    """(times_ns - origin_ns) * 1e-9: the integer difference (exact), then seconds."""
-    out = np.empty(times_ns.shape[0])
-    for k in range(times_ns.shape[0]):
-        out[k] = float(times_ns[k] - origin_ns) * 1e-9
-    return out
-
-
-@jit
-def select_channel(
-    channel: int,
-    cid: IntArray,
-    start: IntArray,
-    length: IntArray,
-    log_time: IntArray,
-    publish_time: IntArray,
-    out: IntArray,
-) -> int:
-    """The messages of one channel: out[0..3, :m] = start, length, log_time, publish_time."""
-    m = 0
-    for k in range(cid.shape[0]):
-        if cid[k] == channel:
-            out[0, m] = start[k]
-            out[1, m] = length[k]
-            out[2, m] = log_time[k]
-            out[3, m] = publish_time[k]
-            m += 1
-    return m
-
-
-@jit
-def _align(p: int, base: int, a: int) -> int:
-    r = (p - base) % a
-    return p if r == 0 else p + a - r
-
-
-@jit
-def parse_joint_states(
-    buf: NDArray[np.uint8],
-    start: IntArray,
-    length: IntArray,
-    index: int,
-    name: NDArray[np.uint8],
-    stamp: IntArray,
-    values: FloatArray,
-    present: NDArray[np.bool_],
-    ok: NDArray[np.bool_],
-) -> None:
-    """header.stamp and position, velocity, effort [index or name] of CDR JointStates.
-
-    One pass per message fills values[m, 0..2] and present[m, 0..2] (False where that array
-    has no such entry).
-    ``ok`` is False for a message this parser cannot read (big endian, malformed, joint not
-    found); the caller falls back to the stock decoder for those.
-    """
-    for m in range(start.shape[0]):
-        s = start[m]
-        end = s + length[m]
-        ok[m] = False
-        for a in range(3):
-            values[m, a] = math.nan
-            present[m, a] = False
-        if length[m] < 12 or buf[s + 1] != 1:
-            continue
-        base = s + 4
-        p = base
-        sec = _u32(buf, p)
-        if sec >= 2**31:
-            sec -= 2**32
-        nsec = _u32(buf, p + 4)
-        p += 8
-        flen = _u32(buf, p)
-        p += 4 + flen
-        p = _align(p, base, 4)
-        if p + 4 > end:
-            continue
-        n_names = _u32(buf, p)
-        p += 4
-        found = index
-        bad = False
-        for k in range(n_names):
-            p = _align(p, base, 4)
-            if p + 4 > end:
-                bad = True
-                break
-            slen = _u32(buf, p)
-            p += 4
-            if p + slen > end:
-                bad = True
-                break
-            if index < 0 and slen - 1 == name.shape[0] and found < 0:
-                same = True
-                for c in range(name.shape[0]):
-                    if buf[p + c] != name[c]:
-                        same = False
-                        break
-                if same:
-                    found = k
-            p += slen
-        if bad or found < 0:
-            continue
-        for a in range(3):
-            p = _align(p, base, 4)
-            if p + 4 > end:
-                bad = True
-                break
-            count = _u32(buf, p)
-            p += 4
-            if count > 0:
-                p = _align(p, base, 8)
-            if p + 8 * count > end:
-                bad = True
-                break
-            if found < count:
-                q = p + 8 * found
-                values[m, a] = buf[q : q + 8].view(np.float64)[0]
-                present[m, a] = True
-            p += 8 * count
-        if bad:
-            continue
-        stamp[m] = sec * 1_000_000_000 + nsec
-        ok[m] = True
+    if found:
+        rows = np.array(found, dtype=np.int64).T
+        for out, row in zip((channel_id, log_time, publish_time, start, length), rows, strict=True):
+            out[: row.size] = row
+    return len(found)
 
 
 _WANTED = {
@@ -471,7 +330,8 @@ class ChannelStats:
     messages.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, compiled: bool = True) -> None:
+        self.compiled = compiled  # False: counted in Python (:func:`accumulate`, no numba)
         self.slot_of = np.full(65536, -1, dtype=np.int64)
         self.n_slots = 0
         self.ints = np.zeros((7, 0), dtype=np.int64)
@@ -494,7 +354,12 @@ class ChannelStats:
 
     def add(self, cid: IntArray, log_time: IntArray) -> None:
         """Account for a batch of messages (channel ids and log times, in time order)."""
-        _accumulate(cid, log_time, self.slot_of, self.ints, self.res)
+        if self.compiled:
+            from camplat_ident.io.columnar_kernels import _accumulate
+
+            _accumulate(cid, log_time, self.slot_of, self.ints, self.res)
+        else:
+            accumulate(cid, log_time, self.slot_of, self.ints, self.res)
 
     def get(self, channel_id: int) -> tuple[int, int, int, float]:
         """(count, first_ns, last_ns, median_interval_ns); zeros for an unseen channel."""
@@ -511,14 +376,16 @@ class ChannelStats:
         )
 
 
-@jit
-def _accumulate(
+def accumulate(
     cid: IntArray,
     log_time: IntArray,
     slot_of: IntArray,
     ints: NDArray[np.int64],
     res: NDArray[np.int64],
 ) -> None:
+    """ChannelStats' counts, first and last times and reservoir of intervals, for a batch of
+    messages. Plain Python here (the few messages of a small log's ``info``); compiled in
+    io.columnar_kernels, from this source."""
     size = res.shape[1]
     for m in range(cid.shape[0]):
         s = slot_of[cid[m]]
@@ -556,6 +423,7 @@ def read_columns(
     time_source: str = "auto",
     workers: int | None = None,
     latency_of: Selector | None = None,
+    compiled: bool = True,
 ) -> tuple[dict[Selector, Column], dict[int, tuple[Schema | None, Channel]]]:
     """One pass over the file: gather the fields of the selectors whose layout is supported.
 
@@ -568,7 +436,20 @@ def read_columns(
     and metadata go into ``report``. Chunks are decompressed and CRC-checked ahead in
     ``workers`` threads (default: one when there are two cores or more). The column of
     ``latency_of`` also keeps each message's log_time - time (``Column.latency``, s).
+    ``compiled=False`` (no plans only): the records are indexed and counted in Python, with
+    the same results and without loading numba, which costs more than a small log's whole
+    pass (``info``).
     """
+    index_records: Any = _index_records_python
+    if compiled:
+        from camplat_ident.io.columnar_kernels import (
+            index_records,
+            parse_joint_states,
+            select_channel,
+        )
+    elif plans:
+        msg = "the columns are read by the compiled reader only"
+        raise ValueError(msg)
     if workers is None:
         workers = 1 if (os.cpu_count() or 1) > 1 else 0
     schemas: dict[int, Schema] = {}
@@ -770,3 +651,14 @@ def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register
             else:
                 register(Channel.read(stream))  # type: ignore[operator]
         pos = body + length
+
+
+def __getattr__(name: str) -> object:
+    """The compiled functions under their old names here (``columnar.seconds_since``), loaded
+    from io.columnar_kernels (and numba with them) when first used."""
+    if name in ("index_records", "seconds_since", "select_channel", "parse_joint_states"):
+        from camplat_ident.io import columnar_kernels
+
+        return getattr(columnar_kernels, name)
+    msg = f"module {__name__!r} has no attribute {name!r}"
+    raise AttributeError(msg)

@@ -171,15 +171,17 @@ def _scan_all(
     plans: dict[str, tuple[Selector, ...]],
     time_source: str = "auto",
     latency_of: Selector | None = None,
+    compiled: bool = True,
 ) -> tuple[LogInfo, dict[Selector, Any]]:
-    """One compiled pass over the chunks: the log's facts and the columns of ``plans``."""
+    """One pass over the chunks: the log's facts and the columns of ``plans``; compiled, or
+    (no plans) in Python (see io.columnar.read_columns)."""
     from camplat_ident.io.columnar import ChannelStats, read_columns
 
     report = ScanReport()
-    stats = ChannelStats()
+    stats = ChannelStats(compiled)
     with _open(path) as f:
         columns, channels = read_columns(
-            f, plans, report, stats, time_source, latency_of=latency_of
+            f, plans, report, stats, time_source, latency_of=latency_of, compiled=compiled
         )
     if report.header is None and not channels:
         msg = f"{path}: cannot read the log ({report.stop_reason or 'no records'})"
@@ -240,13 +242,24 @@ def scan_log(
     return LogScan(info, tuple(selectors), time_source, columns, latency_of)
 
 
+# logs up to this size are indexed in Python (about 1 s a 50 MB log here): loading numba and
+# the compiled indexer costs about as much, and ``info`` on a small log stays fast
+PYTHON_INDEX_BYTES = 8 << 20
+
+
 def read_info(path: str | Path) -> LogInfo:
     """Topics, schemas, message counts, time ranges and metadata of a log (damage tolerated).
 
-    One compiled pass over the chunks' message records (see io.columnar); no message is
-    decoded.
+    One pass over the chunks' message records (see io.columnar; a log of up to
+    PYTHON_INDEX_BYTES in Python, a longer one compiled, with the same results); no message
+    is decoded.
     """
-    return _scan_all(Path(path), {})[0]
+    p = Path(path)
+    try:
+        small = p.stat().st_size <= PYTHON_INDEX_BYTES
+    except OSError:  # the compiled pass reports it
+        small = False
+    return _scan_all(p, {}, compiled=not small)[0]
 
 
 class _Decoders:
@@ -254,13 +267,19 @@ class _Decoders:
         from mcap_ros2.decoder import DecoderFactory as Ros2Factory
 
         self._factories: list[Any] = [Ros2Factory()]
+        self._protobuf_tried = False  # its factory loads when a channel is not ROS 2's
+        self._cache: dict[int, Callable[[bytes], Any]] = {}
+
+    def _more_factories(self) -> bool:
+        if self._protobuf_tried:
+            return False
+        self._protobuf_tried = True
         try:
             from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
-
-            self._factories.append(ProtobufFactory())
         except ImportError:  # pragma: no cover - optional
-            pass
-        self._cache: dict[int, Callable[[bytes], Any]] = {}
+            return False
+        self._factories.append(ProtobufFactory())
+        return True
 
     def decoder(self, schema: Schema | None, channel: Channel) -> Callable[[bytes], Any]:
         if channel.id in self._cache:
@@ -269,10 +288,10 @@ class _Decoders:
         if channel.message_encoding == "json":
             found = json.loads
         else:
-            for factory in self._factories:
-                found = factory.decoder_for(channel.message_encoding, schema)
-                if found is not None:
-                    break
+            tried = 0
+            while found is None and (tried < len(self._factories) or self._more_factories()):
+                found = self._factories[tried].decoder_for(channel.message_encoding, schema)
+                tried += 1
         if found is None:
             msg = (
                 f"topic {channel.topic}: no decoder for message encoding "
@@ -554,7 +573,7 @@ def _relative(signals: list[Signal], times_ns: list[NDArray[np.int64]]) -> list[
 
     Signals whose integer times are one array get one array of seconds.
     """
-    from camplat_ident.io.columnar import seconds_since
+    from camplat_ident.io.columnar_kernels import seconds_since
 
     origin = min(int(t.min()) for t in times_ns if t.size)
     seconds: dict[int, NDArray[np.float64]] = {}
@@ -577,19 +596,43 @@ def suggest_selectors(info: LogInfo, path: str | Path) -> dict[str, list[str]]:
     Topics whose messages cannot be decoded (unknown encoding, damaged data) get no suggestion
     instead of failing: ``info`` must describe any readable log.
     """
+    first = _first_decoded(path, {c.topic for c in info.channels if c.count > 0})
     out: dict[str, list[str]] = {}
     for channel in info.channels:
-        if channel.count == 0:
+        if channel.count == 0 or channel.topic not in first:
             continue
-        try:
-            for _, _, decoded in iter_decoded(path, [channel.topic]):
-                paths = numeric_paths(decoded)
-                if paths:
-                    out[channel.topic] = [f"{channel.topic}.{p}" for p in paths]
-                break
-        except LogError:
-            continue
+        paths = numeric_paths(first[channel.topic])
+        if paths:
+            out[channel.topic] = [f"{channel.topic}.{p}" for p in paths]
     return out
+
+
+def _first_decoded(path: str | Path, topics: set[str]) -> dict[str, Any]:
+    """The first message of each topic, decoded, in one pass that ends when every topic has
+    one (:func:`iter_decoded`'s order and damage handling); a topic whose first message cannot
+    be decoded has none."""
+    p = Path(path)
+    found: dict[str, Any] = {}
+    failed: set[str] = set()
+    if not topics:
+        return found
+    try:
+        stream = _open(p)
+    except LogError:
+        return found
+    decoders = _Decoders()
+    with stream as f:
+        for schema, channel, message in scan(f, ScanReport(), topics):
+            topic = channel.topic
+            if topic in found or topic in failed:
+                continue
+            try:
+                found[topic] = decoders.decoder(schema, channel)(message.data)
+            except Exception:  # as iter_decoded's LogError: no suggestion
+                failed.add(topic)
+            if len(found) + len(failed) == len(topics):
+                break
+    return found
 
 
 def guess_selectors(fields: Sequence[str]) -> tuple[str | None, str | None]:
