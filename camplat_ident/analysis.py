@@ -275,9 +275,11 @@ def data_options(
     angle: FloatArray,
     sample_time_s: float,
     current: FloatArray | None = None,
+    quantum: float | None = None,
 ) -> EstimatorOptions:
     """The gate's thresholds and the Kalman filter's noise from the data, in the axis's own
     units (the defaults are a camera platform's: a 16-bit encoder, currents of about 1 A).
+    ``quantum``: ``encoder_quantum(angle)`` where the caller has it already.
 
     - min_speed = max(REST_COUNTS_PER_S encoder counts per second, REST_SPEED_SHARE of the
       RMS speed): below it the axis is taken as at rest or reversing, where Coulomb friction
@@ -301,7 +303,8 @@ def data_options(
     step *= step  # (in place: a long log's columns are big)
     rms = float(np.sqrt(np.mean(step))) / sample_time_s
     del step
-    quantum = encoder_quantum(finite)
+    if quantum is None:
+        quantum = encoder_quantum(finite)
     threshold = max(REST_COUNTS_PER_S * quantum, REST_SPEED_SHARE * rms)
     gate = base.gate
     if math.isfinite(threshold) and threshold > 0:
@@ -314,7 +317,9 @@ def data_options(
                 gate,
                 saturation_current_a=min(gate.saturation_current_a, SATURATION_FRACTION * peak),
             )
-        fin = current[np.isfinite(current)]
+        ok = np.isfinite(current)
+        fin = current if ok.all() else current[ok]  # no copy of a whole column
+        del ok
         i_rms = float(np.sqrt(np.mean(fin * fin))) if fin.size else 0.0
         if i_rms > 0:
             t = DISTURBANCE_TIME_S
@@ -497,7 +502,9 @@ def assess_segment(
     grow with the log.
     """
     a = assessment
-    options = data_options(options, angle_rad, axis.sample_time_s, current_a)
+    # of the finite samples: the gate's, and the batch fit's where no sample is missing
+    quantum = encoder_quantum(angle_rad)
+    options = data_options(options, angle_rad, axis.sample_time_s, current_a, quantum)
     n_samples = angle_rad.size
     offset_model = options.rls.offset_model
     names = offset_model.names
@@ -511,6 +518,7 @@ def assess_segment(
         offset_cos,
         BatchOptions(saturation_current_a=options.gate.saturation_current_a),
         harmonic=offset_model == OffsetModel.HARMONIC,
+        quantum=quantum,
     )
     length = round(FREE_RUN_WINDOW_S / axis.sample_time_s)
     starts = window_starts(n_samples, length)

@@ -1038,6 +1038,7 @@ def batch_estimate(
     held_current: bool | None = None,
     *,
     harmonic: bool = False,
+    quantum: float | None = None,
 ) -> BatchEstimate | None:
     """IDIM-LS (and -IV) estimate of p = (J, d, tau_c, tau_u) from one uniform segment.
 
@@ -1059,6 +1060,9 @@ def batch_estimate(
     harmonic : bool
         The harmonic offset model: tau_u*cos(phi) + tau_v*sin(phi) (``offset_cos`` is then
         taken as True), p = (J, d, tau_c, tau_u, tau_v).
+    quantum : float or None
+        ``encoder_quantum(angle)`` where the caller has it (used when no angle sample is
+        missing: the gap-filled angle's quantum is the angle's then).
 
     Returns
     -------
@@ -1083,7 +1087,9 @@ def batch_estimate(
     cur = np.empty(n)  # first the quantum's scratch
     fs = 1.0 / T
     notes: list[str] = []
-    cutoff, floor = choose_cutoff(phi, T, opts.snr, encoder_quantum(phi, scratch=cur))
+    if quantum is None or not np.isfinite(a).all():
+        quantum = encoder_quantum(phi, scratch=cur)
+    cutoff, floor = choose_cutoff(phi, T, opts.snr, quantum)
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
     sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")
