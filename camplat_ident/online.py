@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from camplat_ident import kernel
+from camplat_ident._jit import wait_ahead
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.model import AxisConstants, theta_size
 from camplat_ident.options import EstimatorOptions
@@ -268,6 +269,7 @@ def replay(
         msg = f"stride and block_size must be >= 1, got {stride!r} and {block_size!r}"
         raise OptionError(msg)
     opts = options if options is not None else EstimatorOptions()
+    wait_ahead()  # a first run's kernel, compiled in a second process (see _jit.compile_ahead)
     cfg = kernel.make_config(axis, opts)
     st = kernel.new_state(cfg)
     n_rows = -(-angle.size // stride)

@@ -70,14 +70,24 @@ def _at_least(value: float, minimum: float, option: str) -> None:
         raise typer.BadParameter(msg, param_hint=option)
 
 
-def _compile_notice(quiet: bool) -> None:
-    """One line on stderr when numba compiles (the first run after an install)."""
-    if quiet:
+def _compile_notice(quiet: bool, ahead: bool = False) -> None:
+    """One line on stderr when numba compiles (the first run after an install); with
+    ``ahead``, the replay kernel is compiled in a second process from then on (analyze reads
+    the log and fits the batch reference meanwhile; see camplat_ident._jit.compile_ahead)."""
+    if quiet and not ahead:
         return
-    from camplat_ident._jit import announce_compiling
+    from camplat_ident._jit import announce_compiling, compile_ahead
+
+    pid = os.getpid()
+
+    def first_compile(text: str) -> None:
+        if not quiet:
+            typer.echo(text, err=True)
+        if ahead and os.getpid() == pid:  # not in --jobs workers
+            compile_ahead()
 
     announce_compiling(
-        lambda text: typer.echo(text, err=True),
+        first_compile,
         "compiling the numerical kernels: the first run after an install takes about 20 s "
         "longer; later runs load them from numba's cache",
     )
@@ -339,7 +349,7 @@ def analyze(
     command = " ".join(shlex.quote(a) for a in args)
     plain_km, joint_km = _km_values(km or [], bool(joint))
     progress = None if quiet else stderr_progress
-    _compile_notice(quiet)
+    _compile_notice(quiet, ahead=True)
     try:
         options = AnalyzeOptions(
             angle=angle,

@@ -3,6 +3,7 @@ of numba, scipy or matplotlib (they load when a command needs them; issue 13).""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -100,3 +101,33 @@ def test_info_on_a_small_log_loads_no_numba() -> None:
         [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=False
     )
     assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout + result.stderr
+
+
+AHEAD = """
+import numpy as np
+from camplat_ident import _jit
+from camplat_ident.fit import velocity_at
+if {ahead}:
+    _jit.compile_ahead("import numpy as np\\nfrom camplat_ident.fit import velocity_at\\n"
+                       "velocity_at(np.arange(5.0), 2, 0.5)\\n")
+    _jit.wait_ahead()
+velocity_at(np.arange(5.0), 2, 0.5)
+stats = velocity_at.stats
+print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
+"""
+
+
+@pytest.mark.parametrize("ahead", [True, False])
+def test_code_compiled_ahead_is_loaded(tmp_path: Path, ahead: bool) -> None:
+    """What the second process of _jit.compile_ahead compiles (a first run's replay kernel)
+    is loaded from numba's cache by this one after wait_ahead, not compiled again."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    result = subprocess.run(
+        [sys.executable, "-c", AHEAD.format(ahead=ahead)],
+        cwd=tmp_path,
+        env={**env, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert result.stdout.split("\n")[-2] == ("1 0" if ahead else "0 1")  # (hits, misses)
