@@ -8,15 +8,18 @@ each stage in its own process (so the peak memory is that stage's) and prints se
 messages or samples per second and the peak resident memory:
 
 - stock ingest: mcap's stock decoders, message by message (timed on the first minute) of a
-  log holding only the JointState topic;
+  log holding only the JointState topic; with ``--minutes 10`` or less also every message of
+  the simulator's four-topic log, the baseline of issue 13's target for a 10-minute log (the
+  whole analyze command <= 0.07x of merely decoding the same file);
 - fast ingest: ``read_signals`` (one columnar pass, io.columnar) on that JointState log, and on
   the simulator's four-topic log;
 - replay: the pipeline over the samples, keeping every stride-th output row as analyze does;
 - analyze: the whole command ``camplat-ident analyze LOG --out DIR`` (ingest, replay, report,
   figures), wall time from the start of its process.
 
-Each stage runs ``--repeats`` times; the median time and the largest peak are printed, with
-the ratio fast/stock and whether the targets of a 1-hour log are met.
+Each stage runs ``--repeats`` times (the whole-file stock decoding once); the median time and
+the largest peak are printed, with the ratio fast/stock and whether issue 13's targets are met
+(a 1-hour log: analyze <= 4 s and <= 300 MB; a 10-minute log: analyze <= 0.07x stock decoding).
 """
 
 from __future__ import annotations
@@ -94,13 +97,19 @@ def _stage(name: str, path: str, queue: Any) -> None:
     if name == "fast":  # load the compiled functions from the cache before timing
         read_signals(_log(0.1), sels)
     t0 = time.perf_counter()
-    if name == "stock":
-        from camplat_ident.io.mcap_read import iter_decoded
+    if name in ("stock", "stock-all"):
+        from camplat_ident.io.mcap_read import iter_decoded, read_info
 
+        topics = (
+            ["/camplat/joint_states"]
+            if name == "stock"
+            else [c.topic for c in read_info(path).channels]
+        )
+        limit = 60_000 if name == "stock" else None
         n = 0
-        for _, _, _ in iter_decoded(path, ["/camplat/joint_states"]):
+        for _, _, _ in iter_decoded(path, topics):
             n += 1
-            if n >= 60_000:
+            if n == limit:
                 break
         count = n
     elif name == "fast":
@@ -161,7 +170,7 @@ def main() -> None:
         f"(ready in {time.perf_counter() - t0:.1f} s)"
     )
     js_path = _joint_state_log(args.minutes, configs)
-    _run("replay", _log(0.1))  # warm the compile cache in a short run
+    _run("analyze", _log(0.1))  # load (or compile) every compiled function in a short run
     stages = {
         "stock (JointState log)": ("stock", js_path),
         "fast (JointState log)": ("fast", js_path),
@@ -169,9 +178,11 @@ def main() -> None:
         "replay": ("replay", path),
         "analyze (4-topic log)": ("analyze", path),
     }
+    if args.minutes <= 10:
+        stages["stock, every message (4-topic log)"] = ("stock-all", path)
     results = {}
     for name, (stage, log) in stages.items():
-        runs = [_run(stage, log) for _ in range(args.repeats)]
+        runs = [_run(stage, log) for _ in range(1 if stage == "stock-all" else args.repeats)]
         seconds = statistics.median(r[0] for r in runs)
         results[name] = (seconds, runs[0][1], max(r[2] for r in runs))
     print(f"median of {args.repeats} runs; peak: the largest of them")
@@ -189,11 +200,18 @@ def main() -> None:
     print(
         "targets (1-hour log): fast ingest >= 3 M messages/s "
         f"{'met' if fast[1] / fast[0] >= 3e6 else 'NOT met'}, ratio >= 50x "
-        f"{'met' if ratio >= 50 else 'NOT met'}, analyze <= 10 s "
-        f"{'met' if analyze[0] <= 10 else 'NOT met'}, peak < 500 MB "
-        f"{'met' if analyze[2] < 500 else 'NOT met'}"
+        f"{'met' if ratio >= 50 else 'NOT met'}; issue 13: analyze <= 4 s "
+        f"{'met' if analyze[0] <= 4 else 'NOT met'}, peak <= 300 MB "
+        f"{'met' if analyze[2] <= 300 else 'NOT met'}"
         + ("" if args.minutes == 60 else f" (this run: {args.minutes:g} minutes)")
     )
+    every = results.get("stock, every message (4-topic log)")
+    if every is not None:
+        share = analyze[0] / every[0]
+        print(
+            f"analyze / stock decoding of the same file: {share:.3f}x (issue 13, a 10-minute "
+            f"log: <= 0.07x {'met' if share <= 0.07 else 'NOT met'})"
+        )
 
 
 if __name__ == "__main__":
