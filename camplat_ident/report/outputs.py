@@ -7,6 +7,7 @@ outputs as they were and no half-written file.
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -220,6 +221,64 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
     ]
 
 
+_SECOND_PROCESS_FIGURES = ("tracking", "validation")
+
+
+def _draw(makers: dict[str, Callable[[], Any]], dpi: int, svg: bool) -> dict[str, bytes]:
+    """Make and encode figures: ``{stem}.png`` (and ``.svg``) for those that exist."""
+    from camplat_ident.report import figures as fig
+
+    out: dict[str, bytes] = {}
+    for stem, make in makers.items():
+        figure = make()
+        if figure is None:
+            continue
+        out[f"{stem}.png"] = fig.encode(figure, "png", dpi)
+        if svg:
+            out[f"{stem}.svg"] = fig.encode(figure, "svg")
+        fig.close(figure)
+    return out
+
+
+def _in_child(work: Callable[[], dict[str, bytes]]) -> Callable[[], dict[str, bytes]]:
+    """Start ``work`` in a forked copy of this process; the function returned waits for its
+    result. Where there is no fork or a single core, or the copy fails, ``work`` runs here
+    (the result is the same: figures are drawn from the result alone, the bytes are
+    deterministic)."""
+    if not hasattr(os, "fork") or (os.cpu_count() or 1) < 2:
+        return work
+    import pickle
+
+    read_end, write_end = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(read_end)
+        os.close(write_end)
+        return work
+    if pid == 0:  # the copy: draw, send, and leave without running the parent's cleanup
+        code = 1
+        try:
+            os.close(read_end)
+            with os.fdopen(write_end, "wb") as f:
+                f.write(pickle.dumps(work()))
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write_end)
+
+    def result() -> dict[str, bytes]:
+        with os.fdopen(read_end, "rb") as f:
+            data = f.read()
+        _, status = os.waitpid(pid, 0)
+        if status != 0:
+            return work()  # the copy failed: draw here
+        drawn: dict[str, bytes] = pickle.loads(data)
+        return drawn
+
+    return result
+
+
 def write_outputs(
     result: AnalysisResult,
     out_dir: str | Path,
@@ -253,6 +312,23 @@ def write_outputs(
             f.write(data)
 
     try:
+        makers: dict[str, Callable[[], Any]] = {
+            "parameters": lambda: fig.parameters_figure(result.segments, linear)
+        }
+        for i, seg in enumerate(result.segments):
+            makers[f"friction_offset_{i + 1}" if i else "friction_offset"] = functools.partial(
+                fig.friction_offset_figure, seg, linear
+            )
+        makers["tracking"] = lambda: fig.tracking_figure(result.segments, linear)
+        makers["validation"] = lambda: fig.validation_figure(
+            result.segments, result.validation_windows, linear
+        )
+        makers["poles"] = lambda: fig.poles_figure(result.segments)
+        png_dpi = dpi or fig.DEFAULT_DPI
+        # the two costliest figures in a second process, while this one writes the other outputs
+        # and draws the other figures
+        there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
+        elsewhere = _in_child(lambda: _draw(there, png_dpi, svg))
         say("writing outputs")
         summary_text, bounds_text = summary_json(result), bounds_toml(result)
         put("summary.json", summary_text.encode())
@@ -274,26 +350,15 @@ def write_outputs(
             },
         )
         say("drawing figures")
-        made = {"parameters": fig.parameters_figure(result.segments, linear)}
-        for i, seg in enumerate(result.segments):
-            made[f"friction_offset_{i + 1}" if i else "friction_offset"] = (
-                fig.friction_offset_figure(seg, linear)
-            )
-        made["tracking"] = fig.tracking_figure(result.segments, linear)
-        made["validation"] = fig.validation_figure(
-            result.segments, result.validation_windows, linear
-        )
-        made["poles"] = fig.poles_figure(result.segments)
+        drawn = _draw({k: v for k, v in makers.items() if k not in there}, png_dpi, svg)
+        drawn.update(elsewhere())
         figures: dict[str, bytes | None] = {}
-        for stem, figure in made.items():
-            if figure is None:
-                continue
-            png = fig.encode(figure, "png", dpi or fig.DEFAULT_DPI)
-            figures[f"{stem}.png"] = png
-            put(f"{stem}.png", png)
-            if svg:
-                put(f"{stem}.svg", fig.encode(figure, "svg"))
-            fig.close(figure)
+        for stem in makers:  # in the report's order
+            for name in (f"{stem}.png", f"{stem}.svg"):
+                if name in drawn:
+                    put(name, drawn[name])
+            if f"{stem}.png" in drawn:
+                figures[f"{stem}.png"] = drawn[f"{stem}.png"]
         put("report.html", render(result, figures, linear).encode())
         umask = os.umask(0)
         os.umask(umask)
