@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from camplat_ident._parallel import in_child
 from camplat_ident.options import ControlOptions, KalmanOptions
 
 FloatArray = NDArray[np.float64]
@@ -183,6 +184,9 @@ def ramp_error(
     return float(RAMP_RAD_S * n * T - z[0])
 
 
+_Measures = tuple[float, float, NDArray[np.complex128]]
+
+
 def certify(
     label: str,
     J_kgm2: tuple[float, float],
@@ -209,11 +213,26 @@ def certify(
     worst_zeta = math.inf
     poles = []
     Q = np.diag(kal.q_diag(km))
-    for est in points:
-        K_s = predictor_gain(observer_matrices(est[0], est[1], km, T)[0], Q, kal.r_angle_rad2)
-        for plant in points:
-            M, _ = closed_loop(plant, est, km, T, ctl, kal, K_s)
-            rho, zeta, z = _pole_measures(M, T)
+
+    def loops(ests: list[tuple[float, float]]) -> list[list[_Measures]]:
+        rows = []
+        for est in ests:
+            K_s = predictor_gain(observer_matrices(est[0], est[1], km, T)[0], Q, kal.r_angle_rad2)
+            row = []
+            for plant in points:
+                M, _ = closed_loop(plant, est, km, T, ctl, kal, K_s)
+                row.append(_pole_measures(M, T))
+            rows.append(row)
+        return rows
+
+    if len(points) >= 4:  # the second half of the estimates in a second process
+        half = len(points) // 2
+        second = in_child(lambda: loops(points[half:]))
+        measures = [*loops(points[:half]), *second()]
+    else:
+        measures = loops(points)
+    for est, row in zip(points, measures, strict=True):
+        for plant, (rho, zeta, z) in zip(points, row, strict=True):
             poles.append(z)
             if not math.isfinite(rho):
                 rho = math.inf

@@ -17,6 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 NUMERICS = {
     "camplat_ident._jit",
+    "camplat_ident._parallel",
     "camplat_ident.errors",
     "camplat_ident.defaults",
     "camplat_ident.model",

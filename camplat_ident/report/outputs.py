@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
+from camplat_ident._parallel import in_child
 from camplat_ident.analysis import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
@@ -240,45 +241,6 @@ def _draw(makers: dict[str, Callable[[], Any]], dpi: int, svg: bool) -> dict[str
     return out
 
 
-def _in_child(work: Callable[[], dict[str, bytes]]) -> Callable[[], dict[str, bytes]]:
-    """Start ``work`` in a forked copy of this process; the function returned waits for its
-    result. Where there is no fork or a single core, or the copy fails, ``work`` runs here
-    (the result is the same: figures are drawn from the result alone, the bytes are
-    deterministic)."""
-    if not hasattr(os, "fork") or (os.cpu_count() or 1) < 2:
-        return work
-    import pickle
-
-    read_end, write_end = os.pipe()
-    try:
-        pid = os.fork()
-    except OSError:
-        os.close(read_end)
-        os.close(write_end)
-        return work
-    if pid == 0:  # the copy: draw, send, and leave without running the parent's cleanup
-        code = 1
-        try:
-            os.close(read_end)
-            with os.fdopen(write_end, "wb") as f:
-                f.write(pickle.dumps(work()))
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(write_end)
-
-    def result() -> dict[str, bytes]:
-        with os.fdopen(read_end, "rb") as f:
-            data = f.read()
-        _, status = os.waitpid(pid, 0)
-        if status != 0:
-            return work()  # the copy failed: draw here
-        drawn: dict[str, bytes] = pickle.loads(data)
-        return drawn
-
-    return result
-
-
 def write_outputs(
     result: AnalysisResult,
     out_dir: str | Path,
@@ -328,7 +290,7 @@ def write_outputs(
         # the two costliest figures in a second process, while this one writes the other outputs
         # and draws the other figures
         there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
-        elsewhere = _in_child(lambda: _draw(there, png_dpi, svg))
+        elsewhere = in_child(lambda: _draw(there, png_dpi, svg))
         say("writing outputs")
         summary_text, bounds_text = summary_json(result), bounds_toml(result)
         put("summary.json", summary_text.encode())
