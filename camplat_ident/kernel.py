@@ -567,7 +567,8 @@ def _run(
                         for c in range(n + 1):
                             sos_init(zf, c, zi_unit, raw[c])
                         si[C_FILTER_READY] = 1
-                    y_f = sos_step(zf, 0, sos, raw[0])
+                    zero: int = np.int64(0)  # type: ignore[assignment]  # not a literal
+                    y_f = sos_step(zf, zero, sos, raw[0])
                     for c in range(n):
                         frow[c] = sos_step(zf, c + 1, sos, raw[c + 1])
                 else:
@@ -646,7 +647,18 @@ def _run(
                         if violates(theta, lo, hi, n):
                             project(theta, P, lo, hi, n, active, target, M, z)
                     # estimates and gains (37), (38), (40), (47)
-                    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, False, si[C_SINCE_START])
+                    _refresh(
+                        f,
+                        i,
+                        p_min,
+                        p_max,
+                        theta,
+                        p_hat,
+                        p_ctrl,
+                        sf,
+                        np.bool_(False),  # type: ignore[arg-type]
+                        si[C_SINCE_START],
+                    )
             sf[S_PHI2] = sf[S_PHI1]
             sf[S_PHI1] = phi
             sf[S_I2] = sf[S_I1]
@@ -723,7 +735,10 @@ def _restart(
     si[C_SINCE_BAD] = 0
     si[C_SINCE_RESET] = 0
     si[C_BOUNDS_CODE] = -1
-    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, True, 0)
+    # np.bool_/np.int64, not literals: _refresh compiles once, for the types of new_state's call
+    fresh: bool = np.bool_(True)  # type: ignore[assignment]
+    since: int = np.int64(0)  # type: ignore[assignment]
+    _refresh(f, i, p_min, p_max, theta, p_hat, p_ctrl, sf, fresh, since)
 
 
 @jit

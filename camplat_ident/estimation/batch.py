@@ -524,7 +524,7 @@ def _normal_equations(
     """A = W'W, b = W'y over the ``use`` samples; sq: sums of squares of W's columns (as many
     as A has). Returns the count."""
     w = np.zeros(A.shape[0])
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
@@ -583,7 +583,7 @@ def _iv_normal_equations(
     out = np.empty((1, window))
     w = np.zeros(A.shape[0])
     z = np.zeros(A.shape[0])
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     slot = 0
     for wi in range(last.shape[0]):
         start = wi * window
@@ -698,11 +698,13 @@ def _ls_scores(
     n_lag = lag_sums.shape[0]
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
-    head = 0
+    # np.int64(0), not 0: numba types a constant as a literal and would compile _score
+    # (and regressor_row for r) once more for it, besides the int64 of the later calls
+    head: int = np.int64(0)  # type: ignore[assignment]
     m = p.shape[0]
     w = np.zeros(m)
     n_blocks = S.shape[0]
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     bi = 0
     before = -1
     for k in range(phi.shape[0]):
@@ -746,12 +748,12 @@ def _iv_scores(
     n_lag = lag_sums.shape[0]
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
-    head = 0
+    head: int = np.int64(0)  # type: ignore[assignment]
     m = p.shape[0]
     w = np.zeros(m)
     z = np.zeros(m)
     n_blocks = S.shape[0]
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     q = 0
     bi = 0
     slot = 0
