@@ -16,11 +16,23 @@ from collections.abc import Callable
 from typing import TypeVar
 
 R = TypeVar("R")
+_one_process: list[bool] = []
+
+
+def stay_in_one_process() -> None:
+    """From now on this process forks no copy (a worker of ``--jobs``: the workers already
+    keep the cores busy)."""
+    _one_process.append(True)
 
 
 def in_child(work: Callable[[], R]) -> Callable[[], R]:
     """Start ``work`` in a forked copy now; the function returned waits for its result."""
-    if not hasattr(os, "fork") or (os.cpu_count() or 1) < 2 or threading.active_count() > 1:
+    if (
+        _one_process
+        or not hasattr(os, "fork")
+        or (os.cpu_count() or 1) < 2
+        or threading.active_count() > 1
+    ):
         return work
     read_end, write_end = os.pipe()
     try:

@@ -570,10 +570,14 @@ def _single_threaded_blas() -> None:
     """A worker process's BLAS/OpenMP pools at one thread: each worker is one of ``jobs``
     processes, and their default pools (one thread per core each) oversubscribe the cores:
     ``--jobs 2`` took 0.59x the serial time for 100 short logs, 2.0x with one thread each
-    (benchmarks/bench_fleet.py). Dask's workers get the same from distributed's defaults."""
+    (benchmarks/bench_fleet.py). Dask's workers get the same from distributed's defaults.
+    Nor do the workers fork copies for the second core (camplat_ident._parallel)."""
     from threadpoolctl import threadpool_limits
 
+    from camplat_ident._parallel import stay_in_one_process
+
     threadpool_limits(limits=1)
+    stay_in_one_process()
 
 
 def analyze_logs(

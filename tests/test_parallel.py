@@ -40,3 +40,15 @@ def test_with_another_thread_the_work_stays_here() -> None:
     finally:
         stop.set()
         other.join()
+
+
+def test_a_jobs_worker_forks_nothing() -> None:
+    import subprocess
+    import sys
+
+    probe = (
+        "import os\nfrom camplat_ident import _parallel\n_parallel.stay_in_one_process()\n"
+        "print(_parallel.in_child(os.getpid)() == os.getpid())"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "True"
