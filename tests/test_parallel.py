@@ -12,23 +12,37 @@ from camplat_ident._parallel import in_child
 FORKS = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
 
 
+def _fresh(code: str) -> str:
+    """Run code in a fresh interpreter (a test process may have other threads, which keep
+    in_child from forking) and return what it prints."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return done.stdout.strip()
+
+
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
 def test_work_runs_in_a_copy_and_returns_its_result() -> None:
-    here = os.getpid()
-    assert in_child(os.getpid)() != here
-    assert in_child(lambda: {"a": b"\x00" * 100_000})() == {"a": b"\x00" * 100_000}
+    code = (
+        "import os\nfrom camplat_ident._parallel import in_child\n"
+        "print(in_child(os.getpid)() != os.getpid(),"
+        " in_child(lambda: {'a': bytes(100_000)})() == {'a': bytes(100_000)})"
+    )
+    assert _fresh(code) == "True True"
 
 
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
 def test_a_failed_copy_is_done_again_here() -> None:
-    here = os.getpid()
-
-    def fails_in_the_copy() -> int:
-        if os.getpid() != here:
-            raise RuntimeError("copy")
-        return 7
-
-    assert in_child(fails_in_the_copy)() == 7
+    code = (
+        "import os\nfrom camplat_ident._parallel import in_child\nhere = os.getpid()\n"
+        "def fails_in_the_copy():\n"
+        "    if os.getpid() != here:\n"
+        "        raise RuntimeError('copy')\n"
+        "    return 7\n"
+        "print(in_child(fails_in_the_copy)())"
+    )
+    assert _fresh(code) == "7"
 
 
 def test_with_another_thread_the_work_stays_here() -> None:
@@ -43,12 +57,8 @@ def test_with_another_thread_the_work_stays_here() -> None:
 
 
 def test_a_jobs_worker_forks_nothing() -> None:
-    import subprocess
-    import sys
-
-    probe = (
+    code = (
         "import os\nfrom camplat_ident import _parallel\n_parallel.stay_in_one_process()\n"
         "print(_parallel.in_child(os.getpid)() == os.getpid())"
     )
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "True"
+    assert _fresh(code) == "True"
