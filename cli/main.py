@@ -20,12 +20,14 @@ import camplat_ident
 from camplat_ident._memory import return_freed_memory
 from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import CamplatError, OptionError
+from cli.coercion import PlainCommand, PlainGroup
 
 if TYPE_CHECKING:
     from camplat_ident.results import AnalysisResult
 
 app = typer.Typer(
     name="camplat-ident",
+    cls=PlainGroup,
     help="Identify motorised camera platform axes (J, d, tau_c, tau_u) from logs of angle and "
     "motor current, with the adaptive pipeline of the paper.",
     no_args_is_help=True,
@@ -69,14 +71,24 @@ def _at_least(value: float, minimum: float, option: str) -> None:
         raise typer.BadParameter(msg, param_hint=option)
 
 
-def _compile_notice(quiet: bool) -> None:
-    """One line on stderr when numba compiles (the first run after an install)."""
-    if quiet:
+def _compile_notice(quiet: bool, ahead: bool = False) -> None:
+    """One line on stderr when numba compiles (the first run after an install); with
+    ``ahead``, the replay kernel is compiled in a second process from then on (analyze reads
+    the log and fits the batch reference meanwhile; see camplat_ident._jit.compile_ahead)."""
+    if quiet and not ahead:
         return
-    from camplat_ident._jit import announce_compiling
+    from camplat_ident._jit import announce_compiling, compile_ahead
+
+    pid = os.getpid()
+
+    def first_compile(text: str) -> None:
+        if not quiet:
+            typer.echo(text, err=True)
+        if ahead and os.getpid() == pid:  # not in --jobs workers
+            compile_ahead()
 
     announce_compiling(
-        lambda text: typer.echo(text, err=True),
+        first_compile,
         "compiling the numerical kernels: the first run after an install takes about 20 s "
         "longer; later runs load them from numba's cache",
     )
@@ -88,7 +100,7 @@ def _fail(err: CamplatError) -> typer.Exit:
     return typer.Exit(EXIT_USAGE_ERROR if isinstance(err, OptionError) else EXIT_DATA_ERROR)
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def demo(
     config: Annotated[
         str, typer.Option(help="Built-in camera configuration to simulate: 2c or 4c.")
@@ -116,7 +128,7 @@ def demo(
         typer.echo(line)
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write.")],
     config: Annotated[
@@ -195,7 +207,7 @@ def simulate(
     )
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def analyze(
     logs: Annotated[
         list[str],
@@ -338,7 +350,7 @@ def analyze(
     )
     plain_km, joint_km = _km_values(km or [], bool(joint))
     progress = None if quiet else stderr_progress
-    _compile_notice(quiet)
+    _compile_notice(quiet, ahead=True)
     try:
         options = AnalyzeOptions(
             angle=angle,
@@ -515,7 +527,7 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
     return lines
 
 
-@app.command("import")
+@app.command("import", cls=PlainCommand)
 def import_(
     source: Annotated[Path, typer.Argument(help="CSV, Parquet or MATLAB .mat table.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="MCAP file to write.")],
@@ -573,7 +585,7 @@ def import_(
     )
 
 
-@app.command()
+@app.command(cls=PlainCommand)
 def info(
     logs: Annotated[list[Path], typer.Argument(help="MCAP log(s) or folders of them.")],
     json_out: Annotated[
@@ -640,7 +652,7 @@ def info(
         _print_info(doc)
 
 
-@app.command("history")
+@app.command("history", cls=PlainCommand)
 def history_(
     database: Annotated[Path, typer.Argument(help="DuckDB history (analyze --history).")],
     joint: Annotated[str | None, typer.Option(help="Only this joint.")] = None,
@@ -691,7 +703,7 @@ def history_(
         typer.echo(f"warning: {text}", err=True)
 
 
-@app.command("check-bounds")
+@app.command("check-bounds", cls=PlainCommand)
 def check_bounds(
     bounds: Annotated[Path, typer.Argument(help="bounds.toml as analyze writes it.")],
     config: Annotated[

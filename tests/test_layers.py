@@ -19,6 +19,7 @@ NUMERICS = {
     "camplat_ident.analysis",  # the subpackages' __init__: docstrings only
     "camplat_ident.simulation",
     "camplat_ident._jit",
+    "camplat_ident._parallel",
     "camplat_ident.errors",
     "camplat_ident.defaults",
     "camplat_ident.model",

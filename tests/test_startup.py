@@ -3,6 +3,7 @@ of numba, scipy or matplotlib (they load when a command needs them; issue 13).""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-HEAVY = ("numba", "scipy", "matplotlib", "pandas", "mcap")
+# pydantic: typer's coercion of parameter values (cli/coercion.py keeps text options from it)
+HEAVY = ("numba", "scipy", "matplotlib", "pandas", "mcap", "pydantic")
 
 
 @pytest.mark.parametrize(
@@ -21,6 +23,7 @@ HEAVY = ("numba", "scipy", "matplotlib", "pandas", "mcap")
         "from cli.main import main; main(['--help'])",
         "from cli.main import main; main(['--version'])",
         "from cli.main import main; main(['analyze', 'x.mcap'])",
+        "from cli.main import main; main(['info', '--help'])",
     ],
 )
 def test_nothing_heavy_is_imported(code: str) -> None:
@@ -84,3 +87,47 @@ def test_an_unwritable_install_compiles_once(tmp_path: Path) -> None:
     ]
     assert runs == ["['compiling'] 0 1", "[] 1 0"]  # (announced, cache hits, cache misses)
     assert list((tmp_path / "home").rglob("*.nbi")), "the per-user cache holds the index"
+
+
+def test_info_on_a_small_log_loads_no_numba() -> None:
+    """info indexes a small log in Python (io.columnar): numba's import and the loading of
+    compiled code would cost several times the rest of the command."""
+    log = ROOT / "sample_logs" / "paper_2c_json.mcap"
+    probe = (
+        f"from cli.main import main\nassert main(['info', {str(log)!r}]) == 0\nimport sys\n"
+        f"print([m for m in {(*HEAVY[:4], 'pydantic')!r} if m in sys.modules])"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=False
+    )
+    assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout + result.stderr
+
+
+AHEAD = """
+import numpy as np
+from camplat_ident import _jit
+from camplat_ident.analysis.fit import velocity_at
+if {ahead}:
+    _jit.compile_ahead("import numpy as np\\nfrom camplat_ident.analysis.fit import velocity_at\\n"
+                       "velocity_at(np.arange(5.0), 2, 0.5)\\n")
+    _jit.wait_ahead()
+velocity_at(np.arange(5.0), 2, 0.5)
+stats = velocity_at.stats
+print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
+"""
+
+
+@pytest.mark.parametrize("ahead", [True, False])
+def test_code_compiled_ahead_is_loaded(tmp_path: Path, ahead: bool) -> None:
+    """What the second process of _jit.compile_ahead compiles (a first run's replay kernel)
+    is loaded from numba's cache by this one after wait_ahead, not compiled again."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    result = subprocess.run(
+        [sys.executable, "-c", AHEAD.format(ahead=ahead)],
+        cwd=tmp_path,
+        env={**env, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert result.stdout.split("\n")[-2] == ("1 0" if ahead else "0 1")  # (hits, misses)

@@ -524,7 +524,7 @@ def _normal_equations(
     """A = W'W, b = W'y over the ``use`` samples; sq: sums of squares of W's columns (as many
     as A has). Returns the count."""
     w = np.zeros(A.shape[0])
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     for k in range(phi.shape[0]):
         if not use[k]:
             continue
@@ -583,7 +583,7 @@ def _iv_normal_equations(
     out = np.empty((1, window))
     w = np.zeros(A.shape[0])
     z = np.zeros(A.shape[0])
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     slot = 0
     for wi in range(last.shape[0]):
         start = wi * window
@@ -698,11 +698,13 @@ def _ls_scores(
     n_lag = lag_sums.shape[0]
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
-    head = 0
+    # np.int64(0), not 0: numba types a constant as a literal and would compile _score
+    # (and regressor_row for r) once more for it, besides the int64 of the later calls
+    head: int = np.int64(0)  # type: ignore[assignment]
     m = p.shape[0]
     w = np.zeros(m)
     n_blocks = S.shape[0]
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     bi = 0
     before = -1
     for k in range(phi.shape[0]):
@@ -746,12 +748,12 @@ def _iv_scores(
     n_lag = lag_sums.shape[0]
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
-    head = 0
+    head: int = np.int64(0)  # type: ignore[assignment]
     m = p.shape[0]
     w = np.zeros(m)
     z = np.zeros(m)
     n_blocks = S.shape[0]
-    r = 0
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
     q = 0
     bi = 0
     slot = 0
@@ -1038,6 +1040,7 @@ def batch_estimate(
     held_current: bool | None = None,
     *,
     harmonic: bool = False,
+    quantum: float | None = None,
 ) -> BatchEstimate | None:
     """IDIM-LS (and -IV) estimate of p = (J, d, tau_c, tau_u) from one uniform segment.
 
@@ -1059,6 +1062,9 @@ def batch_estimate(
     harmonic : bool
         The harmonic offset model: tau_u*cos(phi) + tau_v*sin(phi) (``offset_cos`` is then
         taken as True), p = (J, d, tau_c, tau_u, tau_v).
+    quantum : float or None
+        ``encoder_quantum(angle)`` where the caller has it (used when no angle sample is
+        missing: the gap-filled angle's quantum is the angle's then).
 
     Returns
     -------
@@ -1083,7 +1089,9 @@ def batch_estimate(
     cur = np.empty(n)  # first the quantum's scratch
     fs = 1.0 / T
     notes: list[str] = []
-    cutoff, floor = choose_cutoff(phi, T, opts.snr, encoder_quantum(phi, scratch=cur))
+    if quantum is None or not np.isfinite(a).all():
+        quantum = encoder_quantum(phi, scratch=cur)
+    cutoff, floor = choose_cutoff(phi, T, opts.snr, quantum)
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
     sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")
