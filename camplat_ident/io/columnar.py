@@ -415,6 +415,209 @@ def accumulate(
         ints[_PREV, s] = t
 
 
+class _ColumnReader:
+    """The state of one :func:`read_columns` pass: the channels seen, each planned channel's
+    selectors and their columns, and the loose (unchunked) messages waiting for a batch."""
+
+    def __init__(
+        self,
+        plans: dict[str, tuple[Selector, ...]],
+        report: ScanReport,
+        stats: ChannelStats | None,
+        time_source: str,
+        latency_of: Selector | None,
+        select_channel: Any,
+        parse_joint_states: Any,
+    ) -> None:
+        self.plans = plans
+        self.report = report
+        self.stats = stats
+        self.time_source = time_source
+        self.select_channel = select_channel
+        self.parse_joint_states = parse_joint_states
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, tuple[Schema | None, Channel]] = {}
+        self.plan_of: dict[int, list[tuple[Selector, Plan | None]]] = {}
+        self.columns = {sel: Column() for sels in plans.values() for sel in sels}
+        if latency_of in self.columns:
+            self.columns[latency_of].latency = Growing(np.float64)
+        self.loose: list[Message] = []
+
+    def register(self, channel: Channel) -> None:
+        """A channel record: its schema, its counter, and the plans of its selectors."""
+        schema = self.schemas.get(channel.schema_id)
+        self.channels[channel.id] = (schema, channel)
+        if self.stats is not None:
+            self.stats.add_channel(channel.id)
+        if channel.topic in self.plans:
+            unique = dict.fromkeys(self.plans[channel.topic])  # a selector given twice: once
+            targets = [(sel, plan_for(sel, schema, channel)) for sel in unique]
+            self.plan_of[channel.id] = targets
+            parsed = [self.columns[sel] for sel, plan in targets if plan is not None]
+            for col in parsed[1:]:  # share the first one's times while they agree
+                first = parsed[0]
+                fresh = col.values.size == 0 and first.values.size == 0
+                if fresh and col.leader is None and first is not col and first.leader is None:
+                    col.leader = first
+
+    def times_of(
+        self, col: Column, stamp: IntArray | None, logs: IntArray, pubs: IntArray
+    ) -> IntArray:
+        """The messages' times on the time source (see :func:`read_columns`)."""
+        time_source = self.time_source
+        if time_source == "log" or (time_source == "header" and stamp is None):
+            col.sources.add("log")
+            col.no_header |= time_source == "header"
+            return logs
+        if time_source == "publish":
+            col.sources.add("publish")
+            return pubs
+        if stamp is not None:
+            col.sources.add("header")
+            return stamp
+        set_ = pubs != 0
+        col.sources.update(
+            ("publish",) if set_.all() else ("log",) if not set_.any() else ("publish", "log")
+        )
+        return np.where(set_, pubs, logs)
+
+    def take(
+        self,
+        buf: NDArray[np.uint8],
+        cid: IntArray,
+        lt: IntArray,
+        pt: IntArray,
+        st: IntArray,
+        ln: IntArray,
+    ) -> None:
+        """A batch of indexed messages (a chunk's, or the loose ones): counted, and the
+        planned channels' fields appended to their columns."""
+        stats = self.stats
+        if stats is not None and cid.size:
+            if (lt[1:] < lt[:-1]).any():  # intervals in time order (a chunk is a short window)
+                by_time = np.argsort(lt, kind="stable")
+                stats.add(cid[by_time], lt[by_time])
+            else:
+                stats.add(cid, lt)
+        picked = np.empty((4, cid.size), dtype=np.int64)
+        for channel_id, targets in self.plan_of.items():
+            m = self.select_channel(channel_id, cid, st, ln, lt, pt, picked)
+            if m == 0:
+                continue
+            s, n, logs, pubs = (row[:m].copy() for row in picked)
+            self._take_channel(buf, targets, s, n, logs, pubs)
+
+    def _take_channel(
+        self,
+        buf: NDArray[np.uint8],
+        targets: list[tuple[Selector, Plan | None]],
+        s: IntArray,
+        n: IntArray,
+        logs: IntArray,
+        pubs: IntArray,
+    ) -> None:
+        """One channel's messages of a batch (starts ``s``, lengths ``n``) into its columns."""
+        parsed: dict[tuple[int, bytes], tuple[Any, ...]] = {}
+        given: dict[int, IntArray] = {}  # id(column) -> the times it got in this batch
+        for sel, plan in targets:
+            col = self.columns[sel]
+            if plan is None:
+                col.unparsed += int(s.size)
+                continue
+            if col.unparsed:  # read by the stock decoders anyway
+                continue
+            if plan.kind == "float":
+                dtype = "<f8" if plan.width == 8 else "<f4"
+                good = n >= 4 + plan.width
+                vals = np.full(s.size, np.nan)
+                if good.any():
+                    idx = s[good][:, None] + 4 + np.arange(plan.width)
+                    vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
+                t = self.times_of(col, None, logs, pubs)
+                col.add(t, vals, given.get(id(col.leader)))
+                col.add_latency(t, logs)
+                given[id(col)] = t
+                continue
+            key = (plan.index, plan.name)
+            if key not in parsed:  # position, velocity, effort in one parse
+                stamp = np.zeros(s.size, dtype=np.int64)
+                vals = np.empty((s.size, 3))
+                present = np.zeros((s.size, 3), dtype=np.bool_)
+                okay = np.zeros(s.size, dtype=np.bool_)
+                self.parse_joint_states(
+                    buf,
+                    s,
+                    n,
+                    plan.index,
+                    np.frombuffer(plan.name, dtype=np.uint8),
+                    stamp,
+                    vals,
+                    present,
+                    okay,
+                )
+                parsed[key] = (stamp, vals, present, okay)
+            stamp, vals, present, okay = parsed[key]
+            good = okay & present[:, plan.array]
+            if good.all():
+                t = self.times_of(col, stamp, logs, pubs)
+                col.add(t, vals[:, plan.array], given.get(id(col.leader)))
+                col.add_latency(t, logs)
+                given[id(col)] = t
+                continue
+            col.unparsed += int((~good).sum())
+            t = self.times_of(col, stamp[good], logs[good], pubs[good])
+            col.add(t, vals[good, plan.array], given.get(id(col.leader)))
+            col.add_latency(t, logs[good])
+            given[id(col)] = t
+
+    def flush_loose(self) -> None:
+        """The loose messages gathered so far, taken as one batch."""
+        loose = self.loose
+        if not loose:
+            return
+        data = b"".join(m.data for m in loose)
+        lens = np.array([len(m.data) for m in loose], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        cid = np.array([m.channel_id for m in loose], dtype=np.int64)
+        lt = np.array([m.log_time for m in loose], dtype=np.int64)
+        pt = np.array([m.publish_time for m in loose], dtype=np.int64)
+        report = self.report
+        report.messages += len(loose)
+        report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)
+        self.take(np.frombuffer(data, dtype=np.uint8), cid, lt, pt, starts, lens)
+        loose.clear()
+
+    def chunk(self, record: Chunk, opened: object, index_records: Any) -> None:
+        """A chunk: its records indexed (its inner schemas and channels registered) and
+        taken; a chunk that did not decompress or index is reported as damaged."""
+        report = self.report
+        if not isinstance(opened, bytes):
+            reason = type(opened).__name__
+            report.damaged_chunks.append(
+                (record.message_start_time, record.message_end_time, reason)
+            )
+            return
+        data = opened
+        buf = np.frombuffer(data, dtype=np.uint8)
+        cap = max(1, len(data) // 31 + 1)
+        arrays = np.empty((5, cap), dtype=np.int64)
+        definitions = np.zeros(1, dtype=np.int64)
+        cid, lt, pt, st, ln = arrays
+        count = index_records(buf, cid, lt, pt, st, ln, definitions)
+        if count < 0:
+            report.damaged_chunks.append(
+                (record.message_start_time, record.message_end_time, "bad record")
+            )
+            return
+        if definitions[0]:
+            _register_inner(buf, self.schemas, self.register)
+        cid, lt, pt, st, ln = (a[:count] for a in arrays)  # views
+        report.messages += count
+        if count:
+            report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)
+        self.take(buf, cid, lt, pt, st, ln)
+
+
 def read_columns(
     stream: BinaryIO,
     plans: dict[str, tuple[Selector, ...]],
@@ -441,6 +644,8 @@ def read_columns(
     pass (``info``).
     """
     index_records: Any = _index_records_python
+    parse_joint_states: Any = None
+    select_channel: Any = None
     if compiled:
         from camplat_ident.io.columnar_kernels import (
             index_records,
@@ -452,186 +657,34 @@ def read_columns(
         raise ValueError(msg)
     if workers is None:
         workers = 1 if (os.cpu_count() or 1) > 1 else 0
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, tuple[Schema | None, Channel]] = {}
-    plan_of: dict[int, list[tuple[Selector, Plan | None]]] = {}
-    columns = {sel: Column() for sels in plans.values() for sel in sels}
-    if latency_of in columns:
-        columns[latency_of].latency = Growing(np.float64)
-
-    def register(channel: Channel) -> None:
-        schema = schemas.get(channel.schema_id)
-        channels[channel.id] = (schema, channel)
-        if stats is not None:
-            stats.add_channel(channel.id)
-        if channel.topic in plans:
-            unique = dict.fromkeys(plans[channel.topic])  # a selector given twice: read once
-            targets = [(sel, plan_for(sel, schema, channel)) for sel in unique]
-            plan_of[channel.id] = targets
-            parsed = [columns[sel] for sel, plan in targets if plan is not None]
-            for col in parsed[1:]:  # share the first one's times while they agree
-                first = parsed[0]
-                fresh = col.values.size == 0 and first.values.size == 0
-                if fresh and col.leader is None and first is not col and first.leader is None:
-                    col.leader = first
-
-    def times_of(col: Column, stamp: IntArray | None, logs: IntArray, pubs: IntArray) -> IntArray:
-        if time_source == "log" or (time_source == "header" and stamp is None):
-            col.sources.add("log")
-            col.no_header |= time_source == "header"
-            return logs
-        if time_source == "publish":
-            col.sources.add("publish")
-            return pubs
-        if stamp is not None:
-            col.sources.add("header")
-            return stamp
-        set_ = pubs != 0
-        col.sources.update(
-            ("publish",) if set_.all() else ("log",) if not set_.any() else ("publish", "log")
-        )
-        return np.where(set_, pubs, logs)
-
-    def take(
-        buf: NDArray[np.uint8],
-        cid: IntArray,
-        lt: IntArray,
-        pt: IntArray,
-        st: IntArray,
-        ln: IntArray,
-    ) -> None:
-        if stats is not None and cid.size:
-            if (lt[1:] < lt[:-1]).any():  # intervals in time order (a chunk is a short window)
-                by_time = np.argsort(lt, kind="stable")
-                stats.add(cid[by_time], lt[by_time])
-            else:
-                stats.add(cid, lt)
-        picked = np.empty((4, cid.size), dtype=np.int64)
-        for channel_id, targets in plan_of.items():
-            m = select_channel(channel_id, cid, st, ln, lt, pt, picked)
-            if m == 0:
-                continue
-            s, n, logs, pubs = (row[:m].copy() for row in picked)
-            parsed: dict[tuple[int, bytes], tuple[Any, ...]] = {}
-            given: dict[int, IntArray] = {}  # id(column) -> the times it got in this chunk
-            for sel, plan in targets:
-                col = columns[sel]
-                if plan is None:
-                    col.unparsed += int(s.size)
-                    continue
-                if col.unparsed:  # read by the stock decoders anyway
-                    continue
-                if plan.kind == "float":
-                    dtype = "<f8" if plan.width == 8 else "<f4"
-                    good = n >= 4 + plan.width
-                    vals = np.full(s.size, np.nan)
-                    if good.any():
-                        idx = s[good][:, None] + 4 + np.arange(plan.width)
-                        vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
-                    col.add(t := times_of(col, None, logs, pubs), vals, given.get(id(col.leader)))
-                    col.add_latency(t, logs)
-                    given[id(col)] = t
-                    continue
-                key = (plan.index, plan.name)
-                if key not in parsed:  # position, velocity, effort in one parse
-                    stamp = np.zeros(s.size, dtype=np.int64)
-                    vals = np.empty((s.size, 3))
-                    present = np.zeros((s.size, 3), dtype=np.bool_)
-                    okay = np.zeros(s.size, dtype=np.bool_)
-                    parse_joint_states(
-                        buf,
-                        s,
-                        n,
-                        plan.index,
-                        np.frombuffer(plan.name, dtype=np.uint8),
-                        stamp,
-                        vals,
-                        present,
-                        okay,
-                    )
-                    parsed[key] = (stamp, vals, present, okay)
-                stamp, vals, present, okay = parsed[key]
-                good = okay & present[:, plan.array]
-                if good.all():
-                    col.add(
-                        t := times_of(col, stamp, logs, pubs),
-                        vals[:, plan.array],
-                        given.get(id(col.leader)),
-                    )
-                    col.add_latency(t, logs)
-                    given[id(col)] = t
-                    continue
-                col.unparsed += int((~good).sum())
-                t = times_of(col, stamp[good], logs[good], pubs[good])
-                col.add(t, vals[good, plan.array], given.get(id(col.leader)))
-                col.add_latency(t, logs[good])
-                given[id(col)] = t
-
-    loose: list[Message] = []
-
-    def flush_loose() -> None:
-        if not loose:
-            return
-        data = b"".join(m.data for m in loose)
-        lens = np.array([len(m.data) for m in loose], dtype=np.int64)
-        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
-        cid = np.array([m.channel_id for m in loose], dtype=np.int64)
-        lt = np.array([m.log_time for m in loose], dtype=np.int64)
-        pt = np.array([m.publish_time for m in loose], dtype=np.int64)
-        report.messages += len(loose)
-        report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)
-        take(np.frombuffer(data, dtype=np.uint8), cid, lt, pt, starts, lens)
-        loose.clear()
-
+    reader = _ColumnReader(
+        plans, report, stats, time_source, latency_of, select_channel, parse_joint_states
+    )
     try:
         for record, opened in _with_chunks_opened(iter_top_records(stream), workers):
             if isinstance(record, Schema):
-                schemas[record.id] = record
+                reader.schemas[record.id] = record
             elif isinstance(record, Header):
                 report.header = record
             elif isinstance(record, Metadata):
                 report.metadata[record.name] = dict(record.metadata)
             elif isinstance(record, Channel):
-                register(record)
+                reader.register(record)
             elif isinstance(record, Message):
-                loose.append(record)
-                if len(loose) >= 65536:
-                    flush_loose()
+                reader.loose.append(record)
+                if len(reader.loose) >= 65536:
+                    reader.flush_loose()
             elif isinstance(record, Chunk):
-                flush_loose()
-                if not isinstance(opened, bytes):
-                    reason = type(opened).__name__
-                    report.damaged_chunks.append(
-                        (record.message_start_time, record.message_end_time, reason)
-                    )
-                    continue
-                data = opened
-                buf = np.frombuffer(data, dtype=np.uint8)
-                cap = max(1, len(data) // 31 + 1)
-                arrays = np.empty((5, cap), dtype=np.int64)
-                definitions = np.zeros(1, dtype=np.int64)
-                cid, lt, pt, st, ln = arrays
-                count = index_records(buf, cid, lt, pt, st, ln, definitions)
-                if count < 0:
-                    report.damaged_chunks.append(
-                        (record.message_start_time, record.message_end_time, "bad record")
-                    )
-                    continue
-                if definitions[0]:
-                    _register_inner(buf, schemas, register)
-                cid, lt, pt, st, ln = (a[:count] for a in arrays)  # views
-                report.messages += count
-                if count:
-                    report.last_log_time_ns = max(int(lt.max()), report.last_log_time_ns or 0)
-                take(buf, cid, lt, pt, st, ln)
+                reader.flush_loose()
+                reader.chunk(record, opened, index_records)
             elif record == "footer":
                 report.complete = True
-        flush_loose()
+        reader.flush_loose()
     except _READ_ERRORS as err:
-        flush_loose()
+        reader.flush_loose()
         if not report.complete:
             report.stop_reason = str(err) or type(err).__name__
-    return columns, channels
+    return reader.columns, reader.channels
 
 
 def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register: object) -> None:
