@@ -43,32 +43,20 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     assert result.sample_time_s == pytest.approx(1.0 / case.rate_hz, rel=1e-4)
 
 
-@pytest.mark.parametrize("seed", [9, 31])
-def test_the_replay_on_a_friction_dominated_axis(seed: int, tmp_path: Path) -> None:
-    """The replayed pipeline itself within the targets on two axes whose torque is mostly
-    Coulomb friction (the paper's profile at 500 Hz, tuning seed 9; 100 Hz steps, held-out
-    seed 31), where its J ran to twice the truth (the trust box's edge) while the Kalman
-    disturbance noise and the gate's rest speed were the camera platform's: J +96 % and
-    +20 % before, now within 5 %."""
-    case = axis_sweep.draw_case(seed)
-    log = tmp_path / f"axis-{seed}.mcap"
-    axis_sweep.write_mcap(case, log)
-    result = analyze_logs([log], AnalyzeOptions(km=case.km))
-    (seg,) = result.segments
-    errors = relative_errors(seg.estimate, case.truth())
-    for name in OffsetModel.COS.names:
-        assert abs(errors[name]) <= LIMITS[name], (name, errors)
+@pytest.mark.parametrize("seed", [9, 31, 7, 10])
+def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
+    """The replayed pipeline itself within the targets on four axes it missed.
 
-
-@pytest.mark.parametrize("seed", [7, 10])
-def test_the_replay_on_a_small_inertia_axis(seed: int, tmp_path: Path) -> None:
-    """The replayed pipeline within the targets on two small-inertia axes (tuning seeds 7, the
-    paper's profile at 2 kHz with J = 8e-4 kg m^2, and 10, 250 Hz steps with J = 4e-4), whose
-    step transients last a few tens of ms: with the input filter running through rests and
-    reversals and a fixed 50 ms hold-off, the rows offered were the transients' tails, carrying
-    the residual of set-valued friction samples, and J came out +26 % and +60 %. Started from
-    the batch fit, the gate now restarts the filter after every gated sample, holds off for
-    its settling time only and checks sgn(v) against each row's own displacement."""
+    Seeds 9 (tuning; the paper's profile at 500 Hz) and 31 (held out; 100 Hz steps): torque
+    mostly Coulomb friction, where J ran to twice the truth (the trust box's edge) while the
+    Kalman disturbance noise and the gate's rest speed were the camera platform's (J +96 %
+    and +20 %). Seeds 7 (tuning; the paper's profile at 2 kHz, J = 8e-4 kg m^2) and 10
+    (tuning; 250 Hz steps, J = 4e-4): small-inertia axes whose step transients last a few
+    tens of ms; with the input filter running through rests and reversals and a fixed 50 ms
+    hold-off, the rows offered were the transients' tails, carrying the residual of
+    set-valued friction samples (J +26 % and +60 %). Started from the batch fit, the gate now
+    restarts the filter after every gated sample, holds off for its settling time only and
+    checks sgn(v) against each row's own displacement."""
     case = axis_sweep.draw_case(seed)
     log = tmp_path / f"axis-{seed}.mcap"
     axis_sweep.write_mcap(case, log)
