@@ -124,7 +124,8 @@ class SegmentQuality:
 
     def summary(self) -> dict[str, Any]:
         """summary.json's entry."""
-        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)[:-1]}
+        fields = (f.name for f in dataclasses.fields(self) if f.name != "parameters")
+        out: dict[str, Any] = {name: getattr(self, name) for name in fields}
         out.update({name: dataclasses.asdict(q) for name, q in self.parameters.items()})
         return out
 
