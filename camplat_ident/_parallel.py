@@ -9,11 +9,13 @@ another would stay held in the copy), or the copy fails, the function runs here 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import signal
 import threading
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Generic, TypeVar
 
 R = TypeVar("R")
 _one_process: list[bool] = []
@@ -25,22 +27,55 @@ def stay_in_one_process() -> None:
     _one_process.append(True)
 
 
-def in_child(work: Callable[[], R]) -> Callable[[], R]:
-    """Start ``work`` in a forked copy now; the function returned waits for its result."""
+class Pending(Generic[R]):
+    """The result of :func:`in_child`: call it for the value; :meth:`close` when the value
+    is no longer wanted (an error on the way), so that the copy does not wait for ever to
+    hand over a result nobody reads, and is reaped."""
+
+    def __init__(self, work: Callable[[], R], pid: int = 0, read_end: int = -1) -> None:
+        self._work = work
+        self._pid = pid  # 0: the work runs here, when called
+        self._read_end = read_end
+
+    def __call__(self) -> R:
+        if self._pid == 0:
+            return self._work()
+        with os.fdopen(self._read_end, "rb") as f:
+            data = f.read()
+        _, status = os.waitpid(self._pid, 0)
+        self._pid = 0
+        if status != 0:
+            return self._work()  # the copy failed: compute it here
+        value: R = pickle.loads(data)
+        return value
+
+    def close(self) -> None:
+        """Stop the copy and reap it, if it was not waited for (a no-op otherwise)."""
+        if self._pid == 0:
+            return
+        os.close(self._read_end)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self._pid, signal.SIGKILL)
+        os.waitpid(self._pid, 0)
+        self._pid = 0
+
+
+def in_child(work: Callable[[], R]) -> Pending[R]:
+    """Start ``work`` in a forked copy now; the :class:`Pending` returned gives its result."""
     if (
         _one_process
         or not hasattr(os, "fork")
         or (os.cpu_count() or 1) < 2
         or threading.active_count() > 1
     ):
-        return work
+        return Pending(work)
     read_end, write_end = os.pipe()
     try:
         pid = os.fork()
     except OSError:
         os.close(read_end)
         os.close(write_end)
-        return work
+        return Pending(work)
     if pid == 0:  # the copy: compute, send, and leave without running the parent's cleanup
         code = 1
         try:
@@ -51,14 +86,4 @@ def in_child(work: Callable[[], R]) -> Callable[[], R]:
         finally:
             os._exit(code)
     os.close(write_end)
-
-    def result() -> R:
-        with os.fdopen(read_end, "rb") as f:
-            data = f.read()
-        _, status = os.waitpid(pid, 0)
-        if status != 0:
-            return work()  # the copy failed: compute it here
-        value: R = pickle.loads(data)
-        return value
-
-    return result
+    return Pending(work, pid, read_end)

@@ -228,7 +228,10 @@ def certify(
     if len(points) >= 4:  # the second half of the estimates in a second process
         half = len(points) // 2
         second = in_child(lambda: loops(points[half:]))
-        measures = [*loops(points[:half]), *second()]
+        try:
+            measures = [*loops(points[:half]), *second()]
+        finally:
+            second.close()
     else:
         measures = loops(points)
     for est, row in zip(points, measures, strict=True):

@@ -62,3 +62,23 @@ def test_a_jobs_worker_forks_nothing() -> None:
         "print(_parallel.in_child(os.getpid)() == os.getpid())"
     )
     assert _fresh(code) == "True"
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_a_result_nobody_takes_is_closed_and_the_copy_reaped() -> None:
+    """An error between the start and the result (write_outputs failing): close() stops the
+    copy, which would otherwise wait for ever to write a result larger than the pipe holds."""
+    code = (
+        "import os, time\nfrom camplat_ident._parallel import in_child\n"
+        "pending = in_child(lambda: bytes(10_000_000))\n"
+        "time.sleep(0.5)\n"
+        "pending.close()\n"
+        "try:\n"
+        "    os.waitpid(-1, os.WNOHANG)\n"
+        "    print('a child is left')\n"
+        "except ChildProcessError:\n"
+        "    print('no child left')\n"
+        "pending.close()\n"  # a second close is a no-op
+        "print(in_child(lambda: 3)())"
+    )
+    assert _fresh(code) == "no child left\n3"

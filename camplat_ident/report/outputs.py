@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
-from camplat_ident._parallel import in_child
+from camplat_ident._parallel import Pending, in_child
 from camplat_ident.analysis.assess import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
@@ -264,6 +264,7 @@ def write_outputs(
         raise OutputError(msg) from err
     linear = all(s.offset_model == OffsetModel.CONST for s in result.segments)
     temps: dict[str, str] = {}
+    elsewhere: Pending[dict[str, bytes]] | None = None
 
     def put(name: str, data: bytes) -> None:
         """Write one output under a temporary name now (a long log's texts are large: they
@@ -344,5 +345,7 @@ def write_outputs(
         msg = f"{out}: writing the outputs failed ({err.strerror}); previous outputs are untouched"
         raise OutputError(msg) from err
     finally:
+        if elsewhere is not None:
+            elsewhere.close()  # an error before its figures were taken: the copy is reaped
         for tmp in temps.values():
             Path(tmp).unlink(missing_ok=True)
