@@ -259,6 +259,9 @@ class FilterOptions:
         _count("decimation", self.decimation, 1)
 
 
+MAX_HOLDOFF_S = 10.0  # the longest gate hold-off GateOptions accepts
+
+
 @dataclass(frozen=True)
 class GateOptions:
     """Skips uninformative samples: axis at rest and saturated current (sec. IV, NOTES 9).
@@ -315,7 +318,9 @@ class GateOptions:
             "> 0 (inf for none)",
         )
         _nonnegative("holdoff_s", self.holdoff_s)
-        _require(self.holdoff_s <= 10.0, "holdoff_s", self.holdoff_s, "<= 10 s")
+        _require(
+            self.holdoff_s <= MAX_HOLDOFF_S, "holdoff_s", self.holdoff_s, f"<= {MAX_HOLDOFF_S:g} s"
+        )
 
 
 @dataclass(frozen=True)

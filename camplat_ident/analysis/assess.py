@@ -71,7 +71,7 @@ from camplat_ident.model import (
     params_from_theta,
 )
 from camplat_ident.online import ReplayResult, replay
-from camplat_ident.options import BoundsOptions, EstimatorOptions
+from camplat_ident.options import MAX_HOLDOFF_S, BoundsOptions, EstimatorOptions
 from camplat_ident.results import (
     FrictionDirection,
     FrictionPoints,
@@ -448,7 +448,7 @@ def batch_start(
         except OptionError:
             return None
         gate = dataclasses.replace(
-            gate, restart_filter=True, sign_check=True, holdoff_s=min(holdoff, 10.0)
+            gate, restart_filter=True, sign_check=True, holdoff_s=min(holdoff, MAX_HOLDOFF_S)
         )
     return dataclasses.replace(
         options,
