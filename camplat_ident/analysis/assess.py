@@ -412,6 +412,15 @@ def batch_start(
     the signal where sgn(v) is set-valued or wrong), left only their biased tails. On the
     tuning seeds of the sweep (benchmarks/bench_accuracy.py) the replay went from 11 to 17
     of 20 axes within the targets.
+
+    The covariance modification (13) is off (``RlsOptions.q`` = 0): its random walk (14) is
+    the model of a drifting axis (a camera exchange), whereas the batch fit it starts from,
+    and the assessment after it, take the log as one axis with constant parameters. With the
+    drift model the replay's estimate was a sliding window over the last rows, and a log
+    whose excitation changes over time (a chirp) was judged by its end: on a harmonic sweep
+    axis (seed 35) least squares of any quarter of the offered rows gave J +16 .. +46 %, of
+    all of them +1.5 %, the replay with q = 1e-7 J +8 % and tau_u +16 %, with q = 0 +1.6 %
+    and -0.3 %. Jumps are still caught by the reset detector (15)-(16).
     """
     a = assessment
     p = batch.p
@@ -452,7 +461,7 @@ def batch_start(
         )
     return dataclasses.replace(
         options,
-        rls=dataclasses.replace(options.rls, initial=initial),
+        rls=dataclasses.replace(options.rls, initial=initial, q=0.0),
         bounds=bounds,
         filter=dataclasses.replace(options.filter, cutoff_hz=batch.cutoff_hz),
         gate=gate,
