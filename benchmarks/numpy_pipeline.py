@@ -26,8 +26,11 @@ What the loop does per sample k, with the equation or note each step comes from:
    docs call a Butterworth low-pass designed with scipy.signal.butter), designed here from its
    analog poles and run as unit-DC-gain second-order sections in direct form I, each column
    started in steady state on its first value.
-4. The gate of ``GateOptions`` (NOTES 9: at rest, saturated, and a hold-off while the filter
-   still carries such a sample), then decimation.
+4. The gate of ``GateOptions`` (NOTES 9: at rest, saturated, optionally a speed estimate
+   within tau_c*T/J of the current estimates (``coulomb_step``), and a hold-off while the
+   filter still carries such a sample), then decimation. Not implemented: the gate's filter
+   restart and sign check (``restart_filter``, ``sign_check``; tested against least squares in
+   tests/test_rls.py).
 5. RLS (12) in the textbook subtractive form, covariance modification (13)-(14) while
    trace(P) < trace_max, the reset detector of ``ResetOptions`` and resetting (15)-(16),
    projection (17)-(23) with the bound adaptation (22) (NOTES 8) over all corners and (18)
@@ -97,6 +100,7 @@ class Settings:
     min_speed: float
     saturation_current: float
     gate_holdoff_s: float
+    coulomb_step: bool
     q_s: tuple[float, float, float, float]
     p0_s: tuple[float, float, float, float]
     r_s: float
@@ -156,6 +160,7 @@ class Settings:
             min_speed=o.gate.min_speed_rad_s,
             saturation_current=o.gate.saturation_current_a,
             gate_holdoff_s=o.gate.holdoff_s,
+            coulomb_step=o.gate.coulomb_step,
             q_s=(
                 k.q_angle_rad2,
                 k.q_velocity_rad2_per_s2,
@@ -477,14 +482,17 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
     p_ctrl = np.clip(p_hat, p_min, p_max)
     trust = s.trust_rate * T
 
-    def derived(pc: FloatArray) -> tuple[FloatArray, FloatArray, tuple[float, ...], float]:
-        """What depends on p_ctrl only: A, B, the gains and the feedforward's sign deadband
-        (at least the speed one sample of Coulomb friction changes, tau_c T/J)."""
+    def derived(
+        pc: FloatArray,
+    ) -> tuple[FloatArray, FloatArray, tuple[float, ...], float, float]:
+        """What depends on p_ctrl only: A, B, the gains, the speed one sample of Coulomb
+        friction changes (tau_c T/J) and the feedforward's sign deadband (at least that)."""
         A, B = kalman_model(pc[0], pc[1], km, T)
         gains = control_gains(pc[0], pc[1], km, s.lam, s.zeta)
-        return A, B, gains, max(s.sign_deadband, abs(pc[2]) * T / pc[0])
+        step = abs(pc[2]) * T / pc[0]
+        return A, B, gains, step, max(s.sign_deadband, step)
 
-    A, B, gains, deadband = derived(p_ctrl)
+    A, B, gains, coulomb_step, deadband = derived(p_ctrl)
     filt = (
         InputFilter(butterworth_sections(s.filter_order, s.cutoff_hz, T), n + 1)
         if s.filter_enabled
@@ -550,6 +558,8 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
             offer = True
             if s.gate_enabled:
                 bad = abs(v_hat) < s.min_speed or abs(cur) >= s.saturation_current
+                # within one sample's Coulomb speed change (the deadband's own part)
+                bad = bad or (s.coulomb_step and abs(v_hat) <= coulomb_step)
                 since_bad = 0 if bad else since_bad + 1
                 offer = since_bad > gate_holdoff
             if not offer:
@@ -594,7 +604,7 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
                 elif n_updates > s.warmup_updates:
                     limit = trust * (np.abs(p_ctrl) + np.abs(target))
                     p_ctrl = np.clip(target, p_ctrl - limit, p_ctrl + limit)
-                A, B, gains, deadband = derived(p_ctrl)
+                A, B, gains, coulomb_step, deadband = derived(p_ctrl)
         phi2, phi1, i2, i1 = phi1, phi, i1, cur
         out_theta[k] = theta
         out_p[k] = p_hat

@@ -7,7 +7,9 @@ One call of :func:`update` processes one sample (angle phi_k, current I_k):
 3. regression row of the chosen form (model.py), built from the last three angles, the last
    currents and sgn of the Kalman velocity estimate (NOTES 9);
 4. input filter on y and every regressor column, then the gate (axis at rest, saturated current,
-   optionally a row whose displacement contradicts sgn(v); hold-off while the filter still
+   optionally a speed within one sample's Coulomb speed change tau_c*T/J, where the
+   feedforward's deadband leaves the friction out, and a row whose displacement contradicts
+   sgn(v); hold-off while the filter still
    carries such a sample, or, optionally, a restart of the filter from zero after it) and
    decimation;
 5. if the row is offered: RLS (12), covariance modification (13)-(14), the reset detector
@@ -77,13 +79,15 @@ I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
 I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF = range(6, 13)
 I_NP = 13  # number of plant parameters: 4, or 5 with the harmonic model's tau_v
 I_GATE_RESTART, I_SIGN_CHECK = 14, 15  # GateOptions.restart_filter, .sign_check
-N_I = 16
+I_COULOMB_STEP = 16  # GateOptions.coulomb_step
+N_I = 17
 # float state slots
 S_PHI1, S_PHI2, S_I1, S_I2, S_UBAR, S_LONG_E2, S_EPS = range(7)
 S_K1, S_K2, S_W1, S_W2 = range(7, 11)  # controller gains (34)-(40)
 S_A11, S_A12, S_B1 = range(11, 14)  # Kalman model entries for the current estimates
 S_SHORT_E2, S_DEV_SHORT, S_V2_LONG, S_V2_WEIGHT, S_QMIN, S_V2_PEAK, S_DEADBAND = range(14, 21)
-N_SF = 21
+S_COULOMB_STEP = 21  # tau_c*T/J of the current estimates (p_ctrl)
+N_SF = 22
 # integer state slots
 C_N_HIST, C_FILTER_READY, C_SINCE_BAD, C_DECIM, C_N_UPDATES, C_N_RESETS = range(6)
 C_N_NONFINITE, C_SINCE_RESET, C_STARTED, C_BOUNDS_CODE, C_N_GATED = range(6, 11)
@@ -227,6 +231,7 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_GATE_HOLDOFF] = max(2, math.ceil(gate.holdoff_s / T - 1e-9))
     i[I_GATE_RESTART] = int(gate.restart_filter)
     i[I_SIGN_CHECK] = int(gate.sign_check)
+    i[I_COULOMB_STEP] = int(gate.coulomb_step)
     rows = np.array(bounds.as_rows(MAX_PARAMS))
     initial = rls.initial
     if bounds.enabled:
@@ -348,7 +353,8 @@ def _refresh(
     # the sign deadband of the feedforward: at least the speed one sample of Coulomb friction
     # changes (tau_c*T/J), within which the sign of a discrete-time velocity estimate is not
     # known; a feedforward switching inside it makes the Kalman velocity chatter
-    sf[S_DEADBAND] = max(f[F_DEADBAND], abs(p_ctrl[2]) * f[F_T] / p_ctrl[0])
+    sf[S_COULOMB_STEP] = abs(p_ctrl[2]) * f[F_T] / p_ctrl[0]
+    sf[S_DEADBAND] = max(f[F_DEADBAND], sf[S_COULOMB_STEP])
 
 
 @jit
@@ -606,6 +612,11 @@ def _run(
                 offer = row_ok
                 if row_ok and i[I_GATE_ON] != 0:
                     bad = abs(v_hat) < f[F_MIN_SPEED] or abs(cur) >= f[F_I_SAT]
+                    if i[I_COULOMB_STEP] != 0 and not bad:
+                        # within one sample's Coulomb speed change the feedforward takes the
+                        # friction as 0 (its deadband): v_hat is a prediction with a wrong
+                        # input there, and friction alone can stop the axis within the row
+                        bad = abs(v_hat) <= sf[S_COULOMB_STEP]
                     if i[I_SIGN_CHECK] != 0 and not bad:
                         disp = phi - sf[S_PHI2]
                         bad = disp * v_hat <= 0.0 and 2.0 * T * abs(v_hat) > sf[S_QMIN]

@@ -297,6 +297,15 @@ class GateOptions:
         angle step seen so far) over the row's 2T. A lagging or noisy velocity estimate then
         cannot put a wrong sgn(v) into the regression; at speeds below a count per 2T the
         displacement says nothing and the check does not apply. Default False.
+    coulomb_step : bool
+        Also take the axis as at rest while the velocity estimate is within tau_c_hat*T/J_hat,
+        the speed one sample of Coulomb friction changes (of the estimates the Kalman model
+        uses): there the feedforward's sign deadband (``ControlOptions.sign_deadband_rad_s``)
+        takes the friction as 0, so the Kalman velocity is a prediction with an input wrong
+        by up to tau_c/km, which chatters across the deadband (on a small-inertia axis by
+        more than the deadband itself), and friction alone can stop or reverse the axis
+        within the row's two samples, so its sgn(v) is not determined. Only the data's part
+        of the deadband counts, not the camera platform's fixed minimum. Default False.
     """
 
     enabled: bool = True
@@ -305,11 +314,13 @@ class GateOptions:
     holdoff_s: float = 0.05
     restart_filter: bool = False
     sign_check: bool = False
+    coulomb_step: bool = False
 
     def __post_init__(self) -> None:
         _flag("enabled", self.enabled)
         _flag("restart_filter", self.restart_filter)
         _flag("sign_check", self.sign_check)
+        _flag("coulomb_step", self.coulomb_step)
         _nonnegative("min_speed_rad_s", self.min_speed_rad_s)
         _require(
             self.saturation_current_a > 0.0,

@@ -3,10 +3,11 @@
 ``benchmarks/numpy_pipeline.py`` imports nothing from the package: its theta <-> p maps, input
 filter, RLS, projection, Kalman model and gains are its own. Compared per sample: theta_hat,
 p_hat, the Kalman prediction, the gains, the feedforward, trace(P), the a-priori errors, which
-samples updated and the reset count; at the end P and the gate's counters. Four configurations
+samples updated and the reset count; at the end P and the gate's counters. Five configurations
 cover the three regression forms, the three offset models, both sign sources, held and sampled
 current, filter orders 2 and 3, decimation, the trust region on and off, the saturation gate,
-projection where the bound adaptation (22) matters in both directions, and a run where a
+projection where the bound adaptation (22) matters in both directions, the Coulomb step gate
+(``GateOptions.coulomb_step``), and a run where a
 covariance reset and projection both fire.
 
 Tolerance: the kernel and the reference round differently (Joseph against subtractive RLS and
@@ -90,6 +91,11 @@ CONFIGS = {
         filter=FilterOptions(order=3, decimation=2),
         gate=GateOptions(saturation_current_a=SATURATION_A),
         control=ControlOptions(trust_rate_per_s=math.inf),
+    ),
+    # the gate's rest test from the Coulomb speed step tau_c*T/J of the current estimates
+    # alone (no fixed rest speed): which rows it gates moves with the estimates
+    "aligned-coulomb-step": EstimatorOptions(
+        gate=GateOptions(min_speed_rad_s=0.0, coulomb_step=True),
     ),
 }
 
@@ -188,6 +194,9 @@ def test_kernel_equals_reference(sim_2c: SimulationResult, name: str) -> None:
     if math.isfinite(opts.gate.saturation_current_a):  # the saturation gate held rows back
         ungated = replay(angle, current, AXIS, replace(opts, gate=GateOptions()))
         assert fast.counters.n_gated > ungated.counters.n_gated
+    if opts.gate.coulomb_step:  # the Coulomb step gate held rows back
+        without = replace(opts, gate=replace(opts.gate, coulomb_step=False))
+        assert fast.counters.n_gated > replay(angle, current, AXIS, without).counters.n_gated
 
 
 def test_kernel_equals_reference_through_reset_and_projection(sim_jump: SimulationResult) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numba as nb
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from numpy.typing import NDArray
 
 from camplat_ident import (
     BoundsOptions,
+    ControlOptions,
     EstimatorOptions,
     FilterOptions,
     GateOptions,
@@ -369,3 +372,39 @@ def test_restarted_filter_feeds_rls_only_rows_since_the_last_gated_sample(
     b = np.concatenate([filtered[offered, 0], theta0 / np.sqrt(p0)])
     expected = np.linalg.lstsq(A, b, rcond=None)[0]
     assert np.linalg.norm(result.theta - expected) / np.linalg.norm(expected) < 1e-9
+
+
+def test_coulomb_step_gates_speeds_within_one_sample_of_coulomb_friction(
+    sim_2c: SimulationResult,
+) -> None:
+    """GateOptions.coulomb_step: a sample whose velocity estimate is within tau_c*T/J of the
+    estimates the Kalman model uses (the feedforward deadband's own part) is gated like a
+    rest, and the rows of the hold-off after it. With the bounds collapsed onto one point
+    those estimates are constant, and the offered rows follow from the velocity column alone;
+    with a camera platform's deadband of 0.005 rad/s far above it, only tau_c*T/J counts."""
+    n, holdoff_s = 20000, 0.01
+    T = AXIS.sample_time_s
+    angle, current = sim_2c.angle_rad[:n], sim_2c.current_a[:n]
+    J, d, tau_c, tau_u = 2.2e-3, 1.1e-2, 0.04, -1.0e-2  # tau_c*T/J = 0.018 rad/s
+    point = BoundsOptions(
+        J_kgm2=(J, J), d_nms_per_rad=(d, d), tau_c_nm=(tau_c, tau_c), tau_u_nm=(tau_u, tau_u)
+    )
+    gate = GateOptions(min_speed_rad_s=0.0, holdoff_s=holdoff_s, coulomb_step=True)
+    opts = EstimatorOptions(bounds=point, gate=gate)
+    result = replay(angle, current, AXIS, opts)
+    v_hat = result.column("phi_dot_hat")
+    step = tau_c * T / J
+    assert step > ControlOptions().sign_deadband_rad_s
+    bad = np.abs(v_hat[2:]) <= step  # rows start at k = 2
+    assert 0 < bad.sum() < bad.size // 4
+    since = np.empty(bad.size, dtype=np.int64)
+    c = 0
+    for j, b in enumerate(bad):
+        c = 0 if b else c + 1
+        since[j] = c
+    offered = since > max(2, round(holdoff_s / T))
+    np.testing.assert_array_equal(result.column("updated")[2:] == 1.0, offered)
+    assert result.counters.n_updates == offered.sum()
+    # and without it the same samples are offered (no rest speed at all)
+    off = replay(angle, current, AXIS, replace(opts, gate=replace(gate, coulomb_step=False)))
+    assert off.counters.n_updates == n - 2 - max(2, round(holdoff_s / T))

@@ -413,6 +413,12 @@ def batch_start(
     tuning seeds of the sweep (benchmarks/bench_accuracy.py) the replay went from 11 to 17
     of 20 axes within the targets.
 
+    The gate also takes the axis as at rest within one sample's Coulomb speed change,
+    tau_c_hat*T/J_hat (``GateOptions.coulomb_step``): there the Kalman feedforward's deadband
+    leaves the friction out and its velocity chatters across it (a small-inertia axis at
+    500 Hz: tau_c*T/J = 2.5 rad/s, the velocity estimate flipping sign while the axis
+    decelerates at +2 rad/s), and friction alone can stop the axis within a row.
+
     The covariance modification (13) is off (``RlsOptions.q`` = 0): its random walk (14) is
     the model of a drifting axis (a camera exchange), whereas the batch fit it starts from,
     and the assessment after it, take the log as one axis with constant parameters. With the
@@ -457,7 +463,11 @@ def batch_start(
         except OptionError:
             return None
         gate = dataclasses.replace(
-            gate, restart_filter=True, sign_check=True, holdoff_s=min(holdoff, MAX_HOLDOFF_S)
+            gate,
+            restart_filter=True,
+            sign_check=True,
+            coulomb_step=True,
+            holdoff_s=min(holdoff, MAX_HOLDOFF_S),
         )
     return dataclasses.replace(
         options,
