@@ -5,7 +5,7 @@ package's simulator), analysed with only km given, as a user would: the batch es
 J 5 % and the others 10 %, every recommended bound present and containing the truth, the
 replay finite and without a divergence restart. Seeds 3 and 17 are tuning cases, 38 and 53
 held out; 54 is a harmonic axis (an unbalance at a phase: ``--offset-model harmonic``, tau_v
-scored too).
+scored too). The replay itself is checked on six axes it used to miss (one harmonic).
 """
 
 from __future__ import annotations
@@ -43,9 +43,9 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     assert result.sample_time_s == pytest.approx(1.0 / case.rate_hz, rel=1e-4)
 
 
-@pytest.mark.parametrize("seed", [9, 31, 7, 10])
+@pytest.mark.parametrize("seed", [9, 31, 7, 10, 0, 35])
 def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
-    """The replayed pipeline itself within the targets on four axes it missed.
+    """The replayed pipeline itself within the targets on six axes it missed.
 
     Seeds 9 (tuning; the paper's profile at 500 Hz) and 31 (held out; 100 Hz steps): torque
     mostly Coulomb friction, where J ran to twice the truth (the trust box's edge) while the
@@ -56,13 +56,23 @@ def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
     hold-off, the rows offered were the transients' tails, carrying the residual of
     set-valued friction samples (J +26 % and +60 %). Started from the batch fit, the gate now
     restarts the filter after every gated sample, holds off for its settling time only and
-    checks sgn(v) against each row's own displacement."""
+    checks sgn(v) against each row's own displacement. Seed 0 (tuning; the paper's profile at
+    500 Hz, J = 1.2e-4 kg m^2, stiction): one sample of Coulomb friction changes its speed by
+    2.5 rad/s, the Kalman feedforward's deadband, inside which the velocity estimate chattered
+    and flipped sign while the axis decelerated (J +34 %); the gate now takes that speed as a
+    rest. Seed 35 (held out; a harmonic axis, a slow chirp): with the covariance modification
+    (13) the replay was a sliding window over the chirp's end (J +8 %, tau_u +16 %); started
+    from the batch fit it runs without it."""
     case = axis_sweep.draw_case(seed)
     log = tmp_path / f"axis-{seed}.mcap"
     axis_sweep.write_mcap(case, log)
-    result = analyze_logs([log], AnalyzeOptions(km=case.km))
-    (seg,) = result.segments
+    offset = {"const": OffsetModel.CONST, "harmonic": OffsetModel.HARMONIC}.get(
+        case.offset_model, OffsetModel.COS
+    )
+    result = analyze_logs([log], AnalyzeOptions(km=case.km, offset_model=offset))
+    seg = max(result.segments, key=lambda s: s.time_s.size)
     errors = relative_errors(seg.estimate, case.truth())
-    for name in OffsetModel.COS.names:
+    assert set(errors) == set(offset.names)
+    for name in offset.names:
         assert abs(errors[name]) <= LIMITS[name], (name, errors)
     assert seg.replay.counters.n_divergences == 0
