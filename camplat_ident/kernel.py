@@ -9,9 +9,8 @@ One call of :func:`update` processes one sample (angle phi_k, current I_k):
 4. input filter on y and every regressor column, then the gate (axis at rest, saturated current,
    optionally a speed within one sample's Coulomb speed change tau_c*T/J, where the
    feedforward's deadband leaves the friction out, and a row whose displacement contradicts
-   sgn(v); hold-off while the filter still
-   carries such a sample, or, optionally, a restart of the filter from zero after it) and
-   decimation;
+   sgn(v); hold-off while the filter still carries such a sample, or, optionally, a restart
+   of the filter from zero after it) and decimation;
 5. if the row is offered: RLS (12), covariance modification (13)-(14), the reset detector
    (15)-(16) and projection (17)-(23);
 6. p_hat = p(theta_hat), then the control gains (37), (38), (40), (47) from p_hat clipped to the
