@@ -62,14 +62,19 @@ def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
     sos = signal.butter(4, cutoff, fs=1 / T, output="sos")
     rest = 5 * 2 * np.pi * np.sqrt(floor * cutoff**3 / 3)
     valid = np.ones(angle.size, bool)
-    streamed = bt._filter_angle(angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions())
+    # sgn(v) through the non-ringing sign filter (batch.sign_filter), as the fit takes it
+    smooth = filtfilt_bounded(bt.sign_filter(cutoff, T, 4.0), angle)
+    motion = np.sign(np.gradient(smooth, T)).astype(np.int8)
+    streamed = bt._filter_angle(
+        angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions(), motion
+    )
     assert streamed is not None
     phi, use = streamed[0], streamed[1]
     held = current.copy()
     held[1:] = (current[1:] + current[:-1]) * 0.5  # the drive holds I_{k-1} over the interval
     y = KM * filtfilt_bounded(sos, held)
     v = np.gradient(phi, T)
-    sgn = filtfilt_bounded(sos, np.sign(v))
+    sgn = filtfilt_bounded(sos, np.sign(np.gradient(smooth, T)))
     g = filtfilt_bounded(sos, np.cos(phi))
     W = np.column_stack([np.gradient(v, T), v, sgn, g])[use]
     expected = np.linalg.lstsq(W, y[use], rcond=None)[0]
@@ -138,11 +143,15 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     sos = signal.butter(4, cutoff, fs=1 / T, output="sos")
     rest = 5.0 * 2.0 * np.pi * np.sqrt(floor * cutoff**3 / 3.0)
     valid = np.isfinite(angle) & np.isfinite(current)
-    streamed = bt._filter_angle(angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions())
+    motion = bt.motion_signs(angle, bt.sign_filter(cutoff, T, 4.0), T)
+    streamed = bt._filter_angle(
+        angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions(), motion
+    )
     assert streamed is not None
     phi, use, _, sgn, g, _ = streamed
     whole_phi = filtfilt_bounded(sos, angle.copy())
-    whole_sgn = filtfilt_bounded(sos, np.sign(np.gradient(whole_phi, T)))
+    smooth = filtfilt_bounded(bt.sign_filter(cutoff, T, 4.0), angle.copy())
+    whole_sgn = filtfilt_bounded(sos, np.sign(np.gradient(smooth, T)))
     whole_g = filtfilt_bounded(sos, np.cos(whole_phi))
     np.testing.assert_array_equal(phi, whole_phi)
     np.testing.assert_array_equal(sgn, whole_sgn[use])

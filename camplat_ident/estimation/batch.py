@@ -15,7 +15,16 @@ reference beside it (and as the replay's starting point and trust box in ``analy
 2. **Zero-phase filtering in parallel.** A Butterworth low-pass (order 4) forward-backward on
    the angle and on the current: for the linear terms of the model the filtered signals obey
    the model exactly, whatever the cut-off (the same filter on both sides).
-3. **Central differences** of the filtered angle give velocity and acceleration.
+3. **Central differences** of the filtered angle give velocity and acceleration. The sign of
+   the velocity in the Coulomb column comes from the angle through a low-pass whose impulse
+   response is positive (two first-order sections forward and backward, corner at
+   ``sign_bandwidth`` times the cut-off): its velocity has the sign of the motion wherever the
+   motion is monotone over the kernel's few ms. The Butterworth's velocity rings before and
+   after every start and reversal (its kernel has negative lobes), and the wrong signs there,
+   filtered, reached the fitted samples: on a 14-bit paper-profile axis of the sweep (seed 39)
+   least squares with the generator's true angle, current and mask gave J -4.6 % and a delay of
+   -0.96 samples with the Butterworth's signs, J +1.6 % and 0.48 with those of the true
+   velocity, J +1.9 % and 0.57 with this filter's.
 4. **Masks.** Samples at rest (|v| below a threshold from the velocity noise of the filtered
    angle) and within a few filter time constants of rest, of a velocity reversal, of a
    non-finite sample, of a saturated current and of the segment's ends are left out: there
@@ -98,6 +107,9 @@ class BatchOptions:
         Refinements at most. Default 3.
     saturation_current_a : float
         |current| at or above this is left out (with the margin). Default inf.
+    sign_bandwidth : float
+        Corner of the filter sgn(v) is taken through, times the cut-off (module docstring,
+        step 3). Default 4.
     """
 
     cutoff_hz: float | None = None
@@ -109,6 +121,7 @@ class BatchOptions:
     iv_window_s: float | None = None
     iv_iterations: int = 3
     saturation_current_a: float = math.inf
+    sign_bandwidth: float = 4.0
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (
@@ -133,6 +146,9 @@ class BatchOptions:
             raise OptionError(msg)
         if self.iv_iterations < 0:
             msg = f"iv_iterations must be >= 0, got {self.iv_iterations!r}"
+            raise OptionError(msg)
+        if not (math.isfinite(self.sign_bandwidth) and self.sign_bandwidth > 0):
+            msg = f"sign_bandwidth must be > 0, got {self.sign_bandwidth!r}"
             raise OptionError(msg)
         if not (self.saturation_current_a > 0):
             msg = f"saturation_current_a must be > 0, got {self.saturation_current_a!r}"
@@ -431,11 +447,32 @@ def _mask(
 
 
 @jit
-def _velocity_signs(phi: FloatArray, a: int, h: float, out: FloatArray) -> None:
-    """out[j] = np.sign(np.gradient(phi, h))[a + j]."""
-    for j in range(out.shape[0]):
-        v = velocity_at(phi, a + j, h)
-        out[j] = 1.0 if v > 0 else (-1.0 if v < 0 else (0.0 if v == 0 else v))
+def _velocity_signs(phi: FloatArray, h: float, out: NDArray[np.int8]) -> None:
+    """out[k] = np.sign(np.gradient(phi, h))[k] (0 where it is not finite)."""
+    for k in range(out.shape[0]):
+        v = velocity_at(phi, k, h)
+        out[k] = 1 if v > 0 else (-1 if v < 0 else 0)
+
+
+def sign_filter(cutoff_hz: float, sample_time_s: float, bandwidth: float) -> FloatArray:
+    """The low-pass the velocity's sign is taken through (module docstring, step 3): two
+    first-order Butterworth sections at min(bandwidth * cutoff, 0.45 / T), applied forward and
+    backward; its impulse response is positive."""
+    fs = 1.0 / sample_time_s
+    corner = min(bandwidth * cutoff_hz, 0.45 * fs)
+    first = signal.butter(1, corner, fs=fs, output="sos")
+    return np.vstack([first, first])
+
+
+def motion_signs(
+    phi: FloatArray, sos: FloatArray, T: float, scratch: FloatArray | None = None
+) -> NDArray[np.int8]:
+    """sgn(v) of ``phi`` (finite) through the sign filter ``sos`` (:func:`sign_filter`), one
+    byte a sample; ``scratch``: an array of len(phi) float64 it may overwrite."""
+    smooth = filtfilt_bounded(sos, phi, out=scratch)
+    out = np.empty(phi.size, dtype=np.int8)
+    _velocity_signs(smooth, T, out)
+    return out
 
 
 @jit
@@ -880,12 +917,13 @@ def _filter_angle(
     cutoff: float,
     rest: float,
     opts: BatchOptions,
+    motion: NDArray[np.int8],
     harmonic: bool = False,
 ) -> tuple[FloatArray, BoolArray, int, FloatArray, FloatArray, FloatArray] | None:
     """The angle through the zero-phase low-pass (``phi`` is overwritten), the samples that
-    enter the fit and, at those only, in order, sgn(v), g and (``harmonic``) sin of the
-    filtered angle through the same low-pass: (phi_f, use, n_use, sgn, g, gs), or None when
-    too few can be fitted."""
+    enter the fit and, at those only, in order, sgn(v) (``motion``, :func:`motion_signs`), g
+    and (``harmonic``) sin of the filtered angle through the same low-pass:
+    (phi_f, use, n_use, sgn, g, gs), or None when too few can be fitted."""
     phi = filtfilt_bounded(sos, phi, out=phi)
     n = phi.size
     margin, edge = _margins(cutoff, T, opts)
@@ -897,7 +935,7 @@ def _filter_angle(
 
     def signs(a: int, b: int) -> FloatArray:
         out = buf[: b - a]
-        _velocity_signs(phi, a, T, out)
+        out[:] = motion[a:b]
         return out
 
     def cosines(a: int, b: int) -> FloatArray:
@@ -1095,6 +1133,7 @@ def batch_estimate(
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
     sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")
+    motion = motion_signs(phi, sign_filter(cutoff, T, opts.sign_bandwidth), T, scratch=cur)
     _fill_gaps(c, cur)
     # velocity noise of the filtered angle: sqrt(int_0^fc (2 pi f)^2 floor df); rest below 5x
     v_noise = 2.0 * math.pi * math.sqrt(floor * cutoff**3 / 3.0)
@@ -1105,7 +1144,7 @@ def batch_estimate(
         m = min(n, TIMING_SAMPLES)
         scored = []
         head = _filter_angle(
-            phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts, harmonic
+            phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts, motion[:m], harmonic
         )
         if head is not None:  # the angle's columns are the same for both timings
             for held in (True, False):
@@ -1131,8 +1170,8 @@ def batch_estimate(
                 del y, trial, trial_ls
         del head
         held_current = min(scored)[1] if scored else True
-    angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, harmonic)
-    del valid
+    angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, motion, harmonic)
+    del valid, motion
     if angle_fit is None:
         return None
     phi_f, use, n_use, sgn, g, gs = angle_fit
