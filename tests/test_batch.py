@@ -5,11 +5,13 @@ and exact invariances (km, the unit of the angle)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 from scipy import signal
 
+from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
 from camplat_ident.simulation.experiment import (
     ExperimentOptions,
@@ -161,3 +163,23 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     f1, p1 = bt._welch(angle, 1 / T, seg, bt.PSD_MAX_SAMPLES)
     np.testing.assert_array_equal(f0, f1)
     np.testing.assert_allclose(p1, p0, rtol=1e-11)
+
+
+def test_weak_instruments_keep_least_squares() -> None:
+    """An IV std above iv_max_std_ratio times the LS one keeps the LS estimate, with a note;
+    the guard at its loosest (inf) keeps the IV."""
+    angle, current, _ = _run("2c", 4, 8.0, noise=True)
+    loose = bt.batch_estimate(
+        angle, current, T, KM, options=bt.BatchOptions(iv_max_std_ratio=math.inf)
+    )
+    assert loose is not None and loose.method == "IV"
+    ratio = float(np.max(loose.std / np.sqrt(np.diag(loose.cov_ls))))
+    tight = bt.batch_estimate(
+        angle, current, T, KM, options=bt.BatchOptions(iv_max_std_ratio=max(1.0, 0.5 * ratio))
+    )
+    assert ratio > 1.0  # (1.04 on this log)
+    assert tight is not None and tight.method == "LS"
+    np.testing.assert_array_equal(tight.p, tight.p_ls)
+    assert any("weak instruments" in n for n in tight.notes)
+    with pytest.raises(OptionError):
+        bt.BatchOptions(iv_max_std_ratio=0.5)

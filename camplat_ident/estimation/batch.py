@@ -37,8 +37,13 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    regressors computed from the model's own simulation, restarted from the filtered measured
    state every window and driven by the logged current (noise-free angles, so the noise in the
    measured acceleration, which biases plain LS towards a smaller inertia, is uncorrelated with
-   them). Iterated from the LS estimate; kept only when it converges and its simulation stays
-   physical.
+   them). Iterated from the LS estimate; kept only when it converges, its simulation stays
+   physical and no parameter's std exceeds ``iv_max_std_ratio`` (5) times its LS std: beyond
+   that the instruments hardly correlate with a combination of the regressors (weak
+   instruments) and the IV estimate along it is noise. On the sweep the ratio is at most 2.2
+   but on three axes: 5.3 (seed 0: IV J +4.6 %, d -7.1 %; LS +0.6 %, -1.0 %), 6.0 (seed 21)
+   and 89 (seed 5, steps with stiction and an unbalance above the Coulomb friction, where
+   sgn(v), cos(phi) and v are nearly collinear on the fitted samples: IV J +77 %, LS +3 %).
 
 A long log costs two columns of its length, the filtered angle and torque, and a byte a sample
 for the masks: sgn(v) and g are filtered block by block (the forward pass's state kept at each
@@ -107,6 +112,9 @@ class BatchOptions:
         Refinements at most. Default 3.
     saturation_current_a : float
         |current| at or above this is left out (with the margin). Default inf.
+    iv_max_std_ratio : float
+        The IV estimate is kept only when no parameter's std is above this many times its LS
+        std (module docstring, step 6). Default 5.
     sign_bandwidth : float
         Corner of the filter sgn(v) is taken through, times the cut-off (module docstring,
         step 3). Default 4.
@@ -122,6 +130,7 @@ class BatchOptions:
     iv_iterations: int = 3
     saturation_current_a: float = math.inf
     sign_bandwidth: float = 4.0
+    iv_max_std_ratio: float = 5.0
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (
@@ -146,6 +155,9 @@ class BatchOptions:
             raise OptionError(msg)
         if self.iv_iterations < 0:
             msg = f"iv_iterations must be >= 0, got {self.iv_iterations!r}"
+            raise OptionError(msg)
+        if not (self.iv_max_std_ratio >= 1.0):
+            msg = f"iv_max_std_ratio must be >= 1, got {self.iv_max_std_ratio!r}"
             raise OptionError(msg)
         if not (math.isfinite(self.sign_bandwidth) and self.sign_bandwidth > 0):
             msg = f"sign_bandwidth must be > 0, got {self.sign_bandwidth!r}"
@@ -1200,7 +1212,14 @@ def batch_estimate(
         if iv is not None:
             p_iv, A_iv, inst = iv
             cov_iv, rel_iv, rms_iv, _ = _covariance(fit, inst, inst.n_use, p_iv, A_iv, opts)
-            p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
+            ratio = _std_ratio(cov_iv, cov_ls)
+            if ratio <= opts.iv_max_std_ratio:
+                p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
+            else:
+                notes.append(
+                    f"instrumental variables: a std {ratio:.3g} times the least-squares one "
+                    "(weak instruments); least squares kept"
+                )
         else:
             notes.append("instrumental-variable refinement did not converge; least squares kept")
     return BatchEstimate(
@@ -1221,6 +1240,15 @@ def batch_estimate(
         held_current=fit.held_current,
         notes=tuple(notes),
     )
+
+
+def _std_ratio(cov: FloatArray, cov_ls: FloatArray) -> float:
+    """The largest std of ``cov`` over the same parameter's std of ``cov_ls`` (inf when one
+    is not finite)."""
+    a, b = np.diag(cov), np.diag(cov_ls)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(b > 0)):
+        return math.inf
+    return float(np.sqrt(np.max(np.clip(a, 0.0, None) / b)))
 
 
 def _covariance(
