@@ -183,3 +183,77 @@ def test_weak_instruments_keep_least_squares() -> None:
     assert any("weak instruments" in n for n in tight.notes)
     with pytest.raises(OptionError):
         bt.BatchOptions(iv_max_std_ratio=0.5)
+
+
+def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An open-loop axis whose logged current is ``delay`` samples ahead of the torque: the
+    plant (fit.free_run_windows, 10 substeps) is driven by f(t_k) held over each interval,
+    which the central differences see at t_k - T/2, and the log holds f(t_k + (delay - 0.5)
+    T), so the torque at t_k is the logged current ``delay`` samples earlier. f is a smooth
+    multi-sine (no rests; the Coulomb sign changes at each reversal)."""
+    from camplat_ident.analysis.fit import free_run_windows
+
+    p = np.array([2e-3, 0.02, 0.05, 0.03])
+    n = round(seconds / T)
+
+    def f(t: np.ndarray) -> np.ndarray:
+        return 6.0 * np.sin(2 * np.pi * 0.7 * t) + 3.0 * np.sin(2 * np.pi * 3.1 * t + 1.0)
+
+    t = np.arange(n) * T
+    drive = f(t)
+    out = np.empty((1, n))
+    free_run_windows(
+        p, KM, T, True, np.array([0.3]), np.array([0.0]), np.zeros(1, np.int64), n, drive, out
+    )
+    return out[0], f(t + (delay - 0.5) * T), p
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3, 0.5, 0.8])
+def test_fitted_delay_recovers_a_known_fractional_delay(delay: float) -> None:
+    """Noise-free oracle: the fitted delay within 0.005 samples, and with timing "fitted" the
+    parameters within 0.3 %; "nearest" fits with the nearer of 0 and 0.5."""
+    angle, current, truth = _delayed_log(delay)
+    fitted = bt.batch_estimate(angle, current, T, KM, options=bt.BatchOptions(timing="fitted"))
+    assert fitted is not None
+    assert fitted.current_delay_fitted == pytest.approx(delay, abs=0.005)  # 0.0015 measured
+    assert fitted.current_delay == fitted.current_delay_fitted
+    np.testing.assert_allclose(fitted.p, truth, rtol=3e-3)  # 1.3e-3 measured
+    nearest = bt.batch_estimate(angle, current, T, KM)
+    assert nearest is not None
+    assert nearest.current_delay_fitted == fitted.current_delay_fitted
+    assert nearest.current_delay == (0.5 if delay >= 0.25 else 0.0)
+    assert nearest.held_current == (nearest.current_delay == 0.5)
+    summary = nearest.summary()
+    assert summary["current_delay_samples"] == nearest.current_delay
+    assert summary["current_delay_fitted_samples"] == nearest.current_delay_fitted
+
+
+def test_fitted_delay_is_the_same_to_the_bit_whatever_km_and_the_angle_unit() -> None:
+    """The delay is fitted on the current in amperes: km does not change it by a bit, and the
+    parameters scale by km exactly as before; the unit of a linear axis's position (m, mm)
+    changes it by rounding only."""
+    angle, current, _ = _delayed_log(0.3)
+    opts = bt.BatchOptions(timing="fitted")
+    a = bt.batch_estimate(angle, current, T, KM, False, opts)
+    b = bt.batch_estimate(angle, current, T, KM * 37.0, False, opts)
+    c = bt.batch_estimate(angle * 1e3, current, T, KM, False, opts)
+    assert a is not None and b is not None and c is not None
+    assert a.current_delay_fitted == b.current_delay_fitted
+    np.testing.assert_allclose(b.p, a.p * 37.0, rtol=1e-9)
+    assert c.current_delay_fitted == pytest.approx(a.current_delay_fitted, abs=1e-9)
+
+
+def test_delay_kernel_interpolates_and_half_a_sample_is_the_hold() -> None:
+    x = np.array([1.0, 3.0, 7.0, 15.0])
+    held = x.copy()
+    bt._hold(held)
+    direct = x.copy()
+    bt._delay(direct, 0.5)
+    np.testing.assert_array_equal(direct, held)
+    late = x.copy()
+    bt._delay(late, 1.25)
+    np.testing.assert_allclose(late, [1.0, 1.0, 2.5, 6.0])  # 0.75 x[k-1] + 0.25 x[k-2]
+    with pytest.raises(OptionError):
+        bt.batch_estimate(x.repeat(50), x.repeat(50), T, KM, current_delay=-0.1)
+    with pytest.raises(OptionError):
+        bt.BatchOptions(timing="free")

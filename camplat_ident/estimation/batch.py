@@ -33,6 +33,21 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    for the condition number. The covariance is the sandwich (W'W)^-1 (sum_b s_b s_b') (W'W)^-1
    over contiguous blocks b of the fitted samples, s_b = W_b' e_b: the residual's correlation
    (filtered noise, unmodelled ripple) is taken into account without a model of it.
+   **The current's timing** is a fitted delay: the torque the central differences at t_k see
+   is the current delta samples earlier, linearly interpolated, (1 - delta) I_k +
+   delta I_{k-1} (delta 0: sampled at the instant; 0.5: held over [t_k, t_{k+1}), a commanded
+   current; the exact kernel of a held current is the two's average at 0.5). Since the
+   interpolation is linear in delta, least squares of the filtered current on (W, its
+   backward difference) fits delta in closed form, clipped to [0, 1]; it is fitted on the
+   current in amperes, so km cannot change it by a bit. The fit then uses the nearer of
+   0 and 0.5 (``BatchOptions.timing`` "nearest", default) or delta itself ("fitted"). The
+   fitted delta scatters by +-0.35 sample about the sweep generator's 0.5 (model error at
+   reversals and rests, not noise: its sandwich std is 0.001-0.05) and J and d move by up
+   to 16 % a sample on friction-dominated axes, so rounding it costs less than it saves:
+   "fitted" gives 56 of the 60 sweep axes within the targets, "nearest" 58. On EMPS
+   (delta 0.145) "fitted" predicts the validation run slightly better (force error 5.96 %
+   instead of 5.98 %, simulation error 7.91 mm instead of 8.00 mm) but moves the estimate
+   from the published sampled-timing IDIM-LS (Fv +0.75 % instead of +0.33 %).
 6. **Instrumental variables** (IDIM-IV, optional, default on): the instruments are the same
    regressors computed from the model's own simulation, restarted from the filtered measured
    state every window and driven by the logged current (noise-free angles, so the noise in the
@@ -82,7 +97,8 @@ BoolArray = NDArray[np.bool_]
 N_P = 4  # parameters of the cos and const offset models; the harmonic one has a fifth
 PSD_SEGMENT = 4096  # samples per Welch segment
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
-TIMING_SAMPLES = 600_000  # samples on which the current's timing is chosen (the log's head)
+TIMING_SAMPLES = 600_000  # samples on which the current's delay is fitted (the log's head)
+TIMINGS = ("nearest", "fitted")
 
 
 @dataclass(frozen=True)
@@ -115,6 +131,10 @@ class BatchOptions:
     iv_max_std_ratio : float
         The IV estimate is kept only when no parameter's std is above this many times its LS
         std (module docstring, step 6). Default 5.
+    timing : str
+        The current's delay the fit uses: "nearest" (default), the nearer of 0 (sampled) and
+        0.5 (held) to the fitted delay; "fitted", the fitted delay (module docstring, after
+        step 5).
     sign_bandwidth : float
         Corner of the filter sgn(v) is taken through, times the cut-off (module docstring,
         step 3). Default 4.
@@ -131,6 +151,7 @@ class BatchOptions:
     saturation_current_a: float = math.inf
     sign_bandwidth: float = 4.0
     iv_max_std_ratio: float = 5.0
+    timing: str = "nearest"
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (
@@ -156,6 +177,9 @@ class BatchOptions:
         if self.iv_iterations < 0:
             msg = f"iv_iterations must be >= 0, got {self.iv_iterations!r}"
             raise OptionError(msg)
+        if self.timing not in TIMINGS:
+            msg = f"timing must be one of {TIMINGS}, got {self.timing!r}"
+            raise OptionError(msg)
         if not (self.iv_max_std_ratio >= 1.0):
             msg = f"iv_max_std_ratio must be >= 1, got {self.iv_max_std_ratio!r}"
             raise OptionError(msg)
@@ -176,6 +200,9 @@ class BatchEstimate:
     ||km I_f - W p|| / ||km I_f|| over the fitted samples, ``condition_number`` that of W with
     unit-RMS columns, ``correlation_samples`` the residual's integrated autocorrelation time.
     ``regressor_rms`` and ``torque_rms_error`` describe the fit in torque units.
+    ``current_delay`` is the current's delay (samples) the fit used, ``current_delay_fitted``
+    the one fitted (NaN when the caller gave the timing); ``held_current``: the delay used is
+    0.5.
     """
 
     p: FloatArray
@@ -194,6 +221,8 @@ class BatchEstimate:
     rest_speed: float
     held_current: bool = True
     notes: tuple[str, ...] = field(default=())
+    current_delay: float = 0.5
+    current_delay_fitted: float = math.nan
 
     @property
     def std(self) -> FloatArray:
@@ -216,6 +245,10 @@ class BatchEstimate:
             "n_samples": self.n_samples,
             "correlation_samples": self.correlation_samples,
             "held_current": self.held_current,
+            "current_delay_samples": self.current_delay,
+            "current_delay_fitted_samples": (
+                self.current_delay_fitted if math.isfinite(self.current_delay_fitted) else None
+            ),
             "notes": list(self.notes),
         }
 
@@ -428,6 +461,52 @@ def _hold(cur: FloatArray) -> None:
     """cur[k] = (cur[k-1] + cur[k]) / 2 for k >= 1, in place."""
     for k in range(cur.shape[0] - 1, 0, -1):
         cur[k] = (cur[k] + cur[k - 1]) * 0.5
+
+
+@jit
+def _delay(cur: FloatArray, delay: float) -> None:
+    """cur[k] = the current ``delay`` samples earlier (>= 0), linearly interpolated: with
+    delay = m + f (m whole, 0 <= f < 1), (1 - f) cur[k - m] + f cur[k - m - 1], indices
+    clipped at 0; in place."""
+    m = math.floor(delay)
+    f = delay - m
+    for k in range(cur.shape[0] - 1, -1, -1):
+        a = max(k - m, 0)
+        b = max(k - m - 1, 0)
+        cur[k] = (1.0 - f) * cur[a] + f * cur[b]
+
+
+@jit
+def _delay_gram(
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
+    gs: FloatArray,
+    y: FloatArray,
+    use: BoolArray,
+    h: float,
+    G: FloatArray,
+) -> None:
+    """G = X'X over the ``use`` samples, X = (W, D, y): W the regressor row (G has 2 more
+    columns), D = y_k - y_{k-1}. The torque delta samples late, y - delta D, is W p when y is
+    W p + delta D: least squares of y on (W, D) fits delta."""
+    m = G.shape[0] - 2
+    w = np.zeros(m)
+    x = np.zeros(m + 2)
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
+    for k in range(phi.shape[0]):
+        if not use[k]:
+            continue
+        regressor_row(phi, sgn, g, gs, r, k, h, w)
+        r += 1
+        for i in range(m):
+            x[i] = w[i]
+        x[m] = y[k] - y[k - 1] if k > 0 else 0.0
+        x[m + 1] = y[k]
+        for i in range(m + 2):
+            xi = x[i]
+            for j in range(m + 2):
+                G[i, j] += xi * x[j]
 
 
 @jit
@@ -969,12 +1048,15 @@ def _filter_angle(
     return phi, use, n_use, sgn, g, gs
 
 
-def _filter_torque(cur: FloatArray, sos: FloatArray, km: float, held_current: bool) -> FloatArray:
-    """km times the current through the same low-pass (``cur`` is overwritten)."""
-    if held_current:
+def _filter_torque(cur: FloatArray, sos: FloatArray, km: float, delay: float) -> FloatArray:
+    """km times the current ``delay`` samples late through the same low-pass (``cur`` is
+    overwritten)."""
+    if delay == 0.5:
         # a current held over [k, k+1) and the central second difference at k: the torque
         # the difference sees is (I_{k-1} + I_k)/2 (exact for the double integrator)
         _hold(cur)
+    elif delay != 0.0:
+        _delay(cur, delay)
     cur = filtfilt_bounded(sos, cur, out=cur)
     cur *= km
     return cur
@@ -1073,6 +1155,24 @@ def _run_scores(
     return S
 
 
+def fit_delay(fit: _Fit) -> float | None:
+    """The current's delay in [0, 1] samples that minimises the torque residual with p fitted
+    alongside (module docstring, after step 5): least squares of fit.y, taken as sampled, on
+    (W, D); when the unconstrained delay is outside [0, 1], the nearer end (the residual is a
+    parabola in it). None when the regressor is singular."""
+    m = fit.n_p
+    G = np.zeros((m + 2, m + 2))
+    _delay_gram(fit.phi, fit.sgn, fit.g, fit.gs, fit.y, fit.use, fit.T, G)
+    A, b = G[: m + 1, : m + 1], G[: m + 1, m + 1]
+    scale = np.sqrt(np.diag(A) / max(fit.n_use, 1))
+    scale[scale <= 0] = 1.0
+    solved = _solve(A, b, scale)
+    if solved is None:
+        return None
+    delay = float(solved[0][m])
+    return min(max(delay, 0.0), 1.0) if math.isfinite(delay) else None
+
+
 def _relative_error(fit: _Fit, p: FloatArray) -> float:
     """||km I_f - W p|| / ||km I_f|| over the fitted samples."""
     e_stats = np.zeros(2)
@@ -1091,6 +1191,7 @@ def batch_estimate(
     *,
     harmonic: bool = False,
     quantum: float | None = None,
+    current_delay: float | None = None,
 ) -> BatchEstimate | None:
     """IDIM-LS (and -IV) estimate of p = (J, d, tau_c, tau_u) from one uniform segment.
 
@@ -1106,15 +1207,18 @@ def batch_estimate(
     held_current : bool or None
         True: the logged current I_k is held over [t_k, t_{k+1}) (a commanded current,
         zero-order hold, as ``RlsOptions.held_current``): the torque the central difference
-        at t_k sees is then (I_{k-1} + I_k)/2. False: I_k is the current at t_k. None (default):
-        both are fitted and the one that explains more of the torque is kept
-        (``BatchEstimate.held_current``).
+        at t_k sees is then (I_{k-1} + I_k)/2 (a delay of 0.5 samples). False: I_k is the
+        current at t_k (delay 0). None (default): the delay is fitted (module docstring, after
+        step 5; ``BatchOptions.timing``, ``BatchEstimate.current_delay``).
     harmonic : bool
         The harmonic offset model: tau_u*cos(phi) + tau_v*sin(phi) (``offset_cos`` is then
         taken as True), p = (J, d, tau_c, tau_u, tau_v).
     quantum : float or None
         ``encoder_quantum(angle)`` where the caller has it (used when no angle sample is
         missing: the gap-filled angle's quantum is the angle's then).
+    current_delay : float or None
+        The current's delay in samples (>= 0, linearly interpolated); given, it overrides
+        ``held_current`` and nothing is fitted.
 
     Returns
     -------
@@ -1150,38 +1254,46 @@ def batch_estimate(
     # velocity noise of the filtered angle: sqrt(int_0^fc (2 pi f)^2 floor df); rest below 5x
     v_noise = 2.0 * math.pi * math.sqrt(floor * cutoff**3 / 3.0)
     rest = max(5.0 * v_noise, 1e-12)
-    if held_current is None:
-        # the current's timing: the one that explains more of the torque, judged on at most
-        # TIMING_SAMPLES samples (the log's head, filtered on its own)
+    fitted = math.nan
+    if current_delay is not None:
+        if not (math.isfinite(current_delay) and current_delay >= 0):
+            msg = f"current_delay must be >= 0 samples, got {current_delay!r}"
+            raise OptionError(msg)
+        delay = float(current_delay)
+    elif held_current is not None:
+        delay = 0.5 if held_current else 0.0
+    else:
+        # fitted on at most TIMING_SAMPLES samples (the log's head, filtered on its own), on
+        # the current in amperes: the same delay, to the bit, whatever km is
         m = min(n, TIMING_SAMPLES)
-        scored = []
         head = _filter_angle(
             phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts, motion[:m], harmonic
         )
-        if head is not None:  # the angle's columns are the same for both timings
-            for held in (True, False):
-                y = _filter_torque(cur[:m].copy(), sos, km, held)
-                trial = _Fit(
-                    head[0],
-                    y,
-                    head[1],
-                    head[2],
-                    head[3],
-                    head[4],
-                    offset_cos,
-                    T,
-                    held,
-                    head[5],
-                    harmonic,
-                )
-                trial_ls = _least_squares(trial)
-                if trial_ls is not None:
-                    rel = _relative_error(trial, trial_ls.p)
-                    if math.isfinite(rel):
-                        scored.append((rel, held))
-                del y, trial, trial_ls
+        if head is not None:
+            y = _filter_torque(cur[:m].copy(), sos, 1.0, 0.0)
+            trial = _Fit(
+                head[0],
+                y,
+                head[1],
+                head[2],
+                head[3],
+                head[4],
+                offset_cos,
+                T,
+                False,
+                head[5],
+                harmonic,
+            )
+            found = fit_delay(trial)
+            fitted = math.nan if found is None else found
+            del y, trial
         del head
-        held_current = min(scored)[1] if scored else True
+        if not math.isfinite(fitted):
+            delay = 0.5
+        elif opts.timing == "fitted":
+            delay = fitted
+        else:
+            delay = 0.5 if fitted >= 0.25 else 0.0
     angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, motion, harmonic)
     del valid, motion
     if angle_fit is None:
@@ -1190,14 +1302,14 @@ def batch_estimate(
     del angle_fit, phi
     fit = _Fit(
         phi_f,
-        _filter_torque(cur, sos, km, held_current),
+        _filter_torque(cur, sos, km, delay),
         use,
         n_use,
         sgn,
         g,
         offset_cos,
         T,
-        held_current,
+        delay == 0.5,
         gs,
         harmonic,
     )
@@ -1239,6 +1351,8 @@ def batch_estimate(
         rest_speed=rest,
         held_current=fit.held_current,
         notes=tuple(notes),
+        current_delay=delay,
+        current_delay_fitted=fitted,
     )
 
 
