@@ -5,7 +5,11 @@ package's simulator), analysed with only km given, as a user would: the batch es
 J 5 % and the others 10 %, every recommended bound present and containing the truth, the
 replay finite and without a divergence restart. Seeds 3 and 17 are tuning cases, 38 and 53
 held out; 54 is a harmonic axis (an unbalance at a phase: ``--offset-model harmonic``, tau_v
-scored too).
+scored too). Seeds 5 and 27 are two the batch fit missed: 5 (harmonic, steps with stiction
+and a current limit; the IV estimate along a nearly collinear sgn(v), cos, v was noise, J
++140 %: least squares is kept when an IV std is above 5 times the LS one) and 27 (the
+paper's profile, 14-bit: the Butterworth velocity's wrong signs near reversals and the
+sampled timing they made the residual prefer gave J -10 %, d -10 %).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from camplat_ident.model import OffsetModel
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 
 
-@pytest.mark.parametrize("seed", [3, 17, 38, 53, 54])
+@pytest.mark.parametrize("seed", [3, 17, 38, 53, 54, 5, 27])
 def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     case = axis_sweep.draw_case(seed)
     log = tmp_path / f"axis-{seed}.mcap"
