@@ -43,7 +43,7 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    0 and 0.5 (``BatchOptions.timing`` "nearest", default) or delta itself ("fitted"). The
    fitted delta scatters by +-0.35 sample about the sweep generator's 0.5 (model error at
    reversals and rests, not noise: its sandwich std is 0.001-0.05) and J and d move by up
-   to 16 % a sample on friction-dominated axes, so rounding it costs less than it saves:
+   to 33 % a sample on friction-dominated axes (seed 40: d), so rounding it costs less:
    "fitted" gives 56 of the 60 sweep axes within the targets, "nearest" 58. On EMPS
    (delta 0.145) "fitted" predicts the validation run slightly better (force error 5.96 %
    instead of 5.98 %, simulation error 7.91 mm instead of 8.00 mm) but moves the estimate
