@@ -144,8 +144,6 @@ def _stage(args: tuple[str, str, float, float, bool, float, str], queue: Any) ->
                 "regressor_rms",
                 "rest_speed",
                 "held_current",
-                "current_delay",
-                "current_delay_fitted",
                 "notes",
             )
         }
