@@ -15,7 +15,16 @@ reference beside it (and as the replay's starting point and trust box in ``analy
 2. **Zero-phase filtering in parallel.** A Butterworth low-pass (order 4) forward-backward on
    the angle and on the current: for the linear terms of the model the filtered signals obey
    the model exactly, whatever the cut-off (the same filter on both sides).
-3. **Central differences** of the filtered angle give velocity and acceleration.
+3. **Central differences** of the filtered angle give velocity and acceleration. The sign of
+   the velocity in the Coulomb column comes from the angle through a low-pass whose impulse
+   response is positive (two first-order sections forward and backward, corner at
+   ``sign_bandwidth`` times the cut-off): its velocity has the sign of the motion wherever the
+   motion is monotone over the kernel's few ms. The Butterworth's velocity rings before and
+   after every start and reversal (its kernel has negative lobes), and the wrong signs there,
+   filtered, reached the fitted samples: on a 14-bit paper-profile axis of the sweep (seed 39)
+   least squares with the generator's true angle, current and mask gave J -4.6 % and a delay of
+   -0.96 samples with the Butterworth's signs, J +1.6 % and 0.48 with those of the true
+   velocity, J +1.9 % and 0.57 with this filter's.
 4. **Masks.** Samples at rest (|v| below a threshold from the velocity noise of the filtered
    angle) and within a few filter time constants of rest, of a velocity reversal, of a
    non-finite sample, of a saturated current and of the segment's ends are left out: there
@@ -24,15 +33,36 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    for the condition number. The covariance is the sandwich (W'W)^-1 (sum_b s_b s_b') (W'W)^-1
    over contiguous blocks b of the fitted samples, s_b = W_b' e_b: the residual's correlation
    (filtered noise, unmodelled ripple) is taken into account without a model of it.
+   **The current's timing** is a fitted delay: the torque the central differences at t_k see
+   is the current delta samples earlier, linearly interpolated, (1 - delta) I_k +
+   delta I_{k-1} (delta 0: sampled at the instant; 0.5: held over [t_k, t_{k+1}), a commanded
+   current; the exact kernel of a held current is the two's average at 0.5). Since the
+   interpolation is linear in delta, least squares of the filtered current on (W, its
+   backward difference) fits delta in closed form, clipped to [0, 1]; it is fitted on the
+   current in amperes, so km cannot change it by a bit. The fit then uses the nearer of
+   0 and 0.5 (``BatchOptions.timing`` "nearest", default) or delta itself ("fitted"). The
+   fitted delta scatters by +-0.35 sample about the sweep generator's 0.5 (model error at
+   reversals and rests, not noise: its sandwich std is 0.001-0.05) and J and d move by up
+   to 33 % a sample on friction-dominated axes (seed 40: d), so rounding it costs less:
+   "fitted" gives 56 of the 60 sweep axes within the targets, "nearest" 58. On EMPS
+   (delta 0.145) "fitted" predicts the validation run slightly better (force error 5.96 %
+   instead of 5.98 %, simulation error 7.91 mm instead of 8.00 mm) but moves the estimate
+   from the published sampled-timing IDIM-LS (Fv +0.75 % instead of +0.33 %).
 6. **Instrumental variables** (IDIM-IV, optional, default on): the instruments are the same
    regressors computed from the model's own simulation, restarted from the filtered measured
    state every window and driven by the logged current (noise-free angles, so the noise in the
    measured acceleration, which biases plain LS towards a smaller inertia, is uncorrelated with
-   them). Iterated from the LS estimate; kept only when it converges and its simulation stays
-   physical.
+   them). Iterated from the LS estimate; kept only when it converges, its simulation stays
+   physical and no parameter's std exceeds ``iv_max_std_ratio`` (5) times its LS std: beyond
+   that the instruments hardly correlate with a combination of the regressors (weak
+   instruments) and the IV estimate along it is noise. On the sweep the ratio is at most 2.2
+   but on three axes: 5.3 (seed 0: IV J +4.6 %, d -7.1 %; LS +0.6 %, -1.0 %), 6.0 (seed 21)
+   and 89 (seed 5, steps with stiction and an unbalance above the Coulomb friction, where
+   sgn(v), cos(phi) and v are nearly collinear on the fitted samples: IV J +77 %, LS +3 %).
 
-A long log costs two columns of its length, the filtered angle and torque, and a byte a sample
-for the masks: sgn(v) and g are filtered block by block (the forward pass's state kept at each
+A long log costs two columns of its length, the filtered angle and torque, and two bytes a
+sample for the masks and the velocity's signs (their smoothed angle goes through the current's
+column before the current does): sgn(v) and g are filtered block by block (the forward pass's state kept at each
 block's start, so that the values are the whole signal's filtfilt to the bit) and kept at the
 fitted samples only; the spectrum is averaged a few segments at a time; the normal equations
 and the block scores are compiled passes; the instruments are simulated only in the windows
@@ -68,7 +98,8 @@ BoolArray = NDArray[np.bool_]
 N_P = 4  # parameters of the cos and const offset models; the harmonic one has a fifth
 PSD_SEGMENT = 4096  # samples per Welch segment
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
-TIMING_SAMPLES = 600_000  # samples on which the current's timing is chosen (the log's head)
+TIMING_SAMPLES = 600_000  # samples on which the current's delay is fitted (the log's head)
+TIMINGS = ("nearest", "fitted")
 
 
 @dataclass(frozen=True)
@@ -98,6 +129,16 @@ class BatchOptions:
         Refinements at most. Default 3.
     saturation_current_a : float
         |current| at or above this is left out (with the margin). Default inf.
+    iv_max_std_ratio : float
+        The IV estimate is kept only when no parameter's std is above this many times its LS
+        std (module docstring, step 6). Default 5.
+    timing : str
+        The current's delay the fit uses: "nearest" (default), the nearer of 0 (sampled) and
+        0.5 (held) to the fitted delay; "fitted", the fitted delay (module docstring, after
+        step 5).
+    sign_bandwidth : float
+        Corner of the filter sgn(v) is taken through, times the cut-off (module docstring,
+        step 3). Default 4.
     """
 
     cutoff_hz: float | None = None
@@ -109,6 +150,9 @@ class BatchOptions:
     iv_window_s: float | None = None
     iv_iterations: int = 3
     saturation_current_a: float = math.inf
+    sign_bandwidth: float = 4.0
+    iv_max_std_ratio: float = 5.0
+    timing: str = "nearest"
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (
@@ -134,6 +178,15 @@ class BatchOptions:
         if self.iv_iterations < 0:
             msg = f"iv_iterations must be >= 0, got {self.iv_iterations!r}"
             raise OptionError(msg)
+        if self.timing not in TIMINGS:
+            msg = f"timing must be one of {TIMINGS}, got {self.timing!r}"
+            raise OptionError(msg)
+        if not (self.iv_max_std_ratio >= 1.0):
+            msg = f"iv_max_std_ratio must be >= 1, got {self.iv_max_std_ratio!r}"
+            raise OptionError(msg)
+        if not (math.isfinite(self.sign_bandwidth) and self.sign_bandwidth > 0):
+            msg = f"sign_bandwidth must be > 0, got {self.sign_bandwidth!r}"
+            raise OptionError(msg)
         if not (self.saturation_current_a > 0):
             msg = f"saturation_current_a must be > 0, got {self.saturation_current_a!r}"
             raise OptionError(msg)
@@ -148,6 +201,9 @@ class BatchEstimate:
     ||km I_f - W p|| / ||km I_f|| over the fitted samples, ``condition_number`` that of W with
     unit-RMS columns, ``correlation_samples`` the residual's integrated autocorrelation time.
     ``regressor_rms`` and ``torque_rms_error`` describe the fit in torque units.
+    ``current_delay`` is the current's delay (samples) the fit used, ``current_delay_fitted``
+    the one fitted (NaN when the caller gave the timing); ``held_current``: the delay used is
+    0.5.
     """
 
     p: FloatArray
@@ -166,6 +222,8 @@ class BatchEstimate:
     rest_speed: float
     held_current: bool = True
     notes: tuple[str, ...] = field(default=())
+    current_delay: float = 0.5
+    current_delay_fitted: float = math.nan
 
     @property
     def std(self) -> FloatArray:
@@ -188,6 +246,10 @@ class BatchEstimate:
             "n_samples": self.n_samples,
             "correlation_samples": self.correlation_samples,
             "held_current": self.held_current,
+            "current_delay_samples": self.current_delay,
+            "current_delay_fitted_samples": (
+                self.current_delay_fitted if math.isfinite(self.current_delay_fitted) else None
+            ),
             "notes": list(self.notes),
         }
 
@@ -403,6 +465,52 @@ def _hold(cur: FloatArray) -> None:
 
 
 @jit
+def _delay(cur: FloatArray, delay: float) -> None:
+    """cur[k] = the current ``delay`` samples earlier (>= 0), linearly interpolated: with
+    delay = m + f (m whole, 0 <= f < 1), (1 - f) cur[k - m] + f cur[k - m - 1], indices
+    clipped at 0; in place."""
+    m = math.floor(delay)
+    f = delay - m
+    for k in range(cur.shape[0] - 1, -1, -1):
+        a = max(k - m, 0)
+        b = max(k - m - 1, 0)
+        cur[k] = (1.0 - f) * cur[a] + f * cur[b]
+
+
+@jit
+def _delay_gram(
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
+    gs: FloatArray,
+    y: FloatArray,
+    use: BoolArray,
+    h: float,
+    G: FloatArray,
+) -> None:
+    """G = X'X over the ``use`` samples, X = (W, D, y): W the regressor row (G has 2 more
+    columns), D = y_k - y_{k-1}. The torque delta samples late, y - delta D, is W p when y is
+    W p + delta D: least squares of y on (W, D) fits delta."""
+    m = G.shape[0] - 2
+    w = np.zeros(m)
+    x = np.zeros(m + 2)
+    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
+    for k in range(phi.shape[0]):
+        if not use[k]:
+            continue
+        regressor_row(phi, sgn, g, gs, r, k, h, w)
+        r += 1
+        for i in range(m):
+            x[i] = w[i]
+        x[m] = y[k] - y[k - 1] if k > 0 else 0.0
+        x[m + 1] = y[k]
+        for i in range(m + 2):
+            xi = x[i]
+            for j in range(m + 2):
+                G[i, j] += xi * x[j]
+
+
+@jit
 def _is_moving(phi: FloatArray, valid: BoolArray, k: int, h: float, rest: float) -> bool:
     v = velocity_at(phi, k, h) if phi.shape[0] > 1 else 0.0
     return abs(v) > rest and valid[k]
@@ -431,11 +539,32 @@ def _mask(
 
 
 @jit
-def _velocity_signs(phi: FloatArray, a: int, h: float, out: FloatArray) -> None:
-    """out[j] = np.sign(np.gradient(phi, h))[a + j]."""
-    for j in range(out.shape[0]):
-        v = velocity_at(phi, a + j, h)
-        out[j] = 1.0 if v > 0 else (-1.0 if v < 0 else (0.0 if v == 0 else v))
+def _velocity_signs(phi: FloatArray, h: float, out: NDArray[np.int8]) -> None:
+    """out[k] = np.sign(np.gradient(phi, h))[k] (0 where it is not finite)."""
+    for k in range(out.shape[0]):
+        v = velocity_at(phi, k, h)
+        out[k] = 1 if v > 0 else (-1 if v < 0 else 0)
+
+
+def sign_filter(cutoff_hz: float, sample_time_s: float, bandwidth: float) -> FloatArray:
+    """The low-pass the velocity's sign is taken through (module docstring, step 3): two
+    first-order Butterworth sections at min(bandwidth * cutoff, 0.45 / T), applied forward and
+    backward; its impulse response is positive."""
+    fs = 1.0 / sample_time_s
+    corner = min(bandwidth * cutoff_hz, 0.45 * fs)
+    first = signal.butter(1, corner, fs=fs, output="sos")
+    return np.vstack([first, first])
+
+
+def motion_signs(
+    phi: FloatArray, sos: FloatArray, T: float, scratch: FloatArray | None = None
+) -> NDArray[np.int8]:
+    """sgn(v) of ``phi`` (finite) through the sign filter ``sos`` (:func:`sign_filter`), one
+    byte a sample; ``scratch``: an array of len(phi) float64 it may overwrite."""
+    smooth = filtfilt_bounded(sos, phi, out=scratch)
+    out = np.empty(phi.size, dtype=np.int8)
+    _velocity_signs(smooth, T, out)
+    return out
 
 
 @jit
@@ -880,12 +1009,13 @@ def _filter_angle(
     cutoff: float,
     rest: float,
     opts: BatchOptions,
+    motion: NDArray[np.int8],
     harmonic: bool = False,
 ) -> tuple[FloatArray, BoolArray, int, FloatArray, FloatArray, FloatArray] | None:
     """The angle through the zero-phase low-pass (``phi`` is overwritten), the samples that
-    enter the fit and, at those only, in order, sgn(v), g and (``harmonic``) sin of the
-    filtered angle through the same low-pass: (phi_f, use, n_use, sgn, g, gs), or None when
-    too few can be fitted."""
+    enter the fit and, at those only, in order, sgn(v) (``motion``, :func:`motion_signs`), g
+    and (``harmonic``) sin of the filtered angle through the same low-pass:
+    (phi_f, use, n_use, sgn, g, gs), or None when too few can be fitted."""
     phi = filtfilt_bounded(sos, phi, out=phi)
     n = phi.size
     margin, edge = _margins(cutoff, T, opts)
@@ -897,7 +1027,7 @@ def _filter_angle(
 
     def signs(a: int, b: int) -> FloatArray:
         out = buf[: b - a]
-        _velocity_signs(phi, a, T, out)
+        out[:] = motion[a:b]
         return out
 
     def cosines(a: int, b: int) -> FloatArray:
@@ -919,12 +1049,15 @@ def _filter_angle(
     return phi, use, n_use, sgn, g, gs
 
 
-def _filter_torque(cur: FloatArray, sos: FloatArray, km: float, held_current: bool) -> FloatArray:
-    """km times the current through the same low-pass (``cur`` is overwritten)."""
-    if held_current:
+def _filter_torque(cur: FloatArray, sos: FloatArray, km: float, delay: float) -> FloatArray:
+    """km times the current ``delay`` samples late through the same low-pass (``cur`` is
+    overwritten)."""
+    if delay == 0.5:
         # a current held over [k, k+1) and the central second difference at k: the torque
         # the difference sees is (I_{k-1} + I_k)/2 (exact for the double integrator)
         _hold(cur)
+    elif delay != 0.0:
+        _delay(cur, delay)
     cur = filtfilt_bounded(sos, cur, out=cur)
     cur *= km
     return cur
@@ -1023,6 +1156,24 @@ def _run_scores(
     return S
 
 
+def fit_delay(fit: _Fit) -> float | None:
+    """The current's delay in [0, 1] samples that minimises the torque residual with p fitted
+    alongside (module docstring, after step 5): least squares of fit.y, taken as sampled, on
+    (W, D); when the unconstrained delay is outside [0, 1], the nearer end (the residual is a
+    parabola in it). None when the regressor is singular."""
+    m = fit.n_p
+    G = np.zeros((m + 2, m + 2))
+    _delay_gram(fit.phi, fit.sgn, fit.g, fit.gs, fit.y, fit.use, fit.T, G)
+    A, b = G[: m + 1, : m + 1], G[: m + 1, m + 1]
+    scale = np.sqrt(np.diag(A) / max(fit.n_use, 1))
+    scale[scale <= 0] = 1.0
+    solved = _solve(A, b, scale)
+    if solved is None:
+        return None
+    delay = float(solved[0][m])
+    return min(max(delay, 0.0), 1.0) if math.isfinite(delay) else None
+
+
 def _relative_error(fit: _Fit, p: FloatArray) -> float:
     """||km I_f - W p|| / ||km I_f|| over the fitted samples."""
     e_stats = np.zeros(2)
@@ -1041,6 +1192,7 @@ def batch_estimate(
     *,
     harmonic: bool = False,
     quantum: float | None = None,
+    current_delay: float | None = None,
 ) -> BatchEstimate | None:
     """IDIM-LS (and -IV) estimate of p = (J, d, tau_c, tau_u) from one uniform segment.
 
@@ -1056,15 +1208,18 @@ def batch_estimate(
     held_current : bool or None
         True: the logged current I_k is held over [t_k, t_{k+1}) (a commanded current,
         zero-order hold, as ``RlsOptions.held_current``): the torque the central difference
-        at t_k sees is then (I_{k-1} + I_k)/2. False: I_k is the current at t_k. None (default):
-        both are fitted and the one that explains more of the torque is kept
-        (``BatchEstimate.held_current``).
+        at t_k sees is then (I_{k-1} + I_k)/2 (a delay of 0.5 samples). False: I_k is the
+        current at t_k (delay 0). None (default): the delay is fitted (module docstring, after
+        step 5; ``BatchOptions.timing``, ``BatchEstimate.current_delay``).
     harmonic : bool
         The harmonic offset model: tau_u*cos(phi) + tau_v*sin(phi) (``offset_cos`` is then
         taken as True), p = (J, d, tau_c, tau_u, tau_v).
     quantum : float or None
         ``encoder_quantum(angle)`` where the caller has it (used when no angle sample is
         missing: the gap-filled angle's quantum is the angle's then).
+    current_delay : float or None
+        The current's delay in samples (>= 0, linearly interpolated); given, it overrides
+        ``held_current`` and nothing is fitted.
 
     Returns
     -------
@@ -1095,58 +1250,67 @@ def batch_estimate(
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
     sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")
+    motion = motion_signs(phi, sign_filter(cutoff, T, opts.sign_bandwidth), T, scratch=cur)
     _fill_gaps(c, cur)
     # velocity noise of the filtered angle: sqrt(int_0^fc (2 pi f)^2 floor df); rest below 5x
     v_noise = 2.0 * math.pi * math.sqrt(floor * cutoff**3 / 3.0)
     rest = max(5.0 * v_noise, 1e-12)
-    if held_current is None:
-        # the current's timing: the one that explains more of the torque, judged on at most
-        # TIMING_SAMPLES samples (the log's head, filtered on its own)
+    fitted = math.nan
+    if current_delay is not None:
+        if not (math.isfinite(current_delay) and current_delay >= 0):
+            msg = f"current_delay must be >= 0 samples, got {current_delay!r}"
+            raise OptionError(msg)
+        delay = float(current_delay)
+    elif held_current is not None:
+        delay = 0.5 if held_current else 0.0
+    else:
+        # fitted on at most TIMING_SAMPLES samples (the log's head, filtered on its own), on
+        # the current in amperes: the same delay, to the bit, whatever km is
         m = min(n, TIMING_SAMPLES)
-        scored = []
         head = _filter_angle(
-            phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts, harmonic
+            phi[:m].copy(), valid[:m], sos, offset_cos, T, cutoff, rest, opts, motion[:m], harmonic
         )
-        if head is not None:  # the angle's columns are the same for both timings
-            for held in (True, False):
-                y = _filter_torque(cur[:m].copy(), sos, km, held)
-                trial = _Fit(
-                    head[0],
-                    y,
-                    head[1],
-                    head[2],
-                    head[3],
-                    head[4],
-                    offset_cos,
-                    T,
-                    held,
-                    head[5],
-                    harmonic,
-                )
-                trial_ls = _least_squares(trial)
-                if trial_ls is not None:
-                    rel = _relative_error(trial, trial_ls.p)
-                    if math.isfinite(rel):
-                        scored.append((rel, held))
-                del y, trial, trial_ls
+        if head is not None:
+            y = _filter_torque(cur[:m].copy(), sos, 1.0, 0.0)
+            trial = _Fit(
+                head[0],
+                y,
+                head[1],
+                head[2],
+                head[3],
+                head[4],
+                offset_cos,
+                T,
+                False,
+                head[5],
+                harmonic,
+            )
+            found = fit_delay(trial)
+            fitted = math.nan if found is None else found
+            del y, trial
         del head
-        held_current = min(scored)[1] if scored else True
-    angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, harmonic)
-    del valid
+        if not math.isfinite(fitted):
+            delay = 0.5
+        elif opts.timing == "fitted":
+            delay = fitted
+        else:
+            delay = 0.5 if fitted >= 0.25 else 0.0
+    angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, motion, harmonic)
+    del valid, motion
     if angle_fit is None:
         return None
     phi_f, use, n_use, sgn, g, gs = angle_fit
     del angle_fit, phi
     fit = _Fit(
         phi_f,
-        _filter_torque(cur, sos, km, held_current),
+        _filter_torque(cur, sos, km, delay),
         use,
         n_use,
         sgn,
         g,
         offset_cos,
         T,
-        held_current,
+        delay == 0.5,
         gs,
         harmonic,
     )
@@ -1161,7 +1325,14 @@ def batch_estimate(
         if iv is not None:
             p_iv, A_iv, inst = iv
             cov_iv, rel_iv, rms_iv, _ = _covariance(fit, inst, inst.n_use, p_iv, A_iv, opts)
-            p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
+            ratio = _std_ratio(cov_iv, cov_ls)
+            if ratio <= opts.iv_max_std_ratio:
+                p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
+            else:
+                notes.append(
+                    f"instrumental variables: a std {ratio:.3g} times the least-squares one "
+                    "(weak instruments); least squares kept"
+                )
         else:
             notes.append("instrumental-variable refinement did not converge; least squares kept")
     return BatchEstimate(
@@ -1181,7 +1352,18 @@ def batch_estimate(
         rest_speed=rest,
         held_current=fit.held_current,
         notes=tuple(notes),
+        current_delay=delay,
+        current_delay_fitted=fitted,
     )
+
+
+def _std_ratio(cov: FloatArray, cov_ls: FloatArray) -> float:
+    """The largest std of ``cov`` over the same parameter's std of ``cov_ls`` (inf when one
+    is not finite)."""
+    a, b = np.diag(cov), np.diag(cov_ls)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(b > 0)):
+        return math.inf
+    return float(np.sqrt(np.max(np.clip(a, 0.0, None) / b)))
 
 
 def _covariance(
