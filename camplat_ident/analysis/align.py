@@ -276,6 +276,7 @@ def _block_costs(
     where b lies in the arc (x0, x0 + f] (mod 1), by q elsewhere. A step of 0 (one slot for
     both) costs SPLIT_COST, a step of q > 1 costs q - 1 (lost messages, or a slot skipped)."""
     nb = PHASE_BINS
+    one: int = np.int64(1)  # type: ignore[assignment]  # not a literal: _add_on_arc compiles once
     out[:] = 0
     x0 = (t[lo - 1] - t_ref) * rate if lo > first else 0.0
     for k in range(lo, hi):
@@ -291,7 +292,7 @@ def _block_costs(
             else:
                 q = math.floor(d)
                 out[nb] += int(q) - 1
-                _add_on_arc(out, f0, d - q, 1)
+                _add_on_arc(out, f0, d - q, one)
         x0 = x1
 
 
@@ -359,7 +360,7 @@ def _local_slot_fit(
     smooth = np.empty(nb)
     sxy = 0.0
     sxx = 0.0
-    a = 0
+    a: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: _block_costs compiles once
     while a < n:
         e = a + 1
         while e < n and (t[e] - t[e - 1]) * rate <= gap:

@@ -155,7 +155,9 @@ def acceleration_at(phi: FloatArray, k: int, h: float) -> float:
     """np.gradient(np.gradient(phi, h), h)[k] (len(phi) >= 2)."""
     n = phi.shape[0]
     if k == 0:
-        return (velocity_at(phi, 1, h) - velocity_at(phi, 0, h)) / h
+        # np.int64, not literals: velocity_at compiles once, not once more per constant
+        zero: int = np.int64(0)  # type: ignore[assignment]
+        return (velocity_at(phi, zero + 1, h) - velocity_at(phi, zero, h)) / h
     if k == n - 1:
         return (velocity_at(phi, n - 1, h) - velocity_at(phi, n - 2, h)) / h
     return (velocity_at(phi, k + 1, h) - velocity_at(phi, k - 1, h)) / (2.0 * h)

@@ -138,6 +138,9 @@ def parse_joint_states(
     ``ok`` is False for a message this parser cannot read (big endian, malformed, joint not
     found); the caller falls back to the stock decoder for those.
     """
+    # np.int64, not literals: _align compiles once, not once per constant
+    four: int = np.int64(4)  # type: ignore[assignment]
+    eight: int = np.int64(8)  # type: ignore[assignment]
     for m in range(start.shape[0]):
         s = start[m]
         end = s + length[m]
@@ -156,7 +159,7 @@ def parse_joint_states(
         p += 8
         flen = _u32(buf, p)
         p += 4 + flen
-        p = _align(p, base, 4)
+        p = _align(p, base, four)
         if p + 4 > end:
             continue
         n_names = _u32(buf, p)
@@ -164,7 +167,7 @@ def parse_joint_states(
         found = index
         bad = False
         for k in range(n_names):
-            p = _align(p, base, 4)
+            p = _align(p, base, four)
             if p + 4 > end:
                 bad = True
                 break
@@ -185,14 +188,14 @@ def parse_joint_states(
         if bad or found < 0:
             continue
         for a in range(3):
-            p = _align(p, base, 4)
+            p = _align(p, base, four)
             if p + 4 > end:
                 bad = True
                 break
             count = _u32(buf, p)
             p += 4
             if count > 0:
-                p = _align(p, base, 8)
+                p = _align(p, base, eight)
             if p + 8 * count > end:
                 bad = True
                 break

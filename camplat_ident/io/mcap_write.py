@@ -115,17 +115,21 @@ def _fill_records(
     """Message records of messages ``order`` (in that order) into ``out``; each record's
     offset into rec_start. Payload i is datas[channel[i]][starts[i]:starts[i]+lengths[i]].
     Returns the number of bytes written."""
+    # np.int64, not literals: _put_le compiles once, not once per width
+    two: int = np.int64(2)  # type: ignore[assignment]
+    four: int = np.int64(4)  # type: ignore[assignment]
+    eight: int = np.int64(8)  # type: ignore[assignment]
     pos = 0
     for j in range(order.shape[0]):
         i = order[j]
         n = lengths[i]
         rec_start[j] = pos
         out[pos] = 0x05  # Message opcode
-        _put_le(out, pos + 1, 22 + n, 8)
-        _put_le(out, pos + 9, channel[i], 2)
-        _put_le(out, pos + 11, sequence[i], 4)
-        _put_le(out, pos + 15, log_time[i], 8)
-        _put_le(out, pos + 23, publish_time[i], 8)
+        _put_le(out, pos + 1, 22 + n, eight)
+        _put_le(out, pos + 9, channel[i], two)
+        _put_le(out, pos + 11, sequence[i], four)
+        _put_le(out, pos + 15, log_time[i], eight)
+        _put_le(out, pos + 23, publish_time[i], eight)
         src = datas[channel[i]]
         s = starts[i]
         body = pos + _MESSAGE_HEADER_BYTES
