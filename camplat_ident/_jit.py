@@ -7,15 +7,19 @@ between runs: in the package's __pycache__, or, where that is not writable (a re
 site-packages), in numba's per-user cache directory (``NUMBA_CACHE_DIR``, else
 ``~/.cache/numba``), so only the first run after an install compiles
 (tests/test_startup.py checks both). :func:`announce_compiling` tells the user when it does,
-and :func:`compile_ahead` lets a second process compile the replay kernel meanwhile.
+and :func:`compile_ahead` lets a second process compile the replay kernel and part of the rest
+meanwhile (camplat_ident._ahead).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
+import select
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar, cast
@@ -45,28 +49,26 @@ def announce_compiling(say: Callable[[str], None], text: str) -> None:
     event.register("numba:compile", _Once())  # type: ignore[no-untyped-call]
 
 
-# compiles the replay kernel: the same signatures as every replay (arrays of the
-# configuration and the state, the sample range as ints), whatever the options
-KERNEL_WARM_UP = (
-    "import numpy as np\n"
-    "from camplat_ident.model import AxisConstants\n"
-    "from camplat_ident.online import replay\n"
-    "replay(np.zeros(64), np.zeros(64), AxisConstants(0.1, 1e-3))\n"
-)
 AHEAD_TIMEOUT_S = 120.0
 _ahead: list[subprocess.Popen[bytes]] = []
+_ready: list[subprocess.Popen[bytes]] = []
 
 
-def compile_ahead(code: str = KERNEL_WARM_UP) -> None:
-    """Run ``code`` (by default the replay kernel's compile) in a second process now.
+def compile_ahead(code: str | None = None) -> None:
+    """Run ``code`` (by default :func:`camplat_ident._ahead.compile_listed`: the replay
+    kernel's compile, then the other compiles of an analyze from the last needed backwards) in
+    a second process now.
 
-    For a first run: numba compiles the kernel there, on the second core, while this process
-    reads the log and compiles the rest; the cache files it writes (numba writes them whole,
-    under a temporary name first) are loaded here when :func:`wait_ahead` has waited for it. A
-    second call while one runs does nothing.
+    For a first run: numba compiles there, on the second core, while this process reads the
+    log and compiles from the first needed function on; the cache files it writes (numba writes
+    them whole, under a temporary name first) are loaded here when this process needs them
+    (:func:`wait_ahead` waits for the kernel). The second process is stopped when this one
+    ends. A second call while one runs does nothing.
     """
     if any(p.poll() is None for p in _ahead):
         return
+    if code is None:
+        code = f"from camplat_ident._ahead import compile_listed; compile_listed({os.getpid()})"
     root = str(Path(__file__).resolve().parent.parent)  # this camplat_ident, installed or not
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
@@ -76,23 +78,56 @@ def compile_ahead(code: str = KERNEL_WARM_UP) -> None:
                 [sys.executable, "-c", code],
                 env=env,
                 stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
                 stderr=subprocess.DEVNULL,
             )
         )
+        if len(_ahead) == 1:
+            atexit.register(_stop_ahead, os.getpid())
 
 
 def wait_ahead(timeout_s: float = AHEAD_TIMEOUT_S) -> None:
-    """Wait for the process of :func:`compile_ahead`, if one runs (a no-op otherwise): what it
-    compiled is then loaded from numba's cache instead of compiled again. One that takes
-    longer than ``timeout_s`` is stopped (this process compiles what it needs itself)."""
-    while _ahead:
-        proc = _ahead.pop()
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    """Wait until the process of :func:`compile_ahead`, if one runs (a no-op otherwise), has
+    the replay kernel in numba's cache (it writes a line then) or has ended: the kernel is then
+    loaded from the cache instead of compiled again. One that takes longer than ``timeout_s``
+    is stopped (this process compiles what it needs itself)."""
+    from camplat_ident._ahead import READY
+
+    for proc in _ahead:
+        if proc in _ready or proc.stdout is None:
+            continue
+        _ready.append(proc)
+        seen = b""
+        deadline = time.monotonic() + timeout_s
+        while READY not in seen:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                proc.kill()
+                proc.wait()
+                break
+            if not select.select([proc.stdout], [], [], left)[0]:
+                continue
+            chunk = os.read(proc.stdout.fileno(), 256)
+            if not chunk:  # it has ended
+                proc.wait()
+                break
+            seen += chunk
+
+
+def _stop_ahead(pid: int) -> None:
+    """At exit: stop the process of :func:`compile_ahead` (what it compiles now, this process
+    needed no more) and reap it."""
+    if os.getpid() != pid:
+        return
+    for proc in _ahead:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    _ahead.clear()
 
 
 def jit(fn: F) -> F:

@@ -131,3 +131,74 @@ def test_code_compiled_ahead_is_loaded(tmp_path: Path, ahead: bool) -> None:
         check=True,
     )
     assert result.stdout.split("\n")[-2] == ("1 0" if ahead else "0 1")  # (hits, misses)
+
+
+KERNEL_AHEAD = """
+import numpy as np
+from camplat_ident import _jit, kernel
+from camplat_ident.model import AxisConstants
+from camplat_ident.online import replay
+_jit.compile_ahead()
+_jit.wait_ahead()
+replay(np.zeros(64), np.zeros(64), AxisConstants(0.1, 1e-3))
+stats = kernel._run.stats
+helper = _jit._ahead[0]
+_jit._stop_ahead(__import__("os").getpid())
+print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()), helper.poll() is not None)
+"""
+
+
+def test_the_kernel_compiled_ahead_is_loaded(tmp_path: Path) -> None:
+    """The default second process (camplat_ident._ahead.compile_listed) has the replay kernel
+    in numba's cache when wait_ahead returns; it is stopped when this process ends."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    result = subprocess.run(
+        [sys.executable, "-c", KERNEL_AHEAD],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert result.stdout.split("\n")[-2] == "1 0 True"  # (hits, misses, helper ended)
+
+
+LISTED = """
+import json, sys, tempfile
+from numba.core.registry import CPUDispatcher
+from camplat_ident import _jit
+from camplat_ident._ahead import format_types
+from cli.main import main
+_jit.compile_ahead = lambda code=None: None  # all compiled here: the callees' types show
+with tempfile.TemporaryDirectory() as out:
+    assert main(["analyze", {log!r}, "--out", out, "--quiet"]) in (0, None)
+seen = set()
+for name, module in list(sys.modules.items()):
+    for value in vars(module).values() if name.startswith("camplat_ident") else ():
+        if isinstance(value, CPUDispatcher):
+            f = value.py_func
+            seen |= {{(f.__module__, f.__qualname__, format_types(s)) for s in value.signatures}}
+print(json.dumps(sorted(seen)))
+"""
+
+
+def test_the_ahead_list_is_what_analyze_compiles(tmp_path: Path) -> None:
+    """camplat_ident/_ahead_list.py (what a first run's second process compiles) lists the
+    functions and argument types a first analyze of the sample log compiles, and no others:
+    regenerate it with ``python -m benchmarks.compile_profile --write``. (An empty numba cache:
+    a function loaded from the cache does not show its callees' types.)"""
+    import json
+
+    from camplat_ident._ahead_list import COMPILES
+
+    log = str(ROOT / "sample_logs" / "paper_2c_4c.mcap")
+    result = subprocess.run(
+        [sys.executable, "-c", LISTED.format(log=log)],
+        cwd=ROOT,
+        env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    used = {tuple(c) for c in json.loads(result.stdout.splitlines()[-1])}
+    assert used == set(COMPILES)
