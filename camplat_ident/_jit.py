@@ -52,6 +52,7 @@ def announce_compiling(say: Callable[[str], None], text: str) -> None:
 AHEAD_TIMEOUT_S = 120.0
 _ahead: list[subprocess.Popen[bytes]] = []
 _ready: list[subprocess.Popen[bytes]] = []
+_owner: list[int] = []  # the process that started them
 
 
 def compile_ahead(code: str | None = None) -> None:
@@ -82,7 +83,8 @@ def compile_ahead(code: str | None = None) -> None:
                 stderr=subprocess.DEVNULL,
             )
         )
-        if len(_ahead) == 1:
+        if not _owner:
+            _owner.append(os.getpid())
             atexit.register(_stop_ahead, os.getpid())
 
 
@@ -93,6 +95,8 @@ def wait_ahead(timeout_s: float = AHEAD_TIMEOUT_S) -> None:
     is stopped (this process compiles what it needs itself)."""
     from camplat_ident._ahead import READY
 
+    if _owner and _owner[0] != os.getpid():
+        return  # a forked copy: the pipe is the parent's
     for proc in _ahead:
         if proc in _ready or proc.stdout is None:
             continue

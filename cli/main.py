@@ -73,8 +73,9 @@ def _at_least(value: float, minimum: float, option: str) -> None:
 
 def _compile_notice(quiet: bool, ahead: bool = False) -> None:
     """One line on stderr when numba compiles (the first run after an install); with
-    ``ahead``, the replay kernel is compiled in a second process from then on (analyze reads
-    the log and fits the batch reference meanwhile; see camplat_ident._jit.compile_ahead)."""
+    ``ahead``, a second process compiles the replay kernel and then part of the rest from then
+    on (analyze reads the log, compiles the rest and fits the batch reference meanwhile; see
+    camplat_ident._jit.compile_ahead)."""
     if quiet and not ahead:
         return
     from camplat_ident._jit import announce_compiling, compile_ahead
