@@ -66,6 +66,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
     ),
     ("camplat_ident.estimation.batch", "_add_power", "complex128[:, ::1], float64[::1]"),
     ("camplat_ident.analysis.fit", "velocity_at", "float64[::1], int64, float64"),
+    ("camplat_ident.estimation.batch", "_velocity_signs", "float64[::1], float64, int8[::1]"),
     (
         "camplat_ident.estimation.batch",
         "_is_moving",
@@ -76,24 +77,24 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_mask",
         "float64[::1], bool[::1], float64, float64, int64, int64, bool[::1]",
     ),
-    (
-        "camplat_ident.estimation.batch",
-        "_velocity_signs",
-        "float64[::1], int64, float64, float64[::1]",
-    ),
     ("camplat_ident.estimation.batch", "_ranks", "bool[::1], int64[::1]"),
     (
         "camplat_ident.estimation.batch",
         "_gather",
         "bool[::1], int64, Array(float64, 1, 'A', readonly=False), float64[::1], int64",
     ),
-    ("camplat_ident.estimation.batch", "_hold", "float64[::1]"),
     ("camplat_ident.analysis.fit", "acceleration_at", "float64[::1], int64, float64"),
     (
         "camplat_ident.estimation.batch",
         "regressor_row",
         "float64[::1], float64[::1], float64[::1], float64[::1], int64, int64, float64, float64[::1]",
     ),
+    (
+        "camplat_ident.estimation.batch",
+        "_delay_gram",
+        "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[:, ::1]",
+    ),
+    ("camplat_ident.estimation.batch", "_hold", "float64[::1]"),
     (
         "camplat_ident.estimation.batch",
         "_accumulate",
