@@ -62,11 +62,11 @@ reference beside it (and as the replay's starting point and trust box in ``analy
 
 A long log costs two columns of its length, the filtered angle and torque, and two bytes a
 sample for the masks and the velocity's signs (their smoothed angle goes through the current's
-column before the current does): sgn(v) and g are filtered block by block (the forward pass's state kept at each
-block's start, so that the values are the whole signal's filtfilt to the bit) and kept at the
-fitted samples only; the spectrum is averaged a few segments at a time; the normal equations
-and the block scores are compiled passes; the instruments are simulated only in the windows
-they are used in, up to their last sample used there.
+column before the current does): sgn(v) and g are filtered block by block (the forward pass's
+state kept at each block's start, so that the values are the whole signal's filtfilt to the
+bit) and kept at the fitted samples only; the spectrum is averaged a few segments at a time;
+the normal equations and the block scores are compiled passes; the instruments are simulated
+only in the windows they are used in, up to their last sample used there.
 
 Everything is in the axis's own units: a linear axis (m, N, kg) works the same way.
 """
