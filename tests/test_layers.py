@@ -19,6 +19,8 @@ NUMERICS = {
     "camplat_ident.analysis",  # the subpackages' __init__: docstrings only
     "camplat_ident.simulation",
     "camplat_ident._jit",
+    "camplat_ident._ahead",  # _jit's second process and its list of compiles
+    "camplat_ident._ahead_list",
     "camplat_ident._parallel",
     "camplat_ident.errors",
     "camplat_ident.defaults",
@@ -45,7 +47,13 @@ JOBS = {
     "camplat_ident.fleet",
     "camplat_ident._memory",
 }
-IO_RECORDS = {"camplat_ident.errors", "camplat_ident._jit", "camplat_ident.options"}
+IO_RECORDS = {
+    "camplat_ident.errors",
+    "camplat_ident._jit",
+    "camplat_ident._ahead",
+    "camplat_ident._ahead_list",
+    "camplat_ident.options",
+}
 
 
 def _layer(module: str) -> str:
