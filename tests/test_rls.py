@@ -381,7 +381,7 @@ def test_coulomb_step_gates_speeds_within_one_sample_of_coulomb_friction(
     estimates the Kalman model uses (the feedforward deadband's own part) is gated like a
     rest, and the rows of the hold-off after it. With the bounds collapsed onto one point
     those estimates are constant, and the offered rows follow from the velocity column alone;
-    with a camera platform's deadband of 0.005 rad/s far above it, only tau_c*T/J counts."""
+    tau_c*T/J is above a camera platform's deadband of 0.005 rad/s, so it alone counts."""
     n, holdoff_s = 20000, 0.01
     T = AXIS.sample_time_s
     angle, current = sim_2c.angle_rad[:n], sim_2c.current_a[:n]

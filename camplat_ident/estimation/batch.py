@@ -202,8 +202,8 @@ class BatchEstimate:
     unit-RMS columns, ``correlation_samples`` the residual's integrated autocorrelation time.
     ``regressor_rms`` and ``torque_rms_error`` describe the fit in torque units.
     ``current_delay`` is the current's delay (samples) the fit used, ``current_delay_fitted``
-    the one fitted (NaN when the caller gave the timing); ``held_current``: the delay used is
-    0.5.
+    the one fitted (NaN when the caller gave the timing); the property ``held_current``: the
+    delay used is 0.5.
     """
 
     p: FloatArray
@@ -220,10 +220,14 @@ class BatchEstimate:
     correlation_samples: float
     regressor_rms: FloatArray
     rest_speed: float
-    held_current: bool = True
     notes: tuple[str, ...] = field(default=())
     current_delay: float = 0.5
     current_delay_fitted: float = math.nan
+
+    @property
+    def held_current(self) -> bool:
+        """The fit took the current as held over the sample interval (a delay of 0.5)."""
+        return self.current_delay == 0.5
 
     @property
     def std(self) -> FloatArray:
@@ -990,7 +994,6 @@ class _Fit:
     g: FloatArray
     offset_cos: bool
     T: float
-    held_current: bool
     gs: FloatArray = field(default_factory=lambda: np.zeros(0))
     harmonic: bool = False
 
@@ -1241,7 +1244,7 @@ def batch_estimate(
         return None
     phi = np.empty(n)
     _fill_gaps(a, phi)
-    cur = np.empty(n)  # first the quantum's scratch
+    cur = np.empty(n)  # first the quantum's and the sign filter's scratch
     fs = 1.0 / T
     notes: list[str] = []
     if quantum is None or not np.isfinite(a).all():
@@ -1281,7 +1284,6 @@ def batch_estimate(
                 head[4],
                 offset_cos,
                 T,
-                False,
                 head[5],
                 harmonic,
             )
@@ -1310,7 +1312,6 @@ def batch_estimate(
         g,
         offset_cos,
         T,
-        delay == 0.5,
         gs,
         harmonic,
     )
@@ -1350,7 +1351,6 @@ def batch_estimate(
         correlation_samples=tau,
         regressor_rms=ls.scale.copy(),
         rest_speed=rest,
-        held_current=fit.held_current,
         notes=tuple(notes),
         current_delay=delay,
         current_delay_fitted=fitted,
