@@ -90,8 +90,9 @@ def _compile_notice(quiet: bool, ahead: bool = False) -> None:
 
     announce_compiling(
         first_compile,
-        "compiling the numerical kernels: the first run after an install takes about 20 s "
-        "longer; later runs load them from numba's cache",
+        "compiling the numerical kernels: the first run after an install takes 10 s or more "
+        "longer (about 10 s on an idle two-core machine); later runs load them from numba's "
+        "cache",
     )
 
 

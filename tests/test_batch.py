@@ -222,7 +222,7 @@ def test_fitted_delay_recovers_a_known_fractional_delay(delay: float) -> None:
     assert nearest is not None
     assert nearest.current_delay_fitted == fitted.current_delay_fitted
     assert nearest.current_delay == (0.5 if delay >= 0.25 else 0.0)
-    assert nearest.held_current == (nearest.current_delay == 0.5)
+    assert nearest.held_current is (delay >= 0.25)  # the property, from the oracle's delay
     summary = nearest.summary()
     assert summary["current_delay_samples"] == nearest.current_delay
     assert summary["current_delay_fitted_samples"] == nearest.current_delay_fitted
