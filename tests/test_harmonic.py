@@ -49,6 +49,7 @@ from camplat_ident.simulation.experiment import load_bounds_file, load_config
 from camplat_ident.simulation.plant import plant_step
 from cli.main import app
 from tests.conftest import AXIS
+from tests.mcap_decode import decode_topics
 
 runner = CliRunner()
 AMPLITUDE_NM = 0.012
@@ -244,6 +245,19 @@ def test_analyze_recovers_the_harmonic_axis(harmonic_report: Path) -> None:
     assert "τv [N m]" in html
     header = (harmonic_report / "trajectories.csv").open().readline().strip().split(",")
     assert "tau_v_hat" in header and header[-1] == "segment"
+
+
+def test_results_mcap_carries_tau_v_hat(harmonic_report: Path) -> None:
+    """results.mcap's tau_v_hat is the replay's, as trajectories.csv has it; its last value the
+    summary's estimate."""
+    import pandas as pd
+
+    est = decode_topics(harmonic_report / "results.mcap")["/camplat_ident/estimates"]
+    df = pd.read_csv(harmonic_report / "trajectories.csv")
+    summary = json.loads((harmonic_report / "summary.json").read_text())
+    np.testing.assert_allclose(est["tau_v_hat"], df["tau_v_hat"].to_numpy(), rtol=1e-8)
+    assert est["tau_v_hat"][-1] == pytest.approx(summary["segments"][0]["estimate"]["tau_v"])
+    assert np.ptp(est["tau_v_hat"]) > 0
 
 
 def test_cos_model_is_worse_on_a_harmonic_axis(harmonic_log: Path, harmonic_report: Path) -> None:

@@ -59,6 +59,7 @@ ESTIMATES_FIELDS = (
     "k2",
     "trace_p",
     "phi_dot_hat",
+    "tau_v_hat",
 )
 ESTIMATES_MSGDEF = (
     "# camplat-ident online estimator after one sample (SI units; a linear axis uses m, N, kg)\n"
@@ -72,6 +73,8 @@ ESTIMATES_MSGDEF = (
     "float64 k2         # velocity gain, A s/rad\n"
     "float64 trace_p    # trace of the RLS covariance\n"
     "float64 phi_dot_hat  # Kalman velocity estimate, rad/s\n"
+    "float64 tau_v_hat  # sin(phi) offset torque estimate, N m (0 unless the offset model is "
+    "harmonic)\n"
     "uint32 resets      # covariance resets so far\n"
     f"{_DEPENDENCIES}"
 )
@@ -96,6 +99,7 @@ ESTIMATES_SOURCE = {
     "k2": "k2",
     "trace_p": "trace_P",
     "phi_dot_hat": "phi_dot_hat",
+    "tau_v_hat": "tau_v_hat",
 }
 """The estimator's output column (camplat_ident.kernel.OUTPUT_COLUMNS) of each Estimates field."""
 
