@@ -108,6 +108,7 @@ class Settings:
     zeta: float
     sign_deadband: float
     trust_rate: float
+    p0_diag: tuple[float, ...] | None = None  # P0's diagonal instead of p0*I
 
     @classmethod
     def from_options(cls, axis: Any, options: Any) -> Settings:
@@ -173,6 +174,7 @@ class Settings:
             zeta=o.control.zeta,
             sign_deadband=o.control.sign_deadband_rad_s,
             trust_rate=o.control.trust_rate_per_s,
+            p0_diag=o.rls.p0_diag,
         )
 
     def __post_init__(self) -> None:
@@ -477,7 +479,7 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
     if s.projection:
         p_init = np.clip(p_init, p_min, p_max)  # start inside the bounds
     theta = pm.theta(p_init)
-    P = s.p0 * np.eye(n)
+    P = s.p0 * np.eye(n) if s.p0_diag is None else np.diag(np.array(s.p0_diag, dtype=float))
     p_hat = pm.p(theta)
     p_ctrl = np.clip(p_hat, p_min, p_max)
     trust = s.trust_rate * T

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from camplat_ident._jit import jit
 from camplat_ident.control import control_current, controller_gains, sgn_deadband
+from camplat_ident.errors import OptionError
 from camplat_ident.estimation.kalman import kalman_predict_step, model_entries
 from camplat_ident.estimation.prefilter import design_lowpass, sos_init, sos_step
 from camplat_ident.estimation.rls import (
@@ -72,7 +73,8 @@ N_COLS = MAX_THETA + 1  # y and up to six regressor columns
 F_T, F_KM, F_P0, F_Q, F_TRACE_MAX, F_K_SIGMA, F_RMS_BETA, F_ALPHA_MIN, F_ALPHA_MAX = range(9)
 F_MIN_SPEED, F_I_SAT, F_R, F_LAMBDA, F_ZETA, F_I_LIMIT, F_DEADBAND, F_SHORT_BETA = range(9, 17)
 F_TRUST_STEP, F_DIVERGE = 17, 18
-N_F = 19
+F_P0_DIAG = 19  # P0's diagonal: slots F_P0_DIAG .. F_P0_DIAG + MAX_THETA - 1
+N_F = F_P0_DIAG + MAX_THETA
 # integer configuration slots
 I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
 I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF = range(6, 13)
@@ -214,6 +216,13 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_FORM] = int(rls.form)
     i[I_OFFSET] = int(rls.offset_model)
     n_theta = theta_size(rls.form, rls.offset_model)
+    if rls.p0_diag is None:
+        f[F_P0_DIAG : F_P0_DIAG + n_theta] = rls.p0
+    elif len(rls.p0_diag) == n_theta:
+        f[F_P0_DIAG : F_P0_DIAG + n_theta] = rls.p0_diag
+    else:
+        msg = f"p0_diag has {len(rls.p0_diag)} entries, theta {n_theta}"
+        raise OptionError(msg)
     n_p = rls.offset_model.n_params
     i[I_NTHETA] = n_theta
     i[I_NP] = n_p
@@ -258,11 +267,12 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
 
 
 def new_state(cfg: Config) -> State:
-    """Initial state: theta0, P0 = p0*I, Kalman not yet started (set on the first valid sample)."""
+    """Initial state: theta0, P0 (p0*I or ``RlsOptions.p0_diag``), Kalman not yet started (set
+    on the first valid sample)."""
     n = int(cfg.i[I_NTHETA])
     theta = cfg.theta0.copy()
     P = np.zeros((MAX_THETA, MAX_THETA))
-    P[np.arange(n), np.arange(n)] = cfg.f[F_P0]
+    P[np.arange(n), np.arange(n)] = cfg.f[F_P0_DIAG : F_P0_DIAG + n]
     st = State(
         theta=theta,
         P=P,
@@ -768,7 +778,7 @@ def _restart(
     for r in range(MAX_THETA):
         theta[r] = theta0[r]
         for c in range(MAX_THETA):
-            P[r, c] = f[F_P0] if (r == c and r < n) else 0.0
+            P[r, c] = f[F_P0_DIAG + r] if (r == c and r < n) else 0.0
     sf[S_DEV_SHORT] = 0.0
     si[C_SINCE_RESTART] = 0
     si[C_SINCE_START] = 0

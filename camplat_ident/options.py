@@ -74,6 +74,10 @@ class RlsOptions:
         get one more entry, see :mod:`camplat_ident.model`).
     p0 : float
         Initial covariance P0 = p0*I, in units of theta^2. Default 1e4 (reduced forms).
+    p0_diag : tuple of float, optional
+        P0's diagonal, one positive entry per theta entry, instead of p0*I (the covariance
+        after a divergence restart too). Default None (p0*I). ``analyze`` sets it when the
+        replay starts from the batch fit (:func:`camplat_ident.analysis.assess.batch_start`).
     q : float
         Covariance modification Q = q*I added each update while trace(P) < ``trace_max``
         (13)-(14). Default 1e-7. Zero disables drift tracking.
@@ -103,9 +107,22 @@ class RlsOptions:
     initial: PlantParams = field(default_factory=lambda: PlantParams(4e-3, 1e-2, 1e-2, 0.0))
     held_current: bool = True
     sign_from_difference: bool = False
+    p0_diag: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         _flag("sign_from_difference", self.sign_from_difference)
+        if self.p0_diag is not None:
+            try:
+                diag = tuple(float(v) for v in self.p0_diag)
+            except (TypeError, ValueError):
+                diag = ()
+            _require(
+                len(diag) > 0 and all(math.isfinite(v) and v > 0 for v in diag),
+                "p0_diag",
+                self.p0_diag,
+                "a tuple of positive finite numbers",
+            )
+            object.__setattr__(self, "p0_diag", diag)
         _flag("held_current", self.held_current)
         _require(isinstance(self.initial, PlantParams), "initial", self.initial, "a PlantParams")
         _require(isinstance(self.form, RegressionForm), "form", self.form, "a RegressionForm")

@@ -7,8 +7,8 @@ samples updated and the reset count; at the end P and the gate's counters. Five 
 cover the three regression forms, the three offset models, both sign sources, held and sampled
 current, filter orders 2 and 3, decimation, the trust region on and off, the saturation gate,
 projection where the bound adaptation (22) matters in both directions, the Coulomb step gate
-(``GateOptions.coulomb_step``), and a run where a
-covariance reset and projection both fire.
+(``GateOptions.coulomb_step``), a diagonal initial covariance (``RlsOptions.p0_diag``), and a
+run where a covariance reset and projection both fire.
 
 Tolerance: the kernel and the reference round differently (Joseph against subtractive RLS and
 Kalman updates, transposed direct form II against direct form I filter sections, other
@@ -97,6 +97,8 @@ CONFIGS = {
     "aligned-coulomb-step": EstimatorOptions(
         gate=GateOptions(min_speed_rad_s=0.0, coulomb_step=True),
     ),
+    # a diagonal P0 (RlsOptions.p0_diag, analyze's unit-information prior) instead of p0*I
+    "aligned-p0-diagonal": EstimatorOptions(rls=RlsOptions(p0_diag=(0.05, 4.0, 1.0, 2.0))),
 }
 
 # J tripled at 5 s: the reset detector fires (a shorter warm-up and long window than the

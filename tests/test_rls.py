@@ -20,6 +20,7 @@ from camplat_ident import (
     RlsOptions,
     replay,
 )
+from camplat_ident.errors import OptionError
 from camplat_ident.estimation.rls import (
     covariance_modification,
     project,
@@ -107,6 +108,36 @@ def test_rls_equals_regularised_least_squares(
     assert result.counters.n_updates == n - 2
     rel = np.linalg.norm(result.theta - expected) / np.linalg.norm(expected)
     assert rel < 1e-9
+
+
+def test_rls_with_a_diagonal_p0_equals_least_squares_with_that_prior(
+    sim_2c: SimulationResult,
+) -> None:
+    """RlsOptions.p0_diag: theta = argmin |Y - Phi theta|^2 + (theta - theta0)' P0^-1 (...)
+    with P0 = diag(p0_diag), here analyze's unit-information prior diag(1/mean(phi_i^2))."""
+    n = 20000
+    form = RegressionForm.ALIGNED
+    angle, current = sim_2c.angle_rad[:n], sim_2c.current_a[:n]
+    base = plain_options(form, 1e4)
+    v_hat = replay(angle, current, AXIS, base).column("phi_dot_hat")
+    Phi, Y = regression_matrix(form, True, angle, current, v_hat, AXIS.sample_time_s)
+    p0_diag = 1.0 / np.mean(Phi**2, axis=0)
+    opts = replace(base, rls=replace(base.rls, p0_diag=tuple(p0_diag)))
+    result = replay(angle, current, AXIS, opts)
+    # the Kalman model follows the estimates, so the sgn column is this replay's own
+    v_hat = result.column("phi_dot_hat")
+    Phi, Y = regression_matrix(form, True, angle, current, v_hat, AXIS.sample_time_s)
+    theta0 = theta_from_params(opts.rls.initial, AXIS, form)
+    A = np.vstack([Phi, np.diag(1.0 / np.sqrt(p0_diag))])
+    b = np.concatenate([Y, theta0 / np.sqrt(p0_diag)])
+    expected = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert result.counters.n_updates == n - 2
+    rel = np.linalg.norm(result.theta - expected) / np.linalg.norm(expected)
+    assert rel < 1e-9
+    with pytest.raises(OptionError, match="p0_diag"):
+        replay(angle, current, AXIS, replace(opts, rls=replace(opts.rls, p0_diag=(1.0,) * 3)))
+    with pytest.raises(OptionError, match="p0_diag"):
+        RlsOptions(p0_diag=(1.0, -1.0, 1.0, 1.0))
 
 
 @nb.njit(cache=True)
