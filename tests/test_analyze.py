@@ -639,3 +639,42 @@ def test_model_export_and_the_python_control_conversion(tmp_path: Path) -> None:
     assert control.ss2tf(seg.to_control("batch")).den[0][0][1] == pytest.approx(
         seg.batch.p[1] / seg.batch.p[0], rel=1e-9
     )
+
+
+def test_batch_start_takes_the_unit_information_prior() -> None:
+    """The replay started from the batch fit has P0 = diag(1/E[phi_i^2]) of the aligned row
+    (-v, I, -sgn, -cos): E from the batch fit's column RMS and the current's (torque over
+    km); the same for any km (scaled torque and km), p0*I for the paper's form."""
+    from camplat_ident.analysis.assess import ASSESSMENT, batch_start
+    from camplat_ident.estimation.batch import BatchEstimate
+    from camplat_ident.model import RegressionForm
+    from camplat_ident.options import EstimatorOptions, RlsOptions
+
+    def batch(k: float) -> BatchEstimate:
+        p = np.array([2e-3, 1e-2, 1e-2, -1e-2]) * k
+        cov = np.diag((0.01 * p) ** 2)
+        return BatchEstimate(
+            p=p,
+            cov=cov,
+            p_ls=p,
+            cov_ls=cov,
+            method="LS",
+            cutoff_hz=20.0,
+            n_samples=10000,
+            n_fitted=8000,
+            relative_torque_error=0.1,
+            torque_rms_error=0.002 * k,  # km I_f has an RMS of 0.02 k
+            condition_number=10.0,
+            correlation_samples=1.0,
+            regressor_rms=np.array([50.0, 2.0, 0.9, 0.7]),
+            rest_speed=0.01,
+        )
+
+    expected = 1.0 / np.array([2.0, 0.2, 0.9, 0.7]) ** 2
+    for k in (1.0, 7.0):
+        started = batch_start(EstimatorOptions(), batch(k), ASSESSMENT, 1e-3, 0.1 * k)
+        assert started is not None and started.rls.p0_diag is not None
+        np.testing.assert_allclose(started.rls.p0_diag, expected, rtol=1e-12)
+    paper = EstimatorOptions(rls=RlsOptions(form=RegressionForm.PAPER))
+    started = batch_start(paper, batch(1.0), ASSESSMENT, 1e-3, 0.1)
+    assert started is not None and started.rls.p0_diag is None

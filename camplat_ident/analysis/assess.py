@@ -68,6 +68,7 @@ from camplat_ident.model import (
     AxisConstants,
     OffsetModel,
     PlantParams,
+    RegressionForm,
     params_from_theta,
 )
 from camplat_ident.online import ReplayResult, replay
@@ -383,11 +384,30 @@ def bounds_certificate(
     return certify(label, J, d, sample_time_s)
 
 
+def unit_information_p0(batch: BatchEstimate, km_nm_per_a: float) -> tuple[float, ...] | None:
+    """P0 = diag(1/E[phi_i^2]) of the reduced regression forms, whose row is (-v, I, -sgn(v),
+    -g(phi)[, -sin(phi)]): a prior on theta0 worth one average row's information (diagonal),
+    E[phi_i^2] from the batch fit's fitted samples (its v, sgn and g columns' RMS, and the
+    current's RMS, the torque's over km). None when one of them is not positive and finite.
+
+    In units of theta^2 per y^2, as the RLS's P (unit weights); the same for any km (theta and
+    the row do not depend on it) and any scale of the axis. With N informative rows the prior
+    weighs 1/N of the data (the unit-information prior of Kass and Wasserman, 1995).
+    """
+    r = batch.regressor_rms
+    torque = batch.torque_rms_error / max(batch.relative_torque_error, 1e-12)
+    rms = np.array([r[1], torque / km_nm_per_a, *r[2:]], dtype=np.float64)
+    if not (np.all(np.isfinite(rms)) and np.all(rms > 0)):
+        return None
+    return tuple(float(v) for v in 1.0 / rms**2)
+
+
 def batch_start(
     options: EstimatorOptions,
     batch: BatchEstimate,
     assessment: AssessmentOptions,
     sample_time_s: float,
+    km_nm_per_a: float,
 ) -> EstimatorOptions | None:
     """The replay's options when it starts from the batch estimate, or None when that is not
     physical.
@@ -427,6 +447,14 @@ def batch_start(
     axis (seed 35) least squares of any quarter of the offered rows gave J +16 .. +46 %, of
     all of them +1.5 %, the replay with q = 1e-7 J +8 % and tau_u +16 %, with q = 0 +1.6 %
     and -0.3 %. Jumps are still caught by the reset detector (15)-(16).
+
+    The initial covariance of the reduced forms is the unit-information prior
+    (:func:`unit_information_p0`) instead of p0*I in theta^2 (a camera platform's constant,
+    whose weight against one row differs from axis to axis by the units of theta and of the
+    row): with p0*I the first few updates, fewer rows than parameters, moved theta far out of
+    the trust box, the projection (18) held it on a bound, and with q = 0 the RLS kept that
+    projection's pull as if it were data (sweep seed 23: 601 updates, J -11 % where least
+    squares of the same rows gives +0.9 %; with this prior +0.8 %).
     """
     a = assessment
     p = batch.p
@@ -469,9 +497,11 @@ def batch_start(
             coulomb_step=True,
             holdoff_s=min(holdoff, MAX_HOLDOFF_S),
         )
+    reduced = options.rls.form in (RegressionForm.REDUCED, RegressionForm.ALIGNED)
+    p0_diag = unit_information_p0(batch, km_nm_per_a) if reduced else None
     return dataclasses.replace(
         options,
-        rls=dataclasses.replace(options.rls, initial=initial, q=0.0),
+        rls=dataclasses.replace(options.rls, initial=initial, q=0.0, p0_diag=p0_diag),
         bounds=bounds,
         filter=dataclasses.replace(options.filter, cutoff_hz=batch.cutoff_hz),
         gate=gate,
@@ -695,7 +725,7 @@ def _identify(
     result: ReplayResult,
     *,
     names: tuple[str, ...],
-    p0: float,
+    p0: FloatArray,
     both_directions: bool,
     a: AssessmentOptions,
 ) -> _Verdict:
@@ -874,7 +904,7 @@ def assess_segment(
         options,
         stride=max(1, math.ceil(head / FIGURE_POINTS)),
     )
-    started = batch_start(options, batch, a, T) if batch is not None else None
+    started = batch_start(options, batch, a, T, axis.km_nm_per_a) if batch is not None else None
     if started is not None:
         options = started
         result = replay(angle_rad, current_a, axis, options, stride=stride, on_block=updates)
@@ -909,7 +939,7 @@ def assess_segment(
         batch,
         result,
         names=names,
-        p0=options.rls.p0,
+        p0=np.array(options.rls.p0_diag or (options.rls.p0,)),
         both_directions=both_directions,
         a=a,
     )
