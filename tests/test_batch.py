@@ -185,6 +185,53 @@ def test_weak_instruments_keep_least_squares() -> None:
         bt.BatchOptions(iv_max_std_ratio=0.5)
 
 
+def test_simulation_error_is_the_rms_over_the_windows_against_the_change() -> None:
+    """Closed form: simulated angles off by c over the simulated samples, relative to the RMS
+    of the angle's change from each window's start."""
+    window = 10
+    phi = np.arange(40, dtype=np.float64)
+    last = np.array([4, -1, 6, 2], dtype=np.int64)  # windows 0, 2, 3 simulated (7, 9, 5)
+    lengths = last[last >= 0] + 3
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    starts = [0, 20, 30]
+    sims = np.concatenate([phi[a : a + n] + 0.5 for a, n in zip(starts, lengths, strict=True)])
+    inst = bt._Instruments(window, last, offsets, sims, 0)
+    change = sum(float(np.sum(np.arange(n) ** 2)) for n in lengths)
+    expected = math.sqrt(0.25 * lengths.sum() / change)
+    assert bt._simulation_error(phi, inst) == pytest.approx(expected, rel=1e-14)
+    inst.sims[:] = np.concatenate([phi[a : a + n] for a, n in zip(starts, lengths, strict=True)])
+    assert bt._simulation_error(phi, inst) == 0.0
+
+
+def test_an_iv_model_that_simulates_worse_keeps_least_squares() -> None:
+    """The IV estimate is kept only while its model simulates the instruments' windows at most
+    iv_max_simulation_ratio times worse than the LS estimate's: the ratio reported, a guard
+    below it keeps LS with a note, and one at it keeps the IV."""
+    angle, current, _ = _run("4c", 3, 8.0, noise=True)
+    loose = bt.batch_estimate(
+        angle, current, T, KM, options=bt.BatchOptions(iv_max_simulation_ratio=math.inf)
+    )
+    assert loose is not None and loose.method == "IV"
+    ratio = loose.iv_simulation_ratio
+    assert 1.0 < ratio < 1.5  # about as well either way (1.014 on this log)
+    assert loose.summary()["iv_simulation_ratio"] == ratio
+    at = bt.batch_estimate(
+        angle, current, T, KM, options=bt.BatchOptions(iv_max_simulation_ratio=max(1.0, ratio))
+    )
+    assert at is not None and at.method == "IV"
+    np.testing.assert_array_equal(at.p, loose.p)
+    below = bt.BatchOptions(iv_max_simulation_ratio=1.0)
+    tight = bt.batch_estimate(angle, current, T, KM, options=below)
+    assert tight is not None and tight.method == "LS"
+    np.testing.assert_array_equal(tight.p, tight.p_ls)
+    assert any("simulates the log" in n for n in tight.notes)
+    ls = bt.batch_estimate(angle, current, T, KM, options=bt.BatchOptions(instrumental=False))
+    assert ls is not None and math.isnan(ls.iv_simulation_ratio)
+    assert ls.summary()["iv_simulation_ratio"] is None
+    with pytest.raises(OptionError):
+        bt.BatchOptions(iv_max_simulation_ratio=0.9)
+
+
 def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """An open-loop axis whose logged current is ``delay`` samples ahead of the torque: the
     plant (fit.free_run_windows, 10 substeps) is driven by f(t_k) held over each interval,

@@ -52,13 +52,20 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    regressors computed from the model's own simulation, restarted from the filtered measured
    state every window and driven by the logged current (noise-free angles, so the noise in the
    measured acceleration, which biases plain LS towards a smaller inertia, is uncorrelated with
-   them). Iterated from the LS estimate; kept only when it converges, its simulation stays
-   physical and no parameter's std exceeds ``iv_max_std_ratio`` (5) times its LS std: beyond
-   that the instruments hardly correlate with a combination of the regressors (weak
-   instruments) and the IV estimate along it is noise. On the sweep the ratio is at most 2.2
-   but on three axes: 5.3 (seed 0: IV J +4.6 %, d -7.1 %; LS +0.6 %, -1.0 %), 6.0 (seed 21)
-   and 89 (seed 5, steps with stiction and an unbalance above the Coulomb friction, where
-   sgn(v), cos(phi) and v are nearly collinear on the fitted samples: IV J +77 %, LS +3 %).
+   them). Iterated from the LS estimate (at most ``iv_iterations``, fewer once a step moves no
+   parameter by 1e-3); kept only when its solves succeed, its simulation stays physical, the
+   model it gives simulates the instruments' windows at most ``iv_max_simulation_ratio`` (1.5)
+   times worse than the LS estimate's (RMS angle error) and no parameter's std exceeds
+   ``iv_max_std_ratio`` (5) times its LS std. The IV estimate is the model whose simulation
+   makes the instruments; one that simulates the log worse than least squares does not
+   describe the data better. On the sweep's seeds 0-99 that ratio is 0.27-1.32 but on seed 96
+   (12-bit encoder, random steps about one period of a ripple of 25 per rad long): 2.13, IV J
+   +63 %, LS -7.3 %. Beyond the std ratio the instruments hardly correlate with a
+   combination of the regressors (weak instruments) and the IV estimate along it is noise.
+   On the sweep the std ratio is at most 2.2 but on three axes: 5.3 (seed 0: IV J +4.6 %,
+   d -7.1 %; LS +0.6 %, -1.0 %), 6.0 (seed 21) and 89 (seed 5, steps with stiction and an
+   unbalance above the Coulomb friction, where sgn(v), cos(phi) and v are nearly collinear on
+   the fitted samples: IV J +77 %, LS +3 %).
 
 A long log costs two columns of its length, the filtered angle and torque, and two bytes a
 sample for the masks and the velocity's signs (their smoothed angle goes through the current's
@@ -132,6 +139,10 @@ class BatchOptions:
     iv_max_std_ratio : float
         The IV estimate is kept only when no parameter's std is above this many times its LS
         std (module docstring, step 6). Default 5.
+    iv_max_simulation_ratio : float
+        The IV estimate is kept only when the model it gives simulates the instruments'
+        windows at most this many times worse (RMS angle error) than the LS estimate (module
+        docstring, step 6). Default 1.5.
     timing : str
         The current's delay the fit uses: "nearest" (default), the nearer of 0 (sampled) and
         0.5 (held) to the fitted delay; "fitted", the fitted delay (module docstring, after
@@ -152,6 +163,7 @@ class BatchOptions:
     saturation_current_a: float = math.inf
     sign_bandwidth: float = 4.0
     iv_max_std_ratio: float = 5.0
+    iv_max_simulation_ratio: float = 1.5
     timing: str = "nearest"
 
     def __post_init__(self) -> None:
@@ -184,6 +196,9 @@ class BatchOptions:
         if not (self.iv_max_std_ratio >= 1.0):
             msg = f"iv_max_std_ratio must be >= 1, got {self.iv_max_std_ratio!r}"
             raise OptionError(msg)
+        if not (self.iv_max_simulation_ratio >= 1.0):
+            msg = f"iv_max_simulation_ratio must be >= 1, got {self.iv_max_simulation_ratio!r}"
+            raise OptionError(msg)
         if not (math.isfinite(self.sign_bandwidth) and self.sign_bandwidth > 0):
             msg = f"sign_bandwidth must be > 0, got {self.sign_bandwidth!r}"
             raise OptionError(msg)
@@ -203,7 +218,9 @@ class BatchEstimate:
     ``regressor_rms`` and ``torque_rms_error`` describe the fit in torque units.
     ``current_delay`` is the current's delay (samples) the fit used, ``current_delay_fitted``
     the one fitted (NaN when the caller gave the timing); the property ``held_current``: the
-    delay used is 0.5.
+    delay used is 0.5. ``iv_simulation_ratio``: the RMS error of the model's simulation of the
+    instruments' windows with the IV estimate over that with the LS estimate (NaN without an
+    IV estimate; above ``BatchOptions.iv_max_simulation_ratio`` LS is kept).
     """
 
     p: FloatArray
@@ -223,6 +240,7 @@ class BatchEstimate:
     notes: tuple[str, ...] = field(default=())
     current_delay: float = 0.5
     current_delay_fitted: float = math.nan
+    iv_simulation_ratio: float = math.nan
 
     @property
     def held_current(self) -> bool:
@@ -253,6 +271,9 @@ class BatchEstimate:
             "current_delay_samples": self.current_delay,
             "current_delay_fitted_samples": (
                 self.current_delay_fitted if math.isfinite(self.current_delay_fitted) else None
+            ),
+            "iv_simulation_ratio": (
+                self.iv_simulation_ratio if math.isfinite(self.iv_simulation_ratio) else None
             ),
             "notes": list(self.notes),
         }
@@ -1321,19 +1342,25 @@ def batch_estimate(
         return None
     cov_ls, rel, rms, tau = _covariance(fit, _NO_INSTRUMENTS, fit.n_use, ls.p, ls.A, opts)
     p, cov, method = ls.p, cov_ls, "LS"
+    sim_ratio = math.nan
     if opts.instrumental:
         iv = _instrumental(fit, km, ls.p, ls.scale, cutoff, opts)
         if iv is not None:
-            p_iv, A_iv, inst = iv
+            p_iv, A_iv, inst, sim_ratio = iv
             cov_iv, rel_iv, rms_iv, _ = _covariance(fit, inst, inst.n_use, p_iv, A_iv, opts)
             ratio = _std_ratio(cov_iv, cov_ls)
-            if ratio <= opts.iv_max_std_ratio:
-                p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
-            else:
+            if ratio > opts.iv_max_std_ratio:
                 notes.append(
                     f"instrumental variables: a std {ratio:.3g} times the least-squares one "
                     "(weak instruments); least squares kept"
                 )
+            elif not sim_ratio <= opts.iv_max_simulation_ratio:
+                notes.append(
+                    f"instrumental variables: the model simulates the log {sim_ratio:.3g} times "
+                    "worse than with the least-squares estimate; least squares kept"
+                )
+            else:
+                p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
         else:
             notes.append("instrumental-variable refinement did not converge; least squares kept")
     return BatchEstimate(
@@ -1354,6 +1381,7 @@ def batch_estimate(
         notes=tuple(notes),
         current_delay=delay,
         current_delay_fitted=fitted,
+        iv_simulation_ratio=sim_ratio,
     )
 
 
@@ -1416,9 +1444,11 @@ def _instrumental(
     scale: FloatArray,
     cutoff: float,
     opts: BatchOptions,
-) -> tuple[FloatArray, FloatArray, _Instruments] | None:
-    """IV iterations from p0: (p, Z'W, the instruments' simulation), or None when they do
-    not settle or the simulation leaves the physical range."""
+) -> tuple[FloatArray, FloatArray, _Instruments, float] | None:
+    """IV iterations from p0 (at most ``opts.iv_iterations``, fewer when a step changes no
+    parameter by 1e-3): (p, Z'W, the instruments' simulation, the windows' simulation error
+    with p over that with p0), or None when a solve fails or the simulation leaves the physical
+    range."""
     if not (np.all(np.isfinite(p0)) and p0[0] > 0):
         return None
     T = fit.T
@@ -1433,6 +1463,7 @@ def _instrumental(
     p = p0.copy()
     m = fit.n_p
     A = np.zeros((m, m))
+    error_start = math.nan
     for _ in range(max(1, opts.iv_iterations)):
         A[:] = 0.0
         b = np.zeros(m)
@@ -1457,6 +1488,8 @@ def _instrumental(
             sq,
         ):
             return None
+        if math.isnan(error_start):
+            error_start = _simulation_error(fit.phi, inst)
         solved = _solve(A, b, scale)
         if solved is None:
             return None
@@ -1467,4 +1500,47 @@ def _instrumental(
         p = new
         if step < 1e-3:
             break
-    return p, A, inst
+    # the result's own simulation, into scratch: the covariance uses the last instruments
+    end = _Instruments(window, last, offsets, np.empty_like(inst.sims), n_use)
+    scratch = np.zeros(m)
+    if not _iv_normal_equations(
+        p,
+        km,
+        T,
+        fit.offset_cos,
+        fit.phi,
+        fit.sgn,
+        fit.g,
+        fit.gs,
+        fit.y,
+        fit.use,
+        window,
+        last,
+        offsets,
+        end.sims,
+        np.zeros((m, m)),
+        scratch,
+        scratch.copy(),
+    ):
+        return None
+    ratio = _simulation_error(fit.phi, end) / error_start if error_start > 0 else 1.0
+    return p, A, inst, ratio
+
+
+def _simulation_error(phi: FloatArray, inst: _Instruments) -> float:
+    """RMS of the instruments' simulated angle minus the filtered angle over the simulated
+    samples of the windows, relative to the RMS of the angle's change from each window's
+    start (nan when no window is simulated)."""
+    error = change = 0.0
+    slot = 0
+    for wi in range(inst.last.shape[0]):
+        if inst.last[wi] < 0:
+            continue
+        start = wi * inst.window
+        length = int(inst.last[wi]) + 3
+        measured = phi[start : start + length]
+        sim = inst.sims[inst.offsets[slot] : inst.offsets[slot] + length]
+        slot += 1
+        error += float(np.dot(sim - measured, sim - measured))
+        change += float(np.dot(measured - measured[0], measured - measured[0]))
+    return math.sqrt(error / change) if change > 0 else math.nan
