@@ -41,9 +41,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
+from camplat_ident._parallel import in_child
 from camplat_ident.analysis.fit import (
     CompareWindow,
+    FreeRunFit,
     ResidualAutocorrelation,
+    TorqueFit,
     benchmark_force_error,
     compare_windows,
     free_run_fit,
@@ -640,6 +643,59 @@ def _fit_measures(
     samples, the compare windows (each with the online estimate ``window_p`` at its start)
     and the residual's autocorrelation."""
     p_hat, T, km = stats.p_hat, axis.sample_time_s, axis.km_nm_per_a
+    oc, fc = offset_cos, cutoff_hz
+
+    def unsmoothed() -> tuple[ResidualAutocorrelation | None, float]:
+        """The measures that filter the signals their own way (half of the fits' time, in a
+        forked copy for the second core while this process makes the others)."""
+        residual = residual_autocorrelation(
+            p_hat, km, angle_rad, current_a,
+            sample_time_s=T, offset_cos=oc, cutoff_hz=fc, min_speed=gate_rad_s,
+        )  # fmt: skip
+        force_error = benchmark_force_error(
+            p_hat, km, angle_rad, current_a, sample_time_s=T, offset_cos=offset_cos
+        )
+        return residual, force_error
+
+    elsewhere = in_child(unsmoothed)
+    try:
+        torque, free_run, friction, compare = _smoothed_measures(
+            p_hat, window_p, km, angle_rad, current_a,
+            T=T, offset_cos=oc, cutoff_hz=fc, gate_rad_s=gate_rad_s, ramp_mask=ramp_mask,
+            starts=starts, length=length,
+        )  # fmt: skip
+        residual, force_error = elsewhere()
+    finally:
+        elsewhere.close()
+    sigma2 = stats.sigma2
+    fit = SegmentFit.of(
+        one_step_rms_error=math.sqrt(sigma2) if np.isfinite(sigma2) else math.nan,
+        one_step_error_unit="rad/s^2" if form != 0 else "rad",
+        torque=torque,
+        free_run=free_run,
+        compare_fit_percent=tuple(w.fit_percent for w in compare),
+        benchmark_relative_force_error=force_error,
+    )
+    return fit, friction, compare, residual
+
+
+def _smoothed_measures(
+    p_hat: FloatArray,
+    window_p: FloatArray,
+    km: float,
+    angle_rad: FloatArray,
+    current_a: FloatArray,
+    *,
+    T: float,
+    offset_cos: bool,
+    cutoff_hz: float,
+    gate_rad_s: float,
+    ramp_mask: NDArray[np.bool_] | None,
+    starts: NDArray[np.int64],
+    length: int,
+) -> tuple[TorqueFit, FreeRunFit, FrictionPoints, list[CompareWindow]]:
+    """The fit measures that take the smoothed signals (:func:`smoothed_signals`): the
+    torque and free-run fits, Fig. 3c's samples and the compare windows."""
     smoothed = smoothed_signals(angle_rad, current_a, T, cutoff_hz)
     oc, fc = offset_cos, cutoff_hz
     torque = torque_fit(
@@ -657,23 +713,7 @@ def _fit_measures(
         sample_time_s=T, offset_cos=oc, cutoff_hz=fc, starts=starts, length=length,
         smoothed=smoothed,
     )  # fmt: skip
-    del smoothed
-    residual = residual_autocorrelation(
-        p_hat, km, angle_rad, current_a,
-        sample_time_s=T, offset_cos=oc, cutoff_hz=fc, min_speed=gate_rad_s,
-    )  # fmt: skip
-    sigma2 = stats.sigma2
-    fit = SegmentFit.of(
-        one_step_rms_error=math.sqrt(sigma2) if np.isfinite(sigma2) else math.nan,
-        one_step_error_unit="rad/s^2" if form != 0 else "rad",
-        torque=torque,
-        free_run=free_run,
-        compare_fit_percent=tuple(w.fit_percent for w in compare),
-        benchmark_relative_force_error=benchmark_force_error(
-            p_hat, km, angle_rad, current_a, sample_time_s=T, offset_cos=offset_cos
-        ),
-    )
-    return fit, friction, compare, residual
+    return torque, free_run, friction, compare
 
 
 @dataclass(frozen=True)
