@@ -225,15 +225,21 @@ def certify(
             rows.append(row)
         return rows
 
-    if len(points) >= 4:  # the second half of the estimates in a second process
-        half = len(points) // 2
-        second = in_child(lambda: loops(points[half:]))
-        try:
-            measures = [*loops(points[:half]), *second()]
-        finally:
-            second.close()
-    else:
-        measures = loops(points)
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the matrices are 4x4 to 8x8 (OpenBLAS computes them in one thread
+    # whatever its pool), but numpy's and scipy's OpenBLAS pools, each waiting on its own
+    # threads between the calls, tripled the time of these loops on two cores
+    with threadpool_limits(limits=1, user_api="blas"):
+        if len(points) >= 4:  # the second half of the estimates in a second process
+            half = len(points) // 2
+            second = in_child(lambda: loops(points[half:]))
+            try:
+                measures = [*loops(points[:half]), *second()]
+            finally:
+                second.close()
+        else:
+            measures = loops(points)
     for est, row in zip(points, measures, strict=True):
         for plant, (rho, zeta, z) in zip(points, row, strict=True):
             poles.append(z)
