@@ -174,8 +174,38 @@ def iter_top_records(stream: BinaryIO) -> Iterator[object]:
         if len(body) < length:
             msg = "file ends inside a record"
             raise EOFError(msg)
+        if cls is Chunk:
+            yield _chunk(body)
+            continue
         data = ReadDataStream(io.BytesIO(body))
         yield cls.read(data, length) if cls is Message else cls.read(data)
+
+
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start and end time, uncompressed size and CRC, len
+
+
+def _chunk(body: bytes) -> Chunk:
+    """A Chunk record as mcap's ``Chunk.read`` makes it, but its compressed records a view of
+    ``body``, not a copy (the copies were a second pass over a long log's whole file); a
+    record whose lengths do not fit is left to ``Chunk.read`` (its errors, its results)."""
+    head = _CHUNK_HEAD.size
+    if len(body) >= head:
+        start, end, size, crc, name_length = _CHUNK_HEAD.unpack_from(body)
+        records_at = head + name_length + 8
+        if len(body) >= records_at:
+            (records_length,) = struct.unpack_from("<Q", body, head + name_length)
+            if records_at + records_length <= len(body):
+                records: Any = memoryview(body)[records_at : records_at + records_length]
+                return Chunk(
+                    compression=str(body[head : head + name_length], "utf-8"),
+                    data=records,  # a bytes-like view: what the decompressors take
+                    message_end_time=end,
+                    message_start_time=start,
+                    uncompressed_crc=crc,
+                    uncompressed_size=size,
+                )
+    chunk: Chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+    return chunk
 
 
 def _open_chunk(chunk: Chunk) -> bytes | Exception:
@@ -240,16 +270,23 @@ class Growing:
     One large buffer rather than a list of per-chunk pieces: the pieces (a few kB each) would
     fill the C heap, which keeps their memory after they are freed; a large buffer is mapped
     on its own and returned to the system when dropped, and its unused tail is never touched.
+    ``growth`` (see :meth:`extend`) lets a long log's column grow once to its projected
+    size instead of doubling a dozen times: each doubling copied the column into fresh pages,
+    0.9 s of a one-hour log's 2.7 s pass.
     """
 
     def __init__(self, dtype: type) -> None:
         self.data: NDArray[Any] = np.empty(1 << 16, dtype=dtype)
         self.size = 0
 
-    def extend(self, part: NDArray[Any]) -> None:
+    def extend(self, part: NDArray[Any], growth: float = 2.0) -> None:
+        """Append ``part``; when full, the capacity becomes at least ``growth`` times the new
+        size (and at least double): the size it is expected to reach, an overestimate costing
+        address space only."""
         end = self.size + part.size
         if end > self.data.size:
-            bigger = np.empty(max(end, 2 * self.data.size), dtype=self.data.dtype)
+            capacity = max(end, 2 * self.data.size, int(growth * end))
+            bigger = np.empty(capacity, dtype=self.data.dtype)
             bigger[: self.size] = self.data[: self.size]
             self.data = bigger
         self.data[self.size : end] = part
@@ -281,24 +318,29 @@ class Column:
     leader: Column | None = None
 
     def add(
-        self, times_ns: IntArray, values: FloatArray, leader_times: IntArray | None = None
+        self,
+        times_ns: IntArray,
+        values: FloatArray,
+        leader_times: IntArray | None = None,
+        growth: float = 2.0,
     ) -> None:
-        """Append one chunk's messages; ``leader_times``: what the leader got in this chunk."""
+        """Append one chunk's messages; ``leader_times``: what the leader got in this chunk;
+        ``growth``: see :meth:`Growing.extend`."""
         if self.leader is not None and not (
             times_ns is leader_times
             and self.leader.times_size() - times_ns.size == self.values.size
         ):
             own = Growing(np.int64)
-            own.extend(self.leader.times_view()[: self.values.size])
+            own.extend(self.leader.times_view()[: self.values.size], growth)
             self.times_ns, self.leader = own, None
         if self.leader is None:
-            self.times_ns.extend(times_ns)
-        self.values.extend(values)
+            self.times_ns.extend(times_ns, growth)
+        self.values.extend(values, growth)
 
-    def add_latency(self, times_ns: IntArray, log_ns: IntArray) -> None:
+    def add_latency(self, times_ns: IntArray, log_ns: IntArray, growth: float = 2.0) -> None:
         """Record log_time - time of the messages just added (if this column keeps them)."""
         if self.latency is not None:
-            self.latency.extend((log_ns - times_ns).astype(np.float64) * 1e-9)
+            self.latency.extend((log_ns - times_ns).astype(np.float64) * 1e-9, growth)
 
     def times_size(self) -> int:
         return self.values.size if self.leader is not None else self.times_ns.size
@@ -313,6 +355,9 @@ class Column:
         return self.times_view(), self.values.view()
 
 
+# at most this factor at once: a column that the log's first part alone holds must not
+# reserve the address space of the whole file's projection
+MAX_GROWTH = 16.0
 RESERVOIR = 8192  # intervals kept per channel for its median interval
 # rows of ChannelStats.ints: message count, first and last log time, the previous message's
 # log time, intervals skipped since the last kept one, intervals kept, the keeping step
@@ -442,6 +487,9 @@ class _ColumnReader:
         if latency_of in self.columns:
             self.columns[latency_of].latency = Growing(np.float64)
         self.loose: list[Message] = []
+        # how much larger than now the columns are expected to grow (Growing.extend): the
+        # file's size over the part read so far, with a margin
+        self.growth = 2.0
 
     def register(self, channel: Channel) -> None:
         """A channel record: its schema, its counter, and the plans of its selectors."""
@@ -534,8 +582,8 @@ class _ColumnReader:
                     idx = s[good][:, None] + 4 + np.arange(plan.width)
                     vals[good] = buf[idx].copy().view(dtype).astype(np.float64).ravel()
                 t = self.times_of(col, None, logs, pubs)
-                col.add(t, vals, given.get(id(col.leader)))
-                col.add_latency(t, logs)
+                col.add(t, vals, given.get(id(col.leader)), self.growth)
+                col.add_latency(t, logs, self.growth)
                 given[id(col)] = t
                 continue
             key = (plan.index, plan.name)
@@ -560,14 +608,14 @@ class _ColumnReader:
             good = okay & present[:, plan.array]
             if good.all():
                 t = self.times_of(col, stamp, logs, pubs)
-                col.add(t, vals[:, plan.array], given.get(id(col.leader)))
-                col.add_latency(t, logs)
+                col.add(t, vals[:, plan.array], given.get(id(col.leader)), self.growth)
+                col.add_latency(t, logs, self.growth)
                 given[id(col)] = t
                 continue
             col.unparsed += int((~good).sum())
             t = self.times_of(col, stamp[good], logs[good], pubs[good])
-            col.add(t, vals[good, plan.array], given.get(id(col.leader)))
-            col.add_latency(t, logs[good])
+            col.add(t, vals[good, plan.array], given.get(id(col.leader)), self.growth)
+            col.add_latency(t, logs[good], self.growth)
             given[id(col)] = t
 
     def flush_loose(self) -> None:
@@ -660,6 +708,7 @@ def read_columns(
     reader = _ColumnReader(
         plans, report, stats, time_source, latency_of, select_channel, parse_joint_states
     )
+    file_size = _size_of(stream)
     try:
         for record, opened in _with_chunks_opened(iter_top_records(stream), workers):
             if isinstance(record, Schema):
@@ -676,6 +725,9 @@ def read_columns(
                     reader.flush_loose()
             elif isinstance(record, Chunk):
                 reader.flush_loose()
+                if file_size:  # read ahead by a few chunks: the margin covers that
+                    projected = 1.25 * file_size / max(stream.tell(), 1)
+                    reader.growth = min(MAX_GROWTH, max(2.0, projected))
                 reader.chunk(record, opened, index_records)
             elif record == "footer":
                 report.complete = True
@@ -685,6 +737,14 @@ def read_columns(
         if not report.complete:
             report.stop_reason = str(err) or type(err).__name__
     return reader.columns, reader.channels
+
+
+def _size_of(stream: BinaryIO) -> int:
+    """The size of the file behind ``stream``, or 0 when it has none (a pipe, a buffer)."""
+    try:
+        return os.fstat(stream.fileno()).st_size
+    except (OSError, AttributeError, io.UnsupportedOperation):
+        return 0
 
 
 def _register_inner(buf: NDArray[np.uint8], schemas: dict[int, Schema], register: object) -> None:
