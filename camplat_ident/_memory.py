@@ -10,11 +10,15 @@ temporary column. A fixed threshold keeps the peak at what is really alive at on
 from __future__ import annotations
 
 M_MMAP_THRESHOLD = -3  # mallopt parameter (glibc malloc.h)
-THRESHOLD_BYTES = 1 << 20
+# above a chunk of the usual 1 MiB of records (a little more than 1 MiB decompressed): at 1 MiB
+# every chunk's decompressed buffer was a fresh mapping, 250 of its pages faulted in each time
+# (a one-hour log: 0.5 s of system time in the columnar pass); a long log's columns (29 MB an
+# hour) are mapped on their own and given back as before
+THRESHOLD_BYTES = 4 << 20
 
 
 def return_freed_memory() -> bool:
-    """Fix glibc's mmap threshold at 1 MiB for this process; False where there is no glibc.
+    """Fix glibc's mmap threshold at 4 MiB for this process; False where there is no glibc.
 
     libc's symbols are among the process's own (``CDLL(None)``), which saves
     ``ctypes.util.find_library``'s search (the command line calls this at every start).
