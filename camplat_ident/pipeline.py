@@ -319,9 +319,18 @@ def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) 
             "carry no torque information and are skipped"
         )
     if angle.size > 10 and time_s.size == angle.size:
-        moving = np.concatenate([[True], np.diff(angle) != 0])
-        edges = np.flatnonzero(np.diff(np.concatenate([[1], moving.astype(int), [1]])))
-        level = np.percentile(np.abs(current), 90) if current.size else 0.0
+        # where the angle starts and stops changing (its samples are finite here: a change is
+        # angle[k+1] != angle[k]); in bytes, not in 8-byte columns: a long log's signals were
+        # this stage's peak of memory
+        padded = np.ones(angle.size + 2, dtype=np.bool_)
+        np.not_equal(angle[1:], angle[:-1], out=padded[2:-1])
+        edges = np.flatnonzero(padded[1:] != padded[:-1])
+        del padded
+        level = 0.0
+        if current.size:
+            magnitude = np.abs(current)
+            level = np.percentile(magnitude, 90, overwrite_input=True)
+            del magnitude
         for a, b in zip(edges[::2], edges[1::2], strict=False):
             if b - a < 2 or time_s[min(b, time_s.size) - 1] - time_s[a] < 0.5:
                 continue

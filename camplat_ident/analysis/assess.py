@@ -230,7 +230,8 @@ def saturated_samples(current: FloatArray, peak: float) -> int:
 def saturation_level(current: FloatArray) -> float | None:
     """The current's saturation level, if more than 1 % (and 20) of the samples sit at it
     (at or above SATURATION_FRACTION of the peak)."""
-    finite = np.abs(current[np.isfinite(current)])
+    finite = current[np.isfinite(current)]  # a copy: its magnitude in place
+    np.abs(finite, out=finite)
     if finite.size < 20:
         return None
     peak = float(finite.max())
@@ -261,9 +262,7 @@ def friction_points(
     dirs = steady_directions(
         phi, sample_time_s, float(p_hat[0]), float(p_hat[2]), no_ramp if ramp is None else ramp
     )
-    finite = phi[np.isfinite(phi)]
-    phi_range = (float(finite.min()), float(finite.max())) if finite.size else None
-    del finite
+    phi_range = _finite_range(phi)
     directions = []
     for sign in (1, -1):
         idx = np.flatnonzero(dirs == sign)
@@ -276,6 +275,20 @@ def friction_points(
     idx = np.flatnonzero(dirs)
     idx = idx[:: max(1, idx.size // max_points)]
     return FrictionPoints(phi_range, tuple(directions), idx, phi[idx])
+
+
+def _finite_range(x: FloatArray, block: int = 1 << 20) -> tuple[float, float] | None:
+    """(min, max) of the finite values of ``x`` (None: there are none), a block at a time:
+    the finite values of a long log's column at once were a copy of it, 29 MB an hour."""
+    lo, hi = math.inf, -math.inf
+    seen = False
+    for a in range(0, x.size, block):
+        part = x[a : a + block]
+        finite = part[np.isfinite(part)]
+        if finite.size:
+            seen = True
+            lo, hi = min(lo, float(finite.min())), max(hi, float(finite.max()))
+    return (lo, hi) if seen else None
 
 
 def data_options(

@@ -393,9 +393,13 @@ def free_run_fit(
         out,
     )
     idx = starts[:, None] + np.arange(length)[None, :]
-    err = out - meas[idx]
-    excursion = meas[idx] - meas[starts][:, None]
+    measured = meas[idx]
+    err = out - measured
+    del out
+    excursion = measured - meas[starts][:, None]
+    del measured
     ok = np.isfinite(angle[idx])
+    del idx
     rms = float(np.sqrt(np.mean(err[ok] ** 2)))
     scale = float(np.sqrt(np.mean(excursion[ok] ** 2)))
     return FreeRunFit(
