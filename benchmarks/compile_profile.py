@@ -1,6 +1,6 @@
 """Where a first analyze's compile time goes: each numba compile of ``camplat-ident analyze``
-on the sample log, in this process with an empty numba cache (no second process), timed with
-numba's compile events.
+on the sample log, in this process with an empty numba cache (no second process, and the
+work of the forked copies done here too), timed with numba's compile events.
 
     .venv/bin/python -m benchmarks.compile_profile [--write] [--ahead]
 
@@ -65,11 +65,13 @@ def main(argv: list[str] | None = None) -> int:
             done.append(c)
 
     event.register("numba:compile", Recorder())  # type: ignore[no-untyped-call]
-    from camplat_ident import _jit
+    from camplat_ident import _jit, _parallel
     from cli.main import main as cli
 
     if not args.ahead:
         _jit.compile_ahead = lambda code=None: None  # type: ignore[assignment]
+        # the work of the forked copies here too: their compiles are analyze's as well
+        _parallel.stay_in_one_process()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
         try:

@@ -2,9 +2,12 @@
 
 :func:`in_child` starts a function in a copy made by ``os.fork`` (it sees this process's
 memory as it is, nothing is pickled on the way in) and gives back what it returns (pickled on
-the way out). The result is the function's whatever the process: where there is no fork, a
-single core, another Python thread (a fork copies only the calling thread, and a lock held by
-another would stay held in the copy), or the copy fails, the function runs here instead.
+the way out). :func:`start_helper` forks a copy early that readies itself (imports what its
+work will need) while this process goes on, and runs one piece of work sent to it later
+(pickled on the way in). The result is the function's whatever the process: where there is no
+fork, a single core, another Python thread (a fork copies only the calling thread, and a lock
+held by another would stay held in the copy), or the copy fails, the function runs here
+instead.
 """
 
 from __future__ import annotations
@@ -87,3 +90,72 @@ def in_child(work: Callable[[], R]) -> Pending[R]:
             os._exit(code)
     os.close(write_end)
     return Pending(work, pid, read_end)
+
+
+class Helper:
+    """A forked copy from :func:`start_helper`: :meth:`submit` sends it its work (once);
+    :meth:`close` ends it if it is still there (an error on the way, or no work for it)."""
+
+    def __init__(self, pid: int = 0, to_child: int = -1, from_child: int = -1) -> None:
+        self._pid = pid  # 0: no copy (the work runs here, when its result is asked for)
+        self._to_child = to_child
+        self._from_child = from_child
+
+    def submit(self, work: Callable[[], R]) -> Pending[R]:
+        """Send ``work`` (picklable: a module-level function, a partial of one) to the copy;
+        the :class:`Pending` returned gives its result (computed here if the copy is gone)."""
+        if self._pid == 0:
+            return Pending(work)
+        pid, self._pid = self._pid, 0
+        try:
+            with os.fdopen(self._to_child, "wb") as f:
+                pickle.dump(work, f, protocol=pickle.HIGHEST_PROTOCOL)
+        except (OSError, pickle.PicklingError, TypeError, AttributeError):
+            Pending(work, pid, self._from_child).close()
+            return Pending(work)
+        return Pending(work, pid, self._from_child)
+
+    def close(self) -> None:
+        """End the copy if no work was sent to it (a no-op otherwise)."""
+        if self._pid == 0:
+            return
+        os.close(self._to_child)
+        Pending(lambda: None, self._pid, self._from_child).close()
+        self._pid = 0
+
+
+def start_helper(prepare: Callable[[], object]) -> Helper:
+    """Fork a copy now that runs ``prepare`` (imports, caches: what its work will need) and
+    then waits for the one piece of work :meth:`Helper.submit` sends it. No copy where
+    :func:`in_child` would make none."""
+    if (
+        _one_process
+        or not hasattr(os, "fork")
+        or (os.cpu_count() or 1) < 2
+        or threading.active_count() > 1
+    ):
+        return Helper()
+    work_read, work_write = os.pipe()
+    result_read, result_write = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        for fd in (work_read, work_write, result_read, result_write):
+            os.close(fd)
+        return Helper()
+    if pid == 0:  # the copy: ready itself, wait for the work, send its result, leave
+        code = 1
+        try:
+            os.close(work_write)
+            os.close(result_read)
+            prepare()
+            with os.fdopen(work_read, "rb") as f:
+                work = pickle.load(f)  # EOFError: nothing was sent (the copy is not needed)
+            with os.fdopen(result_write, "wb") as f:
+                f.write(pickle.dumps(work()))
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(work_read)
+    os.close(result_write)
+    return Helper(pid, work_write, result_read)

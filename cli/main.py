@@ -317,7 +317,7 @@ def analyze(
     """Replay logs (or the .mcap files of a folder) through the pipeline and write the report,
     figures, summary and bounds."""
     from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
-    from camplat_ident.report.outputs import write_outputs
+    from camplat_ident.report.outputs import figure_helper, write_outputs
     from camplat_ident.simulation.experiment import OFFSET_MODELS
 
     if offset_model not in OFFSET_MODELS:
@@ -352,6 +352,9 @@ def analyze(
     plain_km, joint_km = _km_values(km or [], bool(joint))
     progress = None if quiet else stderr_progress
     _compile_notice(quiet, ahead=True)
+    # a copy that gets matplotlib ready now and draws the figures at the end, while this
+    # process reads and fits the logs (one core, the most of that time) and then writes
+    helper = figure_helper()
     try:
         options = AnalyzeOptions(
             angle=angle,
@@ -378,12 +381,14 @@ def analyze(
             jobs=jobs or os.cpu_count() or 1,
             scheduler=scheduler,
         )
-        write_outputs(result, out, progress, dpi=dpi, svg=svg)
+        write_outputs(result, out, progress, dpi=dpi, svg=svg, helper=helper)
         if export is not None:
             _write_model(export, result)
         wear = _append_history(history, result) if history is not None else []
     except CamplatError as err:
         raise _fail(err) from None
+    finally:
+        helper.close()
     if not quiet:
         for text in [*_warnings_of(result), *wear]:
             typer.echo(f"warning: {text}", err=True)

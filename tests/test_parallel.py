@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import os
 import threading
+from pathlib import Path
 
 import pytest
 
 from camplat_ident._parallel import in_child
 
 FORKS = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "paper_2c_4c.mcap"
 
 
 def _fresh(code: str) -> str:
@@ -82,3 +84,76 @@ def test_a_result_nobody_takes_is_closed_and_the_copy_reaped() -> None:
         "print(in_child(lambda: 3)())"
     )
     assert _fresh(code) == "no child left\n3"
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_a_helper_readies_itself_and_runs_the_work_sent_later() -> None:
+    """start_helper: the copy runs prepare at once, then the work submitted later (pickled
+    on the way in: a module-level function with its arguments)."""
+    code = (
+        "import functools, os, time\nfrom camplat_ident._parallel import start_helper\n"
+        "here = os.getpid()\n"
+        "helper = start_helper(lambda: time.sleep(0.2))\n"
+        "pending = helper.submit(functools.partial(divmod, 17, 5))\n"
+        "print(pending())\n"
+        "helper.close()\n"  # after submit: a no-op
+        "h = start_helper(lambda: None)\n"
+        "print(h.submit(os.getpid)() != here)\n"
+    )
+    assert _fresh(code) == "(3, 2)\nTrue"
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_a_helper_without_work_is_closed_and_one_that_failed_is_done_again_here() -> None:
+    code = (
+        "import os\nfrom camplat_ident._parallel import start_helper\n"
+        "unused = start_helper(lambda: None)\n"
+        "unused.close()\n"
+        "try:\n"
+        "    os.waitpid(-1, os.WNOHANG)\n"
+        "    print('a child is left')\n"
+        "except ChildProcessError:\n"
+        "    print('no child left')\n"
+        "def fail():\n"
+        "    raise RuntimeError('prepare')\n"
+        "broken = start_helper(fail)\n"
+        "print(broken.submit(os.getpid)() == os.getpid())\n"
+    )
+    assert _fresh(code) == "no child left\nTrue"
+
+
+def test_a_jobs_worker_starts_no_helper() -> None:
+    code = (
+        "import os\nfrom camplat_ident import _parallel\n_parallel.stay_in_one_process()\n"
+        "print(_parallel.start_helper(lambda: None).submit(os.getpid)() == os.getpid())"
+    )
+    assert _fresh(code) == "True"
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_the_figure_helper_draws_the_same_bytes(tmp_path: Path) -> None:
+    """write_outputs with the figure helper (every figure drawn in the copy, after its
+    warm-up figure) writes the same files as without it."""
+    code = (
+        "import os\nfrom pathlib import Path\n"
+        "from camplat_ident.pipeline import analyze_logs\n"
+        "from camplat_ident.report import outputs\n"
+        "real = outputs.draw_figures\n"
+        "def tagged(*args):\n"  # where the figures were drawn
+        f"    Path({str(tmp_path / 'pid')!r}).write_text(str(os.getpid()))\n"
+        "    return real(*args)\n"
+        "outputs.draw_figures = tagged\n"
+        "helper = outputs.figure_helper()\n"
+        f"result = analyze_logs([{str(SAMPLE)!r}], command='x')\n"
+        f"outputs.write_outputs(result, {str(tmp_path / 'helper')!r}, helper=helper)\n"
+        f"outputs.write_outputs(result, {str(tmp_path / 'plain')!r})\n"
+        "print(os.getpid())\n"
+    )
+    here = _fresh(code)
+    assert (tmp_path / "pid").read_text() != here  # drawn in the helper
+    helper, plain = tmp_path / "helper", tmp_path / "plain"
+    names = sorted(p.name for p in plain.iterdir())
+    assert names == sorted(p.name for p in helper.iterdir())
+    assert "parameters.png" in names and "tracking.png" in names
+    for name in names:
+        assert (helper / name).read_bytes() == (plain / name).read_bytes(), name

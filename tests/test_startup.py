@@ -166,10 +166,11 @@ def test_the_kernel_compiled_ahead_is_loaded(tmp_path: Path) -> None:
 LISTED = """
 import json, sys, tempfile
 from numba.core.registry import CPUDispatcher
-from camplat_ident import _jit
+from camplat_ident import _jit, _parallel
 from camplat_ident._ahead import format_types
 from cli.main import main
 _jit.compile_ahead = lambda code=None: None  # all compiled here: the callees' types show
+_parallel.stay_in_one_process()  # and the forked copies' compiles (the fits, the figures)
 with tempfile.TemporaryDirectory() as out:
     assert main(["analyze", {log!r}, "--out", out, "--quiet"]) in (0, None)
 seen = set()

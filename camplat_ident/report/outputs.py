@@ -7,6 +7,7 @@ outputs as they were and no half-written file.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import io
 import json
@@ -22,13 +23,13 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
-from camplat_ident._parallel import Pending, in_child
+from camplat_ident._parallel import Helper, Pending, in_child, start_helper
 from camplat_ident.analysis.assess import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
 from camplat_ident.model import PARAMETER_NAMES, OffsetModel
-from camplat_ident.results import AnalysisResult
+from camplat_ident.results import AnalysisResult, SegmentAnalysis, ValidationTrace
 
 MAX_TRAJECTORY_ROWS = 50_000  # CSV formatting costs ~20 us a row: decimate beyond this
 RESULTS_TOPIC = "/camplat_ident/estimates"
@@ -225,6 +226,65 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
 _SECOND_PROCESS_FIGURES = ("tracking", "validation")
 
 
+def _makers(
+    segments: tuple[SegmentAnalysis, ...],
+    validation_windows: tuple[ValidationTrace, ...],
+    linear: bool,
+) -> dict[str, Callable[[], Any]]:
+    """The figures' makers by stem, in the report's order."""
+    from camplat_ident.report import figures as fig
+
+    makers: dict[str, Callable[[], Any]] = {
+        "parameters": lambda: fig.parameters_figure(segments, linear)
+    }
+    for i, seg in enumerate(segments):
+        makers[f"friction_offset_{i + 1}" if i else "friction_offset"] = functools.partial(
+            fig.friction_offset_figure, seg, linear
+        )
+    makers["tracking"] = lambda: fig.tracking_figure(segments, linear)
+    makers["validation"] = lambda: fig.validation_figure(segments, validation_windows, linear)
+    makers["poles"] = lambda: fig.poles_figure(segments)
+    return makers
+
+
+def draw_figures(
+    segments: tuple[SegmentAnalysis, ...],
+    validation_windows: tuple[ValidationTrace, ...],
+    linear: bool,
+    dpi: int,
+    svg: bool,
+) -> dict[str, bytes]:
+    """Every figure, encoded (:func:`_draw`): the work :func:`figure_helper`'s copy is sent."""
+    return _draw(_makers(segments, validation_windows, linear), dpi, svg)
+
+
+def _ready_to_draw() -> None:
+    """matplotlib imported and its fonts loaded: a small figure drawn and encoded (about a
+    second, before the first real figure could begin)."""
+    from camplat_ident.report import figures as fig
+
+    plt = fig._pyplot()
+    figure, ax = plt.subplots(figsize=(2, 1), layout="constrained")
+    ax.plot([0.0, 1.0], [0.0, 1.0])
+    ax.set_ylabel("J [kg m²]")
+    figure.suptitle("τ")
+    fig.encode(figure, "png", 20)
+    fig.close(figure)
+
+
+def figure_helper() -> Helper:
+    """A copy that imports matplotlib and loads its fonts now (analyze: while this process
+    reads and fits the log, mostly on one core) and draws the figures when
+    :func:`write_outputs` is given it and sends them. Its figures are the bytes this process
+    would draw (tests/test_parallel.py)."""
+    return start_helper(_ready_to_draw)
+
+
+def _slim(seg: SegmentAnalysis) -> SegmentAnalysis:
+    """The segment without what no figure draws (the current, the stamps): less to send."""
+    return dataclasses.replace(seg, current_a=np.zeros(0), stamps=None)
+
+
 def _draw(makers: dict[str, Callable[[], Any]], dpi: int, svg: bool) -> dict[str, bytes]:
     """Make and encode figures: ``{stem}.png`` (and ``.svg``) for those that exist."""
     from camplat_ident.report import figures as fig
@@ -248,10 +308,13 @@ def write_outputs(
     *,
     dpi: int | None = None,
     svg: bool = False,
+    helper: Helper | None = None,
 ) -> list[Path]:
     """Write summary.json, bounds.toml, trajectories.csv, results.mcap, the figures (PNG at
     ``dpi``, default figures.DEFAULT_DPI; with ``svg`` an SVG beside each) and report.html
-    into ``out_dir`` (created if missing); returns the paths written."""
+    into ``out_dir`` (created if missing); returns the paths written. ``helper``
+    (:func:`figure_helper`, started earlier) draws every figure while this process writes the
+    other outputs; without one, a forked copy draws two of them."""
     from camplat_ident.report import figures as fig
     from camplat_ident.report.html import render
 
@@ -275,23 +338,21 @@ def write_outputs(
             f.write(data)
 
     try:
-        makers: dict[str, Callable[[], Any]] = {
-            "parameters": lambda: fig.parameters_figure(result.segments, linear)
-        }
-        for i, seg in enumerate(result.segments):
-            makers[f"friction_offset_{i + 1}" if i else "friction_offset"] = functools.partial(
-                fig.friction_offset_figure, seg, linear
-            )
-        makers["tracking"] = lambda: fig.tracking_figure(result.segments, linear)
-        makers["validation"] = lambda: fig.validation_figure(
-            result.segments, result.validation_windows, linear
-        )
-        makers["poles"] = lambda: fig.poles_figure(result.segments)
+        makers = _makers(result.segments, result.validation_windows, linear)
         png_dpi = dpi or fig.DEFAULT_DPI
-        # the two costliest figures in a second process, while this one writes the other outputs
-        # and draws the other figures
-        there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
-        elsewhere = in_child(lambda: _draw(there, png_dpi, svg))
+        if helper is not None:  # every figure in the helper, while this process writes
+            there = makers
+            slim = tuple(_slim(seg) for seg in result.segments)
+            elsewhere = helper.submit(
+                functools.partial(
+                    draw_figures, slim, result.validation_windows, linear, png_dpi, svg
+                )
+            )
+        else:
+            # the two costliest figures in a second process, while this one writes the other
+            # outputs and draws the other figures
+            there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
+            elsewhere = in_child(lambda: _draw(there, png_dpi, svg))
         say("writing outputs")
         summary_text, bounds_text = summary_json(result), bounds_toml(result)
         put("summary.json", summary_text.encode())
