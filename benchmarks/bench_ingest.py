@@ -88,11 +88,13 @@ def _joint_state_log(minutes: float, configs: tuple[str, ...] = ("2c",)) -> Path
 
 
 def _stage(name: str, path: str, queue: Any) -> None:
-    from camplat_ident._memory import return_freed_memory
+    from camplat_ident import _memory
     from camplat_ident.io.mcap_read import read_signals
     from camplat_ident.io.selectors import parse_selector
 
-    return_freed_memory()  # as the command line does
+    _memory.return_freed_memory()  # as the command line does
+    if hasattr(_memory, "ordinary_pages"):  # (older copies have no such switch)
+        _memory.ordinary_pages()
     sels = [parse_selector(s) for s in SELECTORS]
     if name == "fast":  # load the compiled functions from the cache before timing
         read_signals(_log(0.1), sels)

@@ -1,4 +1,4 @@
-"""Letting freed arrays go back to the system (glibc).
+"""Letting freed arrays go back to the system (glibc), and numpy's arrays in ordinary pages.
 
 glibc serves large allocations from their own memory mappings and unmaps them when they are
 freed, but its threshold for that adapts: after the first such block is freed, blocks up to
@@ -32,3 +32,24 @@ def return_freed_memory() -> bool:
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
     return bool(mallopt(M_MMAP_THRESHOLD, THRESHOLD_BYTES))
+
+
+def ordinary_pages() -> bool:
+    """numpy's large arrays without its request for transparent huge pages (madvise), for
+    this process; False where numpy has no such switch.
+
+    A huge page is zeroed (and, under the kernel's default ``defrag=madvise``, compacted
+    for) when first touched: on the 2-core development machine the one-hour log's columnar
+    pass took 1.5 s (0.45 s of it in the kernel) with ordinary pages against 2.0 s (0.9 s)
+    with huge pages, and analyze writes every column it makes once. The numbers are the same
+    bits; only the paging differs. (numpy's own switch is ``NUMPY_MADVISE_HUGEPAGE=0`` before
+    its import.)
+    """
+    import numpy as np
+
+    core = getattr(np, "_core", None) or getattr(np, "core", None)
+    setter = getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
+    if setter is None:
+        return False
+    setter(False)
+    return True

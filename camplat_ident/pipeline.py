@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from camplat_ident._memory import return_freed_memory
+from camplat_ident._memory import ordinary_pages, return_freed_memory
 from camplat_ident.analysis.align import (
     SampleStamps,
     clean_signal,
@@ -690,6 +690,7 @@ def analyze_logs(
     if opts.joints:
         return _analyze_joints(paths, opts, say, command, validate, jobs, scheduler)
     return_freed_memory()
+    ordinary_pages()
     logs = expand_logs(paths)
     if scheduler is not None:
         from camplat_ident.fleet import map_logs

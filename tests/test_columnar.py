@@ -377,3 +377,58 @@ def test_python_indexer_is_the_compiled_one() -> None:
         assert outs[0] == outs[1], i
         counts.add(outs[0][0] < 0)
     assert counts == {True, False}  # damaged and readable buffers both
+
+
+def test_growing_to_a_projected_size_keeps_the_values() -> None:
+    """Growing.extend with a growth factor (the file's projection): the same values as by
+    doubling, the capacity at least the factor times the size when it grows."""
+    rng = np.random.default_rng(4)
+    parts = [rng.normal(size=int(n)) for n in rng.integers(0, 40_000, 30)]
+    doubled, projected = columnar.Growing(np.float64), columnar.Growing(np.float64)
+    for part in parts:
+        doubled.extend(part)
+        before = projected.data.size
+        projected.extend(part, growth=16.0)
+        if projected.data.size != before:
+            assert projected.data.size >= 16 * projected.size
+    np.testing.assert_array_equal(projected.view(), np.concatenate(parts))
+    np.testing.assert_array_equal(doubled.view(), projected.view())
+
+
+def test_a_chunk_record_is_read_as_mcaps_chunk_read() -> None:
+    """_chunk (the records a view of the record) gives Chunk.read's fields, and a record
+    whose lengths do not fit is left to Chunk.read (its result or its error)."""
+    import io
+    import struct
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+
+    records = bytes(range(256)) * 40
+    body = (
+        struct.pack("<QQQII", 5, 9, 12_345, 0xDEADBEEF, 4)
+        + b"zstd"
+        + struct.pack("<Q", len(records))
+        + records
+    )
+    ours, theirs = columnar._chunk(body), Chunk.read(ReadDataStream(io.BytesIO(body)))
+    assert bytes(ours.data) == theirs.data == records
+    for name in ("compression", "message_start_time", "message_end_time"):
+        assert getattr(ours, name) == getattr(theirs, name)
+    assert (ours.uncompressed_size, ours.uncompressed_crc) == (12_345, 0xDEADBEEF)
+    cut = body[:-10]  # the records longer than the record: Chunk.read's shortened data
+    assert columnar._chunk(cut).data == Chunk.read(ReadDataStream(io.BytesIO(cut))).data
+
+
+def test_analyze_keeps_numpy_arrays_in_ordinary_pages() -> None:
+    """camplat_ident._memory.ordinary_pages (analyze_logs calls it): numpy no longer asks for
+    transparent huge pages (whose zeroing and compaction cost a long log's pass 0.5 s)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\nfrom camplat_ident._memory import ordinary_pages\n"
+        "print(ordinary_pages(), np._core.multiarray._get_madvise_hugepage())"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["True", "False"]
