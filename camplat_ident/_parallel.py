@@ -22,6 +22,7 @@ from typing import Generic, TypeVar
 
 R = TypeVar("R")
 _one_process: list[bool] = []
+_waiting: list[Helper] = []  # helpers started and not yet told to ready themselves
 
 
 def stay_in_one_process() -> None:
@@ -100,12 +101,21 @@ class Helper:
         self._pid = pid  # 0: no copy (the work runs here, when its result is asked for)
         self._to_child = to_child
         self._from_child = from_child
+        self._released = False
+
+    def release(self) -> None:
+        """Let the copy run its ``prepare`` now (once; :meth:`submit` does it if not yet)."""
+        if self._pid and not self._released:
+            self._released = True
+            with contextlib.suppress(OSError):  # a copy that has gone: submit finds out
+                os.write(self._to_child, b"g")
 
     def submit(self, work: Callable[[], R]) -> Pending[R]:
         """Send ``work`` (picklable: a module-level function, a partial of one) to the copy;
         the :class:`Pending` returned gives its result (computed here if the copy is gone)."""
         if self._pid == 0:
             return Pending(work)
+        self.release()
         pid, self._pid = self._pid, 0
         try:
             with os.fdopen(self._to_child, "wb") as f:
@@ -124,10 +134,19 @@ class Helper:
         self._pid = 0
 
 
+def release_helpers() -> None:
+    """Let the helpers started in this process ready themselves now: when this process goes
+    on in one thread for a while (analyze: after the log is read, which keeps both cores
+    busy, and before the batch fit, on one core)."""
+    while _waiting:
+        _waiting.pop().release()
+
+
 def start_helper(prepare: Callable[[], object]) -> Helper:
-    """Fork a copy now that runs ``prepare`` (imports, caches: what its work will need) and
-    then waits for the one piece of work :meth:`Helper.submit` sends it. No copy where
-    :func:`in_child` would make none."""
+    """Fork a copy now that waits until :func:`release_helpers` (or :meth:`Helper.submit`),
+    then runs ``prepare`` (imports, caches: what its work will need) and then waits for the
+    one piece of work :meth:`Helper.submit` sends it. No copy where :func:`in_child` would
+    make none."""
     if (
         _one_process
         or not hasattr(os, "fork")
@@ -148,8 +167,10 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
         try:
             os.close(work_write)
             os.close(result_read)
-            prepare()
             with os.fdopen(work_read, "rb") as f:
+                if f.read(1) != b"g":  # the end of the pipe: the copy is not needed
+                    os._exit(0)
+                prepare()
                 work = pickle.load(f)  # EOFError: nothing was sent (the copy is not needed)
             with os.fdopen(result_write, "wb") as f:
                 f.write(pickle.dumps(work()))
@@ -158,4 +179,6 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
             os._exit(code)
     os.close(work_read)
     os.close(result_write)
-    return Helper(pid, work_write, result_read)
+    helper = Helper(pid, work_write, result_read)
+    _waiting.append(helper)
+    return helper

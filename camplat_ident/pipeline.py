@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from camplat_ident._memory import ordinary_pages, return_freed_memory
+from camplat_ident._parallel import release_helpers
 from camplat_ident.analysis.align import (
     SampleStamps,
     clean_signal,
@@ -620,6 +621,7 @@ def _analyze_one(
         return dataclasses.replace(facts, path=path), named, km, T
     report = say or (lambda _: None)
     log_facts, pieces, km, T = _read_log(path, opts, report)
+    release_helpers()  # (the figure helper's imports, while the batch fit takes one core)
     est_opts = opts.estimator_options()
     out = []
     for piece in pieces:

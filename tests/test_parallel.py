@@ -157,3 +157,24 @@ def test_the_figure_helper_draws_the_same_bytes(tmp_path: Path) -> None:
     assert "parameters.png" in names and "tracking.png" in names
     for name in names:
         assert (helper / name).read_bytes() == (plain / name).read_bytes(), name
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_a_helper_readies_itself_only_when_released(tmp_path: Path) -> None:
+    """The copy waits for release_helpers (analyze: after the log is read) before its
+    prepare, so that it does not take a core from the reading."""
+    mark = tmp_path / "ready"
+    code = (
+        "import os, time\nfrom pathlib import Path\nfrom camplat_ident import _parallel\n"
+        f"mark = Path({str(mark)!r})\n"
+        "helper = _parallel.start_helper(lambda: mark.write_text('x'))\n"
+        "time.sleep(0.5)\n"
+        "print(mark.exists())\n"
+        "_parallel.release_helpers()\n"
+        "for _ in range(100):\n"
+        "    if mark.exists():\n"
+        "        break\n"
+        "    time.sleep(0.05)\n"
+        "print(mark.exists(), helper.submit(os.getpid)() != os.getpid())\n"
+    )
+    assert _fresh(code) == "False\nTrue True"
