@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from camplat_ident._memory import return_freed_memory
+from camplat_ident._memory import ordinary_pages, return_freed_memory
+from camplat_ident._parallel import release_helpers
 from camplat_ident.analysis.align import (
     SampleStamps,
     clean_signal,
@@ -319,9 +320,18 @@ def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) 
             "carry no torque information and are skipped"
         )
     if angle.size > 10 and time_s.size == angle.size:
-        moving = np.concatenate([[True], np.diff(angle) != 0])
-        edges = np.flatnonzero(np.diff(np.concatenate([[1], moving.astype(int), [1]])))
-        level = np.percentile(np.abs(current), 90) if current.size else 0.0
+        # where the angle starts and stops changing (its samples are finite here: a change is
+        # angle[k+1] != angle[k]); in bytes, not in 8-byte columns: a long log's signals were
+        # this stage's peak of memory
+        padded = np.ones(angle.size + 2, dtype=np.bool_)
+        np.not_equal(angle[1:], angle[:-1], out=padded[2:-1])
+        edges = np.flatnonzero(padded[1:] != padded[:-1])
+        del padded
+        level = 0.0
+        if current.size:
+            magnitude = np.abs(current)
+            level = np.percentile(magnitude, 90, overwrite_input=True)
+            del magnitude
         for a, b in zip(edges[::2], edges[1::2], strict=False):
             if b - a < 2 or time_s[min(b, time_s.size) - 1] - time_s[a] < 0.5:
                 continue
@@ -611,6 +621,7 @@ def _analyze_one(
         return dataclasses.replace(facts, path=path), named, km, T
     report = say or (lambda _: None)
     log_facts, pieces, km, T = _read_log(path, opts, report)
+    release_helpers()  # (the figure helper's imports, while the batch fit takes one core)
     est_opts = opts.estimator_options()
     out = []
     for piece in pieces:
@@ -681,6 +692,7 @@ def analyze_logs(
     if opts.joints:
         return _analyze_joints(paths, opts, say, command, validate, jobs, scheduler)
     return_freed_memory()
+    ordinary_pages()
     logs = expand_logs(paths)
     if scheduler is not None:
         from camplat_ident.fleet import map_logs
