@@ -1468,25 +1468,7 @@ def _instrumental(
         A[:] = 0.0
         b = np.zeros(m)
         sq = np.zeros(m)
-        if not _iv_normal_equations(
-            p,
-            km,
-            T,
-            fit.offset_cos,
-            fit.phi,
-            fit.sgn,
-            fit.g,
-            fit.gs,
-            fit.y,
-            fit.use,
-            window,
-            last,
-            offsets,
-            inst.sims,
-            A,
-            b,
-            sq,
-        ):
+        if not _iv_pass(fit, km, p, inst, A, b, sq):
             return None
         if math.isnan(error_start):
             error_start = _simulation_error(fit.phi, inst)
@@ -1502,29 +1484,44 @@ def _instrumental(
             break
     # the result's own simulation, into scratch: the covariance uses the last instruments
     end = _Instruments(window, last, offsets, np.empty_like(inst.sims), n_use)
-    scratch = np.zeros(m)
-    if not _iv_normal_equations(
-        p,
-        km,
-        T,
-        fit.offset_cos,
-        fit.phi,
-        fit.sgn,
-        fit.g,
-        fit.gs,
-        fit.y,
-        fit.use,
-        window,
-        last,
-        offsets,
-        end.sims,
-        np.zeros((m, m)),
-        scratch,
-        scratch.copy(),
-    ):
+    if not _iv_pass(fit, km, p, end, np.zeros((m, m)), np.zeros(m), np.zeros(m)):
         return None
     ratio = _simulation_error(fit.phi, end) / error_start if error_start > 0 else 1.0
     return p, A, inst, ratio
+
+
+def _iv_pass(
+    fit: _Fit,
+    km: float,
+    p: FloatArray,
+    inst: _Instruments,
+    A: FloatArray,
+    b: FloatArray,
+    sq: FloatArray,
+) -> bool:
+    """One :func:`_iv_normal_equations` pass over ``fit`` with the model p: the instruments'
+    simulation into ``inst.sims``, Z'W, Z'y and the squares added into A, b, sq."""
+    return bool(
+        _iv_normal_equations(
+            p,
+            km,
+            fit.T,
+            fit.offset_cos,
+            fit.phi,
+            fit.sgn,
+            fit.g,
+            fit.gs,
+            fit.y,
+            fit.use,
+            inst.window,
+            inst.last,
+            inst.offsets,
+            inst.sims,
+            A,
+            b,
+            sq,
+        )
+    )
 
 
 def _simulation_error(phi: FloatArray, inst: _Instruments) -> float:
