@@ -198,9 +198,12 @@ def test_simulation_error_is_the_rms_over_the_windows_against_the_change() -> No
     inst = bt._Instruments(window, last, offsets, sims, 0)
     change = sum(float(np.sum(np.arange(n) ** 2)) for n in lengths)
     expected = math.sqrt(0.25 * lengths.sum() / change)
-    assert bt._simulation_error(phi, inst) == pytest.approx(expected, rel=1e-14)
+    assert bt._simulation_error(phi, inst, 1) == pytest.approx(expected, rel=1e-14)
+    # every 2nd simulated window: windows 0 and 3 (7 and 5 samples)
+    change = sum(float(np.sum(np.arange(n) ** 2)) for n in (7, 5))
+    assert bt._simulation_error(phi, inst, 2) == pytest.approx(math.sqrt(0.25 * 12 / change))
     inst.sims[:] = np.concatenate([phi[a : a + n] for a, n in zip(starts, lengths, strict=True)])
-    assert bt._simulation_error(phi, inst) == 0.0
+    assert bt._simulation_error(phi, inst, 1) == 0.0
 
 
 def test_an_iv_model_that_simulates_worse_keeps_least_squares() -> None:

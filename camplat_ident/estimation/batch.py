@@ -55,7 +55,8 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    them). Iterated from the LS estimate (at most ``iv_iterations``, fewer once a step moves no
    parameter by 1e-3); kept only when its solves succeed, its simulation stays physical, the
    model it gives simulates the instruments' windows at most ``iv_max_simulation_ratio`` (1.5)
-   times worse than the LS estimate's (RMS angle error) and no parameter's std exceeds
+   times worse than the LS estimate's (RMS angle error; on a long log every k-th window, at
+   most ``CHECK_SAMPLES`` simulated samples, over the whole log) and no parameter's std exceeds
    ``iv_max_std_ratio`` (5) times its LS std. The IV estimate is the model whose simulation
    makes the instruments; one that simulates the log worse than least squares does not
    describe the data better. On the sweep's seeds 0-99 that ratio is 0.27-1.32 but on seed 96
@@ -106,6 +107,9 @@ N_P = 4  # parameters of the cos and const offset models; the harmonic one has a
 PSD_SEGMENT = 4096  # samples per Welch segment
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
 TIMING_SAMPLES = 600_000  # samples on which the current's delay is fitted (the log's head)
+# simulated samples at most on which the IV and LS models' simulation errors are compared
+# (every k-th window of the instruments', over the whole log)
+CHECK_SAMPLES = 600_000
 TIMINGS = ("nearest", "fitted")
 
 
@@ -1464,6 +1468,7 @@ def _instrumental(
     m = fit.n_p
     A = np.zeros((m, m))
     error_start = math.nan
+    every = max(1, math.ceil(inst.sims.size / CHECK_SAMPLES))
     for _ in range(max(1, opts.iv_iterations)):
         A[:] = 0.0
         b = np.zeros(m)
@@ -1471,7 +1476,7 @@ def _instrumental(
         if not _iv_pass(fit, km, p, inst, A, b, sq):
             return None
         if math.isnan(error_start):
-            error_start = _simulation_error(fit.phi, inst)
+            error_start = _simulation_error(fit.phi, inst, every)
         solved = _solve(A, b, scale)
         if solved is None:
             return None
@@ -1482,11 +1487,18 @@ def _instrumental(
         p = new
         if step < 1e-3:
             break
-    # the result's own simulation, into scratch: the covariance uses the last instruments
-    end = _Instruments(window, last, offsets, np.empty_like(inst.sims), n_use)
+    # the result's own simulation of the same windows, into scratch (the covariance uses the
+    # last instruments)
+    checked = last.copy()
+    used = np.flatnonzero(last >= 0)
+    checked[used[np.arange(used.size) % every != 0]] = -1
+    sizes = checked[checked >= 0] + 3
+    end = _Instruments(
+        window, checked, np.concatenate([[0], np.cumsum(sizes)]), np.empty(int(sizes.sum())), 0
+    )
     if not _iv_pass(fit, km, p, end, np.zeros((m, m)), np.zeros(m), np.zeros(m)):
         return None
-    ratio = _simulation_error(fit.phi, end) / error_start if error_start > 0 else 1.0
+    ratio = _simulation_error(fit.phi, end, 1) / error_start if error_start > 0 else 1.0
     return p, A, inst, ratio
 
 
@@ -1524,20 +1536,22 @@ def _iv_pass(
     )
 
 
-def _simulation_error(phi: FloatArray, inst: _Instruments) -> float:
+def _simulation_error(phi: FloatArray, inst: _Instruments, every: int) -> float:
     """RMS of the instruments' simulated angle minus the filtered angle over the simulated
-    samples of the windows, relative to the RMS of the angle's change from each window's
-    start (nan when no window is simulated)."""
+    samples of every ``every``-th simulated window, relative to the RMS of the angle's change
+    from each window's start (nan when no window is simulated)."""
     error = change = 0.0
-    slot = 0
+    slot = -1
     for wi in range(inst.last.shape[0]):
         if inst.last[wi] < 0:
+            continue
+        slot += 1
+        if slot % every:
             continue
         start = wi * inst.window
         length = int(inst.last[wi]) + 3
         measured = phi[start : start + length]
         sim = inst.sims[inst.offsets[slot] : inst.offsets[slot] + length]
-        slot += 1
         error += float(np.dot(sim - measured, sim - measured))
         change += float(np.dot(measured - measured[0], measured - measured[0]))
     return math.sqrt(error / change) if change > 0 else math.nan
