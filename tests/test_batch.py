@@ -235,6 +235,27 @@ def test_an_iv_model_that_simulates_worse_keeps_least_squares() -> None:
         bt.BatchOptions(iv_max_simulation_ratio=0.9)
 
 
+def test_saturated_samples_are_fitted_when_too_few_are_left_without_them() -> None:
+    """A saturation level the current crosses all the time leaves too few samples beyond the
+    margins: the fit is then the one with every sample (the same numbers), with a note; a level
+    it never reaches changes nothing."""
+    angle, current, _ = _run("2c", 4, 8.0, noise=True)
+    every = bt.batch_estimate(angle, current, T, KM)
+    assert every is not None
+    level = float(np.percentile(np.abs(current), 5))
+    low = bt.batch_estimate(
+        angle, current, T, KM, options=bt.BatchOptions(saturation_current_a=level)
+    )
+    assert low is not None
+    np.testing.assert_array_equal(low.p, every.p)
+    assert low.n_fitted == every.n_fitted
+    assert any("saturated" in n for n in low.notes)
+    high = bt.BatchOptions(saturation_current_a=2.0 * float(np.max(np.abs(current))))
+    same = bt.batch_estimate(angle, current, T, KM, options=high)
+    assert same is not None and same.notes == every.notes
+    np.testing.assert_array_equal(same.p, every.p)
+
+
 def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """An open-loop axis whose logged current is ``delay`` samples ahead of the torque: the
     plant (fit.free_run_windows, 10 substeps) is driven by f(t_k) held over each interval,

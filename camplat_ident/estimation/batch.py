@@ -29,6 +29,10 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    angle) and within a few filter time constants of rest, of a velocity reversal, of a
    non-finite sample, of a saturated current and of the segment's ends are left out: there
    sgn(v) of the filtered angle is not the filtered sgn(v), and Coulomb friction is set-valued.
+   When the saturated samples and their margins leave too few to fit, they are fitted (with a
+   note): a current clipped at its limit is what the drive was asked for, so they are left out
+   only for caution. Sweep seed 77 (a chirp driven into its current limit 3595 times in 96 s,
+   cut-off 1.7 Hz: margins of 586 samples) had no batch fit; with them: J +0.1 %, d -0.1 %.
 5. **Least squares** km*I_f = W p with W = (acc, v, sgn(v), g(phi)), columns scaled to unit RMS
    for the condition number. The covariance is the sandwich (W'W)^-1 (sum_b s_b s_b') (W'W)^-1
    over contiguous blocks b of the fitted samples, s_b = W_b' e_b: the residual's correlation
@@ -81,9 +85,10 @@ Everything is in the axis's own units: a linear axis (m, N, kg) works the same w
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -1254,9 +1259,52 @@ def batch_estimate(
     BatchEstimate or None
         None when fewer than 50 samples (or fewer than 10 per parameter) can be fitted, or the
         regressor is singular (e.g. motion in one direction only leaves tau_c and a constant
-        offset inseparable).
+        offset inseparable). When that is so only because of the samples at or above
+        ``BatchOptions.saturation_current_a`` and their margins, the fit is made with them
+        (a note says so): a current clipped at its limit is what the drive was asked for.
     """
     opts = options or BatchOptions()
+    fit = functools.partial(
+        _batch_estimate,
+        angle,
+        current,
+        sample_time_s,
+        km,
+        offset_cos,
+        held_current,
+        harmonic,
+        quantum,
+        current_delay,
+    )
+    result = fit(opts)
+    if result is not None or not math.isfinite(opts.saturation_current_a):
+        return result
+    c = np.asarray(current, dtype=np.float64)
+    if not np.any(np.abs(c[np.isfinite(c)]) >= opts.saturation_current_a):
+        return None
+    result = fit(replace(opts, saturation_current_a=math.inf))
+    if result is None:
+        return None
+    note = (
+        f"too few samples to fit without those with |current| >= "
+        f"{opts.saturation_current_a:.4g} A (saturated) and their margins; fitted with them"
+    )
+    return replace(result, notes=(*result.notes, note))
+
+
+def _batch_estimate(
+    angle: FloatArray,
+    current: FloatArray,
+    sample_time_s: float,
+    km: float,
+    offset_cos: bool,
+    held_current: bool | None,
+    harmonic: bool,
+    quantum: float | None,
+    current_delay: float | None,
+    opts: BatchOptions,
+) -> BatchEstimate | None:
+    """:func:`batch_estimate` with the options given."""
     offset_cos = offset_cos or harmonic
     T = float(sample_time_s)
     a = np.asarray(angle, dtype=np.float64)
