@@ -9,7 +9,10 @@ scored too). Seeds 5 and 27 are two the batch fit missed: 5 (harmonic, steps wit
 and a current limit; the IV estimate along a nearly collinear sgn(v), cos, v was noise, J
 +140 %: least squares is kept when an IV std is above 5 times the LS one) and 27 (the
 paper's profile, 14-bit: the Butterworth velocity's wrong signs near reversals and the
-sampled timing they made the residual prefer gave J -10 %, d -10 %).
+sampled timing they made the residual prefer gave J -10 %, d -10 %). Seed 77 (a chirp driven
+into its current limit thousands of times, 12-bit) had no batch fit (the saturated samples'
+margins left too few) and, with the replay's gate taking none of its samples, no bounds for
+tau_c and tau_u (the direction test read the replay's updates only).
 The replay itself is checked on six axes it used to miss (one harmonic).
 """
 
@@ -25,7 +28,7 @@ from camplat_ident.model import OffsetModel
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 
 
-@pytest.mark.parametrize("seed", [3, 17, 38, 53, 54, 5, 27])
+@pytest.mark.parametrize("seed", [3, 17, 38, 53, 54, 5, 27, 77])
 def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     case = axis_sweep.draw_case(seed)
     log = tmp_path / f"axis-{seed}.mcap"

@@ -889,9 +889,10 @@ def _identify(
                 + ", ".join(why)
                 + "); no bounds recommended"
             )
-        if excited and not converged:
+        # (with no update the replay's estimate is its start: nothing to converge or compare)
+        if excited and not converged and n_upd:
             warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
-        if batch is not None and excited and not agree:
+        if batch is not None and excited and not agree and n_upd:
             warnings.append(
                 f"{name}: the replayed estimate {p_hat[j]:.4g} and the batch estimate "
                 f"{b_p[j]:.4g} disagree beyond their uncertainty; the bounds cover both"
@@ -985,7 +986,10 @@ def assess_segment(
         starts=starts,
         length=length,
     )
-    both_directions = a.direction_share[0] < stats.positive_share < a.direction_share[1]
+    # in both directions: the replay's updates or, where there is one, the batch fit's samples
+    # (whose information decides identifiability then)
+    shares = (stats.positive_share, batch.positive_share if batch is not None else math.nan)
+    both_directions = any(a.direction_share[0] < s < a.direction_share[1] for s in shares)
     verdict = _identify(
         stats,
         fit,
@@ -999,7 +1003,13 @@ def assess_segment(
     n_upd = stats.n_updates
     warnings = [stats.late_reset_warning] if stats.late_reset_warning else []
     warnings += verdict.warnings
-    if n_upd < a.min_updates:
+    if n_upd < a.min_updates and batch is not None and batch.n_fitted >= a.min_updates:
+        warnings.append(
+            f"the replay updated on only {n_upd} of {n_samples} samples (axis at rest, "
+            "saturated or constant current): its estimate is not trustworthy; the batch fit's "
+            f"{batch.n_fitted} samples decide the bounds"
+        )
+    elif n_upd < a.min_updates:
         warnings.append(
             f"only {n_upd} of {n_samples} samples were informative (axis at rest, saturated "
             "or constant current): estimates are not trustworthy"

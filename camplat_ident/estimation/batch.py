@@ -230,6 +230,7 @@ class BatchEstimate:
     delay used is 0.5. ``iv_simulation_ratio``: the RMS error of the model's simulation of the
     instruments' windows with the IV estimate over that with the LS estimate (NaN without an
     IV estimate; above ``BatchOptions.iv_max_simulation_ratio`` LS is kept).
+    ``positive_share``: the share of the fitted samples moving in the positive direction.
     """
 
     p: FloatArray
@@ -250,6 +251,7 @@ class BatchEstimate:
     current_delay: float = 0.5
     current_delay_fitted: float = math.nan
     iv_simulation_ratio: float = math.nan
+    positive_share: float = math.nan
 
     @property
     def held_current(self) -> bool:
@@ -1434,6 +1436,7 @@ def _batch_estimate(
         current_delay=delay,
         current_delay_fitted=fitted,
         iv_simulation_ratio=sim_ratio,
+        positive_share=float(np.count_nonzero(fit.sgn > 0)) / max(fit.n_use, 1),
     )
 
 
