@@ -64,14 +64,27 @@ class Pending(Generic[R]):
         self._pid = 0
 
 
-def in_child(work: Callable[[], R]) -> Pending[R]:
-    """Start ``work`` in a forked copy now; the :class:`Pending` returned gives its result."""
-    if (
+def _may_fork() -> bool:
+    """A forked copy is allowed and useful here: not in one-process mode, where fork exists,
+    on two cores or more, and with no other thread (whose locks a copy could inherit held)."""
+    return not (
         _one_process
         or not hasattr(os, "fork")
         or (os.cpu_count() or 1) < 2
         or threading.active_count() > 1
-    ):
+    )
+
+
+def _send(fd: int, work: Callable[[], object]) -> int:
+    """In a copy: run ``work`` and write its pickled result to ``fd``; the exit code, 0."""
+    with os.fdopen(fd, "wb") as f:
+        f.write(pickle.dumps(work()))
+    return 0
+
+
+def in_child(work: Callable[[], R]) -> Pending[R]:
+    """Start ``work`` in a forked copy now; the :class:`Pending` returned gives its result."""
+    if not _may_fork():
         return Pending(work)
     read_end, write_end = os.pipe()
     try:
@@ -84,9 +97,7 @@ def in_child(work: Callable[[], R]) -> Pending[R]:
         code = 1
         try:
             os.close(read_end)
-            with os.fdopen(write_end, "wb") as f:
-                f.write(pickle.dumps(work()))
-            code = 0
+            code = _send(write_end, work)
         finally:
             os._exit(code)
     os.close(write_end)
@@ -147,12 +158,7 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
     then runs ``prepare`` (imports, caches: what its work will need) and then waits for the
     one piece of work :meth:`Helper.submit` sends it. No copy where :func:`in_child` would
     make none."""
-    if (
-        _one_process
-        or not hasattr(os, "fork")
-        or (os.cpu_count() or 1) < 2
-        or threading.active_count() > 1
-    ):
+    if not _may_fork():
         return Helper()
     work_read, work_write = os.pipe()
     result_read, result_write = os.pipe()
@@ -172,9 +178,7 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
                     os._exit(0)
                 prepare()
                 work = pickle.load(f)  # EOFError: nothing was sent (the copy is not needed)
-            with os.fdopen(result_write, "wb") as f:
-                f.write(pickle.dumps(work()))
-            code = 0
+            code = _send(result_write, work)
         finally:
             os._exit(code)
     os.close(work_read)
