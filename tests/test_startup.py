@@ -11,6 +11,16 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def _last_line(code: str, cwd: Path, env: dict[str, str]) -> str:
+    """The last line ``python -c code`` prints (run in ``cwd`` with ``env``; it must succeed)."""
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, check=True
+    ).stdout
+    return out.splitlines()[-1]
+
+
 # pydantic: typer's coercion of parameter values (cli/coercion.py keeps text options from it)
 HEAVY = ("numba", "scipy", "matplotlib", "pandas", "mcap", "pydantic")
 
@@ -74,17 +84,7 @@ def test_an_unwritable_install_compiles_once(tmp_path: Path) -> None:
         "PYTHONPATH": str(site),
         "PYTHONDONTWRITEBYTECODE": "1",
     }
-    runs = [
-        subprocess.run(
-            [sys.executable, "-c", PROBE],
-            cwd=tmp_path,
-            env=env,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.split("\n")[-2]
-        for _ in range(2)
-    ]
+    runs = [_last_line(PROBE, tmp_path, env) for _ in range(2)]
     assert runs == ["['compiling'] 0 1", "[] 1 0"]  # (announced, cache hits, cache misses)
     assert list((tmp_path / "home").rglob("*.nbi")), "the per-user cache holds the index"
 
@@ -122,15 +122,8 @@ def test_code_compiled_ahead_is_loaded(tmp_path: Path, ahead: bool) -> None:
     """What the second process of _jit.compile_ahead compiles (a first run's replay kernel)
     is loaded from numba's cache by this one after wait_ahead, not compiled again."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    result = subprocess.run(
-        [sys.executable, "-c", AHEAD.format(ahead=ahead)],
-        cwd=tmp_path,
-        env={**env, "PYTHONPATH": str(ROOT)},
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert result.stdout.split("\n")[-2] == ("1 0" if ahead else "0 1")  # (hits, misses)
+    line = _last_line(AHEAD.format(ahead=ahead), tmp_path, {**env, "PYTHONPATH": str(ROOT)})
+    assert line == ("1 0" if ahead else "0 1")  # (hits, misses)
 
 
 KERNEL_AHEAD = """
@@ -152,15 +145,7 @@ def test_the_kernel_compiled_ahead_is_loaded(tmp_path: Path) -> None:
     """The default second process (camplat_ident._ahead.compile_listed) has the replay kernel
     in numba's cache when wait_ahead returns; it is stopped when this process ends."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
-    result = subprocess.run(
-        [sys.executable, "-c", KERNEL_AHEAD],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert result.stdout.split("\n")[-2] == "1 0 True"  # (hits, misses, helper ended)
+    assert _last_line(KERNEL_AHEAD, tmp_path, env) == "1 0 True"  # (hits, misses, helper ended)
 
 
 LISTED = """
@@ -193,13 +178,8 @@ def test_the_ahead_list_is_what_analyze_compiles(tmp_path: Path) -> None:
     from camplat_ident._ahead_list import COMPILES
 
     log = str(ROOT / "sample_logs" / "paper_2c_4c.mcap")
-    result = subprocess.run(
-        [sys.executable, "-c", LISTED.format(log=log)],
-        cwd=ROOT,
-        env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)},
-        capture_output=True,
-        text=True,
-        check=True,
+    line = _last_line(
+        LISTED.format(log=log), ROOT, {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
     )
-    used = {tuple(c) for c in json.loads(result.stdout.splitlines()[-1])}
+    used = {tuple(c) for c in json.loads(line)}
     assert used == set(COMPILES)
