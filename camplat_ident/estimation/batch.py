@@ -1266,7 +1266,7 @@ def batch_estimate(
         (a note says so): a current clipped at its limit is what the drive was asked for.
     """
     opts = options or BatchOptions()
-    fit = functools.partial(
+    estimate = functools.partial(
         _batch_estimate,
         angle,
         current,
@@ -1278,13 +1278,13 @@ def batch_estimate(
         quantum,
         current_delay,
     )
-    result = fit(opts)
+    result = estimate(opts)
     if result is not None or not math.isfinite(opts.saturation_current_a):
         return result
     c = np.asarray(current, dtype=np.float64)
     if not np.any(np.abs(c[np.isfinite(c)]) >= opts.saturation_current_a):
         return None
-    result = fit(replace(opts, saturation_current_a=math.inf))
+    result = estimate(replace(opts, saturation_current_a=math.inf))
     if result is None:
         return None
     note = (
