@@ -105,16 +105,6 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_normal_equations",
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[:, ::1], float64[::1], float64[::1]",
     ),
-    (
-        "camplat_ident.estimation.batch",
-        "_score",
-        "float64, float64[::1], float64, int64, float64[:, ::1], bool, float64[::1], float64[::1], float64[::1], bool[::1], int64, int64",
-    ),
-    (
-        "camplat_ident.estimation.batch",
-        "_ls_scores",
-        "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[::1], int64[::1], float64[:, ::1], bool, float64[::1], float64[::1]",
-    ),
     ("camplat_ident.estimation.batch", "_iv_windows", "bool[::1], int64"),
     (
         "camplat_ident.simulation.plant",
@@ -145,6 +135,16 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "camplat_ident.estimation.batch",
         "_iv_normal_equations",
         "float64[::1], float64, float64, bool, float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], int64, int64[::1], int64[::1], float64[::1], float64[:, ::1], float64[::1], float64[::1]",
+    ),
+    (
+        "camplat_ident.estimation.batch",
+        "_score",
+        "float64, float64[::1], float64, int64, float64[:, ::1], bool, float64[::1], float64[::1], float64[::1], bool[::1], int64, int64",
+    ),
+    (
+        "camplat_ident.estimation.batch",
+        "_ls_scores",
+        "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[::1], int64[::1], float64[:, ::1], bool, float64[::1], float64[::1]",
     ),
     (
         "camplat_ident.estimation.batch",

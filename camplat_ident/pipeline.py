@@ -114,6 +114,8 @@ class AnalyzeOptions:
     # (camplat_ident.analysis.segmentation), "gaps" at message gaps and metadata times only, "none"
     # nowhere (one segment per log; gaps become dropped samples)
     split: str = "auto"
+    # the batch fit searches its residual for a position ripple (--no-ripple: not)
+    ripple: bool = True
 
     def __post_init__(self) -> None:
         if self.angle_unit not in ANGLE_UNITS:
@@ -640,6 +642,7 @@ def _analyze_one(
             truth=piece.truth,
             facts={"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
             max_rows=opts.max_rows,
+            ripple=opts.ripple,
         )
         seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)
         if piece.dropped:

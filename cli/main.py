@@ -272,6 +272,14 @@ def analyze(
             "tau_u*cos(phi) + tau_v*sin(phi) (an unbalance at any phase)."
         ),
     ] = "cos",
+    ripple: Annotated[
+        bool,
+        typer.Option(
+            "--ripple/--no-ripple",
+            help="Search the batch fit's residual for a position ripple (cogging) and fit "
+            "it; the replay then runs on the current with it taken off.",
+        ),
+    ] = True,
     validate: Annotated[
         list[Path] | None,
         typer.Option(
@@ -330,7 +338,7 @@ def analyze(
     _at_least(max_rows, 0, "--max-rows")
     _at_least(dpi, 20, "--dpi")
     command = _analyze_command(
-        [*map(str, logs), "--out", str(out)],
+        [*map(str, logs), "--out", str(out), *([] if ripple else ["--no-ripple"])],
         {
             "--angle": angle,
             "--current": current,
@@ -372,6 +380,7 @@ def analyze(
             labels=tuple(label or ()),
             offset_model=OFFSET_MODELS[offset_model],
             max_rows=max_rows or None,
+            ripple=ripple,
         )
         result = analyze_logs(
             logs,

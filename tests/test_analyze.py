@@ -255,9 +255,11 @@ def test_svg_and_dpi(tmp_path: Path) -> None:
 
 def test_cold_start_and_compare_windows() -> None:
     """Fig. 2's cold start begins at the default initial guess, as the online object does;
-    the compare windows are simulated with the online estimate at their first sample."""
+    the compare windows are simulated with the online estimate at their first sample (and
+    the current the replay saw: the sample log's ripple taken off)."""
     from camplat_ident import kernel
     from camplat_ident.analysis.fit import compare_windows
+    from camplat_ident.estimation.ripple import compensated_current
     from camplat_ident.options import EstimatorOptions
 
     result = analyze_logs([SAMPLE])
@@ -271,11 +273,16 @@ def test_cold_start_and_compare_windows() -> None:
         w = seg.compare[1]
         p = whole.replay.outputs[w.start - 1, kernel.OUT_J : kernel.OUT_J + 4]
         length = w.measured.size
+        # the fit measures see the current with the batch fit's ripple taken off
+        assert seg.batch is not None and seg.batch.ripple is not None
+        current = compensated_current(
+            seg.current_a, seg.angle_rad, seg.batch.ripple, seg.axis.km_nm_per_a
+        )
         again = compare_windows(
             p,
             seg.axis.km_nm_per_a,
             seg.angle_rad,
-            seg.current_a,
+            current,
             sample_time_s=seg.axis.sample_time_s,
             offset_cos=True,
             starts=np.array([w.start]),

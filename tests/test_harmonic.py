@@ -210,9 +210,9 @@ def harmonic_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return log
 
 
-def _analyze(log: Path, out: Path, model: str) -> dict[str, object]:
+def _analyze(log: Path, out: Path, model: str, *extra: str) -> dict[str, object]:
     result = runner.invoke(
-        app, ["analyze", str(log), "--out", str(out), "--offset-model", model, "--quiet"]
+        app, ["analyze", str(log), "--out", str(out), "--offset-model", model, "--quiet", *extra]
     )
     assert result.exit_code == 0, result.output
     return dict(json.loads((out / "summary.json").read_text()))
@@ -261,16 +261,26 @@ def test_results_mcap_carries_tau_v_hat(harmonic_report: Path) -> None:
 
 
 def test_cos_model_is_worse_on_a_harmonic_axis(harmonic_log: Path, harmonic_report: Path) -> None:
-    cos = _analyze(harmonic_log, harmonic_log.parent / "cos", "cos")
+    """Without the ripple search the cos model leaves the sin(phi) term in its residual (3
+    times the harmonic model's). With it, the search takes that term for a ripple of half a
+    period over the motion's span, and the analysis says that the ripple is mostly what the
+    harmonic model's sin(phi) would explain."""
+    cos = _analyze(harmonic_log, harmonic_log.parent / "cos", "cos", "--no-ripple")
     harmonic = json.loads((harmonic_report / "summary.json").read_text())
     seg_cos = cos["segments"][0]  # type: ignore[index]
     seg_h = harmonic["segments"][0]
     assert "tau_v" not in seg_cos["estimate"]
+    assert seg_cos["batch"]["ripple"] is None and seg_h["batch"]["ripple"] is None
+    assert "--no-ripple" in cos["command"]  # type: ignore[operator]
     err_cos = seg_cos["batch"]["relative_torque_error"]
     err_h = seg_h["batch"]["relative_torque_error"]
     assert err_cos > 3.0 * err_h
     # and the cos model's J and tau_u absorb the missing term
     assert abs(seg_cos["batch"]["estimate"]["tau_u"] / TRUTH.tau_u_nm - 1) > 0.1
+    searched = _analyze(harmonic_log, harmonic_log.parent / "cos-ripple", "cos")
+    seg = searched["segments"][0]  # type: ignore[index]
+    assert seg["batch"]["ripple"]["harmonic_free_share"] < 0.5
+    assert any("--offset-model harmonic" in w for w in seg["warnings"])
 
 
 def test_bounds_toml_round_trip(harmonic_log: Path, harmonic_report: Path, tmp_path: Path) -> None:

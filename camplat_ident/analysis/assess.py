@@ -67,6 +67,7 @@ from camplat_ident.estimation.batch import (
     encoder_quantum,
 )
 from camplat_ident.estimation.prefilter import settling_time_s
+from camplat_ident.estimation.ripple import Ripple, compensated_current
 from camplat_ident.model import (
     AxisConstants,
     OffsetModel,
@@ -900,6 +901,16 @@ def _identify(
     return _Verdict(estimate, stds, bounds, per_parameter, allowance, tuple(warnings))
 
 
+def ripple_warning(ripple: Ripple) -> str:
+    """The warning for a ripple whose columns are mostly an unbalance at a phase's."""
+    return (
+        f"the batch fit found a position ripple of {ripple.per_rad:.3g} periods per rad "
+        f"({ripple.periods:.2g} over the motion's span), but it is mostly what an unbalance "
+        "at a phase, tau_v*sin(phi), would add: if the axis has one, analyze with "
+        "--offset-model harmonic (or --no-ripple to fit without the ripple)"
+    )
+
+
 def assess_segment(
     label: str,
     log: str,
@@ -914,6 +925,7 @@ def assess_segment(
     facts: dict[str, Any] | None = None,
     max_rows: int | None = MAX_KEPT_ROWS,
     assessment: AssessmentOptions = ASSESSMENT,
+    ripple: bool = True,
 ) -> SegmentAnalysis:
     """Replay a segment (warm-started, gate from the data) and assess the result.
 
@@ -921,6 +933,10 @@ def assess_segment(
     batch fit, else warm-started) with its cold start, the statistics of its updates
     (:func:`_replay_statistics`), the fit measures (:func:`_fit_measures`), identifiability
     and bounds (:func:`_identify`) and the bounds' stability certificate.
+
+    ``ripple``: the batch fit searches its residual for a position ripple
+    (``BatchOptions.ripple``); the replay and the fit measures then see the current with it
+    taken off.
 
     The statistics use every sample; the replay outputs kept in the result are every
     stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
@@ -941,10 +957,15 @@ def assess_segment(
         T,
         axis.km_nm_per_a,
         offset_cos,
-        BatchOptions(saturation_current_a=options.gate.saturation_current_a),
+        BatchOptions(saturation_current_a=options.gate.saturation_current_a, ripple=ripple),
         harmonic=offset_model == OffsetModel.HARMONIC,
         quantum=quantum,
     )
+    # the replay and the fit measures see the current with the batch fit's ripple taken off
+    # (a cogging-compensation table); the cold start is the platform's, without it
+    current = current_a
+    if batch is not None and batch.ripple is not None:
+        current = compensated_current(current_a, angle_rad, batch.ripple, axis.km_nm_per_a)
     length = round(FREE_RUN_WINDOW_S / T)
     starts = window_starts(n_samples, length)
     # the compare windows are simulated with the estimate before their first sample
@@ -961,10 +982,10 @@ def assess_segment(
     started = batch_start(options, batch, a, T, axis.km_nm_per_a) if batch is not None else None
     if started is not None:
         options = started
-        result = replay(angle_rad, current_a, axis, options, stride=stride, on_block=updates)
+        result = replay(angle_rad, current, axis, options, stride=stride, on_block=updates)
     else:
         result, options = warm_replay(
-            angle_rad, current_a, axis, options, stride=stride, on_block=updates
+            angle_rad, current, axis, options, stride=stride, on_block=updates
         )
     ramp_mask = ramp_phases(reference_rad, T)
     stats = _replay_statistics(
@@ -976,7 +997,7 @@ def assess_segment(
         stats,
         window_p,
         angle_rad=angle_rad,
-        current_a=current_a,
+        current_a=current,
         axis=axis,
         offset_cos=offset_cos,
         cutoff_hz=batch.cutoff_hz if batch is not None else options.filter.cutoff_hz,
@@ -1003,6 +1024,9 @@ def assess_segment(
     n_upd = stats.n_updates
     warnings = [stats.late_reset_warning] if stats.late_reset_warning else []
     warnings += verdict.warnings
+    found = batch.ripple if batch is not None else None
+    if found is not None and found.like_an_unbalance and offset_model != OffsetModel.HARMONIC:
+        warnings.append(ripple_warning(found))
     if n_upd < a.min_updates and batch is not None and batch.n_fitted >= a.min_updates:
         warnings.append(
             f"the replay updated on only {n_upd} of {n_samples} samples (axis at rest, "

@@ -71,6 +71,18 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    d -7.1 %; LS +0.6 %, -1.0 %), 6.0 (seed 21) and 89 (seed 5, steps with stiction and an
    unbalance above the Coulomb friction, where sgn(v), cos(phi) and v are nearly collinear on
    the fitted samples: IV J +77 %, LS +3 %).
+7. **Position ripple** (``BatchOptions.ripple``, default on): the plain fit's residual is
+   searched for a torque periodic in the angle, a sin(n phi) + b cos(n phi) (cogging, a
+   gear's or bearing's ripple; :mod:`camplat_ident.estimation.ripple`). One that explains at
+   least ``ripple_min_share`` (20 %) of the residual, passes its F test and is not mostly in
+   the span of W (its columns' variance inflation at most 2) is fitted with W; its torque,
+   filtered as the torque is, is then taken off the torque and everything above (least
+   squares, covariance, IV) fits the rest. It is kept only when the model so fitted simulates
+   the instruments' windows better than the fit without it. On the sweep's seeds 0-99 it is
+   accepted on 31 of the 56 axes with a ripple (n within 1.5 % and the amplitude within 10 %
+   on 26) and on none of the 44 without: seed 52 J -4.3 -> +0.4 %, seed 99 +4.2 -> +0.7 %,
+   seed 5 +3.0 -> +0.2 %. A half-period candidate can stand for model error: on seed 16 one
+   55 % in W's span moved tau_c by -43 % (the span rule excludes it now).
 
 A long log costs two columns of its length, the filtered angle and torque, and two bytes a
 sample for the masks and the velocity's signs (their smoothed angle goes through the current's
@@ -103,6 +115,7 @@ from camplat_ident.analysis.fit import (
     velocity_at,
 )
 from camplat_ident.errors import OptionError
+from camplat_ident.estimation.ripple import ROWS, Ripple, fit_ripple, search
 from camplat_ident.model import PARAMETER_NAMES
 
 FloatArray = NDArray[np.float64]
@@ -115,6 +128,8 @@ TIMING_SAMPLES = 600_000  # samples on which the current's delay is fitted (the 
 # simulated samples at most on which the IV and LS models' simulation errors are compared
 # (every k-th window of the instruments', over the whole log)
 CHECK_SAMPLES = 600_000
+# simulated samples at most on which the fits with and without a position ripple are compared
+RIPPLE_CHECK_SAMPLES = 200_000
 TIMINGS = ("nearest", "fitted")
 
 
@@ -152,6 +167,15 @@ class BatchOptions:
         The IV estimate is kept only when the model it gives simulates the instruments'
         windows at most this many times worse (RMS angle error) than the LS estimate (module
         docstring, step 6). Default 1.5.
+    ripple : bool
+        Search the residual for a position ripple and, when one is found, fit with it
+        (:mod:`camplat_ident.estimation.ripple`; module docstring, step 7). Default True.
+    ripple_min_share : float
+        The ripple is accepted only when it explains at least this share of the plain fit's
+        residual sum of squares. Default 0.2.
+    ripple_false_alarm : float
+        The ripple test's false-alarm probability over all the frequencies searched.
+        Default 1e-3.
     timing : str
         The current's delay the fit uses: "nearest" (default), the nearer of 0 (sampled) and
         0.5 (held) to the fitted delay; "fitted", the fitted delay (module docstring, after
@@ -174,6 +198,9 @@ class BatchOptions:
     iv_max_std_ratio: float = 5.0
     iv_max_simulation_ratio: float = 1.5
     timing: str = "nearest"
+    ripple: bool = True
+    ripple_min_share: float = 0.2
+    ripple_false_alarm: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (
@@ -211,6 +238,12 @@ class BatchOptions:
         if not (math.isfinite(self.sign_bandwidth) and self.sign_bandwidth > 0):
             msg = f"sign_bandwidth must be > 0, got {self.sign_bandwidth!r}"
             raise OptionError(msg)
+        if not (0.0 < self.ripple_min_share < 1.0):
+            msg = f"ripple_min_share must be in (0, 1), got {self.ripple_min_share!r}"
+            raise OptionError(msg)
+        if not (0.0 < self.ripple_false_alarm < 1.0):
+            msg = f"ripple_false_alarm must be in (0, 1), got {self.ripple_false_alarm!r}"
+            raise OptionError(msg)
         if not (self.saturation_current_a > 0):
             msg = f"saturation_current_a must be > 0, got {self.saturation_current_a!r}"
             raise OptionError(msg)
@@ -231,6 +264,8 @@ class BatchEstimate:
     instruments' windows with the IV estimate over that with the LS estimate (NaN without an
     IV estimate; above ``BatchOptions.iv_max_simulation_ratio`` LS is kept).
     ``positive_share``: the share of the fitted samples moving in the positive direction.
+    ``ripple``: the position ripple found and fitted (module docstring, step 7), else None;
+    p is then the estimate from the torque with the ripple's filtered torque taken off.
     """
 
     p: FloatArray
@@ -252,6 +287,7 @@ class BatchEstimate:
     current_delay_fitted: float = math.nan
     iv_simulation_ratio: float = math.nan
     positive_share: float = math.nan
+    ripple: Ripple | None = None
 
     @property
     def held_current(self) -> bool:
@@ -286,6 +322,7 @@ class BatchEstimate:
             "iv_simulation_ratio": (
                 self.iv_simulation_ratio if math.isfinite(self.iv_simulation_ratio) else None
             ),
+            "ripple": self.ripple.summary() if self.ripple is not None else None,
             "notes": list(self.notes),
         }
 
@@ -1394,6 +1431,23 @@ def _batch_estimate(
     ls = _least_squares(fit)
     if ls is None:
         return None
+    ripple = _ripple(fit, sos, cutoff, opts) if opts.ripple else None
+    if ripple is not None:
+        kept = _with_ripple(fit, ls, ripple, km, sos, cutoff, opts)
+        if kept is None:
+            notes.append(
+                f"a position ripple of {ripple.per_rad:.4g} periods per rad (per m) explains "
+                f"{100 * ripple.residual_share:.0f} % of the residual, but the model with it "
+                "simulates the log no better: fitted without it"
+            )
+            ripple = None
+        else:
+            ls = kept
+            notes.append(
+                f"a position ripple of {ripple.per_rad:.4g} periods per rad (per m), "
+                f"{ripple.amplitude:.3g} peak, explains {100 * ripple.residual_share:.0f} % of "
+                "the residual: fitted with it (the estimate is that of the torque without it)"
+            )
     cov_ls, rel, rms, tau = _covariance(fit, _NO_INSTRUMENTS, fit.n_use, ls.p, ls.A, opts)
     p, cov, method = ls.p, cov_ls, "LS"
     sim_ratio = math.nan
@@ -1437,7 +1491,95 @@ def _batch_estimate(
         current_delay_fitted=fitted,
         iv_simulation_ratio=sim_ratio,
         positive_share=float(np.count_nonzero(fit.sgn > 0)) / max(fit.n_use, 1),
+        ripple=ripple,
     )
+
+
+def _sample_rows(fit: _Fit) -> tuple[NDArray[np.int64], FloatArray]:
+    """At most ``ROWS`` fitted samples, evenly spread (every k-th): their indices and
+    regressor rows (as :func:`regressor_row`; the fitted samples are 5 or more from the
+    ends)."""
+    every = max(1, math.ceil(fit.n_use / ROWS))
+    picked = []
+    rank = 0
+    for a in range(0, fit.use.size, FILTER_BLOCK):
+        at = np.flatnonzero(fit.use[a : a + FILTER_BLOCK])
+        picked.append(at[(-rank) % every :: every] + a)
+        rank += at.size
+    idx = np.concatenate(picked)
+    ranks = np.arange(0, fit.n_use, every)[: idx.size]
+    phi, h = fit.phi, fit.T
+    W = np.empty((idx.size, fit.n_p))
+    W[:, 0] = (phi[idx + 2] - 2.0 * phi[idx] + phi[idx - 2]) / (4.0 * h * h)
+    W[:, 1] = (phi[idx + 1] - phi[idx - 1]) / (2.0 * h)
+    W[:, 2] = fit.sgn[ranks]
+    W[:, 3] = fit.g[ranks] if fit.g.size else 1.0
+    if fit.harmonic:
+        W[:, 4] = fit.gs[ranks]
+    return idx, W
+
+
+def _ripple(fit: _Fit, sos: FloatArray, cutoff: float, opts: BatchOptions) -> Ripple | None:
+    """The position ripple in the residual of the plain fit (module docstring, step 7), or None
+    when none passes the test."""
+    idx, W = _sample_rows(fit)
+    y = fit.y[idx]
+    # the subsample's own fit, so that its residual is orthogonal to its rows
+    coef, *_ = np.linalg.lstsq(W, y, rcond=None)
+    e = y - W @ coef
+    ph = fit.phi[idx]
+    speed = float(np.sqrt(np.mean(W[:, 1] ** 2)))
+    found = search(W, e, ph, speed, cutoff, opts.ripple_false_alarm)
+    if found is None or found.share < opts.ripple_min_share:
+        return None
+    if not found.f_statistic > found.f_threshold:
+        return None
+    at = np.zeros(fit.phi.size, dtype=np.bool_)
+    at[idx] = True
+    buf = np.empty(FILTER_BLOCK)
+    columns = np.empty((idx.size, 2))
+    for i, wave in enumerate((np.sin, np.cos)):
+
+        def source(a: int, b: int, wave: Callable[..., FloatArray] = wave) -> FloatArray:
+            return wave(found.per_rad * fit.phi[a:b], out=buf[: b - a])
+
+        col = np.empty(idx.size)
+        _filtfilt_at(sos, fit.phi.size, source, at, col)
+        columns[:, i] = col
+    return fit_ripple(W, y, columns, found)
+
+
+def _with_ripple(
+    fit: _Fit,
+    ls: _LeastSquares,
+    ripple: Ripple,
+    km: float,
+    sos: FloatArray,
+    cutoff: float,
+    opts: BatchOptions,
+) -> _LeastSquares | None:
+    """The least-squares fit of ``fit.y`` with the ripple's torque, filtered as the torque is,
+    taken off (in place), when the model it gives simulates the instruments' windows (at most
+    ``RIPPLE_CHECK_SAMPLES`` samples of them) better than ``ls`` does without it (module
+    docstring, step 7); else None, with the torque added back (``fit.y`` as it was, to
+    rounding)."""
+    inst = _simulation_windows(fit, cutoff, opts)
+    inst = _checked(inst, max(1, math.ceil(inst.sims.size / RIPPLE_CHECK_SAMPLES)))
+    error = _model_error(fit, km, ls.p, inst)
+    torque = np.empty(fit.phi.size)
+    for a in range(0, torque.size, FILTER_BLOCK):
+        b = min(a + FILTER_BLOCK, torque.size)
+        torque[a:b] = ripple.torque(fit.phi[a:b])
+    torque = filtfilt_bounded(sos, torque, out=torque)
+    y = fit.y
+    y -= torque
+    found = _least_squares(fit)
+    if found is not None and error is not None:
+        error_with = _model_error(fit, km, found.p, inst)
+        if error_with is not None and error_with < error:
+            return found
+    y += torque
+    return None
 
 
 def _std_ratio(cov: FloatArray, cov_ls: FloatArray) -> float:
@@ -1506,20 +1648,12 @@ def _instrumental(
     range."""
     if not (np.all(np.isfinite(p0)) and p0[0] > 0):
         return None
-    T = fit.T
-    window_s = opts.iv_window_s or min(max(50.0 / cutoff, 0.1), 2.0)
-    window = max(20, round(window_s / T))
-    # the instruments' differences must not straddle a restart of the simulation
-    last, n_use = _iv_windows(fit.use, window)
-    lengths = last[last >= 0] + 3
-    offsets = np.zeros(lengths.size + 1, dtype=np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    inst = _Instruments(window, last, offsets, np.empty(int(offsets[-1])), n_use)
+    inst = _simulation_windows(fit, cutoff, opts)
     p = p0.copy()
     m = fit.n_p
     A = np.zeros((m, m))
     error_start = math.nan
-    every = max(1, math.ceil(inst.sims.size / CHECK_SAMPLES))
+    every = _check_every(inst)
     for _ in range(max(1, opts.iv_iterations)):
         A[:] = 0.0
         b = np.zeros(m)
@@ -1540,17 +1674,50 @@ def _instrumental(
             break
     # the result's own simulation of the same windows, into scratch (the covariance uses the
     # last instruments)
-    checked = last.copy()
-    used = np.flatnonzero(last >= 0)
-    checked[used[np.arange(used.size) % every != 0]] = -1
-    sizes = checked[checked >= 0] + 3
-    end = _Instruments(
-        window, checked, np.concatenate([[0], np.cumsum(sizes)]), np.empty(int(sizes.sum())), 0
-    )
-    if not _iv_pass(fit, km, p, end, np.zeros((m, m)), np.zeros(m), np.zeros(m)):
+    error_end = _model_error(fit, km, p, _checked(inst, every))
+    if error_end is None:
         return None
-    ratio = _simulation_error(fit.phi, end, 1) / error_start if error_start > 0 else 1.0
+    ratio = error_end / error_start if error_start > 0 else 1.0
     return p, A, inst, ratio
+
+
+def _instruments(window: int, last: NDArray[np.int64], n_use: int) -> _Instruments:
+    """Room for the simulation of the windows whose last used phase ``last`` gives."""
+    lengths = last[last >= 0] + 3
+    offsets = np.zeros(lengths.size + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    return _Instruments(window, last, offsets, np.empty(int(offsets[-1])), n_use)
+
+
+def _simulation_windows(fit: _Fit, cutoff: float, opts: BatchOptions) -> _Instruments:
+    """The instruments' windows (``BatchOptions.iv_window_s``): every window with a fitted
+    sample 3 or more from its ends, whose differences do not straddle a restart."""
+    window_s = opts.iv_window_s or min(max(50.0 / cutoff, 0.1), 2.0)
+    window = max(20, round(window_s / fit.T))
+    last, n_use = _iv_windows(fit.use, window)
+    return _instruments(window, last, n_use)
+
+
+def _check_every(inst: _Instruments) -> int:
+    """Every how many windows the simulation check reads (at most ``CHECK_SAMPLES``)."""
+    return max(1, math.ceil(inst.sims.size / CHECK_SAMPLES))
+
+
+def _checked(inst: _Instruments, every: int) -> _Instruments:
+    """Every ``every``-th of the windows ``inst`` simulates, with room of their own."""
+    checked = inst.last.copy()
+    used = np.flatnonzero(checked >= 0)
+    checked[used[np.arange(used.size) % every != 0]] = -1
+    return _instruments(inst.window, checked, 0)
+
+
+def _model_error(fit: _Fit, km: float, p: FloatArray, inst: _Instruments) -> float | None:
+    """The simulation error (:func:`_simulation_error`) of the model p over the windows of
+    ``inst``, or None when the simulation leaves the physical range."""
+    m = fit.n_p
+    if not _iv_pass(fit, km, p, inst, np.zeros((m, m)), np.zeros(m), np.zeros(m)):
+        return None
+    return _simulation_error(fit.phi, inst, 1)
 
 
 def _iv_pass(

@@ -234,6 +234,18 @@ def _segment_section(
             f"number {_num(batch['condition_number'], 3)}, {batch['n_fitted']} samples "
             "fitted.</p>"
         )
+        ripple = batch["ripple"]
+        if ripple:
+            parts.append(
+                "<p>position ripple (cogging) found in the batch fit's residual and fitted: "
+                f"{_num(ripple['amplitude'], 3)} {escape(units['tau_c'])} peak, "
+                f"{_num(ripple['per_rad'], 4)} periods per {'m' if linear else 'rad'}, "
+                f"phase {_num(ripple['phase_rad'], 3)} rad (amplitude·sin(n·angle + phase)), "
+                f"{_num(ripple['periods_over_span'], 2)} periods over the motion's span; "
+                f"it explained {_num(100 * ripple['residual_share'], 2)} % of the residual. "
+                "The estimates are of the axis without it: the replay ran on the current with "
+                "it taken off, as a cogging-compensation table on the drive would.</p>"
+            )
     fit = seg.fit
     step_unit = fit.one_step_error_unit
     if linear:

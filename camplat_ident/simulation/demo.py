@@ -33,8 +33,15 @@ def run_demo(config: str, *, duration_s: float = 60.0, seed: int = 0) -> list[st
     lines = [
         f"configuration {config}: {duration_s:g} s at 1 kHz, 16-bit encoder, "
         f"{c.n_updates} RLS updates, {c.n_gated} gated samples, {c.n_resets} resets",
-        f"the plant has a bearing torque ripple of {plant.ripple_nm:g} N m that the model leaves "
-        "out (the README's accuracy table is for a plant without it)",
+        f"the plant has a bearing torque ripple of {plant.ripple_nm:g} N m, "
+        f"{plant.ripple_per_rad:g} periods per rad, that the paper's model leaves out (the "
+        "README's accuracy table is for a plant without it); "
+        + (
+            f"the batch fit found {batch.ripple.amplitude:.2g} N m at "
+            f"{batch.ripple.per_rad:.4g} per rad and fitted it"
+            if batch is not None and batch.ripple is not None
+            else "the batch fit did not find it"
+        ),
         f"{'parameter':<16}{'truth':>12}{'replay':>12}{'error':>9}{'batch':>12}{'error':>9}",
     ]
     b = batch.p if batch is not None else [float("nan")] * 4
