@@ -10,8 +10,9 @@ reference beside it (and as the replay's starting point and trust box in ``analy
 1. **Cut-off from the data.** The angle's power spectrum (Welch) is compared with its noise
    floor (the median level of the top fifth of the band, never below the encoder's
    quantisation noise q^2/12); the cut-off is the highest frequency at which the smoothed
-   spectrum still stands ``snr`` (default 100) times above the floor, clipped to
-   [rate/1000, rate/5]. It follows the motion's bandwidth and the sensor, not a fixed 20 Hz.
+   spectrum (a sixth of an octave, at least 9 bins) still stands ``snr`` (default 100) times
+   above the floor, clipped to [rate/1000, rate/5]. It follows the motion's bandwidth and the
+   sensor, not a fixed 20 Hz.
 2. **Zero-phase filtering in parallel.** A Butterworth low-pass (order 4) forward-backward on
    the angle and on the current: for the linear terms of the model the filtered signals obey
    the model exactly, whatever the cut-off (the same filter on both sides).
@@ -123,6 +124,7 @@ BoolArray = NDArray[np.bool_]
 
 N_P = 4  # parameters of the cos and const offset models; the harmonic one has a fifth
 PSD_SEGMENT = 4096  # samples per Welch segment
+SMOOTH_BINS = 4  # the spectrum's smoothing spans at least this many bins on each side
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
 TIMING_SAMPLES = 600_000  # samples on which the current's delay is fitted (the log's head)
 # simulated samples at most on which the IV and LS models' simulation errors are compared
@@ -463,11 +465,17 @@ def choose_cutoff(
     if not floor > 0:
         return hi, 0.0
     # geometric mean over a sixth of an octave (f/1.06 .. 1.06 f), so that one line (or a tone
-    # of the quantisation of a constant-speed motion) does not decide
+    # of the quantisation of a constant-speed motion) does not decide, and over at least
+    # 2 SMOOTH_BINS + 1 bins: on a short log's coarse grid a sixth of an octave at a few Hz is
+    # two bins, and a dip between two lines of a periodic motion's spectrum ended the band
+    # (sweep seed 106, 29 s of 100 Hz steps: 4.1 Hz instead of 6.9, J +15 % instead of -2 %)
     logp = np.log(np.maximum(pxx, 1e-300))
     csum = np.concatenate([[0.0], np.cumsum(logp)])
-    lo_i = np.searchsorted(f, f / 1.06, side="left")
-    hi_i = np.searchsorted(f, f * 1.06, side="right")
+    bins = np.arange(f.size)
+    lo_i = np.minimum(np.searchsorted(f, f / 1.06, side="left"), np.maximum(bins - SMOOTH_BINS, 0))
+    hi_i = np.maximum(
+        np.searchsorted(f, f * 1.06, side="right"), np.minimum(bins + SMOOTH_BINS + 1, f.size)
+    )
     smooth = np.exp((csum[hi_i] - csum[lo_i]) / np.maximum(hi_i - lo_i, 1))
     # the first frequency, above the spectrum's peak, where it sinks to snr times the floor
     start = int(np.argmax(smooth[1:])) + 1

@@ -28,9 +28,10 @@ The search, on the fitted samples' residual e of the plain fit and their filtere
    residual's integrated correlation time, is beyond the chi-square (2 degrees of freedom)
    level of false-alarm probability ``false_alarm`` over the number of candidates tried
    (Bonferroni): F > 2 ln(M / false_alarm). The share guards against the residual's model
-   error (on the sweep's ripple-free axes the best candidate explains at most 10 %, with F up
-   to 280, since their residual is model error, not noise); the F test against short logs of
-   few correlation times.
+   error (on nine of the sweep's ripple-free axes the best candidate explained at most 10 %,
+   with F up to 280: their residual is model error, not white noise); the F test against
+   short logs of few correlation times (on white noise F stays below the level:
+   tests/test_ripple.py).
 
 :func:`fit_ripple` then fits (a, b) with the two columns filtered as the torque is, jointly
 with W. Everything in the axis's units: n is invariant to km, (a, b) scale with it.
