@@ -51,6 +51,7 @@ ROWS = 40_000  # fitted samples at most the search reads (evenly spread)
 PEAKS = 12  # periodogram maxima tested exactly
 MIN_FREE = 0.5  # share of the ripple columns the axis model must leave unexplained
 MAX_CANDIDATES = 1 << 16  # grid points at most (the FFT is 16 times as long)
+BLOCK = 1 << 16  # samples per block of a long log's compensated current
 
 
 @dataclass(frozen=True)
@@ -144,8 +145,14 @@ def compensated_current(
     current_a: FloatArray, angle_rad: FloatArray, ripple: Ripple, km_nm_per_a: float
 ) -> FloatArray:
     """The current with the ripple's torque taken off, I - tau_r(phi)/km (a new array; NaN
-    where either sample is), as a cogging-compensation table on the drive would do."""
-    return np.asarray(current_a, dtype=np.float64) - ripple.torque(angle_rad) / km_nm_per_a
+    where either sample is), as a cogging-compensation table on the drive would do. Block by
+    block: a long log's temporaries stay a block long."""
+    current = np.asarray(current_a, dtype=np.float64)
+    out = np.empty_like(current)
+    for a in range(0, current.size, BLOCK):
+        b = a + BLOCK
+        np.subtract(current[a:b], ripple.torque(angle_rad[a:b]) / km_nm_per_a, out=out[a:b])
+    return out
 
 
 def correlation_time(e: FloatArray, max_lag: int = 500) -> float:
