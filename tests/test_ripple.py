@@ -51,7 +51,7 @@ def test_the_search_finds_a_known_ripple_and_the_fit_is_exact_at_its_frequency()
     found = search(W, _residual(W, y), phi, float(np.sqrt(np.mean(v * v))), 5.0, 1e-3)
     assert found is not None
     assert found.per_rad == pytest.approx(17.0, rel=2e-3)
-    assert found.share > 0.9 and found.f_statistic > found.f_threshold
+    assert found.residual_share > 0.9 and found.f_statistic > found.f_threshold
     assert found.free_share > 0.5
     # with the true frequency and no noise the joint least squares gives (a, b) exactly
     W0, y0, _, _ = _regression(0, 17.0, 0.0)
@@ -76,7 +76,7 @@ def test_white_noise_is_no_ripple(seed: int) -> None:
     W, y, phi, v = _regression(seed, 0.0, 0.1)
     found = search(W, _residual(W, y), phi, float(np.sqrt(np.mean(v * v))), 5.0, 1e-3)
     assert found is not None
-    assert found.share < BatchOptions().ripple_min_share / 10
+    assert found.residual_share < BatchOptions().ripple_min_share / 10
     assert found.f_statistic < found.f_threshold
 
 
@@ -92,7 +92,18 @@ def test_correlation_time_of_an_ar1_sequence() -> None:
 
 
 def test_compensated_current_is_the_current_less_the_ripple_over_km() -> None:
-    ripple = Ripple(9.0, 0.02, -0.01, 0.5, 100.0, 20.0, 50)
+    ripple = Ripple(
+        per_rad=9.0,
+        residual_share=0.5,
+        f_statistic=100.0,
+        f_threshold=20.0,
+        candidates=50,
+        free_share=0.9,
+        span=1.0,
+        harmonic_free_share=0.9,
+        sin_coefficient=0.02,
+        cos_coefficient=-0.01,
+    )
     phi = np.array([0.0, 0.1, np.nan, 1.0])
     cur = np.array([1.0, np.nan, 0.5, -0.2])
     out = compensated_current(cur, phi, ripple, 0.5)

@@ -1538,7 +1538,7 @@ def _ripple(fit: _Fit, sos: FloatArray, cutoff: float, opts: BatchOptions) -> Ri
     ph = fit.phi[idx]
     speed = float(np.sqrt(np.mean(W[:, 1] ** 2)))
     found = search(W, e, ph, speed, cutoff, opts.ripple_false_alarm)
-    if found is None or found.share < opts.ripple_min_share:
+    if found is None or found.residual_share < opts.ripple_min_share:
         return None
     if not found.f_statistic > found.f_threshold:
         return None

@@ -39,6 +39,7 @@ with W. Everything in the axis's units: n is invariant to km, (a, b) scale with 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -55,13 +56,12 @@ BLOCK = 1 << 16  # samples per block of a long log's compensated current
 
 
 @dataclass(frozen=True)
-class Ripple:
-    """tau_r(phi) = a sin(n phi) + b cos(n phi) = amplitude * sin(n phi + phase_rad).
+class Candidate:
+    """The search's best frequency (module docstring, steps 1-4).
 
-    ``per_rad`` is n (rad of ripple phase per rad, or per m), ``sin_coefficient`` a and
-    ``cos_coefficient`` b (torque units), ``residual_share`` the share of the plain fit's
-    residual sum of squares it explains, ``f_statistic`` and ``f_threshold`` the test's
-    (module docstring, step 4), ``candidates`` the number of frequencies searched,
+    ``per_rad`` is n (rad of ripple phase per rad, or per m), ``residual_share`` the share
+    of the plain fit's residual sum of squares it explains, ``f_statistic`` and
+    ``f_threshold`` the test's (step 4), ``candidates`` the number of frequencies searched,
     ``free_share`` the share of its columns the axis model leaves unexplained,
     ``harmonic_free_share`` the share it leaves with the harmonic offset model's sin(phi) and
     cos(phi) added (below ``MIN_FREE`` the ripple may be an unbalance at a phase the cos or
@@ -70,15 +70,13 @@ class Ripple:
     """
 
     per_rad: float
-    sin_coefficient: float
-    cos_coefficient: float
     residual_share: float
     f_statistic: float
     f_threshold: float
     candidates: int
-    free_share: float = 1.0
-    span: float = math.inf
-    harmonic_free_share: float = 1.0
+    free_share: float
+    span: float
+    harmonic_free_share: float
 
     @property
     def periods(self) -> float:
@@ -90,6 +88,16 @@ class Ripple:
         """Its columns are mostly those of an unbalance at a phase (sin and cos of phi, with
         the axis model's): with the cos or const offset model it may be the missing term."""
         return self.harmonic_free_share < MIN_FREE
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ripple(Candidate):
+    """A fitted candidate: tau_r(phi) = a sin(n phi) + b cos(n phi) = amplitude *
+    sin(n phi + phase_rad), a = ``sin_coefficient`` and b = ``cos_coefficient`` (torque
+    units)."""
+
+    sin_coefficient: float
+    cos_coefficient: float
 
     @property
     def amplitude(self) -> float:
@@ -123,22 +131,6 @@ class Ripple:
             "free_share": self.free_share,
             "harmonic_free_share": self.harmonic_free_share,
         }
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """The search's best frequency: n, the share of the residual it explains, F, threshold,
-    candidates searched, the share of its columns W leaves unexplained, the angle's span, the
-    share W with sin(phi) and cos(phi) leaves unexplained."""
-
-    per_rad: float
-    share: float
-    f_statistic: float
-    f_threshold: float
-    candidates: int
-    free_share: float = 1.0
-    span: float = math.inf
-    harmonic_free_share: float = 1.0
 
 
 def compensated_current(
@@ -282,14 +274,7 @@ def fit_ripple(
         return None
     coef = coef / scale
     return Ripple(
-        per_rad=candidate.per_rad,
+        **dataclasses.asdict(candidate),
         sin_coefficient=float(coef[-2]),
         cos_coefficient=float(coef[-1]),
-        residual_share=candidate.share,
-        f_statistic=candidate.f_statistic,
-        f_threshold=candidate.f_threshold,
-        candidates=candidate.candidates,
-        free_share=candidate.free_share,
-        span=candidate.span,
-        harmonic_free_share=candidate.harmonic_free_share,
     )
