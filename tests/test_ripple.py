@@ -2,7 +2,7 @@
 
 A regression with a known ripple (closed form: with the true n the fit is exact to rounding),
 white noise without one (no false alarm), and logs of the independent sweep generator
-(benchmarks/axis_sweep.py): seed 99 (a ripple of 3.5 % of tau_c, 9 periods per rad, that the
+(benchmarks/axis_sweep.py): seed 99 (a ripple of 3.5 % of tau_c, sin(9 phi), that the
 axis model took into J: +4.2 %) and seed 1 (none).
 """
 

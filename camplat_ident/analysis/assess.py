@@ -904,7 +904,7 @@ def _identify(
 def ripple_warning(ripple: Ripple) -> str:
     """The warning for a ripple whose columns are mostly an unbalance at a phase's."""
     return (
-        f"the batch fit found a position ripple of {ripple.per_rad:.3g} periods per rad "
+        f"the batch fit found a position ripple sin(n phi), n = {ripple.per_rad:.3g} per rad "
         f"({ripple.periods:.2g} over the motion's span), but it is mostly what an unbalance "
         "at a phase, tau_v*sin(phi), would add: if the axis has one, analyze with "
         "--offset-model harmonic (or --no-ripple to fit without the ripple)"

@@ -468,7 +468,7 @@ def choose_cutoff(
     # of the quantisation of a constant-speed motion) does not decide, and over at least
     # 2 SMOOTH_BINS + 1 bins: on a short log's coarse grid a sixth of an octave at a few Hz is
     # two bins, and a dip between two lines of a periodic motion's spectrum ended the band
-    # (sweep seed 106, 29 s of 100 Hz steps: 4.1 Hz instead of 6.9, J +15 % instead of -2 %)
+    # (sweep seed 106, 29 s of 100 Hz steps: 4.1 Hz instead of 6.9, J +15 % instead of +3.3 %)
     logp = np.log(np.maximum(pxx, 1e-300))
     csum = np.concatenate([[0.0], np.cumsum(logp)])
     bins = np.arange(f.size)
@@ -1444,7 +1444,7 @@ def _batch_estimate(
         kept = _with_ripple(fit, ls, ripple, km, sos, cutoff, opts)
         if kept is None:
             notes.append(
-                f"a position ripple of {ripple.per_rad:.4g} periods per rad (per m) explains "
+                f"a position ripple sin(n phi), n = {ripple.per_rad:.4g} per rad (or m), explains "
                 f"{100 * ripple.residual_share:.0f} % of the residual, but the model with it "
                 "simulates the log no better: fitted without it"
             )
@@ -1452,7 +1452,7 @@ def _batch_estimate(
         else:
             ls = kept
             notes.append(
-                f"a position ripple of {ripple.per_rad:.4g} periods per rad (per m), "
+                f"a position ripple sin(n phi), n = {ripple.per_rad:.4g} per rad (or m), "
                 f"{ripple.amplitude:.3g} peak, explains {100 * ripple.residual_share:.0f} % of "
                 "the residual: fitted with it (the estimate is that of the torque without it)"
             )

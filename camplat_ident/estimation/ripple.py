@@ -3,7 +3,7 @@
 A motor's cogging, a gear's or bearing's once-per-tooth torque, is a torque periodic in the
 angle that the axis model (J, d, tau_c, tau_u) has no column for. Where the motion sweeps it
 at low speed it is not filtered out, and least squares lets the columns it correlates with take
-it: on the sweep's seed 52 (a ripple of 3.9 % of tau_c, 9 periods per rad, over 0.52 rad of
+it: on the sweep's seed 52 (a ripple of 3.9 % of tau_c, sin(9 phi), over 0.52 rad of
 motion) J -13.5 %, on seed 99 +2.9 %; with the ripple's two columns J -4.0 % and +0.5 %.
 
 The search, on the fitted samples' residual e of the plain fit and their filtered angle phi

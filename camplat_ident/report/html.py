@@ -239,7 +239,8 @@ def _segment_section(
             parts.append(
                 "<p>position ripple (cogging) found in the batch fit's residual and fitted: "
                 f"{_num(ripple['amplitude'], 3)} {escape(units['tau_c'])} peak, "
-                f"{_num(ripple['per_rad'], 4)} periods per {'m' if linear else 'rad'}, "
+                f"n = {_num(ripple['per_rad'], 4)} "
+                f"({'rad of ripple phase per m' if linear else 'periods per turn'}), "
                 f"phase {_num(ripple['phase_rad'], 3)} rad (amplitude·sin(n·angle + phase)), "
                 f"{_num(ripple['periods_over_span'], 2)} periods over the motion's span; "
                 f"it explained {_num(100 * ripple['residual_share'], 2)} % of the residual. "

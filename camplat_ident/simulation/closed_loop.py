@@ -72,7 +72,7 @@ class TruePlant:
     ripple_nm : float
         Amplitude of tau_r*sin(n_r*phi) (N m). Default 0.
     ripple_per_rad : float
-        n_r, ripple periods per radian. Default 20.
+        n_r, rad of ripple phase per rad of angle (n_r periods per turn). Default 20.
     """
 
     params: PlantParams
