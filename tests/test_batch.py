@@ -165,6 +165,25 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     np.testing.assert_allclose(p1, p0, rtol=1e-11)
 
 
+def test_the_spectrum_of_a_long_log_is_that_of_its_pieces() -> None:
+    """Beyond max_samples the spectrum is scipy's of the spread pieces, one frame each, and no
+    frame sees the jump from one piece to the next: a slow ramp with white noise keeps its
+    noise floor (a frame across two pieces of a ramp saw a step, and the floor rose)."""
+    rng = np.random.default_rng(5)
+    n, seg, fs = 400_000, 1024, 1000.0
+    t = np.arange(n) / fs
+    angle = 0.05 * t + rng.normal(0.0, 1e-4, n)  # 0.05 rad/s and white noise
+    f, pxx = bt._welch(angle, fs, seg, 40 * seg)
+    pieces = np.linspace(0, n - seg, 40).astype(np.int64)
+    x = np.concatenate([angle[p : p + seg] for p in pieces])
+    f0, p0 = signal.welch(x, fs=fs, nperseg=seg, noverlap=0, detrend="linear")
+    np.testing.assert_array_equal(f, f0)
+    # to rounding: the detrending takes a line of up to 1e5 times the noise off each frame
+    np.testing.assert_allclose(pxx, p0, rtol=1e-8)
+    white = 2.0 * 1e-4**2 / fs  # the noise's one-sided level
+    assert np.median(pxx[f > 0.8 * f[-1]]) == pytest.approx(white, rel=0.1)
+
+
 def test_weak_instruments_keep_least_squares() -> None:
     """An IV std above iv_max_std_ratio times the LS one keeps the LS estimate, with a note;
     the guard at its loosest (inf) keeps the IV."""

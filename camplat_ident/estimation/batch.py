@@ -413,18 +413,23 @@ def _add_power(spec: NDArray[np.complex128], acc: FloatArray) -> None:
 def _welch(
     angle: FloatArray, fs: float, seg: int, max_samples: int
 ) -> tuple[FloatArray, FloatArray]:
-    """``signal.welch(x, fs, nperseg=seg, detrend="linear")`` (Hann window, half overlap) of
-    x = at most ``max_samples`` samples of ``angle``: whole segments of ``seg`` samples evenly
-    spread over it, end to end. A few segments at a time (scipy holds every segment's
-    spectrum and detrends them one by one); the same estimate to rounding."""
+    """``signal.welch(angle, fs, nperseg=seg, detrend="linear")`` (Hann window, half
+    overlap), or for a log longer than ``max_samples``, of whole segments of ``seg`` samples
+    evenly spread over it, each its own frame (``noverlap=0`` of them end to end: a frame
+    that straddled two pieces would see the jump between them, whose broadband power raised
+    the noise floor and so the rest speed of a one-hour log 70-fold, 0.27 rad/s, and its
+    5 deg/s ramps were left out as rests: d +20 %, tau_c -21 %). A few segments at a time
+    (scipy holds every segment's spectrum and detrends them one by one); the same estimate to
+    rounding."""
     n = angle.size
     if n > max_samples:
         pieces = np.linspace(0, n - seg, max_samples // seg).astype(np.int64)
         total = pieces.size * seg
+        noverlap = 0
     else:
         pieces = np.zeros(0, dtype=np.int64)
         total = n
-    noverlap = seg // 2
+        noverlap = seg // 2
     hop = seg - noverlap
     n_frames = (total - noverlap) // hop
     win = signal.get_window("hann", seg)
