@@ -13,7 +13,7 @@ sampled timing they made the residual prefer gave J -10 %, d -10 %). Seed 77 (a 
 into its current limit thousands of times, 12-bit) had no batch fit (the saturated samples'
 margins left too few) and, with the replay's gate taking none of its samples, no bounds for
 tau_c and tau_u (the direction test read the replay's updates only).
-The replay itself is checked on eight axes it used to miss (one harmonic, one with ripple).
+The replay itself is checked on nine axes it used to miss (one harmonic, one with ripple).
 """
 
 from __future__ import annotations
@@ -51,9 +51,9 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     assert result.sample_time_s == pytest.approx(1.0 / case.rate_hz, rel=1e-4)
 
 
-@pytest.mark.parametrize("seed", [9, 31, 7, 10, 0, 35, 52, 106])
+@pytest.mark.parametrize("seed", [9, 31, 7, 10, 0, 35, 52, 106, 133])
 def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
-    """The replayed pipeline itself within the targets on eight axes it missed.
+    """The replayed pipeline itself within the targets on nine axes it missed.
 
     Seeds 9 (tuning; the paper's profile at 500 Hz) and 31 (held out; 100 Hz steps): torque
     mostly Coulomb friction, where J ran to twice the truth (the trust box's edge) while the
@@ -75,7 +75,9 @@ def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
     of the step transients' regressors (J -9.3 %); the batch fit now finds it and the replay
     runs on the current without it. Seed 106 (29 s of 100 Hz steps): the cut-off's spectrum,
     smoothed over two bins of its coarse grid, ended at a dip between the steps' lines (4.1
-    Hz instead of 6.9: J +13.9 %)."""
+    Hz instead of 6.9: J +13.9 %). Seed 133 (1 kHz steps, stamp jitter): a sample misplaced
+    by its stamp fired the reset detector 14 s in, and the RLS after it ended at J +6.4 %;
+    started from the batch fit the replay runs without it (one segment is one axis)."""
     case = axis_sweep.draw_case(seed)
     log = tmp_path / f"axis-{seed}.mcap"
     axis_sweep.write_mcap(case, log)

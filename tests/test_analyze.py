@@ -685,3 +685,6 @@ def test_batch_start_takes_the_unit_information_prior() -> None:
     paper = EstimatorOptions(rls=RlsOptions(form=RegressionForm.PAPER))
     started = batch_start(paper, batch(1.0), ASSESSMENT, 1e-3, 0.1)
     assert started is not None and started.rls.p0_diag is None
+    # one segment is one axis: no covariance modification and no reset detector
+    assert started.rls.q == 0.0 and not started.reset.enabled
+    assert EstimatorOptions().reset.enabled  # the online object keeps it

@@ -463,7 +463,13 @@ def batch_start(
     whose excitation changes over time (a chirp) was judged by its end: on a harmonic sweep
     axis (seed 35) least squares of any quarter of the offered rows gave J +16 .. +46 %, of
     all of them +1.5 %, the replay with q = 1e-7 J +8 % and tau_u +16 %, with q = 0 +1.6 %
-    and -0.3 %. Jumps are still caught by the reset detector (15)-(16).
+    and -0.3 %. For the same reason the reset detector (15)-(16) is off: a segment is one
+    axis (segmentation splits a continuous log at parameter changes, and the batch fit and the
+    assessment take it as one), so a reset there is a false alarm, and after one the q = 0
+    RLS is least squares of the rows since, with the trust box's pull of its first rows: on
+    sweep seed 133 one sample misplaced by its stamp's jitter fired it 14 s into the log, J
+    went to the box's edges and ended +6.4 % (+0.1 % before the glitch and without the
+    reset). The online object and the simulator's controller keep it.
 
     The initial covariance of the reduced forms is the unit-information prior
     (:func:`unit_information_p0`) instead of p0*I in theta^2 (a camera platform's constant,
@@ -522,6 +528,7 @@ def batch_start(
         bounds=bounds,
         filter=dataclasses.replace(options.filter, cutoff_hz=batch.cutoff_hz),
         gate=gate,
+        reset=dataclasses.replace(options.reset, enabled=False),
     )
 
 
