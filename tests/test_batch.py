@@ -347,3 +347,23 @@ def test_delay_kernel_interpolates_and_half_a_sample_is_the_hold() -> None:
         bt.batch_estimate(x.repeat(50), x.repeat(50), T, KM, current_delay=-0.1)
     with pytest.raises(OptionError):
         bt.BatchOptions(timing="free")
+
+
+def test_every_kth_instrument_window_counts_its_samples() -> None:
+    """On a long log the IV uses every k-th window (IV_SAMPLES): the count of the samples its
+    instruments are used at is that of those windows (3 or more from their ends), the count
+    _iv_windows gives when k is 1."""
+    rng = np.random.default_rng(2)
+    use = rng.random(10_007) < 0.6
+    window = 97
+    last, n_use = bt._iv_windows(use, window)
+    inst = bt._instruments(window, last, n_use)
+    assert bt._checked(inst, 1, use).n_use == n_use
+    kept = bt._checked(inst, 3, use)
+    brute = sum(
+        int(use[k])
+        for k in range(use.size)
+        if kept.last[k // window] >= 0 and 3 <= k % window < window - 3
+    )
+    assert kept.n_use == brute
+    assert np.count_nonzero(kept.last >= 0) == -(-np.count_nonzero(last >= 0) // 3)

@@ -57,7 +57,9 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    regressors computed from the model's own simulation, restarted from the filtered measured
    state every window and driven by the logged current (noise-free angles, so the noise in the
    measured acceleration, which biases plain LS towards a smaller inertia, is uncorrelated with
-   them). Iterated from the LS estimate (at most ``iv_iterations``, fewer once a step moves no
+   them; on a log whose windows hold more than ``IV_SAMPLES`` samples, every k-th window:
+   the one-hour log's batch fit 5.1 -> 3.1 s, J +0.066 -> +0.055 %, its std doubled from
+   0.005 %). Iterated from the LS estimate (at most ``iv_iterations``, fewer once a step moves no
    parameter by 1e-3); kept only when its solves succeed, its simulation stays physical, the
    model it gives simulates the instruments' windows at most ``iv_max_simulation_ratio`` (1.5)
    times worse than the LS estimate's (RMS angle error; on a long log every k-th window, at
@@ -130,6 +132,8 @@ TIMING_SAMPLES = 600_000  # samples on which the current's delay is fitted (the 
 # simulated samples at most on which the IV and LS models' simulation errors are compared
 # (every k-th window of the instruments', over the whole log)
 CHECK_SAMPLES = 600_000
+# simulated samples at most the IV's instruments span (every k-th window of a longer log)
+IV_SAMPLES = 1_200_000
 # simulated samples at most on which the fits with and without a position ripple are compared
 RIPPLE_CHECK_SAMPLES = 200_000
 TIMINGS = ("nearest", "fitted")
@@ -1662,6 +1666,8 @@ def _instrumental(
     if not (np.all(np.isfinite(p0)) and p0[0] > 0):
         return None
     inst = _simulation_windows(fit, cutoff, opts)
+    if inst.sims.size > IV_SAMPLES:  # a long log: every k-th window
+        inst = _checked(inst, math.ceil(inst.sims.size / IV_SAMPLES), fit.use)
     p = p0.copy()
     m = fit.n_p
     A = np.zeros((m, m))
@@ -1716,12 +1722,18 @@ def _check_every(inst: _Instruments) -> int:
     return max(1, math.ceil(inst.sims.size / CHECK_SAMPLES))
 
 
-def _checked(inst: _Instruments, every: int) -> _Instruments:
-    """Every ``every``-th of the windows ``inst`` simulates, with room of their own."""
+def _checked(inst: _Instruments, every: int, use: BoolArray | None = None) -> _Instruments:
+    """Every ``every``-th of the windows ``inst`` simulates, with room of their own; with
+    ``use``, the count of the samples their instruments are used at (else 0)."""
     checked = inst.last.copy()
     used = np.flatnonzero(checked >= 0)
     checked[used[np.arange(used.size) % every != 0]] = -1
-    return _instruments(inst.window, checked, 0)
+    n_use = 0
+    if use is not None:
+        w = inst.window
+        for i in np.flatnonzero(checked >= 0).tolist():
+            n_use += int(np.count_nonzero(use[i * w + 3 : min((i + 1) * w, use.size + 3) - 3]))
+    return _instruments(inst.window, checked, n_use)
 
 
 def _model_error(fit: _Fit, km: float, p: FloatArray, inst: _Instruments) -> float | None:
