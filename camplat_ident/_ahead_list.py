@@ -105,6 +105,11 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_normal_equations",
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[:, ::1], float64[::1], float64[::1]",
     ),
+    (
+        "camplat_ident.estimation.batch",
+        "_rows_at",
+        "float64[::1], float64[::1], float64[::1], float64[::1], int64[::1], int64[::1], float64, float64[:, ::1]",
+    ),
     ("camplat_ident.estimation.batch", "_iv_windows", "bool[::1], int64"),
     (
         "camplat_ident.simulation.plant",

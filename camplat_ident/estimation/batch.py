@@ -1512,10 +1512,28 @@ def _batch_estimate(
     )
 
 
+@jit
+def _rows_at(
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
+    gs: FloatArray,
+    idx: NDArray[np.int64],
+    ranks: NDArray[np.int64],
+    h: float,
+    W: FloatArray,
+) -> None:
+    """W[i] = the regressor row (:func:`regressor_row`) of sample idx[i], the ranks[i]-th
+    fitted one."""
+    w = np.zeros(W.shape[1])
+    for i in range(idx.shape[0]):
+        regressor_row(phi, sgn, g, gs, ranks[i], idx[i], h, w)
+        W[i, :] = w
+
+
 def _sample_rows(fit: _Fit) -> tuple[NDArray[np.int64], FloatArray]:
     """At most ``ROWS`` fitted samples, evenly spread (every k-th): their indices and
-    regressor rows (as :func:`regressor_row`; the fitted samples are 5 or more from the
-    ends)."""
+    regressor rows."""
     every = max(1, math.ceil(fit.n_use / ROWS))
     picked = []
     rank = 0
@@ -1525,14 +1543,8 @@ def _sample_rows(fit: _Fit) -> tuple[NDArray[np.int64], FloatArray]:
         rank += at.size
     idx = np.concatenate(picked)
     ranks = np.arange(0, fit.n_use, every)[: idx.size]
-    phi, h = fit.phi, fit.T
     W = np.empty((idx.size, fit.n_p))
-    W[:, 0] = (phi[idx + 2] - 2.0 * phi[idx] + phi[idx - 2]) / (4.0 * h * h)
-    W[:, 1] = (phi[idx + 1] - phi[idx - 1]) / (2.0 * h)
-    W[:, 2] = fit.sgn[ranks]
-    W[:, 3] = fit.g[ranks] if fit.g.size else 1.0
-    if fit.harmonic:
-        W[:, 4] = fit.gs[ranks]
+    _rows_at(fit.phi, fit.sgn, fit.g, fit.gs, idx, ranks, fit.T, W)
     return idx, W
 
 
@@ -1581,12 +1593,9 @@ def _with_ripple(
     docstring, step 7); else None, with the torque added back (``fit.y`` as it was, to
     rounding)."""
     inst = _simulation_windows(fit, cutoff, opts)
-    inst = _checked(inst, max(1, math.ceil(inst.sims.size / RIPPLE_CHECK_SAMPLES)))
+    inst = _checked(inst, _every(inst, RIPPLE_CHECK_SAMPLES))
     error = _model_error(fit, km, ls.p, inst)
-    torque = np.empty(fit.phi.size)
-    for a in range(0, torque.size, FILTER_BLOCK):
-        b = min(a + FILTER_BLOCK, torque.size)
-        torque[a:b] = ripple.torque(fit.phi[a:b])
+    torque = ripple.torque(fit.phi)
     torque = filtfilt_bounded(sos, torque, out=torque)
     y = fit.y
     y -= torque
@@ -1667,12 +1676,12 @@ def _instrumental(
         return None
     inst = _simulation_windows(fit, cutoff, opts)
     if inst.sims.size > IV_SAMPLES:  # a long log: every k-th window
-        inst = _checked(inst, math.ceil(inst.sims.size / IV_SAMPLES), fit.use)
+        inst = _checked(inst, _every(inst, IV_SAMPLES), fit.use)
     p = p0.copy()
     m = fit.n_p
     A = np.zeros((m, m))
     error_start = math.nan
-    every = _check_every(inst)
+    every = _every(inst, CHECK_SAMPLES)
     for _ in range(max(1, opts.iv_iterations)):
         A[:] = 0.0
         b = np.zeros(m)
@@ -1717,9 +1726,11 @@ def _simulation_windows(fit: _Fit, cutoff: float, opts: BatchOptions) -> _Instru
     return _instruments(window, last, n_use)
 
 
-def _check_every(inst: _Instruments) -> int:
-    """Every how many windows the simulation check reads (at most ``CHECK_SAMPLES``)."""
-    return max(1, math.ceil(inst.sims.size / CHECK_SAMPLES))
+def _every(inst: _Instruments, samples: int) -> int:
+    """Every how many of its windows to read so that at most about ``samples`` simulated
+    samples are (the checks' ``CHECK_SAMPLES`` and ``RIPPLE_CHECK_SAMPLES``, the IV's
+    ``IV_SAMPLES``)."""
+    return max(1, math.ceil(inst.sims.size / samples))
 
 
 def _checked(inst: _Instruments, every: int, use: BoolArray | None = None) -> _Instruments:

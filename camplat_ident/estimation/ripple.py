@@ -52,7 +52,7 @@ ROWS = 40_000  # fitted samples at most the search reads (evenly spread)
 PEAKS = 12  # periodogram maxima tested exactly
 MIN_FREE = 0.5  # share of the ripple columns the axis model must leave unexplained
 MAX_CANDIDATES = 1 << 16  # grid points at most (the FFT is 16 times as long)
-BLOCK = 1 << 16  # samples per block of a long log's compensated current
+BLOCK = 1 << 16  # samples per block of a long log's ripple torque
 
 
 @dataclass(frozen=True)
@@ -110,9 +110,14 @@ class Ripple(Candidate):
         return math.atan2(self.cos_coefficient, self.sin_coefficient)
 
     def torque(self, phi: FloatArray) -> FloatArray:
-        """tau_r at the angles ``phi``."""
-        x = self.per_rad * np.asarray(phi, dtype=np.float64)
-        return self.sin_coefficient * np.sin(x) + self.cos_coefficient * np.cos(x)
+        """tau_r at the angles ``phi`` (a new array), block by block: a long log's
+        temporaries stay a block long."""
+        phi = np.asarray(phi, dtype=np.float64)
+        out = np.empty(phi.shape)
+        for a in range(0, phi.size, BLOCK):
+            x = self.per_rad * phi[a : a + BLOCK]
+            out[a : a + BLOCK] = self.sin_coefficient * np.sin(x) + self.cos_coefficient * np.cos(x)
+        return out
 
     def summary(self) -> dict[str, float | int]:
         """JSON-ready entry (summary.json ``segments[].batch.ripple``)."""
@@ -137,13 +142,10 @@ def compensated_current(
     current_a: FloatArray, angle_rad: FloatArray, ripple: Ripple, km_nm_per_a: float
 ) -> FloatArray:
     """The current with the ripple's torque taken off, I - tau_r(phi)/km (a new array; NaN
-    where either sample is), as a cogging-compensation table on the drive would do. Block by
-    block: a long log's temporaries stay a block long."""
-    current = np.asarray(current_a, dtype=np.float64)
-    out = np.empty_like(current)
-    for a in range(0, current.size, BLOCK):
-        b = a + BLOCK
-        np.subtract(current[a:b], ripple.torque(angle_rad[a:b]) / km_nm_per_a, out=out[a:b])
+    where either sample is), as a cogging-compensation table on the drive would do."""
+    out = ripple.torque(angle_rad)
+    out /= -km_nm_per_a
+    out += np.asarray(current_a, dtype=np.float64)
     return out
 
 
