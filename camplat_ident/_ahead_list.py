@@ -91,12 +91,6 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
     ),
     (
         "camplat_ident.estimation.batch",
-        "_delay_gram",
-        "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[:, ::1]",
-    ),
-    ("camplat_ident.estimation.batch", "_hold", "float64[::1]"),
-    (
-        "camplat_ident.estimation.batch",
         "_accumulate",
         "float64[::1], float64[::1], float64, float64[:, ::1], float64[::1], float64[::1]",
     ),
@@ -105,6 +99,17 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_normal_equations",
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[:, ::1], float64[::1], float64[::1]",
     ),
+    (
+        "camplat_ident.estimation.batch",
+        "_seen_reversals",
+        "float64[::1], bool[::1], float32[::1], float64, float64, bool[::1]",
+    ),
+    (
+        "camplat_ident.estimation.batch",
+        "_delay_gram",
+        "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[:, ::1]",
+    ),
+    ("camplat_ident.estimation.batch", "_hold", "float64[::1]"),
     (
         "camplat_ident.estimation.batch",
         "_rows_at",

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 from scipy import signal
+from scipy.ndimage import maximum_filter1d
 
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
@@ -78,8 +79,19 @@ def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
     v = np.gradient(phi, T)
     sgn = filtfilt_bounded(sos, np.sign(np.gradient(smooth, T)))
     g = filtfilt_bounded(sos, np.cos(phi))
-    W = np.column_stack([np.gradient(v, T), v, sgn, g])[use]
-    expected = np.linalg.lstsq(W, y[use], rcond=None)[0]
+    W = np.column_stack([np.gradient(v, T), v, sgn, g])
+    expected = np.linalg.lstsq(W[use], y[use], rcond=None)[0]
+    # the unseen reversals (module docstring, step 4): |v| > km u / J, u the largest
+    # |x - LP x| within the reversal margin, x the current's integral; refitted with each J
+    margin = bt._margins(cutoff, T, bt.BatchOptions())[0]
+    x = np.cumsum(current) * T
+    u = maximum_filter1d(np.abs(x - filtfilt_bounded(sos, x)), 2 * margin + 1)
+    for _ in range(bt.UNSEEN_ITERATIONS):
+        seen = use & (np.abs(v) > (KM / expected[0]) * u.astype(np.float32).astype(np.float64))
+        if seen.sum() == use.sum():
+            break
+        use = seen
+        expected = np.linalg.lstsq(W[use], y[use], rcond=None)[0]
     est = bt.batch_estimate(angle, current, T, KM, held_current=True)
     assert est is not None
     np.testing.assert_allclose(est.p_ls, expected, rtol=1e-9)
@@ -367,3 +379,38 @@ def test_every_kth_instrument_window_counts_its_samples() -> None:
     )
     assert kept.n_use == brute
     assert np.count_nonzero(kept.last >= 0) == -(-np.count_nonzero(last >= 0) // 3)
+
+
+def test_unseen_reversals_of_a_chattering_axis_are_left_out() -> None:
+    """Sweep seed 208 (the independent generator's plant and controller, benchmarks/
+    axis_sweep.py): a 12-bit encoder at 1 kHz and a stiff controller make the current chatter
+    at about 150 reversals a second, between the encoder's counts; the filtered angle's speed
+    keeps one sign over them and the Coulomb column is wrong there (J -68 %, tau_c -42 % with
+    them fitted). Left out where km u / J reaches the filtered speed (module docstring,
+    step 4): within 2 % of the generator's parameters."""
+    from benchmarks import axis_sweep
+    from benchmarks.bench_accuracy import relative_errors
+
+    case = axis_sweep.draw_case(208)
+    sim = axis_sweep.simulate_case(case)
+    q = case.encoder_step
+    angle = np.round(sim["true_angle"] / q) * q
+    noise = np.random.default_rng(0).normal(0.0, case.current_noise_a, angle.size)
+    current = sim["true_current_a"] + noise
+    period = 1.0 / case.rate_hz
+    errors = {}
+    for on in (True, False):
+        est = bt.batch_estimate(
+            angle,
+            current,
+            period,
+            case.km,
+            True,
+            bt.BatchOptions(unseen_reversals=on),
+            held_current=True,
+        )
+        assert est is not None
+        assert (est.unseen_reversal_samples > 0) == on
+        errors[on] = relative_errors(est.summary()["estimate"], case.truth())
+    assert all(abs(e) < 0.02 for e in errors[True].values()), errors[True]
+    assert errors[False]["J"] < -0.3 and errors[False]["tau_c"] < -0.3, errors[False]

@@ -34,6 +34,22 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    note): a current clipped at its limit is what the drive was asked for, so they are left out
    only for caution. Sweep seed 77 (a chirp driven into its current limit 3595 times in 96 s,
    cut-off 1.7 Hz: margins of 586 samples) had no batch fit; with them: J +0.1 %, d -0.1 %.
+   **Unseen reversals** (``BatchOptions.unseen_reversals``, default on). A stiff controller
+   on a coarse encoder makes the current chatter (a limit cycle), and the axis reverses at a
+   hundred Hz or more between the encoder's counts: the filtered angle's speed keeps one sign
+   there and the Coulomb column is wrong on every sample of it. Above the cut-off the torque
+   balance is J dv/dt ~ km I, so the speed the filtered angle does not see at k is at most
+   km u_k / J, u_k the largest |x - LP x| within a reversal margin of k (x the integral of
+   the current, LP the fit's low-pass). Samples whose filtered speed is not above that are
+   left out, and the fit is made again with the new J (at most ``UNSEEN_ITERATIONS`` times;
+   the masks are nested, so an unchanged count is the fixed point; J <= 0 leaves the fit as
+   it is); the delay's fit on the log's head does the same in amperes. Friction and the
+   current's noise only make u larger (more left out). On the sweep, 12-bit 1 kHz axes
+   reversing 60-160 times a second: seed 208 J -72 -> -0.8 %, tau_c -41 -> -0.2 %; seed 216
+   J -82 -> +1.6 %; seed 199 J -28 -> -1.1 %; seed 96 J -18.4 -> -4.4 %; with the
+   generator's true velocity's sign held over +-10 samples as the mask instead (an oracle),
+   seed 208 gives J -0.6 %. Where no sample is left out the fit is the
+   same to the bit (on the sample log, 23 and 25 samples of 10 000 are left out).
 5. **Least squares** km*I_f = W p with W = (acc, v, sgn(v), g(phi)), columns scaled to unit RMS
    for the condition number. The covariance is the sandwich (W'W)^-1 (sum_b s_b s_b') (W'W)^-1
    over contiguous blocks b of the fitted samples, s_b = W_b' e_b: the residual's correlation
@@ -125,6 +141,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 N_P = 4  # parameters of the cos and const offset models; the harmonic one has a fifth
+MIN_FITTED = max(50, 10 * N_P)  # fewer fitted samples: no estimate
 PSD_SEGMENT = 4096  # samples per Welch segment
 SMOOTH_BINS = 4  # the spectrum's smoothing spans at least this many bins on each side
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
@@ -137,6 +154,7 @@ IV_SAMPLES = 1_200_000
 # simulated samples at most on which the fits with and without a position ripple are compared
 RIPPLE_CHECK_SAMPLES = 200_000
 TIMINGS = ("nearest", "fitted")
+UNSEEN_ITERATIONS = 3  # refits with the mask of unseen reversals (module docstring, step 4)
 
 
 @dataclass(frozen=True)
@@ -189,6 +207,9 @@ class BatchOptions:
     sign_bandwidth : float
         Corner of the filter sgn(v) is taken through, times the cut-off (module docstring,
         step 3). Default 4.
+    unseen_reversals : bool
+        Leave out the samples where the current's torque above the cut-off can reverse the
+        motion unseen by the filtered angle (module docstring, step 4). Default True.
     """
 
     cutoff_hz: float | None = None
@@ -201,6 +222,7 @@ class BatchOptions:
     iv_iterations: int = 3
     saturation_current_a: float = math.inf
     sign_bandwidth: float = 4.0
+    unseen_reversals: bool = True
     iv_max_std_ratio: float = 5.0
     iv_max_simulation_ratio: float = 1.5
     timing: str = "nearest"
@@ -272,6 +294,9 @@ class BatchEstimate:
     ``positive_share``: the share of the fitted samples moving in the positive direction.
     ``ripple``: the position ripple found and fitted (module docstring, step 7), else None;
     p is then the estimate from the torque with the ripple's filtered torque taken off.
+    ``unseen_reversal_samples``: the samples left out because the current's torque above the
+    cut-off can reverse the motion there unseen by the filtered angle (module docstring,
+    step 4).
     """
 
     p: FloatArray
@@ -294,6 +319,7 @@ class BatchEstimate:
     iv_simulation_ratio: float = math.nan
     positive_share: float = math.nan
     ripple: Ripple | None = None
+    unseen_reversal_samples: int = 0
 
     @property
     def held_current(self) -> bool:
@@ -329,6 +355,7 @@ class BatchEstimate:
                 self.iv_simulation_ratio if math.isfinite(self.iv_simulation_ratio) else None
             ),
             "ripple": self.ripple.summary() if self.ripple is not None else None,
+            "unseen_reversal_samples": self.unseen_reversal_samples,
             "notes": list(self.notes),
         }
 
@@ -1110,8 +1137,23 @@ def _filter_angle(
     margin, edge = _margins(cutoff, T, opts)
     use = np.empty(n, dtype=np.bool_)
     n_use = _mask(phi, valid, T, rest, margin, edge, use)
-    if n_use < max(50, 10 * N_P):
+    if n_use < MIN_FITTED:
         return None
+    return (phi, use, n_use, *_columns(phi, use, n_use, sos, offset_cos, motion, harmonic))
+
+
+def _columns(
+    phi: FloatArray,
+    use: BoolArray,
+    n_use: int,
+    sos: FloatArray,
+    offset_cos: bool,
+    motion: NDArray[np.int8],
+    harmonic: bool,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """sgn(v), g and (``harmonic``) sin of the filtered angle ``phi`` through the low-pass,
+    at the samples ``use`` only, in order: (sgn, g, gs) as :class:`_Fit` holds them."""
+    n = phi.size
     buf = np.empty(FILTER_BLOCK)
 
     def signs(a: int, b: int) -> FloatArray:
@@ -1135,7 +1177,69 @@ def _filter_angle(
     if harmonic:
         gs = np.empty(n_use)
         _filtfilt_at(sos, n, sines, use, gs)
-    return phi, use, n_use, sgn, g, gs
+    return sgn, g, gs
+
+
+def _unseen_speed(cur: FloatArray, sos: FloatArray, T: float, margin: int) -> NDArray[np.float32]:
+    """u_k (A s): the largest |x - LP x| within ``margin`` samples of k, where x is the
+    integral of the current ``cur`` (gap-filled, amperes) and LP the fit's low-pass; km u_k / J
+    is the largest speed the filtered angle does not see there (module docstring, step 4)."""
+    from scipy.ndimage import maximum_filter1d
+
+    x = np.cumsum(cur)
+    x *= T
+    x -= filtfilt_bounded(sos, x)
+    np.abs(x, out=x)
+    return np.asarray(maximum_filter1d(x, 2 * margin + 1, output=np.float32))
+
+
+@jit
+def _seen_reversals(
+    phi: FloatArray,
+    use: BoolArray,
+    unseen: NDArray[np.float32],
+    h: float,
+    scale: float,
+    out: BoolArray,
+) -> int:
+    """out[k] = use[k] and |v_k| > scale * unseen[k], v the central difference of the filtered
+    angle ``phi``. Returns the count."""
+    count = 0
+    for k in range(phi.shape[0]):
+        u = use[k] and abs(velocity_at(phi, k, h)) > scale * unseen[k]
+        out[k] = u
+        count += u
+    return count
+
+
+def _without_unseen_reversals(
+    fit: _Fit,
+    ls: _LeastSquares,
+    unseen: NDArray[np.float32],
+    km: float,
+    sos: FloatArray,
+    motion: NDArray[np.int8],
+) -> tuple[_Fit, _LeastSquares]:
+    """The fit without the samples where km * unseen / J, J the fit's inertia, is at least
+    the filtered angle's speed (module docstring, step 4): refitted up to
+    ``UNSEEN_ITERATIONS`` times with each new J (the masks are nested: a fit whose count does
+    not change is the fixed point). Kept as it is where J <= 0 or too few samples remain."""
+    base = fit.use
+    use = np.empty_like(base)
+    for _ in range(UNSEEN_ITERATIONS):
+        J = float(ls.p[0])
+        if not (J > 0.0 and math.isfinite(J)):
+            break
+        n_use = _seen_reversals(fit.phi, base, unseen, fit.T, km / J, use)
+        if n_use == fit.n_use or n_use < MIN_FITTED:
+            break
+        sgn, g, gs = _columns(fit.phi, use, n_use, sos, fit.offset_cos, motion, fit.harmonic)
+        trial = replace(fit, use=use.copy(), n_use=n_use, sgn=sgn, g=g, gs=gs)
+        trial_ls = _least_squares(trial)
+        if trial_ls is None:
+            break
+        fit, ls = trial, trial_ls
+    return fit, ls
 
 
 def _filter_torque(cur: FloatArray, sos: FloatArray, km: float, delay: float) -> FloatArray:
@@ -1384,6 +1488,9 @@ def _batch_estimate(
     sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")
     motion = motion_signs(phi, sign_filter(cutoff, T, opts.sign_bandwidth), T, scratch=cur)
     _fill_gaps(c, cur)
+    unseen = (
+        _unseen_speed(cur, sos, T, _margins(cutoff, T, opts)[0]) if opts.unseen_reversals else None
+    )
     # velocity noise of the filtered angle: sqrt(int_0^fc (2 pi f)^2 floor df); rest below 5x
     v_noise = 2.0 * math.pi * math.sqrt(floor * cutoff**3 / 3.0)
     rest = max(5.0 * v_noise, 1e-12)
@@ -1416,6 +1523,11 @@ def _batch_estimate(
                 head[5],
                 harmonic,
             )
+            head_ls = _least_squares(trial)
+            if head_ls is not None and unseen is not None:  # in amperes: km = 1
+                trial, _ = _without_unseen_reversals(
+                    trial, head_ls, unseen[:m], 1.0, sos, motion[:m]
+                )
             found = fit_delay(trial)
             fitted = math.nan if found is None else found
             del y, trial
@@ -1427,7 +1539,7 @@ def _batch_estimate(
         else:
             delay = 0.5 if fitted >= 0.25 else 0.0
     angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, motion, harmonic)
-    del valid, motion
+    del valid
     if angle_fit is None:
         return None
     phi_f, use, n_use, sgn, g, gs = angle_fit
@@ -1448,6 +1560,17 @@ def _batch_estimate(
     ls = _least_squares(fit)
     if ls is None:
         return None
+    n_seen = fit.n_use
+    if unseen is not None:
+        fit, ls = _without_unseen_reversals(fit, ls, unseen, km, sos, motion)
+    del unseen, motion
+    unseen_count = n_seen - fit.n_use
+    if unseen_count:
+        notes.append(
+            f"{unseen_count} samples left out where the current's torque above the cut-off can "
+            "reverse the motion unseen by the filtered angle (chatter, a limit cycle: the "
+            "sign of the velocity is not known there)"
+        )
     ripple = _ripple(fit, sos, cutoff, opts) if opts.ripple else None
     if ripple is not None:
         kept = _with_ripple(fit, ls, ripple, km, sos, cutoff, opts)
@@ -1509,6 +1632,7 @@ def _batch_estimate(
         iv_simulation_ratio=sim_ratio,
         positive_share=float(np.count_nonzero(fit.sgn > 0)) / max(fit.n_use, 1),
         ripple=ripple,
+        unseen_reversal_samples=unseen_count,
     )
 
 
