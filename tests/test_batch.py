@@ -414,3 +414,26 @@ def test_unseen_reversals_of_a_chattering_axis_are_left_out() -> None:
         errors[on] = relative_errors(est.summary()["estimate"], case.truth())
     assert all(abs(e) < 0.02 for e in errors[True].values()), errors[True]
     assert errors[False]["J"] < -0.3 and errors[False]["tau_c"] < -0.3, errors[False]
+
+
+def test_lost_messages_one_at_a_time_are_interpolated_where_their_margins_leave_too_few() -> None:
+    """Sweep seed 204 (the independent generator): 2 % of the messages of a 2 kHz chirp are
+    lost one at a time; at its 7.8 Hz cut-off the margin around each is 256 samples and
+    nothing is left to fit. Interpolated, with a note: within 3 % of the generator's
+    parameters (tau_v of its harmonic offset 3.0 %)."""
+    from benchmarks import axis_sweep
+    from benchmarks.bench_accuracy import relative_errors
+
+    case = axis_sweep.draw_case(204)
+    sim = axis_sweep.simulate_case(case)
+    n = sim["true_angle"].size
+    angle = np.full(n, np.nan)
+    current = np.full(n, np.nan)
+    angle[sim["sample_index"]] = sim["angle"]
+    current[sim["sample_index"]] = sim["current_a"]
+    assert 0.015 < np.isnan(angle).mean() < 0.025
+    est = bt.batch_estimate(angle, current, 1.0 / case.rate_hz, case.km, harmonic=True)
+    assert est is not None
+    assert any("missing one at a time" in note for note in est.notes)
+    errors = relative_errors(est.summary()["estimate"], case.truth())
+    assert all(abs(e) < 0.035 for e in errors.values()), errors

@@ -288,3 +288,34 @@ def test_a_log_without_motion_is_one_trimmed_rest() -> None:
     splits = find_splits(angle, rng.normal(0.0, 3e-3, 5000), 1e-3, 0.1)
     assert len(splits) == 1 and splits[0].rest == (0, 5000)
     assert segment_ranges(5000, splits) == []
+
+
+def test_a_slow_chirp_of_a_coarse_encoder_is_one_segment() -> None:
+    """Sweep seed 168 (the independent generator, benchmarks/axis_sweep.py): a 0.04-0.22 Hz
+    chirp of 92 s on a 12-bit encoder at 100 Hz, driven all along by a current that
+    saw-tooths by 5 A at every encoder count (a quantisation limit cycle). Window by window
+    its slow phases are still (2 quanta in 50 ms) and the sawtooth's mean is within the
+    inflated "noise" of zero: 17 s (330 quanta of motion) were a leading rest and two more
+    rests followed. With those rests gone, its 0.78 Hz cut-off gives score groups of 32 s, one
+    per 10 s side, whose sandwich variance is 0: three changes at 10^6 sigma. The truth is one
+    configuration without a rest."""
+    from benchmarks import axis_sweep
+
+    case = axis_sweep.draw_case(168)
+    sim = axis_sweep.simulate_case(case)
+    q = case.encoder_step
+    angle = np.round(sim["true_angle"] / q) * q
+    noise = np.random.default_rng(0).normal(0.0, case.current_noise_a, angle.size)
+    assert find_splits(angle, sim["true_current_a"] + noise, 1.0 / case.rate_hz, case.km) == []
+
+
+def test_flat_runs_cut_a_creep_and_keep_a_dither() -> None:
+    """A run is cut where its level leaves a band of tol; a dither within it stays whole."""
+    from camplat_ident.analysis.segmentation import _flat_runs
+
+    creep = np.arange(10.0)  # one unit a sample: pieces of two samples in a band of 1
+    s, e = _flat_runs(creep, np.array([0]), np.array([10]), 1.0)
+    assert s.tolist() == [0, 2, 4, 6, 8] and e.tolist() == [2, 4, 6, 8, 10]
+    dither = np.tile([0.0, 1.0], 50)
+    s, e = _flat_runs(dither, np.array([0, 60]), np.array([40, 100]), 1.0)
+    assert s.tolist() == [0, 60] and e.tolist() == [40, 100]

@@ -14,7 +14,11 @@ Rest periods
    the angle spans at most ``still_quanta`` encoder quanta (the quantum q from
    :func:`~camplat_ident.estimation.batch.encoder_quantum`; a brake-held axis has a constant
    angle, a position loop holding a stop dithers by a quantum or two). Exact sliding-window
-   range with monotone deques: O(n).
+   range with monotone deques: O(n). A still run is also flat as a whole: it is cut where
+   the angle's mean over ``min_still_s`` leaves a band of ``still_quanta`` quanta. A slow
+   creep (3.5 deg/s on a 12-bit encoder at 2 quanta per 50 ms) is still window by window,
+   but it moves: sweep seed 168, a 0.04-0.22 Hz chirp of such an axis, had 17 s of it taken
+   as a leading rest (an angle span of 330 quanta) and two more rests inside the chirp.
 2. **Drive off.** The current's noise sigma is measured in the log itself: the median absolute
    first difference of km*i over the still samples / (0.6745 sqrt 2) (white noise: the
    differences' MAD; a held current's constant part cancels), never below the current's own
@@ -91,7 +95,11 @@ configuration with different motion give different J or d.
   determined on both sides are compared: their variance inflation (diagonal of the side's
   per-sample inverse information over that of the whole stretch) at most ``max_inflation``
   (10, the usual limit): on 10 s of constant-speed ramps, d and tau_c are collinear and their
-  estimates are set by the few samples where the model is worst. While some candidate
+  estimates are set by the few samples where the model is worst. Nor is anything compared
+  when a side has no more score groups than columns (a low cut-off's long groups): its
+  sandwich is singular (the scores sum to zero at the side's own estimate; one group gives a
+  variance of 0; seed 168's 0.78 Hz cut-off, 32 s groups, confirmed false changes at 10^6 sigma).
+  While some candidate
   fails, the failing one with the least scan statistic is dropped and its neighbours are
   tested again against their new segments; the survivors are refined to the sample (RSS
   over the two blocks either side, with sample-level prefix sums; a change inside a pause,
@@ -338,6 +346,38 @@ def _still_mask(angle: FloatArray, tol: float, min_len: int) -> BoolArray:
     return out
 
 
+@jit
+def _flat_runs(
+    level: FloatArray, starts: IntArray, ends: IntArray, tol: float
+) -> tuple[IntArray, IntArray]:
+    """The runs [starts[i], ends[i]) cut into pieces over each of which ``level`` spans at
+    most ``tol`` (greedily from each run's start: a piece ends before the first sample that
+    would widen its span beyond ``tol``)."""
+    out_s = np.empty(level.shape[0] + 1, dtype=np.int64)
+    out_e = np.empty(level.shape[0] + 1, dtype=np.int64)
+    m = 0
+    for i in range(starts.shape[0]):
+        a = starts[i]
+        lo = level[a]
+        hi = level[a]
+        for k in range(starts[i], ends[i]):
+            x = level[k]
+            if max(hi, x) - min(lo, x) > tol:
+                out_s[m] = a
+                out_e[m] = k
+                m += 1
+                a = k
+                lo = x
+                hi = x
+            else:
+                lo = min(lo, x)
+                hi = max(hi, x)
+        out_s[m] = a
+        out_e[m] = ends[i]
+        m += 1
+    return out_s[:m].copy(), out_e[:m].copy()
+
+
 def _runs(mask: BoolArray) -> tuple[IntArray, IntArray]:
     """[start, end) of the runs of True."""
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
@@ -441,8 +481,12 @@ def _find_rests(
     n = angle.size
     scale = max(float(np.max(np.abs(angle))), 1.0)
     tol = opts.still_quanta * q * (1.0 + 1e-9) + 1e-15 * scale
-    still = _still_mask(angle, tol, max(2, round(opts.min_still_s * fs)))
-    s_st, e_st = _runs(still)
+    min_len = max(2, round(opts.min_still_s * fs))
+    still = _still_mask(angle, tol, min_len)
+    # a still run is flat as a whole: a slow creep is still window by window (2 quanta in
+    # min_still_s) but moves; its runs are cut where the angle's mean over min_still_s
+    # leaves a band of tol (module docstring, rest periods 1)
+    s_st, e_st = _flat_runs(_moving_mean(angle, min_len), *_runs(still), tol)
     # the current's noise where the axis is still (drive off, or a held stop)
     dt = np.abs(np.diff(torque))
     floor_sigma = encoder_quantum(torque) / math.sqrt(12.0)
@@ -858,6 +902,10 @@ def _test(st: _Stretch, s: int, b: int, e: int, opts: SplitOptions) -> _Test:
     margin = (np.abs(p_left - p_right) - rel * ref) / np.maximum(std, 1e-300)
     inflation = np.maximum(_inflation(st, s, b), _inflation(st, b, e))[k]
     determined = inflation <= opts.max_inflation
+    # a side with no more score groups than columns has a singular sandwich (its scores sum
+    # to zero at its own estimate: one group gives a variance of 0), so nothing is tested
+    if min(ml - pl.size, mr - pr.size) < 1:
+        determined[:] = False
     margin[~determined] = -math.inf
     return _Test(p_left, p_right, std, margin, needed, dof, wald, (ml, mr))
 

@@ -34,6 +34,11 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    note): a current clipped at its limit is what the drive was asked for, so they are left out
    only for caution. Sweep seed 77 (a chirp driven into its current limit 3595 times in 96 s,
    cut-off 1.7 Hz: margins of 586 samples) had no batch fit; with them: J +0.1 %, d -0.1 %.
+   So with samples missing one at a time (lost messages): where their margins leave too few,
+   they are interpolated and fitted (with a note). Seed 204 (2 % of the messages of a 2 kHz
+   chirp lost, cut-off 7.8 Hz: margins of 256 samples around each) had no batch fit; with
+   them J +0.3 %, tau_v +3.0 %. Fitted always, they moved seeds 5, 96 and 216 beyond the
+   targets (the current of a chattering axis cannot be interpolated), so only then.
    **Unseen reversals** (``BatchOptions.unseen_reversals``, default on). A stiff controller
    on a coarse encoder makes the current chatter (a limit cycle), and the axis reverses at a
    hundred Hz or more between the encoder's counts: the filtered angle's speed keeps one sign
@@ -116,7 +121,6 @@ Everything is in the axis's own units: a linear axis (m, N, kg) works the same w
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -1422,27 +1426,56 @@ def batch_estimate(
         offset inseparable). When that is so only because of the samples at or above
         ``BatchOptions.saturation_current_a`` and their margins, the fit is made with them
         (a note says so): a current clipped at its limit is what the drive was asked for.
+        When it is so because of the margins around samples missing one at a time (lost
+        messages), the fit is made with those linearly interpolated (a note says so).
     """
     opts = options or BatchOptions()
-    estimate = functools.partial(
-        _batch_estimate,
-        angle,
-        current,
-        sample_time_s,
-        km,
-        offset_cos,
-        held_current,
-        harmonic,
-        quantum,
-        current_delay,
+
+    def estimate(a: FloatArray, c: FloatArray, o: BatchOptions) -> BatchEstimate | None:
+        return _batch_estimate(
+            a,
+            c,
+            sample_time_s,
+            km,
+            offset_cos,
+            held_current,
+            harmonic,
+            quantum,
+            current_delay,
+            o,
+        )
+
+    result = _with_saturated(estimate, angle, current, opts)
+    if result is not None:
+        return result
+    filled = _single_gaps_filled(angle, current)
+    if filled is None:
+        return None
+    result = _with_saturated(estimate, filled[0], filled[1], opts)
+    if result is None:
+        return None
+    note = (
+        f"too few samples to fit with margins around the {filled[2]} samples missing one at a "
+        "time (lost messages); fitted with them linearly interpolated"
     )
-    result = estimate(opts)
+    return replace(result, notes=(*result.notes, note))
+
+
+def _with_saturated(
+    estimate: Callable[[FloatArray, FloatArray, BatchOptions], BatchEstimate | None],
+    angle: FloatArray,
+    current: FloatArray,
+    opts: BatchOptions,
+) -> BatchEstimate | None:
+    """``estimate(angle, current, opts)``, or, when that is None only because of the
+    saturated samples and their margins, the fit with them (and a note)."""
+    result = estimate(angle, current, opts)
     if result is not None or not math.isfinite(opts.saturation_current_a):
         return result
     c = np.asarray(current, dtype=np.float64)
     if not np.any(np.abs(c[np.isfinite(c)]) >= opts.saturation_current_a):
         return None
-    result = estimate(replace(opts, saturation_current_a=math.inf))
+    result = estimate(angle, current, replace(opts, saturation_current_a=math.inf))
     if result is None:
         return None
     note = (
@@ -1450,6 +1483,25 @@ def batch_estimate(
         f"{opts.saturation_current_a:.4g} A (saturated) and their margins; fitted with them"
     )
     return replace(result, notes=(*result.notes, note))
+
+
+def _single_gaps_filled(
+    angle: FloatArray, current: FloatArray
+) -> tuple[FloatArray, FloatArray, int] | None:
+    """Copies of ``angle`` and ``current`` in which each sample missing (non-finite in either)
+    between two complete samples is the mean of its neighbours, and the count of them; None
+    when there is none."""
+    a = np.array(angle, dtype=np.float64)
+    c = np.array(current, dtype=np.float64)
+    bad = ~(np.isfinite(a) & np.isfinite(c))
+    single = np.zeros_like(bad)
+    single[1:-1] = bad[1:-1] & ~bad[:-2] & ~bad[2:]
+    k = np.flatnonzero(single)
+    if not k.size:
+        return None
+    a[k] = 0.5 * (a[k - 1] + a[k + 1])
+    c[k] = 0.5 * (c[k - 1] + c[k + 1])
+    return a, c, int(k.size)
 
 
 def _batch_estimate(
