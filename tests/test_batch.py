@@ -91,7 +91,10 @@ def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
         if seen.sum() == use.sum():
             break
         use = seen
+        J = expected[0]
         expected = np.linalg.lstsq(W[use], y[use], rcond=None)[0]
+        if abs(expected[0] - J) <= bt.UNSEEN_TOLERANCE * J:
+            break
     est = bt.batch_estimate(angle, current, T, KM, held_current=True)
     assert est is not None
     np.testing.assert_allclose(est.p_ls, expected, rtol=1e-9)

@@ -46,9 +46,11 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    balance is J dv/dt ~ km I, so the speed the filtered angle does not see at k is at most
    km u_k / J, u_k the largest |x - LP x| within a reversal margin of k (x the integral of
    the current, LP the fit's low-pass). Samples whose filtered speed is not above that are
-   left out, and the fit is made again with the new J (at most ``UNSEEN_ITERATIONS`` times;
-   the masks are nested, so an unchanged count is the fixed point; J <= 0 leaves the fit as
-   it is); the delay's fit on the log's head does the same in amperes. Friction and the
+   left out, and the fit is made again with the new J (at most ``UNSEEN_ITERATIONS`` times,
+   until the samples left are the last fit's, the masks being nested, or J moved by at most
+   ``UNSEEN_TOLERANCE``, 0.1 %, of itself: on the one-hour log the next refit moved J by
+   3e-7 of itself and cost 0.25 s; J <= 0 leaves the fit as it is); the delay's fit on the
+   log's head does the same in amperes. Friction and the
    current's noise only make u larger (more left out). On the sweep, 12-bit 1 kHz axes
    reversing 60-160 times a second: seed 208 J -72 -> -0.8 %, tau_c -41 -> -0.2 %; seed 216
    J -82 -> +1.6 %; seed 199 J -28 -> -1.1 %; seed 96 J -18.4 -> -4.4 %; with the
@@ -159,6 +161,7 @@ IV_SAMPLES = 1_200_000
 RIPPLE_CHECK_SAMPLES = 200_000
 TIMINGS = ("nearest", "fitted")
 UNSEEN_ITERATIONS = 3  # refits with the mask of unseen reversals (module docstring, step 4)
+UNSEEN_TOLERANCE = 1e-3  # ... until J moves by less than this share of itself
 
 
 @dataclass(frozen=True)
@@ -1217,32 +1220,38 @@ def _seen_reversals(
 
 
 def _without_unseen_reversals(
-    fit: _Fit,
-    ls: _LeastSquares,
-    unseen: NDArray[np.float32],
-    km: float,
-    sos: FloatArray,
-    motion: NDArray[np.int8],
+    fit: _Fit, ls: _LeastSquares, unseen: NDArray[np.float32], km: float
 ) -> tuple[_Fit, _LeastSquares]:
     """The fit without the samples where km * unseen / J, J the fit's inertia, is at least
-    the filtered angle's speed (module docstring, step 4): refitted up to
-    ``UNSEEN_ITERATIONS`` times with each new J (the masks are nested: a fit whose count does
-    not change is the fixed point). Kept as it is where J <= 0 or too few samples remain."""
-    base = fit.use
-    use = np.empty_like(base)
+    the filtered angle's speed (module docstring, step 4): refitted with each new J until the
+    samples left are those of the last fit (the masks are nested) or J moved by at most
+    ``UNSEEN_TOLERANCE`` of itself, at most ``UNSEEN_ITERATIONS`` times. The columns of the
+    samples left are those of ``fit`` (a subset of its samples). Kept as it is where J <= 0
+    or too few samples remain."""
+    base = fit
+    use = np.empty_like(base.use)
     for _ in range(UNSEEN_ITERATIONS):
         J = float(ls.p[0])
         if not (J > 0.0 and math.isfinite(J)):
             break
-        n_use = _seen_reversals(fit.phi, base, unseen, fit.T, km / J, use)
+        n_use = _seen_reversals(base.phi, base.use, unseen, base.T, km / J, use)
         if n_use == fit.n_use or n_use < MIN_FITTED:
             break
-        sgn, g, gs = _columns(fit.phi, use, n_use, sos, fit.offset_cos, motion, fit.harmonic)
-        trial = replace(fit, use=use.copy(), n_use=n_use, sgn=sgn, g=g, gs=gs)
+        keep = use[base.use]
+        trial = replace(
+            base,
+            use=use.copy(),
+            n_use=n_use,
+            sgn=base.sgn[keep],
+            g=base.g[keep] if base.g.size else base.g,
+            gs=base.gs[keep] if base.gs.size else base.gs,
+        )
         trial_ls = _least_squares(trial)
         if trial_ls is None:
             break
         fit, ls = trial, trial_ls
+        if abs(float(ls.p[0]) - J) <= UNSEEN_TOLERANCE * J:
+            break
     return fit, ls
 
 
@@ -1577,9 +1586,7 @@ def _batch_estimate(
             )
             head_ls = _least_squares(trial)
             if head_ls is not None and unseen is not None:  # in amperes: km = 1
-                trial, _ = _without_unseen_reversals(
-                    trial, head_ls, unseen[:m], 1.0, sos, motion[:m]
-                )
+                trial, _ = _without_unseen_reversals(trial, head_ls, unseen[:m], 1.0)
             found = fit_delay(trial)
             fitted = math.nan if found is None else found
             del y, trial
@@ -1591,7 +1598,7 @@ def _batch_estimate(
         else:
             delay = 0.5 if fitted >= 0.25 else 0.0
     angle_fit = _filter_angle(phi, valid, sos, offset_cos, T, cutoff, rest, opts, motion, harmonic)
-    del valid
+    del valid, motion
     if angle_fit is None:
         return None
     phi_f, use, n_use, sgn, g, gs = angle_fit
@@ -1614,8 +1621,8 @@ def _batch_estimate(
         return None
     n_seen = fit.n_use
     if unseen is not None:
-        fit, ls = _without_unseen_reversals(fit, ls, unseen, km, sos, motion)
-    del unseen, motion
+        fit, ls = _without_unseen_reversals(fit, ls, unseen, km)
+    del unseen
     unseen_count = n_seen - fit.n_use
     if unseen_count:
         notes.append(
