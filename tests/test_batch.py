@@ -440,3 +440,19 @@ def test_lost_messages_one_at_a_time_are_interpolated_where_their_margins_leave_
     assert any("missing one at a time" in note for note in est.notes)
     errors = relative_errors(est.summary()["estimate"], case.truth())
     assert all(abs(e) < 0.035 for e in errors.values()), errors
+
+
+@pytest.mark.parametrize("margin", [3, 57, 70_000])
+def test_unseen_speed_is_the_whole_signals_maximum_filter(margin: int) -> None:
+    """batch._unseen_speed's block-wise maximum (bounded memory on a long log) against
+    scipy's maximum filter of the whole high-passed current integral."""
+    from scipy.ndimage import maximum_filter1d
+
+    from camplat_ident.analysis.fit import filtfilt_bounded
+
+    current = np.random.default_rng(1).normal(size=200_000)
+    sos = signal.butter(4, 20.0, fs=1000.0, output="sos")
+    x = np.cumsum(current) * 1e-3
+    expected = maximum_filter1d(np.abs(x - filtfilt_bounded(sos, x)), 2 * margin + 1)
+    got = bt._unseen_speed(current, sos, 1e-3, margin)
+    np.testing.assert_array_equal(got, expected.astype(np.float32))

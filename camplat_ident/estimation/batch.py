@@ -1197,7 +1197,14 @@ def _unseen_speed(cur: FloatArray, sos: FloatArray, T: float, margin: int) -> ND
     x *= T
     x -= filtfilt_bounded(sos, x)
     np.abs(x, out=x)
-    return np.asarray(maximum_filter1d(x, 2 * margin + 1, output=np.float32))
+    # block by block with the window's overlap (the whole signal's maximum filter to the bit;
+    # on the whole, scipy's line buffers cost two float64 copies of a long log)
+    out = np.empty(x.size, dtype=np.float32)
+    for a in range(0, x.size, FILTER_BLOCK):
+        b = min(a + FILTER_BLOCK, x.size)
+        lo, hi = max(0, a - margin), min(x.size, b + margin)
+        out[a:b] = maximum_filter1d(x[lo:hi], 2 * margin + 1)[a - lo : b - lo]
+    return out
 
 
 @jit
@@ -1615,7 +1622,7 @@ def _batch_estimate(
         gs,
         harmonic,
     )
-    del cur
+    del cur, phi_f, use, sgn, g, gs  # the fit holds them (the unseen reversals' refit may not)
     ls = _least_squares(fit)
     if ls is None:
         return None
