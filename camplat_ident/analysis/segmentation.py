@@ -347,15 +347,18 @@ def _still_mask(angle: FloatArray, tol: float, min_len: int) -> BoolArray:
 
 
 @jit
-def _flat_runs(
-    level: FloatArray, starts: IntArray, ends: IntArray, tol: float
-) -> tuple[IntArray, IntArray]:
-    """The runs [starts[i], ends[i]) cut into pieces over each of which ``level`` spans at
-    most ``tol`` (greedily from each run's start: a piece ends before the first sample that
-    would widen its span beyond ``tol``)."""
-    out_s = np.empty(level.shape[0] + 1, dtype=np.int64)
-    out_e = np.empty(level.shape[0] + 1, dtype=np.int64)
+def _flat_cuts(
+    level: FloatArray,
+    starts: IntArray,
+    ends: IntArray,
+    tol: float,
+    out_s: IntArray,
+    out_e: IntArray,
+) -> int:
+    """The pieces of :func:`_flat_runs` written into out_s, out_e (given empty arrays, only
+    counted). Returns the count."""
     m = 0
+    write = out_s.shape[0] > 0
     for i in range(starts.shape[0]):
         a = starts[i]
         lo = level[a]
@@ -363,8 +366,9 @@ def _flat_runs(
         for k in range(starts[i], ends[i]):
             x = level[k]
             if max(hi, x) - min(lo, x) > tol:
-                out_s[m] = a
-                out_e[m] = k
+                if write:
+                    out_s[m] = a
+                    out_e[m] = k
                 m += 1
                 a = k
                 lo = x
@@ -372,10 +376,25 @@ def _flat_runs(
             else:
                 lo = min(lo, x)
                 hi = max(hi, x)
-        out_s[m] = a
-        out_e[m] = ends[i]
+        if write:
+            out_s[m] = a
+            out_e[m] = ends[i]
         m += 1
-    return out_s[:m].copy(), out_e[:m].copy()
+    return m
+
+
+def _flat_runs(
+    level: FloatArray, starts: IntArray, ends: IntArray, tol: float
+) -> tuple[IntArray, IntArray]:
+    """The runs [starts[i], ends[i]) cut into pieces over each of which ``level`` spans at
+    most ``tol`` (greedily from each run's start: a piece ends before the first sample that
+    would widen its span beyond ``tol``)."""
+    empty = np.zeros(0, dtype=np.int64)
+    m = _flat_cuts(level, starts, ends, tol, empty, empty)
+    out_s = np.empty(m, dtype=np.int64)
+    out_e = np.empty(m, dtype=np.int64)
+    _flat_cuts(level, starts, ends, tol, out_s, out_e)
+    return out_s, out_e
 
 
 def _runs(mask: BoolArray) -> tuple[IntArray, IntArray]:

@@ -40,9 +40,9 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    them J +0.3 %, tau_v +3.0 %. Fitted always, they moved seeds 5, 96 and 216 beyond the
    targets (the current of a chattering axis cannot be interpolated), so only then.
    **Unseen reversals** (``BatchOptions.unseen_reversals``, default on). A stiff controller
-   on a coarse encoder makes the current chatter (a limit cycle), and the axis reverses at a
-   hundred Hz or more between the encoder's counts: the filtered angle's speed keeps one sign
-   there and the Coulomb column is wrong on every sample of it. Above the cut-off the torque
+   on a coarse encoder makes the current chatter (a limit cycle), and the axis reverses
+   25-160 times a second between the encoder's counts: the filtered angle's speed keeps one
+   sign there and the Coulomb column is wrong on every sample of it. Above the cut-off the torque
    balance is J dv/dt ~ km I, so the speed the filtered angle does not see at k is at most
    km u_k / J, u_k the largest |x - LP x| within a reversal margin of k (x the integral of
    the current, LP the fit's low-pass). Samples whose filtered speed is not above that are
@@ -56,7 +56,7 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    J -82 -> +1.6 %; seed 199 J -28 -> -1.1 %; seed 96 J -18.4 -> -4.4 %; with the
    generator's true velocity's sign held over +-10 samples as the mask instead (an oracle),
    seed 208 gives J -0.6 %. Where no sample is left out the fit is the
-   same to the bit (on the sample log, 23 and 25 samples of 10 000 are left out).
+   same to the bit (on the sample log, 23 and 25 of about 10 000 fitted samples are left out).
 5. **Least squares** km*I_f = W p with W = (acc, v, sgn(v), g(phi)), columns scaled to unit RMS
    for the condition number. The covariance is the sandwich (W'W)^-1 (sum_b s_b s_b') (W'W)^-1
    over contiguous blocks b of the fitted samples, s_b = W_b' e_b: the residual's correlation
