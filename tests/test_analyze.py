@@ -688,3 +688,28 @@ def test_batch_start_takes_the_unit_information_prior() -> None:
     # one segment is one axis: no covariance modification and no reset detector
     assert started.rls.q == 0.0 and not started.reset.enabled
     assert EstimatorOptions().reset.enabled  # the online object keeps it
+
+
+def test_an_unphysical_batch_fit_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A batch fit with J <= 0 (sweep seed 146: J -182 % at a 7.9 Hz cut-off) is no reference:
+    it is reported in a warning, the segment has no batch entry, and neither the replay's start
+    nor the configuration's estimate is taken from it."""
+    import dataclasses
+
+    import camplat_ident.analysis.assess as assess
+
+    real = assess.batch_estimate
+
+    def negative_inertia(*args: object, **kwargs: object) -> object:
+        est = real(*args, **kwargs)  # type: ignore[arg-type]
+        assert est is not None
+        p = est.p.copy()
+        p[0] = -p[0]
+        return dataclasses.replace(est, p=p)
+
+    monkeypatch.setattr(assess, "batch_estimate", negative_inertia)
+    result = analyze_logs([SAMPLE], AnalyzeOptions())
+    for seg, config in zip(result.segments, result.configurations, strict=True):
+        assert seg.batch is None
+        assert any("not physical" in w for w in seg.warnings)
+        assert seg.estimate["J"] > 0 and config.estimate["J"] > 0

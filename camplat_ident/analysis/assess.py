@@ -968,6 +968,16 @@ def assess_segment(
         harmonic=offset_model == OffsetModel.HARMONIC,
         quantum=quantum,
     )
+    unphysical = ""
+    if batch is not None and not (np.all(np.isfinite(batch.p)) and batch.p[0] > 0):
+        # a negative inertia is no reference: not the replay's start, nor the configuration's
+        # estimate, nor the bounds' information (sweep seed 146: J -182 % at a 7.9 Hz cut-off)
+        unphysical = (
+            f"the batch fit gave J = {batch.p[0]:.4g}, which is not physical: it is not used "
+            "(no batch reference for this segment; the replay starts from the options' "
+            "initial guess)"
+        )
+        batch = None
     # the replay and the fit measures see the current with the batch fit's ripple taken off
     # (a cogging-compensation table); the cold start is the platform's, without it
     current = current_a
@@ -1030,6 +1040,8 @@ def assess_segment(
     )
     n_upd = stats.n_updates
     warnings = [stats.late_reset_warning] if stats.late_reset_warning else []
+    if unphysical:
+        warnings.append(unphysical)
     warnings += verdict.warnings
     found = batch.ripple if batch is not None else None
     if found is not None and found.like_an_unbalance and offset_model != OffsetModel.HARMONIC:
