@@ -84,7 +84,7 @@ def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
     # the unseen reversals (module docstring, step 4): |v| > km u / J, u the largest
     # |x - LP x| within the reversal margin, x the current's integral; refitted with each J
     margin = bt._margins(cutoff, T, bt.BatchOptions())[0]
-    x = np.cumsum(current) * T
+    x = np.cumsum(current - np.mean(current)) * T
     u = maximum_filter1d(np.abs(x - filtfilt_bounded(sos, x)), 2 * margin + 1)
     for _ in range(bt.UNSEEN_ITERATIONS):
         seen = use & (np.abs(v) > (KM / expected[0]) * u.astype(np.float32).astype(np.float64))
@@ -422,7 +422,7 @@ def test_unseen_reversals_of_a_chattering_axis_are_left_out() -> None:
 def test_lost_messages_one_at_a_time_are_interpolated_where_their_margins_leave_too_few() -> None:
     """Sweep seed 204 (the independent generator): 2 % of the messages of a 2 kHz chirp are
     lost one at a time; at its 7.8 Hz cut-off the margin around each is 256 samples and
-    nothing is left to fit. Interpolated, with a note: within 3 % of the generator's
+    nothing is left to fit. Interpolated, with a note: within 3.5 % of the generator's
     parameters (tau_v of its harmonic offset 3.0 %)."""
     from benchmarks import axis_sweep
     from benchmarks.bench_accuracy import relative_errors
@@ -445,14 +445,15 @@ def test_lost_messages_one_at_a_time_are_interpolated_where_their_margins_leave_
 @pytest.mark.parametrize("margin", [3, 57, 70_000])
 def test_unseen_speed_is_the_whole_signals_maximum_filter(margin: int) -> None:
     """batch._unseen_speed's block-wise maximum (bounded memory on a long log) against
-    scipy's maximum filter of the whole high-passed current integral."""
+    scipy's maximum filter of the whole high-passed integral of the current about its
+    mean."""
     from scipy.ndimage import maximum_filter1d
 
     from camplat_ident.analysis.fit import filtfilt_bounded
 
     current = np.random.default_rng(1).normal(size=200_000)
     sos = signal.butter(4, 20.0, fs=1000.0, output="sos")
-    x = np.cumsum(current) * 1e-3
+    x = np.cumsum(current - np.mean(current)) * 1e-3
     expected = maximum_filter1d(np.abs(x - filtfilt_bounded(sos, x)), 2 * margin + 1)
     got = bt._unseen_speed(current, sos, 1e-3, margin)
     np.testing.assert_array_equal(got, expected.astype(np.float32))

@@ -310,12 +310,32 @@ def test_a_slow_chirp_of_a_coarse_encoder_is_one_segment() -> None:
 
 
 def test_flat_runs_cut_a_creep_and_keep_a_dither() -> None:
-    """A run is cut where its level leaves a band of tol; a dither within it stays whole."""
+    """A run is cut where its level (the mean over w samples within the run) leaves a band of
+    tol; a dither within it stays whole."""
     from camplat_ident.analysis.segmentation import _flat_runs
 
     creep = np.arange(10.0)  # one unit a sample: pieces of two samples in a band of 1
-    s, e = _flat_runs(creep, np.array([0]), np.array([10]), 1.0)
+    s, e = _flat_runs(creep, np.array([0]), np.array([10]), 1.0, 1)
     assert s.tolist() == [0, 2, 4, 6, 8] and e.tolist() == [2, 4, 6, 8, 10]
     dither = np.tile([0.0, 1.0], 50)
-    s, e = _flat_runs(dither, np.array([0, 60]), np.array([40, 100]), 1.0)
+    s, e = _flat_runs(dither, np.array([0, 60]), np.array([40, 100]), 1.0, 4)
     assert s.tolist() == [0, 60] and e.tolist() == [40, 100]
+
+
+def test_a_rest_after_an_abrupt_stop_is_found() -> None:
+    """A 1 rad/s ramp into a 2 s hold with the drive off, then out again (12-bit, 1 kHz): the
+    still run's flatness is judged on the angle within the run, so the motion beside it does
+    not cut slivers off its ends that the drive-off stretch would be clipped to (a review
+    found the rest lost when the 50 ms mean reached across the run's ends)."""
+    fs = 1000.0
+    q = 2 * np.pi / 4096
+    t = np.arange(6000) / fs
+    phi = np.where(t < 2.0, t, np.where(t < 4.0, 2.0, 2.0 - (t - 4.0)))
+    angle = np.round(phi / q) * q
+    rng = np.random.default_rng(3)
+    current = np.where((t >= 2.0) & (t < 4.0), 0.0, 1.0) + rng.normal(0.0, 0.01, t.size)
+    splits = find_splits(angle, current, 1.0 / fs, 0.1)
+    rests = [s for s in splits if s.reason == "rest"]
+    assert len(rests) == 1
+    a, b = rests[0].rest
+    assert abs(a / fs - 2.0) < 0.05 and abs(b / fs - 4.0) < 0.05

@@ -973,9 +973,10 @@ def assess_segment(
         # a negative inertia is no reference: not the replay's start, nor the configuration's
         # estimate, nor the bounds' information (sweep seed 146: J -182 % at a 7.9 Hz cut-off)
         unphysical = (
-            f"the batch fit gave J = {batch.p[0]:.4g}, which is not physical: it is not used "
-            "(no batch reference for this segment; the replay starts from the options' "
-            "initial guess)"
+            "the batch fit's estimate is not physical ("
+            + ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, batch.p, strict=True))
+            + "): it is not used (no batch reference for this segment; the replay runs "
+            "without its start and trust box)"
         )
         batch = None
     # the replay and the fit measures see the current with the batch fit's ripple taken off

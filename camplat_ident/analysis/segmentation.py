@@ -15,10 +15,11 @@ Rest periods
    :func:`~camplat_ident.estimation.batch.encoder_quantum`; a brake-held axis has a constant
    angle, a position loop holding a stop dithers by a quantum or two). Exact sliding-window
    range with monotone deques: O(n). A still run is also flat as a whole: it is cut where
-   the angle's mean over ``min_still_s`` leaves a band of ``still_quanta`` quanta. A slow
-   creep (3.5 deg/s on a 12-bit encoder at 2 quanta per 50 ms) is still window by window,
-   but it moves: sweep seed 168, a 0.04-0.22 Hz chirp of such an axis, had 17 s of it taken
-   as a leading rest (an angle span of 330 quanta) and two more rests inside the chirp.
+   the angle's mean over ``min_still_s`` (within the run) leaves a band of ``still_quanta``
+   quanta. A slow creep (3.5 deg/s on a 12-bit encoder at 2 quanta per 50 ms) is still
+   window by window, but it moves: sweep seed 168, a 0.04-0.22 Hz chirp of such an axis, had
+   17 s of it taken as a leading rest (an angle span of 330 quanta) and two more rests inside
+   the chirp. (A creep that runs into a rest is still taken as part of it.)
 2. **Drive off.** The current's noise sigma is measured in the log itself: the median absolute
    first difference of km*i over the still samples / (0.6745 sqrt 2) (white noise: the
    differences' MAD; a held current's constant part cancels), never below the current's own
@@ -348,10 +349,11 @@ def _still_mask(angle: FloatArray, tol: float, min_len: int) -> BoolArray:
 
 @jit
 def _flat_cuts(
-    level: FloatArray,
+    angle: FloatArray,
     starts: IntArray,
     ends: IntArray,
     tol: float,
+    w: int,
     out_s: IntArray,
     out_e: IntArray,
 ) -> int:
@@ -359,13 +361,30 @@ def _flat_cuts(
     counted). Returns the count."""
     m = 0
     write = out_s.shape[0] > 0
+    half = w // 2
     for i in range(starts.shape[0]):
-        a = starts[i]
-        lo = level[a]
-        hi = level[a]
-        for k in range(starts[i], ends[i]):
-            x = level[k]
-            if max(hi, x) - min(lo, x) > tol:
+        s = starts[i]
+        e = ends[i]
+        lo_w = s  # the window [lo_w, hi_w) of the level at k, clipped to the run
+        hi_w = s
+        total = 0.0
+        a = s
+        lo = 0.0
+        hi = 0.0
+        for k in range(s, e):
+            new_lo = max(s, k - half)
+            new_hi = min(e, k - half + w)
+            while hi_w < new_hi:
+                total += angle[hi_w]
+                hi_w += 1
+            while lo_w < new_lo:
+                total -= angle[lo_w]
+                lo_w += 1
+            x = total / (hi_w - lo_w)
+            if k == a:
+                lo = x
+                hi = x
+            elif max(hi, x) - min(lo, x) > tol:
                 if write:
                     out_s[m] = a
                     out_e[m] = k
@@ -378,22 +397,23 @@ def _flat_cuts(
                 hi = max(hi, x)
         if write:
             out_s[m] = a
-            out_e[m] = ends[i]
+            out_e[m] = e
         m += 1
     return m
 
 
 def _flat_runs(
-    level: FloatArray, starts: IntArray, ends: IntArray, tol: float
+    angle: FloatArray, starts: IntArray, ends: IntArray, tol: float, w: int
 ) -> tuple[IntArray, IntArray]:
-    """The runs [starts[i], ends[i]) cut into pieces over each of which ``level`` spans at
-    most ``tol`` (greedily from each run's start: a piece ends before the first sample that
-    would widen its span beyond ``tol``)."""
+    """The runs [starts[i], ends[i]) cut into pieces over each of which the angle's centred
+    mean over ``w`` samples (its window clipped to the run: the motion beside a run does not
+    enter) spans at most ``tol``: greedily from each run's start, a piece ends before the
+    first sample that would widen its span beyond ``tol``."""
     empty = np.zeros(0, dtype=np.int64)
-    m = _flat_cuts(level, starts, ends, tol, empty, empty)
+    m = _flat_cuts(angle, starts, ends, tol, w, empty, empty)
     out_s = np.empty(m, dtype=np.int64)
     out_e = np.empty(m, dtype=np.int64)
-    _flat_cuts(level, starts, ends, tol, out_s, out_e)
+    _flat_cuts(angle, starts, ends, tol, w, out_s, out_e)
     return out_s, out_e
 
 
@@ -504,8 +524,8 @@ def _find_rests(
     still = _still_mask(angle, tol, min_len)
     # a still run is flat as a whole: a slow creep is still window by window (2 quanta in
     # min_still_s) but moves; its runs are cut where the angle's mean over min_still_s
-    # leaves a band of tol (module docstring, rest periods 1)
-    s_st, e_st = _flat_runs(_moving_mean(angle, min_len), *_runs(still), tol)
+    # (within the run) leaves a band of tol (module docstring, rest periods 1)
+    s_st, e_st = _flat_runs(angle, *_runs(still), tol, min_len)
     # the current's noise where the axis is still (drive off, or a held stop)
     dt = np.abs(np.diff(torque))
     floor_sigma = encoder_quantum(torque) / math.sqrt(12.0)

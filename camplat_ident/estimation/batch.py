@@ -45,14 +45,14 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    sign there and the Coulomb column is wrong on every sample of it. Above the cut-off the torque
    balance is J dv/dt ~ km I, so the speed the filtered angle does not see at k is at most
    km u_k / J, u_k the largest |x - LP x| within a reversal margin of k (x the integral of
-   the current, LP the fit's low-pass). Samples whose filtered speed is not above that are
-   left out, and the fit is made again with the new J (at most ``UNSEEN_ITERATIONS`` times,
-   until the samples left are the last fit's, the masks being nested, or J moved by at most
-   ``UNSEEN_TOLERANCE``, 0.1 %, of itself: on the one-hour log the next refit moved J by
-   3e-7 of itself and cost 0.25 s; J <= 0 leaves the fit as it is); the delay's fit on the
-   log's head does the same in amperes. Friction and the
+   the current about its mean, LP the fit's low-pass). Samples whose filtered speed is not
+   above that are left out, and the fit is made again with the new J (at most
+   ``UNSEEN_ITERATIONS`` times, until the samples left are the last fit's, the masks being
+   nested, or J moved by at most ``UNSEEN_TOLERANCE``, 0.1 %, of itself: on the one-hour log
+   the next refit moved J by 3e-7 of itself and cost 0.25 s; a J <= 0 is never taken); the
+   delay's fit on the log's head does the same in amperes. Friction and the
    current's noise only make u larger (more left out). On the sweep, 12-bit 1 kHz axes
-   reversing 60-160 times a second: seed 208 J -72 -> -0.8 %, tau_c -41 -> -0.2 %; seed 216
+   reversing 25-160 times a second: seed 208 J -72 -> -0.8 %, tau_c -41 -> -0.2 %; seed 216
    J -82 -> +1.6 %; seed 199 J -28 -> -1.1 %; seed 96 J -18.4 -> -4.4 %; with the
    generator's true velocity's sign held over +-10 samples as the mask instead (an oracle),
    seed 208 gives J -0.6 %. Where no sample is left out the fit is the
@@ -161,7 +161,7 @@ IV_SAMPLES = 1_200_000
 RIPPLE_CHECK_SAMPLES = 200_000
 TIMINGS = ("nearest", "fitted")
 UNSEEN_ITERATIONS = 3  # refits with the mask of unseen reversals (module docstring, step 4)
-UNSEEN_TOLERANCE = 1e-3  # ... until J moves by less than this share of itself
+UNSEEN_TOLERANCE = 1e-3  # ... until J moves by at most this share of itself
 
 
 @dataclass(frozen=True)
@@ -1193,7 +1193,9 @@ def _unseen_speed(cur: FloatArray, sos: FloatArray, T: float, margin: int) -> ND
     is the largest speed the filtered angle does not see there (module docstring, step 4)."""
     from scipy.ndimage import maximum_filter1d
 
-    x = np.cumsum(cur)
+    # about the mean: the integral of a current with a constant part grows with t, and the
+    # low-pass's odd padding keeps a linear trend, so only rounding changes (and less of it)
+    x = np.cumsum(cur - float(np.mean(cur)))
     x *= T
     x -= filtfilt_bounded(sos, x)
     np.abs(x, out=x)
@@ -1233,8 +1235,8 @@ def _without_unseen_reversals(
     the filtered angle's speed (module docstring, step 4): refitted with each new J until the
     samples left are those of the last fit (the masks are nested) or J moved by at most
     ``UNSEEN_TOLERANCE`` of itself, at most ``UNSEEN_ITERATIONS`` times. The columns of the
-    samples left are those of ``fit`` (a subset of its samples). Kept as it is where J <= 0
-    or too few samples remain."""
+    samples left are those of ``fit`` (a subset of its samples). The last fit with J > 0 is
+    kept where a refit has J <= 0 or too few samples would remain."""
     base = fit
     use = np.empty_like(base.use)
     for _ in range(UNSEEN_ITERATIONS):
@@ -1254,7 +1256,7 @@ def _without_unseen_reversals(
             gs=base.gs[keep] if base.gs.size else base.gs,
         )
         trial_ls = _least_squares(trial)
-        if trial_ls is None:
+        if trial_ls is None or not (trial_ls.p[0] > 0.0 and math.isfinite(trial_ls.p[0])):
             break
         fit, ls = trial, trial_ls
         if abs(float(ls.p[0]) - J) <= UNSEEN_TOLERANCE * J:
@@ -1505,8 +1507,8 @@ def _single_gaps_filled(
     angle: FloatArray, current: FloatArray
 ) -> tuple[FloatArray, FloatArray, int] | None:
     """Copies of ``angle`` and ``current`` in which each sample missing (non-finite in either)
-    between two complete samples is the mean of its neighbours, and the count of them; None
-    when there is none."""
+    between two complete samples has its missing values the mean of its neighbours', and the
+    count of them; None when there is none."""
     a = np.array(angle, dtype=np.float64)
     c = np.array(current, dtype=np.float64)
     bad = ~(np.isfinite(a) & np.isfinite(c))
@@ -1515,8 +1517,10 @@ def _single_gaps_filled(
     k = np.flatnonzero(single)
     if not k.size:
         return None
-    a[k] = 0.5 * (a[k - 1] + a[k + 1])
-    c[k] = 0.5 * (c[k - 1] + c[k + 1])
+    ka = k[~np.isfinite(a[k])]
+    kc = k[~np.isfinite(c[k])]
+    a[ka] = 0.5 * (a[ka - 1] + a[ka + 1])
+    c[kc] = 0.5 * (c[kc - 1] + c[kc + 1])
     return a, c, int(k.size)
 
 
@@ -1591,9 +1595,10 @@ def _batch_estimate(
                 head[5],
                 harmonic,
             )
-            head_ls = _least_squares(trial)
+            head_ls = _least_squares(trial) if unseen is not None else None
             if head_ls is not None and unseen is not None:  # in amperes: km = 1
                 trial, _ = _without_unseen_reversals(trial, head_ls, unseen[:m], 1.0)
+            del head_ls
             found = fit_delay(trial)
             fitted = math.nan if found is None else found
             del y, trial
