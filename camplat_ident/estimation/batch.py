@@ -1146,21 +1146,6 @@ def _filter_angle(
     n_use = _mask(phi, valid, T, rest, margin, edge, use)
     if n_use < MIN_FITTED:
         return None
-    return (phi, use, n_use, *_columns(phi, use, n_use, sos, offset_cos, motion, harmonic))
-
-
-def _columns(
-    phi: FloatArray,
-    use: BoolArray,
-    n_use: int,
-    sos: FloatArray,
-    offset_cos: bool,
-    motion: NDArray[np.int8],
-    harmonic: bool,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """sgn(v), g and (``harmonic``) sin of the filtered angle ``phi`` through the low-pass,
-    at the samples ``use`` only, in order: (sgn, g, gs) as :class:`_Fit` holds them."""
-    n = phi.size
     buf = np.empty(FILTER_BLOCK)
 
     def signs(a: int, b: int) -> FloatArray:
@@ -1184,7 +1169,7 @@ def _columns(
     if harmonic:
         gs = np.empty(n_use)
         _filtfilt_at(sos, n, sines, use, gs)
-    return sgn, g, gs
+    return phi, use, n_use, sgn, g, gs
 
 
 def _unseen_speed(cur: FloatArray, sos: FloatArray, T: float, margin: int) -> NDArray[np.float32]:
@@ -1595,10 +1580,11 @@ def _batch_estimate(
                 head[5],
                 harmonic,
             )
-            head_ls = _least_squares(trial) if unseen is not None else None
-            if head_ls is not None and unseen is not None:  # in amperes: km = 1
-                trial, _ = _without_unseen_reversals(trial, head_ls, unseen[:m], 1.0)
-            del head_ls
+            if unseen is not None:  # in amperes: km = 1
+                head_ls = _least_squares(trial)
+                if head_ls is not None:
+                    trial, _ = _without_unseen_reversals(trial, head_ls, unseen[:m], 1.0)
+                del head_ls
             found = fit_delay(trial)
             fitted = math.nan if found is None else found
             del y, trial
