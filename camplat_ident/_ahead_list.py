@@ -134,7 +134,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
     (
         "camplat_ident.analysis.fit",
         "free_run_windows",
-        "float64[::1], float64, float64, bool, float64[::1], float64[::1], int64[::1], int64, float64[::1], float64[:, ::1]",
+        "float64[::1], float64, float64, bool, float64[::1], float64[::1], int64[::1], int64, float64[::1], float64[:, ::1], float64[::1]",
     ),
     (
         "camplat_ident.estimation.batch",
@@ -161,6 +161,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_iv_scores",
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, bool, float64[::1], int64, int64[::1], int64[::1], float64[::1], int64[::1], float64[:, ::1], bool, float64[::1], float64[::1]",
     ),
+    ("camplat_ident.analysis.fit", "velocities", "float64[::1], int64[::1], float64"),
     (
         "camplat_ident.model",
         "theta_from_p_into",
@@ -235,7 +236,6 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_torque_sums",
         "float64[::1], float64, float64, float64[::1], float64[::1], float64[::1], float64[::1], float64, bool, float64[::1]",
     ),
-    ("camplat_ident.analysis.fit", "velocities", "float64[::1], int64[::1], float64"),
     (
         "camplat_ident.analysis.fit",
         "steady_directions",

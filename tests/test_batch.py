@@ -308,7 +308,17 @@ def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.nd
     drive = f(t)
     out = np.empty((1, n))
     free_run_windows(
-        p, KM, T, True, np.array([0.3]), np.array([0.0]), np.zeros(1, np.int64), n, drive, out
+        p,
+        KM,
+        T,
+        True,
+        np.array([0.3]),
+        np.array([0.0]),
+        np.zeros(1, np.int64),
+        n,
+        drive,
+        out,
+        np.zeros(3),
     )
     return out[0], f(t + (delay - 0.5) * T), p
 
@@ -390,7 +400,9 @@ def test_unseen_reversals_of_a_chattering_axis_are_left_out() -> None:
     at about 150 reversals a second, between the encoder's counts; the filtered angle's speed
     keeps one sign over them and the Coulomb column is wrong there (J -68 %, tau_c -42 % with
     them fitted). Left out where km u / J reaches the filtered speed (module docstring,
-    step 4): within 2 % of the generator's parameters."""
+    step 4): within 2 % of the generator's parameters. At the spectrum's cut-off (step 8's
+    check off: with it, a higher cut-off's model simulates the log better and the fit
+    without the mask has J -2.1 %)."""
     from benchmarks import axis_sweep
     from benchmarks.bench_accuracy import relative_errors
 
@@ -409,7 +421,7 @@ def test_unseen_reversals_of_a_chattering_axis_are_left_out() -> None:
             period,
             case.km,
             True,
-            bt.BatchOptions(unseen_reversals=on),
+            bt.BatchOptions(unseen_reversals=on, cutoff_factors=()),
             held_current=True,
         )
         assert est is not None
@@ -457,3 +469,105 @@ def test_unseen_speed_is_the_whole_signals_maximum_filter(margin: int) -> None:
     expected = maximum_filter1d(np.abs(x - filtfilt_bounded(sos, x)), 2 * margin + 1)
     got = bt._unseen_speed(current, sos, 1e-3, margin)
     np.testing.assert_array_equal(got, expected.astype(np.float32))
+
+
+def test_simulation_check_reproduces_a_noise_free_log_with_the_true_model() -> None:
+    """The check's windows, starts and the current's timing (held: delay 0.5): the true model
+    of a noise-free simulation follows the log to the start state's low-pass error (0.07 % of
+    the angle's RMS over windows of 0.2 s), a model with J or d 20 % off or the current
+    taken half a sample early is 17 - 75 times further off."""
+    angle, current, p = _run("2c", 3, 8.0, noise=False)
+    check = bt._SimulationCheck.of(angle, current, T, KM, True, 200)
+    rms = float(np.std(angle))
+
+    def model(q: np.ndarray, delay: float = 0.5) -> bt.BatchEstimate:
+        z = np.zeros((4, 4))
+        return bt.BatchEstimate(
+            q,
+            z,
+            q,
+            z,
+            "LS",
+            30.0,
+            angle.size,
+            0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            np.ones(4),
+            0.0,
+            current_delay=delay,
+        )
+
+    truth = check.error(model(p))
+    assert truth < 1e-3 * rms
+    for i in (0, 1):
+        q = p.copy()
+        q[i] *= 1.2
+        assert check.error(model(q)) > 10 * truth
+    assert check.error(model(p, delay=0.0)) > 3 * truth  # the current half a sample early
+    assert math.isnan(check.error(model(-p)))
+    assert math.isnan(check.error(None))
+
+
+def test_a_cutoff_near_the_loops_bandwidth_is_replaced_by_one_whose_model_simulates_better() -> (
+    None
+):
+    """Sweep seed 240 (the independent generator, benchmarks/axis_sweep.py): a 12-bit
+    encoder at 100 Hz, steps; the spectrum's cut-off (5 Hz) is near the closed loop's
+    bandwidth and the fit there has J +65 %. The fits at higher cut-offs are simulated
+    against the log (module docstring, step 8): the one chosen is within 3 % of the
+    generator's parameters and says why in a note."""
+    from benchmarks import axis_sweep
+    from benchmarks.bench_accuracy import relative_errors
+
+    case = axis_sweep.draw_case(240)
+    sim = axis_sweep.simulate_case(case)
+    n = sim["true_angle"].size
+    angle = np.full(n, np.nan)
+    current = np.full(n, np.nan)
+    angle[sim["sample_index"]] = sim["angle"]
+    current[sim["sample_index"]] = sim["current_a"]
+    period = 1.0 / case.rate_hz
+    only = bt.batch_estimate(
+        angle, current, period, case.km, options=bt.BatchOptions(cutoff_factors=())
+    )
+    chosen = bt.batch_estimate(angle, current, period, case.km)
+    assert only is not None and chosen is not None
+    assert relative_errors(only.summary()["estimate"], case.truth())["J"] > 0.3
+    errors = relative_errors(chosen.summary()["estimate"], case.truth())
+    assert all(abs(e) < 0.03 for e in errors.values()), errors
+    assert chosen.cutoff_spectral_hz == only.cutoff_hz < chosen.cutoff_hz <= 0.2 * case.rate_hz
+    assert [f for f, _ in chosen.cutoff_trials] == [only.cutoff_hz * m for m in (1, 1.5, 2, 3)]
+    e0 = chosen.cutoff_trials[0][1]
+    e_chosen = dict(chosen.cutoff_trials)[chosen.cutoff_hz]
+    assert e_chosen * 1.5 <= e0 and e_chosen == min(e for _, e in chosen.cutoff_trials)
+    assert any("simulates the log" in note for note in chosen.notes)
+    assert len(only.cutoff_trials) == 1 and math.isnan(only.cutoff_trials[0][1])
+
+
+def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Beyond SELECTION_SAMPLES the cut-offs are compared on the log's head; the estimate is
+    the whole log's fit at the cut-off chosen there, the same as a fit given that cut-off."""
+    from benchmarks import axis_sweep
+
+    case = axis_sweep.draw_case(240)
+    sim = axis_sweep.simulate_case(case)
+    n = sim["true_angle"].size
+    angle = np.full(n, np.nan)
+    current = np.full(n, np.nan)
+    angle[sim["sample_index"]] = sim["angle"]
+    current[sim["sample_index"]] = sim["current_a"]
+    period = 1.0 / case.rate_hz
+    monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
+    est = bt.batch_estimate(angle, current, period, case.km)
+    assert est is not None and est.n_samples == n
+    assert est.cutoff_hz > est.cutoff_spectral_hz
+    given = bt.batch_estimate(
+        angle, current, period, case.km, options=bt.BatchOptions(cutoff_hz=est.cutoff_hz)
+    )
+    assert given is not None
+    np.testing.assert_array_equal(est.p, given.p)

@@ -510,7 +510,7 @@ def batch_start(
     )
     if options.filter.enabled:
         try:
-            holdoff = settling_time_s(options.filter.order, batch.cutoff_hz, sample_time_s)
+            holdoff = settling_time_s(options.filter.order, batch.noise_cutoff_hz, sample_time_s)
         except OptionError:
             return None
         gate = dataclasses.replace(
@@ -526,7 +526,7 @@ def batch_start(
         options,
         rls=dataclasses.replace(options.rls, initial=initial, q=0.0, p0_diag=p0_diag),
         bounds=bounds,
-        filter=dataclasses.replace(options.filter, cutoff_hz=batch.cutoff_hz),
+        filter=dataclasses.replace(options.filter, cutoff_hz=batch.noise_cutoff_hz),
         gate=gate,
         reset=dataclasses.replace(options.reset, enabled=False),
     )
@@ -1018,7 +1018,7 @@ def assess_segment(
         current_a=current,
         axis=axis,
         offset_cos=offset_cos,
-        cutoff_hz=batch.cutoff_hz if batch is not None else options.filter.cutoff_hz,
+        cutoff_hz=batch.noise_cutoff_hz if batch is not None else options.filter.cutoff_hz,
         gate_rad_s=options.gate.min_speed_rad_s,
         form=options.rls.form,
         ramp_mask=ramp_mask,

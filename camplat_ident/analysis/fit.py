@@ -76,6 +76,7 @@ class ResidualAutocorrelation:
 
 FILTER_BLOCK = 1 << 16  # samples per sosfilt call in filtfilt_bounded
 MAX_WINDOWS = 600  # free-run windows per segment, evenly spread
+NO_RIPPLE = np.zeros(3)  # free_run_windows' ripple (a, b, n) when there is none
 
 
 def filtfilt_bounded(sos: FloatArray, x: FloatArray, out: FloatArray | None = None) -> FloatArray:
@@ -335,10 +336,14 @@ def free_run_windows(
     length: int,
     current: FloatArray,
     out: FloatArray,
+    ripple: FloatArray,
 ) -> None:
     substeps = 10
     h = T / substeps
     tau_v = p[4] if p.shape[0] > 4 else 0.0  # the harmonic offset model's sin(phi) term
+    # a position ripple a sin(n phi) + b cos(n phi), ripple = (a, b, n); (0, 0, 0): none
+    ra, rb, rn = ripple[0], ripple[1], ripple[2]
+    rippled = ra != 0.0 or rb != 0.0
     for w in range(starts.shape[0]):
         phi = phi0[w]
         v = v0[w]
@@ -347,8 +352,11 @@ def free_run_windows(
             out[w, k] = phi
             u = current[k0 + k]
             for _ in range(substeps):
+                tq = km * u
+                if rippled:  # held over the substep, as plant_step holds its offset
+                    tq -= ra * math.sin(rn * phi) + rb * math.cos(rn * phi)
                 phi, v, _tau = plant_step(
-                    phi, v, km * u, p[0], p[1], p[2], p[3], tau_v, offset_cos, 0.0, 1.0, h
+                    phi, v, tq, p[0], p[1], p[2], p[3], tau_v, offset_cos, 0.0, 1.0, h
                 )
 
 
@@ -391,6 +399,7 @@ def free_run_fit(
         length,
         cur,
         out,
+        NO_RIPPLE,
     )
     idx = starts[:, None] + np.arange(length)[None, :]
     measured = meas[idx]
@@ -449,6 +458,7 @@ def benchmark_simulation_error(
         out.shape[1],
         c,
         out,
+        NO_RIPPLE,
     )
     err = out[0, 1:] - a[k0:]
     ok = np.isfinite(np.asarray(angle, dtype=np.float64)[k0:])
@@ -551,7 +561,9 @@ def compare_windows(
         sim = np.empty((1, length))
         one = starts[w : w + 1]
         v0 = velocities(phi_s, one, sample_time_s)
-        free_run_windows(p, km, sample_time_s, offset_cos, phi_s[one], v0, one, length, cur, sim)
+        free_run_windows(
+            p, km, sample_time_s, offset_cos, phi_s[one], v0, one, length, cur, sim, NO_RIPPLE
+        )
         y = meas[k0 : k0 + length]
         spread = float(np.linalg.norm(y - y.mean()))
         miss = float(np.linalg.norm(y - sim[0]))

@@ -109,6 +109,30 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    on 26) and on none of the 44 without: seed 52 J -4.3 -> +0.4 %, seed 99 +4.2 -> +0.7 %,
    seed 5 +3.0 -> +0.2 %. A half-period candidate can stand for model error: on seed 16 one
    55 % in W's span moved tau_c by -43 % (the span rule excludes it now).
+8. **The cut-off checked by simulation** (``BatchOptions.cutoff_factors``, without a given
+   ``cutoff_hz``). The spectrum's cut-off (step 1) is where the motion sinks into the
+   sensor's noise; on a coarse encoder that is low, close to the closed loop's own bandwidth,
+   and there sgn(v) and the rests' margins (a few cut-off periods, step 4) are far from the
+   filtered model: on sweep seed 240 (12 bits, 100 Hz steps, cut-off 5.1 Hz) least squares
+   with the generator's noise-free angle and current gave J -76 % at 5 Hz, -12 % at 10 Hz,
+   +4 % at 40 Hz, and the log's fit J +65 %. So the fit is also made at 1.5, 2, 3, 4 and 6
+   times the spectral cut-off (at most rate/5) and each model is simulated as the
+   validation of an identification is: driven by the logged current (timed as its fit timed
+   it), restarted every ``SELECTION_PERIODS`` (10) periods of the spectral cut-off from the
+   angle through a zero-phase low-pass at rate/5 and its velocity, with Coulomb friction
+   that sticks (``simulation.plant.plant_step``), against the logged angle. A higher cut-off
+   replaces the spectral one only when its model's RMS angle error is at least
+   ``selection_margin`` (1.5) times smaller, or the spectral one's model is not physical
+   (J <= 0); on a log longer than ``SELECTION_SAMPLES`` the cut-offs are compared on its
+   head and the whole log is fitted at the one chosen. The criterion does not depend on the
+   cut-off (the raw angle, the same windows and starts for every candidate, the fitted
+   ripple of step 7 simulated with its model) and reads the quantity the model is for; the
+   torque residual cannot judge it, each cut-off's being that of differently filtered
+   signals. On the sweep (seeds 0-259) the batch fit is within the targets on 254 axes
+   instead of 246 (seed 240 J +65 -> -1.7 %, 146 J < 0 -> -0.5 %, 234 +39 -> -4.5 %, 185
+   +20 -> +0.8 %, and 23, 40, 121, 199), none lost; on the held-out seeds 260-299 on 37
+   instead of 36. The sample logs and EMPS keep their spectral cut-offs (the higher ones'
+   models simulate them within 2-6 % of the spectral one's error).
 
 A long log costs two columns of its length, the filtered angle and torque, and two bytes a
 sample for the masks and the velocity's signs (their smoothed angle goes through the current's
@@ -137,6 +161,7 @@ from camplat_ident.analysis.fit import (
     acceleration_at,
     filtfilt_bounded,
     free_run_windows,
+    velocities,
     velocity_at,
 )
 from camplat_ident.errors import OptionError
@@ -162,6 +187,9 @@ RIPPLE_CHECK_SAMPLES = 200_000
 TIMINGS = ("nearest", "fitted")
 UNSEEN_ITERATIONS = 3  # refits with the mask of unseen reversals (module docstring, step 4)
 UNSEEN_TOLERANCE = 1e-3  # ... until J moves by at most this share of itself
+SELECTION_SAMPLES = 240_000  # samples (the log's head) on which the cut-offs are compared
+SELECTION_PERIODS = 10.0  # the comparison's windows: this many periods of the spectral cut-off
+SELECTION_STATE = 0.2  # the windows' starting state: the angle through a low-pass at this * fs
 
 
 @dataclass(frozen=True)
@@ -217,6 +245,13 @@ class BatchOptions:
     unseen_reversals : bool
         Leave out the samples where the current's torque above the cut-off can reverse the
         motion unseen by the filtered angle (module docstring, step 4). Default True.
+    cutoff_factors : tuple of float
+        The cut-offs, as multiples (> 1) of the spectral one, whose fits are compared with it
+        by simulation (module docstring, step 8); empty: the spectral cut-off. Only without
+        ``cutoff_hz``. Default (1.5, 2, 3, 4, 6), each at most rate/5.
+    selection_margin : float
+        A compared cut-off replaces the spectral one only when its model simulates the log
+        at least this many times better (RMS angle error). Default 1.5.
     """
 
     cutoff_hz: float | None = None
@@ -236,6 +271,8 @@ class BatchOptions:
     ripple: bool = True
     ripple_min_share: float = 0.2
     ripple_false_alarm: float = 1e-3
+    cutoff_factors: tuple[float, ...] = (1.5, 2.0, 3.0, 4.0, 6.0)
+    selection_margin: float = 1.5
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (
@@ -282,6 +319,12 @@ class BatchOptions:
         if not (self.saturation_current_a > 0):
             msg = f"saturation_current_a must be > 0, got {self.saturation_current_a!r}"
             raise OptionError(msg)
+        if not all(math.isfinite(f) and f > 1.0 for f in self.cutoff_factors):
+            msg = f"cutoff_factors must all be > 1, got {self.cutoff_factors!r}"
+            raise OptionError(msg)
+        if not (math.isfinite(self.selection_margin) and self.selection_margin >= 1.0):
+            msg = f"selection_margin must be >= 1, got {self.selection_margin!r}"
+            raise OptionError(msg)
 
 
 @dataclass(frozen=True)
@@ -303,7 +346,10 @@ class BatchEstimate:
     p is then the estimate from the torque with the ripple's filtered torque taken off.
     ``unseen_reversal_samples``: the samples left out because the current's torque above the
     cut-off can reverse the motion there unseen by the filtered angle (module docstring,
-    step 4).
+    step 4). ``cutoff_spectral_hz``: the cut-off from the spectrum (step 1; NaN when the
+    caller gave it), ``cutoff_trials``: (cut-off in Hz, RMS angle error of its model's
+    simulation, NaN without a physical model) for each cut-off compared (step 8), the
+    spectral one first.
     """
 
     p: FloatArray
@@ -327,6 +373,16 @@ class BatchEstimate:
     positive_share: float = math.nan
     ripple: Ripple | None = None
     unseen_reversal_samples: int = 0
+    cutoff_spectral_hz: float = math.nan
+    cutoff_trials: tuple[tuple[float, float], ...] = ()
+
+    @property
+    def noise_cutoff_hz(self) -> float:
+        """The cut-off from the spectrum (step 1), where the motion sinks into the sensor's
+        noise: the replay's input filter takes it (its recursive least squares has no
+        instruments against the noise a higher one lets in), whatever the fit's own cut-off
+        after step 8."""
+        return self.cutoff_spectral_hz if math.isfinite(self.cutoff_spectral_hz) else self.cutoff_hz
 
     @property
     def held_current(self) -> bool:
@@ -350,21 +406,26 @@ class BatchEstimate:
             "torque_rms_error": self.torque_rms_error,
             "condition_number": self.condition_number,
             "cutoff_hz": self.cutoff_hz,
+            "cutoff_spectral_hz": _finite_or_none(self.cutoff_spectral_hz),
+            "cutoff_trials": [
+                {"cutoff_hz": f, "simulation_error": _finite_or_none(e)}
+                for f, e in self.cutoff_trials
+            ],
             "n_fitted": self.n_fitted,
             "n_samples": self.n_samples,
             "correlation_samples": self.correlation_samples,
             "held_current": self.held_current,
             "current_delay_samples": self.current_delay,
-            "current_delay_fitted_samples": (
-                self.current_delay_fitted if math.isfinite(self.current_delay_fitted) else None
-            ),
-            "iv_simulation_ratio": (
-                self.iv_simulation_ratio if math.isfinite(self.iv_simulation_ratio) else None
-            ),
+            "current_delay_fitted_samples": _finite_or_none(self.current_delay_fitted),
+            "iv_simulation_ratio": _finite_or_none(self.iv_simulation_ratio),
             "ripple": self.ripple.summary() if self.ripple is not None else None,
             "unseen_reversal_samples": self.unseen_reversal_samples,
             "notes": list(self.notes),
         }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
 
 
 @jit
@@ -834,6 +895,7 @@ def _iv_normal_equations(
     v0 = np.empty(1)
     first = np.zeros(1, dtype=np.int64)
     out = np.empty((1, window))
+    ripple = np.zeros(3)  # y is the torque without the ripple's (module docstring, step 7)
     w = np.zeros(A.shape[0])
     z = np.zeros(A.shape[0])
     r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
@@ -850,7 +912,7 @@ def _iv_normal_equations(
             cur[j] = y[start + j] / km
         phi0[0] = phi[start]
         v0[0] = velocity_at(phi, start, h)
-        free_run_windows(p, km, h, offset_cos, phi0, v0, first, length, cur, out)
+        free_run_windows(p, km, h, offset_cos, phi0, v0, first, length, cur, out, ripple)
         sim = sims[offsets[slot] : offsets[slot + 1]]
         slot += 1
         for j in range(length):
@@ -1448,20 +1510,155 @@ def batch_estimate(
             o,
         )
 
-    result = _with_saturated(estimate, angle, current, opts)
-    if result is not None:
+    def fitted(a: FloatArray, c: FloatArray, o: BatchOptions) -> BatchEstimate | None:
+        result = _with_saturated(estimate, a, c, o)
+        if result is not None:
+            return result
+        filled = _single_gaps_filled(a, c)
+        if filled is None:
+            return None
+        result = _with_saturated(estimate, filled[0], filled[1], o)
+        if result is None:
+            return None
+        note = (
+            f"too few samples to fit with margins around the {filled[2]} samples missing one "
+            "at a time (lost messages); fitted with them linearly interpolated"
+        )
+        return replace(result, notes=(*result.notes, note))
+
+    result = fitted(angle, current, opts)
+    if result is None or opts.cutoff_hz is not None:
         return result
-    filled = _single_gaps_filled(angle, current)
-    if filled is None:
-        return None
-    result = _with_saturated(estimate, filled[0], filled[1], opts)
-    if result is None:
-        return None
-    note = (
-        f"too few samples to fit with margins around the {filled[2]} samples missing one at a "
-        "time (lost messages); fitted with them linearly interpolated"
+    return _selected_cutoff(
+        result, fitted, angle, current, sample_time_s, km, offset_cos or harmonic, opts
     )
-    return replace(result, notes=(*result.notes, note))
+
+
+def _selected_cutoff(
+    spectral: BatchEstimate,
+    fitted: Callable[[FloatArray, FloatArray, BatchOptions], BatchEstimate | None],
+    angle: FloatArray,
+    current: FloatArray,
+    T: float,
+    km: float,
+    offset_cos: bool,
+    opts: BatchOptions,
+) -> BatchEstimate:
+    """The fit at the spectral cut-off (``spectral``) or, when the model fitted at one of the
+    higher cut-offs simulates the log's head at least ``opts.selection_margin`` times better,
+    the fit at that one (module docstring, step 8)."""
+    f0 = spectral.cutoff_hz
+    fs = 1.0 / T
+    higher = [f0 * m for m in opts.cutoff_factors if f0 * m <= fs / 5.0 * (1.0 + 1e-12)]
+    if not higher:
+        return replace(spectral, cutoff_spectral_hz=f0, cutoff_trials=((f0, math.nan),))
+    n = min(np.asarray(angle).size, SELECTION_SAMPLES)
+    whole = n == np.asarray(angle).size
+    head_a = np.asarray(angle[:n], dtype=np.float64)
+    head_c = np.asarray(current[:n], dtype=np.float64)
+    window = max(20, round(SELECTION_PERIODS / (f0 * T)))
+    check = _SimulationCheck.of(head_a, head_c, T, km, offset_cos, window)
+    base = spectral if whole else fitted(head_a, head_c, replace(opts, cutoff_hz=f0))
+    trials = [(f0, check.error(base))]
+    best, best_error = None, math.inf
+    for f in higher:
+        trial = fitted(head_a, head_c, replace(opts, cutoff_hz=f))
+        e = check.error(trial)
+        trials.append((f, e))
+        if e < best_error:
+            best, best_error = trial, e
+    e0 = trials[0][1]
+    chosen = spectral
+    if best is not None and not (best_error * opts.selection_margin > e0):  # e0 NaN: taken
+        again = best if whole else fitted(angle, current, replace(opts, cutoff_hz=best.cutoff_hz))
+        if again is not None:
+            note = (
+                f"cut-off {again.cutoff_hz:.4g} Hz, {again.cutoff_hz / f0:.3g} times the "
+                f"spectrum's {f0:.4g} Hz: its model simulates the log "
+                + (
+                    f"{e0 / best_error:.3g} times better"
+                    if math.isfinite(e0)
+                    else "where the spectral cut-off's model is not physical"
+                )
+                + f" (RMS angle error {best_error:.3g} over windows of {window} samples)"
+            )
+            chosen = replace(again, notes=(*again.notes, note))
+    return replace(chosen, cutoff_spectral_hz=f0, cutoff_trials=tuple(trials))
+
+
+@dataclass(frozen=True)
+class _SimulationCheck:
+    """The log's head (angle with NaN where missing, current gaps filled) and the starting
+    states of its windows of ``window`` samples (the angle through a zero-phase low-pass at
+    ``SELECTION_STATE`` times the rate, and its central-difference velocity): a model's
+    simulation error there (:meth:`error`)."""
+
+    angle: FloatArray
+    current: FloatArray
+    phi0: FloatArray
+    v0: FloatArray
+    starts: NDArray[np.int64]
+    window: int
+    T: float
+    km: float
+    offset_cos: bool
+
+    @classmethod
+    def of(
+        cls,
+        angle: FloatArray,
+        current: FloatArray,
+        T: float,
+        km: float,
+        offset_cos: bool,
+        window: int,
+    ) -> _SimulationCheck:
+        fs = 1.0 / T
+        phi = np.empty(angle.size)
+        _fill_gaps(angle, phi)
+        cur = np.empty(current.size)
+        _fill_gaps(current, cur)
+        smooth = filtfilt_bounded(signal.butter(4, SELECTION_STATE * fs, fs=fs, output="sos"), phi)
+        window = min(window, max(angle.size // 4, 2))
+        starts = np.arange(0, angle.size - window, window, dtype=np.int64)
+        v0 = velocities(smooth, starts, T)
+        return cls(angle, cur, smooth[starts].copy(), v0, starts, window, T, km, offset_cos)
+
+    def error(self, est: BatchEstimate | None) -> float:
+        """RMS of the simulated minus the logged angle over the windows' logged samples, the
+        model driven by the logged current as its fit timed it (``current_delay``); NaN
+        without an estimate, with J <= 0 or when the simulation leaves the finite range."""
+        if est is None or not (np.isfinite(est.p).all() and est.p[0] > 0) or not self.starts.size:
+            return math.nan
+        # the current held over [t_k, t_k+1): the current at k + 0.5 - delay, interpolated
+        shift = 0.5 - est.current_delay
+        idx = np.clip(np.arange(self.current.size) + shift, 0.0, self.current.size - 1.0)
+        cur = np.interp(idx, np.arange(self.current.size), self.current)
+        r = est.ripple
+        ripple = (
+            np.array([r.sin_coefficient, r.cos_coefficient, r.per_rad])
+            if r is not None
+            else np.zeros(3)
+        )
+        out = np.empty((self.starts.size, self.window))
+        free_run_windows(
+            np.ascontiguousarray(est.p, dtype=np.float64),
+            self.km,
+            self.T,
+            self.offset_cos,
+            self.phi0,
+            self.v0,
+            self.starts,
+            self.window,
+            cur,
+            out,
+            ripple,
+        )
+        e = out - self.angle[self.starts[:, None] + np.arange(self.window)]
+        logged = np.isfinite(self.angle[self.starts[:, None] + np.arange(self.window)])
+        if not np.isfinite(out).all() or not logged.any():
+            return math.nan
+        return float(np.sqrt(np.mean(np.square(e[logged]))))
 
 
 def _with_saturated(

@@ -35,6 +35,21 @@ def _num(x: Any, digits: int = 4) -> str:
     return f"{x:.{digits}g}"
 
 
+def _selection(batch: dict[str, Any]) -> str:
+    """How the batch fit's cut-off was chosen, when the spectrum's was checked by simulation:
+    ", spectrum X Hz; the cut-offs' models simulated: f (error), ..." (else "")."""
+    trials = batch.get("cutoff_trials") or []
+    if len(trials) < 2:
+        return ""
+    listed = ", ".join(
+        f"{_num(t['cutoff_hz'], 3)} Hz ({_num(t['simulation_error'], 3)})" for t in trials
+    )
+    return (
+        f"; the spectrum's {_num(batch['cutoff_spectral_hz'], 3)} Hz and higher ones compared "
+        f"by the RMS angle error of their models' simulation: {escape(listed)}"
+    )
+
+
 def _when(t_s: float) -> str:
     """A segment time: a UTC date for epoch stamps (after 2001), else seconds of the log."""
     return utc_text(t_s) if t_s >= EPOCH_AFTER_S else f"{_num(t_s)} s"
@@ -229,9 +244,10 @@ def _segment_section(
     if batch:
         parts.append(
             f"<p>batch fit ({escape(str(batch['method']))}, the EMPS benchmark's IDIM "
-            f"procedure with a {_num(batch['cutoff_hz'], 3)} Hz cut-off from the data): "
-            f"relative torque error {_num(batch['relative_torque_error'], 3)}, condition "
-            f"number {_num(batch['condition_number'], 3)}, {batch['n_fitted']} samples "
+            f"procedure with a {_num(batch['cutoff_hz'], 3)} Hz cut-off from the data"
+            f"{_selection(batch)}): relative torque error "
+            f"{_num(batch['relative_torque_error'], 3)}, condition number "
+            f"{_num(batch['condition_number'], 3)}, {batch['n_fitted']} samples "
             "fitted.</p>"
         )
         ripple = batch["ripple"]
