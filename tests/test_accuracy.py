@@ -51,7 +51,7 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     assert result.sample_time_s == pytest.approx(1.0 / case.rate_hz, rel=1e-4)
 
 
-@pytest.mark.parametrize("seed", [9, 31, 7, 10, 0, 35, 52, 106, 133])
+@pytest.mark.parametrize("seed", [9, 31, 7, 10, 0, 35, 52, 106, 133, 146, 240])
 def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
     """The replayed pipeline itself within the targets on nine axes it missed.
 
@@ -77,7 +77,11 @@ def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
     smoothed over two bins of its coarse grid, ended at a dip between the steps' lines (4.1
     Hz instead of 6.9: J +13.9 %). Seed 133 (1 kHz steps, stamp jitter): a sample misplaced
     by its stamp fired the reset detector 14 s in, and the RLS after it ended at J +6.4 %;
-    started from the batch fit the replay runs without it (one segment is one axis)."""
+    started from the batch fit the replay runs without it (one segment is one axis). Seeds
+    146 (500 Hz steps, 13 bits) and 240 (100 Hz steps, 12 bits): the spectrum's cut-off (7.9
+    and 5.1 Hz) was near the closed loop's bandwidth and the batch fit there had J < 0 and
+    J +65 % (the replay J +332 % and +66 %); the fits at higher cut-offs are simulated against
+    the log and the better one taken (batch module docstring, step 8)."""
     case = axis_sweep.draw_case(seed)
     log = tmp_path / f"axis-{seed}.mcap"
     axis_sweep.write_mcap(case, log)
@@ -91,3 +95,23 @@ def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
     for name in offset.names:
         assert abs(errors[name]) <= LIMITS[name], (name, errors)
     assert seg.replay.counters.n_divergences == 0
+
+
+def test_an_axis_whose_log_ties_its_parameters_is_warned_and_bounded_honestly(
+    tmp_path: Path,
+) -> None:
+    """Seed 218 (harmonic steps, a ripple of 5 % of tau_c, 33 s): the batch fit's five
+    parameters are correlated to 0.9999 (J, d and tau_u move up where tau_c and tau_v move
+    down, at every cut-off); the replay is J +11 %. The segment says so, and every bound, as
+    wide as that makes it, contains the truth."""
+    case = axis_sweep.draw_case(218)
+    log = tmp_path / "axis-218.mcap"
+    axis_sweep.write_mcap(case, log)
+    result = analyze_logs([log], AnalyzeOptions(km=case.km, offset_model=OffsetModel.HARMONIC))
+    seg = max(result.segments, key=lambda s: s.time_s.size)
+    tied = [w for w in seg.warnings if "only together" in w]
+    assert len(tied) == 1 and "J +-" in tied[0], seg.warnings
+    truth = case.truth()
+    for name in OffsetModel.HARMONIC.names:
+        bounds = seg.bounds[name]
+        assert bounds is not None and bounds[0] <= truth[name] <= bounds[1], (name, bounds)

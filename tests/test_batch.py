@@ -571,3 +571,28 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     )
     assert given is not None
     np.testing.assert_array_equal(est.p, given.p)
+
+
+def test_collinearity_warning_names_the_parameters_known_only_together() -> None:
+    """Closed form: J and d correlated 0.9999 with 4 % relative std each are named (their std
+    70 times that with the other known); the same stds uncorrelated, or the correlation with
+    0.1 % stds, give no warning."""
+    from camplat_ident.analysis.assess import collinearity_warning
+
+    p = np.array([2e-3, 1e-2, 1e-2, -1e-2])
+    names = ("J", "d", "tau_c", "tau_u")
+
+    def est(rel: float, rho: float) -> bt.BatchEstimate:
+        std = rel * np.abs(p)
+        corr = np.eye(4)
+        corr[0, 1] = corr[1, 0] = rho
+        cov = corr * np.outer(std, std)
+        return bt.BatchEstimate(
+            p, cov, p, cov, "LS", 30.0, 1000, 1000, 0.0, 0.0, 1.0, 1.0, np.ones(4), 0.0
+        )
+
+    text = collinearity_warning(est(0.04, 0.9999), names)
+    assert text is not None and "determines J, d only together" in text
+    assert "J +-8 %" in text and "70.7 or more" in text
+    assert collinearity_warning(est(0.04, 0.0), names) is None
+    assert collinearity_warning(est(0.001, 0.9999), names) is None

@@ -908,6 +908,40 @@ def _identify(
     return _Verdict(estimate, stds, bounds, per_parameter, allowance, tuple(warnings))
 
 
+TIED_STD_RATIO = 10.0  # a parameter's std this many times its std with the others known ...
+TIED_RELATIVE_STD = 0.025  # ... and a relative std above this (2 std: 5 %, issue 11's J target)
+
+
+def collinearity_warning(batch: BatchEstimate, names: tuple[str, ...]) -> str | None:
+    """A warning when the batch fit's parameters are determined only together: those whose
+    std is at least TIED_STD_RATIO times what it would be with the others known (the square
+    root of the variance inflation, cov_jj (cov^-1)_jj) and whose relative std is above
+    TIED_RELATIVE_STD; None when there are fewer than two or the covariance is singular."""
+    cov = np.asarray(batch.cov, dtype=np.float64)
+    p = np.asarray(batch.p, dtype=np.float64)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    if not (np.isfinite(cov).all() and np.all(std > 0) and np.all(p != 0)):
+        return None
+    try:
+        inflation = np.sqrt(np.diag(cov) * np.diag(np.linalg.inv(cov)))
+    except np.linalg.LinAlgError:
+        return None
+    rel = std / np.abs(p)
+    tied = np.flatnonzero((inflation >= TIED_STD_RATIO) & (rel > TIED_RELATIVE_STD))
+    if tied.size < 2:
+        return None
+    corr = cov[np.ix_(tied, tied)] / np.outer(std[tied], std[tied])
+    r = float(np.max(np.abs(corr - np.diag(np.diag(corr)))))
+    listed = ", ".join(f"{names[j]} +-{200 * rel[j]:.2g} %" for j in tied)
+    return (
+        f"the batch fit determines {', '.join(names[j] for j in tied)} only together "
+        f"(correlations up to {r:.4f}; each {float(np.min(inflation[tied])):.3g} or more "
+        f"times less certain than with the others known): {listed} (2 std); the bounds are "
+        "that wide for it. Excite the axis so that they act differently (other speeds, "
+        "accelerations, positions or directions)"
+    )
+
+
 def ripple_warning(ripple: Ripple) -> str:
     """The warning for a ripple whose columns are mostly an unbalance at a phase's."""
     return (
@@ -1044,6 +1078,9 @@ def assess_segment(
     if unphysical:
         warnings.append(unphysical)
     warnings += verdict.warnings
+    tied = collinearity_warning(batch, names) if batch is not None else None
+    if tied:
+        warnings.append(tied)
     found = batch.ripple if batch is not None else None
     if found is not None and found.like_an_unbalance and offset_model != OffsetModel.HARMONIC:
         warnings.append(ripple_warning(found))

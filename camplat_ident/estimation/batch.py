@@ -123,8 +123,11 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    that sticks (``simulation.plant.plant_step``), against the logged angle. A higher cut-off
    replaces the spectral one only when its model's RMS angle error is at least
    ``selection_margin`` (1.5) times smaller, or the spectral one's model is not physical
-   (J <= 0); on a log longer than ``SELECTION_SAMPLES`` the cut-offs are compared on its
-   head and the whole log is fitted at the one chosen. The criterion does not depend on the
+   (J <= 0); on a log longer than ``SELECTION_WINDOWS`` (200) windows (or
+   ``SELECTION_SAMPLES`` samples) the cut-offs are compared on its head and the whole log is
+   fitted at the one chosen (the one-hour log: 70 000 samples, +1.3 s to the batch fit's
+   4.7; on sweep seeds 0-219 the same axes within the targets as when each compared its
+   whole log, 6 of them at another cut-off). The criterion does not depend on the
    cut-off (the raw angle, the same windows and starts for every candidate, the fitted
    ripple of step 7 simulated with its model) and reads the quantity the model is for; the
    torque residual cannot judge it, each cut-off's being that of differently filtered
@@ -189,6 +192,7 @@ UNSEEN_ITERATIONS = 3  # refits with the mask of unseen reversals (module docstr
 UNSEEN_TOLERANCE = 1e-3  # ... until J moves by at most this share of itself
 SELECTION_SAMPLES = 240_000  # samples (the log's head) on which the cut-offs are compared
 SELECTION_PERIODS = 10.0  # the comparison's windows: this many periods of the spectral cut-off
+SELECTION_WINDOWS = 200  # ... and at most this many of them (the log's head)
 SELECTION_STATE = 0.2  # the windows' starting state: the angle through a low-pass at this * fs
 
 
@@ -1552,11 +1556,11 @@ def _selected_cutoff(
     higher = [f0 * m for m in opts.cutoff_factors if f0 * m <= fs / 5.0 * (1.0 + 1e-12)]
     if not higher:
         return replace(spectral, cutoff_spectral_hz=f0, cutoff_trials=((f0, math.nan),))
-    n = min(np.asarray(angle).size, SELECTION_SAMPLES)
+    window = max(20, round(SELECTION_PERIODS / (f0 * T)))
+    n = min(np.asarray(angle).size, SELECTION_SAMPLES, SELECTION_WINDOWS * window)
     whole = n == np.asarray(angle).size
     head_a = np.asarray(angle[:n], dtype=np.float64)
     head_c = np.asarray(current[:n], dtype=np.float64)
-    window = max(20, round(SELECTION_PERIODS / (f0 * T)))
     check = _SimulationCheck.of(head_a, head_c, T, km, offset_cos, window)
     base = spectral if whole else fitted(head_a, head_c, replace(opts, cutoff_hz=f0))
     trials = [(f0, check.error(base))]
