@@ -13,7 +13,7 @@ sampled timing they made the residual prefer gave J -10 %, d -10 %). Seed 77 (a 
 into its current limit thousands of times, 12-bit) had no batch fit (the saturated samples'
 margins left too few) and, with the replay's gate taking none of its samples, no bounds for
 tau_c and tau_u (the direction test read the replay's updates only).
-The replay itself is checked on nine axes it used to miss (one harmonic, one with ripple).
+The replay itself is checked on eleven axes it used to miss (one harmonic, one with ripple).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("seed", [9, 31, 7, 10, 0, 35, 52, 106, 133, 146, 240])
 def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
-    """The replayed pipeline itself within the targets on nine axes it missed.
+    """The replayed pipeline itself within the targets on eleven axes it missed.
 
     Seeds 9 (tuning; the paper's profile at 500 Hz) and 31 (held out; 100 Hz steps): torque
     mostly Coulomb friction, where J ran to twice the truth (the trust box's edge) while the

@@ -287,7 +287,7 @@ def test_cold_start_and_compare_windows() -> None:
             offset_cos=True,
             starts=np.array([w.start]),
             length=length,
-            cutoff_hz=seg.batch.cutoff_hz if seg.batch else 20.0,
+            cutoff_hz=seg.batch.noise_cutoff_hz if seg.batch else 20.0,
         )
         np.testing.assert_array_equal(again[0].simulated, w.simulated)
         np.testing.assert_array_equal(w.measured, seg.angle_rad[w.start :][:length])

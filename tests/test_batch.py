@@ -563,7 +563,16 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     current[sim["sample_index"]] = sim["current_a"]
     period = 1.0 / case.rate_hz
     monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
+    heads = []
+    of = bt._SimulationCheck.of
+
+    def recorded(a, *args):  # type: ignore[no-untyped-def]
+        heads.append(a.size)
+        return of(a, *args)
+
+    monkeypatch.setattr(bt._SimulationCheck, "of", recorded)
     est = bt.batch_estimate(angle, current, period, case.km)
+    assert heads == [6000] and n > 6000
     assert est is not None and est.n_samples == n
     assert est.cutoff_hz > est.cutoff_spectral_hz
     given = bt.batch_estimate(

@@ -125,9 +125,16 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    ``selection_margin`` (1.5) times smaller, or the spectral one's model is not physical
    (J <= 0); on a log longer than ``SELECTION_WINDOWS`` (200) windows (or
    ``SELECTION_SAMPLES`` samples) the cut-offs are compared on its head and the whole log is
-   fitted at the one chosen (the one-hour log: 70 000 samples, +1.3 s to the batch fit's
-   4.7; on sweep seeds 0-219 the same axes within the targets as when each compared its
-   whole log, 6 of them at another cut-off). The criterion does not depend on the
+   fitted at the one chosen, which is taken only when that fit is physical too (the
+   one-hour log: 70 000 samples, +1.3 s to the batch fit's 4.7; on sweep seeds 0-219 the
+   same axes within the targets as when each compared its whole log, 6 of them at another
+   cut-off). A shorter log pays five more fits of itself (a 200 000-sample log's batch fit
+   0.59 -> 2.3 s). The errors are not monotone in the cut-off (seed 240: 10 Hz simulates
+   worse than 7.6 and 15 Hz, its fit being least squares where the others are IV) and
+   the least of five is compared with one, so the margin is what keeps the spectral
+   cut-off where the others are about as good: at 1.0 the sweep's seeds 75, 86, 115 and 120
+   moved beyond the targets, at 1.5 none; on heads of 1000 - 2000 samples the choice itself
+   becomes noisy. The criterion does not depend on the
    cut-off (the raw angle, the same windows and starts for every candidate, the fitted
    ripple of step 7 simulated with its model) and reads the quantity the model is for; the
    torque residual cannot judge it, each cut-off's being that of differently filtered
@@ -352,8 +359,9 @@ class BatchEstimate:
     cut-off can reverse the motion there unseen by the filtered angle (module docstring,
     step 4). ``cutoff_spectral_hz``: the cut-off from the spectrum (step 1; NaN when the
     caller gave it), ``cutoff_trials``: (cut-off in Hz, RMS angle error of its model's
-    simulation, NaN without a physical model) for each cut-off compared (step 8), the
-    spectral one first.
+    simulation over the log's head, NaN without a physical model) for each cut-off compared
+    (step 8), the spectral one first; the spectral one alone with NaN when none was compared
+    (no factor, or none at most rate/5).
     """
 
     p: FloatArray
@@ -1572,22 +1580,30 @@ def _selected_cutoff(
         if e < best_error:
             best, best_error = trial, e
     e0 = trials[0][1]
+    # physical or not is the whole log's spectral fit's; the margin needs the head's error
+    physical = _physical(spectral)
+    better = math.isfinite(e0) and best_error * opts.selection_margin <= e0
     chosen = spectral
-    if best is not None and not (best_error * opts.selection_margin > e0):  # e0 NaN: taken
+    if best is not None and (better or not physical):
         again = best if whole else fitted(angle, current, replace(opts, cutoff_hz=best.cutoff_hz))
-        if again is not None:
+        if again is not None and _physical(again):
             note = (
                 f"cut-off {again.cutoff_hz:.4g} Hz, {again.cutoff_hz / f0:.3g} times the "
                 f"spectrum's {f0:.4g} Hz: its model simulates the log "
                 + (
                     f"{e0 / best_error:.3g} times better"
-                    if math.isfinite(e0)
+                    if physical
                     else "where the spectral cut-off's model is not physical"
                 )
-                + f" (RMS angle error {best_error:.3g} over windows of {window} samples)"
+                + f" (RMS angle error {best_error:.3g} over windows of {check.window} samples)"
             )
             chosen = replace(again, notes=(*again.notes, note))
     return replace(chosen, cutoff_spectral_hz=f0, cutoff_trials=tuple(trials))
+
+
+def _physical(est: BatchEstimate | None) -> bool:
+    """A finite estimate with J > 0."""
+    return est is not None and bool(np.isfinite(est.p).all()) and est.p[0] > 0
 
 
 @dataclass(frozen=True)
@@ -1624,7 +1640,7 @@ class _SimulationCheck:
         _fill_gaps(current, cur)
         smooth = filtfilt_bounded(signal.butter(4, SELECTION_STATE * fs, fs=fs, output="sos"), phi)
         window = min(window, max(angle.size // 4, 2))
-        starts = np.arange(0, angle.size - window, window, dtype=np.int64)
+        starts = np.arange(0, angle.size - window + 1, window, dtype=np.int64)
         v0 = velocities(smooth, starts, T)
         return cls(angle, cur, smooth[starts].copy(), v0, starts, window, T, km, offset_cos)
 
@@ -1632,7 +1648,7 @@ class _SimulationCheck:
         """RMS of the simulated minus the logged angle over the windows' logged samples, the
         model driven by the logged current as its fit timed it (``current_delay``); NaN
         without an estimate, with J <= 0 or when the simulation leaves the finite range."""
-        if est is None or not (np.isfinite(est.p).all() and est.p[0] > 0) or not self.starts.size:
+        if est is None or not _physical(est) or not self.starts.size:
             return math.nan
         # the current held over [t_k, t_k+1): the current at k + 0.5 - delay, interpolated
         shift = 0.5 - est.current_delay
