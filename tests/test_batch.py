@@ -35,6 +35,21 @@ def _run(config: str, seed: int, seconds: float, noise: bool, profile: str = "pa
     return sim.angle_rad, sim.current_a, cfg.plant.params.as_array()
 
 
+def _logged(seed: int):  # type: ignore[no-untyped-def]
+    """Sweep case ``seed`` (the independent generator, benchmarks/axis_sweep.py): the case and
+    its logged angle and current on the sample grid, NaN where a message was lost."""
+    from benchmarks import axis_sweep
+
+    case = axis_sweep.draw_case(seed)
+    sim = axis_sweep.simulate_case(case)
+    n = sim["true_angle"].size
+    angle = np.full(n, np.nan)
+    current = np.full(n, np.nan)
+    angle[sim["sample_index"]] = sim["angle"]
+    current[sim["sample_index"]] = sim["current_a"]
+    return case, angle, current
+
+
 @pytest.mark.parametrize("profile", ["paper", "chirp", "square"])
 @pytest.mark.parametrize("config", ["2c", "4c"])
 def test_recovers_the_truth_of_a_noise_free_simulation(config: str, profile: str) -> None:
@@ -436,16 +451,9 @@ def test_lost_messages_one_at_a_time_are_interpolated_where_their_margins_leave_
     lost one at a time; at its 7.8 Hz cut-off the margin around each is 256 samples and
     nothing is left to fit. Interpolated, with a note: within 3.5 % of the generator's
     parameters (tau_v of its harmonic offset 3.0 %)."""
-    from benchmarks import axis_sweep
     from benchmarks.bench_accuracy import relative_errors
 
-    case = axis_sweep.draw_case(204)
-    sim = axis_sweep.simulate_case(case)
-    n = sim["true_angle"].size
-    angle = np.full(n, np.nan)
-    current = np.full(n, np.nan)
-    angle[sim["sample_index"]] = sim["angle"]
-    current[sim["sample_index"]] = sim["current_a"]
+    case, angle, current = _logged(204)
     assert 0.015 < np.isnan(angle).mean() < 0.025
     est = bt.batch_estimate(angle, current, 1.0 / case.rate_hz, case.km, harmonic=True)
     assert est is not None
@@ -519,16 +527,9 @@ def test_a_cutoff_near_the_loops_bandwidth_is_replaced_by_one_whose_model_simula
     bandwidth and the fit there has J +65 %. The fits at higher cut-offs are simulated
     against the log (module docstring, step 8): the one chosen is within 3 % of the
     generator's parameters and says why in a note."""
-    from benchmarks import axis_sweep
     from benchmarks.bench_accuracy import relative_errors
 
-    case = axis_sweep.draw_case(240)
-    sim = axis_sweep.simulate_case(case)
-    n = sim["true_angle"].size
-    angle = np.full(n, np.nan)
-    current = np.full(n, np.nan)
-    angle[sim["sample_index"]] = sim["angle"]
-    current[sim["sample_index"]] = sim["current_a"]
+    case, angle, current = _logged(240)
     period = 1.0 / case.rate_hz
     only = bt.batch_estimate(
         angle, current, period, case.km, options=bt.BatchOptions(cutoff_factors=())
@@ -552,15 +553,9 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
 ) -> None:
     """Beyond SELECTION_SAMPLES the cut-offs are compared on the log's head; the estimate is
     the whole log's fit at the cut-off chosen there, the same as a fit given that cut-off."""
-    from benchmarks import axis_sweep
 
-    case = axis_sweep.draw_case(240)
-    sim = axis_sweep.simulate_case(case)
-    n = sim["true_angle"].size
-    angle = np.full(n, np.nan)
-    current = np.full(n, np.nan)
-    angle[sim["sample_index"]] = sim["angle"]
-    current[sim["sample_index"]] = sim["current_a"]
+    case, angle, current = _logged(240)
+    n = angle.size
     period = 1.0 / case.rate_hz
     monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
     heads = []
