@@ -65,6 +65,7 @@ from camplat_ident.estimation.batch import (
     BatchOptions,
     batch_estimate,
     encoder_quantum,
+    is_physical,
 )
 from camplat_ident.estimation.prefilter import settling_time_s
 from camplat_ident.estimation.ripple import Ripple, compensated_current
@@ -1003,7 +1004,7 @@ def assess_segment(
         quantum=quantum,
     )
     unphysical = ""
-    if batch is not None and not (np.all(np.isfinite(batch.p)) and batch.p[0] > 0):
+    if batch is not None and not is_physical(batch):
         # a negative inertia is no reference: not the replay's start, nor the configuration's
         # estimate, nor the bounds' information (sweep seed 146: J -182 % at a 7.9 Hz cut-off)
         unphysical = (

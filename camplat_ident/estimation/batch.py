@@ -1581,12 +1581,12 @@ def _selected_cutoff(
             best, best_error = trial, e
     e0 = trials[0][1]
     # physical or not is the whole log's spectral fit's; the margin needs the head's error
-    physical = _physical(spectral)
+    physical = is_physical(spectral)
     better = math.isfinite(e0) and best_error * opts.selection_margin <= e0
     chosen = spectral
     if best is not None and (better or not physical):
         again = best if whole else fitted(angle, current, replace(opts, cutoff_hz=best.cutoff_hz))
-        if again is not None and _physical(again):
+        if again is not None and is_physical(again):
             note = (
                 f"cut-off {again.cutoff_hz:.4g} Hz, {again.cutoff_hz / f0:.3g} times the "
                 f"spectrum's {f0:.4g} Hz: its model simulates the log "
@@ -1601,7 +1601,7 @@ def _selected_cutoff(
     return replace(chosen, cutoff_spectral_hz=f0, cutoff_trials=tuple(trials))
 
 
-def _physical(est: BatchEstimate | None) -> bool:
+def is_physical(est: BatchEstimate | None) -> bool:
     """A finite estimate with J > 0."""
     return est is not None and bool(np.isfinite(est.p).all()) and est.p[0] > 0
 
@@ -1648,7 +1648,7 @@ class _SimulationCheck:
         """RMS of the simulated minus the logged angle over the windows' logged samples, the
         model driven by the logged current as its fit timed it (``current_delay``); NaN
         without an estimate, with J <= 0 or when the simulation leaves the finite range."""
-        if est is None or not _physical(est) or not self.starts.size:
+        if est is None or not is_physical(est) or not self.starts.size:
             return math.nan
         # the current held over [t_k, t_k+1): the current at k + 0.5 - delay, interpolated
         shift = 0.5 - est.current_delay
@@ -1675,7 +1675,7 @@ class _SimulationCheck:
             ripple,
         )
         e = out - self.angle[self.starts[:, None] + np.arange(self.window)]
-        logged = np.isfinite(self.angle[self.starts[:, None] + np.arange(self.window)])
+        logged = np.isfinite(e)  # NaN where the angle is missing (the simulation checked first)
         if not np.isfinite(out).all() or not logged.any():
             return math.nan
         return float(np.sqrt(np.mean(np.square(e[logged]))))

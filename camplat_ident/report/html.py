@@ -37,7 +37,7 @@ def _num(x: Any, digits: int = 4) -> str:
 
 def _selection(batch: dict[str, Any]) -> str:
     """How the batch fit's cut-off was chosen, when the spectrum's was checked by simulation:
-    ", spectrum X Hz; the cut-offs' models simulated: f (error), ..." (else "")."""
+    "; the spectrum's X Hz and higher ones compared by ...: f Hz (error), ..." (else "")."""
     trials = batch.get("cutoff_trials") or []
     if len(trials) < 2:
         return ""
