@@ -64,6 +64,12 @@ class Pending(Generic[R]):
         self._pid = 0
 
 
+def forking() -> bool:
+    """Whether :func:`in_child` would fork a copy here now (else it runs the work here, when
+    its result is asked for)."""
+    return _may_fork()
+
+
 def _may_fork() -> bool:
     """A forked copy is allowed and useful here: not in one-process mode, where fork exists,
     on two cores or more, and with no other thread (whose locks a copy could inherit held)."""

@@ -566,6 +566,7 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
         return of(a, *args)
 
     monkeypatch.setattr(bt._SimulationCheck, "of", recorded)
+    monkeypatch.setattr(bt, "forking", lambda: False)  # the check made here, to be seen
     est = bt.batch_estimate(angle, current, period, case.km)
     assert heads == [6000] and n > 6000
     assert est is not None and est.n_samples == n
@@ -575,6 +576,33 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     )
     assert given is not None
     np.testing.assert_array_equal(est.p, given.p)
+
+
+def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The head's trials made in a forked copy while the whole log is fitted give the estimate
+    made in one process, to the bit (its cut-off, trials, notes and covariance)."""
+    case, angle, current = _logged(240)
+    period = 1.0 / case.rate_hz
+    monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
+    forks = []
+    real = bt.in_child
+
+    def counted(work):  # type: ignore[no-untyped-def]
+        forks.append(1)
+        return real(work)
+
+    monkeypatch.setattr(bt, "in_child", counted)
+    there = bt.batch_estimate(angle, current, period, case.km)
+    assert forks == [1]
+    monkeypatch.setattr(bt, "forking", lambda: False)
+    here = bt.batch_estimate(angle, current, period, case.km)
+    assert forks == [1] and there is not None and here is not None
+    assert there.cutoff_trials == here.cutoff_trials and there.notes == here.notes
+    assert there.cutoff_hz == here.cutoff_hz > here.cutoff_spectral_hz
+    np.testing.assert_array_equal(there.p, here.p)
+    np.testing.assert_array_equal(there.cov, here.cov)
 
 
 def test_collinearity_warning_names_the_parameters_known_only_together() -> None:

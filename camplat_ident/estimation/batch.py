@@ -166,6 +166,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from camplat_ident._jit import jit
+from camplat_ident._parallel import forking, in_child
 from camplat_ident.analysis.fit import (
     FILTER_BLOCK,
     acceleration_at,
@@ -200,6 +201,7 @@ UNSEEN_TOLERANCE = 1e-3  # ... until J moves by at most this share of itself
 SELECTION_SAMPLES = 240_000  # samples (the log's head) on which the cut-offs are compared
 SELECTION_PERIODS = 10.0  # the comparison's windows: this many periods of the spectral cut-off
 SELECTION_WINDOWS = 200  # ... and at most this many of them (the log's head)
+MIN_SELECTION_WINDOW = 20  # samples, at least, in a window
 SELECTION_STATE = 0.2  # the windows' starting state: the angle through a low-pass at this * fs
 
 
@@ -1538,45 +1540,137 @@ def batch_estimate(
         )
         return replace(result, notes=(*result.notes, note))
 
-    result = fitted(angle, current, opts)
-    if result is None or opts.cutoff_hz is not None:
-        return result
-    return _selected_cutoff(
-        result, fitted, angle, current, sample_time_s, km, offset_cos or harmonic, opts
-    )
+    if opts.cutoff_hz is not None:
+        return fitted(angle, current, opts)
+    # the trials on a long log's head need only the spectral cut-off: a forked copy finds it
+    # and makes them while this process fits the whole log (_SelectionPlan.shares); a log of
+    # at most SELECTION_WINDOWS of the shortest windows is compared whole, here
+    elsewhere = None
+    if forking() and np.asarray(angle).size > SELECTION_WINDOWS * MIN_SELECTION_WINDOW:
+
+        def spectral_cutoff() -> float:
+            a = np.asarray(angle, dtype=np.float64)
+            phi = np.empty(a.size)
+            _fill_gaps(a, phi)
+            q = quantum
+            if q is None or not np.isfinite(a).all():  # as _batch_estimate finds it
+                q = encoder_quantum(phi)
+            return choose_cutoff(phi, sample_time_s, opts.snr, q)[0]
+
+        def trials_there() -> tuple[float, list[_Trial]]:
+            f0 = spectral_cutoff()
+            plan = _SelectionPlan.of(f0, angle, current, sample_time_s, opts)
+            check = plan.check(km, offset_cos or harmonic)
+            return f0, plan.trials(plan.shares()[0], fitted, check, opts)
+
+        elsewhere = in_child(trials_there)
+    try:
+        result = fitted(angle, current, opts)
+        if result is None:
+            return None
+        plan = _SelectionPlan.of(result.cutoff_hz, angle, current, sample_time_s, opts)
+        there: list[_Trial] | None = None
+        if elsewhere is not None:
+            f0, trials = elsewhere()
+            if f0 == result.cutoff_hz:  # else (a fit of gap-filled samples) all made here
+                there = trials
+        return _selected_cutoff(result, plan, fitted, km, offset_cos or harmonic, opts, there)
+    finally:
+        if elsewhere is not None:
+            elsewhere.close()
+
+
+_Trial = tuple[float, "BatchEstimate | None", float]  # a cut-off, its fit, its check's error
+
+
+@dataclass(frozen=True)
+class _SelectionPlan:
+    """The cut-offs compared (module docstring, step 8) and the samples they are compared on:
+    ``n`` of the log's head (``whole``: all of it)."""
+
+    f0: float
+    higher: tuple[float, ...]
+    window: int
+    n: int
+    whole: bool
+    angle: FloatArray
+    current: FloatArray
+    T: float
+
+    @classmethod
+    def of(
+        cls, f0: float, angle: FloatArray, current: FloatArray, T: float, opts: BatchOptions
+    ) -> _SelectionPlan:
+        fs = 1.0 / T
+        higher = tuple(f0 * m for m in opts.cutoff_factors if f0 * m <= fs / 5.0 * (1.0 + 1e-12))
+        window = max(MIN_SELECTION_WINDOW, round(SELECTION_PERIODS / (f0 * T)))
+        size = np.asarray(angle).size
+        n = min(size, SELECTION_SAMPLES, SELECTION_WINDOWS * window)
+        window = min(window, max(n // 4, 2))  # at least four windows
+        return cls(f0, higher, window, n, n == size, angle, current, T)
+
+    def shares(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """Which trials a forked copy makes and which this process does (indices; -1 the
+        head's fit at the spectral cut-off, which on a whole log is the spectral fit itself).
+        On a long log the copy makes them all while this process fits the whole log. On a
+        whole one this process makes them after its spectral fit: on this 2-core machine
+        (two busy processes each run 1.3-1.4 times slower than one alone) a copy that makes
+        half of them saved nothing up to 45 000 samples, 4 % at 60 000."""
+        everything = (*(() if self.whole else (-1,)), *range(len(self.higher)))
+        return ((), everything) if self.whole else (everything, ())
+
+    def head(self) -> tuple[FloatArray, FloatArray]:
+        return (
+            np.asarray(self.angle[: self.n], dtype=np.float64),
+            np.asarray(self.current[: self.n], dtype=np.float64),
+        )
+
+    def check(self, km: float, offset_cos: bool) -> _SimulationCheck:
+        head_a, head_c = self.head()
+        return _SimulationCheck.of(head_a, head_c, self.T, km, offset_cos, self.window)
+
+    def trials(
+        self,
+        which: tuple[int, ...],
+        fitted: Callable[[FloatArray, FloatArray, BatchOptions], BatchEstimate | None],
+        check: _SimulationCheck,
+        opts: BatchOptions,
+    ) -> list[_Trial]:
+        """The fits of the head at the trials ``which`` (:meth:`shares`), with their errors."""
+        head_a, head_c = self.head()
+        out: list[_Trial] = []
+        for i in which:
+            f = self.f0 if i < 0 else self.higher[i]
+            trial = fitted(head_a, head_c, replace(opts, cutoff_hz=f))
+            out.append((f, trial, check.error(trial)))
+        return out
 
 
 def _selected_cutoff(
     spectral: BatchEstimate,
+    plan: _SelectionPlan,
     fitted: Callable[[FloatArray, FloatArray, BatchOptions], BatchEstimate | None],
-    angle: FloatArray,
-    current: FloatArray,
-    T: float,
     km: float,
     offset_cos: bool,
     opts: BatchOptions,
+    there: list[_Trial] | None,
 ) -> BatchEstimate:
     """The fit at the spectral cut-off (``spectral``) or, when the model fitted at one of the
     higher cut-offs simulates the log's head at least ``opts.selection_margin`` times better,
-    the fit at that one (module docstring, step 8)."""
-    f0 = spectral.cutoff_hz
-    fs = 1.0 / T
-    higher = [f0 * m for m in opts.cutoff_factors if f0 * m <= fs / 5.0 * (1.0 + 1e-12)]
-    if not higher:
+    the fit at that one (module docstring, step 8). ``there``: the trials of
+    ``plan.shares()[0]`` made in a forked copy (None: all are made here)."""
+    f0 = plan.f0
+    if not plan.higher:
         return replace(spectral, cutoff_spectral_hz=f0, cutoff_trials=((f0, math.nan),))
-    window = max(20, round(SELECTION_PERIODS / (f0 * T)))
-    n = min(np.asarray(angle).size, SELECTION_SAMPLES, SELECTION_WINDOWS * window)
-    whole = n == np.asarray(angle).size
-    head_a = np.asarray(angle[:n], dtype=np.float64)
-    head_c = np.asarray(current[:n], dtype=np.float64)
-    check = _SimulationCheck.of(head_a, head_c, T, km, offset_cos, window)
-    base = spectral if whole else fitted(head_a, head_c, replace(opts, cutoff_hz=f0))
-    trials = [(f0, check.error(base))]
+    first, second = plan.shares()
+    here = second if there is not None else first + second
+    check = plan.check(km, offset_cos) if here or plan.whole else None
+    made = [*(there or ()), *(plan.trials(here, fitted, check, opts) if check else ())]
+    if check is not None and plan.whole:  # the spectral fit is the whole log's, here
+        made.insert(0, (f0, spectral, check.error(spectral)))
+    trials = [(f, e) for f, _, e in made]
     best, best_error = None, math.inf
-    for f in higher:
-        trial = fitted(head_a, head_c, replace(opts, cutoff_hz=f))
-        e = check.error(trial)
-        trials.append((f, e))
+    for _, trial, e in made[1:]:
         if e < best_error:
             best, best_error = trial, e
     e0 = trials[0][1]
@@ -1585,7 +1679,11 @@ def _selected_cutoff(
     better = math.isfinite(e0) and best_error * opts.selection_margin <= e0
     chosen = spectral
     if best is not None and (better or not physical):
-        again = best if whole else fitted(angle, current, replace(opts, cutoff_hz=best.cutoff_hz))
+        again = (
+            best
+            if plan.whole
+            else fitted(plan.angle, plan.current, replace(opts, cutoff_hz=best.cutoff_hz))
+        )
         if again is not None and is_physical(again):
             note = (
                 f"cut-off {again.cutoff_hz:.4g} Hz, {again.cutoff_hz / f0:.3g} times the "
@@ -1595,7 +1693,7 @@ def _selected_cutoff(
                     if physical
                     else "where the spectral cut-off's model is not physical"
                 )
-                + f" (RMS angle error {best_error:.3g} over windows of {check.window} samples)"
+                + f" (RMS angle error {best_error:.3g} over windows of {plan.window} samples)"
             )
             chosen = replace(again, notes=(*again.notes, note))
     return replace(chosen, cutoff_spectral_hz=f0, cutoff_trials=tuple(trials))
