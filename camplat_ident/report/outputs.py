@@ -254,8 +254,20 @@ def draw_figures(
     dpi: int,
     svg: bool,
 ) -> dict[str, bytes]:
-    """Every figure, encoded (:func:`_draw`): the work :func:`figure_helper`'s copy is sent."""
-    return _draw(_makers(segments, validation_windows, linear), dpi, svg)
+    """Every figure, encoded (:func:`_draw`): the work :func:`figure_helper`'s copy is sent.
+    The two costliest (``_SECOND_PROCESS_FIGURES``) are drawn in a forked copy of it
+    meanwhile: while the helper draws, the analysing process has only the other outputs to
+    write, and one process drew the sample log's figures in 2.3 s, the validation figure
+    0.9 s of it."""
+    makers = _makers(segments, validation_windows, linear)
+    there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
+    elsewhere = in_child(lambda: _draw(there, dpi, svg))
+    try:
+        drawn = _draw({k: v for k, v in makers.items() if k not in there}, dpi, svg)
+        drawn.update(elsewhere())
+    finally:
+        elsewhere.close()
+    return drawn
 
 
 def _ready_to_draw() -> None:
