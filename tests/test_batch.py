@@ -50,6 +50,44 @@ def _logged(seed: int):  # type: ignore[no-untyped-def]
     return case, angle, current
 
 
+def test_thinning_keeps_every_kth_block_the_least_k_that_leaves_at_most_so_many() -> None:
+    """Closed form: 10 blocks' worth of samples and at most 3 blocks': k = 4 (k = 3 keeps
+    blocks 0, 3, 6, 9: four), blocks 0, 4, 8 of the samples marked, in their order, kept; the
+    samples not marked (at rest, say) do not count."""
+    b = bt.FIT_BLOCK
+    use = np.ones(12 * b, dtype=np.bool_)
+    use[::6] = False  # 2 b samples not marked, spread: the marked ones' ranks decide
+    marked = np.flatnonzero(use)
+    assert marked.size == 10 * b
+    assert bt._thinned(use, marked.size, 3 * b) == (3 * b, 4)
+    expected = np.zeros_like(use)
+    for j in (0, 4, 8):
+        expected[marked[j * b : (j + 1) * b]] = True
+    np.testing.assert_array_equal(use, expected)
+    use = np.ones(b * 7 // 2, dtype=np.bool_)  # 3.5 blocks, at most 2: k = 2 keeps 0 and 2
+    assert bt._thinned(use, use.size, 2 * b) == (2 * b, 2)
+    use = np.ones(b * 5 // 2, dtype=np.bool_)  # 2.5 blocks, at most 1.2: only block 0
+    assert bt._thinned(use, use.size, b * 6 // 5) == (b, 3)
+
+
+def test_a_long_fit_on_every_kth_block_recovers_the_truth_and_says_so() -> None:
+    """More samples than ``fit_samples``: those of one block in k enter the fit (a note, the
+    count fitted at most fit_samples) and the noise-free simulation's truth is recovered as
+    well as from all of them."""
+    angle, current, truth = _run("4c", 1, 120.0, noise=False, profile="paper")
+    whole = bt.batch_estimate(
+        angle, current, T, KM, held_current=True, options=bt.BatchOptions(fit_samples=None)
+    )
+    opts = bt.BatchOptions(fit_samples=bt.FIT_BLOCK)
+    thinned = bt.batch_estimate(angle, current, T, KM, held_current=True, options=opts)
+    assert whole is not None and thinned is not None
+    assert thinned.n_fitted <= bt.FIT_BLOCK < whole.n_fitted // 4
+    assert any("fitted on" in note for note in thinned.notes)
+    assert not any("fitted on" in note for note in whole.notes)
+    np.testing.assert_allclose(whole.p, truth, rtol=6e-3)
+    np.testing.assert_allclose(thinned.p, truth, rtol=6e-3)
+
+
 @pytest.mark.parametrize("profile", ["paper", "chirp", "square"])
 @pytest.mark.parametrize("config", ["2c", "4c"])
 def test_recovers_the_truth_of_a_noise_free_simulation(config: str, profile: str) -> None:
@@ -180,7 +218,7 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
         angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions(), motion
     )
     assert streamed is not None
-    phi, use, _, sgn, g, _ = streamed
+    phi, use, _, sgn, g, _, _ = streamed
     whole_phi = filtfilt_bounded(sos, angle.copy())
     smooth = filtfilt_bounded(bt.sign_filter(cutoff, T, 4.0), angle.copy())
     whole_sgn = filtfilt_bounded(sos, np.sign(np.gradient(smooth, T)))

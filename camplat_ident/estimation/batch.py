@@ -150,7 +150,14 @@ column before the current does): sgn(v) and g are filtered block by block (the f
 state kept at each block's start, so that the values are the whole signal's filtfilt to the
 bit) and kept at the fitted samples only; the spectrum is averaged a few segments at a time;
 the normal equations and the block scores are compiled passes; the instruments are simulated
-only in the windows they are used in, up to their last sample used there.
+only in the windows they are used in, up to their last sample used there. Where more than
+``FIT_SAMPLES`` (600 000) samples would enter the fit, those of one block in k of
+``FIT_BLOCK`` (20 000) of them, in their order, do (the least k that leaves at most so many;
+a note says so): the filtering is the whole log's, so the samples kept are those the whole
+fit would use there, and beyond a few hundred thousand samples the estimate's spread is far
+below its model error and the bounds' 3 % floor (the one-hour log: 516 429 of 2 579 400
+samples, J +0.075 % instead of +0.070 % off the truth, std 0.009 % instead of 0.007 %; the
+batch fit 4.5 -> 3.0 s). No log of the sweep or EMPS is that long.
 
 Everything is in the axis's own units: a linear axis (m, N, kg) works the same way.
 """
@@ -188,6 +195,8 @@ PSD_SEGMENT = 4096  # samples per Welch segment
 SMOOTH_BINS = 4  # the spectrum's smoothing spans at least this many bins on each side
 PSD_MAX_SAMPLES = 1 << 21  # samples of a long log the spectrum is taken from (evenly spread)
 TIMING_SAMPLES = 600_000  # samples on which the current's delay is fitted (the log's head)
+FIT_SAMPLES = 600_000  # samples at most that enter a fit (BatchOptions.fit_samples) ...
+FIT_BLOCK = 20_000  # ... those of every k-th block of this many of them on a longer log
 # simulated samples at most on which the IV and LS models' simulation errors are compared
 # (every k-th window of the instruments', over the whole log)
 CHECK_SAMPLES = 600_000
@@ -265,6 +274,11 @@ class BatchOptions:
     selection_margin : float
         A compared cut-off replaces the spectral one only when its model simulates the log
         at least this many times better (RMS angle error). Default 1.5.
+    fit_samples : int or None
+        Where more samples than this (>= ``FIT_BLOCK``) would enter the fit, those of every
+        k-th block of FIT_BLOCK of them do (in their order; the least k that leaves at most
+        this many; a note says so; module docstring, "A long log"). None: every sample.
+        Default ``FIT_SAMPLES``.
     """
 
     cutoff_hz: float | None = None
@@ -286,6 +300,7 @@ class BatchOptions:
     ripple_false_alarm: float = 1e-3
     cutoff_factors: tuple[float, ...] = (1.5, 2.0, 3.0, 4.0, 6.0)
     selection_margin: float = 1.5
+    fit_samples: int | None = FIT_SAMPLES
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (
@@ -337,6 +352,9 @@ class BatchOptions:
             raise OptionError(msg)
         if not (math.isfinite(self.selection_margin) and self.selection_margin >= 1.0):
             msg = f"selection_margin must be >= 1, got {self.selection_margin!r}"
+            raise OptionError(msg)
+        if self.fit_samples is not None and not (self.fit_samples >= FIT_BLOCK):
+            msg = f"fit_samples must be >= {FIT_BLOCK} or None, got {self.fit_samples!r}"
             raise OptionError(msg)
 
 
@@ -1210,18 +1228,22 @@ def _filter_angle(
     opts: BatchOptions,
     motion: NDArray[np.int8],
     harmonic: bool = False,
-) -> tuple[FloatArray, BoolArray, int, FloatArray, FloatArray, FloatArray] | None:
+) -> tuple[FloatArray, BoolArray, int, FloatArray, FloatArray, FloatArray, tuple[int, int]] | None:
     """The angle through the zero-phase low-pass (``phi`` is overwritten), the samples that
     enter the fit and, at those only, in order, sgn(v) (``motion``, :func:`motion_signs`), g
-    and (``harmonic``) sin of the filtered angle through the same low-pass:
-    (phi_f, use, n_use, sgn, g, gs), or None when too few can be fitted."""
+    and (``harmonic``) sin of the filtered angle through the same low-pass, and the count of
+    samples that could enter it with the k of the blocks kept (:func:`_thinned`; 1: all):
+    (phi_f, use, n_use, sgn, g, gs, (n_usable, k)), or None when too few can be fitted."""
     phi = filtfilt_bounded(sos, phi, out=phi)
     n = phi.size
     margin, edge = _margins(cutoff, T, opts)
     use = np.empty(n, dtype=np.bool_)
-    n_use = _mask(phi, valid, T, rest, margin, edge, use)
+    n_usable = n_use = _mask(phi, valid, T, rest, margin, edge, use)
     if n_use < MIN_FITTED:
         return None
+    every = 1
+    if opts.fit_samples is not None and n_use > opts.fit_samples:
+        n_use, every = _thinned(use, n_use, opts.fit_samples)
     buf = np.empty(FILTER_BLOCK)
 
     def signs(a: int, b: int) -> FloatArray:
@@ -1245,7 +1267,26 @@ def _filter_angle(
     if harmonic:
         gs = np.empty(n_use)
         _filtfilt_at(sos, n, sines, use, gs)
-    return phi, use, n_use, sgn, g, gs
+    return phi, use, n_use, sgn, g, gs, (n_usable, every)
+
+
+def _thinned(use: BoolArray, n_use: int, at_most: int) -> tuple[int, int]:
+    """``use`` kept at the samples of every k-th block of ``FIT_BLOCK`` of the ``n_use`` it
+    marks (by their rank among them, from the first: where the axis rests does not matter),
+    k the least that leaves at most ``at_most`` (>= FIT_BLOCK); in place. Returns the count
+    left and k."""
+    n_blocks = -(-n_use // FIT_BLOCK)
+    sizes = [min(FIT_BLOCK, n_use - j * FIT_BLOCK) for j in range(n_blocks)]
+    k = -(-n_use // at_most)
+    while sum(sizes[::k]) > at_most:  # at the latest k = n_blocks: the first block alone
+        k += 1
+    rank = 0
+    for a in range(0, use.size, FILTER_BLOCK):
+        piece = use[a : a + FILTER_BLOCK]
+        at = np.flatnonzero(piece)
+        piece[at[(rank + np.arange(at.size)) // FIT_BLOCK % k != 0]] = False
+        rank += at.size
+    return sum(sizes[::k]), k
 
 
 def _unseen_speed(cur: FloatArray, sos: FloatArray, T: float, margin: int) -> NDArray[np.float32]:
@@ -1914,8 +1955,14 @@ def _batch_estimate(
     del valid, motion
     if angle_fit is None:
         return None
-    phi_f, use, n_use, sgn, g, gs = angle_fit
+    phi_f, use, n_use, sgn, g, gs, (n_usable, every) = angle_fit
     del angle_fit, phi
+    if every > 1:
+        notes.append(
+            f"fitted on {n_use} of the {n_usable} samples that could enter the fit: one block "
+            f"in {every} of {FIT_BLOCK} of them in their order, spread over the log "
+            f"(BatchOptions.fit_samples = {opts.fit_samples})"
+        )
     fit = _Fit(
         phi_f,
         _filter_torque(cur, sos, km, delay),
