@@ -134,6 +134,36 @@ def _stop_ahead(pid: int) -> None:
     _ahead.clear()
 
 
+_compiled: list[bool] = []  # numba has compiled (not loaded from its cache) in this process
+_watching: list[bool] = []
+
+
+def compiled_here() -> bool:
+    """Whether numba has compiled a function in this process (a first run after an install:
+    its cache was empty), not only loaded compiled ones from its cache. A forked copy would
+    compile again what it needs beside this process, so work is not split then."""
+    return bool(_compiled)
+
+
+def _watch_compiles() -> None:
+    """Note numba's first compile in this process (:func:`compiled_here`), once."""
+    if _watching:
+        return
+    _watching.append(True)
+    from numba.core import event
+
+    class _First(event.Listener):
+        def on_start(self, _event: Any) -> None:
+            if not _compiled:
+                _compiled.append(True)
+
+        def on_end(self, _event: Any) -> None:
+            pass
+
+    event.register("numba:compile", _First())  # type: ignore[no-untyped-call]
+
+
 def jit(fn: F) -> F:
     """Compile ``fn`` in nopython mode with the project's settings."""
+    _watch_compiles()
     return cast(F, nb.njit(cache=True, error_model="numpy")(fn))

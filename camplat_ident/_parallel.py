@@ -2,7 +2,8 @@
 
 :func:`in_child` starts a function in a copy made by ``os.fork`` (it sees this process's
 memory as it is, nothing is pickled on the way in) and gives back what it returns (pickled on
-the way out). :func:`start_helper` forks a copy early that readies itself (imports what its
+the way out); :func:`map_in_two` maps a function over items in two processes.
+:func:`start_helper` forks a copy early that readies itself (imports what its
 work will need) while this process goes on, and runs one piece of work sent to it later
 (pickled on the way in). The result is the function's whatever the process: where there is no
 fork, a single core, another Python thread (a fork copies only the calling thread, and a lock
@@ -17,10 +18,11 @@ import os
 import pickle
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from typing import Generic, TypeVar
 
 R = TypeVar("R")
+T = TypeVar("T")
 _one_process: list[bool] = []
 _waiting: list[Helper] = []  # helpers started and not yet told to ready themselves
 
@@ -29,6 +31,44 @@ def stay_in_one_process() -> None:
     """From now on this process forks no copy (a worker of ``--jobs``: the workers already
     keep the cores busy)."""
     _one_process.append(True)
+
+
+@contextlib.contextmanager
+def one_process() -> Iterator[None]:
+    """Within: this process forks no copy (it shares the cores with one already)."""
+    _one_process.append(True)
+    try:
+        yield
+    finally:
+        _one_process.pop()
+
+
+def map_in_two(work: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    """``[work(x) for x in items]``, every second item's in a forked copy meanwhile (each of
+    the two processes forking no further copy, as it has one core): the same values, in
+    order, as in one process, which is where they are computed when :func:`in_child` would
+    not fork or there is one item."""
+    if len(items) < 2 or not _may_fork():
+        return [work(x) for x in items]
+
+    parent = os.getpid()
+
+    def there() -> list[R]:
+        if os.getpid() != parent:  # the copy's own flag (a failed copy's share runs here)
+            stay_in_one_process()
+        return [work(x) for x in items[1::2]]
+
+    second = in_child(there)
+    try:
+        with one_process():
+            first = [work(x) for x in items[0::2]]
+        rest = second()
+    finally:
+        second.close()
+    out: list[R] = []
+    for i in range(len(items)):
+        out.append(first[i // 2] if i % 2 == 0 else rest[i // 2])
+    return out
 
 
 class Pending(Generic[R]):

@@ -18,8 +18,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from camplat_ident._jit import compiled_here
 from camplat_ident._memory import ordinary_pages, return_freed_memory
-from camplat_ident._parallel import release_helpers
+from camplat_ident._parallel import map_in_two, release_helpers
 from camplat_ident.analysis.align import (
     SampleStamps,
     clean_signal,
@@ -625,12 +626,12 @@ def _analyze_one(
     log_facts, pieces, km, T = _read_log(path, opts, report)
     release_helpers()  # (the figure helper's imports, while the batch fit takes one core)
     est_opts = opts.estimator_options()
-    out = []
-    for piece in pieces:
+
+    def assessed(piece: _Piece) -> SegmentAnalysis:
         report(
             f"replaying {piece.label or 'a segment'}: {piece.time_s.size} samples at {1 / T:g} Hz"
         )
-        seg = assess_segment(
+        return assess_segment(
             piece.label or "",
             str(path),
             time_s=piece.time_s,
@@ -644,6 +645,13 @@ def _analyze_one(
             max_rows=opts.max_rows,
             ripple=opts.ripple,
         )
+
+    # several segments: every second one in a forked copy (the segments are independent;
+    # not on a first run, where the copy would compile again what this process compiles)
+    split = len(pieces) > 1 and not compiled_here()
+    assessments = map_in_two(assessed, pieces) if split else [assessed(p) for p in pieces]
+    out = []
+    for piece, seg in zip(pieces, assessments, strict=True):
         seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)
         if piece.dropped:
             seg = _with_warning(

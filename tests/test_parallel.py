@@ -67,6 +67,56 @@ def test_a_jobs_worker_forks_nothing() -> None:
 
 
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_map_in_two_gives_the_values_in_order_every_second_from_a_copy_forking_no_further() -> None:
+    """Five items: 0, 2, 4 mapped here and 1, 3 in one copy, the values in the items' order;
+    neither process forks a further copy meanwhile (each has one core), and this one forks
+    again afterwards; a copy that fails has its share done here."""
+    code = (
+        "import os\nfrom camplat_ident import _parallel\nhere = os.getpid()\n"
+        "def work(x):\n"
+        "    return (x * x, os.getpid() == here, _parallel.forking())\n"
+        "out = _parallel.map_in_two(work, [0, 1, 2, 3, 4])\n"
+        "print([v for v, _, _ in out], [h for _, h, _ in out], [f for _, _, f in out],"
+        " _parallel.forking())\n"
+        "def fails(x):\n"
+        "    if os.getpid() != here:\n"
+        "        raise RuntimeError('copy')\n"
+        "    return x + 1\n"
+        "print(_parallel.map_in_two(fails, [1, 2, 3]), _parallel.forking())"
+    )
+    lines = _fresh(code).splitlines()
+    assert lines[0] == (
+        "[0, 1, 4, 9, 16] [True, False, True, False, True] [False, False, False, False, False] True"
+    )
+    assert lines[1] == "[2, 3, 4] True"
+
+
+def test_compiled_here_is_true_after_a_compile_not_after_a_cache_load(tmp_path: Path) -> None:
+    """A fresh numba cache: the first process compiles (True), the next loads (False)."""
+    code = (
+        "from camplat_ident._jit import compiled_here, jit\n"
+        "import numpy as np\n"
+        "from camplat_ident.estimation.batch import _fill_gaps\n"
+        "before = compiled_here()\n"
+        "_fill_gaps(np.ones(4), np.empty(4))\n"
+        "print(before, compiled_here())"
+    )
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+
+    def run() -> str:
+        done = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+        )
+        return done.stdout.strip()
+
+    assert run() == "False True"
+    assert run() == "False False"
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
 def test_a_result_nobody_takes_is_closed_and_the_copy_reaped() -> None:
     """An error between the start and the result (write_outputs failing): close() stops the
     copy, which would otherwise wait for ever to write a result larger than the pipe holds."""
