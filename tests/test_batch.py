@@ -78,11 +78,11 @@ def test_a_long_fit_on_every_kth_block_recovers_the_truth_and_says_so() -> None:
     whole = bt.batch_estimate(
         angle, current, T, KM, held_current=True, options=bt.BatchOptions(fit_samples=None)
     )
-    opts = bt.BatchOptions(fit_samples=bt.FIT_BLOCK)
+    opts = bt.BatchOptions(fit_samples=2 * bt.FIT_BLOCK)  # of 109 157: blocks 0 and 3
     thinned = bt.batch_estimate(angle, current, T, KM, held_current=True, options=opts)
     assert whole is not None and thinned is not None
-    assert thinned.n_fitted <= bt.FIT_BLOCK < whole.n_fitted // 4
-    assert any("fitted on" in note for note in thinned.notes)
+    assert thinned.n_fitted <= 2 * bt.FIT_BLOCK < whole.n_fitted // 2
+    assert any("fitted on 40000 of" in n and "one block in 3 of" in n for n in thinned.notes)
     assert not any("fitted on" in note for note in whole.notes)
     np.testing.assert_allclose(whole.p, truth, rtol=6e-3)
     np.testing.assert_allclose(thinned.p, truth, rtol=6e-3)

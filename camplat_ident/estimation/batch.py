@@ -126,9 +126,10 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    (J <= 0); on a log longer than ``SELECTION_WINDOWS`` (200) windows (or
    ``SELECTION_SAMPLES`` samples) the cut-offs are compared on its head and the whole log is
    fitted at the one chosen, which is taken only when that fit is physical too (the
-   one-hour log: 70 000 samples, +1.3 s to the batch fit's 4.7; on sweep seeds 0-219 the
-   same axes within the targets as when each compared its whole log, 6 of them at another
-   cut-off). A shorter log pays five more fits of itself (a 200 000-sample log's batch fit
+   one-hour log: 70 000 samples; on sweep seeds 0-219 the same axes within the targets as
+   when each compared its whole log, 6 of them at another cut-off). The head's fits are
+   made in a forked copy while this process fits the whole log (the one-hour log's batch
+   fit 4.1 s, 5.2 s in one process, 4.5 s without the check). A shorter log pays five more fits of itself (a 200 000-sample log's batch fit
    0.59 -> 2.3 s). The errors are not monotone in the cut-off (seed 240: 10 Hz simulates
    worse than 7.6 and 15 Hz, its fit being least squares where the others are IV) and
    the least of five is compared with one, so the margin is what keeps the spectral
