@@ -84,7 +84,8 @@ class Pending(Generic[R]):
     def __call__(self) -> R:
         if self._pid == 0:
             return self._work()
-        with os.fdopen(self._read_end, "rb") as f:
+        read_end, self._read_end = self._read_end, -1  # closed below, whatever happens
+        with os.fdopen(read_end, "rb") as f:
             data = f.read()
         _, status = os.waitpid(self._pid, 0)
         self._pid = 0
@@ -97,10 +98,13 @@ class Pending(Generic[R]):
         """Stop the copy and reap it, if it was not waited for (a no-op otherwise)."""
         if self._pid == 0:
             return
-        os.close(self._read_end)
+        if self._read_end >= 0:
+            os.close(self._read_end)
+            self._read_end = -1
         with contextlib.suppress(ProcessLookupError):
             os.kill(self._pid, signal.SIGKILL)
-        os.waitpid(self._pid, 0)
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(self._pid, 0)
         self._pid = 0
 
 
@@ -194,7 +198,8 @@ class Helper:
 def release_helpers() -> None:
     """Let the helpers started in this process ready themselves now: when this process goes
     on in one thread for a while (analyze: after the log is read, which keeps both cores
-    busy, and before the batch fit, on one core)."""
+    busy, and before the batch fit, which takes the second core only for a long log's
+    cut-off trials)."""
     while _waiting:
         _waiting.pop().release()
 

@@ -624,13 +624,10 @@ def _analyze_one(
         return dataclasses.replace(facts, path=path), named, km, T
     report = say or (lambda _: None)
     log_facts, pieces, km, T = _read_log(path, opts, report)
-    release_helpers()  # (the figure helper's imports, while the batch fit takes one core)
+    release_helpers()  # (the figure helper's imports, while the batch fit runs)
     est_opts = opts.estimator_options()
 
     def assessed(piece: _Piece) -> SegmentAnalysis:
-        report(
-            f"replaying {piece.label or 'a segment'}: {piece.time_s.size} samples at {1 / T:g} Hz"
-        )
         return assess_segment(
             piece.label or "",
             str(path),
@@ -646,10 +643,23 @@ def _analyze_one(
             ripple=opts.ripple,
         )
 
+    def replaying(piece: _Piece) -> str:
+        return (
+            f"replaying {piece.label or 'a segment'}: {piece.time_s.size} samples at {1 / T:g} Hz"
+        )
+
     # several segments: every second one in a forked copy (the segments are independent;
-    # not on a first run, where the copy would compile again what this process compiles)
-    split = len(pieces) > 1 and not compiled_here()
-    assessments = map_in_two(assessed, pieces) if split else [assessed(p) for p in pieces]
+    # not on a first run, where the copy would compile again what this process compiles);
+    # the progress is told here (a caller's callback may keep what it is told)
+    if len(pieces) > 1 and not compiled_here():
+        for piece in pieces:
+            report(replaying(piece))
+        assessments = map_in_two(assessed, pieces)
+    else:
+        assessments = []
+        for piece in pieces:
+            report(replaying(piece))
+            assessments.append(assessed(piece))
     out = []
     for piece, seg in zip(pieces, assessments, strict=True):
         seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)

@@ -50,24 +50,39 @@ def _logged(seed: int):  # type: ignore[no-untyped-def]
     return case, angle, current
 
 
-def test_thinning_keeps_every_kth_block_the_least_k_that_leaves_at_most_so_many() -> None:
-    """Closed form: 10 blocks' worth of samples and at most 3 blocks': k = 4 (k = 3 keeps
-    blocks 0, 3, 6, 9: four), blocks 0, 4, 8 of the samples marked, in their order, kept; the
-    samples not marked (at rest, say) do not count."""
+def _weyl_blocks(k: int, n_blocks: int) -> list[int]:
+    """The blocks _thinned keeps with k, written again: in run g of k blocks, the one at
+    floor(k frac(g (sqrt 5 - 1) / 2))."""
+    golden = (5**0.5 - 1) / 2
+    places = [g * k + int(k * ((g * golden) % 1.0)) for g in range(-(-n_blocks // k))]
+    return [j for j in places if j < n_blocks]
+
+
+def test_thinning_keeps_one_block_in_each_k_the_least_k_that_leaves_at_most_so_many() -> None:
+    """Closed form: 10 blocks' worth of marked samples (2 blocks' worth unmarked, spread: the
+    marked ones' ranks decide) and at most 3 blocks': k = 4, the first k from 10 / 3 rounded
+    up (runs of 4 from 0, the block kept at place 0, 2, 0: blocks 0, 6, 8); a partial last
+    block counts what it holds; a fixed place would see a motion repeating every k blocks at
+    one phase only, these places visit each run's places evenly."""
     b = bt.FIT_BLOCK
+    assert _weyl_blocks(4, 10) == [0, 6, 8]
     use = np.ones(12 * b, dtype=np.bool_)
-    use[::6] = False  # 2 b samples not marked, spread: the marked ones' ranks decide
+    use[::6] = False
     marked = np.flatnonzero(use)
     assert marked.size == 10 * b
     assert bt._thinned(use, marked.size, 3 * b) == (3 * b, 4)
     expected = np.zeros_like(use)
-    for j in (0, 4, 8):
+    for j in (0, 6, 8):
         expected[marked[j * b : (j + 1) * b]] = True
     np.testing.assert_array_equal(use, expected)
-    use = np.ones(b * 7 // 2, dtype=np.bool_)  # 3.5 blocks, at most 2: k = 2 keeps 0 and 2
-    assert bt._thinned(use, use.size, 2 * b) == (2 * b, 2)
+    use = np.ones(b * 7 // 2, dtype=np.bool_)  # 3.5 blocks, at most 2: k = 2, blocks 0 and 3
+    assert _weyl_blocks(2, 4) == [0, 3]
+    assert bt._thinned(use, use.size, 2 * b) == (b + b // 2, 2)
     use = np.ones(b * 5 // 2, dtype=np.bool_)  # 2.5 blocks, at most 1.2: only block 0
     assert bt._thinned(use, use.size, b * 6 // 5) == (b, 3)
+    places = [j % 7 for j in _weyl_blocks(7, 700)]  # 100 runs: every place, 11 - 17 times
+    assert sorted(set(places)) == list(range(7))
+    assert 10 <= min(places.count(i) for i in range(7)) <= max(map(places.count, range(7))) <= 18
 
 
 def test_a_long_fit_on_every_kth_block_recovers_the_truth_and_says_so() -> None:
@@ -78,14 +93,17 @@ def test_a_long_fit_on_every_kth_block_recovers_the_truth_and_says_so() -> None:
     whole = bt.batch_estimate(
         angle, current, T, KM, held_current=True, options=bt.BatchOptions(fit_samples=None)
     )
-    opts = bt.BatchOptions(fit_samples=2 * bt.FIT_BLOCK)  # of 109 157: blocks 0 and 3
+    opts = bt.BatchOptions(fit_samples=2 * bt.FIT_BLOCK)  # of 109 157: blocks 0 and 4
     thinned = bt.batch_estimate(angle, current, T, KM, held_current=True, options=opts)
     assert whole is not None and thinned is not None
     assert thinned.n_fitted <= 2 * bt.FIT_BLOCK < whole.n_fitted // 2
-    assert any("fitted on 40000 of" in n and "one block in 3 of" in n for n in thinned.notes)
-    assert not any("fitted on" in note for note in whole.notes)
+    assert any("40000 of the" in n and "kept: one block in each 3 of" in n for n in thinned.notes)
+    assert not any("kept: one block in" in note for note in whole.notes)
     np.testing.assert_allclose(whole.p, truth, rtol=6e-3)
     np.testing.assert_allclose(thinned.p, truth, rtol=6e-3)
+    for wrong in (bt.FIT_BLOCK - 1, 1e6, True):  # fewer than a block, not an integer
+        with pytest.raises(OptionError, match="fit_samples"):
+            bt.BatchOptions(fit_samples=wrong)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("profile", ["paper", "chirp", "square"])
@@ -616,31 +634,37 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     np.testing.assert_array_equal(est.p, given.p)
 
 
+@pytest.mark.skipif(not bt.forking(), reason="no fork here (one core, or another thread)")
 def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """The head's trials made in a forked copy while the whole log is fitted give the estimate
-    made in one process, to the bit (its cut-off, trials, notes and covariance)."""
+    """The head's trials made in a forked copy while the whole log is fitted (none of them
+    here) give the estimate made in one process, to the bit (its cut-off, trials, notes and
+    covariance)."""
+    import os
+
     case, angle, current = _logged(240)
     period = 1.0 / case.rate_hz
     monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
-    forks = []
-    real = bt.in_child
+    here = os.getpid()
+    made_here = []
+    real = bt._SelectionPlan.trials
 
-    def counted(work):  # type: ignore[no-untyped-def]
-        forks.append(1)
-        return real(work)
+    def recorded(self, which, *args):  # type: ignore[no-untyped-def]
+        if os.getpid() == here:
+            made_here.append(which)
+        return real(self, which, *args)
 
-    monkeypatch.setattr(bt, "in_child", counted)
-    there = bt.batch_estimate(angle, current, period, case.km)
-    assert forks == [1]
+    monkeypatch.setattr(bt._SelectionPlan, "trials", recorded)
+    forked = bt.batch_estimate(angle, current, period, case.km)
+    assert made_here == []  # all in the copy
     monkeypatch.setattr(bt, "forking", lambda: False)
-    here = bt.batch_estimate(angle, current, period, case.km)
-    assert forks == [1] and there is not None and here is not None
-    assert there.cutoff_trials == here.cutoff_trials and there.notes == here.notes
-    assert there.cutoff_hz == here.cutoff_hz > here.cutoff_spectral_hz
-    np.testing.assert_array_equal(there.p, here.p)
-    np.testing.assert_array_equal(there.cov, here.cov)
+    alone = bt.batch_estimate(angle, current, period, case.km)
+    assert made_here == [(-1, 0, 1, 2)] and forked is not None and alone is not None
+    assert forked.cutoff_trials == alone.cutoff_trials and forked.notes == alone.notes
+    assert forked.cutoff_hz == alone.cutoff_hz > alone.cutoff_spectral_hz
+    np.testing.assert_array_equal(forked.p, alone.p)
+    np.testing.assert_array_equal(forked.cov, alone.cov)
 
 
 def test_collinearity_warning_names_the_parameters_known_only_together() -> None:

@@ -129,8 +129,9 @@ reference beside it (and as the replay's starting point and trust box in ``analy
    one-hour log: 70 000 samples; on sweep seeds 0-219 the same axes within the targets as
    when each compared its whole log, 6 of them at another cut-off). The head's fits are
    made in a forked copy while this process fits the whole log (the one-hour log's batch
-   fit 4.1 s, 5.2 s in one process, 4.5 s without the check). A shorter log pays five more fits of itself (a 200 000-sample log's batch fit
-   0.59 -> 2.3 s). The errors are not monotone in the cut-off (seed 240: 10 Hz simulates
+   fit of all its samples: 4.0 - 4.1 s, 5.2 - 5.3 s in one process, 3.7 - 3.8 s without
+   the check). A shorter log pays five more fits of itself (a 200 000-sample log's batch
+   fit 0.59 -> 2.3 s). The errors are not monotone in the cut-off (seed 240: 10 Hz simulates
    worse than 7.6 and 15 Hz, its fit being least squares where the others are IV) and
    the least of five is compared with one, so the margin is what keeps the spectral
    cut-off where the others are about as good: at 1.0 the sweep's seeds 75, 86, 115 and 120
@@ -152,13 +153,16 @@ state kept at each block's start, so that the values are the whole signal's filt
 bit) and kept at the fitted samples only; the spectrum is averaged a few segments at a time;
 the normal equations and the block scores are compiled passes; the instruments are simulated
 only in the windows they are used in, up to their last sample used there. Where more than
-``FIT_SAMPLES`` (600 000) samples would enter the fit, those of one block in k of
-``FIT_BLOCK`` (20 000) of them, in their order, do (the least k that leaves at most so many;
-a note says so): the filtering is the whole log's, so the samples kept are those the whole
-fit would use there, and beyond a few hundred thousand samples the estimate's spread is far
-below its model error and the bounds' 3 % floor (the one-hour log: 516 429 of 2 579 400
-samples, J +0.075 % instead of +0.070 % off the truth, std 0.009 % instead of 0.007 %; the
-batch fit 4.5 -> 3.0 s). No log of the sweep or EMPS is that long.
+``FIT_SAMPLES`` (600 000) samples would enter the fit, those of one block of ``FIT_BLOCK``
+(20 000) of them, in their order, in each run of k do (k the least from n / 600 000 up that
+leaves at most so many; the block's place in each run varied so that a motion repeating
+every k blocks is not seen at one phase; a note says so). The filtering is the whole log's,
+so the samples kept are among those the whole fit would use there (the unseen reversals of
+step 4 are then left out with the kept fit's J), and beyond a few hundred thousand samples
+the estimate's spread is far below its model error and the bounds' 3 % floor (the one-hour
+log: 520 000 of 2 579 400 samples kept, J +0.093 % instead of +0.070 % off the truth, std
+0.006 % instead of 0.007 %; the batch fit 4.0 - 4.1 -> 2.7 - 3.1 s). No log of the sweep or
+EMPS is that long.
 
 Everything is in the axis's own units: a linear axis (m, N, kg) works the same way.
 """
@@ -276,10 +280,10 @@ class BatchOptions:
         A compared cut-off replaces the spectral one only when its model simulates the log
         at least this many times better (RMS angle error). Default 1.5.
     fit_samples : int or None
-        Where more samples than this (>= ``FIT_BLOCK``) would enter the fit, those of every
-        k-th block of FIT_BLOCK of them do (in their order; the least k that leaves at most
-        this many; a note says so; module docstring, "A long log"). None: every sample.
-        Default ``FIT_SAMPLES``.
+        Where more samples than this (>= ``FIT_BLOCK``) would enter the fit, those of one
+        block of FIT_BLOCK of them in each k do (in their order; k the least from n / this
+        up that leaves at most this many; a note says so; module docstring, "A long log").
+        None: every sample. Default ``FIT_SAMPLES``.
     """
 
     cutoff_hz: float | None = None
@@ -354,8 +358,12 @@ class BatchOptions:
         if not (math.isfinite(self.selection_margin) and self.selection_margin >= 1.0):
             msg = f"selection_margin must be >= 1, got {self.selection_margin!r}"
             raise OptionError(msg)
-        if self.fit_samples is not None and not (self.fit_samples >= FIT_BLOCK):
-            msg = f"fit_samples must be >= {FIT_BLOCK} or None, got {self.fit_samples!r}"
+        if self.fit_samples is not None and not (
+            isinstance(self.fit_samples, int)
+            and not isinstance(self.fit_samples, bool)
+            and self.fit_samples >= FIT_BLOCK
+        ):
+            msg = f"fit_samples must be an integer >= {FIT_BLOCK} or None, got {self.fit_samples!r}"
             raise OptionError(msg)
 
 
@@ -1272,22 +1280,35 @@ def _filter_angle(
 
 
 def _thinned(use: BoolArray, n_use: int, at_most: int) -> tuple[int, int]:
-    """``use`` kept at the samples of every k-th block of ``FIT_BLOCK`` of the ``n_use`` it
-    marks (by their rank among them, from the first: where the axis rests does not matter),
-    k the least that leaves at most ``at_most`` (>= FIT_BLOCK); in place. Returns the count
-    left and k."""
+    """``use`` kept at the samples of one block of ``FIT_BLOCK`` in each run of k blocks of
+    the ``n_use`` it marks (by their rank among them: where the axis rests does not matter),
+    k the least from n_use / at_most (rounded up) on that leaves at most ``at_most``
+    (>= FIT_BLOCK); in place. Returns the count
+    left and k. The block's place in run g is floor(k frac(g (sqrt 5 - 1)/2)), a sequence
+    that visits the places evenly: a fixed place would see a motion repeating every k blocks
+    at one phase only (a test cycle of k * FIT_BLOCK samples, say)."""
     n_blocks = -(-n_use // FIT_BLOCK)
     sizes = [min(FIT_BLOCK, n_use - j * FIT_BLOCK) for j in range(n_blocks)]
+
+    def kept_blocks(k: int) -> list[int]:
+        places = (g * k + int(k * ((g * _GOLDEN) % 1.0)) for g in range(-(-n_blocks // k)))
+        return [j for j in places if j < n_blocks]
+
     k = -(-n_use // at_most)
-    while sum(sizes[::k]) > at_most:  # at the latest k = n_blocks: the first block alone
+    while sum(sizes[j] for j in kept_blocks(k)) > at_most:  # at the latest k = n_blocks
         k += 1
+    keep = np.zeros(n_blocks, dtype=np.bool_)
+    keep[kept_blocks(k)] = True
     rank = 0
     for a in range(0, use.size, FILTER_BLOCK):
         piece = use[a : a + FILTER_BLOCK]
         at = np.flatnonzero(piece)
-        piece[at[(rank + np.arange(at.size)) // FIT_BLOCK % k != 0]] = False
+        piece[at[~keep[(rank + np.arange(at.size)) // FIT_BLOCK]]] = False
         rank += at.size
-    return sum(sizes[::k]), k
+    return sum(sizes[j] for j in kept_blocks(k)), k
+
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
 def _unseen_speed(cur: FloatArray, sos: FloatArray, T: float, margin: int) -> NDArray[np.float32]:
@@ -1597,11 +1618,13 @@ def batch_estimate(
             q = quantum
             if q is None or not np.isfinite(a).all():  # as _batch_estimate finds it
                 q = encoder_quantum(phi)
-            return choose_cutoff(phi, sample_time_s, opts.snr, q)[0]
+            return choose_cutoff(phi, float(sample_time_s), opts.snr, q)[0]
 
         def trials_there() -> tuple[float, list[_Trial]]:
             f0 = spectral_cutoff()
             plan = _SelectionPlan.of(f0, angle, current, sample_time_s, opts)
+            if not plan.higher or not plan.shares()[0]:  # nothing to compare, or a whole log
+                return f0, []
             check = plan.check(km, offset_cos or harmonic)
             return f0, plan.trials(plan.shares()[0], fitted, check, opts)
 
@@ -1707,7 +1730,7 @@ def _selected_cutoff(
     first, second = plan.shares()
     here = second if there is not None else first + second
     check = plan.check(km, offset_cos) if here or plan.whole else None
-    made = [*(there or ()), *(plan.trials(here, fitted, check, opts) if check else ())]
+    made = [*(there or ()), *(plan.trials(here, fitted, check, opts) if check is not None else ())]
     if check is not None and plan.whole:  # the spectral fit is the whole log's, here
         made.insert(0, (f0, spectral, check.error(spectral)))
     trials = [(f, e) for f, _, e in made]
@@ -1960,8 +1983,8 @@ def _batch_estimate(
     del angle_fit, phi
     if every > 1:
         notes.append(
-            f"fitted on {n_use} of the {n_usable} samples that could enter the fit: one block "
-            f"in {every} of {FIT_BLOCK} of them in their order, spread over the log "
+            f"{n_use} of the {n_usable} samples that could enter the fit kept: one block in "
+            f"each {every} of {FIT_BLOCK} of them in their order, spread over the log "
             f"(BatchOptions.fit_samples = {opts.fit_samples})"
         )
     fit = _Fit(
