@@ -29,24 +29,20 @@ import numba as nb
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-_announced: list[bool] = []
-
-
 def announce_compiling(say: Callable[[str], None], text: str) -> None:
     """Call ``say(text)`` once, when numba first compiles a function in this process (not when
     it loads one from its cache): the first run after an install, or after an upgrade."""
-    from numba.core import event
 
-    class _Once(event.Listener):
-        def on_start(self, _event: Any) -> None:
-            if not _announced:
-                _announced.append(True)
-                say(text)
+    def once() -> None:
+        if not _announced:
+            _announced.append(True)
+            say(text)
 
-        def on_end(self, _event: Any) -> None:
-            pass
+    _watch_compiles()
+    _on_first_compile.append(once)
 
-    event.register("numba:compile", _Once())  # type: ignore[no-untyped-call]
+
+_announced: list[bool] = []
 
 
 AHEAD_TIMEOUT_S = 120.0
@@ -135,6 +131,7 @@ def _stop_ahead(pid: int) -> None:
 
 
 _compiled: list[bool] = []  # numba has compiled (not loaded from its cache) in this process
+_on_first_compile: list[Callable[[], None]] = []  # each called once, at the next compile
 _watching: list[bool] = []
 
 
@@ -146,7 +143,8 @@ def compiled_here() -> bool:
 
 
 def _watch_compiles() -> None:
-    """Note numba's first compile in this process (:func:`compiled_here`), once."""
+    """Listen, once, for numba's compiles: the first sets :func:`compiled_here`, and each
+    compile runs (and forgets) the callbacks waiting in ``_on_first_compile``."""
     if _watching:
         return
     _watching.append(True)
@@ -156,6 +154,8 @@ def _watch_compiles() -> None:
         def on_start(self, _event: Any) -> None:
             if not _compiled:
                 _compiled.append(True)
+            while _on_first_compile:
+                _on_first_compile.pop(0)()
 
         def on_end(self, _event: Any) -> None:
             pass

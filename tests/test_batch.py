@@ -650,17 +650,18 @@ def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
     made_here = []
     real = bt._SelectionPlan.trials
 
-    def recorded(self, which, *args):  # type: ignore[no-untyped-def]
+    def recorded(self, *args):  # type: ignore[no-untyped-def]
         if os.getpid() == here:
-            made_here.append(which)
-        return real(self, which, *args)
+            made_here.append(self.cutoffs)
+        return real(self, *args)
 
     monkeypatch.setattr(bt._SelectionPlan, "trials", recorded)
     forked = bt.batch_estimate(angle, current, period, case.km)
     assert made_here == []  # all in the copy
     monkeypatch.setattr(bt, "forking", lambda: False)
     alone = bt.batch_estimate(angle, current, period, case.km)
-    assert made_here == [(-1, 0, 1, 2)] and forked is not None and alone is not None
+    assert forked is not None and alone is not None  # the spectral cut-off and three higher
+    assert made_here == [tuple(f for f, _ in alone.cutoff_trials)] and len(made_here[0]) == 4
     assert forked.cutoff_trials == alone.cutoff_trials and forked.notes == alone.notes
     assert forked.cutoff_hz == alone.cutoff_hz > alone.cutoff_spectral_hz
     np.testing.assert_array_equal(forked.p, alone.p)

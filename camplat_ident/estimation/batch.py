@@ -668,6 +668,23 @@ def _fill_gaps(x: FloatArray, out: FloatArray) -> None:
         k = nxt
 
 
+def _spectral_cutoff(
+    angle: FloatArray,
+    T: float,
+    opts: BatchOptions,
+    quantum: float | None,
+    phi: FloatArray,
+    scratch: FloatArray | None = None,
+) -> tuple[float, float]:
+    """:func:`choose_cutoff` of the gap-filled ``angle`` (into ``phi``) with the encoder
+    quantum given, or the gap-filled angle's own where none is given or a sample is missing:
+    the batch fit's spectral cut-off and noise floor (step 1)."""
+    _fill_gaps(angle, phi)
+    if quantum is None or not np.isfinite(angle).all():
+        quantum = encoder_quantum(phi, scratch=scratch)
+    return choose_cutoff(phi, T, opts.snr, quantum)
+
+
 @jit
 def _valid_samples(
     angle: FloatArray, current: FloatArray, saturation: float, out: BoolArray
@@ -1283,10 +1300,10 @@ def _thinned(use: BoolArray, n_use: int, at_most: int) -> tuple[int, int]:
     """``use`` kept at the samples of one block of ``FIT_BLOCK`` in each run of k blocks of
     the ``n_use`` it marks (by their rank among them: where the axis rests does not matter),
     k the least from n_use / at_most (rounded up) on that leaves at most ``at_most``
-    (>= FIT_BLOCK); in place. Returns the count
-    left and k. The block's place in run g is floor(k frac(g (sqrt 5 - 1)/2)), a sequence
-    that visits the places evenly: a fixed place would see a motion repeating every k blocks
-    at one phase only (a test cycle of k * FIT_BLOCK samples, say)."""
+    (>= FIT_BLOCK); in place. Returns the count left and k. The block's place in run g is
+    floor(k frac(g (sqrt 5 - 1)/2)), a sequence that visits the places evenly: a fixed place
+    would see a motion repeating every k blocks at one phase only (a test cycle of k *
+    FIT_BLOCK samples, say)."""
     n_blocks = -(-n_use // FIT_BLOCK)
     sizes = [min(FIT_BLOCK, n_use - j * FIT_BLOCK) for j in range(n_blocks)]
 
@@ -1295,7 +1312,7 @@ def _thinned(use: BoolArray, n_use: int, at_most: int) -> tuple[int, int]:
         return [j for j in places if j < n_blocks]
 
     k = -(-n_use // at_most)
-    while sum(sizes[j] for j in kept_blocks(k)) > at_most:  # at the latest k = n_blocks
+    while (kept := sum(sizes[j] for j in kept_blocks(k))) > at_most:  # at last k = n_blocks
         k += 1
     keep = np.zeros(n_blocks, dtype=np.bool_)
     keep[kept_blocks(k)] = True
@@ -1305,7 +1322,7 @@ def _thinned(use: BoolArray, n_use: int, at_most: int) -> tuple[int, int]:
         at = np.flatnonzero(piece)
         piece[at[~keep[(rank + np.arange(at.size)) // FIT_BLOCK]]] = False
         rank += at.size
-    return sum(sizes[j] for j in kept_blocks(k)), k
+    return kept, k
 
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
@@ -1606,27 +1623,18 @@ def batch_estimate(
     if opts.cutoff_hz is not None:
         return fitted(angle, current, opts)
     # the trials on a long log's head need only the spectral cut-off: a forked copy finds it
-    # and makes them while this process fits the whole log (_SelectionPlan.shares); a log of
+    # and makes them while this process fits the whole log (_SelectionPlan.cutoffs); a log of
     # at most SELECTION_WINDOWS of the shortest windows is compared whole, here
     elsewhere = None
     if forking() and np.asarray(angle).size > SELECTION_WINDOWS * MIN_SELECTION_WINDOW:
 
-        def spectral_cutoff() -> float:
-            a = np.asarray(angle, dtype=np.float64)
-            phi = np.empty(a.size)
-            _fill_gaps(a, phi)
-            q = quantum
-            if q is None or not np.isfinite(a).all():  # as _batch_estimate finds it
-                q = encoder_quantum(phi)
-            return choose_cutoff(phi, float(sample_time_s), opts.snr, q)[0]
-
         def trials_there() -> tuple[float, list[_Trial]]:
-            f0 = spectral_cutoff()
+            a = np.asarray(angle, dtype=np.float64)
+            f0 = _spectral_cutoff(a, float(sample_time_s), opts, quantum, np.empty(a.size))[0]
             plan = _SelectionPlan.of(f0, angle, current, sample_time_s, opts)
-            if not plan.higher or not plan.shares()[0]:  # nothing to compare, or a whole log
+            if not plan.higher or plan.whole:  # nothing to compare, or all compared here
                 return f0, []
-            check = plan.check(km, offset_cos or harmonic)
-            return f0, plan.trials(plan.shares()[0], fitted, check, opts)
+            return f0, plan.trials(plan.check(km, offset_cos or harmonic), fitted, opts)
 
         elsewhere = in_child(trials_there)
     try:
@@ -1634,10 +1642,12 @@ def batch_estimate(
         if result is None:
             return None
         plan = _SelectionPlan.of(result.cutoff_hz, angle, current, sample_time_s, opts)
-        there: list[_Trial] | None = None
+        there: list[_Trial] | None = None  # the head's trials, made in the copy
         if elsewhere is not None:
             f0, trials = elsewhere()
-            if f0 == result.cutoff_hz:  # else (a fit of gap-filled samples) all made here
+            # a whole log's are made here, and all where the copy's cut-off is another (the
+            # whole log's fit was of gap-filled samples)
+            if f0 == result.cutoff_hz and not plan.whole:
                 there = trials
         return _selected_cutoff(result, plan, fitted, km, offset_cos or harmonic, opts, there)
     finally:
@@ -1671,18 +1681,18 @@ class _SelectionPlan:
         window = max(MIN_SELECTION_WINDOW, round(SELECTION_PERIODS / (f0 * T)))
         size = np.asarray(angle).size
         n = min(size, SELECTION_SAMPLES, SELECTION_WINDOWS * window)
-        window = min(window, max(n // 4, 2))  # at least four windows
+        window = _check_window(window, n)
         return cls(f0, higher, window, n, n == size, angle, current, T)
 
-    def shares(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
-        """Which trials a forked copy makes and which this process does (indices; -1 the
-        head's fit at the spectral cut-off, which on a whole log is the spectral fit itself).
-        On a long log the copy makes them all while this process fits the whole log. On a
-        whole one this process makes them after its spectral fit: on this 2-core machine
-        (two busy processes each run 1.3-1.4 times slower than one alone) a copy that makes
-        half of them saved nothing up to 45 000 samples, 4 % at 60 000."""
-        everything = (*(() if self.whole else (-1,)), *range(len(self.higher)))
-        return ((), everything) if self.whole else (everything, ())
+    @property
+    def cutoffs(self) -> tuple[float, ...]:
+        """The cut-offs the head is fitted at: the spectral one first, unless the head is
+        the whole log (its spectral fit is then the log's own), and the higher ones. On a
+        long log a forked copy makes these fits while this process fits the whole log; a
+        whole log's are made here after its spectral fit (on this 2-core machine, where two
+        busy processes each run 1.3-1.4 times slower than one alone, a copy making half of
+        them saved nothing up to 45 000 samples, 4 % at 60 000)."""
+        return self.higher if self.whole else (self.f0, *self.higher)
 
     def head(self) -> tuple[FloatArray, FloatArray]:
         return (
@@ -1696,16 +1706,14 @@ class _SelectionPlan:
 
     def trials(
         self,
-        which: tuple[int, ...],
-        fitted: Callable[[FloatArray, FloatArray, BatchOptions], BatchEstimate | None],
         check: _SimulationCheck,
+        fitted: Callable[[FloatArray, FloatArray, BatchOptions], BatchEstimate | None],
         opts: BatchOptions,
     ) -> list[_Trial]:
-        """The fits of the head at the trials ``which`` (:meth:`shares`), with their errors."""
+        """The head's fits at :attr:`cutoffs`, with their errors."""
         head_a, head_c = self.head()
         out: list[_Trial] = []
-        for i in which:
-            f = self.f0 if i < 0 else self.higher[i]
+        for f in self.cutoffs:
             trial = fitted(head_a, head_c, replace(opts, cutoff_hz=f))
             out.append((f, trial, check.error(trial)))
         return out
@@ -1722,17 +1730,18 @@ def _selected_cutoff(
 ) -> BatchEstimate:
     """The fit at the spectral cut-off (``spectral``) or, when the model fitted at one of the
     higher cut-offs simulates the log's head at least ``opts.selection_margin`` times better,
-    the fit at that one (module docstring, step 8). ``there``: the trials of
-    ``plan.shares()[0]`` made in a forked copy (None: all are made here)."""
+    the fit at that one (module docstring, step 8). ``there``: the head's trials made in a
+    forked copy (None: they are made here)."""
     f0 = plan.f0
     if not plan.higher:
         return replace(spectral, cutoff_spectral_hz=f0, cutoff_trials=((f0, math.nan),))
-    first, second = plan.shares()
-    here = second if there is not None else first + second
-    check = plan.check(km, offset_cos) if here or plan.whole else None
-    made = [*(there or ()), *(plan.trials(here, fitted, check, opts) if check is not None else ())]
-    if check is not None and plan.whole:  # the spectral fit is the whole log's, here
-        made.insert(0, (f0, spectral, check.error(spectral)))
+    if there is None:
+        check = plan.check(km, offset_cos)
+        made = plan.trials(check, fitted, opts)
+        if plan.whole:  # the spectral fit is the whole log's
+            made.insert(0, (f0, spectral, check.error(spectral)))
+    else:
+        made = there
     trials = [(f, e) for f, _, e in made]
     best, best_error = None, math.inf
     for _, trial, e in made[1:]:
@@ -1762,6 +1771,11 @@ def _selected_cutoff(
             )
             chosen = replace(again, notes=(*again.notes, note))
     return replace(chosen, cutoff_spectral_hz=f0, cutoff_trials=tuple(trials))
+
+
+def _check_window(window: int, n: int) -> int:
+    """The simulation check's windows: ``window`` samples, at most a quarter of ``n``."""
+    return min(window, max(n // 4, 2))
 
 
 def is_physical(est: BatchEstimate | None) -> bool:
@@ -1802,7 +1816,7 @@ class _SimulationCheck:
         cur = np.empty(current.size)
         _fill_gaps(current, cur)
         smooth = filtfilt_bounded(signal.butter(4, SELECTION_STATE * fs, fs=fs, output="sos"), phi)
-        window = min(window, max(angle.size // 4, 2))
+        window = _check_window(window, angle.size)
         starts = np.arange(0, angle.size - window + 1, window, dtype=np.int64)
         v0 = velocities(smooth, starts, T)
         return cls(angle, cur, smooth[starts].copy(), v0, starts, window, T, km, offset_cos)
@@ -1913,13 +1927,10 @@ def _batch_estimate(
     if _valid_samples(a, c, opts.saturation_current_a, valid) < 100:
         return None
     phi = np.empty(n)
-    _fill_gaps(a, phi)
     cur = np.empty(n)  # first the quantum's and the sign filter's scratch
     fs = 1.0 / T
     notes: list[str] = []
-    if quantum is None or not np.isfinite(a).all():
-        quantum = encoder_quantum(phi, scratch=cur)
-    cutoff, floor = choose_cutoff(phi, T, opts.snr, quantum)
+    cutoff, floor = _spectral_cutoff(a, T, opts, quantum, phi, cur)
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
     sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")

@@ -259,15 +259,23 @@ def draw_figures(
     meanwhile: while the helper draws, the analysing process has only the other outputs to
     write, and one process drew the sample log's figures in 2.3 s, the validation figure
     0.9 s of it."""
-    makers = _makers(segments, validation_windows, linear)
-    there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
-    elsewhere = in_child(lambda: _draw(there, dpi, svg))
+    here, elsewhere = _draw_two_elsewhere(_makers(segments, validation_windows, linear), dpi, svg)
     try:
-        drawn = _draw({k: v for k, v in makers.items() if k not in there}, dpi, svg)
+        drawn = _draw(here, dpi, svg)
         drawn.update(elsewhere())
     finally:
         elsewhere.close()
     return drawn
+
+
+def _draw_two_elsewhere(
+    makers: dict[str, Callable[[], Any]], dpi: int, svg: bool
+) -> tuple[dict[str, Callable[[], Any]], Pending[dict[str, bytes]]]:
+    """The two costliest figures (``_SECOND_PROCESS_FIGURES``) drawn in a forked copy from
+    now on; returns the other makers, to draw here, and the copy's figures."""
+    there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
+    here = {k: v for k, v in makers.items() if k not in there}
+    return here, in_child(lambda: _draw(there, dpi, svg))
 
 
 def _ready_to_draw() -> None:
@@ -352,8 +360,8 @@ def write_outputs(
     try:
         makers = _makers(result.segments, result.validation_windows, linear)
         png_dpi = dpi or fig.DEFAULT_DPI
+        here: dict[str, Callable[[], Any]] = {}
         if helper is not None:  # every figure in the helper, while this process writes
-            there = makers
             slim = tuple(_slim(seg) for seg in result.segments)
             elsewhere = helper.submit(
                 functools.partial(
@@ -363,8 +371,7 @@ def write_outputs(
         else:
             # the two costliest figures in a second process, while this one writes the other
             # outputs and draws the other figures
-            there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
-            elsewhere = in_child(lambda: _draw(there, png_dpi, svg))
+            here, elsewhere = _draw_two_elsewhere(makers, png_dpi, svg)
         say("writing outputs")
         summary_text, bounds_text = summary_json(result), bounds_toml(result)
         put("summary.json", summary_text.encode())
@@ -386,7 +393,7 @@ def write_outputs(
             },
         )
         say("drawing figures")
-        drawn = _draw({k: v for k, v in makers.items() if k not in there}, png_dpi, svg)
+        drawn = _draw(here, png_dpi, svg)
         drawn.update(elsewhere())
         figures: dict[str, bytes | None] = {}
         for stem in makers:  # in the report's order
