@@ -1,14 +1,18 @@
 """Where a first analyze's compile time goes: each numba compile of ``camplat-ident analyze``
 on the sample log, in this process with an empty numba cache (no second process, and the
-work of the forked copies done here too), timed with numba's compile events.
+work of the forked copies done here too), timed with numba's compile events; then those of a
+``camplat-ident simulate`` of 2 s in the same process (what it compiles beyond analyze).
 
     .venv/bin/python -m benchmarks.compile_profile [--write] [--ahead]
 
 Printed: per function, its compiles (one per argument types), the seconds spent in them
 without the callees' compiles, and the seconds of the compiles called from Python (with the
-callees'). ``--write`` regenerates camplat_ident/_ahead_list.py, the list the second process
-of a first run compiles from (camplat_ident._ahead). ``--ahead`` runs the command as a user
-would (with that second process) and prints when each compile of this process ran.
+callees'). ``--write`` regenerates camplat_ident/_ahead_list.py, analyze's list the second
+process of a first run and ``camplat-ident compile`` compile from (camplat_ident._ahead); a
+simulate's compiles are not listed (its loop takes a record numba types only from a value;
+``camplat-ident compile`` runs a short simulation instead). ``--ahead``
+runs analyze as a user would (with that second process) and prints when each compile of this
+process ran.
 """
 
 from __future__ import annotations
@@ -74,12 +78,25 @@ def main(argv: list[str] | None = None) -> int:
         _parallel.stay_in_one_process()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
-        try:
-            cli(["analyze", str(LOG), "--out", out, "--quiet"])
-        except SystemExit as stop:
-            if stop.code:
-                raise
-    wall = time.perf_counter() - t0
+        if cli(["analyze", str(LOG), "--out", out, "--quiet"]):
+            raise SystemExit("analyze failed")
+        wall = time.perf_counter() - t0
+        analyzed = len(done)
+        log = str(Path(out) / "simulated.mcap")
+        if cli(["simulate", "-o", log, "--duration", "2"]):
+            raise SystemExit("simulate failed")
+    _print(done[:analyzed], f"analyze {wall:.1f} s")
+    _print(done[analyzed:], "then simulate")
+    if args.ahead:
+        print("\nanalyze's compiles called from Python (s from the command's start):")
+        for c in sorted((c for c in done[:analyzed] if c.depth == 0), key=lambda c: c.start):
+            print(f"{c.start - t0:7.2f} {c.end - t0:7.2f}  {c.name}")
+    if args.write:
+        _write(done[:analyzed])
+    return 0
+
+
+def _print(done: list[_Compile], title: str) -> None:
     by: dict[str, list[float]] = collections.defaultdict(lambda: [0, 0.0, 0.0])
     for c in done:
         row = by[c.name]
@@ -87,17 +104,10 @@ def main(argv: list[str] | None = None) -> int:
         row[1] += c.end - c.start - c.callees
         row[2] += c.end - c.start if c.depth == 0 else 0.0
     own = sum(r[1] for r in by.values())
-    print(f"analyze {wall:.1f} s, {len(done)} compiles, {own:.1f} s compiling")
+    print(f"{title}: {len(done)} compiles, {own:.1f} s compiling")
     print(f"{'own s':>7} {'count':>5} {'from Python s':>13}  function")
     for name, (n, ex, top) in sorted(by.items(), key=lambda kv: -kv[1][1]):
         print(f"{ex:7.2f} {int(n):5d} {top:13.2f}  {name}")
-    if args.ahead:
-        print("\nthis process's compiles called from Python (s from the command's start):")
-        for c in sorted((c for c in done if c.depth == 0), key=lambda c: c.start):
-            print(f"{c.start - t0:7.2f} {c.end - t0:7.2f}  {c.name}")
-    if args.write:
-        _write(done)
-    return 0
 
 
 def _write(done: list[_Compile]) -> None:
@@ -122,7 +132,7 @@ def _write(done: list[_Compile]) -> None:
     ruff = Path(sys.executable).parent / "ruff"  # the project's formatting, if installed
     if ruff.exists():
         subprocess.run([str(ruff), "format", "-q", str(LIST)], check=False)
-    print(f"wrote {LIST.relative_to(ROOT)}: {len(lines)} compiles", file=sys.stderr)
+    print(f"wrote {LIST.relative_to(ROOT)}", file=sys.stderr)
     for text in skipped:
         print(f"not listed: {text}", file=sys.stderr)
 

@@ -48,6 +48,7 @@ _announced: list[bool] = []
 AHEAD_TIMEOUT_S = 120.0
 _ahead: list[subprocess.Popen[bytes]] = []
 _ready: list[subprocess.Popen[bytes]] = []
+_heard: dict[subprocess.Popen[bytes], bytes] = {}  # what wait_ahead read from each
 _owner: list[int] = []  # the process that started them
 
 
@@ -112,6 +113,21 @@ def wait_ahead(timeout_s: float = AHEAD_TIMEOUT_S) -> None:
                 proc.wait()
                 break
             seen += chunk
+        _heard[proc] = seen  # for join_ahead: what followed READY may have come with it
+
+
+def join_ahead() -> bytes:
+    """Wait until the process of :func:`compile_ahead` has ended, and return what it wrote
+    (b"" where none runs, or in a forked copy)."""
+    if _owner and _owner[0] != os.getpid():
+        return b""
+    said = b""
+    for proc in _ahead:
+        out, _ = proc.communicate()
+        said += _heard.pop(proc, b"") + (out or b"")
+    _ahead.clear()
+    _ready.clear()
+    return said
 
 
 def _stop_ahead(pid: int) -> None:
@@ -130,7 +146,7 @@ def _stop_ahead(pid: int) -> None:
     _ahead.clear()
 
 
-_compiled: list[bool] = []  # numba has compiled (not loaded from its cache) in this process
+_compiled: list[bool] = []  # one per compile numba made (not a load from its cache) here
 _on_first_compile: list[Callable[[], None]] = []  # each called once, at the next compile
 _watching: list[bool] = []
 
@@ -140,6 +156,12 @@ def compiled_here() -> bool:
     its cache was empty), not only loaded compiled ones from its cache. A forked copy would
     compile again what it needs beside this process, so work is not split then."""
     return bool(_compiled)
+
+
+def compiles_here() -> int:
+    """How many compiles numba has made in this process (each function and argument types
+    once, its callees' and numba's own helpers counted too; loads from the cache are not)."""
+    return len(_compiled)
 
 
 def _watch_compiles() -> None:
@@ -152,8 +174,7 @@ def _watch_compiles() -> None:
 
     class _First(event.Listener):
         def on_start(self, _event: Any) -> None:
-            if not _compiled:
-                _compiled.append(True)
+            _compiled.append(True)
             while _on_first_compile:
                 _on_first_compile.pop(0)()
 

@@ -90,9 +90,9 @@ def _compile_notice(quiet: bool, ahead: bool = False) -> None:
 
     announce_compiling(
         first_compile,
-        "compiling the numerical kernels: the first run after an install takes 10 s or more "
-        "longer (about 10 s on an idle two-core machine); later runs load them from numba's "
-        "cache",
+        "compiling the numerical kernels: the first run after an install takes 10 - 20 s "
+        "longer; later runs load them from numba's cache (camplat-ident compile compiles "
+        "them ahead)",
     )
 
 
@@ -794,6 +794,32 @@ def check_bounds(
         typer.echo(f"error: {bounds}: [{c.label}] not certified: {c.reason}", err=True)
     if failed:
         raise typer.Exit(EXIT_DATA_ERROR)
+
+
+@app.command("compile", cls=PlainCommand)
+def compile_() -> None:
+    """Compile the numerical kernels of analyze and simulate into numba's cache now.
+
+    Run it once after an install or an upgrade (the quick start does): the first analyze then
+    loads the compiled code as later runs do, instead of compiling it (10 - 20 s). Two
+    processes compile, one core each. What is in the cache already is loaded, not compiled.
+    """
+    from camplat_ident._ahead import compile_all
+    from camplat_ident.simulation.log import simulate_briefly
+
+    done = compile_all(simulate_briefly)
+    n = done.compiles_here + done.compiles_there
+    if n == 0:
+        typer.echo(
+            f"the numerical kernels of analyze and simulate were in numba's cache already "
+            f"({done.cache_folder}); loaded in {done.elapsed_s:.1f} s"
+        )
+        return
+    typer.echo(
+        f"compiled the numerical kernels of analyze and simulate in {done.elapsed_s:.1f} s "
+        f"({n} compiles: {done.compiles_here} here, {done.compiles_there} in a second "
+        f"process); later runs load them from numba's cache ({done.cache_folder})"
+    )
 
 
 def _utc(ns: int) -> str | None:

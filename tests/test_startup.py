@@ -183,3 +183,38 @@ def test_the_ahead_list_is_what_analyze_compiles(tmp_path: Path) -> None:
     )
     used = {tuple(c) for c in json.loads(line)}
     assert used == set(COMPILES)
+
+
+AFTER_COMPILE = """
+import sys, tempfile
+from pathlib import Path
+from camplat_ident import _jit, _parallel
+from cli.main import main
+_parallel.stay_in_one_process()  # the forked copies' loads here too
+said = []
+_jit.announce_compiling(said.append, "compiling")
+with tempfile.TemporaryDirectory() as out:
+    assert main(["analyze", {log!r}, "--out", out, "--quiet"]) == 0
+    assert main(["simulate", "-o", str(Path(out) / "s.mcap"), "--duration", "2"]) == 0
+print(said, _jit.compiles_here())
+"""
+
+
+def test_after_compile_analyze_and_simulate_compile_nothing(tmp_path: Path) -> None:
+    """``camplat-ident compile`` (the quick start's install step) leaves in numba's cache
+    everything a first analyze of the sample log and a simulate compile: afterwards they load
+    it all (no compile, no notice); a second ``compile`` compiles nothing either."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    command = [sys.executable, "-c", "import sys; from cli.main import main; sys.exit(main())"]
+
+    def compile_() -> str:
+        return subprocess.run(
+            [*command, "compile"], cwd=ROOT, env=env, capture_output=True, text=True, check=True
+        ).stdout
+
+    first = compile_()
+    assert first.startswith("compiled the numerical kernels of analyze and simulate in ")
+    assert "in a second process" in first
+    log = str(ROOT / "sample_logs" / "paper_2c_4c.mcap")
+    assert _last_line(AFTER_COMPILE.format(log=log), ROOT, env) == "[] 0"
+    assert compile_().startswith("the numerical kernels of analyze and simulate were in numba's")

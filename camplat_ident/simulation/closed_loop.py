@@ -162,6 +162,7 @@ def _closed_loop(
     h = T / substeps
     row = np.empty((1, kernel.N_OUT))
     seg = 0
+    one: int = np.int64(1)  # type: ignore[assignment]  # not a literal 1: the kernel compiles once
     for k in range(angle_out.shape[0]):
         while seg + 1 < switch_at.shape[0] and k >= switch_at[seg + 1]:
             seg += 1
@@ -209,7 +210,7 @@ def _closed_loop(
             row,
             k,
             k + 1,
-            1,
+            one,
         )
         phi_out[k] = phi
         vel_out[k] = v

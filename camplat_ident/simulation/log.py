@@ -93,3 +93,16 @@ def write_experiment(path: str | os.PathLike[str], exp: Experiment, encoding: st
         profile="ros2" if encoding == "ros2" else "",
         library=f"camplat-ident {__version__}",
     )
+
+
+def simulate_briefly() -> None:
+    """Simulate 0.1 s of the 2c experiment and write it as a ROS 2 log to a temporary file:
+    what ``camplat-ident simulate`` compiles beyond analyze (for ``camplat-ident compile``)."""
+    import tempfile
+    from pathlib import Path
+
+    from camplat_ident.simulation.experiment import ExperimentOptions, load_config, run_experiment
+
+    exp = run_experiment([load_config("2c")], ExperimentOptions(duration_s=0.1))
+    with tempfile.TemporaryDirectory() as tmp:
+        write_experiment(Path(tmp) / "brief.mcap", exp)
