@@ -14,12 +14,16 @@ Tolerance: the kernel and the reference round differently (Joseph against subtra
 Kalman updates, transposed direct form II against direct form I filter sections, other
 operation orders in the maps), and the RLS amplifies round-off by its conditioning (much more
 for the paper's 5-parameter form, NOTES 3). The floor is measured, not guessed: the kernel is
-run again on the current scaled by 1 +- 2^-52 (a change of one unit in the last place), and
-the reference must agree with the kernel within ``ROUNDOFF_FACTOR`` times the larger of those
-two self-deviations, per output column. Measured when this was written, the reference's
-deviation was at most 2.2 times that floor, and the floor 1e-15 .. 3e-8 of a column's scale
-(its maximum magnitude; the largest for the paper form's Coulomb and offset entries); the test
-also requires the floor to stay below ``FLOOR_CAP``, so the tolerance cannot grow unnoticed.
+run again on the current and on the angle scaled by 1 +- 2^-52 (a change of one unit in the
+last place of either input), and the reference must agree with the kernel within
+``ROUNDOFF_FACTOR`` times the largest of those four self-deviations, per output column.
+Measured when this was written, the reference's deviation was at most 2.2 times that floor,
+and the floor 1e-15 .. 3e-8 of a column's scale (its maximum magnitude; the largest for the
+paper form's Coulomb and offset entries); the test also requires the floor to stay below
+``FLOOR_CAP``, so the tolerance cannot grow unnoticed. With the current's two alone, the floor
+depended on the machine: on an AMD EPYC (Zen 3) the reset-and-projection run's theta_1 was
+5.85 times it (5.3e-12 of its scale); with the angle's two as well, 1.43 times (there the
+largest ratio of any column above ``ABS_FLOOR``).
 """
 
 from __future__ import annotations
@@ -158,6 +162,7 @@ def _compare(
     ref = numpy_replay(angle, current, Settings.from_options(AXIS, opts))
     fast = replay(angle, current, AXIS, opts)
     perturbed = [replay(angle, current * (1.0 + e * 2.0**-52), AXIS, opts) for e in (1, -1)]
+    perturbed += [replay(angle * (1.0 + e * 2.0**-52), current, AXIS, opts) for e in (1, -1)]
 
     # the discrete decisions: gate, decimation, updates and resets sample for sample
     c = fast.counters
