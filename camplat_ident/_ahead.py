@@ -9,7 +9,9 @@ regenerates it and ``tests/test_startup.py`` checks that it matches what analyze
 for it), then the others from the last needed backwards while the first process compiles
 from the first needed on; it stops at the first one found in numba's cache (the first process
 got there first). Each is compiled with the same argument types as the call that needs it, so
-the first process loads it from numba's cache instead of compiling it.
+the first process loads it from numba's cache instead of compiling it. :func:`compile_all`
+(``camplat-ident compile``) runs the same split at install time, this process taking the
+list forwards.
 """
 
 from __future__ import annotations
@@ -24,7 +26,10 @@ from dataclasses import dataclass
 from typing import Any
 
 READY = b"ready\n"  # written when the replay kernel is in numba's cache
+COUNT_WORD = b"compiles"  # the last line of compile_listed: how many compiles numba made there
 FIRST_MODULE = "camplat_ident.kernel"  # the replay kernel's functions: compiled first
+CACHED, COMPILED, HERE = "cached", "compiled", "here"  # what _compile did, when it did not fail
+_DONE = (CACHED, COMPILED, HERE)
 
 
 def format_types(types: tuple[Any, ...]) -> str:
@@ -67,37 +72,56 @@ def parse_types(text: str) -> tuple[Any, ...]:
 def compile_listed(parent: int) -> None:
     """Compile the listed functions (the replay kernel's first; then :data:`READY` on stdout),
     the others from the last needed backwards, until one is found in numba's cache or the
-    process ``parent`` has ended. SIGTERM ends this at the next Python step (numba writes its
-    cache files under a temporary name, removed on the way out)."""
+    process ``parent`` has ended; then :func:`_count_line`. SIGTERM ends this at the next
+    Python step (numba writes its cache files under a temporary name and renames them; one
+    being written then is left as ``*.tmp.*``, which numba never reads)."""
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
-    from camplat_ident._ahead_list import COMPILES
+    from camplat_ident._jit import compile_count
 
-    first = [c for c in COMPILES if c[0] == FIRST_MODULE]
-    rest = [c for c in reversed(COMPILES) if c[0] != FIRST_MODULE]
-    from camplat_ident._jit import compiles_here
-
+    first, rest = _kernel_and_rest()
     for entry in first:
         _compile(*entry)
     sys.stdout.buffer.write(READY)
     sys.stdout.flush()
-    for entry in rest:
+    for entry in reversed(rest):
         if os.getppid() != parent or _compile(*entry) == CACHED:
             break
-    sys.stdout.buffer.write(b"%s %d\n" % (COMPILED_THERE, compiles_here()))
+    sys.stdout.buffer.write(_count_line(compile_count()))
     sys.stdout.flush()
 
 
-COMPILED_THERE = b"compiles"  # the last line of compile_listed: how many numba compiled there
+def _count_line(n: int) -> bytes:
+    """The last line :func:`compile_listed` writes: how many compiles numba made there."""
+    return b"%s %d\n" % (COUNT_WORD, n)
+
+
+def _count_of(said: bytes) -> int | None:
+    """The count of :func:`_count_line` in what the second process wrote; None without one
+    (it did not start, or did not finish)."""
+    _, sep, tail = said.rpartition(COUNT_WORD + b" ")
+    return int(tail.strip()) if sep and tail.strip().isdigit() else None
+
+
+def _kernel_and_rest() -> tuple[list[tuple[str, str, str]], list[tuple[str, str, str]]]:
+    """The listed compiles: the replay kernel's, and the others, each in the list's order."""
+    from camplat_ident._ahead_list import COMPILES
+
+    return (
+        [c for c in COMPILES if c[0] == FIRST_MODULE],
+        [c for c in COMPILES if c[0] != FIRST_MODULE],
+    )
 
 
 @dataclass(frozen=True)
 class CompileCounts:
-    """What :func:`compile_all` did: numba's compiles (a function's callees and numba's own
-    helpers included) in this process and in the second one, the seconds it took, and the
-    folder where numba keeps the replay kernel's compiled code."""
+    """What :func:`compile_all` did: how many compiles numba made in this process and in the
+    second one (a function's callees and numba's own helpers counted too; None: no second
+    process finished), the listed compiles that failed ("module.function: reason"), the
+    seconds it took, and the folder of the replay kernel's cache files."""
 
     compiles_here: int
-    compiles_there: int
+    compiles_there: int | None
+    failed: tuple[str, ...]
     elapsed_s: float
     cache_folder: str
 
@@ -106,72 +130,66 @@ def compile_all(also: Callable[[], object] | None = None) -> CompileCounts:
     """Compile every listed function into numba's cache now, on two cores: a second process
     (:func:`camplat_ident._jit.compile_ahead`) compiles the replay kernel and then the others
     from the last needed backwards, this process the others from the first needed forwards
-    (loading from numba's cache what the second one has finished), then runs ``also`` (a
-    short simulation: what it compiles beyond the list, once the kernel is in the cache), waits
-    for the second process, and loads the replay kernel (a check that it is in the cache). A
-    first analyze afterwards loads every compile it needs instead of compiling it. What was in
-    the cache already is loaded, not compiled again."""
+    (loading from numba's cache what the second one has finished) and then the kernel's (loaded
+    from the cache the second process wrote, once it has ended); then ``also`` runs (a short
+    simulation: what it compiles beyond the list). A first analyze of a log like the sample
+    log afterwards loads every compile it needs instead of compiling it. What was in the cache
+    already is loaded, not compiled again."""
     from camplat_ident import _jit
-    from camplat_ident._ahead_list import COMPILES
 
-    start, before = time.perf_counter(), _jit.compiles_here()
+    start, before = time.perf_counter(), _jit.compile_count()
+    first, rest = _kernel_and_rest()
     _jit.compile_ahead()
-    for entry in COMPILES:
-        if entry[0] != FIRST_MODULE:
-            _compile(*entry)
+    done = [(entry, _compile(*entry)) for entry in rest]
+    there = _count_of(_jit.join_ahead())
+    done += [(entry, _compile(*entry)) for entry in first]
     if also is not None:
-        _jit.wait_ahead()
         also()
-    said = _jit.join_ahead().rsplit(COMPILED_THERE + b" ", 1)
-    for entry in COMPILES:
-        if entry[0] == FIRST_MODULE:
-            _compile(*entry)
-    there = said[-1].strip() if len(said) == 2 else b""
     kernel = importlib.import_module(FIRST_MODULE)._run
     return CompileCounts(
-        compiles_here=_jit.compiles_here() - before,
-        compiles_there=int(there) if there.isdigit() else 0,
+        compiles_here=_jit.compile_count() - before,
+        compiles_there=there,
+        failed=tuple(f"{e[0]}.{e[1]}: {status}" for e, status in done if status not in _DONE),
         elapsed_s=time.perf_counter() - start,
-        cache_folder=str(kernel._cache.cache_path),
+        cache_folder=str(kernel.stats.cache_path),
     )
-
-
-CACHED, COMPILED, SKIPPED = "cached", "compiled", "skipped"  # what _compile did
 
 
 def _compile(module: str, name: str, text: str) -> str:
     """Compile one listed function here, or load it from numba's cache: :data:`CACHED` if it
-    was there, :data:`COMPILED` if numba compiled it now, :data:`SKIPPED` if it is compiled in
-    this process already (with a caller) or the entry is older than the code (whoever needs it
-    compiles it then)."""
+    was there, :data:`COMPILED` if numba compiled it now, :data:`HERE` if it is in this
+    process already (compiled with a caller); otherwise why it failed (an entry older than the
+    code, or numba's error: whoever needs the function compiles it then)."""
     try:
-        dispatcher = _dispatcher(getattr(importlib.import_module(module), name))
+        dispatcher = _dispatcher(module, name)
         types = parse_types(text)
-    except (ImportError, AttributeError, SyntaxError, NameError):
-        return SKIPPED
+    except (ImportError, AttributeError, SyntaxError, NameError, TypeError) as err:
+        return f"not in the code as listed ({err})"
     if types in dispatcher.overloads:
-        return SKIPPED
+        return HERE
     hits = sum(dispatcher.stats.cache_hits.values())
     try:
         dispatcher.compile(types)
-    except Exception:  # types the function no longer takes
-        return SKIPPED
+    except Exception as err:  # types the function no longer takes; a cache not written
+        return f"{type(err).__name__}: {err}".splitlines()[0]
     return CACHED if sum(dispatcher.stats.cache_hits.values()) > hits else COMPILED
 
 
-def _dispatcher(value: Any) -> Any:
+def _dispatcher(module: str, name: str) -> Any:
     """The numba dispatcher of a listed name: the name itself, or, for a Python function that
     another module compiles (``columnar.accumulate``, compiled as
-    ``columnar_kernels._accumulate``), the dispatcher of it in a loaded module of the package;
-    AttributeError if there is none."""
+    ``columnar_kernels._accumulate``), its dispatcher in a module of the list (all imported
+    first); AttributeError if there is none."""
+    from camplat_ident._ahead_list import COMPILES
+
+    value = getattr(importlib.import_module(module), name)
     if hasattr(value, "overloads"):
         return value
-    for name, module in list(sys.modules.items()):
-        if name.startswith("camplat_ident.") and module is not None:
-            for other in vars(module).values():
-                if getattr(other, "py_func", None) is value and hasattr(other, "overloads"):
-                    return other
-    msg = f"{value!r} is compiled in no loaded module"
+    for listed in sorted({c[0] for c in COMPILES}):
+        for other in vars(importlib.import_module(listed)).values():
+            if getattr(other, "py_func", None) is value and hasattr(other, "overloads"):
+                return other
+    msg = f"{module}.{name} is compiled in no listed module"
     raise AttributeError(msg)
 
 

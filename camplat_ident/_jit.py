@@ -48,7 +48,6 @@ _announced: list[bool] = []
 AHEAD_TIMEOUT_S = 120.0
 _ahead: list[subprocess.Popen[bytes]] = []
 _ready: list[subprocess.Popen[bytes]] = []
-_heard: dict[subprocess.Popen[bytes], bytes] = {}  # what wait_ahead read from each
 _owner: list[int] = []  # the process that started them
 
 
@@ -113,18 +112,23 @@ def wait_ahead(timeout_s: float = AHEAD_TIMEOUT_S) -> None:
                 proc.wait()
                 break
             seen += chunk
-        _heard[proc] = seen  # for join_ahead: what followed READY may have come with it
 
 
-def join_ahead() -> bytes:
+def join_ahead(timeout_s: float = AHEAD_TIMEOUT_S) -> bytes:
     """Wait until the process of :func:`compile_ahead` has ended, and return what it wrote
-    (b"" where none runs, or in a forked copy)."""
+    (b"" where none runs, or in a forked copy; not for a process :func:`wait_ahead` has read
+    from). One that takes longer than ``timeout_s`` is stopped (its output is lost)."""
     if _owner and _owner[0] != os.getpid():
         return b""
     said = b""
     for proc in _ahead:
-        out, _ = proc.communicate()
-        said += _heard.pop(proc, b"") + (out or b"")
+        try:
+            out, _ = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            out = b""
+        said += out or b""
     _ahead.clear()
     _ready.clear()
     return said
@@ -158,21 +162,22 @@ def compiled_here() -> bool:
     return bool(_compiled)
 
 
-def compiles_here() -> int:
+def compile_count() -> int:
     """How many compiles numba has made in this process (each function and argument types
     once, its callees' and numba's own helpers counted too; loads from the cache are not)."""
     return len(_compiled)
 
 
 def _watch_compiles() -> None:
-    """Listen, once, for numba's compiles: the first sets :func:`compiled_here`, and each
-    compile runs (and forgets) the callbacks waiting in ``_on_first_compile``."""
+    """Listen, once, for numba's compiles: each is counted (:func:`compiled_here`,
+    :func:`compile_count`) and runs (and forgets) the callbacks waiting in
+    ``_on_first_compile``."""
     if _watching:
         return
     _watching.append(True)
     from numba.core import event
 
-    class _First(event.Listener):
+    class _Compiles(event.Listener):
         def on_start(self, _event: Any) -> None:
             _compiled.append(True)
             while _on_first_compile:
@@ -181,7 +186,7 @@ def _watch_compiles() -> None:
         def on_end(self, _event: Any) -> None:
             pass
 
-    event.register("numba:compile", _First())  # type: ignore[no-untyped-call]
+    event.register("numba:compile", _Compiles())  # type: ignore[no-untyped-call]
 
 
 def jit(fn: F) -> F:

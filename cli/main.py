@@ -800,26 +800,38 @@ def check_bounds(
 def compile_() -> None:
     """Compile the numerical kernels of analyze and simulate into numba's cache now.
 
-    Run it once after an install or an upgrade (the quick start does): the first analyze then
-    loads the compiled code as later runs do, instead of compiling it (10 - 20 s). Two
-    processes compile, one core each. What is in the cache already is loaded, not compiled.
+    Run it once after an install or an upgrade (the quick start does): the first analyze of a
+    log like the sample log then loads the compiled code as later runs do, instead of
+    compiling it (10 - 20 s); a log that needs more (no segment metadata, lost samples) compiles
+    only those few functions. Two processes compile, one core each. What is in the cache
+    already is loaded, not compiled. The cache is for this machine's CPU.
     """
     from camplat_ident._ahead import compile_all
     from camplat_ident.simulation.log import simulate_briefly
 
     done = compile_all(simulate_briefly)
-    n = done.compiles_here + done.compiles_there
+    for text in done.failed:
+        typer.echo(f"warning: not compiled ahead: {text} (it compiles when first needed)", err=True)
+    there = (
+        "no second process"
+        if done.compiles_there is None
+        else f"{done.compiles_there} in a second process"
+    )
+    n = done.compiles_here + (done.compiles_there or 0)
     if n == 0:
         typer.echo(
             f"the numerical kernels of analyze and simulate were in numba's cache already "
-            f"({done.cache_folder}); loaded in {done.elapsed_s:.1f} s"
+            f"(the replay kernel's: {done.cache_folder}); loaded in {done.elapsed_s:.1f} s"
         )
-        return
-    typer.echo(
-        f"compiled the numerical kernels of analyze and simulate in {done.elapsed_s:.1f} s "
-        f"({n} compiles: {done.compiles_here} here, {done.compiles_there} in a second "
-        f"process); later runs load them from numba's cache ({done.cache_folder})"
-    )
+    else:
+        typer.echo(
+            f"compiled the numerical kernels of analyze and simulate in {done.elapsed_s:.1f} s "
+            f"({n} numba compiles, callees and numba's helpers counted: "
+            f"{done.compiles_here} in this process, {there}); later runs load them from "
+            f"numba's cache (the replay kernel's: {done.cache_folder})"
+        )
+    if done.failed:
+        raise typer.Exit(EXIT_DATA_ERROR)
 
 
 def _utc(ns: int) -> str | None:

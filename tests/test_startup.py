@@ -4,6 +4,7 @@ of numba, scipy or matplotlib (they load when a command needs them; issue 13).""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -196,7 +197,7 @@ _jit.announce_compiling(said.append, "compiling")
 with tempfile.TemporaryDirectory() as out:
     assert main(["analyze", {log!r}, "--out", out, "--quiet"]) == 0
     assert main(["simulate", "-o", str(Path(out) / "s.mcap"), "--duration", "2"]) == 0
-print(said, _jit.compiles_here())
+print(said, _jit.compile_count())
 """
 
 
@@ -214,7 +215,19 @@ def test_after_compile_analyze_and_simulate_compile_nothing(tmp_path: Path) -> N
 
     first = compile_()
     assert first.startswith("compiled the numerical kernels of analyze and simulate in ")
-    assert "in a second process" in first
+    here, there = re.search(r"(\d+) in this process, (\d+) in a second process", first).groups()
+    assert int(here) > 0 and int(there) > 0  # both processes compiled
     log = str(ROOT / "sample_logs" / "paper_2c_4c.mcap")
     assert _last_line(AFTER_COMPILE.format(log=log), ROOT, env) == "[] 0"
     assert compile_().startswith("the numerical kernels of analyze and simulate were in numba's")
+
+
+def test_every_listed_compile_resolves() -> None:
+    """Each entry of the ahead list names a dispatcher of the package (directly or, for a
+    function compiled in another module, through it) and argument types numba reads back."""
+    from camplat_ident._ahead import _dispatcher, parse_types
+    from camplat_ident._ahead_list import COMPILES
+
+    for module, name, text in COMPILES:
+        assert hasattr(_dispatcher(module, name), "overloads"), (module, name)
+        assert parse_types(text), (module, name)

@@ -12,7 +12,12 @@ from numpy.typing import NDArray
 from camplat_ident import __version__, kernel
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
-from camplat_ident.simulation.experiment import Experiment
+from camplat_ident.simulation.experiment import (
+    Experiment,
+    ExperimentOptions,
+    load_config,
+    run_experiment,
+)
 
 METADATA_NAME = "camplat_ident"
 LOG_LATENCY_NS = 200_000
@@ -100,8 +105,6 @@ def simulate_briefly() -> None:
     what ``camplat-ident simulate`` compiles beyond analyze (for ``camplat-ident compile``)."""
     import tempfile
     from pathlib import Path
-
-    from camplat_ident.simulation.experiment import ExperimentOptions, load_config, run_experiment
 
     exp = run_experiment([load_config("2c")], ExperimentOptions(duration_s=0.1))
     with tempfile.TemporaryDirectory() as tmp:
