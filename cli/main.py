@@ -800,11 +800,12 @@ def check_bounds(
 def compile_() -> None:
     """Compile the numerical kernels of analyze and simulate into numba's cache now.
 
-    Run it once after an install or an upgrade (the quick start does): the first analyze of a
-    log like the sample log then loads the compiled code as later runs do, instead of
-    compiling it (10 - 20 s); a log that needs more (no segment metadata, lost samples) compiles
-    only those few functions. Two processes compile, one core each. What is in the cache
-    already is loaded, not compiled. The cache is for this machine's CPU.
+    Run it once after an install or an upgrade (the quick start does): the first analyze then
+    loads the compiled code as later runs do, instead of compiling it (10 - 20 s). Listed are
+    the compiles of the sample log and of a log without segment metadata; a log that needs
+    more (lost samples, a fitted delay) compiles only those few functions. Two processes
+    compile, one core each. What is in the cache already is loaded, not compiled. The cache
+    is for this machine's CPU.
     """
     from camplat_ident._ahead import compile_all
     from camplat_ident.simulation.log import simulate_briefly
