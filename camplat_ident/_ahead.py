@@ -2,10 +2,10 @@
 :func:`camplat_ident._jit.compile_ahead`).
 
 :data:`camplat_ident._ahead_list.COMPILES` holds each compiled function of an analyze of the
-sample log and then of a log without segment metadata, with its argument types, in the order
-that analyze finished compiling them (callees before their callers); ``.venv/bin/python -m
-benchmarks.compile_profile --write`` regenerates it and ``tests/test_startup.py`` checks that
-it matches what those analyses compile.
+sample log and then of a log without segment metadata and one with lost messages, with its
+argument types, in the order that analyze finished compiling them (callees before their
+callers); ``.venv/bin/python -m benchmarks.compile_profile --write`` regenerates it and
+``tests/test_startup.py`` checks that it matches what those analyses compile.
 :func:`compile_listed` runs in the second process: the replay kernel first (the replay waits
 for it), then the others from the last needed backwards while the first process compiles
 from the first needed on; it stops at the first one found in numba's cache (the first process
@@ -133,9 +133,9 @@ def compile_all(also: Callable[[], object] | None = None) -> CompileCounts:
     from the last needed backwards, this process the others from the first needed forwards
     (loading from numba's cache what the second one has finished) and then the kernel's (loaded
     from the cache the second process wrote, once it has ended); then ``also`` runs (a short
-    simulation: what it compiles beyond the list). A first analyze of a log like the sample
-    log, or of one without segment metadata, afterwards loads every compile it needs instead of
-    compiling it. What was in the cache already is loaded, not compiled again."""
+    simulation: what it compiles beyond the list). A first analyze of a log like the listed
+    ones afterwards loads every compile it needs instead of compiling it. What was in the cache
+    already is loaded, not compiled again."""
     from camplat_ident import _jit
 
     start, before = time.perf_counter(), _jit.compile_count()

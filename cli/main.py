@@ -802,10 +802,10 @@ def compile_() -> None:
 
     Run it once after an install or an upgrade (the quick start does): the first analyze then
     loads the compiled code as later runs do, instead of compiling it (10 - 20 s). Listed are
-    the compiles of the sample log and of a log without segment metadata; a log that needs
-    more (lost samples, a fitted delay) compiles only those few functions. Two processes
-    compile, one core each. What is in the cache already is loaded, not compiled. The cache
-    is for this machine's CPU.
+    the compiles of the sample log, of a log without segment metadata and of one with lost
+    messages; a log that needs more compiles only those few functions. Two processes compile,
+    one core each. What is in the cache already is loaded, not compiled. The cache is for this
+    machine's CPU.
     """
     from camplat_ident._ahead import compile_all
     from camplat_ident.simulation.log import simulate_briefly

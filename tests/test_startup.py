@@ -159,7 +159,8 @@ _jit.compile_ahead = lambda code=None: None  # all compiled here: the callees' t
 _parallel.stay_in_one_process()  # and the forked copies' compiles (the fits, the figures)
 with tempfile.TemporaryDirectory() as out:
     assert main(["analyze", {log!r}, "--out", out, "--quiet"]) in (0, None)
-assert main({unmarked!r}) in (0, None)
+for args in {others!r}:
+    assert main(args) in (0, None)
 seen = set()
 for name, module in list(sys.modules.items()):
     for value in vars(module).values() if name.startswith("camplat_ident") else ():
@@ -173,16 +174,17 @@ print(json.dumps(sorted(seen)))
 def test_the_ahead_list_is_what_analyze_compiles(tmp_path: Path) -> None:
     """camplat_ident/_ahead_list.py (what a first run's second process and ``camplat-ident
     compile`` compile) lists the functions and argument types that a first analyze of the
-    sample log and then one of a log without segment metadata compile, and no others:
+    sample log and then those of a log without segment metadata and of one with lost messages
+    compile, and no others:
     regenerate it with ``python -m benchmarks.compile_profile --write``. (An empty numba cache:
     a function loaded from the cache does not show its callees' types.)"""
     import json
 
-    from benchmarks.compile_profile import unmarked_analyze
+    from benchmarks.compile_profile import other_analyses
     from camplat_ident._ahead_list import COMPILES
 
     log = str(ROOT / "sample_logs" / "paper_2c_4c.mcap")
-    code = LISTED.format(log=log, unmarked=unmarked_analyze(tmp_path))
+    code = LISTED.format(log=log, others=other_analyses(tmp_path))
     line = _last_line(code, ROOT, {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")})
     used = {tuple(c) for c in json.loads(line)}
     assert used == set(COMPILES)
@@ -199,17 +201,18 @@ _jit.announce_compiling(said.append, "compiling")
 with tempfile.TemporaryDirectory() as out:
     assert main(["analyze", {log!r}, "--out", out, "--quiet"]) == 0
     assert main(["simulate", "-o", str(Path(out) / "s.mcap"), "--duration", "2"]) == 0
-assert main({unmarked!r}) == 0
+for args in {others!r}:
+    assert main(args) == 0
 print(said, _jit.compile_count())
 """
 
 
 def test_after_compile_analyze_and_simulate_compile_nothing(tmp_path: Path) -> None:
     """``camplat-ident compile`` (the quick start's install step) leaves in numba's cache
-    everything a first analyze of the sample log, a simulate and an analyze of a log without
-    segment metadata compile: afterwards they load it all (no compile, no notice); a second
-    ``compile`` compiles nothing either."""
-    from benchmarks.compile_profile import unmarked_analyze
+    everything a first analyze of the sample log, a simulate and the analyses of a log without
+    segment metadata and of one with lost messages compile: afterwards they load it all (no
+    compile, no notice); a second ``compile`` compiles nothing either."""
+    from benchmarks.compile_profile import other_analyses
 
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
     command = [sys.executable, "-c", "import sys; from cli.main import main; sys.exit(main())"]
@@ -224,7 +227,7 @@ def test_after_compile_analyze_and_simulate_compile_nothing(tmp_path: Path) -> N
     here, there = re.search(r"(\d+) in this process, (\d+) in a second process", first).groups()
     assert int(here) > 0 and int(there) > 0  # both processes compiled
     log = str(ROOT / "sample_logs" / "paper_2c_4c.mcap")
-    code = AFTER_COMPILE.format(log=log, unmarked=unmarked_analyze(tmp_path))
+    code = AFTER_COMPILE.format(log=log, others=other_analyses(tmp_path))
     assert _last_line(code, ROOT, env) == "[] 0"
     assert compile_().startswith("the numerical kernels of analyze and simulate were in numba's")
 
