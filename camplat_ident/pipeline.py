@@ -643,23 +643,19 @@ def _analyze_one(
             ripple=opts.ripple,
         )
 
-    def replaying(piece: _Piece) -> str:
-        return (
+    def told(piece: _Piece) -> _Piece:
+        report(
             f"replaying {piece.label or 'a segment'}: {piece.time_s.size} samples at {1 / T:g} Hz"
         )
+        return piece
 
     # several segments: every second one in a forked copy (the segments are independent;
     # not on a first run, where the copy would compile again what this process compiles);
     # the progress is told here (a caller's callback may keep what it is told)
     if len(pieces) > 1 and not compiled_here():
-        for piece in pieces:
-            report(replaying(piece))
-        assessments = map_in_two(assessed, pieces)
+        assessments = map_in_two(assessed, [told(p) for p in pieces])
     else:
-        assessments = []
-        for piece in pieces:
-            report(replaying(piece))
-            assessments.append(assessed(piece))
+        assessments = [assessed(told(p)) for p in pieces]
     out = []
     for piece, seg in zip(pieces, assessments, strict=True):
         seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)
