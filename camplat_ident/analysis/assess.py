@@ -271,7 +271,9 @@ def friction_points(
         idx = np.flatnonzero(dirs == sign)
         if idx.size < 50:  # this direction was not driven at constant speed
             continue
-        spread = idx[:: max(1, idx.size // 100_000)]  # the median of 100 000 evenly spread
+        # the median of 100 000 evenly spread (contiguous: a strided index array would be a
+        # second compiled specialisation of velocities, which only long logs needed)
+        spread = np.ascontiguousarray(idx[:: max(1, idx.size // 100_000)])
         speed = float(np.median(np.abs(velocities(phi, spread, sample_time_s))))
         idx = idx[:: max(1, idx.size // max_points)]
         directions.append(FrictionDirection(sign, speed, phi[idx], km * cur[idx]))
