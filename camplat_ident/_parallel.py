@@ -24,7 +24,6 @@ from typing import Generic, TypeVar
 R = TypeVar("R")
 T = TypeVar("T")
 _one_process: list[bool] = []
-_waiting: list[Helper] = []  # helpers started and not yet told to ready themselves
 
 
 def stay_in_one_process() -> None:
@@ -162,21 +161,12 @@ class Helper:
         self._pid = pid  # 0: no copy (the work runs here, when its result is asked for)
         self._to_child = to_child
         self._from_child = from_child
-        self._released = False
-
-    def release(self) -> None:
-        """Let the copy run its ``prepare`` now (once; :meth:`submit` does it if not yet)."""
-        if self._pid and not self._released:
-            self._released = True
-            with contextlib.suppress(OSError):  # a copy that has gone: submit finds out
-                os.write(self._to_child, b"g")
 
     def submit(self, work: Callable[[], R]) -> Pending[R]:
         """Send ``work`` (picklable: a module-level function, a partial of one) to the copy;
         the :class:`Pending` returned gives its result (computed here if the copy is gone)."""
         if self._pid == 0:
             return Pending(work)
-        self.release()
         pid, self._pid = self._pid, 0
         try:
             with os.fdopen(self._to_child, "wb") as f:
@@ -195,20 +185,11 @@ class Helper:
         self._pid = 0
 
 
-def release_helpers() -> None:
-    """Let the helpers started in this process ready themselves now: when this process goes
-    on in one thread for a while (analyze: after the log is read, which keeps both cores
-    busy, and before the batch fit, which takes the second core only for a long log's
-    cut-off trials)."""
-    while _waiting:
-        _waiting.pop().release()
-
-
 def start_helper(prepare: Callable[[], object]) -> Helper:
-    """Fork a copy now that waits until :func:`release_helpers` (or :meth:`Helper.submit`),
-    then runs ``prepare`` (imports, caches: what its work will need) and then waits for the
-    one piece of work :meth:`Helper.submit` sends it. No copy where :func:`in_child` would
-    make none."""
+    """Fork a copy now that runs ``prepare`` at once (imports, caches: what its work will
+    need; best started where this process has a core's worth of work of its own ahead, such
+    as its imports) and then waits for the one piece of work :meth:`Helper.submit` sends it.
+    No copy where :func:`in_child` would make none."""
     if not _may_fork():
         return Helper()
     work_read, work_write = os.pipe()
@@ -224,16 +205,12 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
         try:
             os.close(work_write)
             os.close(result_read)
+            prepare()
             with os.fdopen(work_read, "rb") as f:
-                if f.read(1) != b"g":  # the end of the pipe: the copy is not needed
-                    os._exit(0)
-                prepare()
                 work = pickle.load(f)  # EOFError: nothing was sent (the copy is not needed)
             code = _send(result_write, work)
         finally:
             os._exit(code)
     os.close(work_read)
     os.close(result_write)
-    helper = Helper(pid, work_write, result_read)
-    _waiting.append(helper)
-    return helper
+    return Helper(pid, work_write, result_read)

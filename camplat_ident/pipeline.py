@@ -20,7 +20,7 @@ import numpy as np
 
 from camplat_ident._jit import compiled_here
 from camplat_ident._memory import ordinary_pages, return_freed_memory
-from camplat_ident._parallel import map_in_two, release_helpers
+from camplat_ident._parallel import map_in_two
 from camplat_ident.analysis.align import (
     SampleStamps,
     clean_signal,
@@ -624,7 +624,6 @@ def _analyze_one(
         return dataclasses.replace(facts, path=path), named, km, T
     report = say or (lambda _: None)
     log_facts, pieces, km, T = _read_log(path, opts, report)
-    release_helpers()  # (the figure helper's imports, while the batch fit runs)
     est_opts = opts.estimator_options()
 
     def assessed(piece: _Piece) -> SegmentAnalysis:

@@ -193,7 +193,7 @@ def test_the_figure_helper_draws_the_same_bytes(tmp_path: Path) -> None:
         f"    Path({str(tmp_path / 'pid')!r}).write_text(str(os.getpid()))\n"
         "    return real(*args)\n"
         "outputs.draw_figures = tagged\n"
-        "helper = outputs.figure_helper()\n"
+        "from camplat_ident.report import figure_helper\nhelper = figure_helper()\n"
         f"result = analyze_logs([{str(SAMPLE)!r}], command='x')\n"
         f"outputs.write_outputs(result, {str(tmp_path / 'helper')!r}, helper=helper)\n"
         f"outputs.write_outputs(result, {str(tmp_path / 'plain')!r})\n"
@@ -210,21 +210,79 @@ def test_the_figure_helper_draws_the_same_bytes(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
-def test_a_helper_readies_itself_only_when_released(tmp_path: Path) -> None:
-    """The copy waits for release_helpers (analyze: after the log is read) before its
-    prepare, so that it does not take a core from the reading."""
+def test_a_helper_readies_itself_at_once(tmp_path: Path) -> None:
+    """start_helper (the figure helper, started before analyze's imports): the copy runs
+    its prepare at once, before any work is sent."""
     mark = tmp_path / "ready"
     code = (
         "import os, time\nfrom pathlib import Path\nfrom camplat_ident import _parallel\n"
         f"mark = Path({str(mark)!r})\n"
         "helper = _parallel.start_helper(lambda: mark.write_text('x'))\n"
-        "time.sleep(0.5)\n"
-        "print(mark.exists())\n"
-        "_parallel.release_helpers()\n"
         "for _ in range(100):\n"
         "    if mark.exists():\n"
         "        break\n"
         "    time.sleep(0.05)\n"
         "print(mark.exists(), helper.submit(os.getpid)() != os.getpid())\n"
     )
-    assert _fresh(code) == "False\nTrue True"
+    assert _fresh(code) == "True True"
+
+
+# figures that draw quickly, each different; _draw is wrapped to record who drew which
+_QUEUE_CODE = (
+    "import functools, os\nfrom pathlib import Path\n"
+    "from camplat_ident import _parallel\nfrom camplat_ident.report import outputs\n"
+    "from camplat_ident.report.figures import _pyplot\n"
+    "here = os.getpid()\n"
+    "def tiny(i):\n"
+    "    figure, ax = _pyplot().subplots(figsize=(2, 1))\n"
+    "    ax.plot([0, 1, 2], [0, i, 1])\n"
+    "    ax.set_title(f'{i}')\n"
+    "    return figure\n"
+    "makers = {f'f{i}': functools.partial(tiny, i) for i in range(7)}\n"
+    "makers['none'] = lambda: None\n"  # a figure a log does not have (poles: no certificate)
+    "real = outputs._draw\n"
+    "def recorded(chosen, dpi, svg):\n"
+    "    if FAIL and os.getpid() != here:\n"  # the copy dies with the figure it took
+    "        with open(LOG, 'a') as f:\n"
+    "            f.write(f'lost {\",\".join(chosen)}\\n')\n"
+    "        os._exit(3)\n"
+    "    if FAIL:\n"
+    "        import time; time.sleep(0.2)\n"  # so that the copy surely takes one
+    "    with open(LOG, 'a') as f:\n"
+    "        f.write(f'{os.getpid()} {\",\".join(chosen)}\\n')\n"
+    "    return real(chosen, dpi, svg)\n"
+    "with _parallel.one_process():\n"
+    "    alone, _ = outputs._drawing_in_two(makers, 40, False)\n"
+    "    one = alone()\n"
+    "outputs._draw = recorded\n"
+    "finish, copy = outputs._drawing_in_two(makers, 40, False)\n"
+    "two = finish()\n"
+    "copy.close()\n"
+    "print(sorted(one) == sorted(two), all(one[k] == two[k] for k in one), len(one))\n"
+)
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_figures_drawn_in_two_are_the_bytes_of_one_process(tmp_path: Path) -> None:
+    """The figure queue: both processes take figures from it, each figure once, and the
+    figures are the bytes one process draws."""
+    log = tmp_path / "drawn"
+    code = f"FAIL = False\nLOG = {str(log)!r}\n" + _QUEUE_CODE
+    assert _fresh(code) == "True True 7"
+    taken = [line.split() for line in log.read_text().splitlines()]
+    stems = [stem for _, stem in taken if stem]
+    assert sorted(stems) == sorted([f"f{i}" for i in range(7)] + ["none"])  # each once
+    assert len({pid for pid, _ in taken}) == 2  # both processes drew
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_a_figure_the_copy_took_and_lost_is_drawn_here(tmp_path: Path) -> None:
+    """The copy takes a figure and fails: the figure is drawn here, and so is every other."""
+    log = tmp_path / "drawn"
+    code = f"FAIL = True\nLOG = {str(log)!r}\n" + _QUEUE_CODE
+    assert _fresh(code) == "True True 7"
+    taken = [line.split() for line in log.read_text().splitlines()]
+    lost = [stem for who, stem in taken if who == "lost"]
+    assert len(lost) == 1  # the copy took one and died
+    here = [stem for who, stem in taken if who != "lost"]
+    assert sorted(here) == sorted([f"f{i}" for i in range(7)] + ["none"])  # drawn here

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from camplat_ident._parallel import Helper, start_helper
+
 EPOCH_AFTER_S = 1e9  # times from here on (2001-09-09) are epoch stamps, earlier ones log time
 
 
@@ -11,3 +13,27 @@ def utc_text(t_s: float, timespec: str = "milliseconds") -> str:
 
     stamp = dt.datetime.fromtimestamp(t_s, tz=dt.UTC)
     return stamp.isoformat(timespec=timespec).replace("+00:00", " UTC")
+
+
+HELPER_NICENESS = 10  # the figure helper's: it takes a core only where this process leaves one
+
+
+def _ready_to_draw() -> None:
+    import contextlib
+    import os
+
+    with contextlib.suppress(OSError):  # (where priorities cannot be lowered: as it is)
+        os.nice(HELPER_NICENESS)
+    from camplat_ident.report.outputs import ready_to_draw
+
+    ready_to_draw()
+
+
+def figure_helper() -> Helper:
+    """A copy that draws analyze's figures at the end (``write_outputs(..., helper=)``) and
+    gets ready for them now: it imports the analysis, the drawing code and matplotlib and
+    loads matplotlib's fonts (seconds of one core) while this process imports the analysis and
+    reads the log. So it is started before this process's own imports, which are one core's
+    work (this module imports nothing heavy). Its figures are the bytes this process would
+    draw (tests/test_parallel.py)."""
+    return start_helper(_ready_to_draw)

@@ -12,6 +12,7 @@ import functools
 import io
 import json
 import math
+import multiprocessing
 import os
 import re
 import tempfile
@@ -23,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
-from camplat_ident._parallel import Helper, Pending, in_child, start_helper
+from camplat_ident._parallel import Helper, Pending, in_child
 from camplat_ident.analysis.assess import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
@@ -223,9 +224,6 @@ def _results_channels(result: AnalysisResult) -> list[ChannelData]:
     ]
 
 
-_SECOND_PROCESS_FIGURES = ("tracking", "validation")
-
-
 def _makers(
     segments: tuple[SegmentAnalysis, ...],
     validation_windows: tuple[ValidationTrace, ...],
@@ -254,33 +252,71 @@ def draw_figures(
     dpi: int,
     svg: bool,
 ) -> dict[str, bytes]:
-    """Every figure, encoded (:func:`_draw`): the work :func:`figure_helper`'s copy is sent.
-    The two costliest (``_SECOND_PROCESS_FIGURES``) are drawn in a forked copy of it
-    meanwhile: while the helper draws, the analysing process has only the other outputs to
-    write, and one process drew the sample log's figures in 2.3 s, the validation figure
-    0.9 s of it."""
-    here, elsewhere = _draw_two_elsewhere(_makers(segments, validation_windows, linear), dpi, svg)
+    """Every figure, encoded (:func:`_draw`): the work the figure helper
+    (:func:`camplat_ident.report.figure_helper`) is sent. It and a forked copy of it draw
+    them between them (:func:`_drawing_in_two`) while the analysing process writes the other
+    outputs."""
+    finish, elsewhere = _drawing_in_two(_makers(segments, validation_windows, linear), dpi, svg)
     try:
-        drawn = _draw(here, dpi, svg)
-        drawn.update(elsewhere())
+        return finish()
     finally:
         elsewhere.close()
-    return drawn
 
 
-def _draw_two_elsewhere(
+# drawn first, as they take the longest (the sample log's in one process: validation 3.0 s,
+# tracking 1.0 s, parameters 0.9 s, each friction figure 0.6 s, poles 0.3 s; the validation
+# figure has 14 axes, two per free-run window); then the others in the report's order
+_COSTLIEST_FIRST = ("validation", "tracking", "parameters")
+
+
+def _drawing_in_two(
     makers: dict[str, Callable[[], Any]], dpi: int, svg: bool
-) -> tuple[dict[str, Callable[[], Any]], Pending[dict[str, bytes]]]:
-    """The two costliest figures (``_SECOND_PROCESS_FIGURES``) drawn in a forked copy from
-    now on; returns the other makers, to draw here, and the copy's figures."""
-    there = {k: v for k, v in makers.items() if k in _SECOND_PROCESS_FIGURES}
-    here = {k: v for k, v in makers.items() if k not in there}
-    return here, in_child(lambda: _draw(there, dpi, svg))
+) -> tuple[Callable[[], dict[str, bytes]], Pending[tuple[dict[str, bytes], list[str]]]]:
+    """A forked copy draws figures from now on, taking one at a time from a queue of them,
+    the costliest first (``_COSTLIEST_FIRST``); this process takes from the same queue when it
+    calls the function returned, after its other work, which then gives every figure
+    (:func:`_draw`), and the copy's among them. Whichever process is free draws the next
+    figure: two of them split the drawing evenly, whatever figures a log has. The Pending
+    returned is the copy's share (close it if the function is not called). A figure the copy
+    took and did not send (it failed) is drawn here."""
+    order = [stem for stem in _COSTLIEST_FIRST if stem in makers]
+    order += [stem for stem in makers if stem not in order]
+    try:
+        queued = multiprocessing.Value("q", 0)  # the next figure's place in order, shared
+    except OSError:  # no shared memory here: this process draws them all
+        queued = None
+
+    def take() -> tuple[dict[str, bytes], list[str]]:
+        drawn: dict[str, bytes] = {}
+        taken: list[str] = []
+        while queued is not None:
+            with queued.get_lock():
+                i = queued.value
+                queued.value = i + 1
+            if i >= len(order):
+                break
+            taken.append(order[i])
+            drawn.update(_draw({order[i]: makers[order[i]]}, dpi, svg))
+        return drawn, taken
+
+    elsewhere = in_child(take) if queued is not None else Pending(lambda: ({}, []))
+
+    def finish() -> dict[str, bytes]:
+        drawn, taken = take()
+        there, taken_there = elsewhere()  # (the copy failed: take() here, which finds none)
+        drawn.update(there)
+        lost = {s: makers[s] for s in order if s not in {*taken, *taken_there}}
+        if lost:
+            drawn.update(_draw(lost, dpi, svg))
+        return drawn
+
+    return finish, elsewhere
 
 
-def _ready_to_draw() -> None:
-    """matplotlib imported and its fonts loaded: a small figure drawn and encoded (about a
-    second, before the first real figure could begin)."""
+def ready_to_draw() -> None:
+    """matplotlib and the drawing code imported and matplotlib's fonts loaded: a small figure
+    drawn and encoded (seconds, before the first real figure could begin); the figure
+    helper's preparation (:func:`camplat_ident.report.figure_helper`)."""
     from camplat_ident.report import figures as fig
 
     plt = fig._pyplot()
@@ -290,14 +326,6 @@ def _ready_to_draw() -> None:
     figure.suptitle("τ")
     fig.encode(figure, "png", 20)
     fig.close(figure)
-
-
-def figure_helper() -> Helper:
-    """A copy that imports matplotlib and loads its fonts now (analyze: while this process
-    reads and fits the log, mostly on one core) and draws the figures when
-    :func:`write_outputs` is given it and sends them. Its figures are the bytes this process
-    would draw (tests/test_parallel.py)."""
-    return start_helper(_ready_to_draw)
 
 
 def _slim(seg: SegmentAnalysis) -> SegmentAnalysis:
@@ -333,8 +361,8 @@ def write_outputs(
     """Write summary.json, bounds.toml, trajectories.csv, results.mcap, the figures (PNG at
     ``dpi``, default figures.DEFAULT_DPI; with ``svg`` an SVG beside each) and report.html
     into ``out_dir`` (created if missing); returns the paths written. ``helper``
-    (:func:`figure_helper`, started earlier) draws every figure while this process writes the
-    other outputs; without one, a forked copy draws two of them."""
+    (:func:`camplat_ident.report.figure_helper`, started earlier) draws every figure while
+    this process writes the other outputs; without one, a forked copy draws two of them."""
     from camplat_ident.report import figures as fig
     from camplat_ident.report.html import render
 
@@ -347,7 +375,7 @@ def write_outputs(
         raise OutputError(msg) from err
     linear = all(s.offset_model == OffsetModel.CONST for s in result.segments)
     temps: dict[str, str] = {}
-    elsewhere: Pending[dict[str, bytes]] | None = None
+    elsewhere: Pending[Any] | None = None  # the figures drawn elsewhere
 
     def put(name: str, data: bytes) -> None:
         """Write one output under a temporary name now (a long log's texts are large: they
@@ -360,18 +388,18 @@ def write_outputs(
     try:
         makers = _makers(result.segments, result.validation_windows, linear)
         png_dpi = dpi or fig.DEFAULT_DPI
-        here: dict[str, Callable[[], Any]] = {}
+        finish: Callable[[], dict[str, bytes]]
         if helper is not None:  # every figure in the helper, while this process writes
             slim = tuple(_slim(seg) for seg in result.segments)
-            elsewhere = helper.submit(
+            finish = elsewhere = helper.submit(
                 functools.partial(
                     draw_figures, slim, result.validation_windows, linear, png_dpi, svg
                 )
             )
         else:
-            # the two costliest figures in a second process, while this one writes the other
-            # outputs and draws the other figures
-            here, elsewhere = _draw_two_elsewhere(makers, png_dpi, svg)
+            # figures in a second process, while this one writes the other outputs and then
+            # draws the figures left
+            finish, elsewhere = _drawing_in_two(makers, png_dpi, svg)
         say("writing outputs")
         summary_text, bounds_text = summary_json(result), bounds_toml(result)
         put("summary.json", summary_text.encode())
@@ -393,8 +421,7 @@ def write_outputs(
             },
         )
         say("drawing figures")
-        drawn = _draw(here, png_dpi, svg)
-        drawn.update(elsewhere())
+        drawn = finish()
         figures: dict[str, bytes | None] = {}
         for stem in makers:  # in the report's order
             for name in (f"{stem}.png", f"{stem}.svg"):
