@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 from camplat_ident._parallel import Helper, start_helper
 
 EPOCH_AFTER_S = 1e9  # times from here on (2001-09-09) are epoch stamps, earlier ones log time
@@ -19,9 +22,6 @@ HELPER_NICENESS = 10  # the figure helper's: it takes a core only where this pro
 
 
 def _ready_to_draw() -> None:
-    import contextlib
-    import os
-
     with contextlib.suppress(OSError):  # (where priorities cannot be lowered: as it is)
         os.nice(HELPER_NICENESS)
     from camplat_ident.report.outputs import ready_to_draw

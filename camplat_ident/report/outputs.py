@@ -272,13 +272,12 @@ _COSTLIEST_FIRST = ("validation", "tracking", "parameters")
 def _drawing_in_two(
     makers: dict[str, Callable[[], Any]], dpi: int, svg: bool
 ) -> tuple[Callable[[], dict[str, bytes]], Pending[tuple[dict[str, bytes], list[str]]]]:
-    """A forked copy draws figures from now on, taking one at a time from a queue of them,
-    the costliest first (``_COSTLIEST_FIRST``); this process takes from the same queue when it
-    calls the function returned, after its other work, which then gives every figure
-    (:func:`_draw`), and the copy's among them. Whichever process is free draws the next
-    figure: two of them split the drawing evenly, whatever figures a log has. The Pending
-    returned is the copy's share (close it if the function is not called). A figure the copy
-    took and did not send (it failed) is drawn here."""
+    """Two processes draw the figures between them from one queue, costliest first
+    (``_COSTLIEST_FIRST``), each taking the next figure when it is free: a forked copy from
+    now on, and this process when it calls the function returned (after its other work),
+    which then gives every figure (:func:`_draw`). The Pending returned is the copy's share:
+    close it if the function is not called. A figure the copy took and did not send (it
+    failed) is drawn here."""
     order = [stem for stem in _COSTLIEST_FIRST if stem in makers]
     order += [stem for stem in makers if stem not in order]
     try:
@@ -362,7 +361,8 @@ def write_outputs(
     ``dpi``, default figures.DEFAULT_DPI; with ``svg`` an SVG beside each) and report.html
     into ``out_dir`` (created if missing); returns the paths written. ``helper``
     (:func:`camplat_ident.report.figure_helper`, started earlier) draws every figure while
-    this process writes the other outputs; without one, a forked copy draws two of them."""
+    this process writes the other outputs; without one, a forked copy draws them meanwhile
+    and this process the ones left when it has written the others."""
     from camplat_ident.report import figures as fig
     from camplat_ident.report.html import render
 
