@@ -185,11 +185,13 @@ class Helper:
         self._pid = 0
 
 
-def start_helper(prepare: Callable[[], object]) -> Helper:
+def start_helper(prepare: Callable[[], object], niceness: int = 0) -> Helper:
     """Fork a copy now that runs ``prepare`` at once (imports, caches: what its work will
     need; best started where this process has a core's worth of work of its own ahead, such
     as its imports) and then waits for the one piece of work :meth:`Helper.submit` sends it.
-    No copy where :func:`in_child` would make none."""
+    With ``niceness``, ``prepare`` runs at a priority lower by that much
+    (:func:`_at_lower_priority`), and the work at this process's. No copy where
+    :func:`in_child` would make none."""
     if not _may_fork():
         return Helper()
     work_read, work_write = os.pipe()
@@ -205,7 +207,10 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
         try:
             os.close(work_write)
             os.close(result_read)
-            prepare()
+            if niceness:
+                _at_lower_priority(prepare, niceness)
+            else:
+                prepare()
             with os.fdopen(work_read, "rb") as f:
                 work = pickle.load(f)  # EOFError: nothing was sent (the copy is not needed)
             code = _send(result_write, work)
@@ -214,3 +219,27 @@ def start_helper(prepare: Callable[[], object]) -> Helper:
     os.close(work_read)
     os.close(result_write)
     return Helper(pid, work_write, result_read)
+
+
+def _at_lower_priority(prepare: Callable[[], object], niceness: int) -> None:
+    """``prepare()`` in a thread of its own whose nice value is raised by ``niceness``, so that
+    it takes only what CPU the other processes leave; it raises what ``prepare`` raised. Linux
+    keeps a nice value per thread, so this thread's ends with it and the process's other
+    threads keep theirs (a process cannot lower its nice value again); where the thread's
+    cannot be set alone (its id is no process id: ESRCH), it runs at the process's."""
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        with contextlib.suppress(OSError, AttributeError):  # (AttributeError: not POSIX)
+            me = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, me, os.getpriority(os.PRIO_PROCESS, me) + niceness)
+        try:
+            prepare()
+        except BaseException as err:  # raised again in the calling thread
+            failed.append(err)
+
+    thread = threading.Thread(target=run, name="prepare")
+    thread.start()
+    thread.join()
+    if failed:
+        raise failed[0]

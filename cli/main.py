@@ -18,7 +18,7 @@ import typer
 
 import camplat_ident
 from camplat_ident._memory import return_freed_memory
-from camplat_ident.defaults import MAX_KEPT_ROWS
+from camplat_ident.defaults import MAX_KEPT_ROWS, OFFSET_MODEL_NAMES
 from camplat_ident.errors import CamplatError, OptionError
 from cli.coercion import PlainCommand, PlainGroup
 
@@ -327,7 +327,37 @@ def analyze(
     figures, summary and bounds."""
     from camplat_ident.report import figure_helper
 
-    # first the copy that draws the figures at the end: it imports the analysis, the drawing
+    if offset_model not in OFFSET_MODEL_NAMES:  # the options first: a usage error forks nothing
+        raise typer.BadParameter(
+            f"{offset_model!r}: use {', '.join(OFFSET_MODEL_NAMES)}", param_hint="--offset-model"
+        )
+    if jobs is not None:
+        _at_least(jobs, 1, "--jobs")
+    _at_least(max_rows, 0, "--max-rows")
+    _at_least(dpi, 20, "--dpi")
+    plain_km, joint_km = _km_values(km or [], bool(joint))
+    command = _analyze_command(
+        [*map(str, logs), "--out", str(out), *([] if ripple else ["--no-ripple"])],
+        {
+            "--angle": angle,
+            "--current": current,
+            "--reference": reference,
+            "--angle-unit": None if angle_unit == "rad" else angle_unit,
+            "--current-unit": None if current_unit == "A" else current_unit,
+            "--time": None if time == "auto" else time,
+            "--rate": None if rate is None else repr(rate),
+            "--offset-model": None if offset_model == "cos" else offset_model,
+            "--max-rows": None if max_rows == MAX_KEPT_ROWS else str(max_rows),
+            "--split": None if split == "auto" else split,
+        },
+        {
+            "--km": list(km or ()),
+            "--joint": list(joint or ()),
+            "--label": list(label or ()),
+            "--validate": [str(v) for v in validate or ()],
+        },
+    )
+    # then the copy that draws the figures at the end: it imports the analysis, the drawing
     # code and matplotlib on the second core while this process imports the analysis on the
     # first, then reads and fits the logs
     helper = figure_helper()
@@ -336,36 +366,6 @@ def analyze(
         from camplat_ident.report.outputs import write_outputs
         from camplat_ident.simulation.experiment import OFFSET_MODELS
 
-        if offset_model not in OFFSET_MODELS:
-            raise typer.BadParameter(
-                f"{offset_model!r}: use {', '.join(OFFSET_MODELS)}", param_hint="--offset-model"
-            )
-        if jobs is not None:
-            _at_least(jobs, 1, "--jobs")
-        _at_least(max_rows, 0, "--max-rows")
-        _at_least(dpi, 20, "--dpi")
-        command = _analyze_command(
-            [*map(str, logs), "--out", str(out), *([] if ripple else ["--no-ripple"])],
-            {
-                "--angle": angle,
-                "--current": current,
-                "--reference": reference,
-                "--angle-unit": None if angle_unit == "rad" else angle_unit,
-                "--current-unit": None if current_unit == "A" else current_unit,
-                "--time": None if time == "auto" else time,
-                "--rate": None if rate is None else repr(rate),
-                "--offset-model": None if offset_model == "cos" else offset_model,
-                "--max-rows": None if max_rows == MAX_KEPT_ROWS else str(max_rows),
-                "--split": None if split == "auto" else split,
-            },
-            {
-                "--km": list(km or ()),
-                "--joint": list(joint or ()),
-                "--label": list(label or ()),
-                "--validate": [str(v) for v in validate or ()],
-            },
-        )
-        plain_km, joint_km = _km_values(km or [], bool(joint))
         progress = None if quiet else stderr_progress
         _compile_notice(quiet, ahead=True)
         options = AnalyzeOptions(

@@ -57,3 +57,53 @@ def test_a_matplotlibrc_with_constrained_layout_on_changes_nothing() -> None:
         assert made[0].get_layout_engine() is not None
     for figure in made:
         fig.close(figure)
+
+
+def _small(plt: object) -> object:
+    figure, ax = plt.subplots(figsize=(3, 2), layout="constrained")  # type: ignore[attr-defined]
+    ax.plot([0, 1], [1, 0])
+    ax.set_ylabel("J [kg m²]")
+    return figure
+
+
+def test_a_laid_out_png_is_drawn_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """savefig draws a constrained figure twice; encode once (the saving), with the same
+    bytes; a figure without axes and an SVG go to savefig as they are."""
+    from matplotlib.figure import Figure
+
+    plt = fig._pyplot()
+    draws: list[int] = []
+    real = Figure.draw
+
+    def counted(self: Figure, renderer: object) -> None:
+        draws.append(1)
+        real(self, renderer)
+
+    monkeypatch.setattr(Figure, "draw", counted)
+    ours, theirs = _small(plt), _small(plt)
+    assert fig.encode(ours, "png", 50) == fig._saved(theirs, "png", 50)  # type: ignore[arg-type]
+    assert len(draws) == 3  # once here, twice in savefig
+    empty = plt.figure(layout="constrained")
+    draws.clear()
+    fig.encode(empty, "png", 30)
+    assert len(draws) == 2  # savefig's own way (Figure.draw lays out no axes-less figure)
+    for figure in (ours, theirs, empty):
+        fig.close(figure)
+
+
+def test_the_layout_engine_and_dpi_are_restored_when_saving_fails(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    plt = fig._pyplot()
+    figure = _small(plt)
+    engine, dpi = figure.get_layout_engine(), figure.get_dpi()  # type: ignore[attr-defined]
+
+    def broken(*_: object) -> bytes:
+        raise OSError("disk full")
+
+    monkeypatch.setattr(fig, "_saved", broken)
+    with pytest.raises(OSError, match="disk full"):
+        fig.encode(figure, "png", 77)
+    assert figure.get_layout_engine() is engine  # type: ignore[attr-defined]
+    assert figure.get_dpi() == dpi  # type: ignore[attr-defined]
+    fig.close(figure)

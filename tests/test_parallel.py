@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import threading
 from pathlib import Path
 
@@ -182,25 +183,21 @@ def test_a_jobs_worker_starts_no_helper() -> None:
 
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
 def test_the_figure_helper_draws_the_same_bytes(tmp_path: Path) -> None:
-    """write_outputs with the figure helper (every figure drawn in the copy, after its
-    warm-up figure) writes the same files as without it."""
+    """write_outputs with the figure helper (forked first, as analyze forks it, before the
+    imports; every figure drawn there, after its warm-up figure) writes the same files as
+    without it. This process imports matplotlib only when it draws a figure itself."""
     code = (
-        "import os\nfrom pathlib import Path\n"
+        "import sys\n"
+        "from camplat_ident.report import figure_helper\n"
+        "helper = figure_helper()\n"
         "from camplat_ident.pipeline import analyze_logs\n"
         "from camplat_ident.report import outputs\n"
-        "real = outputs.draw_figures\n"
-        "def tagged(*args):\n"  # where the figures were drawn
-        f"    Path({str(tmp_path / 'pid')!r}).write_text(str(os.getpid()))\n"
-        "    return real(*args)\n"
-        "outputs.draw_figures = tagged\n"
-        "from camplat_ident.report import figure_helper\nhelper = figure_helper()\n"
         f"result = analyze_logs([{str(SAMPLE)!r}], command='x')\n"
         f"outputs.write_outputs(result, {str(tmp_path / 'helper')!r}, helper=helper)\n"
+        "print('matplotlib' in sys.modules)\n"  # False: every figure was drawn in the helper
         f"outputs.write_outputs(result, {str(tmp_path / 'plain')!r})\n"
-        "print(os.getpid())\n"
     )
-    here = _fresh(code)
-    assert (tmp_path / "pid").read_text() != here  # drawn in the helper
+    assert _fresh(code) == "False"
     helper, plain = tmp_path / "helper", tmp_path / "plain"
     names = sorted(p.name for p in plain.iterdir())
     assert names == sorted(p.name for p in helper.iterdir())
@@ -246,18 +243,19 @@ _QUEUE_CODE = (
     "        with open(LOG, 'a') as f:\n"
     "            f.write(f'lost {\",\".join(chosen)}\\n')\n"
     "        os._exit(3)\n"
-    "    if FAIL:\n"
-    "        import time; time.sleep(0.2)\n"  # so that the copy surely takes one
+    "    if os.getpid() == here:\n"  # so that the copy surely takes one
+    "        import time; time.sleep(0.2 if FAIL else 0.05)\n"
     "    with open(LOG, 'a') as f:\n"
     "        f.write(f'{os.getpid()} {\",\".join(chosen)}\\n')\n"
     "    return real(chosen, dpi, svg)\n"
     "with _parallel.one_process():\n"
-    "    alone, _ = outputs._drawing_in_two(makers, 40, False)\n"
+    "    alone = outputs._Drawing(makers, 40, False)\n"
     "    one = alone()\n"
+    "    alone.close()\n"
     "outputs._draw = recorded\n"
-    "finish, copy = outputs._drawing_in_two(makers, 40, False)\n"
-    "two = finish()\n"
-    "copy.close()\n"
+    "drawing = outputs._Drawing(makers, 40, False)\n"
+    "two = drawing()\n"
+    "drawing.close()\n"
     "print(sorted(one) == sorted(two), all(one[k] == two[k] for k in one), len(one))\n"
 )
 
@@ -286,3 +284,26 @@ def test_a_figure_the_copy_took_and_lost_is_drawn_here(tmp_path: Path) -> None:
     assert len(lost) == 1  # the copy took one and died
     here = [stem for who, stem in taken if who != "lost"]
     assert sorted(here) == sorted([f"f{i}" for i in range(7)] + ["none"])  # drawn here
+
+
+@pytest.mark.skipif(not FORKS, reason="no fork or a single core")
+def test_a_helper_readies_itself_at_a_lower_priority_and_works_at_this_ones(
+    tmp_path: Path,
+) -> None:
+    """start_helper(prepare, niceness): prepare runs in a thread of the copy whose nice value
+    is raised (Linux keeps one per thread); the work runs at this process's."""
+    mark = tmp_path / "nice"
+    code = (
+        "import functools, os, threading\nfrom pathlib import Path\n"
+        "from camplat_ident._parallel import start_helper\n"
+        "def prepare():\n"
+        "    me = threading.get_native_id()\n"
+        f"    Path({str(mark)!r}).write_text(str(os.getpriority(os.PRIO_PROCESS, me)))\n"
+        "helper = start_helper(prepare, 7)\n"
+        "work = functools.partial(os.getpriority, os.PRIO_PROCESS, 0)\n"
+        "print(os.getpriority(os.PRIO_PROCESS, 0), helper.submit(work)())\n"
+    )
+    here, there = _fresh(code).split()
+    assert there == here  # the work at this process's priority
+    if sys.platform.startswith("linux"):
+        assert int(mark.read_text()) == int(here) + 7  # prepare's thread lowered

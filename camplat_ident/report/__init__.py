@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
-
 from camplat_ident._parallel import Helper, start_helper
 
 EPOCH_AFTER_S = 1e9  # times from here on (2001-09-09) are epoch stamps, earlier ones log time
@@ -18,12 +15,12 @@ def utc_text(t_s: float, timespec: str = "milliseconds") -> str:
     return stamp.isoformat(timespec=timespec).replace("+00:00", " UTC")
 
 
-HELPER_NICENESS = 10  # the figure helper's: it takes a core only where this process leaves one
+# the figure helper's readying: it takes what CPU this process leaves (its imports leave a
+# core idle, the reading of a long log does not); the drawing runs at this process's priority
+HELPER_NICENESS = 10
 
 
 def _ready_to_draw() -> None:
-    with contextlib.suppress(OSError):  # (where priorities cannot be lowered: as it is)
-        os.nice(HELPER_NICENESS)
     from camplat_ident.report.outputs import ready_to_draw
 
     ready_to_draw()
@@ -36,4 +33,4 @@ def figure_helper() -> Helper:
     reads the log. So it is started before this process's own imports, which are one core's
     work (this module imports nothing heavy). Its figures are the bytes this process would
     draw (tests/test_parallel.py)."""
-    return start_helper(_ready_to_draw)
+    return start_helper(_ready_to_draw, HELPER_NICENESS)

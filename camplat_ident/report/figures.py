@@ -80,23 +80,30 @@ DEFAULT_DPI = 110  # screen; --dpi 300 for print
 def encode(fig: Any, fmt: str = "png", dpi: int = DEFAULT_DPI) -> bytes:
     """The figure as PNG (at ``dpi``) or SVG bytes (vector; text kept as text).
 
-    A PNG of a figure with a layout engine (constrained layout) is laid out here, at its
-    resolution, and then drawn once: ``savefig`` would draw it twice, the first time without
-    rendering, only to run the layout engine within that draw. The same pixels, in about a
-    sixth less time (the sample log's six figures: 5.2 s against 6.1 s in one process;
-    tests/test_figures.py compares the bytes with ``savefig``'s own)."""
+    A PNG of a figure with a layout engine (constrained layout) and axes is laid out here, at
+    its resolution, and then drawn once: ``savefig`` would draw it twice, the first time
+    without rendering, only to run the layout engine within that draw. The same pixels in
+    less time (tests/test_figures.py compares the bytes with ``savefig``'s and counts the
+    draws)."""
     engine = fig.get_layout_engine()
-    if fmt != "png" or engine is None:
+    if fmt != "png" or engine is None or not fig.axes:  # (Figure.draw lays out axes only)
         return _saved(fig, fmt, dpi)
+    import matplotlib
+
     at = fig.get_dpi()
     fig.set_dpi(dpi)  # as savefig lays the figure out: at the resolution it is drawn at
     try:
         engine.execute(fig)
+    except ValueError:  # Figure.draw ignores it: savefig's own way, then
+        laid_out = False
+    else:
+        laid_out = True
     finally:
         fig.set_dpi(at)
-    import matplotlib
-
-    # the positions stay where the engine put them (None: whatever the user's matplotlibrc)
+    if not laid_out:
+        return _saved(fig, fmt, dpi)
+    # the positions stay where the engine put them (None whatever the user's matplotlibrc:
+    # "none" would leave a placeholder engine, for which savefig draws twice again)
     with matplotlib.rc_context(
         {"figure.autolayout": False, "figure.constrained_layout.use": False}
     ):

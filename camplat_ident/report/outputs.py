@@ -12,7 +12,6 @@ import functools
 import io
 import json
 import math
-import multiprocessing
 import os
 import re
 import tempfile
@@ -24,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from camplat_ident import __version__, kernel
-from camplat_ident._parallel import Helper, Pending, in_child
+from camplat_ident._parallel import Helper, Pending, forking, in_child
 from camplat_ident.analysis.assess import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
@@ -254,62 +253,72 @@ def draw_figures(
 ) -> dict[str, bytes]:
     """Every figure, encoded (:func:`_draw`): the work the figure helper
     (:func:`camplat_ident.report.figure_helper`) is sent. It and a forked copy of it draw
-    them between them (:func:`_drawing_in_two`) while the analysing process writes the other
+    them between them (:class:`_Drawing`) while the analysing process writes the other
     outputs."""
-    finish, elsewhere = _drawing_in_two(_makers(segments, validation_windows, linear), dpi, svg)
+    drawing = _Drawing(_makers(segments, validation_windows, linear), dpi, svg)
     try:
-        return finish()
+        return drawing()
     finally:
-        elsewhere.close()
+        drawing.close()
 
 
-# drawn first, as they take the longest (the sample log's in one process: validation 3.0 s,
-# tracking 1.0 s, parameters 0.9 s, each friction figure 0.6 s, poles 0.3 s; the validation
-# figure has 14 axes, two per free-run window); then the others in the report's order
+# drawn first, as they take the longest (the validation figure has two axes per free-run
+# window; README, "Accuracy and speed"); then the others in the report's order
 _COSTLIEST_FIRST = ("validation", "tracking", "parameters")
+_QUEUED = 2048  # figures in the queue at most (2 bytes each, within any pipe's buffer)
 
 
-def _drawing_in_two(
-    makers: dict[str, Callable[[], Any]], dpi: int, svg: bool
-) -> tuple[Callable[[], dict[str, bytes]], Pending[tuple[dict[str, bytes], list[str]]]]:
-    """Two processes draw the figures between them from one queue, costliest first
+class _Drawing:
+    """The figures drawn by two processes from one queue, costliest first
     (``_COSTLIEST_FIRST``), each taking the next figure when it is free: a forked copy from
-    now on, and this process when it calls the function returned (after its other work),
-    which then gives every figure (:func:`_draw`). The Pending returned is the copy's share:
-    close it if the function is not called. A figure the copy took and did not send (it
-    failed) is drawn here."""
-    order = [stem for stem in _COSTLIEST_FIRST if stem in makers]
-    order += [stem for stem in makers if stem not in order]
-    try:
-        queued = multiprocessing.Value("q", 0)  # the next figure's place in order, shared
-    except OSError:  # no shared memory here: this process draws them all
-        queued = None
+    now on, and this process when it calls this object (after its other work), which then
+    gives every figure (:func:`_draw`). The queue is a pipe filled before the fork, a figure's
+    place in two bytes: reads of it hand each figure to one process. A figure the copy took
+    and did not send (it failed), and any beyond ``_QUEUED``, are drawn here; a copy whose
+    parent has gone stops. :meth:`close` when done or not wanted (the copy is reaped)."""
 
-    def take() -> tuple[dict[str, bytes], list[str]]:
+    def __init__(self, makers: dict[str, Callable[[], Any]], dpi: int, svg: bool) -> None:
+        order = [stem for stem in _COSTLIEST_FIRST if stem in makers]
+        self._order = order + [stem for stem in makers if stem not in order]
+        self._makers, self._dpi, self._svg = makers, dpi, svg
+        self._owner = os.getpid()
+        self._queue = -1
+        self._copy: Pending[tuple[dict[str, bytes], list[str]]] = Pending(lambda: ({}, []))
+        if not forking():  # one process: no queue, every figure here
+            return
+        self._queue, filled = os.pipe()
+        places = range(min(len(self._order), _QUEUED))
+        os.write(filled, b"".join(i.to_bytes(2, "little") for i in places))
+        os.close(filled)
+        self._copy = in_child(self._take)
+
+    def _take(self) -> tuple[dict[str, bytes], list[str]]:
         drawn: dict[str, bytes] = {}
         taken: list[str] = []
-        while queued is not None:
-            with queued.get_lock():
-                i = queued.value
-                queued.value = i + 1
-            if i >= len(order):
+        while self._queue >= 0 and self._owner in (os.getpid(), os.getppid()):
+            place = os.read(self._queue, 2)
+            if len(place) < 2:  # the queue is empty
                 break
-            taken.append(order[i])
-            drawn.update(_draw({order[i]: makers[order[i]]}, dpi, svg))
+            stem = self._order[int.from_bytes(place, "little")]
+            taken.append(stem)
+            drawn.update(_draw({stem: self._makers[stem]}, self._dpi, self._svg))
         return drawn, taken
 
-    elsewhere = in_child(take) if queued is not None else Pending(lambda: ({}, []))
-
-    def finish() -> dict[str, bytes]:
-        drawn, taken = take()
-        there, taken_there = elsewhere()  # (the copy failed: take() here, which finds none)
+    def __call__(self) -> dict[str, bytes]:
+        drawn, taken = self._take()
+        there, taken_there = self._copy()  # (the copy failed: _take() here, which finds none)
         drawn.update(there)
-        lost = {s: makers[s] for s in order if s not in {*taken, *taken_there}}
-        if lost:
-            drawn.update(_draw(lost, dpi, svg))
+        done = {*taken, *taken_there}
+        left = {stem: self._makers[stem] for stem in self._order if stem not in done}
+        if left:
+            drawn.update(_draw(left, self._dpi, self._svg))
         return drawn
 
-    return finish, elsewhere
+    def close(self) -> None:
+        self._copy.close()
+        if self._queue >= 0:
+            os.close(self._queue)
+            self._queue = -1
 
 
 def ready_to_draw() -> None:
@@ -375,7 +384,7 @@ def write_outputs(
         raise OutputError(msg) from err
     linear = all(s.offset_model == OffsetModel.CONST for s in result.segments)
     temps: dict[str, str] = {}
-    elsewhere: Pending[Any] | None = None  # the figures drawn elsewhere
+    drawing: Pending[dict[str, bytes]] | _Drawing | None = None
 
     def put(name: str, data: bytes) -> None:
         """Write one output under a temporary name now (a long log's texts are large: they
@@ -388,10 +397,9 @@ def write_outputs(
     try:
         makers = _makers(result.segments, result.validation_windows, linear)
         png_dpi = dpi or fig.DEFAULT_DPI
-        finish: Callable[[], dict[str, bytes]]
         if helper is not None:  # every figure in the helper, while this process writes
             slim = tuple(_slim(seg) for seg in result.segments)
-            finish = elsewhere = helper.submit(
+            drawing = helper.submit(
                 functools.partial(
                     draw_figures, slim, result.validation_windows, linear, png_dpi, svg
                 )
@@ -399,7 +407,7 @@ def write_outputs(
         else:
             # figures in a second process, while this one writes the other outputs and then
             # draws the figures left
-            finish, elsewhere = _drawing_in_two(makers, png_dpi, svg)
+            drawing = _Drawing(makers, png_dpi, svg)
         say("writing outputs")
         summary_text, bounds_text = summary_json(result), bounds_toml(result)
         put("summary.json", summary_text.encode())
@@ -421,7 +429,7 @@ def write_outputs(
             },
         )
         say("drawing figures")
-        drawn = finish()
+        drawn = drawing()
         figures: dict[str, bytes | None] = {}
         for stem in makers:  # in the report's order
             for name in (f"{stem}.png", f"{stem}.svg"):
@@ -452,7 +460,7 @@ def write_outputs(
         msg = f"{out}: writing the outputs failed ({err.strerror}); previous outputs are untouched"
         raise OutputError(msg) from err
     finally:
-        if elsewhere is not None:
-            elsewhere.close()  # an error before its figures were taken: the copy is reaped
+        if drawing is not None:
+            drawing.close()  # (an error before its figures were taken: the copy is reaped)
         for tmp in temps.values():
             Path(tmp).unlink(missing_ok=True)
