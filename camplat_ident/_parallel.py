@@ -227,19 +227,14 @@ def _at_lower_priority(prepare: Callable[[], object], niceness: int) -> None:
     keeps a nice value per thread, so this thread's ends with it and the process's other
     threads keep theirs (a process cannot lower its nice value again); where the thread's
     cannot be set alone (its id is no process id: ESRCH), it runs at the process's."""
-    failed: list[BaseException] = []
+    from concurrent.futures import ThreadPoolExecutor
 
     def run() -> None:
         with contextlib.suppress(OSError, AttributeError):  # (AttributeError: not POSIX)
             me = threading.get_native_id()
             os.setpriority(os.PRIO_PROCESS, me, os.getpriority(os.PRIO_PROCESS, me) + niceness)
-        try:
-            prepare()
-        except BaseException as err:  # raised again in the calling thread
-            failed.append(err)
+        prepare()
 
-    thread = threading.Thread(target=run, name="prepare")
-    thread.start()
-    thread.join()
-    if failed:
-        raise failed[0]
+    # (the pool's thread has ended when it is shut down: the copy may fork again afterwards)
+    with ThreadPoolExecutor(1, thread_name_prefix="prepare") as pool:
+        pool.submit(run).result()
