@@ -81,8 +81,11 @@ def _prose(text: str) -> str:
     return re.sub(r"`[^`\n]*`", "", text)
 
 
+LINK = re.compile(r"!?\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
+
+
 def _links(page: Path) -> list[str]:
-    return re.findall(r"!?\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)", _prose(page.read_text()))
+    return LINK.findall(_prose(page.read_text()))
 
 
 def _slug(heading: str) -> str:
@@ -120,9 +123,9 @@ def test_relative_links_resolve(page: Path) -> None:
             continue
         path, _, fragment = link.partition("#")
         target = (page.parent / path).resolve() if path else page.resolve()
-        if not target.exists():
-            broken.append(link)
-        elif fragment and target.suffix == ".md" and fragment not in _anchors(target):
+        if not target.exists() or (
+            fragment and target.suffix == ".md" and fragment not in _anchors(target)
+        ):
             broken.append(link)
     assert not broken, f"{_rel(page)}: broken links {broken}"
 
