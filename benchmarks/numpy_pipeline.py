@@ -34,11 +34,11 @@ What the loop does per sample k, with the equation or note each step comes from:
 5. RLS (12) in the textbook subtractive form, covariance modification (13)-(14) while
    trace(P) < trace_max, the reset detector of ``ResetOptions`` and resetting (15)-(16),
    projection (17)-(23) with the bound adaptation (22) (NOTES 8) over all corners and (18)
-   repeated with a growing active set as the package's README describes.
+   repeated with a growing active set as docs/estimators.md describes.
 6. p_hat = p(theta_hat); what the Kalman model, the feedforward and the control law use
    (p_ctrl) is p_hat clipped to the bounds and moved by the trust region of
-   ``ControlOptions.trust_rate_per_s`` (README, "What the Kalman model ... use (p_ctrl) is
-   guarded"); the gains (37), (38), (40), (47) and the feedforward's sign deadband of
+   ``ControlOptions.trust_rate_per_s`` (docs/estimators.md, "What the Kalman model ... use
+   (p_ctrl) is guarded"); the gains (37), (38), (40), (47) and the feedforward's sign deadband of
    ``ControlOptions.sign_deadband_rad_s``.
 
 Not implemented: the divergence detector of ``KalmanOptions.divergence_ratio`` (the comparison

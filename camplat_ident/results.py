@@ -104,6 +104,10 @@ class ParameterQuality:
     batch_relative_std: float | None  # the batch fit's (None: no batch fit)
     replay_agrees_with_batch: bool | None  # within their uncertainty (None: no batch fit)
     excitation_ratio: float | None  # its torque over the unexplained torque
+    # the bounds' model-error part below and above the estimate (the parameter's units), and
+    # the torque the model lacks that widens them most (None: noise and the floor decide)
+    model_allowance: tuple[float, float] | None = None
+    confounder: str | None = None
 
 
 @dataclass(frozen=True)

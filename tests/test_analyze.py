@@ -307,7 +307,7 @@ def test_python_api_dataframes() -> None:
 
 
 def test_bounds_contain_the_truth_over_seeds(tmp_path: Path) -> None:
-    """The recommended-bounds rule (README) on simulated logs of several seeds."""
+    """The recommended-bounds rule (docs/estimators.md) on simulated logs of several seeds."""
     widths = []
     for seed in (11, 12, 13):
         exp = run_experiment(

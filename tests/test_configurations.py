@@ -98,7 +98,10 @@ def test_labels_name_configurations_and_disagreement_is_reported(logs: Logs) -> 
     configs, _ = group(segs, [True, True, True, False])
     assert [c.label for c in configs] == ["cam", "config-1"]
     assert len(configs[0].members) == 3
-    assert any("disagree beyond their bounds" in w for w in configs[0].disagreements)
+    warning = next(w for w in configs[0].disagreements if "disagree beyond" in w)
+    # the numbers compared are the batch estimates (the replay's differ from them)
+    j_a, j_b = (f"{s.batch.p[0]:.4g}" for s in (a, b))  # type: ignore[union-attr]
+    assert f"J {j_a} vs {j_b}" in warning
 
 
 def test_several_joints(tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""The layers import one way (README, "Layout"): cli -> pipeline -> {report, jobs, io, numerics}.
+"""The layers import one way (docs/layout.md): cli -> pipeline -> {report, jobs, io, numerics}.
 
 Each module's imports are read from its source (ast, the lazy imports inside functions too),
 so an upward import fails here before it can make a cycle or pull the command line's
@@ -70,7 +70,7 @@ def _layer(module: str) -> str:
     for name, members in (("results", RESULTS), ("assessment", ASSESSMENT), ("jobs", JOBS)):
         if module in members:
             return name
-    msg = f"{module}: in no layer; add it to tests/test_layers.py (and README's Layout)"
+    msg = f"{module}: in no layer; add it to tests/test_layers.py (and docs/layout.md)"
     raise AssertionError(msg)
 
 

@@ -1,32 +1,32 @@
 """Assessing one segment: replay, best estimate, uncertainty, recommended bounds, fit, quality.
 
-Recommended bounds (README, "Recommended bounds"): for each parameter p_j the bounds are
-p_hat_j +- h_j with
+Recommended bounds (BOUNDS_RULE; the reasoning in docs/estimators.md, "Recommended bounds").
+They seed a controller's projection, so they must hold for what else could have made the log,
+not only for its noise. With a batch fit, p_j's bounds are the hull of
 
-    h_j = K * sqrt(s_cov_j^2 + s_traj_j^2) + shift_j + r * |p_hat_j|,
-    K = 4, r = max(0.03, 1.25 * relative torque error of the fit)
+    p_batch_j +- (K std_j + r |p_j|)   and   p_batch_j + shift_j +- (K std_post_j + r |p_j|),
 
-- s_cov: the estimator's standard deviation, sigma_e^2 * tau_int * G P G' with P the final RLS
-  covariance, sigma_e^2 the mean squared a-priori error over the converged half of the updates,
-  tau_int the integrated autocorrelation time of those errors (the input filter makes them
-  correlated, so they carry fewer independent samples) and G the Jacobian of p(theta);
-- s_traj: the standard deviation of p_hat over the converged half (what the estimate still
-  wanders);
-- shift: the difference between the median estimates of the step and the ramp phases of the
-  reference (sec. VII: closed-loop estimates depend on the experiment), or of the two quarters
-  of the converged part when there is no reference;
-- r * |p_hat|: an allowance for model error: unmodelled dynamics (bearing ripple, the
-  discretisation) bias the estimates by up to about the share of the torque the model leaves
-  unexplained, and the estimator's covariance cannot show such a bias. At least 3 %.
+K = 4, r = max(model_allowance, model_factor x the fit's relative torque error) for what
+scales with each parameter (the filter's and the differences' discretisation), widened to
+include the replayed estimate (or, when the two disagree, its own interval). shift and
+std_post come from the regression with the columns of the torques the model lacks
+(:mod:`camplat_ident.estimation.confounders`: position torques, position-dependent and
+Stribeck friction, a constant torque, a current lag), each family's amplitudes with a Gaussian
+prior of its bound (AssessmentOptions: shares of |tau_c| and of the peak torque): in torque
+units, carried to p through the regressor, wide where the data cannot tell a shape from the
+model and narrow where they can.
 
-A parameter the data did not excite gets no bounds (None) and a warning instead. Besides too
-few informative samples, one-directional motion (tau_c, tau_u) and a relative std above 0.5,
-a parameter counts as not excited when its torque contribution |p_hat|*rms(regressor) is below
-a multiple of the torque the model leaves unexplained: 2 for J (identified from accelerations
-alone; a ramp-only log has too little of them), 0.5 for d, tau_c, tau_u.
+A parameter widened so by a named shape gets a warning that names it and the experiment that
+separates it; where its bounds would reach beyond max_bound_share times its size (tau_u and
+tau_v: max(|tau_u|, |tau_c|)) it is withheld instead. A parameter the data did not excite
+gets no bounds and a warning: too few informative samples, motion in one direction (tau_c,
+tau_u) or a relative std above max_relative_std.
 
-With the harmonic offset model a fifth parameter, tau_v (the sin(phi) torque), is assessed
-and bounded as tau_u is (its excitation ratio is tau_u's).
+Without a batch fit the replay's bounds are p_hat +- (K sqrt(s_cov^2 + s_traj^2) + shift +
+r |p_hat|), r from the replay's relative torque error: s_cov the RLS covariance (sigma_e^2
+tau_int G P G'), s_traj the estimate's wander over the converged half, shift the difference
+between the step and ramp phases' medians (or two quarters); each parameter's torque must
+reach excitation_ratio times the unexplained torque.
 """
 
 from __future__ import annotations
@@ -67,6 +67,7 @@ from camplat_ident.estimation.batch import (
     encoder_quantum,
     is_physical,
 )
+from camplat_ident.estimation.confounders import FAMILIES, family_prior, posterior
 from camplat_ident.estimation.prefilter import settling_time_s
 from camplat_ident.estimation.ripple import Ripple, compensated_current
 from camplat_ident.model import (
@@ -91,13 +92,18 @@ from camplat_ident.stability import Certificate, certify
 FloatArray = NDArray[np.float64]
 PARAMS = ("J", "d", "tau_c", "tau_u")  # the cos and const models'; OffsetModel.names in general
 BOUNDS_RULE = (
-    "with a batch fit: p_batch +- (4*std_batch + r*|p_batch|), widened to include p_replay "
-    "when the two estimates agree within 4 combined std + r*|p_batch|, else (with a warning) "
-    "to include p_replay +- (4*std_replay + shift + r*|p_replay|); "
-    "without one: p_replay +- (4*std_replay + shift + r*|p_replay|); "
-    "r = max(3 %, 1.25 x relative torque error of the batch fit)"
+    "with a batch fit: the hull of p_batch +- (4*std_batch + r*|p|) and p_batch + shift +- "
+    "(4*std_post + r*|p|), widened to include p_replay (when they disagree, p_replay +- "
+    "(4*std_replay + shift_replay + r*|p_replay|)); shift and std_post from the fit with the "
+    "columns of torques the model lacks, their amplitudes with Gaussian priors (position "
+    "torques of 1-12 cycles per turn 0.6 |tau_c|, position-dependent Coulomb 0.3 |tau_c|, "
+    "Stribeck 0.5 |tau_c|, a constant torque 0.3 |tau_c| + 5 % of the peak torque, a current "
+    "lag 1 sample; each family's total); withheld, with the confounder named, where that "
+    "reaches beyond the parameter's size (tau_u: max(|tau_u|, |tau_c|)); without a batch fit: "
+    "p_replay +- (4*std_replay + shift_replay + r*|p_replay|); r = max(3 %, 1.25 x relative "
+    "torque error)"
 )
-"""The recommended-bounds rule in one line (bounds.toml, report.html and the README say this)."""
+"""The recommended-bounds rule in one line (bounds.toml, report.html and docs/estimators.md)."""
 
 
 @dataclass(frozen=True)
@@ -146,6 +152,22 @@ class AssessmentOptions:
     phase_share : (float, float)
         The shift is taken between the step and ramp phases when the ramp's share of the
         converged updates lies strictly between these. Default (0.1, 0.9).
+    position_torque_share, coulomb_variation_share, stribeck_share : float
+        The bounds' assumed amplitudes (the prior's total RMS over the family's columns) of a
+        position-dependent torque (harmonics of 1-12
+        cycles per turn; Legendre polynomials over a linear axis's stroke), of a Coulomb
+        friction's variation with the position and of the Stribeck friction's excess, as
+        shares of |tau_c|. Defaults 0.6, 0.3, 0.5.
+    constant_torque_share, current_offset_share : float
+        A constant torque's assumed amplitude: this share of |tau_c| (asymmetric Coulomb
+        friction) plus this share of the log's peak torque km*max|I| (a current-sensor
+        offset of 2 % of a current limit up to 2.5 times the peak). Defaults 0.3, 0.05.
+    current_lag_samples : float
+        The current's assumed lag beyond the fitted timing, in samples. Default 1.
+    max_bound_share : float
+        A parameter whose bounds, widened for a named confounder, would reach further than
+        this multiple of its size (tau_u, tau_v: of max(|tau_u|, |tau_c|)) is withheld.
+        Default 1.
     """
 
     bounds_k: float = 4.0
@@ -163,6 +185,13 @@ class AssessmentOptions:
     convergence: float = 0.05
     direction_share: tuple[float, float] = (0.05, 0.95)
     phase_share: tuple[float, float] = (0.1, 0.9)
+    position_torque_share: float = 0.6
+    coulomb_variation_share: float = 0.3
+    stribeck_share: float = 0.5
+    constant_torque_share: float = 0.3
+    current_offset_share: float = 0.05
+    current_lag_samples: float = 1.0
+    max_bound_share: float = 1.0
 
 
 ASSESSMENT = AssessmentOptions()  # the defaults analyze uses
@@ -280,6 +309,12 @@ def friction_points(
     idx = np.flatnonzero(dirs)
     idx = idx[:: max(1, idx.size // max_points)]
     return FrictionPoints(phi_range, tuple(directions), idx, phi[idx])
+
+
+def _peak_current(current: FloatArray) -> float:
+    """max |I| over the finite samples (0 when there are none)."""
+    span = _finite_range(current)
+    return max(abs(span[0]), abs(span[1])) if span is not None else 0.0
 
 
 def _finite_range(x: FloatArray, block: int = 1 << 20) -> tuple[float, float] | None:
@@ -782,6 +817,81 @@ class _Verdict:
     warnings: tuple[str, ...]
 
 
+@dataclass(frozen=True)
+class _ModelError:
+    """The batch bounds' model-error part of each parameter, below and above the estimate
+    beyond K std (:func:`model_error`): ``named`` the part the torques the model lacks take,
+    ``confounder`` the candidate that takes most of it (None: noise and r |p| decide)."""
+
+    below: FloatArray
+    above: FloatArray
+    named: FloatArray
+    confounder: tuple[str | None, ...]
+    family: tuple[str | None, ...]
+
+
+def amplitude_bounds(
+    batch: BatchEstimate, a: AssessmentOptions, peak_torque: float
+) -> dict[str, float]:
+    """The bound on each candidate family's amplitude (torque units; the lag's in samples):
+    shares of the Coulomb friction's estimate |tau_c| and, for a current-sensor offset, of
+    the log's peak torque km*max|I|."""
+    tau_c = abs(float(batch.p[2]))
+    return {
+        "position": a.position_torque_share * tau_c,
+        "coulomb_position": a.coulomb_variation_share * tau_c,
+        "stribeck": a.stribeck_share * tau_c,
+        "constant": a.constant_torque_share * tau_c + a.current_offset_share * peak_torque,
+        "lag": a.current_lag_samples,
+    }
+
+
+def model_error(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) -> _ModelError:
+    """The bounds' model-error part (the bounds rule, BOUNDS_RULE): r |p| with r =
+    max(model_allowance, model_factor x the fit's relative torque error), for what scales
+    with each parameter (the filter's and the differences' discretisation, a residual of no
+    particular shape); and the reach of the inference over the torques the model lacks
+    (:func:`camplat_ident.estimation.confounders.posterior`, each family's amplitudes with a
+    prior of its bound), K posterior std about the posterior's shift, beyond K std of the
+    batch fit."""
+    p, std, k = batch.p, batch.std, a.bounds_k
+    rel = batch.relative_torque_error
+    r = max(a.model_allowance, a.model_factor * rel if math.isfinite(rel) else 0.0)
+    base = r * np.abs(p)
+    conf = batch.confounders
+    none: tuple[str | None, ...] = (None,) * p.size
+    if conf is None or conf.n_p != p.size:
+        return _ModelError(base, base, np.zeros(p.size), none, none)
+    limits = amplitude_bounds(batch, a, peak_torque)
+    prior = family_prior(conf, limits)
+    post = posterior(conf, prior)
+    reach_below = np.maximum(0.0, k * post.std - post.shift - k * std)
+    reach_above = np.maximum(0.0, k * post.std + post.shift - k * std)
+    named = np.maximum(reach_below, reach_above)
+    # which family takes most: the posterior's variance without it; then its column that
+    # moves the parameter most at its prior
+    families = sorted({f for f, _ in conf.shapes})
+    var = np.diag(post.cov)
+    drop = {}
+    for f in families:
+        without = prior.copy()
+        without[[i for i, (g, _) in enumerate(conf.shapes) if g == f]] = 0.0
+        drop[f] = var - np.diag(posterior(conf, without).cov)
+    reach = np.abs(conf.sensitivity()) * prior[None, :]
+    which: list[str | None] = []
+    fam: list[str | None] = []
+    for j in range(p.size):
+        if named[j] <= 0:
+            which.append(None)
+            fam.append(None)
+            continue
+        f = max(families, key=lambda g: drop[g][j])
+        cols = [i for i, (g, _) in enumerate(conf.shapes) if g == f]
+        which.append(conf.describe(max(cols, key=lambda i: reach[j, i])))
+        fam.append(f)
+    return _ModelError(base + reach_below, base + reach_above, named, tuple(which), tuple(fam))
+
+
 def _identify(
     stats: _ReplayStatistics,
     fit: SegmentFit,
@@ -791,6 +901,7 @@ def _identify(
     names: tuple[str, ...],
     p0: FloatArray,
     both_directions: bool,
+    peak_torque: float,
     a: AssessmentOptions,
 ) -> _Verdict:
     """Identifiability and the recommended bounds of each parameter (the bounds rule,
@@ -816,6 +927,7 @@ def _identify(
     per_parameter: dict[str, ParameterQuality] = {}
     b_p = batch.p if batch is not None else np.full(n_p, np.nan)
     b_std = batch.std if batch is not None else np.full(n_p, np.nan)
+    model = model_error(batch, a, peak_torque) if batch is not None else None
     # tau_v (harmonic) is excited as tau_u is
     ratios = (*a.excitation_ratio, a.excitation_ratio[3])
     enough = n_upd >= a.min_updates or (batch is not None and batch.n_fitted >= a.min_updates)
@@ -827,14 +939,18 @@ def _identify(
         )
         s_replay = math.hypot(s_cov[j], float(np.nan_to_num(s_traj[j])))
         h_replay = a.bounds_k * s_replay + shift[j] + allowance * abs(p_hat[j])
-        if batch is not None:
-            # information from the batch fit: its covariance and its model error
+        confounded = ""
+        if model is not None:
+            # information from the batch fit: its covariance and the model error
             scale = max(abs(b_p[j]), 1e-300)
             info_rel_std = float(b_std[j]) / scale
-            h_batch = a.bounds_k * float(b_std[j]) + allowance * abs(b_p[j])
+            below = a.bounds_k * float(b_std[j]) + float(model.below[j])
+            above = a.bounds_k * float(b_std[j]) + float(model.above[j])
+            noise = a.bounds_k * math.hypot(float(b_std[j]), s_replay)
             agree = (
-                abs(p_hat[j] - b_p[j])
-                <= a.bounds_k * math.hypot(float(b_std[j]), s_replay) + allowance * scale
+                b_p[j] - noise - float(model.below[j])
+                <= p_hat[j]
+                <= b_p[j] + noise + float(model.above[j])
             )
             excited = (
                 enough
@@ -842,10 +958,27 @@ def _identify(
                 and (both_directions or name in ("J", "d"))
                 and info_rel_std < a.max_relative_std
             )
+            # an unbalance is measured against the friction it is told apart from
+            size = max(scale, abs(b_p[2])) if j >= 3 else scale
+            cand, family = model.confounder[j], model.family[j]
+            if cand is not None and model.named[j] > a.bounds_k * float(b_std[j]):
+                confounded = (
+                    f"{name} is confounded with {cand}: with the torques the model lacks at "
+                    f"their assumed bounds the data leave it {float(model.named[j]):.3g} "
+                    "less certain than the noise does"
+                )
+            if excited and confounded and max(below, above) > a.max_bound_share * size:
+                excited = False
+                warnings.append(
+                    f"{confounded}, more than {a.max_bound_share:g} times "
+                    f"{'its' if size == scale else 'the Coulomb friction'} size; no bounds "
+                    f"recommended. To separate them: {FAMILIES[family][1]}"  # type: ignore[index]
+                )
+                confounded = ""
         else:
             info_rel_std = float(rel_std[j])
             agree = True
-            h_batch = math.nan
+            below = above = math.nan
             excited = (
                 enough
                 and bool(np.isfinite(p_hat[j]))
@@ -865,6 +998,10 @@ def _identify(
             batch_relative_std=info_rel_std if batch is not None else None,
             replay_agrees_with_batch=bool(agree) if batch is not None else None,
             excitation_ratio=float(ratio) if math.isfinite(ratio) else None,
+            model_allowance=(
+                (float(model.below[j]), float(model.above[j])) if model is not None else None
+            ),
+            confounder=model.confounder[j] if model is not None else None,
         )
         estimate[name] = float(p_hat[j])
         stds[name] = float(std[j])
@@ -872,21 +1009,26 @@ def _identify(
             if batch is None:
                 lo, hi = p_hat[j] - h_replay, p_hat[j] + h_replay
             elif agree:  # the batch interval, widened to the replayed estimate
-                lo = min(b_p[j] - h_batch, p_hat[j])
-                hi = max(b_p[j] + h_batch, p_hat[j])
+                lo = min(b_p[j] - below, p_hat[j])
+                hi = max(b_p[j] + above, p_hat[j])
             else:
                 # they disagree: which one the data's unmodelled dynamics bias is not known
                 # (the batch fit is off on a long log of the paper's rig with bearing ripple,
                 # the replay on closed loops with noisy currents), so both intervals
-                lo = min(b_p[j] - h_batch, p_hat[j] - h_replay)
-                hi = max(b_p[j] + h_batch, p_hat[j] + h_replay)
+                lo = min(b_p[j] - below, p_hat[j] - h_replay)
+                hi = max(b_p[j] + above, p_hat[j] + h_replay)
             centre = b_p[j] if batch is not None else p_hat[j]
             if name == "J":
                 lo = max(lo, 0.1 * centre)
             if name == "tau_c" and centre > 0:
                 lo = max(lo, 0.0)  # Coulomb friction opposes motion: never negative
             bounds[name] = (float(lo), float(hi))
-        else:
+            if confounded:
+                warnings.append(
+                    f"{confounded}; the bounds cover it. To narrow them: "
+                    f"{FAMILIES[family][1]}"  # type: ignore[index]
+                )
+        elif not any(w.startswith(f"{name} is confounded with") for w in warnings):
             bounds[name] = None
             why = [f"{n_upd} informative updates"]
             if not (both_directions or name in ("J", "d")):
@@ -900,6 +1042,8 @@ def _identify(
                 + ", ".join(why)
                 + "); no bounds recommended"
             )
+        else:
+            bounds[name] = None
         # (with no update the replay's estimate is its start: nothing to converge or compare)
         if excited and not converged and n_upd:
             warnings.append(f"{name} has not converged (moved {change:.3g} in the last quarter)")
@@ -1074,6 +1218,7 @@ def assess_segment(
         names=names,
         p0=np.array(options.rls.p0_diag or (options.rls.p0,)),
         both_directions=both_directions,
+        peak_torque=axis.km_nm_per_a * _peak_current(current_a),
         a=a,
     )
     n_upd = stats.n_updates

@@ -8,11 +8,14 @@ or more segments. They are grouped:
 2. else by the consistency of their estimates: a segment joins the first configuration (in
    order of first appearance) with each of whose members it agrees, and starts the next one
    (``config-1``, ``config-2``, ...) otherwise. Two segments agree when, for every parameter
-   both have bounds for, each one's estimate (its batch fit's where it has one: the offline
-   reference the bounds are centred on) lies within the other's recommended bounds. The
-   bounds carry each segment's uncertainty and its model-error allowance, so segments of one
-   configuration agree and a camera exchange (a J that changes by more than the bounds'
-   width) does not.
+   both have bounds for, the difference of their estimates (each its batch fit's where it has
+   one: the offline reference the bounds are centred on) is within K = 4 standard deviations
+   of the difference, sqrt(std_a^2 + std_b^2), plus the larger of their model-error
+   allowances on that side (``ParameterQuality.model_allowance``; a replay's: r |p|). The
+   same torque the model lacks moves both estimates, so the allowance is not counted twice;
+   a camera exchange (a J that changes by more than that) separates them. Testing each
+   estimate against the other's box instead split one configuration when both boxes were
+   narrow and each estimate sat just outside the other's.
 
 Per configuration: the estimate is the members' estimates weighted by their information
 (1/std^2, per parameter), its std 1/sqrt(sum of 1/std^2), taking each member's batch fit where
@@ -36,6 +39,8 @@ from camplat_ident.errors import OptionError
 from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.results import Bounds, Configuration, Member, SegmentAnalysis
 
+AGREE_K = 4.0  # standard deviations of the difference (the bounds' K)
+
 
 def _names(segments: Sequence[SegmentAnalysis]) -> tuple[str, ...]:
     """The parameters all of ``segments`` estimate (tau_v only when all are harmonic)."""
@@ -43,20 +48,32 @@ def _names(segments: Sequence[SegmentAnalysis]) -> tuple[str, ...]:
 
 
 def agree(a: SegmentAnalysis, b: SegmentAnalysis) -> tuple[bool, list[str]]:
-    """Whether two segments agree (module docstring: each one's estimate, its batch fit's
-    where it has one, within the other's bounds), and the parameters where they do not;
-    False without any parameter that both have bounds for (nothing to compare)."""
+    """Whether two segments agree (module docstring: the difference of their estimates
+    within K std of the difference plus the larger model-error allowance), and the
+    parameters where they do not; False without any parameter that both have bounds for
+    (nothing to compare)."""
     pa_all, pb_all = _member_estimate(a), _member_estimate(b)
     compared, differ = 0, []
     for j, name in enumerate(_names((a, b))):
-        ba, bb = a.bounds[name], b.bounds[name]
-        if ba is None or bb is None:
+        if a.bounds[name] is None or b.bounds[name] is None:
             continue
         compared += 1
-        pa, pb = pa_all[j][0], pb_all[j][0]
-        if not (bb[0] <= pa <= bb[1] and ba[0] <= pb <= ba[1]):
+        (pa, sa), (pb, sb) = pa_all[j], pb_all[j]
+        # the allowance on the side of a where b lies (and of b where a lies)
+        side = 0 if pb < pa else 1
+        allowance = max(_allowance(a, name, j)[side], _allowance(b, name, j)[1 - side])
+        if not abs(pa - pb) <= AGREE_K * math.hypot(sa, sb) + allowance:
             differ.append(name)
     return compared > 0 and not differ, differ
+
+
+def _allowance(seg: SegmentAnalysis, name: str, j: int) -> tuple[float, float]:
+    """The model-error part of a segment's bounds below and above its estimate."""
+    q = seg.quality.parameters.get(name)
+    if q is not None and q.model_allowance is not None:
+        return q.model_allowance
+    r = seg.quality.model_error_allowance * abs(_member_estimate(seg)[j][0])
+    return r, r
 
 
 def _member_estimate(seg: SegmentAnalysis) -> list[tuple[float, float]]:
@@ -102,10 +119,16 @@ def _disagreements(label: str, members: Sequence[SegmentAnalysis]) -> list[str]:
         for b in members[i + 1 :]:
             _, names = agree(a, b)
             if names:
-                values = ", ".join(f"{n} {a.estimate[n]:.4g} vs {b.estimate[n]:.4g}" for n in names)
+                pa, pb = _member_estimate(a), _member_estimate(b)
+                order = _names((a, b))
+                values = ", ".join(
+                    f"{n} {pa[order.index(n)][0]:.4g} vs {pb[order.index(n)][0]:.4g}"
+                    for n in names
+                )
                 out.append(
                     f"configuration {label}: {_where(a)} and {_where(b)} disagree beyond their "
-                    f"bounds ({values}); a changed axis, or a mislabelled log?"
+                    f"uncertainty and model-error allowance (estimates compared: {values}); a "
+                    "changed axis, or a mislabelled log?"
                 )
     return out
 

@@ -188,6 +188,7 @@ from camplat_ident.analysis.fit import (
     velocity_at,
 )
 from camplat_ident.errors import OptionError
+from camplat_ident.estimation.confounders import Confounders, candidate_columns, confounders
 from camplat_ident.estimation.ripple import ROWS, Ripple, fit_ripple, search
 from camplat_ident.model import PARAMETER_NAMES
 
@@ -390,7 +391,9 @@ class BatchEstimate:
     caller gave it), ``cutoff_trials``: (cut-off in Hz, RMS angle error of its model's
     simulation over the log's head, NaN without a physical model) for each cut-off compared
     (step 8), the spectral one first; the spectral one alone with NaN when none was compared
-    (no factor, or none at most rate/5).
+    (no factor, or none at most rate/5). ``confounders``: the regression with the columns of
+    torques the model lacks (:mod:`camplat_ident.estimation.confounders`), None when W is
+    singular on its rows.
     """
 
     p: FloatArray
@@ -416,6 +419,7 @@ class BatchEstimate:
     unseen_reversal_samples: int = 0
     cutoff_spectral_hz: float = math.nan
     cutoff_trials: tuple[tuple[float, float], ...] = ()
+    confounders: Confounders | None = None
 
     @property
     def noise_cutoff_hz(self) -> float:
@@ -2065,6 +2069,12 @@ def _batch_estimate(
                 p, cov, method, rel, rms = p_iv, cov_iv, "IV", rel_iv, rms_iv
         else:
             notes.append("instrumental-variable refinement did not converge; least squares kept")
+    idx, W = _sample_rows(fit)
+    shapes, Z = candidate_columns(
+        W, fit.phi[idx], fit.y[idx], fit.y[np.maximum(idx - 1, 0)], offset_cos, harmonic
+    )
+    candidates = confounders(W, fit.y[idx], cov, shapes, Z)
+    del W, Z
     return BatchEstimate(
         p=p,
         cov=cov,
@@ -2087,6 +2097,7 @@ def _batch_estimate(
         positive_share=float(np.count_nonzero(fit.sgn > 0)) / max(fit.n_use, 1),
         ripple=ripple,
         unseen_reversal_samples=unseen_count,
+        confounders=candidates,
     )
 
 

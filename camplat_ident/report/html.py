@@ -395,5 +395,8 @@ def render(result: AnalysisResult, figures: dict[str, bytes | None], linear: boo
         parts.extend(_log_section(f))
     parts.append("<h2>Reproduce</h2>")
     parts.append(f"<pre>{escape(result.command)}</pre>")
-    parts.append(f"<p>Recommended bounds, {escape(BOUNDS_RULE)}; see the README.</p></body></html>")
+    parts.append(
+        f"<p>Recommended bounds, {escape(BOUNDS_RULE)}; see docs/estimators.md, Recommended "
+        "bounds.</p></body></html>"
+    )
     return "\n".join(parts)

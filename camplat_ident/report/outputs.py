@@ -71,7 +71,7 @@ def bounds_toml(result: AnalysisResult) -> str:
         f"# Recommended plant-parameter bounds from camplat-ident {__version__}.",
         "# Made by: " + result.command.replace("\n", " "),
         *textwrap.wrap(
-            "Rule: " + BOUNDS_RULE + "; see the README.",
+            "Rule: " + BOUNDS_RULE + "; see docs/estimators.md, Recommended bounds.",
             96,
             initial_indent="# ",
             subsequent_indent="#   ",
@@ -115,7 +115,7 @@ OFFSET_TEXT = {
 
 
 def model_document(result: AnalysisResult) -> dict[str, Any]:
-    """The identified models in the layout of ``analyze --export`` (README, "Model export"):
+    """The identified models in the layout of ``analyze --export`` (docs/formats.md, Model export):
     per segment the plant (5) with both estimates, their std, the bounds and the certificate,
     and the linear part as continuous state-space matrices and a transfer function."""
     from camplat_ident.model import linear_state_space
@@ -263,7 +263,7 @@ def draw_figures(
 
 
 # drawn first, as they take the longest (the validation figure has two axes per free-run
-# window; README, "Accuracy and speed"); then the others in the report's order
+# window; docs/speed.md); then the others in the report's order
 _COSTLIEST_FIRST = ("validation", "tracking", "parameters")
 _QUEUED = 2048  # figures in the queue at most (2 bytes each, within any pipe's buffer)
 

@@ -34,8 +34,8 @@ def run_demo(config: str, *, duration_s: float = 60.0, seed: int = 0) -> list[st
         f"configuration {config}: {duration_s:g} s at 1 kHz, 16-bit encoder, "
         f"{c.n_updates} RLS updates, {c.n_gated} gated samples, {c.n_resets} resets",
         f"the plant has a bearing torque ripple of {plant.ripple_nm:g} N m, "
-        f"sin({plant.ripple_per_rad:g} phi), that the paper's model leaves out (the "
-        "README's accuracy table is for a plant without it); "
+        f"sin({plant.ripple_per_rad:g} phi), that the paper's model leaves out ("
+        "docs/accuracy.md has a plant without it); "
         + (
             f"the batch fit found {batch.ripple.amplitude:.2g} N m at "
             f"{batch.ripple.per_rad:.4g} per rad and fitted it"
