@@ -64,6 +64,7 @@ from camplat_ident.model import PARAMETER_NAMES, AxisConstants, OffsetModel
 from camplat_ident.options import BoundsOptions, EstimatorOptions, RlsOptions
 from camplat_ident.results import (
     AnalysisResult,
+    Configuration,
     LogFacts,
     SegmentAnalysis,
     ValidationRow,
@@ -150,6 +151,13 @@ class AnalyzeOptions:
             raise OptionError(msg)
         if self.split not in SPLIT_MODES:
             msg = f"--split {self.split!r}: use one of {', '.join(SPLIT_MODES)}"
+            raise OptionError(msg)
+        repeated = sorted({name for name in self.labels if self.labels.count(name) > 1})
+        if repeated:  # two configurations of one name: two [name] tables in bounds.toml
+            msg = (
+                f"--label {', '.join(repeated)} given more than once; each --label names one "
+                "configuration"
+            )
             raise OptionError(msg)
         if self.max_rows is not None and self.max_rows < 2:
             msg = f"max_rows must be >= 2 or None (every row), got {self.max_rows!r}"
@@ -749,6 +757,7 @@ def analyze_logs(
             dataclasses.replace(seg, label=name) if name != seg.label else seg
             for seg, name in zip(segments, of_segment, strict=True)
         ]
+    _check_unique_labels(configs, opts.labels)
     for config in configs:
         top_warnings.extend(config.disagreements)
     validation, traces = [], []
@@ -768,6 +777,28 @@ def analyze_logs(
         tuple(configs),
         tuple(of_segment),
     )
+
+
+def _check_unique_labels(configs: Sequence[Configuration], names: Sequence[str]) -> None:
+    """An OptionError where a --label name is also another configuration's label (the log's
+    metadata label or an automatic config-N): two configurations of one name would be two
+    tables of one name in bounds.toml. Reported, not renamed: the log's own label names its
+    configuration, and a --label that repeats it for another one is most likely a mistake
+    in their order, which a silent suffix would hide."""
+    seen: dict[str, int] = {}
+    for g, config in enumerate(configs):
+        if config.label not in seen:
+            seen[config.label] = g
+            continue
+        first = seen[config.label]
+        renamed, other = (first, g) if first < len(names) else (g, first)
+        where = "the log's metadata" if configs[other].labelled else "the automatic grouping"
+        msg = (
+            f"--label {config.label}: configuration {renamed + 1} is given the name that "
+            f"{where} gives configuration {other + 1}; give another name, or --label for "
+            "each configuration in order of first appearance"
+        )
+        raise OptionError(msg)
 
 
 def _joint_names(path: Path | str) -> tuple[str, list[str]]:

@@ -335,6 +335,12 @@ def analyze(
         _at_least(jobs, 1, "--jobs")
     _at_least(max_rows, 0, "--max-rows")
     _at_least(dpi, 20, "--dpi")
+    repeated = sorted({name for name in label or () if (label or []).count(name) > 1})
+    if repeated:  # each names one configuration: two of one name are two [name] tables
+        raise typer.BadParameter(
+            f"{', '.join(repeated)} given more than once; each --label names one configuration",
+            param_hint="--label",
+        )
     plain_km, joint_km = _km_values(km or [], bool(joint))
     command = _analyze_command(
         [*map(str, logs), "--out", str(out), *([] if ripple else ["--no-ripple"])],

@@ -713,3 +713,61 @@ def test_an_unphysical_batch_fit_is_not_used(monkeypatch: pytest.MonkeyPatch) ->
         assert seg.batch is None
         assert any("not physical" in w for w in seg.warnings)
         assert seg.estimate["J"] > 0 and config.estimate["J"] > 0
+
+
+@pytest.fixture(scope="module")
+def two_labelled_configs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A log whose metadata labels two configurations, 2c then 4c."""
+    exp = run_experiment(
+        [load_config("2c"), load_config("4c")], ExperimentOptions(duration_s=6.0, seed=5)
+    )
+    log = tmp_path_factory.mktemp("labels") / "two.mcap"
+    write_experiment(log, exp)
+    return log
+
+
+def test_a_repeated_label_is_a_usage_error(
+    two_labelled_configs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--label a --label a would name two configurations a: two [a] tables, invalid TOML."""
+    from camplat_ident.errors import OptionError
+    from cli.main import main
+
+    out = tmp_path / "out"
+    args = ["analyze", str(two_labelled_configs), "-o", str(out), "--quiet"]
+    assert main([*args, "--label", "a", "--label", "a"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "--label" in lines[0]
+    assert "a given more than once" in lines[0]
+    assert not out.exists()  # refused before anything was read or written
+    with pytest.raises(OptionError, match="more than once"):  # the library refuses it too
+        AnalyzeOptions(labels=("a", "b", "a"))
+
+
+def test_a_label_that_is_another_configurations_metadata_label_is_reported(
+    two_labelled_configs: Path, tmp_path: Path
+) -> None:
+    """--label 4c names the first configuration (2c in the metadata) 4c, which the metadata
+    gives the second: an error that says so, and no bounds.toml with two [4c] tables."""
+    out = tmp_path / "out"
+    args = ["analyze", str(two_labelled_configs), "-o", str(out), "--quiet", "--label", "4c"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --label 4c"), result.output
+    assert "metadata" in lines[0]
+    assert not (out / "bounds.toml").exists()
+
+
+def test_labels_that_swap_the_metadata_labels_give_valid_toml(
+    two_labelled_configs: Path, tmp_path: Path
+) -> None:
+    """Labels in another order than the metadata's are unique: a bounds.toml tomllib reads,
+    one table per configuration, named in order of first appearance."""
+    out = tmp_path / "out"
+    args = ["analyze", str(two_labelled_configs), "-o", str(out), "--quiet"]
+    result = runner.invoke(app, [*args, "--label", "4c", "--label", "2c"])
+    assert result.exit_code == 0, result.output
+    bounds = tomllib.loads((out / "bounds.toml").read_text())
+    assert list(bounds) == ["4c", "2c"]
+    assert bounds["4c"]["J"][1] < bounds["2c"]["J"][0]  # the first (2c's truth) is lighter

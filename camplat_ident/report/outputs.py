@@ -91,6 +91,11 @@ def bounds_toml(result: AnalysisResult) -> str:
         from camplat_ident.analysis.configurations import group
 
         configs = tuple(group(result.segments, [True] * len(result.segments))[0])
+    tables = [c.table for c in configs]
+    repeated = sorted({t for t in tables if tables.count(t) > 1})
+    if repeated:  # a TOML file may define a table once (analyze_logs keeps labels unique)
+        msg = f"bounds.toml: two configurations named {', '.join(repeated)}"
+        raise OutputError(msg)
     for config in configs:
         sources = "; ".join(f"{m.log} {m.t_start_s:g}-{m.t_end_s:g} s" for m in config.members)
         lines.append(f"# from {sources}")
