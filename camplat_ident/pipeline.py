@@ -320,8 +320,66 @@ def unwrap_encoder(angle: np.ndarray) -> tuple[np.ndarray, int]:
     return angle + correction, int(wraps.sum())
 
 
+STUCK_S = 0.5  # an angle that stays within one count this long while the current is large
+STUCK_GAP_S = 0.1  # stuck stretches this close (a dropout, a dither) are one stretch
+
+
+def stuck_stretches(time_s: np.ndarray, angle: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [a, b) of at least STUCK_S where the angle stays at one reading.
+
+    A stuck encoder may dither by one count, or its messages may drop out for a few samples:
+    a run of a constant angle (two samples or more) continues in the next run of the same
+    reading that begins within STUCK_GAP_S of its end when the samples between are within one
+    count of it. A crawl (one count after another, never back) is no stretch.
+    """
+    from camplat_ident.estimation.batch import encoder_quantum
+
+    # where the angle starts and stops changing (its samples are finite here: a change is
+    # angle[k+1] != angle[k]); in bytes, not in 8-byte columns: a long log's signals were
+    # this stage's peak of memory
+    padded = np.ones(angle.size + 2, dtype=np.bool_)
+    np.not_equal(angle[1:], angle[:-1], out=padded[2:-1])
+    edges = np.flatnonzero(padded[1:] != padded[:-1])
+    del padded
+    starts, ends = edges[::2] - 1, edges[1::2]  # a run begins a sample before its first match
+    if not starts.size:
+        return []
+    level = angle[starts]
+    # the runs of one reading at most STUCK_GAP_S apart, ignoring what lies between: only
+    # where they span STUCK_S can a stretch begin (a moving axis has few such runs)
+    order = np.lexsort((starts, level))
+    joined = (level[order][1:] == level[order][:-1]) & (
+        time_s[starts[order][1:]] - time_s[ends[order][:-1] - 1] <= STUCK_GAP_S
+    )
+    first = np.flatnonzero(np.concatenate([[True], ~joined]))
+    last = np.append(first[1:], order.size) - 1
+    span = time_s[ends[order][last] - 1] - time_s[starts[order][first]]
+    chain = np.repeat(np.arange(first.size), np.diff(np.append(first, order.size)))
+    may_begin = np.zeros(starts.size, dtype=np.bool_)
+    may_begin[order] = span[chain] >= STUCK_S
+    count = 1.5 * encoder_quantum(angle)  # one count, with room for the float's rounding
+    out: list[tuple[int, int]] = []
+    for i in np.flatnonzero(may_begin).tolist():
+        if out and starts[i] < out[-1][1]:
+            continue  # within the last stretch
+        j = k = i  # the stretch's last run; the run looked at
+        while k + 1 < starts.size and time_s[starts[k + 1]] - time_s[ends[j] - 1] <= STUCK_GAP_S:
+            k += 1
+            if level[k] != level[i]:
+                continue  # another reading: part of the gap, or the axis moved on
+            between = angle[ends[j] : starts[k]]
+            if between.size and np.abs(between - level[i]).max() > count:
+                break
+            j = k
+        a, b = int(starts[i]), int(ends[j])
+        if time_s[b - 1] - time_s[a] >= STUCK_S:
+            out.append((a, b))
+    return out
+
+
 def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) -> list[str]:
-    """Stuck encoder (angle constant for 0.5 s while the current is large) and saturation."""
+    """Stuck encoder (angle within one count for 0.5 s while the current is large) and
+    saturation."""
     out = []
     peak = saturation_level(current)
     if peak is not None:
@@ -331,21 +389,12 @@ def signal_warnings(time_s: np.ndarray, angle: np.ndarray, current: np.ndarray) 
             "carry no torque information and are skipped"
         )
     if angle.size > 10 and time_s.size == angle.size:
-        # where the angle starts and stops changing (its samples are finite here: a change is
-        # angle[k+1] != angle[k]); in bytes, not in 8-byte columns: a long log's signals were
-        # this stage's peak of memory
-        padded = np.ones(angle.size + 2, dtype=np.bool_)
-        np.not_equal(angle[1:], angle[:-1], out=padded[2:-1])
-        edges = np.flatnonzero(padded[1:] != padded[:-1])
-        del padded
         level = 0.0
         if current.size:
             magnitude = np.abs(current)
             level = np.percentile(magnitude, 90, overwrite_input=True)
             del magnitude
-        for a, b in zip(edges[::2], edges[1::2], strict=False):
-            if b - a < 2 or time_s[min(b, time_s.size) - 1] - time_s[a] < 0.5:
-                continue
+        for a, b in stuck_stretches(time_s, angle):
             if level > 0 and np.median(np.abs(current[a:b])) > 0.5 * level:
                 out.append(
                     f"angle does not change from {time_s[a]:.3f} to "

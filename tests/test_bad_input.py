@@ -289,3 +289,58 @@ def test_fuzzed_logs_raise_only_the_projects_errors(tmp_path: Path) -> None:
 def test_exit_codes_are_documented() -> None:
     readme = (ROOT / "README.md").read_text()
     assert "0 success, 1 input or data error, 2 usage error" in readme
+
+
+COUNT = 2 * math.pi / 65536  # one count of a 16-bit encoder
+
+
+def test_a_stuck_stretch_with_a_dither_and_a_dropout_is_one_stretch() -> None:
+    """A 100 Hz encoder stuck from 63.264 to 65.128 s, one count up for 64.216 and 64.226 s
+    (the stretch a real joint log reported as 63.264-64.206 and 64.236-65.128 s) and with
+    40 ms of lost messages later: one stretch. A crawl of one count every 0.3 s, each level
+    under 0.5 s, is none: the stretch spans one count, not one count at a time."""
+    from camplat_ident.pipeline import stuck_stretches
+
+    t = np.round(np.arange(6000, 6700) * 0.01, 9)  # 60.00 .. 66.99 s
+    angle = 1000 * COUNT + np.sin(t) * 0.3  # moving, then stuck
+    stuck = (t >= 63.264 - 1e-9) & (t <= 65.128 + 1e-9)
+    angle[stuck] = 1234 * COUNT
+    angle[(t > 64.21) & (t < 64.23)] = 1235 * COUNT  # the single-count dither
+    keep = ~((t > 64.6) & (t < 64.65))  # the dropout
+    t, angle = t[keep], angle[keep]
+    found = [(float(t[a]), float(t[b - 1])) for a, b in stuck_stretches(t, angle)]
+    assert found == [pytest.approx((63.27, 65.12), abs=1e-9)]  # 63.264 -> the 63.27 sample
+    crawl_t = np.arange(1000) * 0.01
+    crawl = (np.arange(1000) // 30) * COUNT  # one count up every 30 samples
+    assert stuck_stretches(crawl_t, crawl) == []
+    crawl[400:460] = crawl[400]  # but 0.6 s on one level is a stretch
+    assert [(int(a), int(b)) for a, b in stuck_stretches(crawl_t, crawl)] == [(390, 460)]
+
+
+def test_the_report_lists_a_stuck_encoder_once(tmp_path: Path) -> None:
+    """The stuck-encoder warning of a log appears once in report.html, with the log's path
+    (the run's copy of the log's warnings is not listed again without it)."""
+    import html
+
+    from camplat_ident.report.outputs import write_outputs
+
+    exp = lf.experiment(8.0, seed=4)
+    sim = exp.segments[0].sim
+    angle = sim.angle_rad.copy()
+    current = sim.current_a.copy()
+    angle[4000:5000] = angle[4000] + 20 * COUNT  # stuck away from where it was
+    angle[4400:4402] += COUNT  # a one-count dither inside the stretch
+    current[4000:5000] = 0.9 * float(np.percentile(np.abs(sim.current_a), 97))
+    path = tmp_path / "stuck.mcap"
+    js_log(path, sim.time_s, angle, current)
+    result = analyze_logs([path], AnalyzeOptions())
+    stuck = [w for w in result.logs[0].warnings if "stuck encoder" in w]
+    t0 = sim.time_s[4000] - sim.time_s[0]
+    assert stuck == [
+        f"angle does not change from {t0:.3f} to {t0 + 0.999:.3f} s while the "
+        "current is large: stuck encoder?"
+    ]
+    write_outputs(result, tmp_path / "out")
+    text = html.unescape((tmp_path / "out" / "report.html").read_text())
+    assert text.count("stuck encoder") == 1
+    assert text.count(f"{path}: {stuck[0]}") == 1

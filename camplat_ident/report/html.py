@@ -86,10 +86,14 @@ def _units_names(linear: bool) -> tuple[dict[str, str], dict[str, str]]:
 
 
 def _all_warnings(result: AnalysisResult) -> list[str]:
-    """Every warning once: the run's, each log's, each segment's (prefixed with its label)."""
+    """Every warning once: the run's own, each log's (prefixed with its path), each
+    segment's (prefixed with its label). The run's warnings repeat its logs' (the command
+    line prints them so): those are listed with their log's path only."""
     seen: dict[str, None] = {}
+    of_logs = {w for f in result.logs for w in f.warnings}
     for w in result.warnings:
-        seen.setdefault(w)
+        if w not in of_logs:
+            seen.setdefault(w)
     for f in result.logs:
         for w in f.warnings:
             seen.setdefault(f"{f.path}: {w}")
