@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from camplat_ident._jit import compiled_here
-from camplat_ident._memory import ordinary_pages, return_freed_memory
 from camplat_ident._parallel import map_in_two
 from camplat_ident.analysis.align import (
     SampleStamps,
@@ -751,9 +750,9 @@ def analyze_logs(
     """Analyse one or more logs (a folder: its .mcap files; paths or fsspec URLs); with
     ``validate``, score the parameters on other logs. ``jobs`` > 1 analyses several logs in
     parallel processes, ``scheduler`` on a Dask cluster (:mod:`camplat_ident.fleet`: "local"
-    or an address); the result is the same as a serial run. Under glibc this fixes the
-    process's mmap threshold (:func:`camplat_ident._memory.return_freed_memory`) so that freed
-    columns of a long log go back to the system.
+    or an address); the result is the same as a serial run. It leaves the process's malloc
+    and paging settings as they are (a notebook's are its own); the command line sets them
+    (:mod:`camplat_ident._memory`) so that freed columns of a long log go back to the system.
 
     Raises
     ------
@@ -764,8 +763,6 @@ def analyze_logs(
     say = progress or (lambda _: None)
     if opts.joints:
         return _analyze_joints(paths, opts, say, command, validate, jobs, scheduler)
-    return_freed_memory()
-    ordinary_pages()
     logs = expand_logs(paths)
     if scheduler is not None:
         from camplat_ident.fleet import map_logs

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 import camplat_ident
-from camplat_ident._memory import return_freed_memory
+from camplat_ident._memory import ordinary_pages, return_freed_memory
 from camplat_ident.defaults import MAX_KEPT_ROWS, OFFSET_MODEL_NAMES
 from camplat_ident.errors import CamplatError, OptionError
 from cli.coercion import PlainCommand, PlainGroup
@@ -374,6 +374,8 @@ def analyze(
 
         progress = None if quiet else stderr_progress
         _compile_notice(quiet, ahead=True)
+        return_freed_memory()  # the process's settings: the command's, not the library's
+        ordinary_pages()
         options = AnalyzeOptions(
             angle=angle,
             current=current,

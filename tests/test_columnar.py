@@ -421,7 +421,7 @@ def test_a_chunk_record_is_read_as_mcaps_chunk_read() -> None:
 
 
 def test_analyze_keeps_numpy_arrays_in_ordinary_pages() -> None:
-    """camplat_ident._memory.ordinary_pages (analyze_logs calls it): numpy no longer asks for
+    """camplat_ident._memory.ordinary_pages (the analyze command calls it): numpy no longer asks for
     transparent huge pages (whose zeroing and compaction cost a long log's pass 0.5 s)."""
     import subprocess
     import sys

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +29,8 @@ from camplat_ident.simulation.closed_loop import (
     simulate_closed_loop,
 )
 from tests.conftest import AXIS, TRUTH_2C
+
+SHORT = Path(__file__).resolve().parent.parent / "sample_logs" / "paper_2c_json.mcap"
 
 
 def test_identification_with_input_filter_is_accurate(sim_2c: SimulationResult) -> None:
@@ -232,3 +235,39 @@ def test_blocks_see_every_row_and_change_nothing(
     np.testing.assert_array_equal(blocked.theta, plain.theta)
     np.testing.assert_array_equal(blocked.covariance, plain.covariance)
     assert blocked.counters == plain.counters
+
+
+def _record_memory_setters(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """The _memory setters replaced by recorders, wherever a module holds them."""
+    import camplat_ident._memory
+    import camplat_ident.pipeline
+    import cli.main
+
+    calls: list[str] = []
+    for name in ("return_freed_memory", "ordinary_pages"):
+
+        def record(name: str = name) -> bool:
+            calls.append(name)
+            return True
+
+        for module in (camplat_ident._memory, camplat_ident.pipeline, cli.main):
+            monkeypatch.setattr(module, name, record, raising=False)
+    return calls
+
+
+def test_analyze_logs_leaves_the_process_settings_alone(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """A library call (a notebook's) does not change the process's malloc threshold or
+    numpy's huge-page request; the analyze command sets both."""
+    from typer.testing import CliRunner
+
+    from camplat_ident.pipeline import analyze_logs
+    from cli.main import app
+
+    calls = _record_memory_setters(monkeypatch)
+    result = analyze_logs([SHORT])
+    assert result.segments and calls == []
+    done = CliRunner().invoke(app, ["analyze", str(SHORT), "-o", str(tmp_path), "--quiet"])
+    assert done.exit_code == 0, done.output
+    assert sorted(set(calls)) == ["ordinary_pages", "return_freed_memory"]
