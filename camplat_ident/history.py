@@ -590,45 +590,83 @@ def append(db_path: str | os.PathLike[str], rows: Iterable[HistoryRow]) -> int:
     """Append the rows of one analysis to the history at ``db_path``; return how many.
 
     Creates the file and its schema on first use. All rows are written in one transaction
-    (with the schema, for a new file): on any failure nothing is written, a file created by
-    this call is removed again, and :class:`HistoryError` says why. A file that is not a DuckDB
-    database, or holds a newer or unknown schema, is refused unchanged. The rows share one
-    ``analysis_id`` (a UUID). Units as in :class:`HistoryRow`.
-    """
-    import duckdb
+    (with the schema, for a new file): on any failure nothing is written, no file appears, and
+    :class:`HistoryError` says why. A file that is not a DuckDB database, or holds a newer or
+    unknown schema, is refused unchanged. The rows share one ``analysis_id`` (a UUID). Units
+    as in :class:`HistoryRow`.
 
+    A new history is written under a temporary name and linked into place only if no file of
+    that name exists by then (another process may create it first; the rows then go into
+    that one): a failure removes only the file this call made, never another's history.
+    """
     path = Path(db_path)
     batch = list(rows)
-    existed = path.exists()
     analysis_id = uuid.uuid4().hex
+    _check_file(path)  # the directory exists; an existing file is a DuckDB database
+    if not path.exists() and _create(path, batch, analysis_id):
+        return len(batch)
     con = _connect(path, read_only=False)
     try:
-        con.begin()
-        try:
-            if not _has_schema(con, path):
-                for statement in _ddl(temporary=False):
-                    con.execute(statement)
-            if batch:
-                con.executemany(_INSERT, [_parameters(row, analysis_id) for row in batch])
-            con.commit()
-        except duckdb.Error as exc:
-            con.rollback()
-            msg = (
-                f"{path}: appending {len(batch)} rows failed, nothing was written "
-                f"({_one_line(str(exc))}); check the rows (HistoryRow types) and retry"
-            )
-            raise HistoryError(msg) from exc
-        except BaseException:
-            con.rollback()
-            raise
-    except BaseException:
+        _write(con, path, batch, analysis_id)
+    finally:
         con.close()
-        if not existed:  # leave no trace of a history that was never written
-            for leftover in (path, path.with_name(path.name + ".wal")):
-                leftover.unlink(missing_ok=True)
-        raise
-    con.close()
     return len(batch)
+
+
+def _create(path: Path, batch: list[HistoryRow], analysis_id: str) -> bool:
+    """A new history at ``path`` holding ``batch``; False (nothing written) where a file of
+    that name appeared meanwhile. The database is complete under its temporary name before
+    the link, which, unlike a rename, fails on an existing file instead of replacing it."""
+    import duckdb
+
+    tmp = path.with_name(f".{path.name}.{analysis_id}.tmp")
+    try:
+        try:
+            con = duckdb.connect(str(tmp))
+        except duckdb.Error as exc:
+            msg = f"{path}: cannot create the history ({_one_line(str(exc))})"
+            raise HistoryError(msg) from exc
+        try:
+            _write(con, path, batch, analysis_id)
+        finally:
+            con.close()
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            return False
+        except OSError as exc:
+            msg = f"{path}: cannot create the history ({exc.strerror})"
+            raise HistoryError(msg) from exc
+        return True
+    finally:
+        for leftover in (tmp, tmp.with_name(tmp.name + ".wal")):
+            leftover.unlink(missing_ok=True)
+
+
+def _write(
+    con: duckdb.DuckDBPyConnection, path: Path, batch: list[HistoryRow], analysis_id: str
+) -> None:
+    """The schema where there is none and the rows, in one transaction."""
+    import duckdb
+
+    con.begin()
+    try:
+        if not _has_schema(con, path):
+            for statement in _ddl(temporary=False):
+                con.execute(statement)
+        if batch:
+            con.executemany(_INSERT, [_parameters(row, analysis_id) for row in batch])
+        con.commit()
+    except duckdb.Error as exc:
+        con.rollback()
+        msg = (
+            f"{path}: appending {len(batch)} rows failed, nothing was written "
+            f"({_one_line(str(exc))}); check the rows (HistoryRow types) and retry"
+        )
+        raise HistoryError(msg) from exc
+    except BaseException:
+        con.rollback()
+        raise
 
 
 def _reader(db_path: str | os.PathLike[str]) -> tuple[duckdb.DuckDBPyConnection, Path]:

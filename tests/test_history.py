@@ -296,6 +296,51 @@ def test_a_failing_first_append_leaves_no_file(tmp_path: Path) -> None:
     assert not db.exists()
 
 
+def _racing(monkeypatch: pytest.MonkeyPatch, db: Path, theirs: list[HistoryRow]) -> None:
+    """Another process creates the history at ``db`` with ``theirs`` after this append has
+    found no file there: at its first connect (DuckDB's), before it opens anything."""
+    real = duckdb.connect
+    raced = []
+
+    def connect(*args: Any, **kwargs: Any) -> Any:
+        if not raced:
+            raced.append(True)
+            assert not db.exists()  # this append saw no history
+            append(db, theirs)  # (its own connects are the real ones)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(duckdb, "connect", connect)
+
+
+def test_a_failing_first_append_spares_a_history_another_process_created(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The race on a new history: the other process's file and rows stay when this
+    process's append fails; only what this process made is removed."""
+    db = tmp_path / "h.duckdb"
+    theirs = _rows_synthetic()
+    _racing(monkeypatch, db, theirs)
+    bad = replace(_rows_example()[0], n_samples="many")  # type: ignore[arg-type]
+    with pytest.raises(HistoryError, match="nothing was written"):
+        append(db, [bad])
+    monkeypatch.undo()
+    assert db.exists()
+    assert sorted(read(db)["log"]) == sorted(row.log for row in theirs)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.duckdb"]  # no temporary left
+
+
+def test_a_first_append_that_loses_the_race_appends_to_the_winners_history(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    db = tmp_path / "h.duckdb"
+    theirs, ours = _rows_synthetic(), _rows_example()
+    _racing(monkeypatch, db, theirs)
+    assert append(db, ours) == len(ours)
+    monkeypatch.undo()
+    assert len(read(db)) == len(theirs) + len(ours)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.duckdb"]
+
+
 def test_a_newer_schema_is_refused(tmp_path: Path) -> None:
     db = tmp_path / "h.duckdb"
     append(db, _rows_example())
