@@ -1,4 +1,4 @@
-"""Text and path options coerced without pydantic.
+"""Text and path options coerced without pydantic; help with click's metavars.
 
 typer (from 0.2x) coerces every parameter value with a pydantic TypeAdapter that it builds
 when a command is parsed: importing pydantic and building the adapters cost more than typer's
@@ -7,6 +7,10 @@ paid for it too). A ``str``, ``Path``, ``list[str]`` or ``list[Path]`` given on 
 line is coerced here to what typer's adapter returns (``tests/test_cli.py`` compares the two);
 a value of any other type, or one that typer would check further (an unreadable existing
 path), goes to typer's own coercion, and so do all parameters of a typer without it.
+
+The same typers print Python type names in ``--help`` (``{logs}...``, ``<list[str]>``,
+``--out <path>``); the commands here print what click prints and a command-line user reads:
+``LOGS...``, ``--out PATH``, ``--rate FLOAT``, ``--label TEXT``.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, get_args, get_origin
 
 from typer.core import TyperCommand, TyperGroup
 
@@ -25,7 +29,7 @@ except ImportError:  # pragma: no cover - older typer
     RuntimeParam = None  # type: ignore[assignment,misc]
 
 if TYPE_CHECKING:
-    from typer._click import Context
+    from typer._click import Context, HelpFormatter
 
 # the Path flags typer checks beyond the conversion, at the values that check nothing but
 # readability (which _plain_path checks the same way)
@@ -94,6 +98,59 @@ def plain_coercion(param: object) -> RuntimeParam | None:
     return _PlainCoercion(info, annotation, item=kind[0], many=kind[1])
 
 
+# click's names of the types (click.types: STRING's is TEXT, INT's INTEGER)
+_CLICK_TYPE_NAMES = {str: "TEXT", Path: "PATH", float: "FLOAT", int: "INTEGER", bool: "BOOLEAN"}
+
+
+def click_metavar(param: Any) -> str | None:
+    """What click shows for a value of this parameter: an argument's name in capitals, an
+    option's type (TEXT, PATH, FLOAT, ...; a list's its item's); None for a flag."""
+    if getattr(param, "is_flag", False) or getattr(param, "count", False):
+        return None
+    if param.param_type_name == "argument":
+        return str(param.metavar or param.name.upper())
+    if param.metavar is not None:
+        return str(param.metavar)
+    descriptor = getattr(param, "type_descriptor", None)
+    if descriptor is None:  # a plain click parameter
+        return str(param.type.get_metavar(param) or param.type.name.upper())
+    annotation = descriptor.annotation
+    if get_origin(annotation) in (list, tuple) and get_args(annotation):
+        annotation = get_args(annotation)[0]
+    if descriptor.is_choice:
+        return "[" + "|".join(str(c) for c in descriptor.choices or ()) + "]"
+    return _CLICK_TYPE_NAMES.get(annotation, getattr(annotation, "__name__", "TEXT").upper())
+
+
+def _argument_usage(param: Any) -> str:
+    """An argument in the usage line as click writes it: LOGS..., [NAME]."""
+    name = click_metavar(param) or ""
+    name = name if param.required else f"[{name}]"
+    return name + ("..." if param.nargs != 1 else "")
+
+
+def _click_style_help(command: Any, ctx: Context) -> None:
+    """The options' metavars set to click's (typer shows them then instead of its own)."""
+    for param in command.get_params(ctx):
+        if param.param_type_name == "option" and param.metavar is None:
+            param.metavar = click_metavar(param)
+
+
+def _click_style_records(command: Any, ctx: Context) -> tuple[list[Any], list[Any]]:
+    """The help records of the arguments (named as in the usage line) and the options."""
+    args, opts = [], []
+    for param in command.get_params(ctx):
+        record = param.get_help_record(ctx)
+        if record is None:
+            continue
+        if param.param_type_name == "argument":
+            name = click_metavar(param) or ""
+            args.append((name + ("..." if param.nargs != 1 else ""), record[1]))
+        elif param.param_type_name == "option":
+            opts.append(record)
+    return args, opts
+
+
 def _prepare(params: list[Any]) -> None:
     for param in params if RuntimeParam is not None else ():
         if isinstance(param, _TyperParameter) and param._runtime_param is None:
@@ -103,11 +160,26 @@ def _prepare(params: list[Any]) -> None:
 
 
 class PlainCommand(TyperCommand):
-    """A typer command whose text, path and flag parameters skip pydantic (see the module)."""
+    """A typer command whose text, path and flag parameters skip pydantic, and whose help
+    shows click's metavars (see the module)."""
 
     def parse_args(self, ctx: Context, args: list[str]) -> list[str]:
         _prepare(self.get_params(ctx))
         return super().parse_args(ctx, args)
+
+    def collect_usage_pieces(self, ctx: Context) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        return pieces + [
+            _argument_usage(p) for p in self.get_params(ctx) if p.param_type_name == "argument"
+        ]
+
+    def format_options(self, ctx: Context, formatter: HelpFormatter) -> None:
+        _click_style_help(self, ctx)
+        args, opts = _click_style_records(self, ctx)
+        for title, records in (("Arguments", args), ("Options", opts)):
+            if records:
+                with formatter.section(title):
+                    formatter.write_dl(records)
 
 
 class PlainGroup(TyperGroup):
@@ -116,3 +188,7 @@ class PlainGroup(TyperGroup):
     def parse_args(self, ctx: Context, args: list[str]) -> list[str]:
         _prepare(self.get_params(ctx))
         return super().parse_args(ctx, args)
+
+    def format_options(self, ctx: Context, formatter: HelpFormatter) -> None:
+        _click_style_help(self, ctx)
+        super().format_options(ctx, formatter)

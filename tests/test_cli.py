@@ -30,6 +30,46 @@ def test_help_lists_commands() -> None:
         assert command in result.stdout
 
 
+COMMANDS = ("demo", "simulate", "analyze", "import", "info", "history", "check-bounds", "compile")
+# what click prints for a value, per command: the usage line's arguments and some options
+CLICK_STYLE = {
+    "analyze": [
+        "[OPTIONS] LOGS...",
+        "  LOGS...  ",
+        "-o, --out PATH ",
+        "--label TEXT ",
+        "--rate FLOAT ",
+        "--jobs INTEGER ",
+        "--validate PATH ",
+    ],
+    "info": ["[OPTIONS] LOGS...", "  LOGS...  "],
+    "simulate": ["-o, --out PATH ", "--config TEXT ", "--duration FLOAT ", "--seed INTEGER "],
+    "import": ["[OPTIONS] SOURCE\n", "--angle TEXT ", "--rate FLOAT "],
+    "history": ["[OPTIONS] DATABASE\n", "--joint TEXT ", "--plot PATH "],
+    "check-bounds": ["[OPTIONS] BOUNDS\n", "--config TEXT ", "--rate FLOAT ", "--export PATH "],
+    "demo": ["--config TEXT ", "--duration FLOAT ", "--seed INTEGER "],
+    "compile": ["[OPTIONS]\n"],
+}
+
+
+def test_every_command_lists_click_style_metavars() -> None:
+    """--help shows LOGS..., TEXT, PATH, FLOAT, INTEGER as click prints them, not Python's
+    type names ({logs}..., <list[str]>, <str>, <path>)."""
+    from typer.main import get_command
+
+    assert sorted(get_command(app).commands) == sorted(COMMANDS)  # type: ignore[attr-defined]
+    python_names = re.compile(r"<[a-zA-Z_\[\], ]+>|\{[a-z_]+\}|\blist\[|\b(str|Path|float)\b")
+    for command in COMMANDS:
+        result = runner.invoke(app, [command, "--help"])
+        assert result.exit_code == 0, result.output
+        text = result.stdout
+        assert not python_names.search(text), (command, python_names.search(text))
+        for expected in CLICK_STYLE[command]:
+            assert expected in text, (command, expected, text)
+    top = runner.invoke(app, ["--help"]).stdout
+    assert "[OPTIONS] COMMAND [ARGS]..." in top and not python_names.search(top)
+
+
 def test_demo_identifies_the_2c_configuration() -> None:
     result = runner.invoke(app, ["demo", "--duration", "30"])
     assert result.exit_code == 0, result.output
