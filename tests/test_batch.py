@@ -237,13 +237,17 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     )
     assert streamed is not None
     phi, use, _, sgn, g, _, _ = streamed
-    whole_phi = filtfilt_bounded(sos, angle.copy())
-    smooth = filtfilt_bounded(bt.sign_filter(cutoff, T, 4.0), angle.copy())
-    whole_sgn = filtfilt_bounded(sos, np.sign(np.gradient(smooth, T)))
-    whole_g = filtfilt_bounded(sos, np.cos(whole_phi))
-    np.testing.assert_array_equal(phi, whole_phi)
-    np.testing.assert_array_equal(sgn, whole_sgn[use])
-    np.testing.assert_array_equal(g, whole_g[use])
+    # the reference is scipy's whole-signal sosfiltfilt (not the code's own block filter):
+    # equal to the last few bits (the block boundaries reorder no operation, but scipy pads
+    # the whole array at once)
+    whole_phi = signal.sosfiltfilt(sos, angle)
+    smooth = signal.sosfiltfilt(bt.sign_filter(cutoff, T, 4.0), angle)
+    whole_sgn = signal.sosfiltfilt(sos, np.sign(np.gradient(smooth, T)))
+    whole_g = signal.sosfiltfilt(sos, np.cos(whole_phi))
+    np.testing.assert_allclose(phi, whole_phi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sgn, whole_sgn[use], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(g, whole_g[use], rtol=0, atol=1e-12)
+    assert np.array_equal(filtfilt_bounded(sos, angle.copy()), phi)  # the fit's own filter
     seg = int(min(bt.PSD_SEGMENT, max(64, angle.size // 8)))
     f0, p0 = signal.welch(angle, fs=1 / T, nperseg=seg, detrend="linear")
     f1, p1 = bt._welch(angle, 1 / T, seg, bt.PSD_MAX_SAMPLES)
