@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 import camplat_ident
-from camplat_ident._memory import return_freed_memory
+from camplat_ident._memory import ordinary_pages, return_freed_memory
 from camplat_ident.defaults import MAX_KEPT_ROWS, OFFSET_MODEL_NAMES
 from camplat_ident.errors import CamplatError, OptionError
 from cli.coercion import PlainCommand, PlainGroup
@@ -335,6 +335,12 @@ def analyze(
         _at_least(jobs, 1, "--jobs")
     _at_least(max_rows, 0, "--max-rows")
     _at_least(dpi, 20, "--dpi")
+    repeated = sorted({name for name in label or () if (label or []).count(name) > 1})
+    if repeated:  # each names one configuration: two of one name are two [name] tables
+        raise typer.BadParameter(
+            f"{', '.join(repeated)} given more than once; each --label names one configuration",
+            param_hint="--label",
+        )
     plain_km, joint_km = _km_values(km or [], bool(joint))
     command = _analyze_command(
         [*map(str, logs), "--out", str(out), *([] if ripple else ["--no-ripple"])],
@@ -368,6 +374,8 @@ def analyze(
 
         progress = None if quiet else stderr_progress
         _compile_notice(quiet, ahead=True)
+        return_freed_memory()  # the process's settings: the command's, not the library's
+        ordinary_pages()
         options = AnalyzeOptions(
             angle=angle,
             current=current,
