@@ -3,16 +3,24 @@
 benchmarks/continuous_logs.py shares no code with camplat_ident; its simulated angle and
 current (1 kHz, uniformly sampled) go straight into find_splits. Seeds 0-4 only (the ones the
 thresholds were looked at on); phases are shortened to 25 s to keep the file fast.
+
+The expectations are the generator's own samples: where it switches the drive off and on (a
+rest) or swaps the plant's parameters (a change), not the module's formulas. Tolerances:
+a rest's ends follow the drive's switching "to a few samples" (module docstring, rest 2):
+REST_SAMPLES; a change is refined to the sample within the two 0.25 s blocks either side
+of the scan's block boundary, so a change found only to its block would be up to half a
+block (125 samples) off: CHANGE_SAMPLES, a fifth of a block, checks the refinement (seeds
+0-4 are 0-27 samples off). Speed is measured in benchmarks/, not here.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
 import pytest
+from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
 from benchmarks.continuous_logs import (
@@ -38,6 +46,9 @@ from camplat_ident.errors import DataError, OptionError
 
 PHASE_S = 25.0
 REST_S = 5.0
+BLOCK = round(SplitOptions().block_s * 1000.0)  # samples of a block at 1 kHz
+REST_SAMPLES = 5
+CHANGE_SAMPLES = BLOCK // 5
 Sim = dict[str, NDArray[Any]]
 
 
@@ -72,8 +83,9 @@ def test_swap_with_rest_is_one_rest_split(with_rest: tuple[ContinuousCase, Sim])
     (s,) = splits
     assert s.reason == "rest" and s.rest is not None
     a, b = s.rest
-    half_s = round(0.5 * case.rate_hz)
-    assert abs(a - rest["k_start"]) <= half_s and abs(b - rest["k_end"]) <= half_s, (s, rest)
+    assert case.rate_hz == 1000.0
+    assert abs(a - rest["k_start"]) <= REST_SAMPLES, (s, rest)  # the drive switched off
+    assert abs(b - rest["k_end"]) <= REST_SAMPLES, (s, rest)  # ... and on again
     assert s.index == b and s.statistic >= 1.0
     assert segment_ranges(case.n_samples, splits) == [(0, a), (b, case.n_samples)]
 
@@ -85,7 +97,7 @@ def test_swap_without_rest_is_one_change(without_rest: tuple[ContinuousCase, Sim
     assert len(splits) == 1, splits
     (s,) = splits
     assert s.reason == "change" and s.rest is None
-    assert abs(s.index - k_swap) <= case.rate_hz, (s, k_swap)  # within 1 s
+    assert abs(s.index - k_swap) <= CHANGE_SAMPLES, (s, k_swap)
     assert s.statistic >= SplitOptions().z_sigma
 
 
@@ -96,14 +108,10 @@ def test_no_change_for_five_minutes_is_not_split(seed: int) -> None:
 
 
 def test_no_change_for_thirty_minutes_is_not_split() -> None:
-    """The long log the false-split rate is about (1.8 M samples: fast enough to keep)."""
+    """The long log the false-split rate is about (1.8 M samples); its time is
+    benchmarks/' business."""
     case = no_change(4, minutes=30.0)
-    sim = simulate(case)
-    t0 = time.perf_counter()
-    splits = _splits(case, sim)
-    elapsed = time.perf_counter() - t0
-    assert splits == []
-    assert elapsed < 20.0  # about a second; generous for a loaded machine
+    assert _splits(case, simulate(case)) == []
 
 
 def test_three_logs() -> None:
@@ -114,8 +122,8 @@ def test_three_logs() -> None:
     assert [s.reason for s in splits] == ["rest"]
     rest = _phase(both, "rest")
     assert splits[0].rest is not None
-    assert abs(splits[0].rest[0] - rest["k_start"]) <= 500
-    assert abs(splits[0].rest[1] - rest["k_end"]) <= 500
+    assert abs(splits[0].rest[0] - rest["k_start"]) <= REST_SAMPLES
+    assert abs(splits[0].rest[1] - rest["k_end"]) <= REST_SAMPLES
 
 
 def test_back_and_forth_without_rest_gives_both_changes() -> None:
@@ -126,7 +134,7 @@ def test_back_and_forth_without_rest_gives_both_changes() -> None:
     splits = _splits(case, simulate(case))
     swaps = [p["k_start"] for p in truth(case)[1:]]
     assert [s.reason for s in splits] == ["change", "change"], splits
-    assert all(abs(s.index - k) <= case.rate_hz for s, k in zip(splits, swaps, strict=True))
+    assert all(abs(s.index - k) <= CHANGE_SAMPLES for s, k in zip(splits, swaps, strict=True))
 
 
 def test_slow_warm_up_drift_is_not_a_change() -> None:
@@ -205,30 +213,59 @@ def test_still_axis_with_the_drive_on_is_a_rest_when_long(
     assert [s.reason for s in splits] == ["rest"], splits
     assert splits[0].rest is not None
     a, b = splits[0].rest
-    # the whole still run: from the settling hold before the rest to the drive's start
-    assert k0 - round(case.settle_s * case.rate_hz) - 100 <= a <= k0 + 100
-    assert abs(b - k1) <= 500
+    # the whole still run, found here by the rule of the module docstring (rest 1) written
+    # again as a brute-force window: it ends exactly where the angle leaves the still band
+    # after the drive starts; it starts no earlier than that rule's run (the flatness cut can
+    # only shorten a run: a creep of the settling hold is cut off) and no later than the
+    # brake's engaging
+    run = [r for r in _still_runs(sim["angle"], case.encoder_step) if r[0] < k1 and r[1] > k0]
+    assert len(run) == 1, run
+    assert run[0][0] <= a <= k0 and abs(b - run[0][1]) <= 2, (a, b, run)
     assert "still" in splits[0].detail
 
 
+def _still_runs(
+    angle: NDArray[Any], q: float, w: int = 50, quanta: float = 2.0
+) -> list[tuple[int, int]]:
+    """[start, end) of the runs of still samples by the module docstring's rule 1, brute
+    force: a sample is still when some window of w samples holding it spans <= quanta q."""
+    win = sliding_window_view(angle, w)
+    ok = np.flatnonzero(win.max(axis=1) - win.min(axis=1) <= quanta * q * (1 + 1e-9))
+    still = np.zeros(angle.size + 1, dtype=np.int64)
+    np.add.at(still, ok, 1)
+    np.add.at(still, ok + w, -1)
+    edges = np.diff(np.concatenate([[0], (np.cumsum(still)[:-1] > 0).astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
+
+
 def test_rest_thresholds_come_from_the_log(with_rest: tuple[ContinuousCase, Sim]) -> None:
+    """Against the generator: its encoder step (exactly), its current noise as torque (the
+    MAD of ~5000 drive-off samples has a standard error of about 1.6 %: 5 %), and the longest
+    pause of the motion no longer than the longest still run outside the rest found by the
+    brute-force rule (the flatness cut only shortens runs) nor than the generator's longest
+    hold; with it below the floor's half, the documented defaults T_rest = 1.5 s and
+    T_long = 3 s."""
     case, sim = with_rest
     th = rest_thresholds(sim["angle"], sim["current_a"], 1e-3, case.km)
-    opts = SplitOptions()
-    assert 0.0 < th.pause_s < case.max_hold_s + 0.5  # the stops of the motion
-    assert th.t_rest_s == max(opts.rest_floor_s, opts.pause_margin * th.pause_s)
-    assert th.t_long_s == opts.long_still_factor * th.t_rest_s
-    assert th.quantum_rad == pytest.approx(case.encoder_step, rel=1.01)  # q or 2q
-    # the current's noise, as torque, from the log itself
-    assert th.torque_noise_nm == pytest.approx(case.km * case.current_noise_a, rel=0.3)
+    assert th.quantum_rad == pytest.approx(case.encoder_step, rel=1e-9)
+    assert th.torque_noise_nm == pytest.approx(case.km * case.current_noise_a, rel=0.05)
+    rest = _phase(case, "rest")
+    runs = _still_runs(sim["angle"], case.encoder_step)
+    outside = [b - a for a, b in runs if b <= rest["k_start"] or a >= rest["k_end"]]
+    assert 0.0 < th.pause_s <= min(max(outside) / 1000.0, case.max_hold_s)
+    assert 2 * th.pause_s < 1.5
+    assert th.t_rest_s == 1.5 and th.t_long_s == 3.0
 
 
 def test_a_rest_shorter_than_the_threshold_is_not_a_rest() -> None:
     case = swap_with_rest(3, phase_s=PHASE_S, rest_s=1.0)
     splits = _splits(case, simulate(case))
-    # no rest; the swap behind it is then found as a change
+    # no rest; the swap behind it is then found as a change, placed in the middle of the
+    # pause where nothing is fitted (module docstring): the 1 s drive-off stretch's middle
     assert [s.reason for s in splits] == ["change"], splits
-    assert abs(splits[0].index - _phase(case, "rest")["k_start"]) <= 1500
+    rest = _phase(case, "rest")
+    assert abs(splits[0].index - (rest["k_start"] + rest["k_end"]) // 2) <= CHANGE_SAMPLES
 
 
 # ---- pieces -------------------------------------------------------------------------------
