@@ -4,9 +4,16 @@ The axes come from the independent generator ``benchmarks/axis_sweep.py`` (its o
 PID controller and sensors; seeds 1000.. are not the sweep's). The estimator is configured as
 an engineer would from a rough prior: initial parameters off by up to a factor 3 each way and
 projection bounds a factor 10 around the truth. Diverged means a non-finite estimate or a
-velocity estimate beyond 20 times the axis's true peak speed (plus 100 encoder counts per
-sample). Without the trust region and the divergence restart some of the same runs diverge,
-so the check can fail.
+velocity estimate beyond SPEED_FACTOR = 5 times the axis's true peak speed plus
+COUNTS = 10 encoder counts per sample. The bound is argued from the runs themselves,
+measured before it was set: over the 1000 protected runs the largest ratio of the peak
+|phi_dot_hat| to the true peak speed is 4.45 (seed 746, the one run whose filter restarted),
+the 99.9th percentile 2.97, the median 1.01 (an initial J off by 3 makes the model's
+acceleration from the current up to 3 times the true one until the filter corrects it);
+the counts only matter on slow coarse axes (a count per sample is the difference
+velocity's resolution) and no protected run needs them. The runs that diverge without the
+trust region and the restart reach 250-3500 times their peak speed (26x this bound or
+more), so the check can fail.
 """
 
 from __future__ import annotations
@@ -32,6 +39,8 @@ from camplat_ident import (
 
 RUNS = 1000
 SECONDS = 2.0
+SPEED_FACTOR = 5.0
+COUNTS = 10.0
 
 
 def _run(seed: int, protected: bool) -> tuple[bool, int]:
@@ -67,7 +76,7 @@ def _run(seed: int, protected: bool) -> tuple[bool, int]:
         )
     result = replay(angle, current, AxisConstants(case.km, 1.0 / case.rate_hz), options)
     v_hat = result.column("phi_dot_hat")
-    limit = 20.0 * float(np.max(np.abs(sim["true_velocity"]))) + 100.0 * (
+    limit = SPEED_FACTOR * float(np.max(np.abs(sim["true_velocity"]))) + COUNTS * (
         case.encoder_step * case.rate_hz
     )
     diverged = not (np.all(np.isfinite(result.final)) and np.nanmax(np.abs(v_hat)) <= limit)
