@@ -10,7 +10,6 @@ import math
 import numpy as np
 import pytest
 from scipy import signal
-from scipy.ndimage import maximum_filter1d
 
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
@@ -125,50 +124,91 @@ def test_noisy_estimate_lies_within_its_uncertainty() -> None:
     assert 1.0 <= est.condition_number < 10.0
 
 
-def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
-    """The compiled normal equations against np.linalg.lstsq of the explicit regressor, built
-    here from the whole-signal filtering (held current, zero-phase filtered angle, current,
-    sgn(v) and cos(phi); the fit's mask)."""
-    from camplat_ident.analysis.fit import filtfilt_bounded
+def _dwell_and_move(T: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A closed-form angle: dwells (the axis at rest) and half-cosine moves between them,
+    phi = p0 + dp (1 - cos(pi tau / D)) / 2; with its exact speed and acceleration."""
+    moves = [(0.4, 0.5, 0.6), (0.3, -0.9, 0.5), (0.25, 0.3, 0.35), (0.35, 0.7, 0.8)]
+    moves += [(0.3, -0.4, 0.3), (0.3, -0.6, 0.7), (0.25, 0.8, 0.45), (0.3, -0.5, 0.4)]
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    p0 = 0.2
+    for dwell, dp, D in [*moves, (0.4, 0.0, 0.0)]:
+        m = round(dwell / T)
+        parts.append((np.full(m, p0), np.zeros(m), np.zeros(m)))
+        if D == 0.0:
+            break
+        w = np.pi * np.arange(round(D / T)) * T / D
+        parts.append(
+            (
+                p0 + dp * (1 - np.cos(w)) / 2,
+                dp * np.pi / (2 * D) * np.sin(w),
+                dp * np.pi**2 / (2 * D * D) * np.cos(w),
+            )
+        )
+        p0 += dp
+    phi, v, a = (np.concatenate(c) for c in zip(*parts, strict=True))
+    return phi, v, a
 
-    angle, current, _ = _run("4c", 2, 10.0, noise=True)
-    cutoff, floor = bt.choose_cutoff(angle, T)
-    sos = signal.butter(4, cutoff, fs=1 / T, output="sos")
-    rest = 5 * 2 * np.pi * np.sqrt(floor * cutoff**3 / 3)
-    valid = np.ones(angle.size, bool)
-    # sgn(v) through the non-ringing sign filter (batch.sign_filter), as the fit takes it
-    smooth = filtfilt_bounded(bt.sign_filter(cutoff, T, 4.0), angle)
-    motion = np.sign(np.gradient(smooth, T)).astype(np.int8)
-    streamed = bt._filter_angle(
-        angle.copy(), valid, sos, True, T, cutoff, rest, bt.BatchOptions(), motion
-    )
-    assert streamed is not None
-    phi, use = streamed[0], streamed[1]
-    held = current.copy()
-    held[1:] = (current[1:] + current[:-1]) * 0.5  # the drive holds I_{k-1} over the interval
-    y = KM * filtfilt_bounded(sos, held)
-    v = np.gradient(phi, T)
-    sgn = filtfilt_bounded(sos, np.sign(np.gradient(smooth, T)))
-    g = filtfilt_bounded(sos, np.cos(phi))
-    W = np.column_stack([np.gradient(v, T), v, sgn, g])
+
+def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
+    """Everything built here, nothing taken from the module: a closed-form angle (dwells and
+    half-cosine moves, a 16-bit encoder read with noise of half a count) and the current of
+    its plant km I = J a + d v + tau_c sgn(v) + tau_u cos(phi) plus noise; the regressor
+    from the module docstring with scipy's sosfiltfilt (Butterworth at a given 25 Hz; sgn(v)
+    through two first-order sections at 4x; central differences); the mask from the
+    docstring's rule: |v_f| above the rest threshold, more than one cut-off period (40
+    samples) from any sample at rest, the ends inside the dwells. The threshold is five
+    times the filtered angle's velocity noise, the test's own from the known noise level:
+    the module's floor is a Welch median of it, so its threshold is taken to lie within
+    0.7-1.4 of this one (checked). Within that bracket the test's rule gives a finite set of
+    nested masks (one per |v_f| value inside it); the one with the fit's sample count must
+    give numpy's lstsq equal to the fit's least squares to rounding (1e-9), and both the
+    plant's truth within 0.5 %. No IV, ripple or unseen-reversal steps: plain step 5."""
+    rng = np.random.default_rng(0)
+    truth = np.array([3e-3, 1.5e-2, 1.2e-2, -8e-3])
+    phi, v, acc = _dwell_and_move(T)
+    n = phi.size
+    q = 2 * np.pi / 2**16
+    sigma = 0.5 * q
+    angle = np.round((phi + rng.normal(0.0, sigma, n)) / q) * q
+    torque = truth @ np.vstack([acc, v, np.sign(v), np.cos(phi)])
+    current = torque / KM + rng.normal(0.0, 3e-3, n)
+    fc = 25.0
+    opts = bt.BatchOptions(cutoff_hz=fc, instrumental=False, ripple=False, unseen_reversals=False)
+    est = bt.batch_estimate(angle, current, T, KM, held_current=False, options=opts)
+    assert est is not None and est.method == "LS" and est.current_delay == 0.0
+    # white noise of variance sigma^2 + q^2/12, one-sided PSD 2 var T; the velocity noise of
+    # its low-passed angle sqrt(int_0^fc (2 pi f)^2 PSD df)
+    floor = 2 * (sigma**2 + q * q / 12) * T
+    rest = 5 * 2 * np.pi * math.sqrt(floor * fc**3 / 3)
+    lo, hi = 0.7 * rest, 1.4 * rest
+    assert lo <= est.rest_speed <= hi
+    sos = signal.butter(4, fc, fs=1 / T, output="sos")
+    phi_f = signal.sosfiltfilt(sos, angle)
+    v_f = np.gradient(phi_f, T)
+    first = signal.butter(1, 4 * fc, fs=1 / T, output="sos")
+    smooth = signal.sosfiltfilt(np.vstack([first, first]), angle)
+    sgn = signal.sosfiltfilt(sos, np.sign(np.gradient(smooth, T)))
+    W = np.column_stack([np.gradient(v_f, T), v_f, sgn, signal.sosfiltfilt(sos, np.cos(phi_f))])
+    y = KM * signal.sosfiltfilt(sos, current)
+    margin = round(1 / (fc * T))  # one cut-off period
+    k = np.arange(n)
+
+    def mask(r: float) -> np.ndarray:
+        still = np.flatnonzero(np.abs(v_f) <= r)
+        at = np.searchsorted(still, k)
+        before = np.where(at > 0, k - still[np.maximum(at - 1, 0)], n)
+        after = np.where(at < still.size, still[np.minimum(at, still.size - 1)] - k, n)
+        return np.minimum(before, after) > margin
+
+    assert not mask(hi)[: round(0.4 / T)].any() and not mask(hi)[-round(0.4 / T) :].any()
+    values = np.unique(np.abs(v_f)[(np.abs(v_f) >= lo) & (np.abs(v_f) <= hi)])
+    cuts = np.concatenate([[lo], (values[:-1] + values[1:]) / 2, [hi]])
+    masks = [m for m in map(mask, cuts) if m.sum() == est.n_fitted]
+    assert masks, (est.n_fitted, mask(lo).sum(), mask(hi).sum())
+    use = masks[0]  # nested masks of one count are one mask
     expected = np.linalg.lstsq(W[use], y[use], rcond=None)[0]
-    # the unseen reversals (module docstring, step 4): |v| > km u / J, u the largest
-    # |x - LP x| within the reversal margin, x the current's integral; refitted with each J
-    margin = bt._margins(cutoff, T, bt.BatchOptions())[0]
-    x = np.cumsum(current - np.mean(current)) * T
-    u = maximum_filter1d(np.abs(x - filtfilt_bounded(sos, x)), 2 * margin + 1)
-    for _ in range(bt.UNSEEN_ITERATIONS):
-        seen = use & (np.abs(v) > (KM / expected[0]) * u.astype(np.float32).astype(np.float64))
-        if seen.sum() == use.sum():
-            break
-        use = seen
-        J = expected[0]
-        expected = np.linalg.lstsq(W[use], y[use], rcond=None)[0]
-        if abs(expected[0] - J) <= bt.UNSEEN_TOLERANCE * J:
-            break
-    est = bt.batch_estimate(angle, current, T, KM, held_current=True)
-    assert est is not None
     np.testing.assert_allclose(est.p_ls, expected, rtol=1e-9)
+    np.testing.assert_allclose(expected, truth, rtol=5e-3)
 
 
 def test_covariance_matches_the_spread_over_seeds() -> None:
