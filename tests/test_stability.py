@@ -11,16 +11,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from camplat_ident.control import controller_gains, desired_polynomial
+from camplat_ident.control import controller_gains
 from camplat_ident.model import AxisConstants, PlantParams
 from camplat_ident.options import BoundsOptions, ControlOptions, EstimatorOptions, KalmanOptions
 from camplat_ident.simulation.closed_loop import SensorOptions, TruePlant, simulate_closed_loop
 from camplat_ident.stability import (
     certify,
     closed_loop,
-    observer_matrices,
     plant_matrices,
-    predictor_gain,
 )
 from cli.main import app
 
@@ -29,20 +27,60 @@ CTL, KAL = ControlOptions(), KalmanOptions()
 runner = CliRunner()
 
 
+def _observer_gain(J: float, d: float) -> np.ndarray:
+    """K_s of (33) iterated to its fixed point from P_s = I: the paper's filter recursion
+    itself, not a DARE solver."""
+    A = np.array(
+        [[1.0, T, 0, 0], [0, (J - T * d) / J, -T / J, 0], [0, 0, 1.0, T], [0, 0, 0, 1.0]]
+    )  # (32)
+    C = np.array([1.0, 0, 0, 0])
+    Q = np.diag(KAL.q_diag(KM))
+    P = np.eye(4)
+    K = np.zeros(4)
+    for _ in range(200_000):
+        K_new = A @ P @ C / (C @ P @ C + KAL.r_angle_rad2)
+        P = (A - np.outer(K_new, C)) @ P @ A.T + Q
+        if np.allclose(K_new, K, rtol=1e-13, atol=0):
+            return K_new
+        K = K_new
+    raise AssertionError("the Riccati recursion did not converge")
+
+
+def _expected_poles(J: float, d: float) -> np.ndarray:
+    """The roots of (54) written out: the controller's (35) with k1, k2 of (37), (38), (40),
+    and det(zI - A + K_s C) of (32) expanded by its first column,
+    (w + k_a)(z - a) w^2 + k_b T w^2 - k_c T^2 w / J - k_d T^3 / J, w = z - 1,
+    a = 1 - T d / J."""
+    omega0 = 4.6 / (CTL.zeta * CTL.lambda_s_per_sqrt_kgm2 * math.sqrt(J))
+    k1 = J * omega0**2 / KM
+    k2 = (2 * CTL.zeta * omega0 * J - d) / KM
+    c35 = [1.0, (T * d + KM * T * k2 - 2 * J) / J, (J - T * d - KM * T * k2 + KM * T * T * k1) / J]
+    c36 = [1.0, 2 * (CTL.zeta * omega0 * T - 1), omega0**2 * T * T - 2 * CTL.zeta * omega0 * T + 1]
+    np.testing.assert_allclose(c35, c36, rtol=0, atol=1e-12)  # (37) places (35) on (36)
+    ka, kb, kc, kd = _observer_gain(J, d)
+    a = 1 - T * d / J
+    w = np.array([1.0, -1.0])
+    w2 = np.polymul(w, w)
+    observer = np.polymul(np.polymul([1.0, ka - 1.0], [1.0, -a]), w2)
+    observer = np.polyadd(observer, kb * T * w2)
+    observer = np.polyadd(observer, -kc * T * T / J * w)
+    observer = np.polyadd(observer, [-kd * T**3 / J])
+    return np.concatenate([np.roots(c35), np.roots(observer)])
+
+
 @pytest.mark.parametrize(("J", "d"), [(0.002, 0.01), (0.006, 0.018), (0.5, 2.0)])
 def test_a_box_of_one_point_has_the_poles_of_54(J: float, d: float) -> None:
-    """det(zI - A + B K_c) det(zI - A + K_s C): the roots of (36) and the observer's poles."""
+    """The oracle is (54) written out here from the paper ((32), (33), (35)-(38), (40)): the
+    two controller poles and the four observer poles, K_s from the Riccati recursion of (33)
+    run to its fixed point; none of the module's matrices or gains enter the expectation."""
     M, _ = closed_loop((J, d), (J, d), KM, T, CTL, KAL, exact_plant=False)
-    _, _, _, _, omega0, _ = controller_gains(J, d, KM, CTL.lambda_s_per_sqrt_kgm2, CTL.zeta)
-    A, _ = observer_matrices(J, d, KM, T)
-    K_s = predictor_gain(A, np.diag(KAL.q_diag(KM)), KAL.r_angle_rad2)
-    C = np.array([1.0, 0, 0, 0])
-    expected = np.concatenate(
-        [np.roots(desired_polynomial(omega0, CTL.zeta, T)), np.linalg.eigvals(A - np.outer(K_s, C))]
-    )
     got = np.linalg.eigvals(M)
-    for z in expected:
-        assert np.min(np.abs(got - z)) < 1e-6, (z, got)
+    expected = _expected_poles(J, d)
+    assert expected.size == got.size == 6
+    for z in expected:  # the observer's poles lie near 1: their distance to it is the scale
+        assert np.min(np.abs(got - z)) < 1e-6 * max(1.0, abs(1 - z)), (z, got)
+    for z in got:
+        assert np.min(np.abs(expected - z)) < 1e-6, (z, expected)
 
 
 def test_plant_discretisation_is_the_exact_solution() -> None:
@@ -110,20 +148,58 @@ def test_the_sample_logs_bounds_certify_and_a_wide_box_does_not(tmp_path: Path) 
     assert not cert.certified and cert.worst_spectral_radius > 1
 
 
-def test_a_box_that_certifies_keeps_its_simulated_loops_stable() -> None:
-    """Monte Carlo of the nonlinear closed loop: plants drawn from the certified box, the
-    controller's projection bounds the box: the tracking error stays small; a plant far
-    outside a refused box's design (J 1000x below the controller's belief) is not."""
-    rng = np.random.default_rng(5)
-    box = BoundsOptions(
-        J_kgm2=(0.0018, 0.0023), d_nms_per_rad=(0.0086, 0.0124), tau_c_nm=(0.0, 0.02)
-    )
+def _pinned(J: float, d: float) -> BoundsOptions:
+    """Projection bounds of one point: the controller believes (J, d) throughout."""
+    return BoundsOptions(J_kgm2=(J, J), d_nms_per_rad=(d, d), tau_c_nm=(0, 0), tau_u_nm=(0, 0))
+
+
+def _corners_and_centre(
+    J: tuple[float, float], d: tuple[float, float]
+) -> list[tuple[float, float]]:
+    """The box's four corners and its centre (geometric in J, as the lattice is spaced)."""
+    centre = (math.sqrt(J[0] * J[1]), 0.5 * (d[0] + d[1]))
+    return [(j, e) for j in J for e in d] + [centre]
+
+
+BOX_J, BOX_D = (0.0018, 0.0023), (0.0086, 0.0124)
+
+
+def test_a_certified_box_settles_every_pair_of_its_corners_and_centre() -> None:
+    """The certificate's claim checked by the simulator: for the certified box, each of its
+    corners and its centre as the true plant against each as the controller's belief
+    (pinned), friction off and ideal sensors, a 0.001 rad step settles to 1e-3 of itself
+    within 3 of the certificate's worst settling times (e^-13.8 of the worst pole's
+    envelope: room for a transient's constant factor)."""
+    cert = certify("2c", BOX_J, BOX_D, T)
+    assert cert.certified, cert.reason
+    settle = cert.worst_settling_time_s
+    assert 0 < settle < 1.0
+    step_at = 3000  # after the Kalman filter's start-up (its gain from P0 to the DARE's)
+    n = step_at + math.ceil(3 * settle / T) + 1
+    ref = np.zeros(n + 1)
+    ref[step_at:] = 0.001
+    for plant in _corners_and_centre(BOX_J, BOX_D):
+        for belief in _corners_and_centre(BOX_J, BOX_D):
+            sim = simulate_closed_loop(
+                TruePlant(PlantParams(plant[0], plant[1], 0.0, 0.0)),
+                AxisConstants(KM, T),
+                ref,
+                options=EstimatorOptions(bounds=_pinned(*belief)),
+                sensors=SensorOptions(0, 0.0),
+            )
+            error = abs(sim.true_angle_rad[-1] - 0.001)
+            assert error < 1e-3 * 0.001, (plant, belief, error)
+
+
+def test_a_certified_box_keeps_its_adaptive_loops_stable_at_its_corners_and_centre() -> None:
+    """The nonlinear adaptive loop (Coulomb friction, the default sensors), the controller's
+    projection the certified box itself, each corner and the centre of that box as the
+    plant: a 0.2 rad step is tracked within 0.01 rad over the last 0.5 s."""
+    box = BoundsOptions(J_kgm2=BOX_J, d_nms_per_rad=BOX_D, tau_c_nm=(0.0, 0.02))
     assert certify("2c", box.J_kgm2, box.d_nms_per_rad, T).certified
     ref = np.zeros(4001)
     ref[500:] = 0.2
-    for _ in range(3):
-        J = rng.uniform(*box.J_kgm2)
-        d = rng.uniform(*box.d_nms_per_rad)
+    for J, d in _corners_and_centre(BOX_J, BOX_D):
         sim = simulate_closed_loop(
             TruePlant(PlantParams(J, d, 0.01, 0.0)),
             AxisConstants(KM, T),
@@ -131,14 +207,24 @@ def test_a_box_that_certifies_keeps_its_simulated_loops_stable() -> None:
             options=EstimatorOptions(bounds=box),
             seed=1,
         )
-        assert np.max(np.abs(sim.true_angle_rad[-500:] - 0.2)) < 0.01
-    refused = BoundsOptions(J_kgm2=(1.0, 1.0), d_nms_per_rad=(0.0, 0.0))
-    assert not certify("far", (2e-3, 1.0), (0.0, 0.0), T).certified
+        assert np.max(np.abs(sim.true_angle_rad[-500:] - 0.2)) < 0.01, (J, d)
+
+
+def test_a_refused_box_has_a_pair_the_simulator_does_not_settle() -> None:
+    """The refused box's own worst pair, as the certificate names it (a corner of the box),
+    simulated with the controller pinned to that belief: the step is not tracked."""
+    J_box, d_box = (2e-3, 1.0), (0.0, 0.0)
+    cert = certify("far", J_box, d_box, T)
+    assert not cert.certified
+    for pair in (cert.worst_plant, cert.worst_estimate):
+        assert pair in _corners_and_centre(J_box, d_box)
+    ref = np.zeros(4001)
+    ref[500:] = 0.2
     sim = simulate_closed_loop(
-        TruePlant(PlantParams(0.002, 0.0, 0.0, 0.0)),
+        TruePlant(PlantParams(*cert.worst_plant, 0.0, 0.0)),
         AxisConstants(KM, T),
         ref,
-        options=EstimatorOptions(bounds=refused),
+        options=EstimatorOptions(bounds=_pinned(*cert.worst_estimate)),
         sensors=SensorOptions(0, 0.0),
     )
     assert not np.all(np.abs(sim.true_angle_rad[-500:] - 0.2) < 0.01)
