@@ -34,6 +34,7 @@ from camplat_ident.analysis.assess import (
     saturated_samples,
     saturation_level,
 )
+from camplat_ident.analysis.configurations import agree
 from camplat_ident.analysis.configurations import group as group_configurations
 from camplat_ident.analysis.fit import (
     benchmark_force_error,
@@ -249,6 +250,7 @@ class _Piece:
     jitter_s: float
     stamps: SampleStamps | None = None
     split_reason: str = "start"  # why the piece begins: start, gap, metadata, rest, change
+    origin: tuple[_Piece, int, int] | None = None  # the piece it was cut from, and where
 
     def part(self, a: int, b: int, reason: str) -> _Piece:
         """Samples [a, b) as a piece of their own."""
@@ -264,6 +266,7 @@ class _Piece:
             self.jitter_s,
             self.stamps.part(a, b) if self.stamps is not None else None,
             reason,
+            (self, a, b),
         )
 
 
@@ -711,6 +714,7 @@ def _analyze_one(
         assessments = map_in_two(assessed, [told(p) for p in pieces])
     else:
         assessments = [assessed(told(p)) for p in pieces]
+    pieces, assessments = _unconfirmed_changes_joined(pieces, list(assessments), assessed, report)
     out = []
     for piece, seg in zip(pieces, assessments, strict=True):
         seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)
@@ -721,6 +725,52 @@ def _analyze_one(
             )
         out.append((piece.label, seg))
     return log_facts, out, km, T
+
+
+def _unconfirmed_changes_joined(
+    pieces: list[_Piece],
+    assessments: list[SegmentAnalysis],
+    assessed: Callable[[_Piece], SegmentAnalysis],
+    report: Callable[[str], None],
+) -> tuple[list[_Piece], list[SegmentAnalysis]]:
+    """Neighbours cut at a parameter change whose assessed estimates agree (the
+    configurations' test: the difference within its std and the model-error allowance, in
+    which the torques the model lacks count) joined again and assessed as one: the change
+    detector sees the batch regression without those torques, and a ripple or a friction
+    that depends on the position, seen at other angles or speeds, can look like a change."""
+    groups: list[list[int]] = []
+    for i, piece in enumerate(pieces):
+        if groups and piece.split_reason == "change" and piece.origin is not None:
+            last = pieces[groups[-1][-1]]
+            contiguous = (
+                last.origin is not None
+                and last.origin[0] is piece.origin[0]
+                and last.origin[2] == piece.origin[1]
+            )
+            if contiguous and all(agree(assessments[j], assessments[i])[0] for j in groups[-1]):
+                groups[-1].append(i)
+                continue
+        groups.append([i])
+    if len(groups) == len(pieces):
+        return pieces, assessments
+    joined_pieces, joined = [], []
+    for g in groups:
+        first, last = pieces[g[0]], pieces[g[-1]]
+        if len(g) == 1 or first.origin is None or last.origin is None:
+            joined_pieces.append(first)
+            joined.append(assessments[g[0]])
+            continue
+        parent, a, b = first.origin[0], first.origin[1], last.origin[2]
+        piece = parent.part(a, b, first.split_reason)
+        report(f"joining {len(g)} segments whose estimates agree: no parameter change")
+        seg = _with_warning(
+            assessed(piece),
+            f"{len(g) - 1} parameter change(s) found by the change detector were not kept: the "
+            "segments' estimates agree within their uncertainty and the torques the model lacks",
+        )
+        joined_pieces.append(piece)
+        joined.append(seg)
+    return joined_pieces, joined
 
 
 def _single_threaded_blas() -> None:

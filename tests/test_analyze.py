@@ -66,14 +66,27 @@ def test_summary_json_contract(sample_report: Path) -> None:
         assert seg["n_samples"] == 15000
         truth = seg["truth"]
         for name in PARAMS:
-            lo, hi = seg["bounds"][name]
-            assert lo <= truth[name] <= hi, (seg["label"], name)
             assert seg["estimate"][name] == pytest.approx(truth[name], rel=0.15)
             assert seg["std"][name] > 0
+            if seg["bounds"][name] is None:
+                # withheld only for what the motion cannot tell from it, and said so
+                assert seg["quality"][name]["confounder"]
+                assert any(
+                    w.startswith(f"{name} is confounded with") and "no bounds" in w
+                    for w in seg["warnings"]
+                )
+                continue
+            lo, hi = seg["bounds"][name]
+            assert lo <= truth[name] <= hi, (seg["label"], name)
             assert seg["quality"][name]["excited"] is True
+        # the paper's 15 deg motion hardly tells tau_u*cos(phi) from a constant torque (a
+        # sensor offset): tau_u's bounds cover one, J's stay within 5 %
+        lo, hi = seg["bounds"]["J"]
+        assert (hi - lo) / 2 < 0.05 * truth["J"]
+        assert any(w.startswith("tau_u is confounded with a constant") for w in seg["warnings"])
         assert 0 < seg["fit"]["relative_torque_error"] < 0.3
         assert seg["fit"]["free_run_rms_error"] < 0.05  # rad over 1 s windows
-        assert seg["warnings"] == []
+        assert all(" is confounded with " in w for w in seg["warnings"]), seg["warnings"]
     assert summary["segments"][1]["t_start_s"] == pytest.approx(20.0)
 
 
@@ -99,6 +112,7 @@ def test_bounds_toml_feeds_simulate(sample_report: Path) -> None:
     bounds = load_bounds(sample_report / "bounds.toml")
     assert bounds["4c"].J_kgm2[0] < 0.006 < bounds["4c"].J_kgm2[1]
     summary = json.loads((sample_report / "summary.json").read_text())
+    assert list(bounds["2c"].tau_c_nm) == summary["segments"][0]["bounds"]["tau_c"]
     assert list(bounds["2c"].tau_u_nm) == summary["segments"][0]["bounds"]["tau_u"]
 
 

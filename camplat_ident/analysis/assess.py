@@ -4,17 +4,17 @@ Recommended bounds (BOUNDS_RULE; the reasoning in docs/estimators.md, "Recommend
 They seed a controller's projection, so they must hold for what else could have made the log,
 not only for its noise. With a batch fit, p_j's bounds are the hull of
 
-    p_batch_j +- (K std_j + r |p_j|)   and   p_batch_j + shift_j +- (K std_post_j + r |p_j|),
+    p_batch_j + c_j +- (K max(std_j, std_post_j) + r |p_j|)   for c_j in {0, shift_f,j},
 
 K = 4, r = max(model_allowance, model_factor x the fit's relative torque error) for what
 scales with each parameter (the filter's and the differences' discretisation), widened to
-include the replayed estimate (or, when the two disagree, its own interval). shift and
-std_post come from the regression with the columns of the torques the model lacks
+include the replayed estimate (or, when the two disagree, its own interval). std_post comes
+from the regression with the columns of all the torques the model lacks
 (:mod:`camplat_ident.estimation.confounders`: position torques, position-dependent and
 Stribeck friction, a constant torque, a current lag), each family's amplitudes with a Gaussian
-prior of its bound (AssessmentOptions: shares of |tau_c| and of the peak torque): in torque
-units, carried to p through the regressor, wide where the data cannot tell a shape from the
-model and narrow where they can.
+prior (AssessmentOptions: shares of |tau_c| and of the peak torque), shift_f the change of the
+estimate when family f alone is added: in torque units, carried to p through the regressor,
+wide where the data cannot tell a shape from the model and narrow where they can.
 
 A parameter widened so by a named shape gets a warning that names it and the experiment that
 separates it; where its bounds would reach beyond max_bound_share times its size (tau_u and
@@ -92,14 +92,15 @@ from camplat_ident.stability import Certificate, certify
 FloatArray = NDArray[np.float64]
 PARAMS = ("J", "d", "tau_c", "tau_u")  # the cos and const models'; OffsetModel.names in general
 BOUNDS_RULE = (
-    "with a batch fit: the hull of p_batch +- (4*std_batch + r*|p|) and p_batch + shift +- "
-    "(4*std_post + r*|p|), widened to include p_replay (when they disagree, p_replay +- "
-    "(4*std_replay + shift_replay + r*|p_replay|)); shift and std_post from the fit with the "
-    "columns of torques the model lacks, their amplitudes with Gaussian priors (position "
-    "torques of 1-12 cycles per turn 0.6 |tau_c|, position-dependent Coulomb 0.3 |tau_c|, "
-    "Stribeck 0.5 |tau_c|, a constant torque 0.3 |tau_c| + 5 % of the peak torque, a current "
-    "lag 1 sample; each family's total); withheld, with the confounder named, where that "
-    "reaches beyond the parameter's size (tau_u: max(|tau_u|, |tau_c|)); without a batch fit: "
+    "with a batch fit: p_batch +- (4*std_batch + r*|p|), widened by the fit with the columns of "
+    "torques the model lacks (their amplitudes with Gaussian priors of std: position torques of "
+    "1-12 cycles per turn 0.15 |tau_c|, position-dependent Coulomb 0.075 |tau_c|, Stribeck "
+    "0.125 |tau_c|, a constant torque 0.075 |tau_c| + 1.25 % of the peak torque, each family's "
+    "total; a current lag 0.25 sample) to 4 of its std about p_batch and about each family's "
+    "posterior "
+    "mean, and to include p_replay (when they disagree, p_replay +- (4*std_replay + "
+    "shift_replay + r*|p_replay|)); withheld, with the confounder named, where that reaches "
+    "beyond twice the parameter's size (tau_u: max(|tau_u|, |tau_c|)); without a batch fit: "
     "p_replay +- (4*std_replay + shift_replay + r*|p_replay|); r = max(3 %, 1.25 x relative "
     "torque error)"
 )
@@ -152,22 +153,25 @@ class AssessmentOptions:
     phase_share : (float, float)
         The shift is taken between the step and ramp phases when the ramp's share of the
         converged updates lies strictly between these. Default (0.1, 0.9).
-    position_torque_share, coulomb_variation_share, stribeck_share : float
-        The bounds' assumed amplitudes (the prior's total RMS over the family's columns) of a
-        position-dependent torque (harmonics of 1-12
-        cycles per turn; Legendre polynomials over a linear axis's stroke), of a Coulomb
-        friction's variation with the position and of the Stribeck friction's excess, as
-        shares of |tau_c|. Defaults 0.6, 0.3, 0.5.
-    constant_torque_share, current_offset_share : float
-        A constant torque's assumed amplitude: this share of |tau_c| (asymmetric Coulomb
-        friction) plus this share of the log's peak torque km*max|I| (a current-sensor
-        offset of 2 % of a current limit up to 2.5 times the peak). Defaults 0.3, 0.05.
-    current_lag_samples : float
-        The current's assumed lag beyond the fitted timing, in samples. Default 1.
+    position_torque_std, coulomb_variation_std, stribeck_std : float
+        The prior std (the family's total RMS amplitude over its shapes) of a torque that
+        varies with the position (harmonics of 1-12 cycles per turn; Legendre polynomials
+        over a linear axis's stroke), of a Coulomb friction's variation with the position
+        and of the Stribeck friction's excess, as shares of |tau_c|: a quarter of the
+        largest such effects on real drives (60 %, 30 % and 50 % of tau_c), which K = 4 std
+        then cover. Defaults 0.15, 0.075, 0.125.
+    constant_torque_std, current_offset_std : float
+        A constant torque's prior std: this share of |tau_c| (a quarter of a 30 % asymmetry
+        of the Coulomb friction) plus this share of the log's peak torque km*max|I| (a
+        quarter of a 2 % sensor offset of a current limit up to 2.5 times the peak).
+        Defaults 0.075, 0.0125.
+    current_lag_std_samples : float
+        The prior std of the current's lag beyond the fitted timing, in samples (a quarter
+        of one sample). Default 0.25.
     max_bound_share : float
         A parameter whose bounds, widened for a named confounder, would reach further than
         this multiple of its size (tau_u, tau_v: of max(|tau_u|, |tau_c|)) is withheld.
-        Default 1.
+        Default 2.
     """
 
     bounds_k: float = 4.0
@@ -185,13 +189,13 @@ class AssessmentOptions:
     convergence: float = 0.05
     direction_share: tuple[float, float] = (0.05, 0.95)
     phase_share: tuple[float, float] = (0.1, 0.9)
-    position_torque_share: float = 0.6
-    coulomb_variation_share: float = 0.3
-    stribeck_share: float = 0.5
-    constant_torque_share: float = 0.3
-    current_offset_share: float = 0.05
-    current_lag_samples: float = 1.0
-    max_bound_share: float = 1.0
+    position_torque_std: float = 0.15
+    coulomb_variation_std: float = 0.075
+    stribeck_std: float = 0.125
+    constant_torque_std: float = 0.075
+    current_offset_std: float = 0.0125
+    current_lag_std_samples: float = 0.25
+    max_bound_share: float = 2.0
 
 
 ASSESSMENT = AssessmentOptions()  # the defaults analyze uses
@@ -825,24 +829,23 @@ class _ModelError:
 
     below: FloatArray
     above: FloatArray
+    floor: FloatArray  # r |p|
     named: FloatArray
     confounder: tuple[str | None, ...]
     family: tuple[str | None, ...]
 
 
-def amplitude_bounds(
-    batch: BatchEstimate, a: AssessmentOptions, peak_torque: float
-) -> dict[str, float]:
-    """The bound on each candidate family's amplitude (torque units; the lag's in samples):
-    shares of the Coulomb friction's estimate |tau_c| and, for a current-sensor offset, of
-    the log's peak torque km*max|I|."""
+def prior_stds(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) -> dict[str, float]:
+    """Each candidate family's prior std (torque units; the lag's in samples): shares of the
+    Coulomb friction's estimate |tau_c| and, for a current-sensor offset, of the log's peak
+    torque km*max|I|."""
     tau_c = abs(float(batch.p[2]))
     return {
-        "position": a.position_torque_share * tau_c,
-        "coulomb_position": a.coulomb_variation_share * tau_c,
-        "stribeck": a.stribeck_share * tau_c,
-        "constant": a.constant_torque_share * tau_c + a.current_offset_share * peak_torque,
-        "lag": a.current_lag_samples,
+        "position": a.position_torque_std * tau_c,
+        "coulomb_position": a.coulomb_variation_std * tau_c,
+        "stribeck": a.stribeck_std * tau_c,
+        "constant": a.constant_torque_std * tau_c + a.current_offset_std * peak_torque,
+        "lag": a.current_lag_std_samples,
     }
 
 
@@ -852,8 +855,8 @@ def model_error(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) 
     with each parameter (the filter's and the differences' discretisation, a residual of no
     particular shape); and the reach of the inference over the torques the model lacks
     (:func:`camplat_ident.estimation.confounders.posterior`, each family's amplitudes with a
-    prior of its bound), K posterior std about the posterior's shift, beyond K std of the
-    batch fit."""
+    prior of its std): K std of all families at once about the model's estimate and about
+    each family's posterior mean, beyond K std of the batch fit."""
     p, std, k = batch.p, batch.std, a.bounds_k
     rel = batch.relative_torque_error
     r = max(a.model_allowance, a.model_factor * rel if math.isfinite(rel) else 0.0)
@@ -861,22 +864,25 @@ def model_error(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) 
     conf = batch.confounders
     none: tuple[str | None, ...] = (None,) * p.size
     if conf is None or conf.n_p != p.size:
-        return _ModelError(base, base, np.zeros(p.size), none, none)
-    limits = amplitude_bounds(batch, a, peak_torque)
-    prior = family_prior(conf, limits)
+        return _ModelError(base, base, base, np.zeros(p.size), none, none)
+    prior = family_prior(conf, prior_stds(batch, a, peak_torque))
     post = posterior(conf, prior)
-    reach_below = np.maximum(0.0, k * post.std - post.shift - k * std)
-    reach_above = np.maximum(0.0, k * post.std + post.shift - k * std)
+    families = sorted({f for f, _ in conf.shapes})
+    in_family = {f: np.array([g == f for g, _ in conf.shapes]) for f in families}
+    # the structures: the model, and the model with each family; each centre with the
+    # spread of all families at once (the centre of all at once overfits: its ~50 columns
+    # take the residual of the model's own errors)
+    shifts = [np.zeros(p.size)] + [posterior(conf, prior * in_family[f]).shift for f in families]
+    spread = k * np.maximum(post.std, std)
+    low = np.max([spread - c for c in shifts], axis=0)
+    high = np.max([spread + c for c in shifts], axis=0)
+    reach_below = np.maximum(0.0, low - k * std)
+    reach_above = np.maximum(0.0, high - k * std)
     named = np.maximum(reach_below, reach_above)
     # which family takes most: the posterior's variance without it; then its column that
     # moves the parameter most at its prior
-    families = sorted({f for f, _ in conf.shapes})
     var = np.diag(post.cov)
-    drop = {}
-    for f in families:
-        without = prior.copy()
-        without[[i for i, (g, _) in enumerate(conf.shapes) if g == f]] = 0.0
-        drop[f] = var - np.diag(posterior(conf, without).cov)
+    drop = {f: var - np.diag(posterior(conf, prior * ~in_family[f]).cov) for f in families}
     reach = np.abs(conf.sensitivity()) * prior[None, :]
     which: list[str | None] = []
     fam: list[str | None] = []
@@ -886,10 +892,12 @@ def model_error(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) 
             fam.append(None)
             continue
         f = max(families, key=lambda g: drop[g][j])
-        cols = [i for i, (g, _) in enumerate(conf.shapes) if g == f]
+        cols = np.flatnonzero(in_family[f]).tolist()
         which.append(conf.describe(max(cols, key=lambda i: reach[j, i])))
         fam.append(f)
-    return _ModelError(base + reach_below, base + reach_above, named, tuple(which), tuple(fam))
+    return _ModelError(
+        base + reach_below, base + reach_above, base, named, tuple(which), tuple(fam)
+    )
 
 
 def _identify(
@@ -961,11 +969,14 @@ def _identify(
             # an unbalance is measured against the friction it is told apart from
             size = max(scale, abs(b_p[2])) if j >= 3 else scale
             cand, family = model.confounder[j], model.family[j]
-            if cand is not None and model.named[j] > a.bounds_k * float(b_std[j]):
+            # named when the torques the model lacks widen the bounds more than the noise and
+            # r |p| do
+            floor = max(a.bounds_k * float(b_std[j]), float(model.floor[j]))
+            if cand is not None and model.named[j] > floor:
                 confounded = (
                     f"{name} is confounded with {cand}: with the torques the model lacks at "
-                    f"their assumed bounds the data leave it {float(model.named[j]):.3g} "
-                    "less certain than the noise does"
+                    f"their prior sizes the data leave it {float(model.named[j]):.3g} less "
+                    "certain than the noise does"
                 )
             if excited and confounded and max(below, above) > a.max_bound_share * size:
                 excited = False

@@ -36,7 +36,7 @@ FloatArray = NDArray[np.float64]
 
 HARMONICS = tuple(range(1, 13))  # cycles per turn of the position-dependent candidates
 STRIBECK_SPEEDS = (0.1, 0.3, 1.0)  # Stribeck speeds, shares of the fitted samples' RMS speed
-LEGENDRE_ORDERS = (1, 2, 3)  # a linear axis's position torques: over the stroke's span
+LEGENDRE_ORDERS = (0, 1, 2, 3)  # a linear axis's position torques: over the stroke's span
 # families: what the candidate is, and the experiment that separates it from the model
 FAMILIES: dict[str, tuple[str, str]] = {
     "position": (
@@ -91,7 +91,7 @@ class Confounders:
         k = self.n_p
         A = self.information
         s = np.linalg.solve(A[:k, :k], A[:k, k:])
-        return np.asarray(s * self.scale[k:][None, :] ** -1 / self.scale[:k, None])
+        return np.asarray(s * self.scale[k:][None, :] / self.scale[:k, None])
 
 
 @dataclass(frozen=True)
@@ -141,14 +141,15 @@ def candidate_columns(
             add("coulomb_position", f"sgn(v) sin({n} phi)", sgn * s)
             add("coulomb_position", f"sgn(v) cos({n} phi)", sgn * c)
     else:
+        # over the stroke; P0, a position torque's mean there, is the const model's own
+        # column: only its prior tells them apart
         lo, hi = float(np.min(phi)), float(np.max(phi))
         x = (2.0 * phi - (lo + hi)) / max(hi - lo, 1e-300)
-        legendre = {1: x, 2: 1.5 * x * x - 0.5, 3: 2.5 * x**3 - 1.5 * x}
+        legendre = {0: np.ones(phi.size), 1: x, 2: 1.5 * x * x - 0.5, 3: 2.5 * x**3 - 1.5 * x}
         for order in LEGENDRE_ORDERS:
             add("position", f"P{order}(x) over the stroke", legendre[order])
             add("coulomb_position", f"sgn(v) P{order}(x) over the stroke", sgn * legendre[order])
-    if offset_cos:  # a constant is the const model's own column
-        add("constant", "a constant", np.ones(phi.size))
+    add("constant", "a constant", np.ones(phi.size))
     v_rms = float(np.sqrt(np.mean(v * v)))
     for share in STRIBECK_SPEEDS:
         vs = max(share * v_rms, 1e-300)
@@ -204,13 +205,13 @@ def posterior(conf: Confounders, prior_std: FloatArray) -> Posterior:
     return Posterior(shift=shift, cov=cov_s / np.outer(scale, scale))
 
 
-def family_prior(conf: Confounders, bounds: dict[str, float]) -> FloatArray:
-    """Each candidate column's prior std from its family's amplitude bound: bound /
-    sqrt(columns of the family), so that the family's total RMS amplitude is the bound, and
-    4 std reach 4 / sqrt(columns) of it on any one column."""
+def family_prior(conf: Confounders, stds: dict[str, float]) -> FloatArray:
+    """Each candidate column's prior std from its family's: std / sqrt(columns of the
+    family), so that the family's total RMS amplitude is its std whatever the number of
+    shapes it is spread over."""
     counts: dict[str, int] = {}
     for family, _ in conf.shapes:
         counts[family] = counts.get(family, 0) + 1
     return np.array(
-        [bounds.get(f, 0.0) / math.sqrt(counts[f]) for f, _ in conf.shapes], dtype=np.float64
+        [stds.get(f, 0.0) / math.sqrt(counts[f]) for f, _ in conf.shapes], dtype=np.float64
     )
