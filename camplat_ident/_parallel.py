@@ -107,6 +107,15 @@ class Pending(Generic[R]):
         self._pid = 0
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask, which a container's or a
+    scheduler's limit sets), not the machine's count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity call on this platform
+        return os.cpu_count() or 1
+
+
 def forking() -> bool:
     """Whether :func:`in_child` would fork a copy here now (else it runs the work here, when
     its result is asked for)."""
@@ -119,7 +128,7 @@ def _may_fork() -> bool:
     return not (
         _one_process
         or not hasattr(os, "fork")
-        or (os.cpu_count() or 1) < 2
+        or usable_cpus() < 2
         or threading.active_count() > 1
     )
 

@@ -18,6 +18,7 @@ import typer
 
 import camplat_ident
 from camplat_ident._memory import ordinary_pages, return_freed_memory
+from camplat_ident._parallel import usable_cpus
 from camplat_ident.defaults import MAX_KEPT_ROWS, OFFSET_MODEL_NAMES
 from camplat_ident.errors import CamplatError, OptionError
 from cli.coercion import PlainCommand, PlainGroup
@@ -290,7 +291,7 @@ def analyze(
     ] = None,
     jobs: Annotated[
         int | None,
-        typer.Option("--jobs", help="Processes for several logs (default: all cores)."),
+        typer.Option("--jobs", help="Processes for several logs (default: the CPUs it may use)."),
     ] = None,
     scheduler: Annotated[
         str | None,
@@ -399,7 +400,7 @@ def analyze(
             progress=progress,
             command=command,
             validate=validate or (),
-            jobs=jobs or os.cpu_count() or 1,
+            jobs=jobs or usable_cpus(),
             scheduler=scheduler,
         )
         write_outputs(result, out, progress, dpi=dpi, svg=svg, helper=helper)

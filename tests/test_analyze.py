@@ -335,7 +335,13 @@ def test_bounds_contain_the_truth_over_seeds(tmp_path: Path) -> None:
                 b = seg.bounds[name]
                 assert b is not None
                 assert b[0] <= truth[j] <= b[1], (seed, seg.label, name, b, truth[j])
-                widths.append((b[1] - b[0]) / 2 / abs(truth[j]))
+                if name != "tau_u":
+                    widths.append((b[1] - b[0]) / 2 / abs(truth[j]))
+            # tau_u: the 15 deg motion hardly tells it from a constant torque (a sensor
+            # offset); its bounds cover one and say so, within twice max(|tau_u|, |tau_c|)
+            assert any(w.startswith("tau_u is confounded with") for w in seg.warnings)
+            lo, hi = seg.bounds["tau_u"]  # type: ignore[misc]
+            assert (hi - lo) / 2 <= 2.2 * max(abs(truth[3]), abs(truth[2]))
     assert max(widths) < 0.8  # no wider than needed: below 80 % of the value
     assert np.median(widths) < 0.3
 

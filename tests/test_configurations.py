@@ -193,3 +193,36 @@ def test_split_none_keeps_one_segment_per_log() -> None:
     assert seg.facts["dropped_samples"] == round(gap / seg.axis.sample_time_s) - 1
     with pytest.raises(OptionError, match="--split"):
         AnalyzeOptions(split="rests")
+
+
+def test_agreement_is_a_test_on_the_difference(logs: Logs) -> None:
+    """Two segments of one configuration agree when the difference of their estimates is
+    within 4 std of the difference plus the larger model allowance, whatever their boxes:
+    with each box narrowed until it excludes the other's estimate (the case where the test
+    of each estimate inside the other's box split one configuration) they still agree; a J
+    three times larger (another camera) does not."""
+    import dataclasses
+
+    import numpy as np
+
+    paths, _ = logs
+    result = analyze_logs(paths[:1] + paths[2:], AnalyzeOptions(km=0.1))
+    a, again = result.segments[0], result.segments[1]
+    assert a.batch is not None and again.batch is not None
+    pa, pb = a.batch.p, again.batch.p
+
+    def narrow(seg: object, other: np.ndarray) -> dict[str, tuple[float, float]]:
+        own = seg.batch.p  # type: ignore[attr-defined]
+        half = 0.5 * np.abs(own - other)
+        return {n: (float(own[j] - half[j]), float(own[j] + half[j])) for j, n in enumerate(PARAMS)}
+
+    tight_a = dataclasses.replace(a, bounds=narrow(a, pb))
+    tight_b = dataclasses.replace(again, bounds=narrow(again, pa))
+    for j, name in enumerate(PARAMS):
+        assert not tight_b.bounds[name][0] <= pa[j] <= tight_b.bounds[name][1]
+    assert agree(tight_a, tight_b)[0]
+    heavier = dataclasses.replace(
+        again, batch=dataclasses.replace(again.batch, p=pb * np.array([3.0, 1.0, 1.0, 1.0]))
+    )
+    same, differ = agree(a, heavier)
+    assert not same and differ == ["J"]

@@ -704,7 +704,9 @@ def read_columns(
         msg = "the columns are read by the compiled reader only"
         raise ValueError(msg)
     if workers is None:
-        workers = 1 if (os.cpu_count() or 1) > 1 else 0
+        # a reading thread only where this process may use a second CPU (its affinity)
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        workers = 1 if cpus > 1 else 0
     reader = _ColumnReader(
         plans, report, stats, time_source, latency_of, select_channel, parse_joint_states
     )

@@ -158,16 +158,23 @@ def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
                 f"{_num(err, 3)} while the axis moves: encoder and current noise after "
                 "differentiation, and dynamics the model lacks, such as ripple or elasticity). "
                 + (
-                    f"The bounds therefore add a model-error allowance r = "
-                    f"{_num(100 * allowance, 2)} % of each parameter to 4 std (1.25 times the "
-                    "batch fit's relative torque error"
+                    f"The bounds therefore add r = {_num(100 * allowance, 2)} % of each "
+                    "parameter to 4 std (1.25 times the batch fit's relative torque error"
                     + (
                         f", {_num(seg.batch.relative_torque_error, 3)}"
                         if seg.batch is not None
                         else ""
                     )
-                    + ", at least 3 %): the std measures the noise, not how wrong the "
-                    "model's form is."
+                    + ", at least 3 %)"
+                    + (
+                        ", and cover the torques the model lacks that this motion cannot tell "
+                        "from it (position torques, position-dependent and Stribeck friction, "
+                        "a constant torque, a current lag; each parameter's widest is named "
+                        "in the warnings)"
+                        if seg.batch is not None and seg.batch.confounders is not None
+                        else ""
+                    )
+                    + ": the std measures the noise, not how wrong the model's form is."
                     if allowance
                     else ""
                 )
