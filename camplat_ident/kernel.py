@@ -865,7 +865,7 @@ def run(
         Sample range and the stride of kept rows (the last sample is always kept).
     """
     args = (*core_arrays(cfg, st), angle, current, out, k_start, k_stop, stride)
-    _run(*args)
+    _run(*args)  # type: ignore[arg-type]  # the packed arrays in _run's order
 
 
 def core_arrays(cfg: Config, st: State) -> tuple[Any, ...]:

@@ -148,7 +148,7 @@ class OnlineEstimator:
         """
         self._sample[0, 0] = angle_rad
         self._sample[1, 0] = current_a
-        kernel._run(*self._run_args)  # the same compiled step as replay(), on one sample
+        kernel._run(*self._run_args)  # type: ignore[arg-type]  # replay()'s step, one sample
         row = self._out[0]
         return Estimate(
             J_kgm2=float(row[kernel.OUT_J]),

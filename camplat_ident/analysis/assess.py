@@ -595,7 +595,9 @@ class _Updates:
         self._last_p = np.full(n_params, np.nan)
         self.watch = np.zeros(0, dtype=np.int64) if watch is None else watch
         self.watched = np.full((self.watch.size, n_params), np.nan)
-        self.index = np.empty(n_samples, dtype=np.int64 if n_samples >= 2**31 else np.int32)
+        self.index: NDArray[np.signedinteger[Any]] = np.empty(
+            n_samples, dtype=np.int64 if n_samples >= 2**31 else np.int32
+        )
         # pages touched only when written
         self.p = np.empty((n_samples, n_params), dtype=np.float32)
         self.eps = np.empty(n_samples, dtype=np.float32)
@@ -653,7 +655,7 @@ def _replay_statistics(
     """The estimate, its spread and its drift over the replay's converged half."""
     n_p = updates.p.shape[1]
     n_upd = updates.count
-    upd_idx = updates.index[:n_upd]
+    upd_idx: NDArray[np.signedinteger[Any]] = updates.index[:n_upd]
     p_hat = result.final
     # resets in the last quarter of the updates: the estimate after them has not converged
     # again (the convergence check compares with the estimate at three quarters), so the
@@ -1051,7 +1053,9 @@ def _identify(
             warnings.append(
                 f"{name} is not identifiable from this segment (too little excitation: "
                 + ", ".join(why)
-                + "); no bounds recommended"
+                + "); it is confounded with "
+                + _partner(j, names, both_directions, batch, model)
+                + "; no bounds recommended"
             )
         else:
             bounds[name] = None
@@ -1064,6 +1068,36 @@ def _identify(
                 f"{b_p[j]:.4g} disagree beyond their uncertainty; the bounds cover both"
             )
     return _Verdict(estimate, stds, bounds, per_parameter, allowance, tuple(warnings))
+
+
+def _partner(
+    j: int,
+    names: tuple[str, ...],
+    both_directions: bool,
+    batch: BatchEstimate | None,
+    model: _ModelError | None,
+) -> str:
+    """What a parameter the data do not determine is confounded with, for its warning: on a
+    motion in one direction the Coulomb friction and an offset torque (sgn(v) is constant),
+    else the torque the model lacks that widens it most, else the parameter it is most
+    correlated with in the batch fit, else the noise."""
+    name = names[j]
+    if not both_directions and name in ("tau_c", "tau_u", "tau_v"):
+        other = "the offset torque" if name == "tau_c" else "the Coulomb friction"
+        return f"{other} (the motion goes one way: sgn(v) is constant)"
+    if model is not None and model.confounder[j] is not None:
+        return str(model.confounder[j])
+    if batch is None:
+        return "the noise (too few informative samples)"
+    cov = np.asarray(batch.cov, dtype=np.float64)
+    k = min(len(names), cov.shape[0])
+    std = np.sqrt(np.clip(np.diag(cov)[:k], 0.0, None))
+    if k > 1 and np.all(np.isfinite(cov[:k, :k])) and np.all(std > 0):
+        corr = np.abs(cov[j, :k] / (std[j] * std))
+        corr[j] = -1.0
+        i = int(np.argmax(corr))
+        return f"{names[i]} (correlation {corr[i]:.3f} in the fit)"
+    return "the noise (too few informative samples)"
 
 
 TIED_STD_RATIO = 10.0  # a parameter's std this many times its std with the others known ...
