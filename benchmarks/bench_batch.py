@@ -11,10 +11,10 @@ so that the memory is that call's: the peak resident memory of the process durin
 input columns and the compiled code), and the process's CPU time during the call besides the
 wall time (the machine may be shared). ``--save`` writes the estimate of the last run to a JSON
 file (every float exactly, as ``float.hex``) to compare two versions bit for bit; ``--module``
-times another copy of camplat_ident/estimation/batch.py (e.g. the one before a change) in its
-place. That the streamed passes equal their whole-signal formulations (bit for bit; the
-spectrum within 1e-11 of scipy's) is tests/test_batch.py's
-test_streamed_columns_equal_the_whole_signal_filtering.
+times another copy of the batch package (the ``__init__.py`` of a copy of
+camplat_ident/estimation/batch/, or the single batch.py it was before) in its place. That the
+streamed passes equal their whole-signal formulations (bit for bit; the spectrum within 1e-11
+of scipy's) is tests/test_batch.py's test_streamed_columns_equal_the_whole_signal_filtering.
 """
 
 from __future__ import annotations
@@ -89,14 +89,17 @@ def _hexed(x: Any) -> Any:
 
 
 def _use_module(path: str) -> None:
-    """Import ``path`` as camplat_ident.estimation.batch."""
+    """Import ``path`` as camplat_ident.estimation.batch (a package's ``__init__.py`` with its
+    own modules beside it)."""
     import importlib.util
     import sys
+    from pathlib import Path
 
     import camplat_ident.estimation
 
     name = "camplat_ident.estimation.batch"
-    spec = importlib.util.spec_from_file_location(name, path)
+    where = [str(Path(path).parent)] if Path(path).name == "__init__.py" else None
+    spec = importlib.util.spec_from_file_location(name, path, submodule_search_locations=where)
     if spec is None or spec.loader is None:
         raise ImportError(path)
     module = importlib.util.module_from_spec(spec)
@@ -155,7 +158,11 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=60.0)
     parser.add_argument("--repeats", type=int, default=3, help="runs (median)")
     parser.add_argument("--save", type=Path, default=None, help="write the estimate (JSON)")
-    parser.add_argument("--module", default="", help="another batch.py to time in its place")
+    parser.add_argument(
+        "--module",
+        default="",
+        help="another batch package's __init__.py (or batch.py) to time in its place",
+    )
     args = parser.parse_args()
     a_path, c_path, T, km, offset_cos, saturation = _columns(args.minutes)
     ctx = mp.get_context("spawn")

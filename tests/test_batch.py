@@ -14,6 +14,7 @@ from scipy.ndimage import maximum_filter1d
 
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
+from camplat_ident.estimation.batch import selection
 from camplat_ident.simulation.experiment import (
     ExperimentOptions,
     SegmentConfig,
@@ -617,7 +618,7 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     case, angle, current = _logged(240)
     n = angle.size
     period = 1.0 / case.rate_hz
-    monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
+    monkeypatch.setattr(selection, "SELECTION_SAMPLES", 6000)  # where it is read
     heads = []
     of = bt._SimulationCheck.of
 
@@ -649,7 +650,7 @@ def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
 
     case, angle, current = _logged(240)
     period = 1.0 / case.rate_hz
-    monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
+    monkeypatch.setattr(selection, "SELECTION_SAMPLES", 6000)  # where it is read
     here = os.getpid()
     made_here = []
     real = bt._SelectionPlan.trials
