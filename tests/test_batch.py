@@ -13,6 +13,7 @@ from scipy import signal
 
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
+from camplat_ident.estimation.batch import selection
 from camplat_ident.simulation.experiment import (
     ExperimentOptions,
     SegmentConfig,
@@ -657,7 +658,7 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     case, angle, current = _logged(240)
     n = angle.size
     period = 1.0 / case.rate_hz
-    monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
+    monkeypatch.setattr(selection, "SELECTION_SAMPLES", 6000)  # where it is read
     heads = []
     of = bt._SimulationCheck.of
 
@@ -689,7 +690,7 @@ def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
 
     case, angle, current = _logged(240)
     period = 1.0 / case.rate_hz
-    monkeypatch.setattr(bt, "SELECTION_SAMPLES", 6000)
+    monkeypatch.setattr(selection, "SELECTION_SAMPLES", 6000)  # where it is read
     here = os.getpid()
     made_here = []
     real = bt._SelectionPlan.trials
