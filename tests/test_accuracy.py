@@ -1,19 +1,19 @@
 """A subset of the held-out sweep (benchmarks/bench_accuracy.py) in the test suite.
 
 Logs of axes made by the independent generator ``benchmarks/axis_sweep.py`` (not by the
-package's simulator), analysed with only km given, as a user would: the batch estimate within
-J 5 % and the others 10 %, every recommended bound present and containing the truth, the
-replay finite and without a divergence restart. Seeds 3 and 17 are tuning cases, 38 and 53
-held out; 54 is a harmonic axis (an unbalance at a phase: ``--offset-model harmonic``, tau_v
-scored too). Seeds 5 and 27 are two the batch fit missed: 5 (harmonic, steps with stiction
-and a current limit; the IV estimate along a nearly collinear sgn(v), cos, v was noise, J
-+140 %: least squares is kept when an IV std is above 5 times the LS one) and 27 (the
-paper's profile, 14-bit: the Butterworth velocity's wrong signs near reversals and the
-sampled timing they made the residual prefer gave J -10 %, d -10 %). Seed 77 (a chirp driven
-into its current limit thousands of times, 12-bit) had no batch fit (the saturated samples'
-margins left too few) and, with the replay's gate taking none of its samples, no bounds for
-tau_c and tau_u (the direction test read the replay's updates only).
-The replay itself is checked on eleven axes it used to miss (one harmonic, one with ripple).
+package's simulator), analysed with only km given, as a user would: the batch estimate within J
+5 % and the others 10 %, every recommended bound containing the truth (or withheld with what it
+is confounded with named), the replay finite and without a divergence restart. Seeds 3 and 17
+are tuning cases, 38 and 53 held out; 54 is a harmonic axis (an unbalance at a phase:
+``--offset-model harmonic``, tau_v scored too). Seeds 5 and 27 are two the batch fit missed: 5
+(harmonic, steps with stiction and a current limit; the IV estimate along a nearly collinear
+sgn(v), cos, v was noise, J +140 %: least squares is kept when an IV std is above 5 times the
+LS one) and 27 (the paper's profile, 14-bit: the Butterworth velocity's wrong signs near
+reversals and the sampled timing they made the residual prefer gave J -10 %, d -10 %). Seed 77
+(a chirp driven into its current limit thousands of times, 12-bit) had no batch fit (the
+saturated samples' margins left too few) and, with the replay's gate taking none of its
+samples, no bounds for tau_c and tau_u (the direction test read the replay's updates only). The
+replay itself is checked on eleven axes it used to miss (one harmonic, one with ripple).
 """
 
 from __future__ import annotations
@@ -26,6 +26,19 @@ from benchmarks import axis_sweep
 from benchmarks.bench_accuracy import LIMITS, relative_errors
 from camplat_ident.model import OffsetModel
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
+from camplat_ident.results import SegmentAnalysis
+
+
+def _bounded_or_withheld_with_its_confounder(
+    seg: SegmentAnalysis, name: str, truth: dict[str, float]
+) -> None:
+    """The parameter's bounds contain the truth, or it is withheld with a warning that names
+    what the motion cannot tell it from."""
+    bounds = seg.bounds[name]
+    if bounds is None:
+        assert any(w.startswith(name) and "confounded with" in w for w in seg.warnings), name
+    else:
+        assert bounds[0] <= truth[name] <= bounds[1], (name, bounds, truth[name])
 
 
 @pytest.mark.parametrize("seed", [3, 17, 38, 53, 54, 5, 27, 77])
@@ -44,9 +57,8 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     assert set(errors) == set(offset.names)
     for name in offset.names:
         assert abs(errors[name]) <= LIMITS[name], (name, errors)
-        bounds = seg.bounds[name]
-        assert bounds is not None, name
-        assert bounds[0] <= truth[name] <= bounds[1], (name, bounds, truth[name])
+        _bounded_or_withheld_with_its_confounder(seg, name, truth)
+    assert seg.bounds["J"] is not None
     assert seg.replay.counters.n_divergences == 0
     assert result.sample_time_s == pytest.approx(1.0 / case.rate_hz, rel=1e-4)
 
@@ -113,5 +125,4 @@ def test_an_axis_whose_log_ties_its_parameters_is_warned_and_bounded_honestly(
     assert len(tied) == 1 and "J +-" in tied[0], seg.warnings
     truth = case.truth()
     for name in OffsetModel.HARMONIC.names:
-        bounds = seg.bounds[name]
-        assert bounds is not None and bounds[0] <= truth[name] <= bounds[1], (name, bounds)
+        _bounded_or_withheld_with_its_confounder(seg, name, truth)
