@@ -55,7 +55,8 @@ def test_replayed_estimate_matches_the_published_values(emps_report: Path) -> No
     for name, value in REFERENCE.items():
         lo, hi = seg["bounds"][name]
         assert lo <= value <= hi, name
-    assert seg["warnings"] == []
+    # only the torques the model lacks that this motion cannot tell from it, named
+    assert all(" is confounded with " in w for w in seg["warnings"]), seg["warnings"]
 
 
 def test_batch_reference_is_within_the_published_two_sigma(emps_report: Path) -> None:

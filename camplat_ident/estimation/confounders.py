@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 HARMONICS = tuple(range(1, 13))  # cycles per turn of the position-dependent candidates
-STRIBECK_SPEEDS = (0.1, 0.3, 1.0)  # Stribeck speeds, shares of the fitted samples' RMS speed
+STRIBECK_SPEEDS = (0.03, 0.1, 0.3)  # Stribeck speeds, shares of the fitted samples' RMS speed
 LEGENDRE_ORDERS = (0, 1, 2, 3)  # a linear axis's position torques: over the stroke's span
 # families: what the candidate is, and the experiment that separates it from the model
 FAMILIES: dict[str, tuple[str, str]] = {
