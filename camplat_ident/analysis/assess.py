@@ -67,7 +67,7 @@ from camplat_ident.estimation.batch import (
     encoder_quantum,
     is_physical,
 )
-from camplat_ident.estimation.confounders import FAMILIES, family_prior, posterior
+from camplat_ident.estimation.confounders import FAMILIES, Confounders, family_prior, posterior
 from camplat_ident.estimation.prefilter import settling_time_s
 from camplat_ident.estimation.ripple import Ripple, compensated_current
 from camplat_ident.model import (
@@ -859,7 +859,7 @@ def model_error(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) 
     (:func:`camplat_ident.estimation.confounders.posterior`, each family's amplitudes with a
     prior of its std): K std of all families at once about the model's estimate and about
     each family's posterior mean, beyond K std of the batch fit."""
-    p, std, k = batch.p, batch.std, a.bounds_k
+    p = batch.p
     rel = batch.relative_torque_error
     r = max(a.model_allowance, a.model_factor * rel if math.isfinite(rel) else 0.0)
     base = r * np.abs(p)
@@ -867,6 +867,21 @@ def model_error(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) 
     none: tuple[str | None, ...] = (None,) * p.size
     if conf is None or conf.n_p != p.size:
         return _ModelError(base, base, base, np.zeros(p.size), none, none)
+    try:
+        return _inferred_model_error(conf, batch, a, peak_torque, base)
+    except np.linalg.LinAlgError:  # singular on the sampled rows: the noise and r |p| only
+        return _ModelError(base, base, base, np.zeros(p.size), none, none)
+
+
+def _inferred_model_error(
+    conf: Confounders,
+    batch: BatchEstimate,
+    a: AssessmentOptions,
+    peak_torque: float,
+    base: FloatArray,
+) -> _ModelError:
+    """:func:`model_error`'s part from the torques the model lacks."""
+    p, std, k = batch.p, batch.std, a.bounds_k
     prior = family_prior(conf, prior_stds(batch, a, peak_torque))
     post = posterior(conf, prior)
     families = sorted({f for f, _ in conf.shapes})

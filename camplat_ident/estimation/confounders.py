@@ -174,6 +174,8 @@ def confounders(
     A = Xs.T @ Xs
     b = Xs.T @ y
     k = W.shape[1]
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+        return None
     try:
         inv_w = np.linalg.inv(A[:k, :k])
     except np.linalg.LinAlgError:
