@@ -583,7 +583,7 @@ _S3, _S5 = -1.0 / 6.0, 1.0 / 120.0
 _SIXTH = 1.0 / 6.0
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _cos_sin(x: float) -> tuple[float, float]:
     """(cos x, sin x); a Taylor polynomial for |x| <= 0.01 (error < 2e-15), else libm."""
     if abs(x) > _SERIES_MAX:
@@ -592,14 +592,14 @@ def _cos_sin(x: float) -> tuple[float, float]:
     return 1.0 + x2 * (_C2 + x2 * _C4), x * (1.0 + x2 * (_S3 + x2 * _S5))
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _rotate(c: float, s: float, delta: float) -> tuple[float, float]:
     """(cos(a + delta), sin(a + delta)) from (cos a, sin a) by the angle-addition formulas."""
     cd, sd = _cos_sin(delta)
     return c * cd - s * sd, s * cd + c * sd
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _drive(delta: float, trig: Trig, cur: float, pp: FloatArray) -> float:
     """km*i - offset(phi + delta) - ripple*sin(ripple_per_rad*(phi + delta)) (N m or N).
 
@@ -618,7 +618,7 @@ def _drive(delta: float, trig: Trig, cur: float, pp: FloatArray) -> float:
     )
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _acc(delta: float, v: float, trig: Trig, cur: float, s: float, pp: FloatArray) -> float:
     """phi_dd (rad/s^2 or m/s^2) at phi + delta, speed v; Coulomb sign s, or sgn(v) if s == 2."""
     sv = s
@@ -627,7 +627,7 @@ def _acc(delta: float, v: float, trig: Trig, cur: float, s: float, pp: FloatArra
     return float((_drive(delta, trig, cur, pp) - pp[_PD] * v - pp[_PTC] * sv) * pp[_PJ])
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _rk4(
     v: float, trig: Trig, cur: float, h: float, s: float, pp: FloatArray
 ) -> tuple[float, float]:
@@ -646,7 +646,7 @@ def _rk4(
     return h6 * (v + 2.0 * v2 + 2.0 * v3 + v4), v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _substep(
     v: float,
     stuck: bool,
@@ -704,7 +704,7 @@ def _substep(
     return dt + d2, v2, False
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _closed_loop(
     pp: FloatArray,
     cp: FloatArray,
@@ -1001,7 +1001,7 @@ def case_stats(case: AxisCase, sim: dict[str, NDArray[Any]]) -> dict[str, float]
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _ar1(white: FloatArray, a: float) -> FloatArray:
     """Unit-variance AR(1) process x_k = a x_(k-1) + sqrt(1 - a^2) w_k, x_0 = w_0."""
     out = np.empty_like(white)

@@ -471,7 +471,7 @@ def reference(case: ContinuousCase) -> FloatArray:
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=False, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _phased_loop(
     pp_rows: FloatArray,
     starts: NDArray[np.int64],
