@@ -1,10 +1,15 @@
-"""Shared fixtures: one simulated closed-loop log of the paper's 2c experiment per session."""
+"""Shared fixtures, once per session (per xdist worker): a simulated closed-loop log of the
+paper's 2c experiment, and the analysis of the sample log that several test files read."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
 from camplat_ident import AxisConstants, PlantParams
+from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
+from camplat_ident.results import AnalysisResult
 from camplat_ident.simulation.closed_loop import (
     BUILTIN_KM_NM_PER_A,
     SimulationResult,
@@ -23,3 +28,40 @@ def sim_2c() -> SimulationResult:
     return simulate_closed_loop(
         TruePlant(TRUTH_2C), AXIS, paper_reference(60.0, AXIS.sample_time_s), seed=3
     )
+
+
+SAMPLE = Path(__file__).resolve().parent.parent / "sample_logs" / "paper_2c_4c.mcap"
+
+
+@pytest.fixture(scope="session")
+def sample_analysis() -> AnalysisResult:
+    """analyze_logs of the sample log with the default options, once per session (per xdist
+    worker): the tests that only read it share it. Do not mutate it."""
+    return analyze_logs([SAMPLE])
+
+
+@pytest.fixture(scope="session")
+def sample_analysis_every_row() -> AnalysisResult:
+    """The same with every row of the trajectories kept (max_rows=None), once per session."""
+    return analyze_logs([SAMPLE], AnalyzeOptions(max_rows=None))
+
+
+# The expensive module- and session-scoped fixtures: with pytest-xdist (--dist loadgroup) the
+# tests that use one run on one worker, so it is computed once, not once per worker.
+_GROUPS = {
+    "sample_analysis": "sample_analysis",
+    "sample_analysis_every_row": "sample_analysis",
+    "sample_report": "sample_report",  # test_analyze
+    "emps_report": "emps_report",  # test_emps
+    "harmonic_log": "harmonic",  # test_harmonic
+    "harmonic_report": "harmonic",
+}
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist reads the groups
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        names = getattr(item, "fixturenames", ())
+        group = next((_GROUPS[n] for n in names if n in _GROUPS), None)
+        if group is not None and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(group))

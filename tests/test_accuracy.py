@@ -28,6 +28,7 @@ from camplat_ident.model import OffsetModel
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [3, 17, 38, 53, 54, 5, 27, 77])
 def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     case = axis_sweep.draw_case(seed)
@@ -51,6 +52,7 @@ def test_an_axis_we_did_not_simulate(seed: int, tmp_path: Path) -> None:
     assert result.sample_time_s == pytest.approx(1.0 / case.rate_hz, rel=1e-4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [9, 31, 7, 10, 0, 35, 52, 106, 133, 146, 240])
 def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
     """The replayed pipeline itself within the targets on eleven axes it missed.
@@ -97,6 +99,7 @@ def test_the_replay_on_axes_it_missed(seed: int, tmp_path: Path) -> None:
     assert seg.replay.counters.n_divergences == 0
 
 
+@pytest.mark.slow
 def test_an_axis_whose_log_ties_its_parameters_is_warned_and_bounded_honestly(
     tmp_path: Path,
 ) -> None:

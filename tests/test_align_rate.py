@@ -199,6 +199,7 @@ def test_robot_joint_logs_of_the_independent_generator_read_10_ms(seed: int) -> 
     np.testing.assert_array_equal(g.angle[finite], idx[0] + np.flatnonzero(finite))
 
 
+@pytest.mark.slow
 def test_the_independent_generators_mixed_stamps_read_their_rate() -> None:
     """benchmarks/axis_sweep.draw_case 0..59: 100-2000 Hz, a tight core of jitter with up to
     15 % of the messages uniform within up to +-0.8 sample, up to 2 % lost in runs of 1-3,

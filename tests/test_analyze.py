@@ -39,6 +39,7 @@ def sample_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_summary_json_contract(sample_report: Path) -> None:
     text = (sample_report / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
@@ -77,6 +78,7 @@ def test_summary_json_contract(sample_report: Path) -> None:
     assert summary["segments"][1]["t_start_s"] == pytest.approx(20.0)
 
 
+@pytest.mark.slow
 def test_example_report_is_reproduced(sample_report: Path) -> None:
     """reports/paper_2c_4c/summary.json is what analyze makes from the sample log."""
     committed = json.loads(
@@ -91,6 +93,7 @@ def test_example_report_is_reproduced(sample_report: Path) -> None:
             assert new["bounds"][name] == pytest.approx(old["bounds"][name], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_bounds_toml_feeds_simulate(sample_report: Path) -> None:
     text = (sample_report / "bounds.toml").read_text()
     assert text.startswith("# Recommended plant-parameter bounds")
@@ -102,6 +105,7 @@ def test_bounds_toml_feeds_simulate(sample_report: Path) -> None:
     assert list(bounds["2c"].tau_u_nm) == summary["segments"][0]["bounds"]["tau_u"]
 
 
+@pytest.mark.slow
 def test_trajectories_and_results_mcap(sample_report: Path) -> None:
     import pandas as pd
 
@@ -128,6 +132,7 @@ def test_trajectories_and_results_mcap(sample_report: Path) -> None:
     np.testing.assert_allclose(est["j_hat"], df["J_hat"].to_numpy(), rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_results_mcap_keeps_source_log_times_and_exact_epoch_stamps(tmp_path: Path) -> None:
     """An epoch-stamped log with a varying recorder latency: every estimate's header.stamp is
     its sample's stamp to the nanosecond and its log_time its source message's log_time;
@@ -165,6 +170,7 @@ def test_results_mcap_keeps_source_log_times_and_exact_epoch_stamps(tmp_path: Pa
     assert meta["camplat_ident.bounds"]["bounds.toml"] == (out / "bounds.toml").read_text()
 
 
+@pytest.mark.slow
 def test_figures_and_report(sample_report: Path) -> None:
     for name in ("parameters.png", "friction_offset.png", "tracking.png", "validation.png"):
         data = (sample_report / name).read_bytes()
@@ -181,6 +187,7 @@ def test_figures_and_report(sample_report: Path) -> None:
     assert "/camplat/joint_states" in html and "2c" in html
 
 
+@pytest.mark.slow
 def test_report_lists_each_warning_once_and_says_what_to_do(tmp_path: Path) -> None:
     """A segment that only ramps upwards for 4 s: the verdict withholds its bounds and names
     the experiment that would identify each parameter; every warning appears once."""
@@ -209,6 +216,7 @@ def test_report_lists_each_warning_once_and_says_what_to_do(tmp_path: Path) -> N
                 assert _NEXT_EXPERIMENT[name] in text
 
 
+@pytest.mark.slow
 def test_fig3c_shows_both_directions_when_the_log_has_them(tmp_path: Path) -> None:
     from camplat_ident.report import figures
 
@@ -229,6 +237,7 @@ def test_fig3c_shows_both_directions_when_the_log_has_them(tmp_path: Path) -> No
     figures.close(fig)
 
 
+@pytest.mark.slow
 def test_svg_and_dpi(tmp_path: Path) -> None:
     log = tmp_path / "short.mcap"
     write_experiment(log, lf.experiment(6.0))
@@ -253,7 +262,10 @@ def test_svg_and_dpi(tmp_path: Path) -> None:
     assert bad.exit_code == 2
 
 
-def test_cold_start_and_compare_windows() -> None:
+@pytest.mark.slow
+def test_cold_start_and_compare_windows(
+    sample_analysis: AnalysisResult, sample_analysis_every_row: AnalysisResult
+) -> None:
     """Fig. 2's cold start begins at the default initial guess, as the online object does;
     the compare windows are simulated with the online estimate at their first sample (and
     the current the replay saw: the sample log's ripple taken off)."""
@@ -262,8 +274,7 @@ def test_cold_start_and_compare_windows() -> None:
     from camplat_ident.estimation.ripple import compensated_current
     from camplat_ident.options import EstimatorOptions
 
-    result = analyze_logs([SAMPLE])
-    every_row = analyze_logs([SAMPLE], AnalyzeOptions(max_rows=None))
+    result, every_row = sample_analysis, sample_analysis_every_row
     guess = EstimatorOptions().rls.initial
     for seg, whole in zip(result.segments, every_row.segments, strict=True):
         assert seg.cold_start is not None
@@ -296,8 +307,8 @@ def test_cold_start_and_compare_windows() -> None:
         assert resid.band == pytest.approx(2.576 / math.sqrt(resid.n_samples))
 
 
-def test_python_api_dataframes() -> None:
-    result = analyze_logs([SAMPLE])
+def test_python_api_dataframes(sample_analysis: AnalysisResult) -> None:
+    result = sample_analysis
     table = result.to_dataframe()
     assert list(table.index) == ["2c", "4c"]
     assert table.loc["4c", "J"] == pytest.approx(0.006, rel=0.1)
@@ -306,6 +317,7 @@ def test_python_api_dataframes() -> None:
     assert set(traj["segment"]) == {"2c", "4c"}
 
 
+@pytest.mark.slow
 def test_bounds_contain_the_truth_over_seeds(tmp_path: Path) -> None:
     """The recommended-bounds rule (docs/estimators.md) on simulated logs of several seeds."""
     widths = []
@@ -326,6 +338,7 @@ def test_bounds_contain_the_truth_over_seeds(tmp_path: Path) -> None:
     assert np.median(widths) < 0.3
 
 
+@pytest.mark.slow
 def test_float64_topics_with_alignment_units_and_km(tmp_path: Path) -> None:
     exp = lf.experiment(8.0, seed=4)
     path = tmp_path / "f64.mcap"
@@ -363,6 +376,7 @@ def test_float64_topics_with_alignment_units_and_km(tmp_path: Path) -> None:
     assert not (tmp_path / "out" / "tracking.png").exists()  # no reference given
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("writer", "angle", "current"),
     [
@@ -453,6 +467,7 @@ def test_suspicious_units_warn(tmp_path: Path) -> None:
     assert "--angle-unit deg" in text and "--current-unit mA" in text
 
 
+@pytest.mark.slow
 def test_report_escapes_text_from_the_log(tmp_path: Path) -> None:
     exp = lf.experiment(4.0)
     sim = exp.segments[0].sim
@@ -477,6 +492,7 @@ def test_report_escapes_text_from_the_log(tmp_path: Path) -> None:
     assert "<img src=x" not in html and "<b>x</b>" not in html
 
 
+@pytest.mark.slow
 def test_failed_run_keeps_previous_outputs(sample_report: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
@@ -500,6 +516,7 @@ def test_failed_run_keeps_previous_outputs(sample_report: Path, tmp_path: Path) 
     assert {f.name: f.read_bytes() for f in out.iterdir()} == before
 
 
+@pytest.mark.slow
 def test_progress_and_quiet(tmp_path: Path) -> None:
     loud = runner.invoke(app, ["analyze", str(SAMPLE), "--out", str(tmp_path / "a")])
     assert "replaying 2c" in loud.stderr
@@ -517,6 +534,7 @@ def test_info_shows_topics_and_selectors() -> None:
     assert "metadata camplat_ident.truth" in out
 
 
+@pytest.mark.slow
 def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
     exp = lf.experiment(3.0)
     sim = exp.segments[0].sim
@@ -536,6 +554,7 @@ def test_not_identifiable_when_at_rest(tmp_path: Path) -> None:
     assert tomllib.loads((out / "bounds.toml").read_text()) == {"config-1": {"sample_time_s": 1e-3}}
 
 
+@pytest.mark.slow
 def test_several_logs_jitter_and_dropped_samples(tmp_path: Path) -> None:
     exp_a = run_experiment([load_config("2c")], ExperimentOptions(duration_s=8.0, seed=21))
     exp_b = run_experiment(
@@ -565,6 +584,7 @@ def test_several_logs_jitter_and_dropped_samples(tmp_path: Path) -> None:
     assert lf.truth_errors(seg.estimate, exp_a)[0] < 0.1
 
 
+@pytest.mark.slow
 def test_parallel_run_equals_serial_and_folders_expand(tmp_path: Path) -> None:
     folder = tmp_path / "logs"
     folder.mkdir()
@@ -579,10 +599,11 @@ def test_parallel_run_equals_serial_and_folders_expand(tmp_path: Path) -> None:
         np.testing.assert_array_equal(a.replay.outputs, b.replay.outputs)
 
 
-def test_kept_rows_do_not_change_the_statistics() -> None:
+@pytest.mark.slow
+def test_kept_rows_do_not_change_the_statistics(sample_analysis_every_row: AnalysisResult) -> None:
     """Decimating the kept trajectories (long logs) leaves every number of the summary as it
     is: the statistics see every sample, block by block."""
-    full = analyze_logs([SAMPLE], AnalyzeOptions(max_rows=None))
+    full = sample_analysis_every_row
     few = analyze_logs([SAMPLE], AnalyzeOptions(max_rows=1000))
     for a, b in zip(full.segments, few.segments, strict=True):
         assert a.replay.outputs.shape[0] == a.time_s.size
@@ -591,6 +612,7 @@ def test_kept_rows_do_not_change_the_statistics() -> None:
         assert a.summary_entry() == b.summary_entry()
 
 
+@pytest.mark.slow
 @settings(max_examples=5, deadline=None)
 @given(log10_factor=st.floats(min_value=-4.0, max_value=4.0))
 def test_km_multiplies_every_estimate_and_bound(log10_factor: float) -> None:
@@ -617,6 +639,7 @@ def _km_result(km: float) -> AnalysisResult:
     return analyze_logs([SAMPLE], AnalyzeOptions(km=km))
 
 
+@pytest.mark.slow
 def test_model_export_and_the_python_control_conversion(tmp_path: Path) -> None:
     """analyze --export writes the documented layout; the linear part is km/(J s^2 + d s),
     checked against python-control's own conversion of the StateSpace."""
@@ -690,6 +713,7 @@ def test_batch_start_takes_the_unit_information_prior() -> None:
     assert EstimatorOptions().reset.enabled  # the online object keeps it
 
 
+@pytest.mark.slow
 def test_an_unphysical_batch_fit_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
     """A batch fit with J <= 0 (sweep seed 146: J -182 % at a 7.9 Hz cut-off) is no reference:
     it is reported in a warning, the segment has no batch entry, and neither the replay's start
@@ -744,6 +768,7 @@ def test_a_repeated_label_is_a_usage_error(
         AnalyzeOptions(labels=("a", "b", "a"))
 
 
+@pytest.mark.slow
 def test_a_label_that_is_another_configurations_metadata_label_is_reported(
     two_labelled_configs: Path, tmp_path: Path
 ) -> None:
@@ -759,6 +784,7 @@ def test_a_label_that_is_another_configurations_metadata_label_is_reported(
     assert not (out / "bounds.toml").exists()
 
 
+@pytest.mark.slow
 def test_labels_that_swap_the_metadata_labels_give_valid_toml(
     two_labelled_configs: Path, tmp_path: Path
 ) -> None:

@@ -82,6 +82,7 @@ def test_unusable_files(tmp_path: Path, kind: str, command: str) -> None:
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 
+@pytest.mark.slow
 def test_truncated_log_is_analysed_up_to_the_cut(tmp_path: Path) -> None:
     data = SAMPLE.read_bytes()
     cut = tmp_path / "cut.mcap"
@@ -161,6 +162,7 @@ def test_malformed_or_missing_selectors(
     assert "/js" in line or "TOPIC.FIELD" in line
 
 
+@pytest.mark.slow
 def test_bad_samples_are_counted_and_never_reach_the_summary(tmp_path: Path) -> None:
     exp = lf.experiment(8.0, seed=3)
     sim = exp.segments[0].sim
@@ -188,6 +190,7 @@ def test_bad_samples_are_counted_and_never_reach_the_summary(tmp_path: Path) -> 
     assert seg["estimate"]["J"] == pytest.approx(0.002, rel=0.1)
 
 
+@pytest.mark.slow
 def test_wraparound_stuck_encoder_and_saturation_are_reported(tmp_path: Path) -> None:
     exp = lf.experiment(8.0, seed=4)
     sim = exp.segments[0].sim
@@ -230,6 +233,7 @@ def test_wraparound_stuck_encoder_and_saturation_are_reported(tmp_path: Path) ->
     assert gated - ungated >= 0.5 * at_limit
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not CONFORMANCE.is_dir(), reason="../shared/datasets/mcap-conformance absent")
 def test_conformance_files_work_or_fail_in_one_line(tmp_path: Path) -> None:
     files = sorted(CONFORMANCE.rglob("*.mcap"))
@@ -256,6 +260,7 @@ def test_conformance_files_work_or_fail_in_one_line(tmp_path: Path) -> None:
     assert outcomes["ok"] >= 416  # info reads every conformance file
 
 
+@pytest.mark.slow
 def test_fuzzed_logs_raise_only_the_projects_errors(tmp_path: Path) -> None:
     exp = lf.experiment(1.5, seed=5)
     sim = exp.segments[0].sim
@@ -317,6 +322,7 @@ def test_a_stuck_stretch_with_a_dither_and_a_dropout_is_one_stretch() -> None:
     assert [(int(a), int(b)) for a, b in stuck_stretches(crawl_t, crawl)] == [(390, 460)]
 
 
+@pytest.mark.slow
 def test_the_report_lists_a_stuck_encoder_once(tmp_path: Path) -> None:
     """The stuck-encoder warning of a log appears once in report.html, with the log's path
     (the run's copy of the log's warnings is not listed again without it)."""

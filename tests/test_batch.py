@@ -84,6 +84,7 @@ def test_thinning_keeps_one_block_in_each_k_the_least_k_that_leaves_at_most_so_m
     assert 10 <= min(places.count(i) for i in range(7)) <= max(map(places.count, range(7))) <= 18
 
 
+@pytest.mark.slow
 def test_a_long_fit_on_every_kth_block_recovers_the_truth_and_says_so() -> None:
     """More samples than ``fit_samples``: those of one block in k enter the fit (a note, the
     count fitted at most fit_samples) and the noise-free simulation's truth is recovered as
@@ -105,6 +106,7 @@ def test_a_long_fit_on_every_kth_block_recovers_the_truth_and_says_so() -> None:
             bt.BatchOptions(fit_samples=wrong)  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["paper", "chirp", "square"])
 @pytest.mark.parametrize("config", ["2c", "4c"])
 def test_recovers_the_truth_of_a_noise_free_simulation(config: str, profile: str) -> None:
@@ -115,6 +117,7 @@ def test_recovers_the_truth_of_a_noise_free_simulation(config: str, profile: str
     assert est.relative_torque_error < 0.03
 
 
+@pytest.mark.slow
 def test_noisy_estimate_lies_within_its_uncertainty() -> None:
     angle, current, truth = _run("2c", 3, 30.0, noise=True)
     est = bt.batch_estimate(angle, current, T, KM)
@@ -211,6 +214,7 @@ def test_least_squares_equals_numpy_on_the_same_matrix() -> None:
     np.testing.assert_allclose(expected, truth, rtol=5e-3)
 
 
+@pytest.mark.slow
 def test_covariance_matches_the_spread_over_seeds() -> None:
     """Monte Carlo: the predicted std is the spread of the estimates within a factor 2."""
     estimates, stds = [], []
@@ -226,6 +230,7 @@ def test_covariance_matches_the_spread_over_seeds() -> None:
     assert np.all((ratio > 0.5) & (ratio < 2.5)), ratio
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("factor", [1e-3, 0.37, 10.0, 2.5e4])
 def test_km_scales_every_parameter_exactly(factor: float) -> None:
     angle, current, _ = _run("2c", 4, 8.0, noise=True)
@@ -314,6 +319,7 @@ def test_the_spectrum_of_a_long_log_is_that_of_its_pieces() -> None:
     assert np.median(pxx[f > 0.8 * f[-1]]) == pytest.approx(white, rel=0.1)
 
 
+@pytest.mark.slow
 def test_weak_instruments_keep_least_squares() -> None:
     """An IV std above iv_max_std_ratio times the LS one keeps the LS estimate, with a note;
     the guard at its loosest (inf) keeps the IV."""
@@ -355,6 +361,7 @@ def test_simulation_error_is_the_rms_over_the_windows_against_the_change() -> No
     assert bt._simulation_error(phi, inst, 1) == 0.0
 
 
+@pytest.mark.slow
 def test_an_iv_model_that_simulates_worse_keeps_least_squares() -> None:
     """The IV estimate is kept only while its model simulates the instruments' windows at most
     iv_max_simulation_ratio times worse than the LS estimate's: the ratio reported, a guard
@@ -384,6 +391,7 @@ def test_an_iv_model_that_simulates_worse_keeps_least_squares() -> None:
         bt.BatchOptions(iv_max_simulation_ratio=0.9)
 
 
+@pytest.mark.slow
 def test_saturated_samples_are_fitted_when_too_few_are_left_without_them() -> None:
     """A saturation level the current crosses all the time leaves too few samples beyond the
     margins: the fit is then the one with every sample (the same numbers), with a note; a level
@@ -438,6 +446,7 @@ def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.nd
     return out[0], f(t + (delay - 0.5) * T), p
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay", [0.0, 0.3, 0.5, 0.8])
 def test_fitted_delay_recovers_a_known_fractional_delay(delay: float) -> None:
     """Noise-free oracle: the fitted delay within 0.005 samples, and with timing "fitted" the
@@ -458,6 +467,7 @@ def test_fitted_delay_recovers_a_known_fractional_delay(delay: float) -> None:
     assert summary["current_delay_fitted_samples"] == nearest.current_delay_fitted
 
 
+@pytest.mark.slow
 def test_fitted_delay_is_the_same_to_the_bit_whatever_km_and_the_angle_unit() -> None:
     """The delay is fitted on the current in amperes: km does not change it by a bit, and the
     parameters scale by km exactly as before; the unit of a linear axis's position (m, mm)
@@ -546,6 +556,7 @@ def test_unseen_reversals_of_a_chattering_axis_are_left_out() -> None:
     assert errors[False]["J"] < -0.3 and errors[False]["tau_c"] < -0.3, errors[False]
 
 
+@pytest.mark.slow
 def test_lost_messages_one_at_a_time_are_interpolated_where_their_margins_leave_too_few() -> None:
     """Sweep seed 204 (the independent generator): 2 % of the messages of a 2 kHz chirp are
     lost one at a time; at its 7.8 Hz cut-off the margin around each is 256 samples and

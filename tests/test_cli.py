@@ -70,6 +70,7 @@ def test_every_command_lists_click_style_metavars() -> None:
     assert "[OPTIONS] COMMAND [ARGS]..." in top and not python_names.search(top)
 
 
+@pytest.mark.slow
 def test_demo_identifies_the_2c_configuration() -> None:
     result = runner.invoke(app, ["demo", "--duration", "30"])
     assert result.exit_code == 0, result.output
@@ -115,6 +116,7 @@ def test_every_usage_error_is_one_line_with_exit_2(
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_analyze_prints_the_estimates_with_units_and_the_warnings(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -152,6 +154,7 @@ def test_info_on_a_folder_as_json_and_a_suggestion_that_pastes(tmp_path: Path) -
     assert "km: 0.1 N m/A (metadata)" in text
 
 
+@pytest.mark.slow
 def test_history_round_trip_through_the_commands(tmp_path: Path) -> None:
     """analyze --history appends one row per segment; history lists them (JSON), draws the
     trend and exports Parquet; a second run of the same log adds its rows after the first."""

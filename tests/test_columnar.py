@@ -54,6 +54,7 @@ def test_epoch_stamps_to_the_nanosecond(tmp_path: Path) -> None:
     np.testing.assert_array_equal(got_log[order], log_time)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_2c_4c.mcap", "emps_estimation.mcap"])
 @pytest.mark.parametrize("time_source", ["auto", "log", "publish"])
 def test_sample_logs(name: str, time_source: str) -> None:
@@ -246,6 +247,7 @@ def test_seconds_since_is_the_numpy_expression() -> None:
     np.testing.assert_array_equal(columnar.seconds_since(t, origin), expected)
 
 
+@pytest.mark.slow
 def test_a_selector_given_twice_is_read_once(tmp_path: Path) -> None:
     """The same field as angle and reference (or a repeated selector) reads as the stock
     decoders read it, and analyze runs (it recursed on its own shared times)."""
@@ -306,6 +308,7 @@ def test_writer_takes_read_only_and_writable_payloads(tmp_path: Path) -> None:
     assert [c.count for c in info.channels] == [10, 10]
 
 
+@pytest.mark.slow
 def test_python_index_gives_the_compiled_facts(tmp_path: Path) -> None:
     """read_info indexes small logs in Python (no numba): the same channels, counts, times,
     median intervals, metadata and damage report as the compiled pass, on whole, cut,

@@ -16,6 +16,8 @@ from camplat_ident.errors import OptionError
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 from cli.main import app
 
+pytestmark = pytest.mark.slow  # every test here takes > 3 s (docs/testing.md)
+
 PARAMS = ("J", "d", "tau_c", "tau_u")
 Logs = tuple[list[Path], list[dict[str, float]]]
 

@@ -45,6 +45,7 @@ def emps_report(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_replayed_estimate_matches_the_published_values(emps_report: Path) -> None:
     seg = json.loads((emps_report / "summary.json").read_text())["segments"][0]
     assert seg["label"] == "estimation"
@@ -58,6 +59,7 @@ def test_replayed_estimate_matches_the_published_values(emps_report: Path) -> No
     assert seg["warnings"] == []
 
 
+@pytest.mark.slow
 def test_batch_reference_is_within_the_published_two_sigma(emps_report: Path) -> None:
     """The batch fit (IDIM-IV, cut-off from the data) against the published IDIM-LS values
     and their 2-sigma (M 0.23 %, Fv 1.1 %, Fc 1.0 %, offset 2.8 %)."""
@@ -67,6 +69,7 @@ def test_batch_reference_is_within_the_published_two_sigma(emps_report: Path) ->
         assert batch["estimate"][name] == pytest.approx(value, rel=two_sigma[name]), name
 
 
+@pytest.mark.slow
 def test_validation_error_is_within_the_benchmark_margin(emps_report: Path) -> None:
     summary = json.loads((emps_report / "summary.json").read_text())
     rows = {row["parameters_from"]: row for row in summary["validation"]}
@@ -81,6 +84,7 @@ def test_validation_error_is_within_the_benchmark_margin(emps_report: Path) -> N
     assert est_fit < 1.2 * 0.040834  # the benchmark's 4.08 % on the estimation run
 
 
+@pytest.mark.slow
 def test_report_reads_as_a_linear_axis(emps_report: Path) -> None:
     html = (emps_report / "report.html").read_text()
     for text in ("M [kg]", "Fv [N s/m]", "Fc [N]", "offset [N]", "N/V", "Validation"):
@@ -88,6 +92,7 @@ def test_report_reads_as_a_linear_axis(emps_report: Path) -> None:
     assert "kg m²" not in html and "rad/s^2" not in html
 
 
+@pytest.mark.slow
 def test_benchmark_procedure_reproduces_the_published_errors() -> None:
     """benchmark_force_error with the published parameters gives the published 4.08/5.98 %."""
     from camplat_ident.analysis.fit import benchmark_force_error
@@ -104,6 +109,7 @@ def test_benchmark_procedure_reproduces_the_published_errors() -> None:
         assert err == pytest.approx(published, abs=0.001)
 
 
+@pytest.mark.slow
 def test_benchmark_simulation_error_of_the_published_parameters() -> None:
     """The nonlinear benchmark's EMPS metric: free-run simulation of the published model with
     vir as the input after a 20-sample initialisation, position RMS error 8.40 mm on the
@@ -118,6 +124,7 @@ def test_benchmark_simulation_error_of_the_published_parameters() -> None:
     assert err == pytest.approx(8.40e-3, abs=0.02e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/datasets/emps not present")
 @pytest.mark.parametrize(
     ("log", "mat"),

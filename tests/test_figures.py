@@ -9,7 +9,6 @@ from pathlib import Path
 import matplotlib
 import pytest
 
-from camplat_ident.pipeline import analyze_logs
 from camplat_ident.report import figures as fig
 from camplat_ident.report import outputs
 from camplat_ident.results import AnalysisResult
@@ -18,10 +17,11 @@ SAMPLE = Path(__file__).resolve().parent.parent / "sample_logs" / "paper_2c_4c.m
 
 
 @pytest.fixture(scope="module")
-def sample_result() -> AnalysisResult:
-    return analyze_logs([SAMPLE], jobs=1)
+def sample_result(sample_analysis: AnalysisResult) -> AnalysisResult:
+    return sample_analysis  # analyze_logs([SAMPLE]) (jobs=1), shared per session (conftest)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dpi", [110, 37])
 def test_encoded_pngs_are_savefigs_bytes(sample_result: AnalysisResult, dpi: int) -> None:
     """Each of the sample log's figures (all six, with constrained layout), at the default

@@ -82,6 +82,7 @@ def _same(a: AnalysisResult, b: AnalysisResult) -> None:
     ]
 
 
+@pytest.mark.slow
 def test_memory_urls_on_a_cluster_are_each_logs_own_result(logs: list[Path]) -> None:
     """A folder URL of fsspec's memory filesystem, read by the workers of an in-process
     cluster (threads: they share the memory filesystem)."""
@@ -103,6 +104,7 @@ def test_memory_urls_on_a_cluster_are_each_logs_own_result(logs: list[Path]) -> 
     _same(serial, remote)
 
 
+@pytest.mark.slow
 def test_processes_and_a_local_cluster_are_each_logs_own_result(logs: list[Path]) -> None:
     """--jobs 2 (a process pool) and --scheduler local (a Dask cluster of processes)."""
     names = [str(p) for p in logs]

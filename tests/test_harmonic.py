@@ -225,6 +225,7 @@ def harmonic_report(harmonic_log: Path) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_analyze_recovers_the_harmonic_axis(harmonic_report: Path) -> None:
     summary = json.loads((harmonic_report / "summary.json").read_text())
     seg = summary["segments"][0]
@@ -247,6 +248,7 @@ def test_analyze_recovers_the_harmonic_axis(harmonic_report: Path) -> None:
     assert "tau_v_hat" in header and header[-1] == "segment"
 
 
+@pytest.mark.slow
 def test_results_mcap_carries_tau_v_hat(harmonic_report: Path) -> None:
     """results.mcap's tau_v_hat is the replay's, as trajectories.csv has it; its last value the
     summary's estimate."""
@@ -260,6 +262,7 @@ def test_results_mcap_carries_tau_v_hat(harmonic_report: Path) -> None:
     assert np.ptp(est["tau_v_hat"]) > 0
 
 
+@pytest.mark.slow
 def test_cos_model_is_worse_on_a_harmonic_axis(harmonic_log: Path, harmonic_report: Path) -> None:
     """Without the ripple search the cos model leaves the sin(phi) term in its residual (3
     times the harmonic model's). With it, the search takes that term for a ripple of half a
@@ -283,6 +286,7 @@ def test_cos_model_is_worse_on_a_harmonic_axis(harmonic_log: Path, harmonic_repo
     assert any("--offset-model harmonic" in w for w in seg["warnings"])
 
 
+@pytest.mark.slow
 def test_bounds_toml_round_trip(harmonic_log: Path, harmonic_report: Path, tmp_path: Path) -> None:
     text = (harmonic_report / "bounds.toml").read_text()
     summary = json.loads((harmonic_report / "summary.json").read_text())
@@ -328,6 +332,7 @@ def test_bad_harmonic_input(tmp_path: Path) -> None:
     assert "use cos, const, harmonic" in result.output
 
 
+@pytest.mark.slow
 def test_history_keeps_tau_v_and_reads_schema_1(harmonic_report: Path, tmp_path: Path) -> None:
     import duckdb
 

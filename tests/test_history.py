@@ -438,6 +438,7 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
         plot_history(frame.iloc[:0], tmp_path / "none.png")
 
 
+@pytest.mark.slow
 def test_plot_history_draws_tau_v_of_the_harmonic_model(tmp_path: Path) -> None:
     frame = _fleet(tmp_path, 0.0110)
     assert len(plot_history(frame, tmp_path / "cos.png").axes) == 4  # no tau_v: 4 panels

@@ -36,6 +36,7 @@ def _analyze(log: Path, out: Path) -> dict[str, object]:
     return dict(json.loads((out / "summary.json").read_text()))
 
 
+@pytest.mark.slow
 def test_csv_with_time_column_and_units(tmp_path: Path, table: pd.DataFrame) -> None:
     csv = tmp_path / "run.csv"
     table.to_csv(csv, index=False)
@@ -108,6 +109,7 @@ def test_parquet_with_a_rate(tmp_path: Path, table: pd.DataFrame) -> None:
     np.testing.assert_array_equal(js["stamp_ns"], np.arange(len(table)) * 1_000_000)
 
 
+@pytest.mark.slow
 def test_mat_with_km_from_a_variable(tmp_path: Path, table: pd.DataFrame) -> None:
     from scipy.io import savemat
 

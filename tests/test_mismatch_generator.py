@@ -45,6 +45,7 @@ def _coast(case: ms.MismatchCase) -> dict[str, np.ndarray]:
 # ---- with every effect off: axis_sweep's plant ---------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 5, 8])
 def test_no_effects_is_axis_sweep_bit_for_bit(seed: int) -> None:
     base = dataclasses.replace(sw.draw_case(seed), duration_s=1.5)

@@ -83,6 +83,7 @@ def _run(seed: int, protected: bool) -> tuple[bool, int]:
     return diverged, result.counters.n_divergences
 
 
+@pytest.mark.slow
 def test_no_run_of_the_protected_estimator_diverges() -> None:
     diverged = [seed for seed in range(RUNS) if _run(seed, protected=True)[0]]
     assert diverged == []

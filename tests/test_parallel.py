@@ -92,6 +92,7 @@ def test_map_in_two_gives_the_values_in_order_every_second_from_a_copy_forking_n
     assert lines[1] == "[2, 3, 4] True"
 
 
+@pytest.mark.slow
 def test_compiled_here_is_true_after_a_compile_not_after_a_cache_load(tmp_path: Path) -> None:
     """A fresh numba cache: the first process compiles (True), the next loads (False)."""
     code = (
@@ -181,6 +182,7 @@ def test_a_jobs_worker_starts_no_helper() -> None:
     assert _fresh(code) == "True"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
 def test_the_figure_helper_draws_the_same_bytes(tmp_path: Path) -> None:
     """write_outputs with the figure helper (forked first, as analyze forks it, before the
@@ -260,6 +262,7 @@ _QUEUE_CODE = (
 )
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
 def test_figures_drawn_in_two_are_the_bytes_of_one_process(tmp_path: Path) -> None:
     """The figure queue: both processes take figures from it, each figure once, and the
@@ -273,6 +276,7 @@ def test_figures_drawn_in_two_are_the_bytes_of_one_process(tmp_path: Path) -> No
     assert len({pid for pid, _ in taken}) == 2  # both processes drew
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
 def test_a_figure_the_copy_took_and_lost_is_drawn_here(tmp_path: Path) -> None:
     """The copy takes a figure and fails: the figure is drawn here, and so is every other."""

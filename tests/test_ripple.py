@@ -127,6 +127,7 @@ def seed_99() -> tuple[axis_sweep.AxisCase, np.ndarray, np.ndarray]:
     return _log(99)
 
 
+@pytest.mark.slow
 def test_the_batch_fit_finds_and_fits_the_ripple_of_an_independent_plant(
     seed_99: tuple[axis_sweep.AxisCase, np.ndarray, np.ndarray],
 ) -> None:
@@ -147,6 +148,7 @@ def test_the_batch_fit_finds_and_fits_the_ripple_of_an_independent_plant(
     assert isinstance(entry, dict) and entry["per_rad"] == fit.ripple.per_rad
 
 
+@pytest.mark.slow
 def test_the_ripple_scales_with_km_and_its_frequency_does_not(
     seed_99: tuple[axis_sweep.AxisCase, np.ndarray, np.ndarray],
 ) -> None:
@@ -160,6 +162,7 @@ def test_the_ripple_scales_with_km_and_its_frequency_does_not(
     np.testing.assert_allclose(b.p, 3.7 * a.p, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_no_ripple_is_found_on_an_axis_without_one() -> None:
     case, angle, current = _log(1)
     assert case.ripple == 0.0

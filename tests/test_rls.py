@@ -171,6 +171,7 @@ def _poorly_exciting_run(
     return min_eig, max_asym, max_trace, np.linalg.eigvalsh(P)[0]
 
 
+@pytest.mark.slow
 def test_covariance_stays_spd_and_bounded_over_1e6_poorly_exciting_steps() -> None:
     q, trace_max = 1e-4, 50.0
     min_eig, max_asym, max_trace, final_min = _poorly_exciting_run(

@@ -33,6 +33,7 @@ def test_readme_lists_a_command_for_every_sample_log() -> None:
     assert sum(p.stat().st_size for p in SAMPLES.glob("*.mcap")) < 10_000_000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", _commands(), ids=lambda c: Path(c[c.index("--out") + 1]).name)
 def test_sample_log_is_reproduced_by_its_command(command: list[str], tmp_path: Path) -> None:
     name = Path(command[command.index("--out") + 1]).name
@@ -62,6 +63,7 @@ def _metadata(path: Path) -> dict[str, dict[str, str]]:
         return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
 
 
+@pytest.mark.slow
 def test_two_configuration_sample_holds_both_segments() -> None:
     meta = truth_metadata(SAMPLES / "paper_2c_4c.mcap")
     assert [s["label"] for s in meta["segments"]] == ["2c", "4c"]

@@ -107,6 +107,7 @@ def test_no_change_for_five_minutes_is_not_split(seed: int) -> None:
     assert _splits(case, simulate(case)) == []
 
 
+@pytest.mark.slow
 def test_no_change_for_thirty_minutes_is_not_split() -> None:
     """The long log the false-split rate is about (1.8 M samples); its time is
     benchmarks/' business."""

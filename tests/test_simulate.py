@@ -148,6 +148,7 @@ def test_truth_metadata(two_segment_log: tuple[Path, Experiment]) -> None:
     assert meta["segments"][0]["tau_u"] < 0
 
 
+@pytest.mark.slow
 def test_kalman_estimates_against_truth_topic(tmp_path: Path) -> None:
     """After the first steps (t > 5 s) the Kalman velocity is within 5 % RMS of the true one and
     tau_d_hat within 2 mN m (median) of what the feedforward (24) leaves of the disturbance."""

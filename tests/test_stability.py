@@ -134,6 +134,7 @@ def test_linear_loop_is_the_simulators_for_a_small_step() -> None:
     np.testing.assert_allclose(sim.true_angle_rad[3000:], phi[3000:], atol=2e-3 * 0.001)
 
 
+@pytest.mark.slow
 def test_the_sample_logs_bounds_certify_and_a_wide_box_does_not(tmp_path: Path) -> None:
     sample = Path(__file__).resolve().parent.parent / "reports" / "paper_2c_4c" / "bounds.toml"
     result = runner.invoke(app, ["check-bounds", str(sample)])
@@ -230,6 +231,7 @@ def test_a_refused_box_has_a_pair_the_simulator_does_not_settle() -> None:
     assert not np.all(np.abs(sim.true_angle_rad[-500:] - 0.2) < 0.01)
 
 
+@pytest.mark.slow
 def test_analyze_certifies_each_segments_bounds(tmp_path: Path) -> None:
     """summary.json carries the certificate (finite numbers only), the report its line and
     the pole figure; uncertified bounds are flagged by a warning."""
@@ -255,6 +257,7 @@ def test_analyze_certifies_each_segments_bounds(tmp_path: Path) -> None:
     assert wide.summary()["worst_settling_time_s"] is None  # inf is not JSON
 
 
+@pytest.mark.slow
 def test_certified_bounds_round_trip_through_a_ros2_parameter_file(tmp_path: Path) -> None:
     """check-bounds --export writes what simulate --bounds (load_bounds) reads back."""
     from camplat_ident.simulation.experiment import load_bounds

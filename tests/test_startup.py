@@ -65,6 +65,7 @@ print(said, sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
 """
 
 
+@pytest.mark.slow
 def test_an_unwritable_install_compiles_once(tmp_path: Path) -> None:
     """Where the package's __pycache__ cannot be written (a read-only site-packages; here each
     __pycache__ is a file, which stops root too), numba keeps the compiled code in its per-user
@@ -118,6 +119,7 @@ print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ahead", [True, False])
 def test_code_compiled_ahead_is_loaded(tmp_path: Path, ahead: bool) -> None:
     """What the second process of _jit.compile_ahead compiles (a first run's replay kernel)
@@ -142,6 +144,7 @@ print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()), helper.p
 """
 
 
+@pytest.mark.slow
 def test_the_kernel_compiled_ahead_is_loaded(tmp_path: Path) -> None:
     """The default second process (camplat_ident._ahead.compile_listed) has the replay kernel
     in numba's cache when wait_ahead returns; it is stopped when this process ends."""
@@ -171,6 +174,7 @@ print(json.dumps(sorted(seen)))
 """
 
 
+@pytest.mark.slow
 def test_the_ahead_list_is_what_analyze_compiles(tmp_path: Path) -> None:
     """camplat_ident/_ahead_list.py (what a first run's second process and ``camplat-ident
     compile`` compile) lists the functions and argument types that a first analyze of the
@@ -207,6 +211,7 @@ print(said, _jit.compile_count())
 """
 
 
+@pytest.mark.slow
 def test_after_compile_analyze_and_simulate_compile_nothing(tmp_path: Path) -> None:
     """``camplat-ident compile`` (the quick start's install step) leaves in numba's cache
     everything a first analyze of the sample log, a simulate and the analyses of a log without
