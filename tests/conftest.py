@@ -47,7 +47,9 @@ def sample_analysis_every_row() -> AnalysisResult:
 
 
 # The expensive module- and session-scoped fixtures: with pytest-xdist (--dist loadgroup) the
-# tests that use one run on one worker, so it is computed once, not once per worker.
+# tests that use one run on one worker, so it is computed once, not once per worker. (pytest-xdist
+# 3.8 marks a group by setting item._nodeid, which pytest 9.2's nodeid no longer reads: there the
+# groups are ignored and each worker computes the fixture itself, as without the groups.)
 _GROUPS = {
     "sample_analysis": "sample_analysis",
     "sample_analysis_every_row": "sample_analysis",
@@ -58,10 +60,9 @@ _GROUPS = {
 }
 
 
-@pytest.hookimpl(tryfirst=True)  # before xdist reads the groups
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    for item in items:
-        names = getattr(item, "fixturenames", ())
-        group = next((_GROUPS[n] for n in names if n in _GROUPS), None)
-        if group is not None and item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(group))
+def pytest_itemcollected(item: pytest.Item) -> None:
+    """Each test of an expensive fixture in its group (before xdist reads the groups)."""
+    names = getattr(item, "fixturenames", ())
+    group = next((_GROUPS[n] for n in names if n in _GROUPS), None)
+    if group is not None and item.get_closest_marker("xdist_group") is None:
+        item.add_marker(pytest.mark.xdist_group(group))
