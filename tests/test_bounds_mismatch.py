@@ -19,6 +19,8 @@ from benchmarks import mismatch_sweep as ms
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
 from camplat_ident.results import SegmentAnalysis
 
+pytestmark = pytest.mark.slow  # each test simulates and analyses a log (10-30 s)
+
 
 def _old_rule(seg: SegmentAnalysis, j: int, name: str) -> tuple[float, float]:
     b = seg.batch
