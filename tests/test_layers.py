@@ -37,7 +37,11 @@ NUMERICS = {
     "camplat_ident.analysis.segmentation",
 }
 RESULTS = {"camplat_ident.results"}
-ASSESSMENT = {"camplat_ident.analysis.assess", "camplat_ident.analysis.configurations"}
+ASSESSMENT = {
+    "camplat_ident.analysis.assess",
+    "camplat_ident.analysis.bounds",
+    "camplat_ident.analysis.configurations",
+}
 JOBS = {
     "camplat_ident.simulation.log",
     "camplat_ident.importer",

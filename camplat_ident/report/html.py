@@ -12,7 +12,7 @@ from html import escape
 from typing import Any
 
 from camplat_ident import __version__
-from camplat_ident.analysis.assess import BOUNDS_RULE
+from camplat_ident.analysis.bounds import BOUNDS_RULE
 from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
 from camplat_ident.results import AnalysisResult, LogFacts, SegmentAnalysis

@@ -24,7 +24,7 @@ import numpy as np
 
 from camplat_ident import __version__, kernel
 from camplat_ident._parallel import Helper, Pending, forking, in_child
-from camplat_ident.analysis.assess import BOUNDS_RULE
+from camplat_ident.analysis.bounds import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
