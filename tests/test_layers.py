@@ -8,6 +8,7 @@ dependencies into the numerics.
 from __future__ import annotations
 
 import ast
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -199,3 +200,23 @@ def test_the_rule_sees_an_upward_import(tmp_path: Path) -> None:
     assert "io -> numerics" in found[1]
     assert "io -> assessment" in found[2]
     assert "private name _Updates" in found[3]
+
+
+def test_no_code_names_a_sweep_seed_or_grows_past_a_thousand_lines() -> None:
+    """Docstrings and comments state the design and the reason; the cases behind a rule (sweep
+    seeds, before-and-after figures) are in docs/accuracy.md. And the modules stay readable:
+    none over 1,000 lines but the compiled kernel and the two that are still to be split
+    (pipeline, segmentation: issue 33)."""
+    package = Path(__file__).resolve().parent.parent / "camplat_ident"
+    seeds, long = [], []
+    for path in sorted(package.rglob("*.py")):
+        text = path.read_text()
+        seeds += [
+            f"{path.name}:{n}"
+            for n, line in enumerate(text.splitlines(), 1)
+            if re.search(r"\bseeds? [0-9]", line, flags=re.I)
+        ]
+        if text.count("\n") > 1000 and path.stem not in {"kernel", "pipeline", "segmentation"}:
+            long.append(path.name)
+    assert not seeds, seeds
+    assert not long, long

@@ -375,24 +375,21 @@ def batch_start(
     the model of a drifting axis (a camera exchange), whereas the batch fit it starts from,
     and the assessment after it, take the log as one axis with constant parameters. With the
     drift model the replay's estimate was a sliding window over the last rows, and a log
-    whose excitation changes over time (a chirp) was judged by its end: on a harmonic sweep
-    axis (seed 35) least squares of any quarter of the offered rows gave J +16 .. +46 %, of
-    all of them +1.5 %, the replay with q = 1e-7 J +8 % and tau_u +16 %, with q = 0 +1.6 %
-    and -0.3 %. For the same reason the reset detector (15)-(16) is off: a segment is one
-    axis (segmentation splits a continuous log at parameter changes, and the batch fit and the
-    assessment take it as one), so a reset there is a false alarm, and after one the q = 0
-    RLS is least squares of the rows since, with the trust box's pull of its first rows: on
-    sweep seed 133 one sample misplaced by its stamp's jitter fired it 14 s into the log, J
-    went to the box's edges and ended +6.4 % (+0.1 % before the glitch and without the
-    reset). The online object and the simulator's controller keep it.
+    whose excitation changes over time (a chirp) was judged by its end (docs/accuracy.md,
+    "Where the code's rules came from"). For the same reason the reset detector (15)-(16) is
+    off: a segment is one axis (segmentation splits a continuous log at parameter changes,
+    and the batch fit and the assessment take it as one), so a reset there is a false alarm,
+    and after one the q = 0 RLS is least squares of the rows since, with the trust box's pull
+    of its first rows (one sample misplaced by its stamp's jitter can fire it and end J at
+    the box's edge). The online object and the simulator's controller keep it.
 
     The initial covariance of the reduced forms is the unit-information prior
     (:func:`unit_information_p0`) instead of p0*I in theta^2 (a camera platform's constant,
     whose weight against one row differs from axis to axis by the units of theta and of the
     row): with p0*I the first few updates, fewer rows than parameters, moved theta far out of
     the trust box, the projection (18) held it on a bound, and with q = 0 the RLS kept that
-    projection's pull as if it were data (sweep seed 23: 601 updates, J -11 % where least
-    squares of the same rows gives +0.9 %; with this prior +0.8 %).
+    projection's pull as if it were data (J -11 % where least squares of the same rows was
+    within 1 %).
     """
     a = assessment
     p = batch.p
@@ -765,7 +762,7 @@ def assess_segment(
     unphysical = ""
     if batch is not None and not is_physical(batch):
         # a negative inertia is no reference: not the replay's start, nor the configuration's
-        # estimate, nor the bounds' information (sweep seed 146: J -182 % at a 7.9 Hz cut-off)
+        # estimate, nor the bounds' information
         unphysical = (
             "the batch fit's estimate is not physical ("
             + ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, batch.p, strict=True))

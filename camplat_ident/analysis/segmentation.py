@@ -17,9 +17,8 @@ Rest periods
    range with monotone deques: O(n). A still run is also flat as a whole: it is cut where
    the angle's mean over ``min_still_s`` (within the run) leaves a band of ``still_quanta``
    quanta. A slow creep (3.5 deg/s on a 12-bit encoder at 2 quanta per 50 ms) is still
-   window by window, but it moves: sweep seed 168, a 0.04-0.22 Hz chirp of such an axis, had
-   17 s of it taken as a leading rest (an angle span of 330 quanta) and two more rests inside
-   the chirp. (A creep that runs into a rest is still taken as part of it.)
+   window by window, but it moves (a slow chirp of such an axis had 17 s of it, 330 quanta,
+   taken as a leading rest). (A creep that runs into a rest is still taken as part of it.)
 2. **Drive off.** The current's noise sigma is measured in the log itself: the median absolute
    first difference of km*i over the still samples / (0.6745 sqrt 2) (white noise: the
    differences' MAD; a held current's constant part cancels), never below the current's own
@@ -99,7 +98,7 @@ configuration with different motion give different J or d.
   estimates are set by the few samples where the model is worst. Nor is anything compared
   when a side has no more score groups than columns (a low cut-off's long groups): its
   sandwich is singular (the scores sum to zero at the side's own estimate; one group gives a
-  variance of 0; seed 168's 0.78 Hz cut-off, 32 s groups, confirmed false changes at 10^6 sigma).
+  variance of 0; a 0.78 Hz cut-off's 32 s groups confirmed false changes at 10^6 sigma).
   While some candidate
   fails, the failing one with the least scan statistic is dropped and its neighbours are
   tested again against their new segments; the survivors are refined to the sample (RSS

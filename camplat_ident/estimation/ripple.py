@@ -3,8 +3,8 @@
 A motor's cogging, a gear's or bearing's once-per-tooth torque, is a torque periodic in the
 angle that the axis model (J, d, tau_c, tau_u) has no column for. Where the motion sweeps it
 at low speed it is not filtered out, and least squares lets the columns it correlates with take
-it: on the sweep's seed 52 (a ripple of 3.9 % of tau_c, sin(9 phi), over 0.52 rad of
-motion) J -13.5 %, on seed 99 +2.9 %; with the ripple's two columns J -4.0 % and +0.5 %.
+it (J tens of percent off on a ripple of a few percent of tau_c swept slowly; the measured
+cases: docs/accuracy.md, "Where the code's rules came from").
 
 The search, on the fitted samples' residual e of the plain fit and their filtered angle phi
 (at most ``ROWS`` of them, evenly spread):
@@ -21,8 +21,7 @@ The search, on the fitted samples' residual e of the plain fit and their filtere
    added to the fit's regressor W (the columns projected off W first, Frisch-Waugh), D(n).
    A frequency whose columns W explains more than half of (``MIN_FREE``: a variance
    inflation above 2) is not a candidate: there the ripple trades against the axis's own
-   parameters (sweep seed 80: a half period over the span, 88 % explained by W, took J from
-   +4.4 % to +26 %).
+   parameters (a half period over the span, mostly in W's span, moved J by a fifth).
 4. **Accepted** when it explains at least ``min_share`` of the residual (D >= min_share * RSS)
    and its F statistic D / ((RSS - D) / N_eff), with N_eff the fitted samples over the
    residual's integrated correlation time, is beyond the chi-square (2 degrees of freedom)
