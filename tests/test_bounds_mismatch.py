@@ -52,10 +52,13 @@ def test_a_low_order_ripple_over_a_short_span_is_covered(tmp_path: Path) -> None
     assert not lo <= truth["tau_u"] <= hi  # the rule before excluded it
     warning = next(w for w in seg.warnings if w.startswith("tau_u is confounded with"))
     assert "To narrow them" in warning
-    # the allowance is in torque units: it exceeds what r |tau_u| alone gave
+    # the allowance is in torque units: beyond the rule before's r |tau_u| on both sides
     below, above = seg.quality.parameters["tau_u"].model_allowance  # type: ignore[misc]
-    assert min(below, above) > 0.03 * abs(seg.batch.p[j])  # type: ignore[union-attr]
+    b = seg.batch
+    assert b is not None
+    r = max(0.03, 1.25 * b.relative_torque_error)
     assert math.isfinite(below + above)
+    assert min(below, above) > 2.0 * r * abs(float(b.p[j]))
 
 
 @pytest.mark.parametrize(
