@@ -71,6 +71,7 @@ from camplat_ident.results import (
 from camplat_ident.stability import Certificate, certify
 
 FloatArray = NDArray[np.float64]
+PARAMS = ("J", "d", "tau_c", "tau_u")  # the cos and const models'; OffsetModel.names in general
 SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
 FIGURE_POINTS = 4000  # points per plotted series
 FREE_RUN_WINDOW_S = 1.0  # windows of the free-run fit and of validation.png (compare)
