@@ -889,7 +889,7 @@ def assess_segment(
         ),
         warnings=tuple(warnings),
         truth=truth,
-        facts=facts or {},
+        facts={**(facts or {}), "encoder_quantum": quantum},
         friction=friction,
         batch=batch,
         certificate=certificate,

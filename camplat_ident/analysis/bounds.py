@@ -200,11 +200,11 @@ class ModelError:
     family: tuple[str | None, ...]
 
 
-def prior_stds(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) -> dict[str, float]:
+def prior_stds(tau_c: float, a: AssessmentOptions, peak_torque: float) -> dict[str, float]:
     """Each candidate family's prior std (torque units; the lag's in samples): shares of the
     Coulomb friction's estimate |tau_c| and, for a current-sensor offset, of the log's peak
     torque km*max|I|."""
-    tau_c = abs(float(batch.p[2]))
+    tau_c = abs(tau_c)
     return {
         "position": a.position_torque_std * tau_c,
         "coulomb_position": a.coulomb_variation_std * tau_c,
@@ -215,37 +215,51 @@ def prior_stds(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) -
 
 
 def model_error(batch: BatchEstimate, a: AssessmentOptions, peak_torque: float) -> ModelError:
-    """The bounds' model-error part (the bounds rule, BOUNDS_RULE): r |p| with r =
-    max(model_allowance, model_factor x the fit's relative torque error), for what scales
-    with each parameter (the filter's and the differences' discretisation, a residual of no
-    particular shape); and the reach of the inference over the torques the model lacks
-    (:func:`camplat_ident.estimation.confounders.posterior`, each family's amplitudes with a
-    prior of its std): K std of all families at once about the model's estimate and about
-    each family's posterior mean, beyond K std of the batch fit."""
-    p = batch.p
-    rel = batch.relative_torque_error
+    """The bounds' model-error part of a batch fit (:func:`model_error_of`)."""
+    return model_error_of(
+        batch.p, batch.std, batch.relative_torque_error, batch.confounders, a, peak_torque
+    )
+
+
+def model_error_of(
+    p: FloatArray,
+    std: FloatArray,
+    relative_torque_error: float,
+    conf: Confounders | None,
+    a: AssessmentOptions,
+    peak_torque: float,
+) -> ModelError:
+    """The bounds' model-error part (the bounds rule, BOUNDS_RULE) of an estimate p with std
+    ``std``: r |p| with r = max(model_allowance, model_factor x the fit's relative torque
+    error), for what scales with each parameter (the filter's and the differences'
+    discretisation, a residual of no particular shape); and the reach of the inference over
+    the torques the model lacks (:func:`camplat_ident.estimation.confounders.posterior`, each
+    family's amplitudes with a prior of its std): K std of all families at once about the
+    model's estimate and about each family's posterior mean, beyond K std of the batch fit.
+    A designed experiment's prediction calls it with its predicted std and information."""
+    rel = relative_torque_error
     r = max(a.model_allowance, a.model_factor * rel if math.isfinite(rel) else 0.0)
     base = r * np.abs(p)
-    conf = batch.confounders
     none: tuple[str | None, ...] = (None,) * p.size
     if conf is None or conf.n_p != p.size:
         return ModelError(base, base, base, np.zeros(p.size), none, none)
     try:
-        return _inferred_model_error(conf, batch, a, peak_torque, base)
+        return _inferred_model_error(conf, p, std, a, peak_torque, base)
     except np.linalg.LinAlgError:  # singular on the sampled rows: the noise and r |p| only
         return ModelError(base, base, base, np.zeros(p.size), none, none)
 
 
 def _inferred_model_error(
     conf: Confounders,
-    batch: BatchEstimate,
+    p: FloatArray,
+    std: FloatArray,
     a: AssessmentOptions,
     peak_torque: float,
     base: FloatArray,
 ) -> ModelError:
-    """:func:`model_error`'s part from the torques the model lacks."""
-    p, std, k = batch.p, batch.std, a.bounds_k
-    prior = family_prior(conf, prior_stds(batch, a, peak_torque))
+    """:func:`model_error_of`'s part from the torques the model lacks."""
+    k = a.bounds_k
+    prior = family_prior(conf, prior_stds(float(p[2]), a, peak_torque))
     post = posterior(conf, prior)
     families = sorted({f for f, _ in conf.shapes})
     in_family = {f: np.array([g == f for g, _ in conf.shapes]) for f in families}

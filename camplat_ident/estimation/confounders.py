@@ -66,7 +66,7 @@ FAMILIES: dict[str, tuple[str, str]] = {
 class Confounders:
     """The information of the regression on [W, Z] (W the model's columns, Z the candidates'),
     columns scaled to unit RMS: ``information`` = X_s'X_s / sigma^2, ``score`` = X_s'y /
-    sigma^2, with sigma^2 the residual's variance per row that the batch fit's sandwich
+    sigma^2, with ``sigma2`` the residual's variance per row that the batch fit's sandwich
     covariance implies (so its correlation counts). ``scale``: the columns' RMS; ``shapes``:
     (family, shape) of each column of Z."""
 
@@ -74,6 +74,7 @@ class Confounders:
     information: FloatArray
     score: FloatArray
     scale: FloatArray
+    sigma2: float = math.nan
 
     @property
     def n_p(self) -> int:
@@ -185,7 +186,7 @@ def confounders(
     if not (np.all(np.isfinite(ratios)) and np.all(d > 0)):
         return None
     sigma2 = max(float(np.max(ratios)), 1e-300)
-    return Confounders(shapes, A / sigma2, b / sigma2, scale)
+    return Confounders(shapes, A / sigma2, b / sigma2, scale, sigma2)
 
 
 def posterior(conf: Confounders, prior_std: FloatArray) -> Posterior:

@@ -273,6 +273,7 @@ def simulate_closed_loop(
     opts = options if options is not None else EstimatorOptions()
     cfg = kernel.make_config(axis, opts)
     st = kernel.new_state(cfg)
+    st.x[0] = initial_angle_rad  # the observer starts where the axis is, at rest
     n = ref.size - 1
     rng = np.random.default_rng(seed)
     noise = rng.normal(0.0, sens.current_noise_a, n) if sens.current_noise_a > 0 else np.zeros(n)

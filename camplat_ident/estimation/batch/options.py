@@ -285,6 +285,11 @@ class BatchEstimate:
             "n_fitted": self.n_fitted,
             "n_samples": self.n_samples,
             "correlation_samples": self.correlation_samples,
+            "residual_std_per_sample": (
+                _finite_or_none(math.sqrt(self.confounders.sigma2))
+                if self.confounders is not None
+                else None
+            ),
             "held_current": self.held_current,
             "current_delay_samples": self.current_delay,
             "current_delay_fitted_samples": _finite_or_none(self.current_delay_fitted),

@@ -1,0 +1,714 @@
+"""The experiment that identifies every parameter: an optimal periodic excitation in closed loop.
+
+Given an axis's estimates (from a log's analysis or typed in) and its limits, find a motion
+whose log lets the batch fit determine (J, d, tau_c, tau_u[, tau_v]) as well as the limits
+allow, and the reference that makes the platform's controller perform it.
+
+1. **The motion** (:mod:`.fourier`): a Fourier series of H harmonics whose period divides the
+   duration, at rest at its start and end, its harmonics at most ``bandwidth_share`` of the
+   closed loop's bandwidth w0 (38) so that the loop follows it. Its shape z is free; its size
+   is the largest the limits allow (:func:`_largest_scale`): the angle span within the range,
+   the peak speed, and the peak current the box's largest J and d need on top of the largest
+   Coulomb and offset torques, each within (1 - margin) of its limit; the motion is centred in
+   the range.
+2. **The criterion** on the batch fit's information (:func:`information`): the rows are W =
+   (acc, v, sgn v, g(phi)) at the samples the fit keeps (moving faster than the rest speed and
+   away from reversals by the fit's margin), with the per-sample torque noise. ``d-optimal``
+   minimises log det of the covariance of p inferred over the torques the model lacks (the
+   bounds rule's candidate columns with their priors, so that a span too small to tell tau_u
+   from a constant torque costs what it costs the bounds), ``condition`` the condition number
+   of W with unit-RMS columns (Gautier and Khalil). A few random starts of the shape, each
+   improved by L-BFGS, for each of a few harmonic counts; the best is kept.
+3. **The reference** is the motion with each harmonic divided by the closed loop's transfer
+   function at its frequency (:meth:`.FourierMotion.reference`); the closed loop is then
+   simulated with the estimated plant and the controller configured with the design's box
+   (:func:`predict`), and the motion shrunk until the simulated angle, speed and current keep
+   half the margin to their limits.
+4. **The prediction** from that simulation at the log's rate: the batch fit's covariance
+   sigma^2 (W'W)^-1 plus the encoder's quantisation through the fit's differences, and the
+   recommended bounds the rule would give (:func:`camplat_ident.analysis.bounds.model_error_of`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize, signal
+
+from camplat_ident.analysis.assess import REST_COUNTS_PER_S, REST_SPEED_SHARE
+from camplat_ident.analysis.bounds import (
+    ASSESSMENT,
+    AssessmentOptions,
+    model_error_of,
+    prior_stds,
+)
+from camplat_ident.control import controller_gains
+from camplat_ident.design.fourier import FourierMotion, motion_from, rest_basis
+from camplat_ident.errors import OptionError
+from camplat_ident.estimation.batch import choose_cutoff
+from camplat_ident.estimation.confounders import (
+    Confounders,
+    candidate_columns,
+    family_prior,
+    posterior,
+)
+from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
+from camplat_ident.options import BoundsOptions, ControlOptions, EstimatorOptions
+from camplat_ident.simulation.closed_loop import (
+    SensorOptions,
+    SimulationResult,
+    TruePlant,
+    simulate_closed_loop,
+)
+
+FloatArray = NDArray[np.float64]
+CRITERIA = ("d-optimal", "condition")
+MIN_RATE_OVER_BANDWIDTH = 20.0  # the log's rate over the closed loop's bandwidth, at least
+CUTOFF_OVER_TOP = 4.0  # the fit's cut-off predicted as this multiple of the top harmonic
+
+
+@dataclass(frozen=True)
+class ExcitationLimits:
+    """What the experiment must respect, in the axis's units (rad or m, A, s, Hz).
+
+    ``margin``: the share of each limit the designed motion keeps free (its size is set to
+    (1 - margin) of the limits; the simulated closed loop must keep at least half of it).
+    """
+
+    angle_min_rad: float
+    angle_max_rad: float
+    max_speed_rad_s: float
+    max_current_a: float
+    duration_s: float
+    rate_hz: float
+    margin: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("angle_min_rad", "angle_max_rad"):
+            if not math.isfinite(getattr(self, name)):
+                raise OptionError(f"{name} must be finite, got {getattr(self, name)!r}")
+        if not self.angle_max_rad > self.angle_min_rad:
+            msg = (
+                f"the angle range {self.angle_min_rad:g}..{self.angle_max_rad:g} is empty: "
+                "give MIN < MAX"
+            )
+            raise OptionError(msg)
+        for name in ("max_speed_rad_s", "max_current_a", "duration_s", "rate_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise OptionError(f"{name} must be > 0, got {value!r}")
+        if not (0.0 <= self.margin < 0.5):
+            raise OptionError(f"margin must be in [0, 0.5), got {self.margin!r}")
+        if self.duration_s * self.rate_hz < 200:
+            msg = (
+                f"{self.duration_s:g} s at {self.rate_hz:g} Hz is {self.duration_s * self.rate_hz:.0f}"
+                " samples: too few for a batch fit; give at least 200"
+            )
+            raise OptionError(msg)
+
+
+@dataclass(frozen=True)
+class DesignPlant:
+    """The axis the experiment is designed for: the estimate ``params``, the ``box`` of each
+    parameter's (min, max) (the current budget takes its worst case, the controller its
+    projection), ``km_nm_per_a`` and the offset model."""
+
+    params: PlantParams
+    km_nm_per_a: float
+    offset_model: OffsetModel = OffsetModel.COS
+    box: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.km_nm_per_a) and self.km_nm_per_a > 0):
+            raise OptionError(f"km must be > 0, got {self.km_nm_per_a!r}")
+        if self.params.tau_c_nm < 0:
+            raise OptionError(f"tau_c must be >= 0 (friction), got {self.params.tau_c_nm!r}")
+        if self.box and len(self.box) != self.offset_model.n_params:
+            msg = f"box has {len(self.box)} entries, the model {self.offset_model.n_params}"
+            raise OptionError(msg)
+
+    @property
+    def p(self) -> FloatArray:
+        return self.params.as_array(self.offset_model.n_params)
+
+    def bounds(self) -> tuple[tuple[float, float], ...]:
+        """The box, or a default one about the estimate: J and d within a factor 2, tau_c
+        within 0.5-2 times, the offsets within +-(|tau_u| + |tau_c|)."""
+        if self.box:
+            return self.box
+        p = self.p
+        out = [(p[0] / 2.0, 2.0 * p[0]), (min(p[1] / 2, 2 * p[1]), max(p[1] / 2, 2 * p[1]))]
+        out.append((p[2] / 2.0, 2.0 * p[2]))
+        for j in range(3, p.size):
+            reach = abs(p[j]) + abs(p[2])
+            out.append((p[j] - reach, p[j] + reach))
+        return tuple((float(a), float(b)) for a, b in out)
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """The log's noise as the batch fit sees it: ``torque_noise_nm`` the per-sample std of
+    the torque residual (km times the current's noise, or the residual a source log's fit
+    implies), ``encoder_quantum_rad`` the angle's quantum (0: an ideal encoder)."""
+
+    torque_noise_nm: float
+    encoder_quantum_rad: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.torque_noise_nm) and self.torque_noise_nm > 0):
+            raise OptionError(f"torque noise must be > 0, got {self.torque_noise_nm!r}")
+        if not (math.isfinite(self.encoder_quantum_rad) and self.encoder_quantum_rad >= 0):
+            raise OptionError(f"encoder quantum must be >= 0, got {self.encoder_quantum_rad!r}")
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """How the design searches: ``criterion`` (CRITERIA), the harmonic counts tried, the
+    harmonics' top as a share of the closed loop's bandwidth, random starts per count and
+    their seed, the L-BFGS iterations per start, and the points per period of the top
+    harmonic on which the criterion and the limits are evaluated."""
+
+    criterion: str = "d-optimal"
+    harmonics: tuple[int, ...] = (4, 6, 8)
+    bandwidth_share: float = 0.5
+    starts: int = 3
+    seed: int = 0
+    iterations: int = 40
+    points_per_top_period: int = 24
+    control: ControlOptions = dataclasses.field(default_factory=ControlOptions)
+    assessment: AssessmentOptions = ASSESSMENT
+
+    def __post_init__(self) -> None:
+        if self.criterion not in CRITERIA:
+            msg = f"unknown criterion {self.criterion!r}; choose {' or '.join(CRITERIA)}"
+            raise OptionError(msg)
+        if not self.harmonics or min(self.harmonics) < 2:
+            raise OptionError(f"harmonics must be >= 2, got {self.harmonics!r}")
+        if not (0 < self.bandwidth_share <= 1):
+            raise OptionError(f"bandwidth_share must be in (0, 1], got {self.bandwidth_share!r}")
+        if self.starts < 1 or self.iterations < 1 or self.points_per_top_period < 8:
+            raise OptionError("starts and iterations must be >= 1, points_per_top_period >= 8")
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the designed log is predicted to give: the batch fit's ``std`` of p, and the
+    recommended bounds' half-widths ``below``/``above`` the estimate (NaN where the rule would
+    withhold the parameter, ``confounder`` naming the shape that widens it most)."""
+
+    std: FloatArray
+    below: FloatArray
+    above: FloatArray
+    confounder: tuple[str | None, ...]
+
+    @property
+    def withheld(self) -> tuple[bool, ...]:
+        return tuple(not math.isfinite(float(b)) for b in self.below)
+
+
+@dataclass(frozen=True)
+class Peaks:
+    """The simulated closed loop's extremes and the share of each limit left free."""
+
+    angle_min_rad: float
+    angle_max_rad: float
+    speed_rad_s: float
+    current_a: float
+    angle_margin: float
+    speed_margin: float
+    current_margin: float
+
+
+@dataclass(frozen=True)
+class ExcitationDesign:
+    """The designed experiment: the ``motion``, the ``reference`` at the log's n + 1 sample
+    instants (rad), the closed loop simulated on the estimated plant (``simulation``), its
+    ``peaks``, the ``prediction`` and the criterion's value."""
+
+    plant: DesignPlant
+    limits: ExcitationLimits
+    noise: SensorNoise
+    options: DesignOptions
+    motion: FourierMotion
+    reference_rad: FloatArray
+    simulation: SimulationResult
+    peaks: Peaks
+    prediction: Prediction
+    criterion_value: float
+    bandwidth_hz: float
+
+    @property
+    def time_s(self) -> FloatArray:
+        return np.arange(self.reference_rad.size) / self.limits.rate_hz
+
+    def estimator_options(self) -> EstimatorOptions:
+        """The controller of the prediction (and of ``simulate --reference``)."""
+        return controller_options(self.plant, self.limits, self.options.control)
+
+
+def controller_options(
+    plant: DesignPlant, limits: ExcitationLimits, control: ControlOptions
+) -> EstimatorOptions:
+    """The platform's controller configured for the design: the box as its projection
+    bounds, the current limit as its saturation, the offset model's regression."""
+    box = plant.bounds()
+    J = (max(box[0][0], plant.p[0] * 1e-3), box[0][1])
+    extra = {"tau_v_nm": box[4]} if len(box) > 4 else {}
+    bounds = BoundsOptions(
+        J_kgm2=J, d_nms_per_rad=box[1], tau_c_nm=box[2], tau_u_nm=box[3], **extra
+    )
+    opts = EstimatorOptions(
+        bounds=bounds, control=dataclasses.replace(control, current_limit_a=limits.max_current_a)
+    )
+    return dataclasses.replace(
+        opts, rls=dataclasses.replace(opts.rls, offset_model=plant.offset_model)
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# the information of the batch fit
+# --------------------------------------------------------------------------------------------
+
+
+def regressor(phi: FloatArray, v: FloatArray, acc: FloatArray, model: OffsetModel) -> FloatArray:
+    """W = (acc, v, sgn v, g(phi)[, sin phi]), the batch fit's columns (km I = W p)."""
+    cols = [acc, v, np.sign(v), np.cos(phi) if model != OffsetModel.CONST else np.ones(phi.size)]
+    if model == OffsetModel.HARMONIC:
+        cols.append(np.sin(phi))
+    return np.column_stack(cols)
+
+
+def fitted_weight(
+    v: FloatArray, acc: FloatArray, rest_speed: float, margin_s: float
+) -> FloatArray:
+    """The batch fit's mask, made continuous: 0 at rest (|v| below ``rest_speed``) and within
+    ``margin_s`` of it (|v| < |acc| margin_s there), rising to 1 over one more rest speed."""
+    return np.asarray(np.clip((np.abs(v) - np.abs(acc) * margin_s) / rest_speed - 1.0, 0.0, 1.0))
+
+
+def information(
+    phi: FloatArray,
+    v: FloatArray,
+    acc: FloatArray,
+    weight: FloatArray,
+    rows_per_point: float,
+    plant: DesignPlant,
+    torque_noise_nm: float,
+    sample_time_s: float,
+) -> tuple[FloatArray, Confounders | None]:
+    """The batch fit's information on p, W'W/sigma^2, and that of [W, Z] with the bounds
+    rule's candidate columns Z (:class:`~camplat_ident.estimation.confounders.Confounders`),
+    from points of the motion each standing for ``rows_per_point`` samples of the log."""
+    W = regressor(phi, v, acc, plant.offset_model)
+    keep = weight > 0
+    if np.count_nonzero(keep) < W.shape[1] + 2:
+        return np.zeros((W.shape[1], W.shape[1])), None
+    w = np.sqrt(weight[keep] * rows_per_point) / torque_noise_nm
+    Wk = W[keep]
+    y = Wk @ plant.p
+    dy = np.gradient(W @ plant.p, sample_time_s * rows_per_point)[keep] * sample_time_s
+    shapes, Z = candidate_columns(
+        Wk,
+        phi[keep],
+        y,
+        y - dy,
+        plant.offset_model != OffsetModel.CONST,
+        plant.offset_model == OffsetModel.HARMONIC,
+    )
+    X = np.hstack((Wk, Z))
+    scale = np.sqrt(np.mean(X * X, axis=0))
+    scale[~(scale > 0)] = 1.0
+    Xs = (X / scale) * w[:, None]
+    A = Xs.T @ Xs
+    info_p = (Wk * w[:, None]).T @ (Wk * w[:, None])
+    conf = Confounders(shapes, A, np.zeros(A.shape[0]), scale, torque_noise_nm**2)
+    return np.asarray(info_p), conf
+
+
+def _posterior_cov(
+    conf: Confounders, tau_c: float, peak_torque: float, a: AssessmentOptions
+) -> FloatArray:
+    """p's covariance inferred over the candidate torques at the bounds rule's priors."""
+    prior = family_prior(conf, prior_stds(tau_c, a, peak_torque))
+    return posterior(conf, prior).cov
+
+
+# --------------------------------------------------------------------------------------------
+# the search
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Shape:
+    """One harmonic count's search space: period, repetitions, basis and the grid."""
+
+    harmonics: int
+    period_s: float
+    repetitions: int
+    basis: FloatArray
+    t: FloatArray  # one period's points
+
+
+def closed_loop_bandwidth(plant: DesignPlant, control: ControlOptions) -> float:
+    """w0 (rad/s) of the control law (38) on the estimated plant."""
+    p = plant.p
+    return float(
+        controller_gains(
+            float(p[0]),
+            float(p[1]),
+            plant.km_nm_per_a,
+            control.lambda_s_per_sqrt_kgm2,
+            control.zeta,
+        )[4]
+    )
+
+
+def _largest_scale(
+    dq: FloatArray, v: FloatArray, acc: FloatArray, plant: DesignPlant, limits: ExcitationLimits
+) -> float:
+    """The largest s for which the motion s*(dq, v, acc) keeps (1 - margin) of the limits:
+    its angle span, its peak speed, and the peak current of the box's largest J and d plus its
+    largest Coulomb and offset torques (at the range's largest |g|)."""
+    keep = 1.0 - limits.margin
+    span = float(np.max(dq) - np.min(dq))
+    box = plant.bounds()
+    width = limits.angle_max_rad - limits.angle_min_rad
+    s_angle = keep * width / span if span > 0 else math.inf
+    vmax = float(np.max(np.abs(v)))
+    s_speed = keep * limits.max_speed_rad_s / vmax if vmax > 0 else math.inf
+    J_hi, d_hi = abs(box[0][1]), max(abs(box[1][0]), abs(box[1][1]))
+    dyn = float(np.max(J_hi * np.abs(acc) + d_hi * np.abs(v)))
+    budget = keep * limits.max_current_a * plant.km_nm_per_a - _static_torque(plant, limits)
+    s_current = budget / dyn if dyn > 0 else math.inf
+    return min(s_angle, s_speed, s_current)
+
+
+def _static_torque(plant: DesignPlant, limits: ExcitationLimits) -> float:
+    """The largest Coulomb plus offset torque over the box and the angle range."""
+    box = plant.bounds()
+    tau_c = max(abs(box[2][0]), abs(box[2][1]))
+    grid = np.linspace(limits.angle_min_rad, limits.angle_max_rad, 257)
+    if plant.offset_model == OffsetModel.CONST:
+        g = np.ones(1)
+    else:
+        g = np.abs(np.cos(grid))
+    tau_u = max(abs(box[3][0]), abs(box[3][1]))
+    offset = float(np.max(tau_u * g))
+    if plant.offset_model == OffsetModel.HARMONIC:
+        offset += max(abs(box[4][0]), abs(box[4][1])) * float(np.max(np.abs(np.sin(grid))))
+    return tau_c + offset
+
+
+def _rest_speed(v: FloatArray, quantum: float) -> float:
+    """The batch fit's rest speed for a motion of speeds v (analysis.assess's rule)."""
+    rms = float(np.sqrt(np.mean(v * v)))
+    return max(REST_COUNTS_PER_S * quantum, REST_SPEED_SHARE * rms, 1e-12)
+
+
+def _criterion(
+    name: str,
+    info_p: FloatArray,
+    conf: Confounders | None,
+    plant: DesignPlant,
+    peak_torque: float,
+    a: AssessmentOptions,
+) -> float:
+    """The value to minimise (module docstring, step 2); inf where W is singular."""
+    if conf is None:
+        return math.inf
+    try:
+        if name == "condition":
+            d = np.sqrt(np.diag(info_p))
+            if not np.all(d > 0):
+                return math.inf
+            return float(np.linalg.cond(info_p / np.outer(d, d))) ** 0.5
+        cov = _posterior_cov(conf, float(plant.p[2]), peak_torque, a)
+        sign, logdet = np.linalg.slogdet(cov)
+        return float(logdet) if sign > 0 else math.inf
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
+class _Search:
+    """The criterion of a shape z at the largest size the limits allow (steps 1-2)."""
+
+    def __init__(
+        self,
+        shape: _Shape,
+        plant: DesignPlant,
+        limits: ExcitationLimits,
+        noise: SensorNoise,
+        options: DesignOptions,
+        top_hz: float,
+    ) -> None:
+        self.shape, self.plant, self.limits, self.noise, self.options = (
+            shape,
+            plant,
+            limits,
+            noise,
+            options,
+        )
+        cutoff = min(CUTOFF_OVER_TOP * top_hz, limits.rate_hz / 5.0)
+        self.margin_s = 1.0 / cutoff
+        n = shape.t.size
+        self.rows_per_point = shape.repetitions * shape.period_s * limits.rate_hz / n
+
+    def motion(self, z: FloatArray) -> FourierMotion | None:
+        """The motion of shape z, sized and centred (None: no size fits the limits)."""
+        norm = float(np.linalg.norm(z))
+        if not norm > 0:
+            return None
+        sh = self.shape
+        unit = motion_from(z / norm, sh.basis, sh.period_s, 0.0, sh.repetitions)
+        dq, v, acc = unit.evaluate(sh.t)
+        s = _largest_scale(dq, v, acc, self.plant, self.limits)
+        if not (math.isfinite(s) and s > 0):
+            return None
+        centre = 0.5 * (self.limits.angle_min_rad + self.limits.angle_max_rad)
+        start = centre - 0.5 * s * float(np.max(dq) + np.min(dq))
+        return motion_from(s * z / norm, sh.basis, sh.period_s, start, sh.repetitions)
+
+    def value(self, z: FloatArray) -> float:
+        m = self.motion(z)
+        if m is None:
+            return 1e300
+        phi, v, acc = m.evaluate(self.shape.t)
+        weight = fitted_weight(v, acc, _rest_speed(v, self.noise.encoder_quantum_rad), self.margin_s)
+        info_p, conf = information(
+            phi,
+            v,
+            acc,
+            weight,
+            self.rows_per_point,
+            self.plant,
+            self.noise.torque_noise_nm,
+            1.0 / self.limits.rate_hz,
+        )
+        W = regressor(phi, v, acc, self.plant.offset_model)
+        peak = float(np.max(np.abs(W @ self.plant.p)))
+        c = _criterion(
+            self.options.criterion, info_p, conf, self.plant, peak, self.options.assessment
+        )
+        return c if math.isfinite(c) else 1e300
+
+
+def _shapes(limits: ExcitationLimits, top_hz: float, options: DesignOptions) -> list[_Shape]:
+    """For each harmonic count H: the period (a whole number of them in the duration) whose
+    H-th harmonic is at most ``top_hz``, and the grid of one period."""
+    out = []
+    for h in options.harmonics:
+        repetitions = max(1, math.ceil(limits.duration_s * top_hz / h))
+        period = limits.duration_s / repetitions
+        n = max(200, options.points_per_top_period * h)
+        t = np.arange(n) * (period / n)
+        out.append(_Shape(h, period, repetitions, rest_basis(h), t))
+    return out
+
+
+def design_motion(
+    plant: DesignPlant, limits: ExcitationLimits, noise: SensorNoise, options: DesignOptions
+) -> tuple[FourierMotion, float, float]:
+    """Steps 1-2: the best motion over the harmonic counts and starts, its criterion and the
+    closed loop's bandwidth (Hz)."""
+    w0 = closed_loop_bandwidth(plant, options.control)
+    bandwidth_hz = w0 / (2.0 * math.pi)
+    if limits.rate_hz < MIN_RATE_OVER_BANDWIDTH * bandwidth_hz:
+        msg = (
+            f"--rate {limits.rate_hz:g} Hz is below {MIN_RATE_OVER_BANDWIDTH:g} times the closed "
+            f"loop's bandwidth ({bandwidth_hz:.3g} Hz for J = {plant.p[0]:.4g}): log faster"
+        )
+        raise OptionError(msg)
+    static = _static_torque(plant, limits)
+    need = static / plant.km_nm_per_a
+    if need >= (1.0 - limits.margin) * limits.max_current_a * 0.9:
+        msg = (
+            f"--max-current {limits.max_current_a:g} A: Coulomb friction and the offset alone "
+            f"need up to {need:.3g} A (tau_c + |tau_u| over the box, /km) of the "
+            f"{(1 - limits.margin) * limits.max_current_a:.3g} A the margin leaves; "
+            "raise the limit (or narrow the box)"
+        )
+        raise OptionError(msg)
+    top_hz = options.bandwidth_share * bandwidth_hz
+    rng = np.random.default_rng(options.seed)
+    best: tuple[float, FourierMotion] | None = None
+    for shape in _shapes(limits, top_hz, options):
+        search = _Search(shape, plant, limits, noise, options, top_hz)
+        m = np.arange(1, shape.harmonics + 1, dtype=np.float64)
+        for _ in range(options.starts):
+            # more speed in the low harmonics: a smooth start whose span the angle range sets
+            x0 = rng.normal(size=2 * shape.harmonics) / np.concatenate((m, m))
+            z0 = shape.basis.T @ x0
+            res = optimize.minimize(
+                search.value,
+                z0,
+                method="L-BFGS-B",
+                options={"maxiter": options.iterations, "maxfun": options.iterations * 40},
+            )
+            motion = search.motion(np.asarray(res.x))
+            if motion is None or not math.isfinite(res.fun) or res.fun >= 1e300:
+                continue
+            if best is None or res.fun < best[0]:
+                best = (float(res.fun), motion)
+    if best is None:
+        msg = (
+            f"no motion within the angle range {limits.angle_min_rad:g}..{limits.angle_max_rad:g}"
+            ", the speed and the current limits excites the batch fit: widen the range or raise "
+            "the limits"
+        )
+        raise OptionError(msg)
+    return best[1], best[0], bandwidth_hz
+
+
+# --------------------------------------------------------------------------------------------
+# the closed loop and the prediction
+# --------------------------------------------------------------------------------------------
+
+
+def _peaks(sim: SimulationResult, limits: ExcitationLimits) -> Peaks:
+    lo, hi = float(np.min(sim.true_angle_rad)), float(np.max(sim.true_angle_rad))
+    half = 0.5 * (limits.angle_max_rad - limits.angle_min_rad)
+    room = min(lo - limits.angle_min_rad, limits.angle_max_rad - hi)
+    speed = float(np.max(np.abs(sim.true_velocity_rad_s)))
+    current = float(np.max(np.abs(sim.current_a)))
+    return Peaks(
+        lo,
+        hi,
+        speed,
+        current,
+        room / half,
+        1.0 - speed / limits.max_speed_rad_s,
+        1.0 - current / limits.max_current_a,
+    )
+
+
+def predict(
+    motion: FourierMotion,
+    plant: DesignPlant,
+    limits: ExcitationLimits,
+    noise: SensorNoise,
+    options: DesignOptions,
+    seed: int = 0,
+) -> tuple[FloatArray, SimulationResult]:
+    """The reference of a motion (step 3) and its closed loop on the estimated plant, with
+    the log's noise (the current's from the torque noise, the encoder's quantum)."""
+    T = 1.0 / limits.rate_hz
+    n = round(limits.duration_s * limits.rate_hz)
+    w0 = closed_loop_bandwidth(plant, options.control)
+    t = np.arange(n + 1) * T
+    ref = motion.reference(t, (w0, options.control.zeta))
+    q = noise.encoder_quantum_rad
+    counts = round(2.0 * math.pi / q) if q > 0 else 0
+    sensors = SensorOptions(counts, noise.torque_noise_nm / plant.km_nm_per_a)
+    sim = simulate_closed_loop(
+        TruePlant(plant.params, plant.offset_model),
+        AxisConstants(plant.km_nm_per_a, T),
+        ref,
+        options=controller_options(plant, limits, options.control),
+        sensors=sensors,
+        seed=seed,
+        initial_angle_rad=motion.start_rad,
+    )
+    return ref, sim
+
+
+def prediction(
+    sim: SimulationResult,
+    plant: DesignPlant,
+    limits: ExcitationLimits,
+    noise: SensorNoise,
+    assessment: AssessmentOptions = ASSESSMENT,
+) -> Prediction:
+    """Step 4 on a simulated log: the batch fit's std and the recommended bounds. The angle is
+    filtered as the fit filters it (a zero-phase Butterworth at the cut-off the fit's
+    spectrum rule chooses on the simulated log), and its differences are the velocity and
+    acceleration."""
+    T = 1.0 / limits.rate_hz
+    cutoff = choose_cutoff(sim.angle_rad, T, quantum=noise.encoder_quantum_rad or None)[0]
+    sos = signal.butter(4, cutoff, fs=limits.rate_hz, output="sos")
+    phi = signal.sosfiltfilt(sos, sim.true_angle_rad)
+    v = np.gradient(phi, T)
+    acc = np.gradient(v, T)
+    weight = fitted_weight(v, acc, _rest_speed(v, noise.encoder_quantum_rad), 1.0 / cutoff)
+    weight = (weight >= 0.5).astype(np.float64)
+    info_p, conf = information(phi, v, acc, weight, 1.0, plant, noise.torque_noise_nm, T)
+    k = info_p.shape[0]
+    nan = np.full(k, math.nan)
+    try:
+        cov = np.linalg.inv(info_p)
+    except np.linalg.LinAlgError:
+        return Prediction(nan, nan, nan, (None,) * k)
+    # the quantisation noise e (variance q^2/12) through the fit's differences: the torque
+    # error J D2 e + d D1 e projects on W as (J W'' - d W')' e
+    keep = weight > 0
+    W = regressor(phi, v, acc, plant.offset_model)
+    M = plant.p[0] * np.gradient(np.gradient(W, T, axis=0), T, axis=0) - plant.p[1] * np.gradient(
+        W, T, axis=0
+    )
+    M[:, 2] = 0.0  # sgn v is constant away from the reversals the fit leaves out
+    Mk = M[keep]
+    sigma2 = noise.torque_noise_nm**2
+    cov_q = (noise.encoder_quantum_rad**2 / 12.0) * (cov @ (Mk.T @ Mk) @ cov) / sigma2**2
+    cov = cov + cov_q
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    peak = float(np.max(np.abs(W @ plant.p)))
+    model = model_error_of(plant.p, std, 0.0, conf, assessment, peak)
+    below = assessment.bounds_k * std + model.below
+    above = assessment.bounds_k * std + model.above
+    p = plant.p
+    for j in range(k):
+        size = max(abs(p[j]), abs(p[2])) if j >= 3 else abs(p[j])
+        if model.confounder[j] is not None and max(below[j], above[j]) > (
+            assessment.max_bound_share * size
+        ):
+            below[j] = above[j] = math.nan
+    return Prediction(std, below, above, model.confounder)
+
+
+def design_experiment(
+    plant: DesignPlant,
+    limits: ExcitationLimits,
+    noise: SensorNoise,
+    options: DesignOptions | None = None,
+) -> ExcitationDesign:
+    """The designed experiment (module docstring, steps 1-4)."""
+    opts = options if options is not None else DesignOptions()
+    motion, value, bandwidth_hz = design_motion(plant, limits, noise, opts)
+    for _ in range(6):
+        ref, sim = predict(motion, plant, limits, noise, opts)
+        peaks = _peaks(sim, limits)
+        worst = min(peaks.angle_margin, peaks.speed_margin, peaks.current_margin)
+        if worst >= 0.5 * limits.margin:
+            break
+        # shrink about the range's centre by what the worst limit needs, and simulate again
+        factor = max(0.5, (1.0 - 0.5 * limits.margin) / (1.0 - worst + 1e-12))
+        motion = _shrunk(motion, factor, limits)
+    else:
+        msg = (
+            "the closed loop on the estimated plant does not keep within the limits for any "
+            "size of the designed motion: raise the limits or lengthen the experiment"
+        )
+        raise OptionError(msg)
+    pred = prediction(sim, plant, limits, noise, opts.assessment)
+    return ExcitationDesign(
+        plant, limits, noise, opts, motion, ref, sim, peaks, pred, value, bandwidth_hz
+    )
+
+
+def _shrunk(motion: FourierMotion, factor: float, limits: ExcitationLimits) -> FourierMotion:
+    """The motion scaled by ``factor`` about the range's centre."""
+    t = np.linspace(0.0, motion.period_s, 2001)
+    q = motion.evaluate(t)[0]
+    mid = 0.5 * (float(np.max(q)) + float(np.min(q)))
+    centre = 0.5 * (limits.angle_min_rad + limits.angle_max_rad)
+    start = centre + factor * (motion.start_rad - mid)
+    return FourierMotion(
+        motion.period_s,
+        start,
+        tuple(factor * a for a in motion.a_rad_s),
+        tuple(factor * b for b in motion.b_rad_s),
+        motion.repetitions,
+    )
