@@ -1,6 +1,7 @@
 """Independent test-data generator: random motor axes in closed loop, logged as MCAP.
 
     .venv/bin/python -m benchmarks.axis_sweep --out DIR [--n 40] [--first-seed 0] [--robot]
+        [--reference TABLE.csv]
 
 This module is the held-out oracle for the identification pipeline. It is written from scratch
 and shares no code with ``camplat_ident`` (it does not import it).
@@ -26,6 +27,20 @@ critically damped second-order prefilter, optional mistuned friction and gravity
 commands the current, held constant over each sample period (zero-order hold) and clipped to
 +-current_limit_a. The plant is integrated with RK4 at >= 20 substeps per sample (Karnopp
 stick-slip at zero speed when ``stiction``).
+
+Reference tables: a case can follow an external reference instead of its drawn profile, a
+table (time_s, angle) of times in s from the start of the run (the first 0, non-decreasing: a
+repeated time is a step, to the last value given at it) and angles in rad (m on a linear axis),
+e.g. an experiment designed elsewhere (``read_reference`` reads it from a CSV file). The raw
+reference at sample k is the table linearly interpolated at t_k (np.interp). The run has a
+sample at every instant k/rate_hz in [0, the table's last time] (at least MIN_TABLE_SAMPLES of
+them; longer or shorter than the drawn duration alike) and starts at rest on the table: phi0 =
+the first angle, v0 = 0. Everything else stays as drawn: plant, controller gains, prefilter
+and feed-forward (which act on the table as on any reference), sensors, noise, stamps and drops
+(drawn over the table's run). ``with_reference`` gives the case such a run is (profile
+"table", that duration, phi0 and v0: its ``to_json`` and ``analyser_args`` describe the log);
+``simulate_case``, ``write_mcap`` and ``generate`` take the table as ``reference=(time_s,
+angle)``, ``simulate_with_reference`` is the short form.
 
 Log conventions (what a user of the generated data must know):
 
@@ -53,6 +68,7 @@ Log conventions (what a user of the generated data must know):
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import json
 import math
@@ -63,11 +79,13 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 Trig = tuple[float, float, float, float]
+Table = tuple[ArrayLike, ArrayLike]
+"""A reference table (time_s, angle): see the module docstring."""
 
 RATES_HZ: tuple[float, ...] = (100.0, 200.0, 250.0, 500.0, 1000.0, 2000.0)
 RATE_WEIGHTS: tuple[float, ...] = (0.07, 0.08, 0.09, 0.25, 0.26, 0.25)
@@ -75,6 +93,10 @@ PROFILES: tuple[str, ...] = ("steps", "chirp", "random_steps", "paper")
 KINDS: tuple[str, ...] = ("rotary", "linear")
 OFFSET_MODELS: tuple[str, ...] = ("cos", "const", "harmonic")
 STAMP_MODELS: tuple[str, ...] = ("mixed", "walk")
+TABLE_PROFILE = "table"
+"""The profile of a case that follows a reference table (``with_reference``); not drawn."""
+MIN_TABLE_SAMPLES = 10
+"""Fewest samples a reference table's run may have (its stamps and drops are drawn over it)."""
 
 TOPIC = "/joint_states"
 JOINT_NAME = "axis"
@@ -176,8 +198,8 @@ class AxisCase:
             raise ValueError(f"offset_model {self.offset_model!r} not in {OFFSET_MODELS}")
         if (self.kind == "linear") != (self.offset_model == "const"):
             raise ValueError("linear axes have offset_model 'const', rotary 'cos'/'harmonic'")
-        if self.profile not in PROFILES:
-            raise ValueError(f"profile {self.profile!r} not in {PROFILES}")
+        if self.profile not in (*PROFILES, TABLE_PROFILE):
+            raise ValueError(f"profile {self.profile!r} not in {(*PROFILES, TABLE_PROFILE)}")
         if self.stamp_model not in STAMP_MODELS:
             raise ValueError(f"stamp_model {self.stamp_model!r} not in {STAMP_MODELS}")
         if not (self.J > 0 and self.km > 0 and self.rate_hz > 0 and self.duration_s > 0):
@@ -537,8 +559,11 @@ def reference_profile(case: AxisCase, t: FloatArray) -> FloatArray:
     random_steps: levels uniform in +-ref_amplitude (successive levels >= 0.3 amplitude apart),
     each held for U(0.4, 1.6) * step_period_s/2. paper: alternating 10 s blocks, a square wave
     +-ref_amplitude with 2 s period, then a triangle of slope +-ramp_speed and 10 s period
-    starting at 0 upwards (15 deg and 5 deg/s on a rotary axis).
+    starting at 0 upwards (15 deg and 5 deg/s on a rotary axis). A "table" case has no
+    profile: its reference is its table (``reference_samples``).
     """
+    if case.profile == TABLE_PROFILE:
+        raise ValueError("a table case follows its table: pass reference=(time_s, angle)")
     amp = case.ref_amplitude
     if case.profile == "steps":
         phase = np.mod(t, case.step_period_s) / case.step_period_s
@@ -567,6 +592,75 @@ def reference_profile(case: AxisCase, t: FloatArray) -> FloatArray:
     s = case.ramp_speed
     tri = np.where(tau < 2.5, s * tau, np.where(tau < 7.5, s * (5.0 - tau), s * (tau - 10.0)))
     return case.phi0 + np.where(np.mod(block, 2.0) < 1.0, square, tri)
+
+
+# --------------------------------------------------------------------------------------------
+# Reference tables
+# --------------------------------------------------------------------------------------------
+
+
+def _table(time_s: ArrayLike, angle: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """The table as float arrays, checked: 1-D, equal lengths >= 2, finite, times from 0 up."""
+    t = np.asarray(time_s, dtype=np.float64)
+    a = np.asarray(angle, dtype=np.float64)
+    if t.ndim != 1 or t.shape != a.shape or t.size < 2:
+        raise ValueError("a reference table is two 1-D arrays of equal length >= 2")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
+        raise ValueError("a reference table's times and angles must be finite")
+    if t[0] != 0.0 or np.any(np.diff(t) < 0.0):
+        raise ValueError("a reference table's times start at 0 (the run's start) and never fall")
+    return t, a
+
+
+def with_reference(case: AxisCase, time_s: ArrayLike, angle: ArrayLike) -> AxisCase:
+    """The case that runs on the reference table (time_s, angle): see the module docstring.
+
+    Profile "table"; duration n/rate_hz with n = floor(last time * rate_hz) + 1 samples (one
+    at every instant k/rate_hz in [0, last time], 1e-6 of a sample of rounding allowed; at
+    least MIN_TABLE_SAMPLES, else ValueError); phi0 = the first angle, v0 = 0. Every other
+    field is the case's. Idempotent: a table case given its table again is unchanged.
+    """
+    t, a = _table(time_s, angle)
+    n = math.floor(float(t[-1]) * case.rate_hz + 1e-6) + 1
+    if n < MIN_TABLE_SAMPLES:
+        raise ValueError(
+            f"the reference table lasts {t[-1]:g} s: {n} samples at {case.rate_hz:g} Hz, "
+            f"fewer than {MIN_TABLE_SAMPLES}"
+        )
+    return dataclasses.replace(
+        case, profile=TABLE_PROFILE, duration_s=n / case.rate_hz, phi0=float(a[0]), v0=0.0
+    )
+
+
+def reference_samples(
+    case: AxisCase, reference: Table | None = None
+) -> tuple[AxisCase, FloatArray, FloatArray]:
+    """(the case run, its sample instants t_k (s), its raw reference at them (rad or m)).
+
+    Without a table: the case, k*(1/rate_hz) and ``reference_profile``. With one: the case
+    ``with_reference`` makes and the table interpolated at the instants (np.interp).
+    """
+    if reference is not None:
+        t_tab, a_tab = _table(*reference)
+        case = with_reference(case, t_tab, a_tab)
+    t = np.arange(case.n_samples, dtype=np.float64) * (1.0 / case.rate_hz)
+    if reference is None:
+        return case, t, reference_profile(case, t)
+    return case, t, np.interp(t, t_tab, a_tab)
+
+
+def read_reference(path: str | Path) -> tuple[FloatArray, FloatArray]:
+    """A reference table from a CSV file: a header row naming the columns ``time_s`` and
+    ``angle`` (others are ignored), then one row per point; blank rows are skipped."""
+    with open(path, newline="") as f:
+        rows = [row for row in csv.reader(f) if any(cell.strip() for cell in row)]
+    header = [cell.strip() for cell in rows[0]] if rows else []
+    if "time_s" not in header or "angle" not in header:
+        raise ValueError(f"{path}: the header must name the columns time_s and angle")
+    it, ia = header.index("time_s"), header.index("angle")
+    t = np.array([float(row[it]) for row in rows[1:]])
+    a = np.array([float(row[ia]) for row in rows[1:]])
+    return t, a
 
 
 # --------------------------------------------------------------------------------------------
@@ -888,6 +982,7 @@ def make_stamps(case: AxisCase) -> tuple[IntArray, FloatArray]:
 def simulate_case(
     case: AxisCase,
     *,
+    reference: Table | None = None,
     open_loop_current_a: FloatArray | float | None = None,
     high_rate: bool = False,
 ) -> dict[str, NDArray[Any]]:
@@ -905,15 +1000,17 @@ def simulate_case(
     fine_time_s, fine_angle, fine_velocity, fine_current_a (only with high_rate)
         the state at the start of every RK4 substep and the current applied over it.
 
+    ``reference`` (time_s, angle), a reference table, replaces the profile: the run is
+    ``with_reference(case, time_s, angle)``'s (duration, start at rest on the table) and its
+    raw reference the table interpolated at the sample instants (module docstring).
     ``open_loop_current_a`` (a scalar or one value per sample) replaces the controller: the
     plant is driven by that current, held over each sample period and applied as given (not
     clipped to current_limit_a). Randomness (stamps, drops, noise, random steps) comes from
     Generators seeded by (case.seed, stream): the same case gives the same arrays.
     """
+    case, t, r_raw = reference_samples(case, reference)
     n = case.n_samples
     period = 1.0 / case.rate_hz
-    t = np.arange(n, dtype=np.float64) * period
-    r_raw = reference_profile(case, t)
     if open_loop_current_a is None:
         ol = np.empty(0)
     else:
@@ -979,6 +1076,14 @@ def simulate_case(
     return out
 
 
+def simulate_with_reference(
+    case: AxisCase, time_s: ArrayLike, angle: ArrayLike
+) -> dict[str, NDArray[Any]]:
+    """``simulate_case`` on the reference table (time_s, angle); the case the log describes
+    (for ``to_json``, ``case_stats``) is ``with_reference(case, time_s, angle)``."""
+    return simulate_case(case, reference=(time_s, angle))
+
+
 def case_stats(case: AxisCase, sim: dict[str, NDArray[Any]]) -> dict[str, float]:
     """Informativeness checks: saturation share, motion both ways, tracking error, torques."""
     v = sim["true_velocity"]
@@ -1014,9 +1119,17 @@ def _ar1(white: FloatArray, a: float) -> FloatArray:
 
 
 def write_mcap(
-    case: AxisCase, path: str | Path, sim: dict[str, NDArray[Any]] | None = None
+    case: AxisCase,
+    path: str | Path,
+    sim: dict[str, NDArray[Any]] | None = None,
+    *,
+    reference: Table | None = None,
 ) -> dict[str, NDArray[Any]]:
     """Write the case's log as MCAP (stock ``mcap_ros2.writer.Writer``); return the simulation.
+
+    Without ``sim``, the case is simulated (on the reference table ``reference`` if given);
+    the file depends on the case only through its seed and rate, so a table's log is written
+    as any other (and analysed with the same ``analyser_args``).
 
     Topic ``/joint_states``, sensor_msgs/msg/JointState in ROS 2 CDR, one message per logged
     sample in sample order: name ["axis"], position [angle], velocity [], effort [current_a],
@@ -1028,7 +1141,7 @@ def write_mcap(
     from mcap_ros2.writer import Writer
 
     if sim is None:
-        sim = simulate_case(case)
+        sim = simulate_case(case, reference=reference)
     stamps_ns = case.epoch_ns + np.round(sim["time_s"] * 1e9).astype(np.int64)
     m = stamps_ns.size
     rng = np.random.default_rng((case.seed, 3))
@@ -1082,10 +1195,16 @@ def _describe(case: AxisCase, stats: dict[str, float], elapsed: float) -> str:
 
 
 def generate(
-    out: Path, n: int, first_seed: int = 0, robot: bool = False, quiet: bool = False
+    out: Path,
+    n: int,
+    first_seed: int = 0,
+    robot: bool = False,
+    quiet: bool = False,
+    reference: Table | None = None,
 ) -> list[dict[str, Any]]:
     """Write axis-SEED.mcap for n seeds (and robot-SEED.mcap, robot-phase-SEED.mcap when
-    ``robot``) and cases.json into out; return the cases.json entries."""
+    ``robot``) and cases.json into out; return the cases.json entries. With ``reference``
+    every case runs on that table (its entry is ``with_reference``'s case)."""
     out.mkdir(parents=True, exist_ok=True)
     cases: list[tuple[str, AxisCase]] = [
         (f"axis-{s}.mcap", draw_case(s)) for s in range(first_seed, first_seed + n)
@@ -1094,10 +1213,12 @@ def generate(
         for s in range(first_seed, first_seed + max(1, n // 20)):
             cases.append((f"robot-{s}.mcap", robot_joint_100hz(s)))
             cases.append((f"robot-phase-{s}.mcap", robot_joint_100hz_phase(s)))
+    if reference is not None:
+        cases = [(name, with_reference(case, *reference)) for name, case in cases]
     entries: list[dict[str, Any]] = []
     for name, case in cases:
         t0 = time.perf_counter()
-        sim = write_mcap(case, out / name)
+        sim = write_mcap(case, out / name, reference=reference)
         stats = case_stats(case, sim)
         elapsed = time.perf_counter() - t0
         entry = {"file": name, **case.to_json(), "stats": stats}
@@ -1121,9 +1242,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n", type=int, default=40, help="number of random cases")
     parser.add_argument("--first-seed", type=int, default=0, help="seed of the first case")
     parser.add_argument("--robot", action="store_true", help="also the 100 Hz robot-joint cases")
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        help="CSV reference table (columns time_s, angle) that every case follows",
+    )
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
-    entries = generate(args.out, args.n, args.first_seed, robot=args.robot)
+    table = None if args.reference is None else read_reference(args.reference)
+    entries = generate(args.out, args.n, args.first_seed, robot=args.robot, reference=table)
     print(f"{len(entries)} cases in {time.perf_counter() - t0:.1f} s -> {args.out}")
 
 

@@ -4,12 +4,15 @@
     J*phi_dd = km*i - d*phi_d; with Coulomb friction and stiction: the stopping point.
 (b) torque balance on the true substep signals of a closed-loop run with every term on.
 (c) encoder quantisation; (d) stamp statistics; (e) MCAP round trip with the stock decoder;
-(f) the ranges of draw_case over seeds 0..59.
+(f) the ranges of draw_case over seeds 0..59; (g) reference tables: a case's own profile as a
+table is the case bit for bit, a table sets the run's duration and initial state, a slow
+sinusoid is tracked after the prefilter's delay.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -19,16 +22,23 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from benchmarks.axis_sweep import (
+    MIN_TABLE_SAMPLES,
     PROFILES,
     RATES_HZ,
+    TABLE_PROFILE,
     AxisCase,
     FloatArray,
     case_stats,
     draw_case,
+    main,
     make_stamps,
+    read_reference,
+    reference_profile,
     robot_joint_100hz,
     robot_joint_100hz_phase,
     simulate_case,
+    simulate_with_reference,
+    with_reference,
     write_mcap,
 )
 
@@ -341,3 +351,140 @@ def test_drawn_cases_move_both_ways_and_stay_feasible(seed: int) -> None:
     assert stats["rms_tracking_error_rel"] < 0.15
     acc = np.diff(sim["true_velocity"]) * case.rate_hz
     assert np.max(np.abs(acc)) * case.J > 0.3 * case.peak_torque * 0.5
+
+
+# ---- (g) reference tables -------------------------------------------------------------------
+
+
+def _on_its_start(seed: int, duration_s: float = 2.0) -> AxisCase:
+    """A drawn case that starts at rest on its reference: a chirp (r(0) = phi0), v0 = 0."""
+    return dataclasses.replace(draw_case(seed), profile="chirp", v0=0.0, duration_s=duration_s)
+
+
+def _own_table(case: AxisCase) -> tuple[FloatArray, FloatArray]:
+    """The case's reference profile sampled at its sample instants, as a table."""
+    t = np.arange(case.n_samples) * (1.0 / case.rate_hz)
+    return t, reference_profile(case, t)
+
+
+@pytest.mark.parametrize("seed", [0, 3, 5])  # 3 is a linear axis, 5 runs at 2 kHz
+def test_own_profile_as_a_table_is_the_case_bit_for_bit(seed: int, tmp_path: Path) -> None:
+    case = _on_its_start(seed)
+    t, r = _own_table(case)
+    assert r[0] == case.phi0
+    assert with_reference(case, t, r) == dataclasses.replace(case, profile=TABLE_PROFILE)
+    plain = simulate_case(case)
+    table = simulate_with_reference(case, t, r)
+    assert table.keys() == plain.keys()
+    for key, value in plain.items():
+        assert np.array_equal(table[key], value), key
+    # ... and the MCAP file is the same, byte for byte
+    write_mcap(case, tmp_path / "plain.mcap")
+    write_mcap(case, tmp_path / "table.mcap", reference=(t, r))
+    assert (tmp_path / "plain.mcap").read_bytes() == (tmp_path / "table.mcap").read_bytes()
+
+
+def test_a_table_sets_the_duration_and_starts_at_rest_on_it() -> None:
+    case = draw_case(6)  # steps: its own run starts off its reference, at phi0
+    assert case.duration_s >= 20.0
+    rate = case.rate_hz
+    t_last = 1.2345  # not on the sample grid
+    tab_t = np.array([0.0, 0.4, 0.4, t_last])  # a repeated time: a step at 0.4 s
+    tab_a = case.phi0 + np.array([0.1, -0.05, 0.08, 0.02])
+    run = with_reference(case, tab_t, tab_a)
+    n = math.floor(t_last * rate) + 1  # every sample instant in [0, t_last]
+    assert run.n_samples == n and run.duration_s == n / rate
+    assert (run.phi0, run.v0, run.profile) == (tab_a[0], 0.0, TABLE_PROFILE)
+    assert dataclasses.replace(run, duration_s=case.duration_s, phi0=case.phi0, v0=case.v0) == (
+        dataclasses.replace(case, profile=TABLE_PROFILE)
+    )
+    assert with_reference(run, tab_t, tab_a) == run  # idempotent
+    sim = simulate_with_reference(case, tab_t, tab_a)
+    tt = sim["true_time_s"]
+    assert tt.size == n and tt[-1] <= t_last < tt[-1] + 1.0 / rate
+    np.testing.assert_array_equal(sim["reference"], np.interp(tt, tab_t, tab_a))
+    assert sim["true_angle"][0] == tab_a[0] and sim["true_velocity"][0] == 0.0
+    assert sim["reference_filtered"][0] == tab_a[0]
+    # the log is the table run's: its stamps and drops drawn over n samples
+    idx, stamps = make_stamps(run)
+    np.testing.assert_array_equal(sim["sample_index"], idx)
+    np.testing.assert_array_equal(sim["time_s"], stamps)
+    assert idx.max() < n
+    # a table longer than the drawn duration lengthens the run alike
+    short = dataclasses.replace(case, duration_s=0.5)
+    longer = simulate_with_reference(short, np.array([0.0, 1.0]), np.array([0.0, 0.1]))
+    assert longer["true_time_s"].size == round(rate) + 1
+
+
+def test_bad_tables_are_refused() -> None:
+    case = draw_case(0)
+    period = 1.0 / case.rate_hz
+    with pytest.raises(ValueError, match="start at 0"):
+        with_reference(case, [0.1, 1.0], [0.0, 0.0])
+    with pytest.raises(ValueError, match="never fall"):
+        with_reference(case, [0.0, 1.0, 0.5], [0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        with_reference(case, [0.0, 1.0], [0.0, np.nan])
+    with pytest.raises(ValueError, match="equal length"):
+        with_reference(case, [0.0, 1.0], [0.0])
+    with pytest.raises(ValueError, match=f"fewer than {MIN_TABLE_SAMPLES}"):
+        with_reference(case, [0.0, (MIN_TABLE_SAMPLES - 2) * period], [0.0, 0.0])
+    with_reference(case, [0.0, (MIN_TABLE_SAMPLES - 1) * period], [0.0, 0.0])
+    # a table case has no profile to fall back on
+    run = with_reference(case, [0.0, 1.0], [0.0, 0.0])
+    with pytest.raises(ValueError, match="follows its table"):
+        simulate_case(run)
+
+
+@pytest.mark.parametrize("seed", [3, 4, 13])  # 3 is linear
+def test_slow_sinusoid_table_is_tracked_after_the_prefilter_delay(seed: int) -> None:
+    """Ideal sensors (no quantisation, no current noise) and no Coulomb friction (which the
+    loop breaks only with a tracking error of about tau_c/(J_nominal w_c^2)); the drawn
+    controller, plant and stamps otherwise. A table phi0 + A(1 - cos wt), w = w_r/20, goes
+    through the critically damped prefilter with gain 1/(1 + (w/w_r)^2) (0.25 % low) and a
+    lag of about 2/w_r: after 10/w_r, the true angle is the table 2/w_r earlier within 0.5 %
+    of A (the gain's 0.25 % and the loop's error), while the undelayed table is ~10 % off."""
+    drawn = draw_case(seed)
+    case = dataclasses.replace(
+        drawn, encoder_bits=0, encoder_resolution=0.0, current_noise_a=0.0, tau_c=0.0
+    )
+    wr, amp = case.ref_bandwidth_rad_s, case.ref_amplitude
+    w = wr / 20.0
+    tab_t = np.linspace(0.0, 4.0 * math.pi / w, 2001)  # two periods
+    tab_a = drawn.phi0 + amp * (1.0 - np.cos(w * tab_t))
+    sim = simulate_with_reference(case, tab_t, tab_a)
+    t, phi = sim["true_time_s"], sim["true_angle"]
+    after = t > 10.0 / wr
+    delayed = np.interp(t - 2.0 / wr, tab_t, tab_a)
+    assert np.max(np.abs(phi - delayed)[after]) <= 5e-3 * amp
+    assert np.max(np.abs(phi - np.interp(t, tab_t, tab_a))[after]) > 0.05 * amp
+    # the logged angle is the true angle at the kept samples (ideal encoder)
+    np.testing.assert_array_equal(sim["angle"], phi[sim["sample_index"]])
+
+
+def test_reference_csv_through_the_command_line(tmp_path: Path) -> None:
+    """A CSV table (header time_s, angle, another column, a blank row) read by read_reference
+    and given with --reference: the log is write_mcap's on the table, cases.json the run."""
+    tab_t = np.linspace(0.0, 0.6, 7)
+    tab_a = 0.2 + 0.05 * np.sin(tab_t)
+    lines = ["index,time_s,angle"] + [
+        f"{k},{t!r},{a!r}"
+        for k, (t, a) in enumerate(zip(tab_t.tolist(), tab_a.tolist(), strict=True))
+    ]
+    path = tmp_path / "table.csv"
+    path.write_text("\n".join([*lines[:3], "", *lines[3:]]) + "\n")
+    t, a = read_reference(path)
+    np.testing.assert_array_equal(t, tab_t)
+    np.testing.assert_array_equal(a, tab_a)
+    (tmp_path / "bad.csv").write_text("t,phi\n0,0\n1,0\n")
+    with pytest.raises(ValueError, match="time_s and angle"):
+        read_reference(tmp_path / "bad.csv")
+    out = tmp_path / "out"
+    main(["--out", str(out), "--n", "1", "--first-seed", "2", "--reference", str(path)])
+    run = with_reference(draw_case(2), tab_t, tab_a)
+    write_mcap(run, tmp_path / "expected.mcap", reference=(tab_t, tab_a))
+    assert (out / "axis-2.mcap").read_bytes() == (tmp_path / "expected.mcap").read_bytes()
+    entry = json.loads((out / "cases.json").read_text())["cases"][0]
+    assert entry["profile"] == TABLE_PROFILE and entry["duration_s"] == run.duration_s
+    assert entry["phi0"] == tab_a[0] and entry["v0"] == 0.0
+    assert entry["analyser_args"] == draw_case(2).analyser_args()
