@@ -1,6 +1,7 @@
 """Independent test data with torque the identification model lacks: the mismatch family.
 
     .venv/bin/python -m benchmarks.mismatch_sweep --out DIR [--n 40] [--first-seed 0]
+        [--reference TABLE.csv]
 
 Like ``benchmarks/axis_sweep.py`` (whose plant, controller, sensors, stamps and MCAP writer
 this module reuses, and whose docstring states the base physics and the log conventions), this
@@ -76,6 +77,13 @@ which the estimator's author must not tune on, nor look at case by case.
 
 Logs follow axis_sweep's conventions (topic, stamps, jitter, drops, latency, CDR) with the
 base case's seed and epoch; the angle is the motor's (phi, not phi2).
+
+Reference tables (time_s, angle) work as in axis_sweep (whose docstring states the rule): the
+base case becomes ``axis_sweep.with_reference``'s (the table's duration, at rest on its first
+angle) and the table, interpolated at the sample instants, replaces the profile; the effects
+are drawn and applied as without a table. ``with_reference``, ``simulate(case,
+reference=...)``, ``simulate_with_reference``, ``write_mcap(..., reference=...)`` and
+``generate(..., reference=...)`` mirror axis_sweep's.
 """
 
 from __future__ import annotations
@@ -91,10 +99,10 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from benchmarks import axis_sweep as sw
-from benchmarks.axis_sweep import AxisCase, FloatArray, Trig
+from benchmarks.axis_sweep import AxisCase, FloatArray, Table, Trig
 
 EFFECTS: tuple[str, ...] = (
     "low_order_ripple",
@@ -725,21 +733,31 @@ def plant_vectors(case: MismatchCase) -> tuple[FloatArray, FloatArray]:
     return pp, ep
 
 
+def with_reference(case: MismatchCase, time_s: ArrayLike, angle: ArrayLike) -> MismatchCase:
+    """The case that runs on the reference table: its base is axis_sweep.with_reference's
+    (profile "table", the table's duration, at rest on its first angle); the effects stay."""
+    return dataclasses.replace(case, base=sw.with_reference(case.base, time_s, angle))
+
+
 def simulate(
-    case: MismatchCase, *, open_loop_current_a: FloatArray | float | None = None
+    case: MismatchCase,
+    *,
+    reference: Table | None = None,
+    open_loop_current_a: FloatArray | float | None = None,
 ) -> dict[str, NDArray[Any]]:
     """Simulate the case; keys as axis_sweep.simulate_case's, plus command_a (the controller's
     command, noise-free), load_angle and load_velocity (the motor's on a single mass).
 
     true_current_a is the current the plant saw (the command, or the previous one with a lag);
-    current_a (logged) is command + noise + current offset. ``open_loop_current_a`` replaces
-    the controller's command (still subject to the lag).
+    current_a (logged) is command + noise + current offset. ``reference`` (time_s, angle), a
+    reference table, replaces the profile as in axis_sweep.simulate_case (the run is
+    ``with_reference``'s). ``open_loop_current_a`` replaces the controller's command (still
+    subject to the lag).
     """
-    b = case.base
+    b, t, r_raw = sw.reference_samples(case.base, reference)
+    case = dataclasses.replace(case, base=b)
     n = b.n_samples
     period = 1.0 / b.rate_hz
-    t = np.arange(n, dtype=np.float64) * period
-    r_raw = sw.reference_profile(b, t)
     if open_loop_current_a is None:
         ol = np.empty(0)
     else:
@@ -792,12 +810,25 @@ def simulate(
     }
 
 
-def write_mcap(
-    case: MismatchCase, path: str | Path, sim: dict[str, NDArray[Any]] | None = None
+def simulate_with_reference(
+    case: MismatchCase, time_s: ArrayLike, angle: ArrayLike
 ) -> dict[str, NDArray[Any]]:
-    """Write the case's log with axis_sweep's writer (its conventions); return the simulation."""
+    """``simulate`` on the reference table (time_s, angle); the case the log describes is
+    ``with_reference(case, time_s, angle)``."""
+    return simulate(case, reference=(time_s, angle))
+
+
+def write_mcap(
+    case: MismatchCase,
+    path: str | Path,
+    sim: dict[str, NDArray[Any]] | None = None,
+    *,
+    reference: Table | None = None,
+) -> dict[str, NDArray[Any]]:
+    """Write the case's log with axis_sweep's writer (its conventions); return the simulation
+    (without ``sim``, simulated on the reference table ``reference`` if given)."""
     if sim is None:
-        sim = simulate(case)
+        sim = simulate(case, reference=reference)
     return sw.write_mcap(case.base, path, sim)
 
 
@@ -808,15 +839,20 @@ def case_stats(case: MismatchCase, sim: dict[str, NDArray[Any]]) -> dict[str, fl
     return stats
 
 
-def generate(out: Path, n: int, first_seed: int = 0, quiet: bool = False) -> list[dict[str, Any]]:
-    """Write mismatch-SEED.mcap for n seeds and cases.json into out; return the entries."""
+def generate(
+    out: Path, n: int, first_seed: int = 0, quiet: bool = False, reference: Table | None = None
+) -> list[dict[str, Any]]:
+    """Write mismatch-SEED.mcap for n seeds and cases.json into out; return the entries. With
+    ``reference`` every case runs on that table (its entry is ``with_reference``'s case)."""
     out.mkdir(parents=True, exist_ok=True)
     entries: list[dict[str, Any]] = []
     for seed in range(first_seed, first_seed + n):
         t0 = time.perf_counter()
         case = draw_case(seed)
+        if reference is not None:
+            case = with_reference(case, *reference)
         name = f"mismatch-{seed}.mcap"
-        sim = write_mcap(case, out / name)
+        sim = write_mcap(case, out / name, reference=reference)
         stats = case_stats(case, sim)
         entries.append({"file": name, **case.to_json(), "stats": stats})
         if not quiet:
@@ -842,9 +878,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--n", type=int, default=40, help="number of random cases")
     parser.add_argument("--first-seed", type=int, default=0, help="seed of the first case")
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        help="CSV reference table (columns time_s, angle) that every case follows",
+    )
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
-    entries = generate(args.out, args.n, args.first_seed)
+    table = None if args.reference is None else sw.read_reference(args.reference)
+    entries = generate(args.out, args.n, args.first_seed, reference=table)
     print(f"{len(entries)} cases in {time.perf_counter() - t0:.1f} s -> {args.out}")
 
 

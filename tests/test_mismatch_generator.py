@@ -1,12 +1,14 @@
 """The mismatch generator (benchmarks/mismatch_sweep.py) against axis_sweep and closed forms.
 
 These test the GENERATOR, not the estimator: with every effect off it is axis_sweep's plant bit
-for bit; each effect is checked against a closed form or a conservation law on short runs.
+for bit; each effect is checked against a closed form or a conservation law on short runs. On a
+reference table it is axis_sweep's table run bit for bit, and the effects still act.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -299,3 +301,94 @@ def test_mcap_round_trip(tmp_path: Path) -> None:
         effort = [m.effort[0] for _, _, _, m in reader.iter_decoded_messages()]
     assert np.array_equal(np.array(effort), sim["current_a"])
     assert case.to_json()["effects"].keys() == {"current_offset", "current_lag"}
+
+
+# ---- reference tables ------------------------------------------------------------------------
+
+
+def _table(base: sw.AxisCase) -> tuple[np.ndarray, np.ndarray]:
+    """A 1.2 s table that does not start where the base axis does: a ramp, a hold, a step."""
+    t = np.array([0.0, 0.3, 0.6, 0.6, 1.2])
+    return t, base.phi0 + 0.5 + base.ref_amplitude * np.array([0.0, 0.5, 0.5, -0.3, -0.3])
+
+
+@pytest.mark.parametrize("seed", [0, 3, 8])  # 3 is a linear axis
+def test_no_effects_on_a_table_is_axis_sweep_bit_for_bit(seed: int) -> None:
+    base = sw.draw_case(seed)
+    table = _table(base)
+    ours = ms.simulate_with_reference(ms.MismatchCase(seed=seed, base=base), *table)
+    theirs = sw.simulate_with_reference(base, *table)
+    assert theirs["true_time_s"].size == math.floor(1.2 * base.rate_hz) + 1
+    for key, value in theirs.items():
+        assert np.array_equal(ours[key], value), key
+    run = ms.with_reference(ms.MismatchCase(seed=seed, base=base), *table)
+    assert run.base == sw.with_reference(base, *table)
+    assert ms.with_reference(run, *table) == run
+
+
+ZERO_SIZE: dict[str, dict[str, float]] = {
+    "low_order_ripple": {"ripple_lo": 0.0, "ripple_lo_per_rad": 3.0, "ripple_lo_phase": 0.7},
+    "coulomb_modulation": {"coulomb_mod": 0.0, "coulomb_mod_per_rad": 5.0},
+    "stribeck": {"stribeck_ratio": 0.0, "stribeck_speed": 0.1},
+    "asymmetric_coulomb": {"coulomb_asym": 0.0},
+    "compliant_coupling": {"load_share": 0.0, "coupling_w_rad_s": 900.0, "coupling_zeta": 0.1},
+}
+SIZED: dict[str, dict[str, float]] = {
+    "low_order_ripple": {"ripple_lo": 0.5},
+    "coulomb_modulation": {"coulomb_mod": 0.3},
+    "stribeck": {"stribeck_ratio": 0.5},
+    "asymmetric_coulomb": {"coulomb_asym": 0.3},
+    "compliant_coupling": {"load_share": 0.4},
+}
+"""Each effect's size (ripple_lo in units of tau_c) that makes it act."""
+
+
+@pytest.mark.parametrize("effect", sorted(ZERO_SIZE))
+def test_effects_act_on_a_table_run_as_on_a_profile(effect: str) -> None:
+    """On a table, an effect of size zero (its other parameters set) is axis_sweep's motion bit
+    for bit; sized, it moves the axis differently, on the same reference and duration."""
+    base = sw.draw_case(2)
+    table = _table(base)
+    axis = sw.simulate_with_reference(base, *table)
+    zero = ms.MismatchCase(seed=2, base=base, **ZERO_SIZE[effect])  # type: ignore[arg-type]
+    ours = ms.simulate(zero, reference=table)
+    for key in ("true_angle", "angle", "true_current_a", "current_a", "reference_filtered"):
+        assert np.array_equal(ours[key], axis[key]), key
+    size = {k: v * (base.tau_c if k == "ripple_lo" else 1.0) for k, v in SIZED[effect].items()}
+    sized = ms.simulate(dataclasses.replace(zero, **size), reference=table)  # type: ignore[arg-type]
+    assert np.array_equal(sized["reference"], axis["reference"])
+    assert sized["true_angle"].size == axis["true_angle"].size
+    assert np.max(np.abs(sized["true_angle"] - axis["true_angle"])) > 1e-9
+
+
+def test_current_offset_on_a_table_moves_only_the_log() -> None:
+    base = sw.draw_case(2)
+    table = _table(base)
+    axis = sw.simulate_with_reference(base, *table)
+    offset = 0.015 * base.current_limit_a
+    sim = ms.simulate(ms.MismatchCase(seed=2, base=base, current_offset_a=offset), reference=table)
+    for key in ("true_angle", "angle", "reference", "reference_filtered", "true_current_a"):
+        assert np.array_equal(sim[key], axis[key]), key
+    diff = sim["current_a"] - axis["current_a"]
+    assert np.allclose(diff, offset, rtol=0, atol=1e-12 * base.current_limit_a)
+
+
+def test_table_through_the_command_line(tmp_path: Path) -> None:
+    """--reference: every drawn mismatch case runs on the CSV's table; the log is write_mcap's
+    on it, cases.json's entry the table run (its base), with the effects drawn as without."""
+    tab_t, tab_a = np.array([0.0, 0.25, 0.5]), np.array([0.1, 0.2, 0.2])
+    path = tmp_path / "table.csv"
+    path.write_text(
+        "time_s,angle\n"
+        + "".join(f"{t!r},{a!r}\n" for t, a in zip(tab_t.tolist(), tab_a.tolist(), strict=True))
+    )
+    out = tmp_path / "out"
+    ms.main(["--out", str(out), "--n", "1", "--first-seed", "4", "--reference", str(path)])
+    run = ms.with_reference(ms.draw_case(4), tab_t, tab_a)
+    assert run.effects() == ms.draw_case(4).effects()
+    ms.write_mcap(run, tmp_path / "expected.mcap", reference=(tab_t, tab_a))
+    assert (out / "mismatch-4.mcap").read_bytes() == (tmp_path / "expected.mcap").read_bytes()
+    entry = json.loads((out / "cases.json").read_text())["cases"][0]
+    assert entry["base"]["profile"] == sw.TABLE_PROFILE and entry["base"]["phi0"] == 0.1
+    assert entry["base"]["duration_s"] == run.base.duration_s
+    assert entry["analyser_args"] == ms.draw_case(4).analyser_args()
