@@ -126,10 +126,7 @@ def _may_fork() -> bool:
     """A forked copy is allowed and useful here: not in one-process mode, where fork exists,
     on two cores or more, and with no other thread (whose locks a copy could inherit held)."""
     return not (
-        _one_process
-        or not hasattr(os, "fork")
-        or usable_cpus() < 2
-        or threading.active_count() > 1
+        _one_process or not hasattr(os, "fork") or usable_cpus() < 2 or threading.active_count() > 1
     )
 
 

@@ -163,12 +163,30 @@ def simulate(
     jitter: Annotated[
         float, typer.Option(help="Std of the extra log_time delay after header.stamp (s).")
     ] = 0.0,
+    reference: Annotated[
+        Path | None,
+        typer.Option(
+            help="A reference table (excite's reference.csv: time_s, angle_rad) instead of "
+            "--profile; its duration replaces --duration, the axis starts at its first angle."
+        ),
+    ] = None,
+    km: Annotated[float, typer.Option(help="Torque constant of the drive (N m/A).")] = 0.1,
+    current_limit: Annotated[
+        float | None, typer.Option(help="The controller's current limit (A); default 2.")
+    ] = None,
+    current_noise: Annotated[
+        float | None, typer.Option(help="Std of the current's noise (A); default 0.003.")
+    ] = None,
+    encoder_counts: Annotated[
+        int | None, typer.Option(help="Encoder counts per turn; default 65536.")
+    ] = None,
 ) -> None:
     """Write a synthetic log of the paper's closed-loop experiment (sec. VII) as MCAP."""
     from camplat_ident.simulation.experiment import (
         ExperimentOptions,
         load_bounds,
         load_config,
+        load_reference_csv,
         run_experiment,
     )
     from camplat_ident.simulation.log import write_experiment
@@ -189,6 +207,11 @@ def simulate(
             exchange_s=exchange,
             jitter_s=jitter,
             bounds=load_bounds(bounds) if bounds is not None else {},
+            reference=load_reference_csv(reference) if reference is not None else None,
+            km_nm_per_a=km,
+            current_limit_a=current_limit,
+            current_noise_a=current_noise,
+            counts_per_rev=encoder_counts,
         )
         unmatched = sorted(set(options.bounds) - {c.label for c in configs})
         if unmatched:
@@ -553,6 +576,102 @@ def _summary_lines(result: AnalysisResult) -> list[str]:
             f"relative force error {100 * row.relative_force_error:.2f} %{sim_text}"
         )
     return lines
+
+
+@app.command(cls=PlainCommand)
+def excite(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Directory for the outputs.")],
+    angle_range: Annotated[
+        tuple[float, float],
+        typer.Option(help="The angle range MIN MAX the motion must stay in (--angle-unit)."),
+    ],
+    max_speed: Annotated[float, typer.Option(help="Speed limit (--angle-unit per s).")],
+    max_current: Annotated[float, typer.Option(help="Current limit (A).")],
+    duration: Annotated[float, typer.Option(help="Length of the experiment (s).")] = 60.0,
+    rate: Annotated[
+        float | None, typer.Option(help="Control and log rate (Hz); default the source's.")
+    ] = None,
+    from_: Annotated[
+        Path | None,
+        typer.Option("--from", help="analyze's summary.json or bounds.toml of the axis."),
+    ] = None,
+    config: Annotated[
+        str | None, typer.Option(help="The configuration in --from (when it has several).")
+    ] = None,
+    J: Annotated[float | None, typer.Option("--J", help="Inertia (kg m^2).")] = None,
+    d: Annotated[float | None, typer.Option("--d", help="Viscous friction (N m s/rad).")] = None,
+    tau_c: Annotated[float | None, typer.Option("--tau-c", help="Coulomb friction (N m).")] = None,
+    tau_u: Annotated[float | None, typer.Option("--tau-u", help="Unbalance (N m).")] = None,
+    tau_v: Annotated[
+        float | None, typer.Option("--tau-v", help="The harmonic model's sin(phi) torque (N m).")
+    ] = None,
+    km: Annotated[float | None, typer.Option(help="Torque constant (N m/A).")] = None,
+    offset_model: Annotated[
+        str | None, typer.Option(help="cos, const (a linear axis) or harmonic.")
+    ] = None,
+    angle_unit: Annotated[str, typer.Option(help="rad or deg.")] = "rad",
+    criterion: Annotated[str, typer.Option(help="d-optimal or condition.")] = "d-optimal",
+    current_noise: Annotated[
+        float | None,
+        typer.Option(help="Std of the current's noise (A); default the source fit's, else 0.003."),
+    ] = None,
+    encoder_counts: Annotated[
+        int | None,
+        typer.Option(help="Encoder counts per turn; default the source log's, else 65536."),
+    ] = None,
+    margin: Annotated[float, typer.Option(help="Share of each limit kept free.")] = 0.1,
+    seed: Annotated[int, typer.Option(help="Seed of the search's random starts.")] = 0,
+) -> None:
+    """Design the experiment that identifies every parameter within the axis's limits."""
+    from camplat_ident.design.excite import design_experiment
+    from camplat_ident.design.inputs import excite_inputs
+    from camplat_ident.report.excite import write_excite
+
+    if angle_unit not in ("rad", "deg"):
+        raise typer.BadParameter(f"{angle_unit!r}: use rad or deg", param_hint="--angle-unit")
+    _compile_notice(False)
+    try:
+        inputs = excite_inputs(
+            source=from_,
+            config=config,
+            values={"J": J, "d": d, "tau_c": tau_c, "tau_u": tau_u, "tau_v": tau_v},
+            km=km,
+            offset_model=offset_model,
+            angle_range=angle_range,
+            angle_unit=angle_unit,
+            max_speed=max_speed,
+            max_current=max_current,
+            duration=duration,
+            rate=rate,
+            criterion=criterion,
+            current_noise=current_noise,
+            encoder_counts=encoder_counts,
+            margin=margin,
+            seed=seed,
+        )
+        design = design_experiment(inputs.plant, inputs.limits, inputs.noise, inputs.options)
+        command = shlex.join(["camplat-ident", *sys.argv[1:]])
+        simulate_cmd = inputs.simulate_command(out, design)
+        write_excite(design, out, source=inputs.source, command=command, simulate=simulate_cmd)
+    except CamplatError as err:
+        raise _fail(err) from None
+    pred = design.prediction
+    typer.echo(
+        f"wrote {out}: {design.motion.repetitions} x {design.motion.period_s:.4g} s, "
+        f"{design.motion.harmonics} harmonics; margins "
+        f"angle {100 * design.peaks.angle_margin:.0f} %, "
+        f"speed {100 * design.peaks.speed_margin:.0f} %, "
+        f"current {100 * design.peaks.current_margin:.0f} %"
+    )
+    for j, name in enumerate(design.plant.offset_model.names):
+        p = float(design.plant.p[j])
+        bounds = (
+            "withheld"
+            if pred.withheld[j]
+            else (f"[{p - pred.below[j]:.4g}, {p + pred.above[j]:.4g}]")
+        )
+        typer.echo(f"  {name}: predicted std {pred.std[j]:.3g}, bounds {bounds}")
+    typer.echo(f"try it: {simulate_cmd}")
 
 
 @app.command("import", cls=PlainCommand)

@@ -52,6 +52,13 @@ JOBS = {
     "camplat_ident.fleet",
     "camplat_ident._memory",
 }
+DESIGN = {  # the experiment design: on the numerics and the bounds rule, below the report
+    "camplat_ident.design",
+    "camplat_ident.design.fourier",
+    "camplat_ident.design.excite",
+    "camplat_ident.design.source",
+    "camplat_ident.design.inputs",
+}
 IO_RECORDS = {
     "camplat_ident.errors",
     "camplat_ident._jit",
@@ -72,7 +79,12 @@ def _layer(module: str) -> str:
         return "io"
     if module.startswith("camplat_ident.report"):
         return "report"
-    for name, members in (("results", RESULTS), ("assessment", ASSESSMENT), ("jobs", JOBS)):
+    for name, members in (
+        ("results", RESULTS),
+        ("assessment", ASSESSMENT),
+        ("design", DESIGN),
+        ("jobs", JOBS),
+    ):
         if module in members:
             return name
     msg = f"{module}: in no layer; add it to tests/test_layers.py (and docs/layout.md)"
@@ -84,11 +96,12 @@ ALLOWED = {
     "numerics": {"numerics"},
     "results": {"numerics"},
     "assessment": {"numerics", "results"},
+    "design": {"numerics", "results", "assessment"},
     "io": set(),  # and IO_RECORDS
-    "report": {"numerics", "results", "assessment", "io", "camplat_ident"},
+    "report": {"numerics", "results", "assessment", "design", "io", "camplat_ident"},
     "jobs": {"numerics", "results", "assessment", "io", "camplat_ident"},
     "pipeline": {"numerics", "results", "assessment", "io", "report", "jobs", "camplat_ident"},
-    "cli": {"numerics", "results", "io", "report", "jobs", "pipeline", "camplat_ident"},
+    "cli": {"numerics", "results", "design", "io", "report", "jobs", "pipeline", "camplat_ident"},
     "camplat_ident": {"numerics", "results", "pipeline"},
 }
 

@@ -61,8 +61,6 @@ BOUNDS_RULE = (
 """The recommended-bounds rule in one line (bounds.toml, report.html and docs/estimators.md)."""
 
 
-
-
 @dataclass(frozen=True)
 class AssessmentOptions:
     """The thresholds of the assessment (identifiability, bounds, trust box, convergence), in
@@ -170,8 +168,6 @@ class ReplayStatistics:
     shift_basis: str
     p_late: FloatArray | None  # p_hat at three quarters of the updates
     positive_share: float  # of the updates with a positive velocity estimate
-
-
 
 
 @dataclass(frozen=True)
@@ -289,9 +285,7 @@ def _inferred_model_error(
         cols = np.flatnonzero(in_family[f]).tolist()
         which.append(conf.describe(max(cols, key=lambda i: reach[j, i])))
         fam.append(f)
-    return ModelError(
-        base + reach_below, base + reach_above, base, named, tuple(which), tuple(fam)
-    )
+    return ModelError(base + reach_below, base + reach_above, base, named, tuple(which), tuple(fam))
 
 
 def identify(
@@ -430,8 +424,7 @@ def identify(
             bounds[name] = (float(lo), float(hi))
             if confounded:
                 warnings.append(
-                    f"{confounded}; the bounds cover it. To narrow them: "
-                    f"{FAMILIES[family][1]}"  # type: ignore[index]
+                    f"{confounded}; the bounds cover it. To narrow them: {FAMILIES[family][1]}"  # type: ignore[index]
                 )
         elif not any(w.startswith(f"{name} is confounded with") for w in warnings):
             bounds[name] = None
@@ -490,5 +483,3 @@ def _partner(
         i = int(np.argmax(corr))
         return f"{names[i]} (correlation {corr[i]:.3f} in the fit)"
     return "the noise (too few informative samples)"
-
-

@@ -122,8 +122,7 @@ def _disagreements(label: str, members: Sequence[SegmentAnalysis]) -> list[str]:
                 pa, pb = _member_estimate(a), _member_estimate(b)
                 order = _names((a, b))
                 values = ", ".join(
-                    f"{n} {pa[order.index(n)][0]:.4g} vs {pb[order.index(n)][0]:.4g}"
-                    for n in names
+                    f"{n} {pa[order.index(n)][0]:.4g} vs {pb[order.index(n)][0]:.4g}" for n in names
                 )
                 out.append(
                     f"configuration {label}: {_where(a)} and {_where(b)} disagree beyond their "

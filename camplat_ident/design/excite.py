@@ -105,8 +105,9 @@ class ExcitationLimits:
             raise OptionError(f"margin must be in [0, 0.5), got {self.margin!r}")
         if self.duration_s * self.rate_hz < 200:
             msg = (
-                f"{self.duration_s:g} s at {self.rate_hz:g} Hz is {self.duration_s * self.rate_hz:.0f}"
-                " samples: too few for a batch fit; give at least 200"
+                f"{self.duration_s:g} s at {self.rate_hz:g} Hz is "
+                f"{self.duration_s * self.rate_hz:.0f} samples: too few for a batch fit; "
+                "give at least 200"
             )
             raise OptionError(msg)
 
@@ -257,9 +258,12 @@ def controller_options(
     bounds, the current limit as its saturation, the offset model's regression."""
     box = plant.bounds()
     J = (max(box[0][0], plant.p[0] * 1e-3), box[0][1])
-    extra = {"tau_v_nm": box[4]} if len(box) > 4 else {}
     bounds = BoundsOptions(
-        J_kgm2=J, d_nms_per_rad=box[1], tau_c_nm=box[2], tau_u_nm=box[3], **extra
+        J_kgm2=J,
+        d_nms_per_rad=box[1],
+        tau_c_nm=box[2],
+        tau_u_nm=box[3],
+        tau_v_nm=box[4] if len(box) > 4 else (-1.0, 1.0),
     )
     opts = EstimatorOptions(
         bounds=bounds, control=dataclasses.replace(control, current_limit_a=limits.max_current_a)
@@ -282,9 +286,7 @@ def regressor(phi: FloatArray, v: FloatArray, acc: FloatArray, model: OffsetMode
     return np.column_stack(cols)
 
 
-def fitted_weight(
-    v: FloatArray, acc: FloatArray, rest_speed: float, margin_s: float
-) -> FloatArray:
+def fitted_weight(v: FloatArray, acc: FloatArray, rest_speed: float, margin_s: float) -> FloatArray:
     """The batch fit's mask, made continuous: 0 at rest (|v| below ``rest_speed``) and within
     ``margin_s`` of it (|v| < |acc| margin_s there), rising to 1 over one more rest speed."""
     return np.asarray(np.clip((np.abs(v) - np.abs(acc) * margin_s) / rest_speed - 1.0, 0.0, 1.0))
@@ -392,10 +394,7 @@ def _static_torque(plant: DesignPlant, limits: ExcitationLimits) -> float:
     box = plant.bounds()
     tau_c = max(abs(box[2][0]), abs(box[2][1]))
     grid = np.linspace(limits.angle_min_rad, limits.angle_max_rad, 257)
-    if plant.offset_model == OffsetModel.CONST:
-        g = np.ones(1)
-    else:
-        g = np.abs(np.cos(grid))
+    g = np.ones(1) if plant.offset_model == OffsetModel.CONST else np.abs(np.cos(grid))
     tau_u = max(abs(box[3][0]), abs(box[3][1]))
     offset = float(np.max(tau_u * g))
     if plant.offset_model == OffsetModel.HARMONIC:
@@ -425,7 +424,7 @@ def _criterion(
             d = np.sqrt(np.diag(info_p))
             if not np.all(d > 0):
                 return math.inf
-            return float(np.linalg.cond(info_p / np.outer(d, d))) ** 0.5
+            return math.sqrt(float(np.linalg.cond(info_p / np.outer(d, d))))
         cov = _posterior_cov(conf, float(plant.p[2]), peak_torque, a)
         sign, logdet = np.linalg.slogdet(cov)
         return float(logdet) if sign > 0 else math.inf
@@ -477,7 +476,9 @@ class _Search:
         if m is None:
             return 1e300
         phi, v, acc = m.evaluate(self.shape.t)
-        weight = fitted_weight(v, acc, _rest_speed(v, self.noise.encoder_quantum_rad), self.margin_s)
+        weight = fitted_weight(
+            v, acc, _rest_speed(v, self.noise.encoder_quantum_rad), self.margin_s
+        )
         info_p, conf = information(
             phi,
             v,
@@ -504,7 +505,7 @@ def _shapes(limits: ExcitationLimits, top_hz: float, options: DesignOptions) -> 
         repetitions = max(1, math.ceil(limits.duration_s * top_hz / h))
         period = limits.duration_s / repetitions
         n = max(200, options.points_per_top_period * h)
-        t = np.arange(n) * (period / n)
+        t = np.arange(n, dtype=np.float64) * (period / n)
         out.append(_Shape(h, period, repetitions, rest_basis(h), t))
     return out
 
@@ -598,7 +599,7 @@ def predict(
     T = 1.0 / limits.rate_hz
     n = round(limits.duration_s * limits.rate_hz)
     w0 = closed_loop_bandwidth(plant, options.control)
-    t = np.arange(n + 1) * T
+    t = np.arange(n + 1, dtype=np.float64) * T
     ref = motion.reference(t, (w0, options.control.zeta))
     q = noise.encoder_quantum_rad
     counts = round(2.0 * math.pi / q) if q > 0 else 0

@@ -212,6 +212,48 @@ def reference_profile(name: str, duration_s: float, sample_time_s: float) -> Flo
     return ref
 
 
+@dataclass(frozen=True, eq=False)
+class ReferenceTable:
+    """A reference given as a table (``excite``'s reference.csv): times from 0 (s), angles
+    (rad or m); interpolated linearly at the simulation's sample instants."""
+
+    time_s: FloatArray
+    angle_rad: FloatArray
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.time_s[-1])
+
+    def at(self, rate_hz: float) -> FloatArray:
+        """phi_ref at the n + 1 instants k/rate, k = 0..n, n = round(duration*rate)."""
+        n = round(self.duration_s * rate_hz)
+        return np.interp(np.arange(n + 1) / rate_hz, self.time_s, self.angle_rad)
+
+
+def load_reference_csv(path: str | Path) -> ReferenceTable:
+    """reference.csv with a header naming ``time_s`` and ``angle_rad`` (excite writes it);
+    times from 0, increasing, at least 10 rows."""
+    p = Path(path)
+    try:
+        with p.open(encoding="utf-8") as f:
+            header = [h.strip() for h in f.readline().split(",")]
+            data = np.loadtxt(f, delimiter=",", ndmin=2)
+    except FileNotFoundError as err:
+        raise DataError(f"{p}: reference file not found") from err
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise DataError(f"{p}: cannot read the reference table ({err})") from err
+    if "time_s" not in header or "angle_rad" not in header or data.shape[1] != len(header):
+        msg = f"{p}: the reference table needs a header with time_s and angle_rad columns"
+        raise DataError(msg)
+    t = data[:, header.index("time_s")]
+    angle = data[:, header.index("angle_rad")]
+    if t.size < 10 or not (np.all(np.isfinite(t)) and np.all(np.isfinite(angle))):
+        raise DataError(f"{p}: the reference table needs at least 10 finite rows")
+    if abs(t[0]) > 1e-9 or np.any(np.diff(t) <= 0):
+        raise DataError(f"{p}: the reference's times must start at 0 and increase")
+    return ReferenceTable(t, angle)
+
+
 @dataclass(frozen=True)
 class ExperimentOptions:
     """How to run the experiment.
@@ -233,6 +275,14 @@ class ExperimentOptions:
         Standard deviation of the extra delay of log_time after header.stamp (s).
     bounds : dict
         Per-label projection bounds for the controller (from ``--bounds``).
+    reference : ReferenceTable or None
+        A reference table instead of ``profile`` (its duration replaces ``duration_s``; the
+        axis starts at rest at its first angle).
+    km_nm_per_a : float
+        The drive's torque constant. Default 0.1.
+    current_limit_a, current_noise_a, counts_per_rev : float, float, int or None
+        The controller's current limit and, with ``noise``, the sensors (None: the defaults
+        of ControlOptions and SensorOptions).
     """
 
     duration_s: float = 60.0
@@ -243,8 +293,15 @@ class ExperimentOptions:
     exchange_s: float = 5.0
     jitter_s: float = 0.0
     bounds: dict[str, BoundsOptions] = field(default_factory=dict)
+    reference: ReferenceTable | None = None
+    km_nm_per_a: float = BUILTIN_KM_NM_PER_A
+    current_limit_a: float | None = None
+    current_noise_a: float | None = None
+    counts_per_rev: int | None = None
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.km_nm_per_a) and self.km_nm_per_a > 0):
+            raise OptionError(f"km must be > 0, got {self.km_nm_per_a!r}")
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             msg = f"duration must be > 0 s, got {self.duration_s!r}"
             raise OptionError(msg)
@@ -314,7 +371,7 @@ class Experiment:
                     }
                     for s in self.segments
                 ],
-                "profile": self.options.profile,
+                "profile": "table" if self.options.reference is not None else self.options.profile,
                 "seed": self.options.seed,
                 "noise": "default" if self.options.noise else "none",
             }
@@ -326,21 +383,40 @@ def run_experiment(configs: list[SegmentConfig], options: ExperimentOptions) -> 
     if not configs:
         msg = "no configuration given; use --config 2c (repeatable)"
         raise OptionError(msg)
-    axis = AxisConstants(km_nm_per_a=BUILTIN_KM_NM_PER_A, sample_time_s=1.0 / options.rate_hz)
-    sensors = SensorOptions() if options.noise else SensorOptions(0, 0.0)
+    axis = AxisConstants(km_nm_per_a=options.km_nm_per_a, sample_time_s=1.0 / options.rate_hz)
+    sensors = SensorOptions(0, 0.0)
+    if options.noise:
+        default = SensorOptions()
+        sensors = SensorOptions(
+            default.counts_per_rev if options.counts_per_rev is None else options.counts_per_rev,
+            default.current_noise_a if options.current_noise_a is None else options.current_noise_a,
+        )
+    table = options.reference
+    if table is not None:
+        ref = table.at(options.rate_hz)
+    else:
+        ref = reference_profile(options.profile, options.duration_s, axis.sample_time_s)
     segments = []
     t0 = 0.0
     for index, config in enumerate(configs):
         bounds = options.bounds.get(config.label)
         opts = EstimatorOptions(bounds=bounds) if bounds is not None else EstimatorOptions()
+        if options.current_limit_a is not None:
+            control = dataclasses.replace(opts.control, current_limit_a=options.current_limit_a)
+            opts = dataclasses.replace(opts, control=control)
         if config.plant.offset_model == OffsetModel.HARMONIC:
             # the controller's estimator models (and compensates) the plant's sin(phi) torque
             opts = dataclasses.replace(
                 opts, rls=dataclasses.replace(opts.rls, offset_model=OffsetModel.HARMONIC)
             )
-        ref = reference_profile(options.profile, options.duration_s, axis.sample_time_s)
         sim = simulate_closed_loop(
-            config.plant, axis, ref, options=opts, sensors=sensors, seed=options.seed + index
+            config.plant,
+            axis,
+            ref,
+            options=opts,
+            sensors=sensors,
+            seed=options.seed + index,
+            initial_angle_rad=float(ref[0]) if table is not None else 0.0,
         )
         segment = Segment(config, t0, sim)
         segments.append(segment)
