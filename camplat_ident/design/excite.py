@@ -27,6 +27,8 @@ allow, and the reference that makes the platform's controller perform it.
 4. **The prediction** from that simulation at the log's rate: the batch fit's covariance
    sigma^2 (W'W)^-1 plus the encoder's quantisation through the fit's differences, and the
    recommended bounds the rule would give (:func:`camplat_ident.analysis.bounds.model_error_of`).
+   A design whose log would still leave a parameter withheld is refused: the range is too
+   small for it.
 """
 
 from __future__ import annotations
@@ -502,7 +504,7 @@ def _shapes(limits: ExcitationLimits, top_hz: float, options: DesignOptions) -> 
     H-th harmonic is at most ``top_hz``, and the grid of one period."""
     out = []
     for h in options.harmonics:
-        repetitions = max(1, math.ceil(limits.duration_s * top_hz / h))
+        repetitions = max(1, math.floor(limits.duration_s * top_hz / h))
         period = limits.duration_s / repetitions
         n = max(200, options.points_per_top_period * h)
         t = np.arange(n, dtype=np.float64) * (period / n)
@@ -694,6 +696,15 @@ def design_experiment(
         )
         raise OptionError(msg)
     pred = prediction(sim, plant, limits, noise, opts.assessment)
+    lost = [n for n, w in zip(plant.offset_model.names, pred.withheld, strict=True) if w]
+    if lost:
+        j = plant.offset_model.names.index(lost[0])
+        msg = (
+            f"the angle range {limits.angle_min_rad:g}..{limits.angle_max_rad:g} rad is too small "
+            f"for {', '.join(lost)}: the designed log would leave {lost[0]} confounded with "
+            f"{pred.confounder[j]}; widen the range (or lengthen the experiment)"
+        )
+        raise OptionError(msg)
     return ExcitationDesign(
         plant, limits, noise, opts, motion, ref, sim, peaks, pred, value, bandwidth_hz
     )
