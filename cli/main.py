@@ -583,7 +583,9 @@ def excite(
     out: Annotated[Path, typer.Option("--out", "-o", help="Directory for the outputs.")],
     angle_range: Annotated[
         tuple[float, float],
-        typer.Option(help="The angle range MIN MAX the motion must stay in (--angle-unit)."),
+        typer.Option(
+            metavar="MIN MAX", help="The angle range the motion must stay in (--angle-unit)."
+        ),
     ],
     max_speed: Annotated[float, typer.Option(help="Speed limit (--angle-unit per s).")],
     max_current: Annotated[float, typer.Option(help="Current limit (A).")],

@@ -30,7 +30,17 @@ def test_help_lists_commands() -> None:
         assert command in result.stdout
 
 
-COMMANDS = ("demo", "simulate", "analyze", "import", "info", "history", "check-bounds", "compile")
+COMMANDS = (
+    "demo",
+    "simulate",
+    "excite",
+    "analyze",
+    "import",
+    "info",
+    "history",
+    "check-bounds",
+    "compile",
+)
 # what click prints for a value, per command: the usage line's arguments and some options
 CLICK_STYLE = {
     "analyze": [
@@ -44,6 +54,7 @@ CLICK_STYLE = {
     ],
     "info": ["[OPTIONS] LOGS...", "  LOGS...  "],
     "simulate": ["-o, --out PATH ", "--config TEXT ", "--duration FLOAT ", "--seed INTEGER "],
+    "excite": ["-o, --out PATH ", "--angle-range MIN MAX ", "--from PATH ", "--J FLOAT "],
     "import": ["[OPTIONS] SOURCE\n", "--angle TEXT ", "--rate FLOAT "],
     "history": ["[OPTIONS] DATABASE\n", "--joint TEXT ", "--plot PATH "],
     "check-bounds": ["[OPTIONS] BOUNDS\n", "--config TEXT ", "--rate FLOAT ", "--export PATH "],
