@@ -67,7 +67,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], int64[::1], int64, int64, int64, float64[::1], float64[::1], float64[:, ::1]",
     ),
     ("camplat_ident.estimation.batch.spectrum", "_add_power", "complex128[:, ::1], float64[::1]"),
-    ("camplat_ident.analysis.fit", "velocity_at", "float64[::1], int64, float64"),
+    ("camplat_ident.estimation.signals", "velocity_at", "float64[::1], int64, float64"),
     (
         "camplat_ident.estimation.batch.columns",
         "_velocity_signs",
@@ -89,7 +89,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_gather",
         "bool[::1], int64, Array(float64, 1, 'A', readonly=False), float64[::1], int64",
     ),
-    ("camplat_ident.analysis.fit", "acceleration_at", "float64[::1], int64, float64"),
+    ("camplat_ident.estimation.signals", "acceleration_at", "float64[::1], int64, float64"),
     (
         "camplat_ident.estimation.batch.kernels",
         "regressor_row",
@@ -123,22 +123,22 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
     ),
     ("camplat_ident.estimation.batch.kernels", "_iv_windows", "bool[::1], int64"),
     (
-        "camplat_ident.simulation.plant",
+        "camplat_ident.plant",
         "_time_to_stop",
         "float64, float64, float64, float64, float64",
     ),
     (
-        "camplat_ident.simulation.plant",
+        "camplat_ident.plant",
         "_advance_free",
         "float64, float64, float64, float64, float64",
     ),
     (
-        "camplat_ident.simulation.plant",
+        "camplat_ident.plant",
         "plant_step",
         "float64, float64, float64, float64, float64, float64, float64, float64, bool, float64, float64, float64",
     ),
     (
-        "camplat_ident.analysis.fit",
+        "camplat_ident.estimation.signals",
         "free_run_windows",
         "float64[::1], float64, float64, bool, float64[::1], float64[::1], int64[::1], int64, float64[::1], float64[:, ::1], float64[::1]",
     ),
@@ -167,7 +167,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_iv_scores",
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, bool, float64[::1], int64, int64[::1], int64[::1], float64[::1], int64[::1], float64[:, ::1], bool, float64[::1], float64[::1]",
     ),
-    ("camplat_ident.analysis.fit", "velocities", "float64[::1], int64[::1], float64"),
+    ("camplat_ident.estimation.signals", "velocities", "float64[::1], int64[::1], float64"),
     (
         "camplat_ident.model",
         "theta_from_p_into",

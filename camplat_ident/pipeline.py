@@ -40,13 +40,13 @@ from camplat_ident.analysis.fit import (
     benchmark_force_error,
     benchmark_simulation_error,
     compare_windows,
-    fill_nan,
     free_run_fit,
     torque_fit,
     window_starts,
 )
 from camplat_ident.defaults import MAX_KEPT_ROWS
 from camplat_ident.errors import DataError, OptionError
+from camplat_ident.estimation.signals import fill_nan
 from camplat_ident.io.mcap_read import (
     LogInfo,
     Signal,

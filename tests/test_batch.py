@@ -265,7 +265,7 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     """batch_estimate filters sgn(v) and cos(phi) block by block and keeps them at the fitted
     samples only; that equals filtfilt of the whole columns bit for bit (a log of several
     filter blocks), and the streamed Welch spectrum equals scipy's."""
-    from camplat_ident.analysis.fit import FILTER_BLOCK, filtfilt_bounded
+    from camplat_ident.estimation.signals import FILTER_BLOCK, filtfilt_bounded
 
     exp = run_experiment(
         [load_config("2c")], ExperimentOptions(duration_s=3.5 * FILTER_BLOCK / 1000.0, seed=8)
@@ -420,7 +420,7 @@ def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.nd
     which the central differences see at t_k - T/2, and the log holds f(t_k + (delay - 0.5)
     T), so the torque at t_k is the logged current ``delay`` samples earlier. f is a smooth
     multi-sine (no rests; the Coulomb sign changes at each reversal)."""
-    from camplat_ident.analysis.fit import free_run_windows
+    from camplat_ident.estimation.signals import free_run_windows
 
     p = np.array([2e-3, 0.02, 0.05, 0.03])
     n = round(seconds / T)
@@ -581,7 +581,7 @@ def test_unseen_speed_is_the_whole_signals_maximum_filter(margin: int) -> None:
     mean."""
     from scipy.ndimage import maximum_filter1d
 
-    from camplat_ident.analysis.fit import filtfilt_bounded
+    from camplat_ident.estimation.signals import filtfilt_bounded
 
     current = np.random.default_rng(1).normal(size=200_000)
     sos = signal.butter(4, 20.0, fs=1000.0, output="sos")

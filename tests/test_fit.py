@@ -9,9 +9,10 @@ import pytest
 from scipy import signal
 
 from camplat_ident.analysis import fit
+from camplat_ident.estimation import signals
 
 
-@pytest.mark.parametrize("n", [31, 1000, fit.FILTER_BLOCK, fit.FILTER_BLOCK + 1, 200_003])
+@pytest.mark.parametrize("n", [31, 1000, signals.FILTER_BLOCK, signals.FILTER_BLOCK + 1, 200_003])
 @pytest.mark.parametrize("kind", ["butter", "cheby"])
 def test_filtfilt_bounded_is_sosfiltfilt(n: int, kind: str) -> None:
     rng = np.random.default_rng(n)
@@ -22,9 +23,9 @@ def test_filtfilt_bounded_is_sosfiltfilt(n: int, kind: str) -> None:
         else signal.cheby1(8, 0.05, 0.08, output="sos")
     )
     expected = signal.sosfiltfilt(sos, x)
-    np.testing.assert_allclose(fit.filtfilt_bounded(sos, x), expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(signals.filtfilt_bounded(sos, x), expected, rtol=0, atol=1e-12)
     y = x.copy()
-    assert fit.filtfilt_bounded(sos, y, out=y) is y  # in place
+    assert signals.filtfilt_bounded(sos, y, out=y) is y  # in place
     np.testing.assert_allclose(y, expected, rtol=0, atol=1e-12)
 
 
@@ -102,7 +103,7 @@ def test_free_run_windows_are_capped_and_spread() -> None:
 @pytest.mark.parametrize("n", [2, 3, 10, 1001])
 def test_gradient_is_numpys(n: int) -> None:
     f = np.cumsum(np.random.default_rng(n).normal(size=n))
-    np.testing.assert_array_equal(fit.gradient(f, 1e-3), np.gradient(f, 1e-3))
+    np.testing.assert_array_equal(signals.gradient(f, 1e-3), np.gradient(f, 1e-3))
 
 
 @pytest.mark.parametrize("n", [2, 3, 4, 50])
@@ -112,9 +113,9 @@ def test_compiled_derivatives_are_numpys_gradients(n: int) -> None:
     h = 1e-3
     v = np.gradient(phi, h)
     acc = np.gradient(v, h)
-    np.testing.assert_array_equal([fit.velocity_at(phi, k, h) for k in range(n)], v)
-    np.testing.assert_array_equal([fit.acceleration_at(phi, k, h) for k in range(n)], acc)
-    np.testing.assert_array_equal(fit.velocities(phi, np.arange(n), h), v)
+    np.testing.assert_array_equal([signals.velocity_at(phi, k, h) for k in range(n)], v)
+    np.testing.assert_array_equal([signals.acceleration_at(phi, k, h) for k in range(n)], acc)
+    np.testing.assert_array_equal(signals.velocities(phi, np.arange(n), h), v)
 
 
 def test_steady_directions_is_the_numpy_mask() -> None:

@@ -56,7 +56,7 @@ def test_the_lazy_names_resolve() -> None:
 PROBE = """
 import numpy as np
 from camplat_ident import _jit
-from camplat_ident.analysis.fit import velocity_at
+from camplat_ident.estimation.signals import velocity_at
 said = []
 _jit.announce_compiling(said.append, "compiling")
 velocity_at(np.arange(5.0), 2, 0.5)
@@ -108,9 +108,10 @@ def test_info_on_a_small_log_loads_no_numba() -> None:
 AHEAD = """
 import numpy as np
 from camplat_ident import _jit
-from camplat_ident.analysis.fit import velocity_at
+from camplat_ident.estimation.signals import velocity_at
 if {ahead}:
-    _jit.compile_ahead("import numpy as np\\nfrom camplat_ident.analysis.fit import velocity_at\\n"
+    _jit.compile_ahead("import numpy as np\\n"
+                       "from camplat_ident.estimation.signals import velocity_at\\n"
                        "velocity_at(np.arange(5.0), 2, 0.5)\\n")
     _jit.wait_ahead()
 velocity_at(np.arange(5.0), 2, 0.5)

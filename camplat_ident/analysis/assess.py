@@ -33,12 +33,10 @@ from camplat_ident.analysis.fit import (
     benchmark_force_error,
     compare_windows,
     free_run_fit,
-    gradient,
     residual_autocorrelation,
     smoothed_signals,
     steady_directions,
     torque_fit,
-    velocities,
     window_starts,
 )
 from camplat_ident.defaults import MAX_KEPT_ROWS
@@ -52,6 +50,7 @@ from camplat_ident.estimation.batch import (
 )
 from camplat_ident.estimation.prefilter import settling_time_s
 from camplat_ident.estimation.ripple import Ripple, compensated_current
+from camplat_ident.estimation.signals import gradient, velocities
 from camplat_ident.model import (
     AxisConstants,
     OffsetModel,

@@ -24,7 +24,16 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from camplat_ident._jit import jit
-from camplat_ident.simulation.plant import plant_step
+from camplat_ident.estimation.signals import (
+    NO_RIPPLE,
+    acceleration_at,
+    fill_nan,
+    filtfilt_bounded,
+    free_run_windows,
+    gradient,
+    velocities,
+    velocity_at,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -74,37 +83,7 @@ class ResidualAutocorrelation:
     n_samples: int  # moving samples it was taken on
 
 
-FILTER_BLOCK = 1 << 16  # samples per sosfilt call in filtfilt_bounded
 MAX_WINDOWS = 600  # free-run windows per segment, evenly spread
-NO_RIPPLE = np.zeros(3)  # free_run_windows' ripple (a, b, n) when there is none
-
-
-def filtfilt_bounded(sos: FloatArray, x: FloatArray, out: FloatArray | None = None) -> FloatArray:
-    """``scipy.signal.sosfiltfilt(sos, x)`` (odd padding, default length) in O(block) memory.
-
-    scipy pads the whole signal and keeps three or four copies of it; here both passes run
-    block by block with the filter state carried over (sosfilt with ``zi``), into ``out``
-    (which may be ``x`` itself). Same recursion, same result (tests/test_fit.py).
-    """
-    x = np.asarray(x, dtype=np.float64)
-    ntaps = 2 * sos.shape[0] + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
-    edge = 3 * ntaps
-    if x.ndim != 1 or x.size <= edge:
-        return np.asarray(signal.sosfiltfilt(sos, x), dtype=np.float64)  # scipy's own checks
-    y = np.empty_like(x) if out is None else out
-    left = 2 * x[0] - x[edge:0:-1]
-    right = 2 * x[-1] - x[-2 : -edge - 2 : -1]
-    zi = signal.sosfilt_zi(sos)
-    _, z = signal.sosfilt(sos, left, zi=zi * left[0])
-    for a in range(0, x.size, FILTER_BLOCK):
-        y[a : a + FILTER_BLOCK], z = signal.sosfilt(sos, x[a : a + FILTER_BLOCK], zi=z)
-    tail, z = signal.sosfilt(sos, right, zi=z)
-    _, z = signal.sosfilt(sos, tail[::-1], zi=zi * tail[-1])
-    for b in range(x.size, 0, -FILTER_BLOCK):
-        a = max(0, b - FILTER_BLOCK)
-        back, z = signal.sosfilt(sos, y[a:b][::-1], zi=z)
-        y[a:b] = back[::-1]
-    return y
 
 
 def smoothed_signals(
@@ -138,66 +117,6 @@ def smoothed_derivatives(
     v = gradient(a, sample_time_s)
     acc = gradient(v, sample_time_s)
     return a, v, acc, c
-
-
-@jit
-def velocity_at(phi: FloatArray, k: int, h: float) -> float:
-    """np.gradient(phi, h)[k] (central, one-sided at the ends; len(phi) >= 2)."""
-    n = phi.shape[0]
-    if k == 0:
-        return float(phi[1] - phi[0]) / h
-    if k == n - 1:
-        return float(phi[n - 1] - phi[n - 2]) / h
-    return float(phi[k + 1] - phi[k - 1]) / (2.0 * h)
-
-
-@jit
-def acceleration_at(phi: FloatArray, k: int, h: float) -> float:
-    """np.gradient(np.gradient(phi, h), h)[k] (len(phi) >= 2)."""
-    n = phi.shape[0]
-    if k == 0:
-        # np.int64, not literals: velocity_at compiles once, not once more per constant
-        zero: int = np.int64(0)  # type: ignore[assignment]
-        return (velocity_at(phi, zero + 1, h) - velocity_at(phi, zero, h)) / h
-    if k == n - 1:
-        return (velocity_at(phi, n - 1, h) - velocity_at(phi, n - 2, h)) / h
-    return (velocity_at(phi, k + 1, h) - velocity_at(phi, k - 1, h)) / (2.0 * h)
-
-
-@jit
-def velocities(phi: FloatArray, index: NDArray[np.int64], h: float) -> FloatArray:
-    """velocity_at for each sample of ``index``."""
-    out = np.empty(index.shape[0])
-    for i in range(index.shape[0]):
-        out[i] = velocity_at(phi, index[i], h)
-    return out
-
-
-def gradient(f: FloatArray, h: float) -> FloatArray:
-    """``np.gradient(f, h)`` (central differences, one-sided at the ends), the same numbers
-    without its full-length temporary."""
-    if f.size < 2:
-        return np.gradient(f, h) if f.size else np.empty(0)
-    out = np.empty_like(f)
-    np.subtract(f[2:], f[:-2], out=out[1:-1])
-    out[1:-1] /= 2.0 * h
-    out[0] = (f[1] - f[0]) / h
-    out[-1] = (f[-1] - f[-2]) / h
-    return out
-
-
-def fill_nan(x: FloatArray, copy: bool = False) -> FloatArray:
-    """NaNs interpolated linearly; ``x`` itself when it has none, unless ``copy``."""
-    x = np.asarray(x, dtype=np.float64)
-    bad = ~np.isfinite(x)
-    if not bad.any():
-        return x.copy() if copy else x
-    x = x.copy()
-    if bad.all():
-        return np.zeros_like(x)
-    idx = np.arange(x.size)
-    x[bad] = np.interp(idx[bad], idx[~bad], x[~bad])
-    return x
 
 
 @jit
@@ -322,42 +241,6 @@ def torque_fit(
         n_samples=int(n),
         regressor_rms=tuple(float(math.sqrt(sums[3 + i] / n)) for i in range(n_p)),
     )
-
-
-@jit
-def free_run_windows(
-    p: FloatArray,
-    km: float,
-    T: float,
-    offset_cos: bool,
-    phi0: FloatArray,
-    v0: FloatArray,
-    starts: NDArray[np.int64],
-    length: int,
-    current: FloatArray,
-    out: FloatArray,
-    ripple: FloatArray,
-) -> None:
-    substeps = 10
-    h = T / substeps
-    tau_v = p[4] if p.shape[0] > 4 else 0.0  # the harmonic offset model's sin(phi) term
-    # a position ripple a sin(n phi) + b cos(n phi), ripple = (a, b, n); (0, 0, 0): none
-    ra, rb, rn = ripple[0], ripple[1], ripple[2]
-    rippled = ra != 0.0 or rb != 0.0
-    for w in range(starts.shape[0]):
-        phi = phi0[w]
-        v = v0[w]
-        k0 = starts[w]
-        for k in range(length):
-            out[w, k] = phi
-            u = current[k0 + k]
-            for _ in range(substeps):
-                tq = km * u
-                if rippled:  # held over the substep, as plant_step holds its offset
-                    tq -= ra * math.sin(rn * phi) + rb * math.cos(rn * phi)
-                phi, v, _tau = plant_step(
-                    phi, v, tq, p[0], p[1], p[2], p[3], tau_v, offset_cos, 0.0, 1.0, h
-                )
 
 
 def free_run_fit(

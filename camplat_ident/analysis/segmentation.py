@@ -136,9 +136,9 @@ from scipy import signal
 from scipy.special import ndtr, stdtrit
 
 from camplat_ident._jit import jit
-from camplat_ident.analysis.fit import filtfilt_bounded, gradient
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.estimation.batch import choose_cutoff, encoder_quantum, regressor_row
+from camplat_ident.estimation.signals import filtfilt_bounded, gradient
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -24,7 +24,7 @@ from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
 from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
 from camplat_ident.options import EstimatorOptions
-from camplat_ident.simulation.plant import plant_step
+from camplat_ident.plant import plant_step
 
 FloatArray = NDArray[np.float64]
 

@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from camplat_ident._jit import jit
-from camplat_ident.analysis.fit import FILTER_BLOCK, filtfilt_bounded, velocity_at
 from camplat_ident.estimation.batch.options import (
     FIT_BLOCK,
     MIN_FITTED,
@@ -27,6 +26,7 @@ from camplat_ident.estimation.batch.options import (
     BoolArray,
     FloatArray,
 )
+from camplat_ident.estimation.signals import FILTER_BLOCK, filtfilt_bounded, velocity_at
 
 
 @jit

@@ -14,8 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident._jit import jit
-from camplat_ident.analysis.fit import acceleration_at, free_run_windows, velocity_at
 from camplat_ident.estimation.batch.options import N_P, BoolArray, FloatArray
+from camplat_ident.estimation.signals import acceleration_at, free_run_windows, velocity_at
 
 # --- compiled passes over a long log (each allocates nothing of its length) ---------------
 

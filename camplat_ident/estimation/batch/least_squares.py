@@ -15,7 +15,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from camplat_ident.analysis.fit import FILTER_BLOCK
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation.batch.columns import (
     _filter_angle,
@@ -40,6 +39,7 @@ from camplat_ident.estimation.batch.options import (
     FloatArray,
 )
 from camplat_ident.estimation.ripple import ROWS
+from camplat_ident.estimation.signals import FILTER_BLOCK
 
 
 def _solve(A: FloatArray, b: FloatArray, scale: FloatArray) -> tuple[FloatArray, float] | None:

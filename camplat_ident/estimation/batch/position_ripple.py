@@ -11,7 +11,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from camplat_ident.analysis.fit import FILTER_BLOCK, filtfilt_bounded
 from camplat_ident.estimation.batch.columns import _filtfilt_at, _Fit
 from camplat_ident.estimation.batch.iv import _checked, _every, _model_error, _simulation_windows
 from camplat_ident.estimation.batch.least_squares import (
@@ -21,6 +20,7 @@ from camplat_ident.estimation.batch.least_squares import (
 )
 from camplat_ident.estimation.batch.options import RIPPLE_CHECK_SAMPLES, BatchOptions, FloatArray
 from camplat_ident.estimation.ripple import Ripple, fit_ripple, search
+from camplat_ident.estimation.signals import FILTER_BLOCK, filtfilt_bounded
 
 
 def _ripple(fit: _Fit, sos: FloatArray, cutoff: float, opts: BatchOptions) -> Ripple | None:

@@ -17,7 +17,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from camplat_ident.analysis.fit import filtfilt_bounded, free_run_windows, velocities
 from camplat_ident.estimation.batch.columns import _fill_gaps
 from camplat_ident.estimation.batch.options import (
     MIN_SELECTION_WINDOW,
@@ -29,6 +28,7 @@ from camplat_ident.estimation.batch.options import (
     BatchOptions,
     FloatArray,
 )
+from camplat_ident.estimation.signals import filtfilt_bounded, free_run_windows, velocities
 
 _Trial = tuple[float, "BatchEstimate | None", float]  # a cut-off, its fit, its check's error
 
