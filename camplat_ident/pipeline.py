@@ -21,7 +21,6 @@ import numpy as np
 from camplat_ident._jit import compiled_here
 from camplat_ident._parallel import map_in_two
 from camplat_ident.analysis.align import (
-    SampleStamps,
     clean_signal,
     estimate_sample_time,
     split_at_gaps,
@@ -66,6 +65,7 @@ from camplat_ident.results import (
     AnalysisResult,
     Configuration,
     LogFacts,
+    SampleStamps,
     SegmentAnalysis,
     ValidationRow,
     ValidationTrace,

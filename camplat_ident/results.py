@@ -1,12 +1,11 @@
 """Records of results: a segment's analysis, a camera configuration, the facts of a log and
 the whole result of ``analyze``.
 
-These records are what the pipeline returns and what the report and the outputs read. They
-import only the numerics and their records (model, online, estimation, stability, align),
-never io, report, pipeline or the command line, so every layer above the numerics can use
-them. Their old homes (``camplat_ident.analysis.assess.SegmentAnalysis``,
-``camplat_ident.analysis.configurations.Configuration``, ``camplat_ident.pipeline.AnalysisResult``
-and ``LogFacts``) still import them from here.
+These records are what the analysis computes and the pipeline returns, and all that the
+report and the outputs read: the fit measures, the samples' stamps, the configurations and
+the bounds rule's text are here, so that rendering never recomputes the analysis. They import
+only the numerics whose records they hold (model, online, the batch fit, stability), never
+the analysis, io, report, pipeline or the command line (io's LogInfo is an annotation only).
 """
 
 from __future__ import annotations
@@ -19,13 +18,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from camplat_ident.analysis.align import SampleStamps
-from camplat_ident.analysis.fit import (
-    CompareWindow,
-    FreeRunFit,
-    ResidualAutocorrelation,
-    TorqueFit,
-)
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation.batch import BatchEstimate
 from camplat_ident.model import AxisConstants, OffsetModel, linear_state_space
@@ -38,7 +30,113 @@ if TYPE_CHECKING:
     from camplat_ident.io.mcap_read import LogInfo  # an annotation only: no import of io
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 Bounds = dict[str, tuple[float, float] | None]
+
+BOUNDS_RULE = (
+    "with a batch fit: p_batch +- (4*std_batch + r*|p|), widened by the fit with the columns of "
+    "torques the model lacks (their amplitudes with Gaussian priors of std: position torques of "
+    "1-12 cycles per turn 0.15 |tau_c|, position-dependent Coulomb 0.075 |tau_c|, Stribeck "
+    "0.125 |tau_c|, a constant torque 0.075 |tau_c| + 1.25 % of the peak torque, each family's "
+    "total; a current lag 0.25 sample) to 4 of its std about p_batch and about each family's "
+    "posterior "
+    "mean, and to include p_replay (when they disagree, p_replay +- (4*std_replay + "
+    "shift_replay + r*|p_replay|)); withheld, with the confounder named, where that reaches "
+    "beyond twice the parameter's size (tau_u: max(|tau_u|, |tau_c|)); without a batch fit: "
+    "p_replay +- (4*std_replay + shift_replay + r*|p_replay|); r = max(3 %, 1.25 x relative "
+    "torque error)"
+)
+"""The recommended-bounds rule in one line (bounds.toml, report.html and docs/estimators.md;
+:mod:`camplat_ident.analysis.bounds` applies it)."""
+
+FIGURE_POINTS = 4000
+"""Points per plotted series: the analysis keeps its figure samples to this many (the cold
+start's stride, Fig. 3c's samples) and the figures decimate every series to as many."""
+
+
+@dataclass(frozen=True)
+class TorqueFit:
+    """How well a model's torque explains km*I where the axis moves
+    (:func:`camplat_ident.analysis.fit.torque_fit`)."""
+
+    relative_torque_error: float  # ||tau_model - km*I|| / ||km*I|| (NaN: under 10 samples)
+    torque_rms_error: float  # N m (N for a linear axis)
+    n_samples: int  # the moving, finite samples compared
+    # RMS of each regressor (acceleration, velocity, sgn, offset terms) where it was fitted
+    regressor_rms: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class FreeRunFit:
+    """The identified plant simulated over windows from the measured state, against the
+    measured angle (:func:`camplat_ident.analysis.fit.free_run_fit`)."""
+
+    free_run_rms_error: float  # rad (m)
+    free_run_relative_error: float  # to the RMS excursion within the windows
+    window_s: float
+    n_windows: int
+
+
+@dataclass(frozen=True)
+class CompareWindow:
+    """One window of MATLAB's ``compare`` (:func:`camplat_ident.analysis.fit.compare_windows`)."""
+
+    start: int  # first sample
+    time_s: FloatArray  # from the window's start
+    measured: FloatArray  # angle
+    simulated: FloatArray  # angle of the free-run simulation
+    fit_percent: float  # NRMSE fit, 100 (1 - ||y - y_sim|| / ||y - mean y||)
+    torque: FloatArray  # km*I, low-passed
+    torque_model: FloatArray  # the model's torque along the measured motion
+
+
+@dataclass(frozen=True)
+class ResidualAutocorrelation:
+    """MATLAB's ``resid`` (:func:`camplat_ident.analysis.fit.residual_autocorrelation`)."""
+
+    lag_s: FloatArray
+    acf: FloatArray  # autocorrelation of the torque residual, 1 at lag 0
+    band: float  # the 99 % band of a white residual, +-band
+    n_samples: int  # moving samples it was taken on
+
+
+@dataclass(frozen=True)
+class SampleStamps:
+    """The exact times of a segment's samples, in integer ns as the log holds them.
+
+    Sample k's stamp (on the time base the analysis used) is
+    ``first_ns + round((start + k)*T*1e9)`` (``start``: where a piece cut out of a longer grid
+    begins on it); the log_time of the angle message it came from is that plus
+    ``latency_s[k]`` (a sample without its own message, a dropped one, takes the median
+    latency).
+    """
+
+    first_ns: int
+    sample_time_s: float
+    latency_s: FloatArray | None = None
+    start: int = 0
+
+    def stamp_ns(self, index: IntArray) -> IntArray:
+        """Stamps (ns) of the samples ``index``."""
+        step = (np.asarray(index, dtype=np.float64) + self.start) * (self.sample_time_s * 1e9)
+        return self.first_ns + np.rint(step).astype(np.int64)
+
+    def part(self, a: int, b: int) -> SampleStamps:
+        """The stamps of samples [a, b) as a piece of their own."""
+        lat = self.latency_s[a:b] if self.latency_s is not None else None
+        return SampleStamps(self.first_ns, self.sample_time_s, lat, self.start + a)
+
+    def log_time_ns(self, index: IntArray) -> IntArray:
+        """log_time (ns) of the source messages of the samples ``index``."""
+        stamp = self.stamp_ns(index)
+        if self.latency_s is None:
+            return stamp
+        lat = self.latency_s[np.asarray(index)]
+        bad = ~np.isfinite(lat)
+        if bad.any():
+            finite = self.latency_s[np.isfinite(self.latency_s)]
+            lat = np.where(bad, float(np.median(finite)) if finite.size else 0.0, lat)
+        return stamp + np.rint(lat * 1e9).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -46,8 +144,7 @@ class SegmentFit:
     """How well the reported estimate explains its segment (summary.json ``segments[].fit``).
 
     The one-step error is the RLS's, in the regression form's unit; the torque and free-run
-    measures are :class:`~camplat_ident.analysis.fit.TorqueFit` and
-    :class:`~camplat_ident.analysis.fit.FreeRunFit` of the estimate on the segment; the
+    measures are :class:`TorqueFit` and :class:`FreeRunFit` of the estimate on the segment; the
     compare fits are the free-run windows' (each simulated with the online estimate at its
     start); the benchmark's relative force error is the EMPS benchmark's measure.
     """
@@ -373,7 +470,7 @@ class AnalysisResult:
     validation: tuple[ValidationRow, ...] = field(default=())
     # per validation row: the free-run windows of fit.compare_windows (validation.png)
     validation_windows: tuple[ValidationTrace, ...] = field(default=())
-    configurations: tuple[Configuration, ...] = field(default=())  # see configurations.py
+    configurations: tuple[Configuration, ...] = field(default=())  # what the report renders
     segment_configuration: tuple[str, ...] = field(default=())  # each segment's configuration
 
     def summary(self) -> dict[str, Any]:

@@ -459,45 +459,6 @@ class Grid:
     latency_s: FloatArray | None = None  # the angle messages' log_time - stamp (s), held
 
 
-@dataclass(frozen=True)
-class SampleStamps:
-    """The exact times of a segment's samples, in integer ns as the log holds them.
-
-    Sample k's stamp (on the time base the analysis used) is
-    ``first_ns + round((start + k)*T*1e9)`` (``start``: where a piece cut out of a longer grid
-    begins on it); the log_time of the angle message it came from is that plus
-    ``latency_s[k]`` (a sample without its own message, a dropped one, takes the median
-    latency).
-    """
-
-    first_ns: int
-    sample_time_s: float
-    latency_s: FloatArray | None = None
-    start: int = 0
-
-    def stamp_ns(self, index: IntArray) -> IntArray:
-        """Stamps (ns) of the samples ``index``."""
-        step = (np.asarray(index, dtype=np.float64) + self.start) * (self.sample_time_s * 1e9)
-        return self.first_ns + np.rint(step).astype(np.int64)
-
-    def part(self, a: int, b: int) -> SampleStamps:
-        """The stamps of samples [a, b) as a piece of their own."""
-        lat = self.latency_s[a:b] if self.latency_s is not None else None
-        return SampleStamps(self.first_ns, self.sample_time_s, lat, self.start + a)
-
-    def log_time_ns(self, index: IntArray) -> IntArray:
-        """log_time (ns) of the source messages of the samples ``index``."""
-        stamp = self.stamp_ns(index)
-        if self.latency_s is None:
-            return stamp
-        lat = self.latency_s[np.asarray(index)]
-        bad = ~np.isfinite(lat)
-        if bad.any():
-            finite = self.latency_s[np.isfinite(self.latency_s)]
-            lat = np.where(bad, float(np.median(finite)) if finite.size else 0.0, lat)
-        return stamp + np.rint(lat * 1e9).astype(np.int64)
-
-
 def message_slots(ts: FloatArray, t0: float, sample_time_s: float) -> IntArray:
     """Grid slot of each message of a one-message-per-sample signal.
 

@@ -26,10 +26,6 @@ from camplat_ident.analysis.bounds import (
     identify,
 )
 from camplat_ident.analysis.fit import (
-    CompareWindow,
-    FreeRunFit,
-    ResidualAutocorrelation,
-    TorqueFit,
     benchmark_force_error,
     compare_windows,
     free_run_fit,
@@ -50,7 +46,7 @@ from camplat_ident.estimation.batch import (
 )
 from camplat_ident.estimation.prefilter import settling_time_s
 from camplat_ident.estimation.ripple import Ripple, compensated_current
-from camplat_ident.estimation.signals import gradient, velocities
+from camplat_ident.estimation.signals import ramp_phases, velocities
 from camplat_ident.model import (
     AxisConstants,
     OffsetModel,
@@ -61,18 +57,21 @@ from camplat_ident.model import (
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import MAX_HOLDOFF_S, BoundsOptions, EstimatorOptions
 from camplat_ident.results import (
+    FIGURE_POINTS,
+    CompareWindow,
+    FreeRunFit,
     FrictionDirection,
     FrictionPoints,
+    ResidualAutocorrelation,
     SegmentAnalysis,
     SegmentFit,
     SegmentQuality,
+    TorqueFit,
 )
 from camplat_ident.stability import Certificate, certify
 
 FloatArray = NDArray[np.float64]
-PARAMS = ("J", "d", "tau_c", "tau_u")  # the cos and const models'; OffsetModel.names in general
 SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
-FIGURE_POINTS = 4000  # points per plotted series
 FREE_RUN_WINDOW_S = 1.0  # windows of the free-run fit and of validation.png (compare)
 WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_replay
 # data_options: what the gate and the Kalman filter take from the data
@@ -114,20 +113,6 @@ def _integrated_autocorrelation(e: FloatArray, max_lag: int = 500) -> float:
             break
         tau += 2.0 * rho
     return tau
-
-
-RAMP_RATE_RAD_S = (1e-3, 1.0)  # a reference moving between these rates is in a ramp phase;
-# faster than the upper one it steps (the paper's experiment: 5 deg/s ramps, 15 deg steps)
-
-
-def ramp_phases(reference: FloatArray | None, sample_time_s: float) -> NDArray[np.bool_] | None:
-    """Ramp-phase mask from the reference: RAMP_RATE_RAD_S[0] < |phi_ref_dot| < [1]."""
-    if reference is None or not np.isfinite(reference).any():
-        return None
-    rate = gradient(reference, sample_time_s)
-    np.abs(rate, out=rate)
-    low, high = RAMP_RATE_RAD_S
-    return (rate > low) & (rate < high)
 
 
 def saturated_samples(current: FloatArray, peak: float) -> int:

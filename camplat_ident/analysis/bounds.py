@@ -45,26 +45,12 @@ from camplat_ident.results import ParameterQuality, SegmentFit
 
 FloatArray = NDArray[np.float64]
 
-BOUNDS_RULE = (
-    "with a batch fit: p_batch +- (4*std_batch + r*|p|), widened by the fit with the columns of "
-    "torques the model lacks (their amplitudes with Gaussian priors of std: position torques of "
-    "1-12 cycles per turn 0.15 |tau_c|, position-dependent Coulomb 0.075 |tau_c|, Stribeck "
-    "0.125 |tau_c|, a constant torque 0.075 |tau_c| + 1.25 % of the peak torque, each family's "
-    "total; a current lag 0.25 sample) to 4 of its std about p_batch and about each family's "
-    "posterior "
-    "mean, and to include p_replay (when they disagree, p_replay +- (4*std_replay + "
-    "shift_replay + r*|p_replay|)); withheld, with the confounder named, where that reaches "
-    "beyond twice the parameter's size (tau_u: max(|tau_u|, |tau_c|)); without a batch fit: "
-    "p_replay +- (4*std_replay + shift_replay + r*|p_replay|); r = max(3 %, 1.25 x relative "
-    "torque error)"
-)
-"""The recommended-bounds rule in one line (bounds.toml, report.html and docs/estimators.md)."""
-
 
 @dataclass(frozen=True)
 class AssessmentOptions:
     """The thresholds of the assessment (identifiability, bounds, trust box, convergence), in
-    one record with their defaults; see the module docstring and BOUNDS_RULE for the rules.
+    one record with their defaults; see the module docstring and
+    :data:`camplat_ident.results.BOUNDS_RULE` for the rules.
 
     Attributes
     ----------

@@ -17,7 +17,6 @@ free run
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,53 +33,14 @@ from camplat_ident.estimation.signals import (
     velocities,
     velocity_at,
 )
+from camplat_ident.results import (
+    CompareWindow,
+    FreeRunFit,
+    ResidualAutocorrelation,
+    TorqueFit,
+)
 
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class TorqueFit:
-    """:func:`torque_fit`: how well a model's torque explains km*I where the axis moves."""
-
-    relative_torque_error: float  # ||tau_model - km*I|| / ||km*I|| (NaN: under 10 samples)
-    torque_rms_error: float  # N m (N for a linear axis)
-    n_samples: int  # the moving, finite samples compared
-    # RMS of each regressor (acceleration, velocity, sgn, offset terms) where it was fitted
-    regressor_rms: tuple[float, ...]
-
-
-@dataclass(frozen=True)
-class FreeRunFit:
-    """:func:`free_run_fit`: the identified plant simulated over windows from the measured
-    state, against the measured angle."""
-
-    free_run_rms_error: float  # rad (m)
-    free_run_relative_error: float  # to the RMS excursion within the windows
-    window_s: float
-    n_windows: int
-
-
-@dataclass(frozen=True)
-class CompareWindow:
-    """One window of :func:`compare_windows` (MATLAB's ``compare``)."""
-
-    start: int  # first sample
-    time_s: FloatArray  # from the window's start
-    measured: FloatArray  # angle
-    simulated: FloatArray  # angle of the free-run simulation
-    fit_percent: float  # NRMSE fit, 100 (1 - ||y - y_sim|| / ||y - mean y||)
-    torque: FloatArray  # km*I, low-passed
-    torque_model: FloatArray  # the model's torque along the measured motion
-
-
-@dataclass(frozen=True)
-class ResidualAutocorrelation:
-    """:func:`residual_autocorrelation` (MATLAB's ``resid``)."""
-
-    lag_s: FloatArray
-    acf: FloatArray  # autocorrelation of the torque residual, 1 at lag 0
-    band: float  # the 99 % band of a white residual, +-band
-    n_samples: int  # moving samples it was taken on
 
 
 MAX_WINDOWS = 600  # free-run windows per segment, evenly spread

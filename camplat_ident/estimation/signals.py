@@ -1,6 +1,6 @@
 """Signal primitives of the offline fits: zero-phase filtering in bounded memory, the
-differences of np.gradient (compiled, one sample at a time), NaN bridging and the free-run
-simulation of the plant over windows.
+differences of np.gradient (compiled, one sample at a time), NaN bridging, the free-run
+simulation of the plant over windows and the reference's ramp phases.
 
 The batch fit (:mod:`camplat_ident.estimation.batch`), the segmentation and the fit measures
 (:mod:`camplat_ident.analysis.fit`) take their signals through these same functions, so that
@@ -22,6 +22,8 @@ FloatArray = NDArray[np.float64]
 
 FILTER_BLOCK = 1 << 16  # samples per sosfilt call in filtfilt_bounded
 NO_RIPPLE = np.zeros(3)  # free_run_windows' ripple (a, b, n) when there is none
+RAMP_RATE_RAD_S = (1e-3, 1.0)  # a reference moving between these rates is in a ramp phase;
+# faster than the upper one it steps (the paper's experiment: 5 deg/s ramps, 15 deg steps)
 
 
 def filtfilt_bounded(sos: FloatArray, x: FloatArray, out: FloatArray | None = None) -> FloatArray:
@@ -150,3 +152,13 @@ def free_run_windows(
                 phi, v, _tau = plant_step(
                     phi, v, tq, p[0], p[1], p[2], p[3], tau_v, offset_cos, 0.0, 1.0, h
                 )
+
+
+def ramp_phases(reference: FloatArray | None, sample_time_s: float) -> NDArray[np.bool_] | None:
+    """Ramp-phase mask from the reference: RAMP_RATE_RAD_S[0] < |phi_ref_dot| < [1]."""
+    if reference is None or not np.isfinite(reference).any():
+        return None
+    rate = gradient(reference, sample_time_s)
+    np.abs(rate, out=rate)
+    low, high = RAMP_RATE_RAD_S
+    return (rate > low) & (rate < high)

@@ -29,16 +29,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident.analysis.assess import (
-    FIGURE_POINTS,
-    PARAMS,
-    RAMP_RATE_RAD_S,
-    ramp_phases,
-)
-from camplat_ident.analysis.fit import CompareWindow, ResidualAutocorrelation
+from camplat_ident.estimation.signals import RAMP_RATE_RAD_S, ramp_phases
 from camplat_ident.model import OffsetModel
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
-from camplat_ident.results import SegmentAnalysis, ValidationTrace
+from camplat_ident.results import (
+    FIGURE_POINTS,
+    CompareWindow,
+    ResidualAutocorrelation,
+    SegmentAnalysis,
+    ValidationTrace,
+)
 
 MAX_POINTS = FIGURE_POINTS
 COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
@@ -157,7 +157,7 @@ def parameters_figure(segments: Sequence[SegmentAnalysis], linear: bool = False)
     plt = _pyplot()
     units, names = _units(linear), _names(linear)
     # a fifth panel for tau_v when a segment has the harmonic offset model
-    shown = max((s.offset_model.names for s in segments), key=len, default=PARAMS)
+    shown = max((s.offset_model.names for s in segments), key=len, default=OffsetModel.COS.names)
     rows = len(shown)
     fig, axes = plt.subplots(rows, 1, figsize=(10, 9 * rows / 4), sharex=True, layout="constrained")
     t0 = _origin(segments)

@@ -12,10 +12,9 @@ from html import escape
 from typing import Any
 
 from camplat_ident import __version__
-from camplat_ident.analysis.bounds import BOUNDS_RULE
 from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.report import EPOCH_AFTER_S, utc_text
-from camplat_ident.results import AnalysisResult, LogFacts, SegmentAnalysis
+from camplat_ident.results import BOUNDS_RULE, AnalysisResult, LogFacts, SegmentAnalysis
 
 _CSS = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -106,15 +105,10 @@ def _all_warnings(result: AnalysisResult) -> list[str]:
 def _verdict(result: AnalysisResult, linear: bool) -> list[str]:
     """The engineer's summary per configuration: what was identified, how far to trust it,
     what to do next."""
-    from camplat_ident.analysis.configurations import group
-
     units, names = _units_names(linear)
     builtin = {"2c", "4c"}
-    configs = result.configurations or tuple(
-        group(result.segments, [True] * len(result.segments))[0]
-    )
     parts = ["<h2>Verdict</h2>"]
-    for config in configs:
+    for config in result.configurations:
         members = [result.segments[i] for i in config.index] or list(result.segments)
         present = [n for n in PARAMETER_NAMES if n in config.bounds]  # tau_v: harmonic
         identified = [n for n in present if config.bounds[n] is not None]

@@ -24,12 +24,11 @@ import numpy as np
 
 from camplat_ident import __version__, kernel
 from camplat_ident._parallel import Helper, Pending, forking, in_child
-from camplat_ident.analysis.bounds import BOUNDS_RULE
 from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
 from camplat_ident.model import PARAMETER_NAMES, OffsetModel
-from camplat_ident.results import AnalysisResult, SegmentAnalysis, ValidationTrace
+from camplat_ident.results import BOUNDS_RULE, AnalysisResult, SegmentAnalysis, ValidationTrace
 
 MAX_TRAJECTORY_ROWS = 50_000  # CSV formatting costs ~20 us a row: decimate beyond this
 RESULTS_TOPIC = "/camplat_ident/estimates"
@@ -87,10 +86,6 @@ def bounds_toml(result: AnalysisResult) -> str:
         "",
     ]
     configs = result.configurations
-    if not configs:  # a result made by hand: one configuration per label
-        from camplat_ident.analysis.configurations import group
-
-        configs = tuple(group(result.segments, [True] * len(result.segments))[0])
     tables = [c.table for c in configs]
     repeated = sorted({t for t in tables if tables.count(t) > 1})
     if repeated:  # a TOML file may define a table once (analyze_logs keeps labels unique)
