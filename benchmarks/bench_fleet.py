@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
-from camplat_ident.simulation.experiment import ExperimentOptions, load_config, run_experiment
-from camplat_ident.simulation.log import write_experiment
+from camplat_ident.simulate.experiment import ExperimentOptions, load_config, run_experiment
+from camplat_ident.simulate.log import write_experiment
 
 
 def _median_seconds(run: object, repeats: int) -> float:

@@ -40,8 +40,8 @@ SELECTORS = ("/camplat/joint_states.position[yaw]", "/camplat/joint_states.effor
 
 def _log(minutes: float, configs: tuple[str, ...] = ("2c",)) -> Path:
     """The simulator's log: one segment per configuration, together ``minutes`` long."""
-    from camplat_ident.simulation.experiment import ExperimentOptions, load_config, run_experiment
-    from camplat_ident.simulation.log import write_experiment
+    from camplat_ident.simulate.experiment import ExperimentOptions, load_config, run_experiment
+    from camplat_ident.simulate.log import write_experiment
 
     CACHE.mkdir(exist_ok=True)
     path = CACHE / f"bench_{'_'.join(configs)}_{minutes:g}min.mcap"

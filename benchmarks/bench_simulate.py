@@ -19,8 +19,8 @@ from pathlib import Path
 from mcap_ros2.writer import Writer
 
 from camplat_ident.io import messages as m
-from camplat_ident.simulation.experiment import ExperimentOptions, load_config, run_experiment
-from camplat_ident.simulation.log import write_experiment
+from camplat_ident.simulate.experiment import ExperimentOptions, load_config, run_experiment
+from camplat_ident.simulate.log import write_experiment
 
 
 def _stock_write(exp_slice: dict[str, list[dict[str, object]]]) -> float:

@@ -120,7 +120,7 @@ def demo(
     truth.
     """
     _at_least(duration, 1.0, "--duration")
-    from camplat_ident.simulation.demo import run_demo
+    from camplat_ident.simulate.demo import run_demo
 
     _compile_notice(False)
     try:
@@ -182,14 +182,14 @@ def simulate(
     ] = None,
 ) -> None:
     """Write a synthetic log of the paper's closed-loop experiment (sec. VII) as MCAP."""
-    from camplat_ident.simulation.experiment import (
+    from camplat_ident.simulate.experiment import (
         ExperimentOptions,
         load_bounds,
         load_config,
         load_reference_csv,
         run_experiment,
     )
-    from camplat_ident.simulation.log import write_experiment
+    from camplat_ident.simulate.log import write_experiment
 
     if noise not in ("default", "none"):
         raise typer.BadParameter(f"{noise!r}: use default or none", param_hint="--noise")
@@ -394,7 +394,7 @@ def analyze(
     try:
         from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
         from camplat_ident.report.outputs import write_outputs
-        from camplat_ident.simulation.experiment import OFFSET_MODELS
+        from camplat_ident.simulate.experiment import OFFSET_MODELS
 
         progress = None if quiet else stderr_progress
         _compile_notice(quiet, ahead=True)
@@ -879,7 +879,7 @@ def check_bounds(
 
     if rate is not None:
         _at_least(rate, 1e-9, "--rate")
-    from camplat_ident.simulation.experiment import load_bounds_file
+    from camplat_ident.simulate.experiment import load_bounds_file
     from camplat_ident.stability import certify
 
     try:
@@ -941,7 +941,7 @@ def compile_() -> None:
     machine's CPU.
     """
     from camplat_ident._ahead import compile_all
-    from camplat_ident.simulation.log import simulate_briefly
+    from camplat_ident.simulate.log import simulate_briefly
 
     done = compile_all(simulate_briefly)
     for text in done.failed:

@@ -10,7 +10,7 @@ import numpy as np
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from camplat_ident.simulation.experiment import (
+from camplat_ident.simulate.experiment import (
     Experiment,
     ExperimentOptions,
     load_config,

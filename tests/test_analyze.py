@@ -15,13 +15,13 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from camplat_ident.pipeline import AnalysisResult, AnalyzeOptions, analyze_logs
-from camplat_ident.simulation.experiment import (
+from camplat_ident.simulate.experiment import (
     ExperimentOptions,
     load_bounds,
     load_config,
     run_experiment,
 )
-from camplat_ident.simulation.log import write_experiment
+from camplat_ident.simulate.log import write_experiment
 from cli.main import app
 from tests import log_factory as lf
 from tests.mcap_decode import decode_topics

@@ -14,7 +14,7 @@ from scipy import signal
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
 from camplat_ident.estimation.batch import selection
-from camplat_ident.simulation.experiment import (
+from camplat_ident.simulate.experiment import (
     ExperimentOptions,
     SegmentConfig,
     load_config,

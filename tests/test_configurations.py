@@ -110,7 +110,7 @@ def test_several_joints(tmp_path: Path) -> None:
     """--joint all on a JointState log of two moving joints (each the paper's experiment, 2c
     and 4c, with its own km): each joint its own segments, configurations and bounds tables
     [JOINT.LABEL], which simulate --bounds reads as labels JOINT.LABEL."""
-    from camplat_ident.simulation.experiment import (
+    from camplat_ident.simulate.experiment import (
         ExperimentOptions,
         load_bounds,
         load_config,

@@ -16,13 +16,13 @@ fsspec = pytest.importorskip("fsspec")
 
 from camplat_ident import fleet  # noqa: E402
 from camplat_ident.pipeline import AnalysisResult, AnalyzeOptions, analyze_logs  # noqa: E402
-from camplat_ident.simulation.closed_loop import BUILTIN_CONFIGS  # noqa: E402
-from camplat_ident.simulation.experiment import (  # noqa: E402
+from camplat_ident.simulate.experiment import (  # noqa: E402
     ExperimentOptions,
     load_config,
     run_experiment,
 )
-from camplat_ident.simulation.log import write_experiment  # noqa: E402
+from camplat_ident.simulate.log import write_experiment  # noqa: E402
+from camplat_ident.simulation.closed_loop import BUILTIN_CONFIGS  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ROOT / "sample_logs" / "paper_2c_json.mcap"

@@ -39,6 +39,7 @@ from camplat_ident.model import (
     theta_size,
 )
 from camplat_ident.plant import plant_step
+from camplat_ident.simulate.experiment import load_bounds_file, load_config
 from camplat_ident.simulation.closed_loop import (
     SensorOptions,
     SimulationResult,
@@ -46,7 +47,6 @@ from camplat_ident.simulation.closed_loop import (
     paper_reference,
     simulate_closed_loop,
 )
-from camplat_ident.simulation.experiment import load_bounds_file, load_config
 from cli.main import app
 from tests.conftest import AXIS
 from tests.mcap_decode import decode_topics

@@ -44,10 +44,10 @@ ASSESSMENT = {
     "camplat_ident.analysis.configurations",
 }
 JOBS = {
-    "camplat_ident.simulation.log",
+    "camplat_ident.simulate.log",
     "camplat_ident.importer",
-    "camplat_ident.simulation.experiment",
-    "camplat_ident.simulation.demo",
+    "camplat_ident.simulate.experiment",
+    "camplat_ident.simulate.demo",
     "camplat_ident.history",
     "camplat_ident.fleet",
     "camplat_ident._memory",

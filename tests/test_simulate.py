@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from camplat_ident import kernel
 from camplat_ident.errors import DataError, OptionError
 from camplat_ident.options import BoundsOptions
-from camplat_ident.simulation.experiment import (
+from camplat_ident.simulate.experiment import (
     Experiment,
     ExperimentOptions,
     load_bounds,
@@ -20,7 +20,7 @@ from camplat_ident.simulation.experiment import (
     reference_profile,
     run_experiment,
 )
-from camplat_ident.simulation.log import write_experiment
+from camplat_ident.simulate.log import write_experiment
 from cli.main import app
 from tests.mcap_decode import decode_topics, truth_metadata
 

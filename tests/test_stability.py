@@ -260,7 +260,7 @@ def test_analyze_certifies_each_segments_bounds(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_certified_bounds_round_trip_through_a_ros2_parameter_file(tmp_path: Path) -> None:
     """check-bounds --export writes what simulate --bounds (load_bounds) reads back."""
-    from camplat_ident.simulation.experiment import load_bounds
+    from camplat_ident.simulate.experiment import load_bounds
 
     sample = Path(__file__).resolve().parent.parent / "reports" / "paper_2c_4c" / "bounds.toml"
     params = tmp_path / "gimbal.yaml"

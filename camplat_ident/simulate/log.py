@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from camplat_ident import __version__, kernel
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
-from camplat_ident.simulation.experiment import (
+from camplat_ident.simulate.experiment import (
     Experiment,
     ExperimentOptions,
     load_config,
