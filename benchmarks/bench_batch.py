@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import json
 import multiprocessing as mp
 import statistics
@@ -113,6 +114,7 @@ def _stage(args: tuple[str, str, float, float, bool, float, str], queue: Any) ->
     if module:
         _use_module(module)
     from camplat_ident._memory import return_freed_memory
+    from camplat_ident._parallel import second_process
     from camplat_ident.estimation.batch import BatchOptions, batch_estimate
 
     return_freed_memory()  # as the command line does
@@ -120,12 +122,16 @@ def _stage(args: tuple[str, str, float, float, bool, float, str], queue: Any) ->
     current = np.load(c_path)
     opts = BatchOptions(saturation_current_a=saturation)
     batch_estimate(angle[:20_000], current[:20_000], T, km, offset_cos, opts)  # compile cache
-    before = _status_mb("VmRSS")
-    with contextlib.suppress(OSError):  # reset VmHWM to the current RSS (Linux >= 4.0)
-        Path("/proc/self/clear_refs").write_text("5")
-    t0, c0 = time.perf_counter(), time.process_time()
-    est = batch_estimate(angle, current, T, km, offset_cos, opts)
-    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    with second_process() as executor:  # the second process, as analyze gives it
+        # (a batch package from before the executor forked its own copy)
+        given = "executor" in inspect.signature(batch_estimate).parameters
+        more = {"executor": executor} if given else {}
+        before = _status_mb("VmRSS")
+        with contextlib.suppress(OSError):  # reset VmHWM to the current RSS (Linux >= 4.0)
+            Path("/proc/self/clear_refs").write_text("5")
+        t0, c0 = time.perf_counter(), time.process_time()
+        est = batch_estimate(angle, current, T, km, offset_cos, opts, **more)
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = _status_mb("VmHWM")
     result = None
     if est is not None:

@@ -1,14 +1,18 @@
-"""Work in a forked copy of the process, for the second core.
+"""The process layout of a run: a second process for the second core, chosen by the caller.
 
-:func:`in_child` starts a function in a copy made by ``os.fork`` (it sees this process's
-memory as it is, nothing is pickled on the way in) and gives back what it returns (pickled on
-the way out); :func:`map_in_two` maps a function over items in two processes.
-:func:`start_helper` forks a copy early that readies itself (imports what its
-work will need) while this process goes on, and runs one piece of work sent to it later
-(pickled on the way in). The result is the function's whatever the process: where there is no
-fork, a single core, another Python thread (a fork copies only the calling thread, and a lock
-held by another would stay held in the copy), or the copy fails, the function runs here
-instead.
+:func:`second_process` gives the executor the pipeline and the command line hand to the
+numerics (which take a ``concurrent.futures.Executor``, or None to run serially, and never
+fork themselves): a ``ProcessPoolExecutor`` of one worker forked at once, or None where a
+fork is not safe or not useful (no fork, a single core, another Python thread: a fork copies
+only the calling thread, and a lock held by another would stay held in the copy; a worker of
+``--jobs``, whose siblings keep the cores busy).
+
+The report's figures use the older helpers: :func:`in_child` starts a function in a copy made
+by ``os.fork`` (it sees this process's memory as it is, nothing is pickled on the way in) and
+gives back what it returns (pickled on the way out); :func:`start_helper` forks a copy early
+that readies itself (imports what its work will need) while this process goes on, and runs
+one piece of work sent to it later (pickled on the way in). Their result is the function's
+whatever the process: where there is no fork, or the copy fails, the function runs here.
 """
 
 from __future__ import annotations
@@ -17,12 +21,15 @@ import contextlib
 import os
 import pickle
 import signal
+import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
-from typing import Generic, TypeVar
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Generic, TypeVar
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
 
 R = TypeVar("R")
-T = TypeVar("T")
 _one_process: list[bool] = []
 
 
@@ -42,32 +49,27 @@ def one_process() -> Iterator[None]:
         _one_process.pop()
 
 
-def map_in_two(work: Callable[[T], R], items: Sequence[T]) -> list[R]:
-    """``[work(x) for x in items]``, every second item's in a forked copy meanwhile (each of
-    the two processes forking no further copy, as it has one core): the same values, in
-    order, as in one process, which is where they are computed when :func:`in_child` would
-    not fork or there is one item."""
-    if len(items) < 2 or not _may_fork():
-        return [work(x) for x in items]
+@contextlib.contextmanager
+def second_process() -> Iterator[Executor | None]:
+    """Within: a ``ProcessPoolExecutor`` of one worker, forked now (the fork context: the
+    worker has this process's imports, and the work is pickled on the way in and out), or
+    None where :func:`forking` is False. The worker is forked before the caller's work
+    begins (it holds none of the work's columns) and before the pool starts its threads; the
+    streams are flushed first, since the worker flushes what it inherited when it ends."""
+    if not _may_fork():
+        yield None
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
 
-    parent = os.getpid()
-
-    def there() -> list[R]:
-        if os.getpid() != parent:  # the copy's own flag (a failed copy's share runs here)
-            stay_in_one_process()
-        return [work(x) for x in items[1::2]]
-
-    second = in_child(there)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
     try:
-        with one_process():
-            first = [work(x) for x in items[0::2]]
-        rest = second()
+        pool.submit(os.getpid).result()  # the fork, now
+        yield pool
     finally:
-        second.close()
-    out: list[R] = []
-    for i in range(len(items)):
-        out.append(first[i // 2] if i % 2 == 0 else rest[i // 2])
-    return out
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 class Pending(Generic[R]):
@@ -118,7 +120,7 @@ def usable_cpus() -> int:
 
 def forking() -> bool:
     """Whether :func:`in_child` would fork a copy here now (else it runs the work here, when
-    its result is asked for)."""
+    its result is asked for), and :func:`second_process` start a worker."""
     return _may_fork()
 
 

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from camplat_ident._jit import compiled_here
-from camplat_ident._parallel import map_in_two
+from camplat_ident._parallel import second_process
 from camplat_ident.analysis.align import (
     clean_signal,
     estimate_sample_time,
@@ -72,6 +72,8 @@ from camplat_ident.results import (
 )
 
 if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
     import pandas as pd
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
@@ -251,6 +253,11 @@ class _Piece:
     stamps: SampleStamps | None = None
     split_reason: str = "start"  # why the piece begins: start, gap, metadata, rest, change
     origin: tuple[_Piece, int, int] | None = None  # the piece it was cut from, and where
+
+    def alone(self) -> _Piece:
+        """The piece without the log it was cut from and its stamps: what its assessment
+        reads, all that goes to another process."""
+        return dataclasses.replace(self, stamps=None, origin=None)
 
     def part(self, a: int, b: int, reason: str) -> _Piece:
         """Samples [a, b) as a piece of their own."""
@@ -665,11 +672,49 @@ def load_log(path: str | Path, options: AnalyzeOptions | None = None) -> pd.Data
     return df
 
 
+@dataclass(frozen=True)
+class _Assessing:
+    """The assessment of a log's pieces (:func:`camplat_ident.analysis.assess.assess_segment`):
+    a record rather than a closure, so that the second process can take pieces too."""
+
+    log: str
+    km: float
+    T: float
+    options: EstimatorOptions
+    max_rows: int | None
+    ripple: bool
+
+    def __call__(self, piece: _Piece, executor: Executor | None = None) -> SegmentAnalysis:
+        return assess_segment(
+            piece.label or "",
+            self.log,
+            time_s=piece.time_s,
+            angle_rad=piece.angle,
+            current_a=piece.current,
+            reference_rad=piece.reference,
+            axis=AxisConstants(self.km, self.T),
+            options=self.options,
+            truth=piece.truth,
+            facts={"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
+            max_rows=self.max_rows,
+            ripple=self.ripple,
+            executor=executor,
+        )
+
+
+_LogAnalysis = tuple[LogFacts, list[tuple[str | None, SegmentAnalysis]], float, float]
+"""One log's analysis: its facts, its segments (with their metadata labels), km and T."""
+
+
 def _analyze_one(
-    path: Path | str, opts: AnalyzeOptions, say: Callable[[str], None] | None = None
-) -> tuple[LogFacts, list[tuple[str | None, SegmentAnalysis]], float, float]:
+    path: Path | str,
+    opts: AnalyzeOptions,
+    say: Callable[[str], None] | None = None,
+    executor: Executor | None = None,
+) -> _LogAnalysis:
     """Read and assess one log (a path, or an fsspec URL: read from a local copy, reported
-    under the URL); segments carry their metadata label (or None) beside them.
+    under the URL); segments carry their metadata label (or None) beside them. ``executor``:
+    the second process (:func:`camplat_ident._parallel.second_process`), or None.
 
     Module-level so that worker processes can run it (``analyze_logs(jobs=N)``, a Dask
     cluster).
@@ -678,28 +723,12 @@ def _analyze_one(
         from camplat_ident.io.remote import local_copy
 
         with local_copy(path) as local:
-            facts, segments, km, T = _analyze_one(local, opts, say)
+            facts, segments, km, T = _analyze_one(local, opts, say, executor)
         named = [(label, dataclasses.replace(seg, log=path)) for label, seg in segments]
         return dataclasses.replace(facts, path=path), named, km, T
     report = say or (lambda _: None)
     log_facts, pieces, km, T = _read_log(path, opts, report)
-    est_opts = opts.estimator_options()
-
-    def assessed(piece: _Piece) -> SegmentAnalysis:
-        return assess_segment(
-            piece.label or "",
-            str(path),
-            time_s=piece.time_s,
-            angle_rad=piece.angle,
-            current_a=piece.current,
-            reference_rad=piece.reference,
-            axis=AxisConstants(km, T),
-            options=est_opts,
-            truth=piece.truth,
-            facts={"dropped_samples": piece.dropped, "jitter_s": piece.jitter_s},
-            max_rows=opts.max_rows,
-            ripple=opts.ripple,
-        )
+    assessing = _Assessing(str(path), km, T, opts.estimator_options(), opts.max_rows, opts.ripple)
 
     def told(piece: _Piece) -> _Piece:
         report(
@@ -707,14 +736,23 @@ def _analyze_one(
         )
         return piece
 
-    # several segments: every second one in a forked copy (the segments are independent;
-    # not on a first run, where the copy would compile again what this process compiles);
-    # the progress is told here (a caller's callback may keep what it is told)
-    if len(pieces) > 1 and not compiled_here():
-        assessments = map_in_two(assessed, [told(p) for p in pieces])
+    # several segments: every second one in the second process, each process making its own
+    # share alone (the segments are independent; not on a first run, where the other process
+    # would compile again what this one compiles); one segment: the second process takes a
+    # share of its work. The progress is told here (a caller's callback may keep what it is
+    # told)
+    if len(pieces) > 1 and executor is not None and not compiled_here():
+        pieces = [told(p) for p in pieces]
+        there = {i: executor.submit(assessing, p.alone()) for i, p in enumerate(pieces) if i % 2}
+        here = {i: assessing(p) for i, p in enumerate(pieces) if i % 2 == 0}
+        assessments = [here[i] if i % 2 == 0 else there[i].result() for i in range(len(pieces))]
     else:
-        assessments = [assessed(told(p)) for p in pieces]
-    pieces, assessments = _unconfirmed_changes_joined(pieces, list(assessments), assessed, report)
+        assessments = [assessing(told(p), executor) for p in pieces]
+
+    def assessed(piece: _Piece) -> SegmentAnalysis:
+        return assessing(piece, executor)
+
+    pieces, assessments = _unconfirmed_changes_joined(pieces, assessments, assessed, report)
     out = []
     for piece, seg in zip(pieces, assessments, strict=True):
         seg = dataclasses.replace(seg, stamps=piece.stamps, split_reason=piece.split_reason)
@@ -814,11 +852,13 @@ def analyze_logs(
     if opts.joints:
         return _analyze_joints(paths, opts, say, command, validate, jobs, scheduler)
     logs = expand_logs(paths)
+    here = scheduler is None and not (jobs > 1 and len(logs) > 1)
+    per_log: list[_LogAnalysis] = []
     if scheduler is not None:
         from camplat_ident.fleet import map_logs
 
         per_log = map_logs(_analyze_one, logs, opts, scheduler, jobs, say)
-    elif jobs > 1 and len(logs) > 1:
+    elif not here:
         from concurrent.futures import ProcessPoolExecutor
 
         say(f"analysing {len(logs)} logs in {min(jobs, len(logs))} processes")
@@ -826,8 +866,25 @@ def analyze_logs(
             max_workers=min(jobs, len(logs)), initializer=_single_threaded_blas
         ) as pool:
             per_log = list(pool.map(_analyze_one, logs, [opts] * len(logs)))
-    else:
-        per_log = [_analyze_one(p, opts, say) for p in logs]
+    # the second process for the second core: the logs' work analysed here and the
+    # configurations' certificates
+    with second_process() as executor:
+        if here:
+            per_log = [_analyze_one(p, opts, say, executor) for p in logs]
+        return _result(per_log, logs, opts, say, command, validate, executor)
+
+
+def _result(
+    per_log: list[_LogAnalysis],
+    logs: Sequence[Path | str],
+    opts: AnalyzeOptions,
+    say: Callable[[str], None],
+    command: str,
+    validate: Sequence[str | Path],
+    executor: Executor | None,
+) -> AnalysisResult:
+    """The run's result from its logs' analyses: the segments labelled, grouped into
+    configurations (their certificates made with ``executor``) and validated."""
     segments: list[SegmentAnalysis] = []
     facts: list[LogFacts] = []
     kms: list[float] = []
@@ -847,7 +904,7 @@ def analyze_logs(
     top_warnings = [w for f in facts for w in f.warnings]
     if len({round(k, 12) for k in kms}) > 1:
         top_warnings.append(f"logs disagree on km: {sorted(set(kms))}")
-    configs, of_segment = group_configurations(segments, labelled, opts.labels)
+    configs, of_segment = group_configurations(segments, labelled, opts.labels, executor=executor)
     if opts.labels:  # --label names configurations: their segments carry the name
         segments = [
             dataclasses.replace(seg, label=name) if name != seg.label else seg

@@ -28,12 +28,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from camplat_ident._parallel import in_child
 from camplat_ident.options import ControlOptions, KalmanOptions
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
 
 FloatArray = NDArray[np.float64]
 
@@ -187,6 +190,41 @@ def ramp_error(
 _Measures = tuple[float, float, NDArray[np.complex128]]
 
 
+@dataclass(frozen=True)
+class _Loops:
+    """The pole measures of each estimate's closed loops with every plant of ``points``: a
+    record, so that half of the estimates can go to a second process."""
+
+    points: list[tuple[float, float]]
+    km: float
+    T: float
+    control: ControlOptions
+    kalman: KalmanOptions
+
+    def __call__(self, ests: list[tuple[float, float]]) -> list[list[_Measures]]:
+        Q = np.diag(self.kalman.q_diag(self.km))
+        rows = []
+        for est in ests:
+            A_hat = observer_matrices(est[0], est[1], self.km, self.T)[0]
+            K_s = predictor_gain(A_hat, Q, self.kalman.r_angle_rad2)
+            row = []
+            for plant in self.points:
+                M, _ = closed_loop(plant, est, self.km, self.T, self.control, self.kalman, K_s)
+                row.append(_pole_measures(M, self.T))
+            rows.append(row)
+        return rows
+
+    def one_blas_thread(self, ests: list[tuple[float, float]]) -> list[list[_Measures]]:
+        """:meth:`__call__` with BLAS at one thread: the matrices are 4x4 to 8x8 (OpenBLAS
+        computes them in one thread whatever its pool), but numpy's and scipy's OpenBLAS
+        pools, each waiting on its own threads between the calls, tripled the time of these
+        loops on two cores."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self(ests)
+
+
 def certify(
     label: str,
     J_kgm2: tuple[float, float],
@@ -197,9 +235,12 @@ def certify(
     control: ControlOptions | None = None,
     kalman: KalmanOptions | None = None,
     grid: int = 7,
+    executor: Executor | None = None,
 ) -> Certificate:
     """Check every (plant, estimate) pair of a ``grid`` x ``grid`` lattice of the (J, d) box
-    (J log-spaced, corners included) against each other: grid^4 closed loops."""
+    (J log-spaced, corners included) against each other: grid^4 closed loops. ``executor``:
+    the caller's second process, which checks the second half of the estimates meanwhile
+    (None: all here)."""
     ctl = control or ControlOptions()
     kal = kalman or KalmanOptions()
     T = float(sample_time_s)
@@ -212,34 +253,13 @@ def certify(
     nominal = 0.0
     worst_zeta = math.inf
     poles = []
-    Q = np.diag(kal.q_diag(km))
-
-    def loops(ests: list[tuple[float, float]]) -> list[list[_Measures]]:
-        rows = []
-        for est in ests:
-            K_s = predictor_gain(observer_matrices(est[0], est[1], km, T)[0], Q, kal.r_angle_rad2)
-            row = []
-            for plant in points:
-                M, _ = closed_loop(plant, est, km, T, ctl, kal, K_s)
-                row.append(_pole_measures(M, T))
-            rows.append(row)
-        return rows
-
-    from threadpoolctl import threadpool_limits
-
-    # one BLAS thread: the matrices are 4x4 to 8x8 (OpenBLAS computes them in one thread
-    # whatever its pool), but numpy's and scipy's OpenBLAS pools, each waiting on its own
-    # threads between the calls, tripled the time of these loops on two cores
-    with threadpool_limits(limits=1, user_api="blas"):
-        if len(points) >= 4:  # the second half of the estimates in a second process
-            half = len(points) // 2
-            second = in_child(lambda: loops(points[half:]))
-            try:
-                measures = [*loops(points[:half]), *second()]
-            finally:
-                second.close()
-        else:
-            measures = loops(points)
+    loops = _Loops(points, km, T, ctl, kal)
+    if executor is not None and len(points) >= 4:  # the second half of the estimates there
+        half = len(points) // 2
+        second = executor.submit(loops.one_blas_thread, points[half:])
+        measures = [*loops.one_blas_thread(points[:half]), *second.result()]
+    else:
+        measures = loops.one_blas_thread(points)
     for est, row in zip(points, measures, strict=True):
         for plant, (rho, zeta, z) in zip(points, row, strict=True):
             poles.append(z)

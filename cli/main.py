@@ -18,7 +18,7 @@ import typer
 
 import camplat_ident
 from camplat_ident._memory import ordinary_pages, return_freed_memory
-from camplat_ident._parallel import usable_cpus
+from camplat_ident._parallel import second_process, usable_cpus
 from camplat_ident.defaults import MAX_KEPT_ROWS, OFFSET_MODEL_NAMES
 from camplat_ident.errors import CamplatError, OptionError
 from cli.coercion import PlainCommand, PlainGroup
@@ -124,7 +124,8 @@ def demo(
 
     _compile_notice(False)
     try:
-        lines = run_demo(config, duration_s=duration, seed=seed)
+        with second_process() as executor:
+            lines = run_demo(config, duration_s=duration, seed=seed, executor=executor)
     except CamplatError as err:
         raise _fail(err) from None
     for line in lines:
@@ -890,13 +891,15 @@ def check_bounds(
             msg = f"{bounds}: no configuration {', '.join(unknown)} (has {', '.join(boxes)})"
             raise OptionError(msg)
         results = []
-        for label in labels:
-            T = 1.0 / rate if rate else sample_times.get(label)
-            if T is None:
-                msg = f"{bounds}: [{label}] has no sample_time_s; give --rate HZ"
-                raise OptionError(msg)
-            box = boxes[label]
-            results.append(certify(label, box.J_kgm2, box.d_nms_per_rad, float(T)))
+        with second_process() as executor:
+            for label in labels:
+                T = 1.0 / rate if rate else sample_times.get(label)
+                if T is None:
+                    msg = f"{bounds}: [{label}] has no sample_time_s; give --rate HZ"
+                    raise OptionError(msg)
+                box = boxes[label]
+                J, d = box.J_kgm2, box.d_nms_per_rad
+                results.append(certify(label, J, d, float(T), executor=executor))
     except CamplatError as err:
         raise _fail(err) from None
     if json_out:

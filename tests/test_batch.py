@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from camplat_ident._parallel import forking, second_process
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
 from camplat_ident.estimation.batch import selection
@@ -678,8 +679,7 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
         return of(a, *args)
 
     monkeypatch.setattr(bt._SimulationCheck, "of", recorded)
-    monkeypatch.setattr(bt, "forking", lambda: False)  # the check made here, to be seen
-    est = bt.batch_estimate(angle, current, period, case.km)
+    est = bt.batch_estimate(angle, current, period, case.km)  # the check made here, to be seen
     assert heads == [6000] and n > 6000
     assert est is not None and est.n_samples == n
     assert est.cutoff_hz > est.cutoff_spectral_hz
@@ -690,13 +690,13 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     np.testing.assert_array_equal(est.p, given.p)
 
 
-@pytest.mark.skipif(not bt.forking(), reason="no fork here (one core, or another thread)")
-def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
+@pytest.mark.skipif(not forking(), reason="no fork here (one core, or another thread)")
+def test_a_long_logs_head_trials_in_a_second_process_are_those_made_here(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """The head's trials made in a forked copy while the whole log is fitted (none of them
-    here) give the estimate made in one process, to the bit (its cut-off, trials, notes and
-    covariance)."""
+    """The head's trials made in the second process while the whole log is fitted (none of
+    them here) give the estimate made in one process, to the bit (its cut-off, trials, notes
+    and covariance)."""
     import os
 
     case, angle, current = _logged(240)
@@ -712,9 +712,9 @@ def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
         return real(self, *args)
 
     monkeypatch.setattr(bt._SelectionPlan, "trials", recorded)
-    forked = bt.batch_estimate(angle, current, period, case.km)
-    assert made_here == []  # all in the copy
-    monkeypatch.setattr(bt, "forking", lambda: False)
+    with second_process() as executor:  # forked after the patches: they hold there too
+        forked = bt.batch_estimate(angle, current, period, case.km, executor=executor)
+    assert made_here == []  # all in the second process
     alone = bt.batch_estimate(angle, current, period, case.km)
     assert forked is not None and alone is not None  # the spectral cut-off and three higher
     assert made_here == [tuple(f for f, _ in alone.cutoff_trials)] and len(made_here[0]) == 4

@@ -1,4 +1,5 @@
-"""camplat_ident._parallel: work in a forked copy, or in place where a fork is not safe."""
+"""camplat_ident._parallel: the second process, work in a forked copy, or in place where a fork
+is not safe."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from camplat_ident._parallel import in_child
+from camplat_ident._parallel import in_child, second_process
 
 FORKS = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "paper_2c_4c.mcap"
@@ -68,28 +69,32 @@ def test_a_jobs_worker_forks_nothing() -> None:
 
 
 @pytest.mark.skipif(not FORKS, reason="no fork or a single core")
-def test_map_in_two_gives_the_values_in_order_every_second_from_a_copy_forking_no_further() -> None:
-    """Five items: 0, 2, 4 mapped here and 1, 3 in one copy, the values in the items' order;
-    neither process forks a further copy meanwhile (each has one core), and this one forks
-    again afterwards; a copy that fails has its share done here."""
+def test_the_second_process_is_a_worker_forked_at_once_or_none_where_no_copy_is_made() -> None:
+    """second_process: an executor whose one worker is another process, forked before any
+    work was sent; none in a --jobs worker; and this process forks again afterwards (the
+    pool's threads are gone)."""
     code = (
         "import os\nfrom camplat_ident import _parallel\nhere = os.getpid()\n"
-        "def work(x):\n"
-        "    return (x * x, os.getpid() == here, _parallel.forking())\n"
-        "out = _parallel.map_in_two(work, [0, 1, 2, 3, 4])\n"
-        "print([v for v, _, _ in out], [h for _, h, _ in out], [f for _, _, f in out],"
-        " _parallel.forking())\n"
-        "def fails(x):\n"
-        "    if os.getpid() != here:\n"
-        "        raise RuntimeError('copy')\n"
-        "    return x + 1\n"
-        "print(_parallel.map_in_two(fails, [1, 2, 3]), _parallel.forking())"
+        "with _parallel.second_process() as pool:\n"
+        "    print(len(pool._processes), pool.submit(os.getpid).result() != here)\n"
+        "print(_parallel.forking())\n"
+        "_parallel.stay_in_one_process()\n"
+        "with _parallel.second_process() as pool:\n"
+        "    print(pool)\n"
     )
-    lines = _fresh(code).splitlines()
-    assert lines[0] == (
-        "[0, 1, 4, 9, 16] [True, False, True, False, True] [False, False, False, False, False] True"
-    )
-    assert lines[1] == "[2, 3, 4] True"
+    assert _fresh(code) == "1 True\nTrue\nNone"
+
+
+def test_with_another_thread_there_is_no_second_process() -> None:
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        with second_process() as pool:
+            assert pool is None
+    finally:
+        stop.set()
+        other.join()
 
 
 @pytest.mark.slow

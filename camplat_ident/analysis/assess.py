@@ -12,13 +12,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident._parallel import in_child
 from camplat_ident.analysis.bounds import (
     ASSESSMENT,
     AssessmentOptions,
@@ -69,6 +68,9 @@ from camplat_ident.results import (
     TorqueFit,
 )
 from camplat_ident.stability import Certificate, certify
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
 
 FloatArray = NDArray[np.float64]
 SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
@@ -286,18 +288,21 @@ def warm_replay(
 
 
 def bounds_certificate(
-    label: str, bounds: dict[str, tuple[float, float] | None], sample_time_s: float
+    label: str,
+    bounds: dict[str, tuple[float, float] | None],
+    sample_time_s: float,
+    executor: Executor | None = None,
 ) -> Certificate | None:
     """:func:`camplat_ident.stability.certify` of the recommended J and d bounds, a parameter
     without bounds taking the controller's default range (as ``simulate --bounds`` and
     ``check-bounds`` read a bounds.toml that leaves it out); None when J's range is not
-    positive."""
+    positive. ``executor``: the caller's second process, or None."""
     default = BoundsOptions()
     J = bounds.get("J") or default.J_kgm2
     d = bounds.get("d") or default.d_nms_per_rad
     if not J[0] > 0:
         return None
-    return certify(label, J, d, sample_time_s)
+    return certify(label, J, d, sample_time_s, executor=executor)
 
 
 def unit_information_p0(batch: BatchEstimate, km_nm_per_a: float) -> tuple[float, ...] | None:
@@ -570,35 +575,25 @@ def _fit_measures(
     ramp_mask: NDArray[np.bool_] | None,
     starts: NDArray[np.int64],
     length: int,
+    executor: Executor | None = None,
 ) -> tuple[SegmentFit, FrictionPoints, list[CompareWindow], ResidualAutocorrelation | None]:
     """How well the estimate explains the segment: the torque and free-run fits, Fig. 3c's
     samples, the compare windows (each with the online estimate ``window_p`` at its start)
-    and the residual's autocorrelation."""
+    and the residual's autocorrelation. ``executor``: the caller's second process makes the
+    measures that filter the signals their own way (half of the fits' time) meanwhile."""
     p_hat, T, km = stats.p_hat, axis.sample_time_s, axis.km_nm_per_a
     oc, fc = offset_cos, cutoff_hz
-
-    def unsmoothed() -> tuple[ResidualAutocorrelation | None, float]:
-        """The measures that filter the signals their own way (half of the fits' time, in a
-        forked copy for the second core while this process makes the others)."""
-        residual = residual_autocorrelation(
-            p_hat, km, angle_rad, current_a,
-            sample_time_s=T, offset_cos=oc, cutoff_hz=fc, min_speed=gate_rad_s,
-        )  # fmt: skip
-        force_error = benchmark_force_error(
-            p_hat, km, angle_rad, current_a, sample_time_s=T, offset_cos=offset_cos
-        )
-        return residual, force_error
-
-    elsewhere = in_child(unsmoothed)
-    try:
-        torque, free_run, friction, compare = _smoothed_measures(
-            p_hat, window_p, km, angle_rad, current_a,
-            T=T, offset_cos=oc, cutoff_hz=fc, gate_rad_s=gate_rad_s, ramp_mask=ramp_mask,
-            starts=starts, length=length,
-        )  # fmt: skip
-        residual, force_error = elsewhere()
-    finally:
-        elsewhere.close()
+    unsmoothed = (p_hat, km, angle_rad, current_a, T, oc, fc, gate_rad_s)
+    elsewhere = None if executor is None else executor.submit(_unsmoothed_measures, *unsmoothed)
+    torque, free_run, friction, compare = _smoothed_measures(
+        p_hat, window_p, km, angle_rad, current_a,
+        T=T, offset_cos=oc, cutoff_hz=fc, gate_rad_s=gate_rad_s, ramp_mask=ramp_mask,
+        starts=starts, length=length,
+    )  # fmt: skip
+    if elsewhere is not None:
+        residual, force_error = elsewhere.result()
+    else:
+        residual, force_error = _unsmoothed_measures(*unsmoothed)
     sigma2 = stats.sigma2
     fit = SegmentFit.of(
         one_step_rms_error=math.sqrt(sigma2) if np.isfinite(sigma2) else math.nan,
@@ -609,6 +604,28 @@ def _fit_measures(
         benchmark_relative_force_error=force_error,
     )
     return fit, friction, compare, residual
+
+
+def _unsmoothed_measures(
+    p_hat: FloatArray,
+    km: float,
+    angle_rad: FloatArray,
+    current_a: FloatArray,
+    T: float,
+    offset_cos: bool,
+    cutoff_hz: float,
+    gate_rad_s: float,
+) -> tuple[ResidualAutocorrelation | None, float]:
+    """The fit measures that filter the signals their own way: the residual's
+    autocorrelation and the EMPS benchmark's relative force error."""
+    residual = residual_autocorrelation(
+        p_hat, km, angle_rad, current_a,
+        sample_time_s=T, offset_cos=offset_cos, cutoff_hz=cutoff_hz, min_speed=gate_rad_s,
+    )  # fmt: skip
+    force_error = benchmark_force_error(
+        p_hat, km, angle_rad, current_a, sample_time_s=T, offset_cos=offset_cos
+    )
+    return residual, force_error
 
 
 def _smoothed_measures(
@@ -707,6 +724,7 @@ def assess_segment(
     max_rows: int | None = MAX_KEPT_ROWS,
     assessment: AssessmentOptions = ASSESSMENT,
     ripple: bool = True,
+    executor: Executor | None = None,
 ) -> SegmentAnalysis:
     """Replay a segment (warm-started, gate from the data) and assess the result.
 
@@ -723,6 +741,9 @@ def assess_segment(
     The statistics use every sample; the replay outputs kept in the result are every
     stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
     grow with the log.
+
+    ``executor``: the caller's second process, which takes a share of the batch fit, of the
+    fit measures and of the certificate (None: all here; the same analysis, to the bit).
     """
     a = assessment
     T = axis.sample_time_s
@@ -742,6 +763,7 @@ def assess_segment(
         BatchOptions(saturation_current_a=options.gate.saturation_current_a, ripple=ripple),
         harmonic=offset_model == OffsetModel.HARMONIC,
         quantum=quantum,
+        executor=executor,
     )
     unphysical = ""
     if batch is not None and not is_physical(batch):
@@ -799,6 +821,7 @@ def assess_segment(
         ramp_mask=ramp_mask,
         starts=starts,
         length=length,
+        executor=executor,
     )
     # in both directions: the replay's updates or, where there is one, the batch fit's samples
     # (whose information decides identifiability then)
@@ -838,7 +861,7 @@ def assess_segment(
             "or constant current): estimates are not trustworthy"
         )
     bounds = verdict.bounds
-    certificate = bounds_certificate(label, bounds, T)
+    certificate = bounds_certificate(label, bounds, T, executor)
     if certificate is not None and not certificate.certified:
         warnings.append(
             f"the recommended bounds do not certify a stable controller ({certificate.reason}); "

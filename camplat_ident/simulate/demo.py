@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from camplat_ident.errors import OptionError
 from camplat_ident.model import AxisConstants
 from camplat_ident.online import replay
@@ -12,9 +14,15 @@ from camplat_ident.simulation.closed_loop import (
     simulate_closed_loop,
 )
 
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
 
-def run_demo(config: str, *, duration_s: float = 60.0, seed: int = 0) -> list[str]:
-    """Simulate ``config`` (a built-in label) in closed loop, replay the log, report lines."""
+
+def run_demo(
+    config: str, *, duration_s: float = 60.0, seed: int = 0, executor: Executor | None = None
+) -> list[str]:
+    """Simulate ``config`` (a built-in label) in closed loop, replay the log, report lines
+    (``executor``: the second process, for the batch fit; None: here)."""
     if config not in BUILTIN_CONFIGS:
         msg = f"unknown configuration {config!r}; built-in ones are {', '.join(BUILTIN_CONFIGS)}"
         raise OptionError(msg)
@@ -26,7 +34,9 @@ def run_demo(config: str, *, duration_s: float = 60.0, seed: int = 0) -> list[st
     result = replay(sim.angle_rad, sim.current_a, axis)
     from camplat_ident.estimation.batch import batch_estimate
 
-    batch = batch_estimate(sim.angle_rad, sim.current_a, axis.sample_time_s, axis.km_nm_per_a)
+    batch = batch_estimate(
+        sim.angle_rad, sim.current_a, axis.sample_time_s, axis.km_nm_per_a, executor=executor
+    )
     truth = plant.params.as_array()
     names = ("J (kg m^2)", "d (N m s/rad)", "tau_c (N m)", "tau_u (N m)")
     c = result.counters

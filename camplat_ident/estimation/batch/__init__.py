@@ -86,8 +86,9 @@ and docs/speed.md, "Batch reference: how its rules were chosen".
    criterion does not depend on the cut-off and reads the quantity the model is for; the
    torque residual cannot judge it, each cut-off's being that of differently filtered signals.
    A log longer than ``SELECTION_WINDOWS`` windows (or ``SELECTION_SAMPLES`` samples) is
-   compared on its head, in a forked copy while this process fits the whole log, and fitted
-   whole at the cut-off chosen, taken only when that fit is physical too.
+   compared on its head (in the caller's second process, when it gives an executor, while
+   this process fits the whole log), and fitted whole at the cut-off chosen, taken only when
+   that fit is physical too.
 9. **Confounders**: the regression with the columns of torques the model lacks
    (:mod:`camplat_ident.estimation.confounders`) on a subsample of the fitted rows.
 
@@ -106,12 +107,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import signal
 
-from camplat_ident._parallel import forking, in_child
 from camplat_ident.estimation.batch.columns import (
     _delay,
     _fill_gaps,
@@ -184,6 +185,9 @@ from camplat_ident.estimation.batch.spectrum import (
 )
 from camplat_ident.estimation.confounders import candidate_columns, confounders
 
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
 # the names of the single module this package was, the private ones those the tests read
 __all__ = [
     "CHECK_SAMPLES",
@@ -247,6 +251,7 @@ def batch_estimate(
     harmonic: bool = False,
     quantum: float | None = None,
     current_delay: float | None = None,
+    executor: Executor | None = None,
 ) -> BatchEstimate | None:
     """IDIM-LS (and -IV) estimate of p = (J, d, tau_c, tau_u) from one uniform segment.
 
@@ -274,6 +279,10 @@ def batch_estimate(
     current_delay : float or None
         The current's delay in samples (>= 0, linearly interpolated); given, it overrides
         ``held_current`` and nothing is fitted.
+    executor : concurrent.futures.Executor or None
+        The caller's second process: a long log's cut-off trials on its head (step 8) are
+        made there while this process fits the whole log. None: here, after it (the same
+        estimate, to the bit).
 
     Returns
     -------
@@ -287,29 +296,70 @@ def batch_estimate(
         messages), the fit is made with those linearly interpolated (a note says so).
     """
     opts = options or BatchOptions()
+    fitted = _Fitting(
+        float(sample_time_s), km, offset_cos, held_current, harmonic, quantum, current_delay
+    )
+    if opts.cutoff_hz is not None:
+        return fitted(angle, current, opts)
+    # the trials on a long log's head need only the spectral cut-off: the second process
+    # finds it and makes them while this one fits the whole log (_SelectionPlan.cutoffs); a
+    # log of at most SELECTION_WINDOWS of the shortest windows is compared whole, here
+    elsewhere = None
+    if executor is not None and np.asarray(angle).size > SELECTION_WINDOWS * MIN_SELECTION_WINDOW:
+        elsewhere = executor.submit(_head_trials, angle, current, fitted, opts)
+    result = fitted(angle, current, opts)
+    if result is None:
+        if elsewhere is not None:
+            elsewhere.cancel()
+        return None
+    plan = _SelectionPlan.of(result.cutoff_hz, angle, current, sample_time_s, opts)
+    there: list[_Trial] | None = None  # the head's trials, made in the second process
+    if elsewhere is not None:
+        f0, trials = elsewhere.result()
+        # a whole log's are made here, and all where the other's cut-off is another (the
+        # whole log's fit was of gap-filled samples)
+        if f0 == result.cutoff_hz and not plan.whole:
+            there = trials
+    return _selected_cutoff(result, plan, fitted, km, offset_cos or harmonic, opts, there)
 
-    def estimate(a: FloatArray, c: FloatArray, o: BatchOptions) -> BatchEstimate | None:
+
+@dataclass(frozen=True)
+class _Fitting:
+    """The fit of one segment at the options given (:func:`_batch_estimate`), made again with
+    the saturated samples, and then with the samples missing one at a time interpolated,
+    where it cannot be made without them; a record rather than a closure, so that it goes
+    to a second process with the head's trials."""
+
+    sample_time_s: float
+    km: float
+    offset_cos: bool
+    held_current: bool | None
+    harmonic: bool
+    quantum: float | None
+    current_delay: float | None
+
+    def _estimate(self, a: FloatArray, c: FloatArray, o: BatchOptions) -> BatchEstimate | None:
         return _batch_estimate(
             a,
             c,
-            sample_time_s,
-            km,
-            offset_cos,
-            held_current,
-            harmonic,
-            quantum,
-            current_delay,
+            self.sample_time_s,
+            self.km,
+            self.offset_cos,
+            self.held_current,
+            self.harmonic,
+            self.quantum,
+            self.current_delay,
             o,
         )
 
-    def fitted(a: FloatArray, c: FloatArray, o: BatchOptions) -> BatchEstimate | None:
-        result = _with_saturated(estimate, a, c, o)
+    def __call__(self, a: FloatArray, c: FloatArray, o: BatchOptions) -> BatchEstimate | None:
+        result = _with_saturated(self._estimate, a, c, o)
         if result is not None:
             return result
         filled = _single_gaps_filled(a, c)
         if filled is None:
             return None
-        result = _with_saturated(estimate, filled[0], filled[1], o)
+        result = _with_saturated(self._estimate, filled[0], filled[1], o)
         if result is None:
             return None
         note = (
@@ -318,39 +368,20 @@ def batch_estimate(
         )
         return replace(result, notes=(*result.notes, note))
 
-    if opts.cutoff_hz is not None:
-        return fitted(angle, current, opts)
-    # the trials on a long log's head need only the spectral cut-off: a forked copy finds it
-    # and makes them while this process fits the whole log (_SelectionPlan.cutoffs); a log of
-    # at most SELECTION_WINDOWS of the shortest windows is compared whole, here
-    elsewhere = None
-    if forking() and np.asarray(angle).size > SELECTION_WINDOWS * MIN_SELECTION_WINDOW:
 
-        def trials_there() -> tuple[float, list[_Trial]]:
-            a = np.asarray(angle, dtype=np.float64)
-            f0 = _spectral_cutoff(a, float(sample_time_s), opts, quantum, np.empty(a.size))[0]
-            plan = _SelectionPlan.of(f0, angle, current, sample_time_s, opts)
-            if not plan.higher or plan.whole:  # nothing to compare, or all compared here
-                return f0, []
-            return f0, plan.trials(plan.check(km, offset_cos or harmonic), fitted, opts)
-
-        elsewhere = in_child(trials_there)
-    try:
-        result = fitted(angle, current, opts)
-        if result is None:
-            return None
-        plan = _SelectionPlan.of(result.cutoff_hz, angle, current, sample_time_s, opts)
-        there: list[_Trial] | None = None  # the head's trials, made in the copy
-        if elsewhere is not None:
-            f0, trials = elsewhere()
-            # a whole log's are made here, and all where the copy's cut-off is another (the
-            # whole log's fit was of gap-filled samples)
-            if f0 == result.cutoff_hz and not plan.whole:
-                there = trials
-        return _selected_cutoff(result, plan, fitted, km, offset_cos or harmonic, opts, there)
-    finally:
-        if elsewhere is not None:
-            elsewhere.close()
+def _head_trials(
+    angle: FloatArray, current: FloatArray, fitted: _Fitting, opts: BatchOptions
+) -> tuple[float, list[_Trial]]:
+    """The spectral cut-off of the whole log and the fits of its head at the cut-offs
+    compared (step 8), checked by simulation: the work of the second process."""
+    a = np.asarray(angle, dtype=np.float64)
+    T = fitted.sample_time_s
+    f0 = _spectral_cutoff(a, T, opts, fitted.quantum, np.empty(a.size))[0]
+    plan = _SelectionPlan.of(f0, angle, current, T, opts)
+    if not plan.higher or plan.whole:  # nothing to compare, or all compared there
+        return f0, []
+    check = plan.check(fitted.km, fitted.offset_cos or fitted.harmonic)
+    return f0, plan.trials(check, fitted, opts)
 
 
 def _with_saturated(
