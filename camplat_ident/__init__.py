@@ -34,7 +34,7 @@ _LAZY = {
     "ResetOptions": "camplat_ident.options",
     "RlsOptions": "camplat_ident.options",
     "AnalysisResult": "camplat_ident.results",
-    "AnalyzeOptions": "camplat_ident.pipeline",
+    "AnalyzeOptions": "camplat_ident.pipeline.options",
     "analyze_logs": "camplat_ident.pipeline",
     "load_log": "camplat_ident.pipeline",
 }
@@ -77,7 +77,8 @@ if TYPE_CHECKING:  # the static view of the lazy names
         ResetOptions,
         RlsOptions,
     )
-    from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, load_log
+    from camplat_ident.pipeline import analyze_logs, load_log
+    from camplat_ident.pipeline.options import AnalyzeOptions
     from camplat_ident.results import AnalysisResult
 
 # the one place of the version (pyproject.toml reads it): importlib.metadata would cost more

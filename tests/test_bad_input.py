@@ -304,7 +304,7 @@ def test_a_stuck_stretch_with_a_dither_and_a_dropout_is_one_stretch() -> None:
     (the stretch a real joint log reported as 63.264-64.206 and 64.236-65.128 s) and with
     40 ms of lost messages later: one stretch. A crawl of one count every 0.3 s, each level
     under 0.5 s, is none: the stretch spans one count, not one count at a time."""
-    from camplat_ident.pipeline import stuck_stretches
+    from camplat_ident.pipeline.reading import stuck_stretches
 
     t = np.round(np.arange(6000, 6700) * 0.01, 9)  # 60.00 .. 66.99 s
     angle = 1000 * COUNT + np.sin(t) * 0.3  # moving, then stuck
