@@ -37,11 +37,11 @@ from benchmarks.continuous_logs import (
 from camplat_ident.analysis.segmentation import (
     Split,
     SplitOptions,
-    _still_mask,
     find_splits,
     rest_thresholds,
     segment_ranges,
 )
+from camplat_ident.analysis.segmentation.rests import _still_mask
 from camplat_ident.errors import DataError, OptionError
 
 PHASE_S = 25.0
@@ -350,7 +350,7 @@ def test_a_slow_chirp_of_a_coarse_encoder_is_one_segment() -> None:
 def test_flat_runs_cut_a_creep_and_keep_a_dither() -> None:
     """A run is cut where its level (the mean over w samples within the run) leaves a band of
     tol; a dither within it stays whole."""
-    from camplat_ident.analysis.segmentation import _flat_runs
+    from camplat_ident.analysis.segmentation.rests import _flat_runs
 
     creep = np.arange(10.0)  # one unit a sample: pieces of two samples in a band of 1
     s, e = _flat_runs(creep, np.array([0]), np.array([10]), 1.0, 1)
