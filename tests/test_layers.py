@@ -1,8 +1,10 @@
-"""The layers import one way (docs/layout.md): cli -> pipeline -> {report, jobs, io, numerics}.
+"""Each subpackage, and each top-level module, is a layer of its own (docs/layout.md): LAYERS
+names, from the bottom up, the layers each may import besides itself, and nothing else.
 
 Each module's imports are read from its source (ast, the lazy imports inside functions too),
 so an upward import fails here before it can make a cycle or pull the command line's
-dependencies into the numerics.
+dependencies into the numerics; the table itself may name only layers below the one it is
+for, so that it cannot let an upward import through.
 """
 
 from __future__ import annotations
@@ -16,94 +18,146 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-NUMERICS = {
-    "camplat_ident.analysis",  # the subpackages' __init__: docstrings only
-    "camplat_ident.simulation",
-    "camplat_ident._jit",
-    "camplat_ident._ahead",  # _jit's second process and its list of compiles
-    "camplat_ident._ahead_list",
-    "camplat_ident._parallel",
-    "camplat_ident.errors",
-    "camplat_ident.defaults",
-    "camplat_ident.model",
-    "camplat_ident.options",
-    "camplat_ident.control",
-    "camplat_ident.kernel",
-    "camplat_ident.online",
-    "camplat_ident.simulation.plant",
-    "camplat_ident.simulation.closed_loop",
-    "camplat_ident.analysis.fit",
-    "camplat_ident.analysis.align",
-    "camplat_ident.stability",
-    "camplat_ident.analysis.segmentation",
+# the layers from the bottom up, each with the layers it may import (besides itself)
+LAYERS: dict[str, set[str]] = {
+    # the base: errors, the command line's light defaults, numba's cache and the compiles
+    # ahead (_jit, _ahead, _ahead_list: one layer, they call each other), the process layout
+    # (the second process, the figures' forked copies) and glibc's memory settings
+    "errors": set(),
+    "defaults": set(),
+    "compile": set(),
+    "_parallel": set(),
+    "_memory": set(),
+    "camplat_ident": {"errors"},  # the package's front: the version, the errors, lazy names
+    # the numerics: the model and its plant, the control law, the estimators, the kernel
+    "model": {"compile", "errors"},
+    "plant": {"compile"},
+    "control": {"compile"},
+    "options": {"errors", "model"},
+    "estimation": {"compile", "errors", "model", "plant"},
+    "estimation.batch": {"compile", "errors", "model", "estimation"},
+    "kernel": {"compile", "control", "errors", "estimation", "model", "options"},
+    "online": {"compile", "errors", "kernel", "model", "options"},
+    "stability": {"control", "options"},
+    "simulation": {"compile", "errors", "kernel", "model", "options", "plant"},
+    # formats only
+    "io": {"compile", "errors", "options"},
+    # the records of results (io's LogInfo as an annotation only: TYPING_ONLY)
+    "results": {"errors", "estimation.batch", "model", "online", "stability"},
+    # the assessment of segments and the grouping into configurations
+    "analysis": {
+        "compile",
+        "defaults",
+        "errors",
+        "estimation",
+        "estimation.batch",
+        "kernel",
+        "model",
+        "online",
+        "options",
+        "results",
+        "stability",
+    },
+    # the experiment design, on the numerics and the assessment's bounds rule
+    "design": {
+        "analysis",
+        "control",
+        "errors",
+        "estimation",
+        "estimation.batch",
+        "model",
+        "options",
+        "simulation",
+    },
+    # what analyze and excite write: it renders the records, it computes no analysis
+    "report": {
+        "_parallel",
+        "camplat_ident",
+        "design",
+        "errors",
+        "estimation",
+        "io",
+        "kernel",
+        "model",
+        "results",
+    },
+    # the commands' jobs, above io
+    "importer": {"camplat_ident", "errors", "io"},
+    "history": {"errors"},
+    "fleet": {"errors"},
+    "simulate": {
+        "camplat_ident",
+        "errors",
+        "estimation.batch",
+        "io",
+        "kernel",
+        "model",
+        "online",
+        "options",
+        "simulation",
+    },
+    # analyze: read -> select -> align -> segment -> assess -> configurations
+    "pipeline": {
+        "_parallel",
+        "analysis",
+        "compile",
+        "defaults",
+        "errors",
+        "estimation",
+        "estimation.batch",
+        "fleet",
+        "io",
+        "model",
+        "options",
+        "results",
+    },
+    # the typer app
+    "cli": {
+        "_memory",
+        "_parallel",
+        "camplat_ident",
+        "compile",
+        "defaults",
+        "design",
+        "errors",
+        "history",
+        "importer",
+        "io",
+        "model",
+        "pipeline",
+        "report",
+        "simulate",
+        "stability",
+    },
 }
-RESULTS = {"camplat_ident.results"}
-ASSESSMENT = {
-    "camplat_ident.analysis.assess",
-    "camplat_ident.analysis.bounds",
-    "camplat_ident.analysis.configurations",
+# what a layer may import for annotations only (under TYPE_CHECKING), besides LAYERS': none
+# of these is imported when the program runs
+TYPING_ONLY: dict[str, set[str]] = {
+    "camplat_ident": {"model", "online", "options", "pipeline", "results"},  # the lazy names
+    "results": {"io"},  # LogFacts.info: LogInfo
+    "cli": {"results"},
 }
-JOBS = {
-    "camplat_ident.simulate.log",
-    "camplat_ident.importer",
-    "camplat_ident.simulate.experiment",
-    "camplat_ident.simulate.demo",
-    "camplat_ident.history",
-    "camplat_ident.fleet",
-    "camplat_ident._memory",
-}
-DESIGN = {  # the experiment design: on the numerics and the bounds rule, below the report
-    "camplat_ident.design",
-    "camplat_ident.design.fourier",
-    "camplat_ident.design.excite",
-    "camplat_ident.design.source",
-    "camplat_ident.design.inputs",
-}
-IO_RECORDS = {
-    "camplat_ident.errors",
-    "camplat_ident._jit",
-    "camplat_ident._ahead",
-    "camplat_ident._ahead_list",
-    "camplat_ident.options",
+GROUPS = {  # top-level modules that are one layer together
+    "camplat_ident._jit": "compile",
+    "camplat_ident._ahead": "compile",
+    "camplat_ident._ahead_list": "compile",
 }
 
 
 def _layer(module: str) -> str:
-    if module in ("camplat_ident", "camplat_ident.pipeline"):
-        return module.rsplit(".", 1)[-1]
-    if module.startswith("cli"):
-        return "cli"
-    if module.startswith("camplat_ident.estimation") or module in NUMERICS:
-        return "numerics"
-    if module.startswith("camplat_ident.io"):
-        return "io"
-    if module.startswith("camplat_ident.report"):
-        return "report"
-    for name, members in (
-        ("results", RESULTS),
-        ("assessment", ASSESSMENT),
-        ("design", DESIGN),
-        ("jobs", JOBS),
-    ):
-        if module in members:
+    """The layer of a module: its group's, its subpackage's (the longest one named in LAYERS:
+    estimation.batch before estimation) or its own name's as a top-level module."""
+    if module in GROUPS:
+        return GROUPS[module]
+    if module == "camplat_ident" or module.split(".")[0] == "cli":
+        return module.split(".")[0]
+    parts = module.split(".")[1:]
+    for n in range(len(parts), 0, -1):
+        name = ".".join(parts[:n])
+        if name in LAYERS:
             return name
-    msg = f"{module}: in no layer; add it to tests/test_layers.py (and docs/layout.md)"
+    msg = f"{module}: in no layer; add it to LAYERS in tests/test_layers.py (and docs/layout.md)"
     raise AssertionError(msg)
-
-
-# the layers each layer may import (besides itself)
-ALLOWED = {
-    "numerics": {"numerics"},
-    "results": {"numerics"},
-    "assessment": {"numerics", "results"},
-    "design": {"numerics", "results", "assessment"},
-    "io": set(),  # and IO_RECORDS
-    "report": {"numerics", "results", "assessment", "design", "io", "camplat_ident"},
-    "jobs": {"numerics", "results", "assessment", "io", "camplat_ident"},
-    "pipeline": {"numerics", "results", "assessment", "io", "report", "jobs", "camplat_ident"},
-    "cli": {"numerics", "results", "design", "io", "report", "jobs", "pipeline", "camplat_ident"},
-    "camplat_ident": {"numerics", "results", "pipeline"},
-}
 
 
 def _modules() -> list[tuple[str, Path]]:
@@ -170,13 +224,8 @@ def _violations(module: str, path: Path) -> list[str]:
             continue
         where = f"{path.name}:{line} imports {target}"
         other = _layer(target)
-        if layer == "io":
-            ok = other == "io" or target in IO_RECORDS
-        elif layer == "results" and typing_only:
-            ok = other in {"numerics", "io"}  # annotations may name io's records (LogInfo)
-        else:
-            ok = other == layer or other in ALLOWED[layer]
-        if not ok:
+        allowed = LAYERS[layer] | (TYPING_ONLY.get(layer, set()) if typing_only else set())
+        if other != layer and other not in allowed:
             found.append(f"{where} ({layer} -> {other})")
         private = (
             name is not None
@@ -195,8 +244,26 @@ def test_imports_point_down(module: str) -> None:
     assert _violations(module, MODULES[module]) == []
 
 
+def test_the_table_names_only_layers_below() -> None:
+    """Each layer may import only layers listed before it (so the table has no cycle and no
+    upward import), and each subpackage on disk is in exactly one layer."""
+    order = list(LAYERS)
+    for i, (layer, allowed) in enumerate(LAYERS.items()):
+        assert allowed <= set(order[:i]), (layer, sorted(allowed - set(order[:i])))
+        typing = TYPING_ONLY.get(layer, set())
+        assert typing <= set(order) - {layer}, (layer, typing)
+    packages = {m for m, p in MODULES.items() if p.name == "__init__.py"}
+    for package in sorted(packages):
+        _layer(package)  # raises for a subpackage in no layer
+    top = {f"camplat_ident.{p.stem}" for p in (ROOT / "camplat_ident").glob("*.py")}
+    named = {_layer(m) for m in top - {"camplat_ident.__init__"}}
+    assert named <= set(LAYERS)
+
+
 def test_the_rule_sees_an_upward_import(tmp_path: Path) -> None:
-    """The check itself: io importing the pipeline, lazily and typing-only, is caught."""
+    """The check itself: io importing the pipeline typing-only, the kernel, lazily the
+    analysis and a private name of it, and the results importing io at run time, are
+    caught; the results' annotation of io is not."""
     bad = tmp_path / "bad.py"
     bad.write_text(
         "from typing import TYPE_CHECKING\n"
@@ -210,26 +277,37 @@ def test_the_rule_sees_an_upward_import(tmp_path: Path) -> None:
     found = _violations("camplat_ident.io.bad", bad)
     assert len(found) == 4, found
     assert "io -> pipeline" in found[0]
-    assert "io -> numerics" in found[1]
-    assert "io -> assessment" in found[2]
+    assert "io -> kernel" in found[1]
+    assert "io -> analysis" in found[2]
     assert "private name _Updates" in found[3]
+    records = tmp_path / "records.py"
+    records.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n"
+        "    from camplat_ident.io.mcap_read import LogInfo\n"
+        "from camplat_ident.io import mcap_read\n"
+        "from camplat_ident.analysis import fit\n",
+        encoding="utf-8",
+    )
+    found = _violations("camplat_ident.results", records)
+    assert len(found) == 2, found
+    assert "results -> io" in found[0] and ":4 " in found[0]
+    assert "results -> analysis" in found[1]
 
 
 def test_no_code_names_a_sweep_seed_or_grows_past_a_thousand_lines() -> None:
     """Docstrings and comments state the design and the reason; the cases behind a rule (sweep
     seeds, before-and-after figures) are in docs/accuracy.md. And the modules stay readable:
-    none over 1,000 lines but the compiled kernel and the two that are still to be split
-    (pipeline, segmentation: issue 33)."""
-    package = Path(__file__).resolve().parent.parent / "camplat_ident"
+    none over 1,000 lines but the compiled kernel."""
     seeds, long = [], []
-    for path in sorted(package.rglob("*.py")):
+    for path in sorted(MODULES.values()):
         text = path.read_text()
         seeds += [
             f"{path.name}:{n}"
             for n, line in enumerate(text.splitlines(), 1)
             if re.search(r"\bseeds? [0-9]", line, flags=re.I)
         ]
-        if text.count("\n") > 1000 and path.stem not in {"kernel", "pipeline", "segmentation"}:
-            long.append(path.name)
+        if text.count("\n") > 1000 and path != ROOT / "camplat_ident" / "kernel.py":
+            long.append(str(path.relative_to(ROOT)))
     assert not seeds, seeds
     assert not long, long

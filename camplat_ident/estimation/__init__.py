@@ -1,5 +1,7 @@
-"""Parameter estimation (RLS, projection, input filter) and state estimation (Kalman).
+"""Parameter estimation (RLS, projection, input filter), state estimation (Kalman), the
+signal primitives the offline fits share (``signals``) and the batch reference fit
+(``batch``, a layer of its own above the rest).
 
-Compiled scalar building blocks; :mod:`camplat_ident.kernel` composes them into the per-sample
-step. Each function works on caller-owned arrays and allocates nothing.
+The recursive estimators are compiled scalar building blocks that work on caller-owned arrays
+and allocate nothing; :mod:`camplat_ident.kernel` composes them into the per-sample step.
 """
