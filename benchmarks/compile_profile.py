@@ -1,9 +1,9 @@
 """Where a first analyze's compile time goes: each numba compile of ``camplat-ident analyze``
-on the sample log, in this process with an empty numba cache (no second process, and the
-work of the forked copies done here too), timed with numba's compile events; then those of
-two more analyses (:func:`other_analyses`: a log without segment metadata, a log with lost
-messages) and of a ``camplat-ident simulate`` of 2 s in the same process (what each
-compiles beyond the ones before).
+on the sample log, in this process with an empty numba cache (no second process: the work
+of the pipeline's second process and of the figures' copies done here too), timed with
+numba's compile events; then those of two more analyses (:func:`other_analyses`: a log
+without segment metadata, a log with lost messages) and of a ``camplat-ident simulate`` of
+2 s in the same process (what each compiles beyond the ones before).
 
     .venv/bin/python -m benchmarks.compile_profile [--write] [--ahead]
 
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.ahead:
         _jit.compile_ahead = lambda code=None: None  # type: ignore[assignment]
-        # the work of the forked copies here too: their compiles are analyze's as well
+        # the second process's work here too: its compiles are analyze's as well
         _parallel.stay_in_one_process()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:

@@ -30,6 +30,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "Array(uint8, 1, 'C', readonly=True), int64[::1], int64[::1], int64, Array(uint8, 1, 'C', readonly=True), int64[::1], float64[:, ::1], bool[:, ::1], bool[::1]",
     ),
     ("camplat_ident.io.columnar_kernels", "seconds_since", "int64[::1], int64"),
+    ("camplat_ident.estimation.batch.spectrum", "_positive_steps", "float64[::1], float64[::1]"),
     ("camplat_ident.analysis.align", "_is_sorted", "float64[::1]"),
     (
         "camplat_ident.analysis.align",
@@ -54,7 +55,6 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], float64, float64, float64",
     ),
     ("camplat_ident.analysis.align", "_residual_std", "float64[::1], int64[::1], float64"),
-    ("camplat_ident.estimation.batch.spectrum", "_positive_steps", "float64[::1], float64[::1]"),
     (
         "camplat_ident.estimation.batch.columns",
         "_valid_samples",
@@ -122,16 +122,8 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], float64[::1], float64[::1], float64[::1], int64[::1], int64[::1], float64, float64[:, ::1]",
     ),
     ("camplat_ident.estimation.batch.kernels", "_iv_windows", "bool[::1], int64"),
-    (
-        "camplat_ident.plant",
-        "_time_to_stop",
-        "float64, float64, float64, float64, float64",
-    ),
-    (
-        "camplat_ident.plant",
-        "_advance_free",
-        "float64, float64, float64, float64, float64",
-    ),
+    ("camplat_ident.plant", "_time_to_stop", "float64, float64, float64, float64, float64"),
+    ("camplat_ident.plant", "_advance_free", "float64, float64, float64, float64, float64"),
     (
         "camplat_ident.plant",
         "plant_step",
