@@ -30,6 +30,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "Array(uint8, 1, 'C', readonly=True), int64[::1], int64[::1], int64, Array(uint8, 1, 'C', readonly=True), int64[::1], float64[:, ::1], bool[:, ::1], bool[::1]",
     ),
     ("camplat_ident.io.columnar_kernels", "seconds_since", "int64[::1], int64"),
+    ("camplat_ident.estimation.batch.spectrum", "_positive_steps", "float64[::1], float64[::1]"),
     ("camplat_ident.analysis.align", "_is_sorted", "float64[::1]"),
     (
         "camplat_ident.analysis.align",
@@ -54,7 +55,6 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], float64, float64, float64",
     ),
     ("camplat_ident.analysis.align", "_residual_std", "float64[::1], int64[::1], float64"),
-    ("camplat_ident.estimation.batch.spectrum", "_positive_steps", "float64[::1], float64[::1]"),
     (
         "camplat_ident.estimation.batch.columns",
         "_valid_samples",
@@ -67,7 +67,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], int64[::1], int64, int64, int64, float64[::1], float64[::1], float64[:, ::1]",
     ),
     ("camplat_ident.estimation.batch.spectrum", "_add_power", "complex128[:, ::1], float64[::1]"),
-    ("camplat_ident.analysis.fit", "velocity_at", "float64[::1], int64, float64"),
+    ("camplat_ident.estimation.signals", "velocity_at", "float64[::1], int64, float64"),
     (
         "camplat_ident.estimation.batch.columns",
         "_velocity_signs",
@@ -89,7 +89,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_gather",
         "bool[::1], int64, Array(float64, 1, 'A', readonly=False), float64[::1], int64",
     ),
-    ("camplat_ident.analysis.fit", "acceleration_at", "float64[::1], int64, float64"),
+    ("camplat_ident.estimation.signals", "acceleration_at", "float64[::1], int64, float64"),
     (
         "camplat_ident.estimation.batch.kernels",
         "regressor_row",
@@ -122,23 +122,15 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], float64[::1], float64[::1], float64[::1], int64[::1], int64[::1], float64, float64[:, ::1]",
     ),
     ("camplat_ident.estimation.batch.kernels", "_iv_windows", "bool[::1], int64"),
+    ("camplat_ident.plant", "_time_to_stop", "float64, float64, float64, float64, float64"),
+    ("camplat_ident.plant", "_advance_free", "float64, float64, float64, float64, float64"),
     (
-        "camplat_ident.simulation.plant",
-        "_time_to_stop",
-        "float64, float64, float64, float64, float64",
-    ),
-    (
-        "camplat_ident.simulation.plant",
-        "_advance_free",
-        "float64, float64, float64, float64, float64",
-    ),
-    (
-        "camplat_ident.simulation.plant",
+        "camplat_ident.plant",
         "plant_step",
         "float64, float64, float64, float64, float64, float64, float64, float64, bool, float64, float64, float64",
     ),
     (
-        "camplat_ident.analysis.fit",
+        "camplat_ident.estimation.signals",
         "free_run_windows",
         "float64[::1], float64, float64, bool, float64[::1], float64[::1], int64[::1], int64, float64[::1], float64[:, ::1], float64[::1]",
     ),
@@ -167,7 +159,7 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_iv_scores",
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, bool, float64[::1], int64, int64[::1], int64[::1], float64[::1], int64[::1], float64[:, ::1], bool, float64[::1], float64[::1]",
     ),
-    ("camplat_ident.analysis.fit", "velocities", "float64[::1], int64[::1], float64"),
+    ("camplat_ident.estimation.signals", "velocities", "float64[::1], int64[::1], float64"),
     (
         "camplat_ident.model",
         "theta_from_p_into",
@@ -254,15 +246,15 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_fill_records",
         "uint8[::1], int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], UniTuple(Array(uint8, 1, 'C', readonly=True), 1), int64[::1]",
     ),
-    ("camplat_ident.analysis.segmentation", "_still_mask", "float64[::1], float64, int64"),
+    ("camplat_ident.analysis.segmentation.rests", "_still_mask", "float64[::1], float64, int64"),
     (
-        "camplat_ident.analysis.segmentation",
+        "camplat_ident.analysis.segmentation.rests",
         "_flat_cuts",
         "float64[::1], int64[::1], int64[::1], float64, int64, int64[::1], int64[::1]",
     ),
-    ("camplat_ident.analysis.segmentation", "_rest_distance", "bool[::1], int32[::1]"),
+    ("camplat_ident.analysis.segmentation.changes", "_rest_distance", "bool[::1], int32[::1]"),
     (
-        "camplat_ident.analysis.segmentation",
+        "camplat_ident.analysis.segmentation.changes",
         "_block_sums",
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, int64, float64[:, :, ::1], float64[:, ::1], float64[::1], float64[::1]",
     ),

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from camplat_ident._parallel import forking, second_process
 from camplat_ident.errors import OptionError
 from camplat_ident.estimation import batch as bt
 from camplat_ident.estimation.batch import selection
-from camplat_ident.simulation.experiment import (
+from camplat_ident.simulate.experiment import (
     ExperimentOptions,
     SegmentConfig,
     load_config,
@@ -265,7 +266,7 @@ def test_streamed_columns_equal_the_whole_signal_filtering() -> None:
     """batch_estimate filters sgn(v) and cos(phi) block by block and keeps them at the fitted
     samples only; that equals filtfilt of the whole columns bit for bit (a log of several
     filter blocks), and the streamed Welch spectrum equals scipy's."""
-    from camplat_ident.analysis.fit import FILTER_BLOCK, filtfilt_bounded
+    from camplat_ident.estimation.signals import FILTER_BLOCK, filtfilt_bounded
 
     exp = run_experiment(
         [load_config("2c")], ExperimentOptions(duration_s=3.5 * FILTER_BLOCK / 1000.0, seed=8)
@@ -420,7 +421,7 @@ def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.nd
     which the central differences see at t_k - T/2, and the log holds f(t_k + (delay - 0.5)
     T), so the torque at t_k is the logged current ``delay`` samples earlier. f is a smooth
     multi-sine (no rests; the Coulomb sign changes at each reversal)."""
-    from camplat_ident.analysis.fit import free_run_windows
+    from camplat_ident.estimation.signals import free_run_windows
 
     p = np.array([2e-3, 0.02, 0.05, 0.03])
     n = round(seconds / T)
@@ -581,7 +582,7 @@ def test_unseen_speed_is_the_whole_signals_maximum_filter(margin: int) -> None:
     mean."""
     from scipy.ndimage import maximum_filter1d
 
-    from camplat_ident.analysis.fit import filtfilt_bounded
+    from camplat_ident.estimation.signals import filtfilt_bounded
 
     current = np.random.default_rng(1).normal(size=200_000)
     sos = signal.butter(4, 20.0, fs=1000.0, output="sos")
@@ -678,8 +679,7 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
         return of(a, *args)
 
     monkeypatch.setattr(bt._SimulationCheck, "of", recorded)
-    monkeypatch.setattr(bt, "forking", lambda: False)  # the check made here, to be seen
-    est = bt.batch_estimate(angle, current, period, case.km)
+    est = bt.batch_estimate(angle, current, period, case.km)  # the check made here, to be seen
     assert heads == [6000] and n > 6000
     assert est is not None and est.n_samples == n
     assert est.cutoff_hz > est.cutoff_spectral_hz
@@ -690,13 +690,13 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     np.testing.assert_array_equal(est.p, given.p)
 
 
-@pytest.mark.skipif(not bt.forking(), reason="no fork here (one core, or another thread)")
-def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
+@pytest.mark.skipif(not forking(), reason="no fork here (one core, or another thread)")
+def test_a_long_logs_head_trials_in_a_second_process_are_those_made_here(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """The head's trials made in a forked copy while the whole log is fitted (none of them
-    here) give the estimate made in one process, to the bit (its cut-off, trials, notes and
-    covariance)."""
+    """The head's trials made in the second process while the whole log is fitted (none of
+    them here) give the estimate made in one process, to the bit (its cut-off, trials, notes
+    and covariance)."""
     import os
 
     case, angle, current = _logged(240)
@@ -712,9 +712,9 @@ def test_a_long_logs_head_trials_in_a_forked_copy_are_those_made_here(
         return real(self, *args)
 
     monkeypatch.setattr(bt._SelectionPlan, "trials", recorded)
-    forked = bt.batch_estimate(angle, current, period, case.km)
-    assert made_here == []  # all in the copy
-    monkeypatch.setattr(bt, "forking", lambda: False)
+    with second_process() as executor:  # forked after the patches: they hold there too
+        forked = bt.batch_estimate(angle, current, period, case.km, executor=executor)
+    assert made_here == []  # all in the second process
     alone = bt.batch_estimate(angle, current, period, case.km)
     assert forked is not None and alone is not None  # the spectral cut-off and three higher
     assert made_here == [tuple(f for f, _ in alone.cutoff_trials)] and len(made_here[0]) == 4

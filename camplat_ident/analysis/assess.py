@@ -12,13 +12,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident import kernel
-from camplat_ident._parallel import in_child
 from camplat_ident.analysis.bounds import (
     ASSESSMENT,
     AssessmentOptions,
@@ -26,19 +25,13 @@ from camplat_ident.analysis.bounds import (
     identify,
 )
 from camplat_ident.analysis.fit import (
-    CompareWindow,
-    FreeRunFit,
-    ResidualAutocorrelation,
-    TorqueFit,
     benchmark_force_error,
     compare_windows,
     free_run_fit,
-    gradient,
     residual_autocorrelation,
     smoothed_signals,
     steady_directions,
     torque_fit,
-    velocities,
     window_starts,
 )
 from camplat_ident.defaults import MAX_KEPT_ROWS
@@ -52,6 +45,7 @@ from camplat_ident.estimation.batch import (
 )
 from camplat_ident.estimation.prefilter import settling_time_s
 from camplat_ident.estimation.ripple import Ripple, compensated_current
+from camplat_ident.estimation.signals import ramp_phases, velocities
 from camplat_ident.model import (
     AxisConstants,
     OffsetModel,
@@ -62,18 +56,24 @@ from camplat_ident.model import (
 from camplat_ident.online import ReplayResult, replay
 from camplat_ident.options import MAX_HOLDOFF_S, BoundsOptions, EstimatorOptions
 from camplat_ident.results import (
+    FIGURE_POINTS,
+    CompareWindow,
+    FreeRunFit,
     FrictionDirection,
     FrictionPoints,
+    ResidualAutocorrelation,
     SegmentAnalysis,
     SegmentFit,
     SegmentQuality,
+    TorqueFit,
 )
 from camplat_ident.stability import Certificate, certify
 
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
 FloatArray = NDArray[np.float64]
-PARAMS = ("J", "d", "tau_c", "tau_u")  # the cos and const models'; OffsetModel.names in general
 SATURATION_FRACTION = 0.999  # |I| at or above this share of a saturating peak is saturated
-FIGURE_POINTS = 4000  # points per plotted series
 FREE_RUN_WINDOW_S = 1.0  # windows of the free-run fit and of validation.png (compare)
 WARMUP_SAMPLES = 600_000  # samples of the first (scale-finding) pass of warm_replay
 # data_options: what the gate and the Kalman filter take from the data
@@ -115,20 +115,6 @@ def _integrated_autocorrelation(e: FloatArray, max_lag: int = 500) -> float:
             break
         tau += 2.0 * rho
     return tau
-
-
-RAMP_RATE_RAD_S = (1e-3, 1.0)  # a reference moving between these rates is in a ramp phase;
-# faster than the upper one it steps (the paper's experiment: 5 deg/s ramps, 15 deg steps)
-
-
-def ramp_phases(reference: FloatArray | None, sample_time_s: float) -> NDArray[np.bool_] | None:
-    """Ramp-phase mask from the reference: RAMP_RATE_RAD_S[0] < |phi_ref_dot| < [1]."""
-    if reference is None or not np.isfinite(reference).any():
-        return None
-    rate = gradient(reference, sample_time_s)
-    np.abs(rate, out=rate)
-    low, high = RAMP_RATE_RAD_S
-    return (rate > low) & (rate < high)
 
 
 def saturated_samples(current: FloatArray, peak: float) -> int:
@@ -302,18 +288,21 @@ def warm_replay(
 
 
 def bounds_certificate(
-    label: str, bounds: dict[str, tuple[float, float] | None], sample_time_s: float
+    label: str,
+    bounds: dict[str, tuple[float, float] | None],
+    sample_time_s: float,
+    executor: Executor | None = None,
 ) -> Certificate | None:
     """:func:`camplat_ident.stability.certify` of the recommended J and d bounds, a parameter
     without bounds taking the controller's default range (as ``simulate --bounds`` and
     ``check-bounds`` read a bounds.toml that leaves it out); None when J's range is not
-    positive."""
+    positive. ``executor``: the caller's second process, or None."""
     default = BoundsOptions()
     J = bounds.get("J") or default.J_kgm2
     d = bounds.get("d") or default.d_nms_per_rad
     if not J[0] > 0:
         return None
-    return certify(label, J, d, sample_time_s)
+    return certify(label, J, d, sample_time_s, executor=executor)
 
 
 def unit_information_p0(batch: BatchEstimate, km_nm_per_a: float) -> tuple[float, ...] | None:
@@ -586,35 +575,25 @@ def _fit_measures(
     ramp_mask: NDArray[np.bool_] | None,
     starts: NDArray[np.int64],
     length: int,
+    executor: Executor | None = None,
 ) -> tuple[SegmentFit, FrictionPoints, list[CompareWindow], ResidualAutocorrelation | None]:
     """How well the estimate explains the segment: the torque and free-run fits, Fig. 3c's
     samples, the compare windows (each with the online estimate ``window_p`` at its start)
-    and the residual's autocorrelation."""
+    and the residual's autocorrelation. ``executor``: the caller's second process makes the
+    measures that filter the signals their own way (half of the fits' time) meanwhile."""
     p_hat, T, km = stats.p_hat, axis.sample_time_s, axis.km_nm_per_a
     oc, fc = offset_cos, cutoff_hz
-
-    def unsmoothed() -> tuple[ResidualAutocorrelation | None, float]:
-        """The measures that filter the signals their own way (half of the fits' time, in a
-        forked copy for the second core while this process makes the others)."""
-        residual = residual_autocorrelation(
-            p_hat, km, angle_rad, current_a,
-            sample_time_s=T, offset_cos=oc, cutoff_hz=fc, min_speed=gate_rad_s,
-        )  # fmt: skip
-        force_error = benchmark_force_error(
-            p_hat, km, angle_rad, current_a, sample_time_s=T, offset_cos=offset_cos
-        )
-        return residual, force_error
-
-    elsewhere = in_child(unsmoothed)
-    try:
-        torque, free_run, friction, compare = _smoothed_measures(
-            p_hat, window_p, km, angle_rad, current_a,
-            T=T, offset_cos=oc, cutoff_hz=fc, gate_rad_s=gate_rad_s, ramp_mask=ramp_mask,
-            starts=starts, length=length,
-        )  # fmt: skip
-        residual, force_error = elsewhere()
-    finally:
-        elsewhere.close()
+    unsmoothed = (p_hat, km, angle_rad, current_a, T, oc, fc, gate_rad_s)
+    elsewhere = None if executor is None else executor.submit(_unsmoothed_measures, *unsmoothed)
+    torque, free_run, friction, compare = _smoothed_measures(
+        p_hat, window_p, km, angle_rad, current_a,
+        T=T, offset_cos=oc, cutoff_hz=fc, gate_rad_s=gate_rad_s, ramp_mask=ramp_mask,
+        starts=starts, length=length,
+    )  # fmt: skip
+    if elsewhere is not None:
+        residual, force_error = elsewhere.result()
+    else:
+        residual, force_error = _unsmoothed_measures(*unsmoothed)
     sigma2 = stats.sigma2
     fit = SegmentFit.of(
         one_step_rms_error=math.sqrt(sigma2) if np.isfinite(sigma2) else math.nan,
@@ -625,6 +604,28 @@ def _fit_measures(
         benchmark_relative_force_error=force_error,
     )
     return fit, friction, compare, residual
+
+
+def _unsmoothed_measures(
+    p_hat: FloatArray,
+    km: float,
+    angle_rad: FloatArray,
+    current_a: FloatArray,
+    T: float,
+    offset_cos: bool,
+    cutoff_hz: float,
+    gate_rad_s: float,
+) -> tuple[ResidualAutocorrelation | None, float]:
+    """The fit measures that filter the signals their own way: the residual's
+    autocorrelation and the EMPS benchmark's relative force error."""
+    residual = residual_autocorrelation(
+        p_hat, km, angle_rad, current_a,
+        sample_time_s=T, offset_cos=offset_cos, cutoff_hz=cutoff_hz, min_speed=gate_rad_s,
+    )  # fmt: skip
+    force_error = benchmark_force_error(
+        p_hat, km, angle_rad, current_a, sample_time_s=T, offset_cos=offset_cos
+    )
+    return residual, force_error
 
 
 def _smoothed_measures(
@@ -723,6 +724,7 @@ def assess_segment(
     max_rows: int | None = MAX_KEPT_ROWS,
     assessment: AssessmentOptions = ASSESSMENT,
     ripple: bool = True,
+    executor: Executor | None = None,
 ) -> SegmentAnalysis:
     """Replay a segment (warm-started, gate from the data) and assess the result.
 
@@ -739,6 +741,9 @@ def assess_segment(
     The statistics use every sample; the replay outputs kept in the result are every
     stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
     grow with the log.
+
+    ``executor``: the caller's second process, which takes a share of the batch fit, of the
+    fit measures and of the certificate (None: all here; the same analysis, to the bit).
     """
     a = assessment
     T = axis.sample_time_s
@@ -758,6 +763,7 @@ def assess_segment(
         BatchOptions(saturation_current_a=options.gate.saturation_current_a, ripple=ripple),
         harmonic=offset_model == OffsetModel.HARMONIC,
         quantum=quantum,
+        executor=executor,
     )
     unphysical = ""
     if batch is not None and not is_physical(batch):
@@ -815,6 +821,7 @@ def assess_segment(
         ramp_mask=ramp_mask,
         starts=starts,
         length=length,
+        executor=executor,
     )
     # in both directions: the replay's updates or, where there is one, the batch fit's samples
     # (whose information decides identifiability then)
@@ -854,7 +861,7 @@ def assess_segment(
             "or constant current): estimates are not trustworthy"
         )
     bounds = verdict.bounds
-    certificate = bounds_certificate(label, bounds, T)
+    certificate = bounds_certificate(label, bounds, T, executor)
     if certificate is not None and not certificate.certified:
         warnings.append(
             f"the recommended bounds do not certify a stable controller ({certificate.reason}); "
