@@ -57,7 +57,7 @@ def test_reference_makes_the_ideal_closed_loop_follow_the_motion() -> None:
     t = np.linspace(0.0, 10 * m.period_s, 100_001)
     ref = m.reference(t, (w0, zeta))
     loop = signal.lti([2 * zeta * w0, w0 * w0], [1.0, 2 * zeta * w0, w0 * w0])
-    q, v, _ = m.evaluate(t)
+    q, _, _ = m.evaluate(t)
     # start at the periodic solution's state: the motion's own (q(0), 0) at rest
     _, phi, _ = signal.lsim(loop, ref - m.start_rad, t, X0=None)
     late = t > 5 * m.period_s  # the start's transient (ref(0) is not q(0)) has decayed
@@ -84,7 +84,7 @@ def test_design_keeps_the_limits_in_the_simulated_closed_loop() -> None:
     top = d.motion.harmonics / d.motion.period_s
     assert top <= 0.5 * closed_loop_bandwidth(PLANT, ControlOptions()) / (2 * math.pi) + 1e-9
     # the reference starts at the motion's start and ends at rest
-    q, v, _ = d.motion.evaluate(np.array([0.0, limits.duration_s]))
+    _, v, _ = d.motion.evaluate(np.array([0.0, limits.duration_s]))
     np.testing.assert_allclose(v, 0.0, atol=1e-12)
 
 
