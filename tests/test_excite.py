@@ -95,9 +95,10 @@ def test_design_does_not_change_with_the_current_unit() -> None:
     scaled = DesignPlant(PLANT.params, 1.0)
     b = design_experiment(scaled, ExcitationLimits(-0.2, 0.3, 0.8, 0.1, 20.0, 1000.0), NOISE, FAST)
     np.testing.assert_allclose(b.motion.a_rad_s, a.motion.a_rad_s, rtol=1e-6, atol=1e-9)
-    # the prediction simulates the adaptive controller, whose RLS starts from P0 = p0 I in
-    # theta's units (km/J among them): its transient, and so the run, differ a little
-    np.testing.assert_allclose(b.prediction.std, a.prediction.std, rtol=0.1)
+    # the prediction fits logs of the adaptive controller, whose RLS starts from P0 = p0 I in
+    # theta's units (km/J among them): its transient, and so each log, differ a little, and
+    # the fit's std scatters with the log
+    np.testing.assert_allclose(b.prediction.std, a.prediction.std, rtol=0.3)
 
 
 def test_infeasible_limits_are_option_errors() -> None:

@@ -24,9 +24,10 @@ allow, and the reference that makes the platform's controller perform it.
    simulated with the estimated plant and the controller configured with the design's box
    (:func:`predict`), and the motion shrunk until the simulated angle, speed and current keep
    half the margin to their limits.
-4. **The prediction** from that simulation at the log's rate: the batch fit's covariance
-   sigma^2 (W'W)^-1 plus the encoder's quantisation through the fit's differences, and the
-   recommended bounds the rule would give (:func:`camplat_ident.analysis.bounds.model_error_of`).
+4. **The prediction**: the batch fit on that simulated log (with the log's current noise and
+   encoder quantum), its covariance and the recommended bounds the rule gives from it
+   (:func:`camplat_ident.analysis.bounds.model_error`), the median over three noise
+   realisations.
    A design whose log would still leave a parameter withheld is refused: the range is too
    small for it.
 """
@@ -39,19 +40,19 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize, signal
+from scipy import optimize
 
 from camplat_ident.analysis.assess import REST_COUNTS_PER_S, REST_SPEED_SHARE
 from camplat_ident.analysis.bounds import (
     ASSESSMENT,
     AssessmentOptions,
-    model_error_of,
+    model_error,
     prior_stds,
 )
 from camplat_ident.control import controller_gains
 from camplat_ident.design.fourier import FourierMotion, motion_from, rest_basis
 from camplat_ident.errors import OptionError
-from camplat_ident.estimation.batch import choose_cutoff
+from camplat_ident.estimation.batch import BatchOptions, batch_estimate
 from camplat_ident.estimation.confounders import (
     Confounders,
     candidate_columns,
@@ -71,6 +72,8 @@ FloatArray = NDArray[np.float64]
 CRITERIA = ("d-optimal", "condition")
 MIN_RATE_OVER_BANDWIDTH = 20.0  # the log's rate over the closed loop's bandwidth, at least
 CUTOFF_OVER_TOP = 4.0  # the fit's cut-off predicted as this multiple of the top harmonic
+PREDICTION_LOGS = 3  # noise realisations of the predicted log whose fits' median is predicted
+DEFAULT_BOX_FACTOR = 1.25  # the box about typed estimates (DesignPlant.bounds)
 
 
 @dataclass(frozen=True)
@@ -139,15 +142,14 @@ class DesignPlant:
         return self.params.as_array(self.offset_model.n_params)
 
     def bounds(self) -> tuple[tuple[float, float], ...]:
-        """The box, or a default one about the estimate: J and d within a factor 2, tau_c
-        within 0.5-2 times, the offsets within +-(|tau_u| + |tau_c|)."""
+        """The box, or a default one about the estimate: J, d and tau_c within a factor
+        DEFAULT_BOX_FACTOR, the offsets within +-(DEFAULT_BOX_FACTOR - 1)(|tau_u| + |tau_c|)."""
         if self.box:
             return self.box
-        p = self.p
-        out = [(p[0] / 2.0, 2.0 * p[0]), (min(p[1] / 2, 2 * p[1]), max(p[1] / 2, 2 * p[1]))]
-        out.append((p[2] / 2.0, 2.0 * p[2]))
+        p, f = self.p, DEFAULT_BOX_FACTOR
+        out = [tuple(sorted((p[j] / f, p[j] * f))) for j in range(3)]
         for j in range(3, p.size):
-            reach = abs(p[j]) + abs(p[2])
+            reach = (f - 1.0) * (abs(p[j]) + abs(p[2]))
             out.append((p[j] - reach, p[j] + reach))
         return tuple((float(a), float(b)) for a, b in out)
 
@@ -323,7 +325,10 @@ def information(
         plant.offset_model != OffsetModel.CONST,
         plant.offset_model == OffsetModel.HARMONIC,
     )
-    X = np.hstack((Wk, Z))
+    # a candidate absent from this motion (a Stribeck shape where it never moves slowly)
+    present = np.sqrt(np.mean(Z * Z, axis=0)) > 1e-9
+    shapes = tuple(sh for sh, keep_it in zip(shapes, present, strict=True) if keep_it)
+    X = np.hstack((Wk, Z[:, present]))
     scale = np.sqrt(np.mean(X * X, axis=0))
     scale[~(scale > 0)] = 1.0
     Xs = (X / scale) * w[:, None]
@@ -395,12 +400,13 @@ def _static_torque(plant: DesignPlant, limits: ExcitationLimits) -> float:
     """The largest Coulomb plus offset torque over the box and the angle range."""
     box = plant.bounds()
     tau_c = max(abs(box[2][0]), abs(box[2][1]))
+    if plant.offset_model == OffsetModel.CONST:
+        return tau_c + max(abs(box[3][0]), abs(box[3][1]))
     grid = np.linspace(limits.angle_min_rad, limits.angle_max_rad, 257)
-    g = np.ones(1) if plant.offset_model == OffsetModel.CONST else np.abs(np.cos(grid))
-    tau_u = max(abs(box[3][0]), abs(box[3][1]))
-    offset = float(np.max(tau_u * g))
-    if plant.offset_model == OffsetModel.HARMONIC:
-        offset += max(abs(box[4][0]), abs(box[4][1])) * float(np.max(np.abs(np.sin(grid))))
+    c, s = np.cos(grid), np.sin(grid)
+    tau_v = box[4] if plant.offset_model == OffsetModel.HARMONIC else (0.0, 0.0)
+    # the offset torque is linear in (tau_u, tau_v): its largest |.| is at a corner of the box
+    offset = max(float(np.max(np.abs(u * c + v * s))) for u in box[3] for v in tau_v)
     return tau_c + offset
 
 
@@ -503,12 +509,20 @@ def _shapes(limits: ExcitationLimits, top_hz: float, options: DesignOptions) -> 
     """For each harmonic count H: the period (a whole number of them in the duration) whose
     H-th harmonic is at most ``top_hz``, and the grid of one period."""
     out = []
-    for h in options.harmonics:
-        repetitions = max(1, math.floor(limits.duration_s * top_hz / h))
+    most = math.floor(limits.duration_s * top_hz + 1e-9)  # harmonics below top in one period
+    for h in sorted({min(h, most) for h in options.harmonics if min(h, most) >= 2}):
+        repetitions = max(1, math.floor(limits.duration_s * top_hz / h + 1e-9))
         period = limits.duration_s / repetitions
         n = max(200, options.points_per_top_period * h)
         t = np.arange(n, dtype=np.float64) * (period / n)
         out.append(_Shape(h, period, repetitions, rest_basis(h), t))
+    if not out:
+        msg = (
+            f"--duration {limits.duration_s:g} s holds fewer than 2 harmonics below "
+            f"{top_hz:.3g} Hz (half the closed loop's bandwidth): lengthen it to at least "
+            f"{2.0 / top_hz:.3g} s"
+        )
+        raise OptionError(msg)
     return out
 
 
@@ -622,46 +636,33 @@ def prediction(
     sim: SimulationResult,
     plant: DesignPlant,
     limits: ExcitationLimits,
-    noise: SensorNoise,
     assessment: AssessmentOptions = ASSESSMENT,
 ) -> Prediction:
-    """Step 4 on a simulated log: the batch fit's std and the recommended bounds. The angle is
-    filtered as the fit filters it (a zero-phase Butterworth at the cut-off the fit's
-    spectrum rule chooses on the simulated log), and its differences are the velocity and
-    acceleration."""
+    """Step 4: the batch fit itself on the predicted log (the closed loop on the estimated
+    plant, with the log's current noise and encoder quantum): its covariance and the bounds
+    the rule gives from it. The fit's own cut-off, masks, quantum and instruments then
+    decide, as they will on the real log; an information matrix built beside the fit missed
+    J's information above the motion's harmonics, which the fit's cut-off keeps."""
     T = 1.0 / limits.rate_hz
-    cutoff = choose_cutoff(sim.angle_rad, T, quantum=noise.encoder_quantum_rad or None)[0]
-    sos = signal.butter(4, cutoff, fs=limits.rate_hz, output="sos")
-    phi = signal.sosfiltfilt(sos, sim.true_angle_rad)
-    v = np.gradient(phi, T)
-    acc = np.gradient(v, T)
-    weight = fitted_weight(v, acc, _rest_speed(v, noise.encoder_quantum_rad), 1.0 / cutoff)
-    weight = (weight >= 0.5).astype(np.float64)
-    info_p, conf = information(phi, v, acc, weight, 1.0, plant, noise.torque_noise_nm, T)
-    k = info_p.shape[0]
+    km = plant.km_nm_per_a
+    k = plant.p.size
     nan = np.full(k, math.nan)
-    try:
-        cov = np.linalg.inv(info_p)
-    except np.linalg.LinAlgError:
-        return Prediction(nan, nan, nan, (None,) * k)
-    # the quantisation noise e (variance q^2/12) through the fit's differences: the torque
-    # error J D2 e + d D1 e projects on W as (J W'' - d W')' e
-    keep = weight > 0
-    W = regressor(phi, v, acc, plant.offset_model)
-    M = plant.p[0] * np.gradient(np.gradient(W, T, axis=0), T, axis=0) - plant.p[1] * np.gradient(
-        W, T, axis=0
+    batch = batch_estimate(
+        sim.angle_rad,
+        sim.current_a,
+        T,
+        km,
+        plant.offset_model != OffsetModel.CONST,
+        BatchOptions(),
+        harmonic=plant.offset_model == OffsetModel.HARMONIC,
     )
-    M[:, 2] = 0.0  # sgn v is constant away from the reversals the fit leaves out
-    Mk = M[keep]
-    sigma2 = noise.torque_noise_nm**2
-    cov_q = (noise.encoder_quantum_rad**2 / 12.0) * (cov @ (Mk.T @ Mk) @ cov) / sigma2**2
-    cov = cov + cov_q
-    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    peak = float(np.max(np.abs(W @ plant.p)))
-    model = model_error_of(plant.p, std, 0.0, conf, assessment, peak)
+    if batch is None:
+        return Prediction(nan, nan.copy(), nan.copy(), (None,) * k)
+    std = batch.std
+    model = model_error(batch, assessment, km * float(np.max(np.abs(sim.current_a))))
     below = assessment.bounds_k * std + model.below
     above = assessment.bounds_k * std + model.above
-    p = plant.p
+    p = batch.p
     for j in range(k):
         size = max(abs(p[j]), abs(p[2])) if j >= 3 else abs(p[j])
         if model.confounder[j] is not None and max(below[j], above[j]) > (
@@ -680,12 +681,28 @@ def design_experiment(
     """The designed experiment (module docstring, steps 1-4)."""
     opts = options if options is not None else DesignOptions()
     motion, value, bandwidth_hz = design_motion(plant, limits, noise, opts)
+    previous = -math.inf
     for _ in range(6):
         ref, sim = predict(motion, plant, limits, noise, opts)
         peaks = _peaks(sim, limits)
-        worst = min(peaks.angle_margin, peaks.speed_margin, peaks.current_margin)
+        margins = {
+            "angle": peaks.angle_margin,
+            "speed": peaks.speed_margin,
+            "current": peaks.current_margin,
+            "reference's angle": _reference_room(ref, limits),
+        }
+        which = min(margins, key=lambda k: margins[k])
+        worst = margins[which]
         if worst >= 0.5 * limits.margin:
             break
+        if worst <= previous + 0.01 * limits.margin:
+            msg = (
+                f"the closed loop on the estimated plant reaches its {which} limit whatever "
+                f"the motion's size (margin {100 * worst:.1f} %): the controller oscillates or "
+                "saturates on this plant at this rate; check the estimates or raise the rate"
+            )
+            raise OptionError(msg)
+        previous = worst
         # shrink about the range's centre by what the worst limit needs, and simulate again
         factor = max(0.5, (1.0 - 0.5 * limits.margin) / (1.0 - worst + 1e-12))
         motion = _shrunk(motion, factor, limits)
@@ -695,7 +712,21 @@ def design_experiment(
             "size of the designed motion: raise the limits or lengthen the experiment"
         )
         raise OptionError(msg)
-    pred = prediction(sim, plant, limits, noise, opts.assessment)
+    # the fit's std on one log scatters (a few blocks of chatter can double J's): the median
+    # over PREDICTION_LOGS noise realisations of the predicted log
+    preds = [prediction(sim, plant, limits, opts.assessment)]
+    for seed in range(1, PREDICTION_LOGS):
+        preds.append(
+            prediction(
+                predict(motion, plant, limits, noise, opts, seed)[1], plant, limits, opts.assessment
+            )
+        )
+    pred = Prediction(
+        np.median([q.std for q in preds], axis=0),
+        np.median([q.below for q in preds], axis=0),
+        np.median([q.above for q in preds], axis=0),
+        preds[0].confounder,
+    )
     lost = [n for n, w in zip(plant.offset_model.names, pred.withheld, strict=True) if w]
     if lost:
         j = plant.offset_model.names.index(lost[0])
@@ -708,6 +739,14 @@ def design_experiment(
     return ExcitationDesign(
         plant, limits, noise, opts, motion, ref, sim, peaks, pred, value, bandwidth_hz
     )
+
+
+def _reference_room(ref: FloatArray, limits: ExcitationLimits) -> float:
+    """The reference's own room in the range, as a share of its half width (< 0: it leaves
+    the range, which a controller other than the one it was made for would follow)."""
+    half = 0.5 * (limits.angle_max_rad - limits.angle_min_rad)
+    room = min(float(np.min(ref)) - limits.angle_min_rad, limits.angle_max_rad - float(np.max(ref)))
+    return room / half
 
 
 def _shrunk(motion: FourierMotion, factor: float, limits: ExcitationLimits) -> FourierMotion:
