@@ -46,7 +46,8 @@ def write_model(path: Path, result: AnalysisResult) -> None:
     """analyze --export: the model document, written under a temporary name and renamed."""
     import json
 
-    from camplat_ident.report.outputs import OutputError, model_document
+    from camplat_ident.report.outputs import model_document
+    from camplat_ident.report.staging import OutputError
 
     tmp = path.with_name(path.name + ".tmp")
     try:

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import html
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +23,7 @@ from camplat_ident.design.excite import ExcitationDesign
 from camplat_ident.design.source import SourceAxis
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
-from camplat_ident.report.outputs import OutputError
+from camplat_ident.report.staging import OutputError, Staged
 
 FIGURES = ("excite_trajectory", "excite_limits", "excite_precision")
 
@@ -284,28 +282,16 @@ def write_excite(
 ) -> list[Path]:
     """Write the outputs (module docstring) into ``out_dir``; returns the paths."""
     out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise OutputError(f"{out}: cannot create the output directory ({err.strerror})") from err
-    temps: dict[str, str] = {}
-
-    def put(name: str, data: bytes) -> None:
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out)
-        temps[name] = tmp
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-
+    staged = Staged(out)
+    put = staged.put
     try:
         doc = design_document(design, source, command, simulate)
         put("design.json", (json.dumps(doc, indent=2) + "\n").encode())
         put("reference.csv", reference_csv(design).encode())
         put("plant.toml", plant_toml(design).encode())
         put("bounds.toml", bounds_toml(design).encode())
-        tmp_mcap = out / f".reference.mcap.{os.getpid()}.part"
-        temps["reference.mcap"] = str(tmp_mcap)
         write_mcap(
-            tmp_mcap,
+            staged.path("reference.mcap"),
             [_reference_channel(design)],
             metadata={"camplat_ident.excite": {"design.json": json.dumps(doc)}},
             library=f"camplat-ident {__version__}",
@@ -314,17 +300,9 @@ def write_excite(
         for stem, data in pngs.items():
             put(f"{stem}.png", data)
         put("excite.html", _page(doc, pngs, source).encode())
-        umask = os.umask(0)
-        os.umask(umask)
-        written = []
-        for name, tmp in temps.items():
-            os.chmod(tmp, 0o666 & ~umask)
-            os.replace(tmp, out / name)
-            written.append(out / name)
-        return written
+        return staged.commit()
     except OSError as err:
         msg = f"{out}: writing the outputs failed ({err.strerror}); previous outputs are untouched"
         raise OutputError(msg) from err
     finally:
-        for tmp in temps.values():
-            Path(tmp).unlink(missing_ok=True)
+        staged.discard()

@@ -14,7 +14,6 @@ import json
 import math
 import os
 import re
-import tempfile
 import textwrap
 from collections.abc import Callable
 from pathlib import Path
@@ -24,18 +23,14 @@ import numpy as np
 
 from camplat_ident import __version__, kernel
 from camplat_ident._parallel import Helper, Pending, forking, in_child
-from camplat_ident.errors import CamplatError
 from camplat_ident.io import messages as m
 from camplat_ident.io.mcap_write import ChannelData, write_mcap
 from camplat_ident.model import PARAMETER_NAMES, OffsetModel
+from camplat_ident.report.staging import OutputError, Staged
 from camplat_ident.results import BOUNDS_RULE, AnalysisResult, SegmentAnalysis, ValidationTrace
 
 MAX_TRAJECTORY_ROWS = 50_000  # CSV formatting costs ~20 us a row: decimate beyond this
 RESULTS_TOPIC = "/camplat_ident/estimates"
-
-
-class OutputError(CamplatError):
-    """The output directory cannot be written."""
 
 
 def _clean(value: Any) -> Any:
@@ -377,22 +372,10 @@ def write_outputs(
 
     say = progress or (lambda _: None)
     out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        msg = f"{out}: cannot create the output directory ({err.strerror})"
-        raise OutputError(msg) from err
+    staged = Staged(out)
+    put = staged.put
     linear = all(s.offset_model == OffsetModel.CONST for s in result.segments)
-    temps: dict[str, str] = {}
     drawing: Pending[dict[str, bytes]] | _Drawing | None = None
-
-    def put(name: str, data: bytes) -> None:
-        """Write one output under a temporary name now (a long log's texts are large: they
-        are not all held at once)."""
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=out)
-        temps[name] = tmp
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
 
     try:
         makers = _makers(result.segments, result.validation_windows, linear)
@@ -413,10 +396,8 @@ def write_outputs(
         put("summary.json", summary_text.encode())
         put("bounds.toml", bounds_text.encode())
         put("trajectories.csv", trajectories_csv(result).encode())
-        tmp_mcap = out / f".results.mcap.{os.getpid()}.part"
-        temps["results.mcap"] = str(tmp_mcap)
         write_mcap(
-            tmp_mcap,
+            staged.path("results.mcap"),
             _results_channels(result),
             library=f"camplat-ident {__version__}",
             metadata={
@@ -438,13 +419,7 @@ def write_outputs(
             if f"{stem}.png" in drawn:
                 figures[f"{stem}.png"] = drawn[f"{stem}.png"]
         put("report.html", render(result, figures, linear).encode())
-        umask = os.umask(0)
-        os.umask(umask)
-        written = []
-        for name, tmp in temps.items():
-            os.chmod(tmp, 0o666 & ~umask)
-            os.replace(tmp, out / name)
-            written.append(out / name)
+        written = staged.commit()
         # figures of an earlier run that this run does not make (no reference, fewer segments)
         # (figures of this tool only: friction_offset*, and the other stems, PNG or SVG)
         for stale in [
@@ -462,5 +437,4 @@ def write_outputs(
     finally:
         if drawing is not None:
             drawing.close()  # (an error before its figures were taken: the copy is reaped)
-        for tmp in temps.values():
-            Path(tmp).unlink(missing_ok=True)
+        staged.discard()
