@@ -64,6 +64,7 @@ def test_reference_makes_the_ideal_closed_loop_follow_the_motion() -> None:
     np.testing.assert_allclose(phi[late] + m.start_rad, q[late], atol=1e-4 * np.ptp(q))
 
 
+@pytest.mark.slow
 def test_design_keeps_the_limits_in_the_simulated_closed_loop() -> None:
     limits = ExcitationLimits(-0.2, 0.3, 0.8, 1.0, 20.0, 1000.0)
     d = design_experiment(PLANT, limits, NOISE, FAST)
@@ -88,6 +89,7 @@ def test_design_keeps_the_limits_in_the_simulated_closed_loop() -> None:
     np.testing.assert_allclose(v, 0.0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_design_does_not_change_with_the_current_unit() -> None:
     # km x 10 with the current limit / 10 is the same axis in other current units
     limits = ExcitationLimits(-0.2, 0.3, 0.8, 1.0, 20.0, 1000.0)
