@@ -22,13 +22,12 @@ allow, and the reference that makes the platform's controller perform it.
 3. **The reference** is the motion with each harmonic divided by the closed loop's transfer
    function at its frequency (:meth:`.FourierMotion.reference`); the closed loop is then
    simulated with the estimated plant and the controller configured with the design's box
-   (:func:`predict`), and the motion shrunk until the simulated angle, speed and current keep
-   half the margin to their limits.
+   (:func:`predict`), and the motion shrunk until the simulated angle, speed and current, and
+   the reference itself, keep half the margin to their limits.
 4. **The prediction**: the batch fit on that simulated log (with the log's current noise and
    encoder quantum), its covariance and the recommended bounds the rule gives from it
    (:func:`camplat_ident.analysis.bounds.model_error`), the median over three noise
-   realisations.
-   A design whose log would still leave a parameter withheld is refused: the range is too
+   realisations. A design whose log would still leave a parameter withheld is refused: the range is too
    small for it.
 """
 
