@@ -27,8 +27,8 @@ allow, and the reference that makes the platform's controller perform it.
 4. **The prediction**: the batch fit on that simulated log (with the log's current noise and
    encoder quantum), its covariance and the recommended bounds the rule gives from it
    (:func:`camplat_ident.analysis.bounds.model_error`), the median over three noise
-   realisations. A design whose log would still leave a parameter withheld is refused: the range is too
-   small for it.
+   realisations. A design whose log would still leave a parameter withheld is refused: the
+   range is too small for it.
 """
 
 from __future__ import annotations
