@@ -9,5 +9,5 @@ every sample): ``analyze --max-rows`` and ``AnalyzeOptions.max_rows``."""
 
 OFFSET_MODEL_NAMES = ("cos", "const", "harmonic")
 """``analyze --offset-model`` and ``simulate``'s choices: the names of ``model.OffsetModel``
-in lower case (``simulate.experiment.OFFSET_MODELS``; tests/test_cli.py checks they are
+in lower case (``model.OFFSET_MODELS``; tests/test_cli.py checks they are
 the same), here so that the command line checks them before it imports the analysis."""

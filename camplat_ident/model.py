@@ -128,6 +128,10 @@ class OffsetModel(enum.IntEnum):
         return PARAMETER_NAMES[: self.n_params]
 
 
+OFFSET_MODELS = {m.name.lower(): m for m in OffsetModel}
+"""The offset models by their TOML and command-line names: cos, const, harmonic."""
+
+
 def theta_size(form: RegressionForm, offset_model: OffsetModel = OffsetModel.COS) -> int:
     """Number of regression parameters of a form with an offset model: ``form.n_theta``, one
     more for the harmonic model's sin(phi) column."""

@@ -397,9 +397,9 @@ def analyze(
     # first, then reads and fits the logs
     helper = figure_helper()
     try:
+        from camplat_ident.model import OFFSET_MODELS
         from camplat_ident.pipeline import AnalyzeOptions, analyze_logs, stderr_progress
         from camplat_ident.report.outputs import write_outputs
-        from camplat_ident.simulate.experiment import OFFSET_MODELS
 
         progress = None if quiet else stderr_progress
         _compile_notice(quiet, ahead=True)

@@ -250,6 +250,6 @@ def test_the_offset_model_names_checked_before_the_imports_are_the_models() -> N
     """analyze checks --offset-model against defaults.OFFSET_MODEL_NAMES before it forks the
     figure helper and imports the analysis: the same names as the models'."""
     from camplat_ident.defaults import OFFSET_MODEL_NAMES
-    from camplat_ident.simulate.experiment import OFFSET_MODELS
+    from camplat_ident.model import OFFSET_MODELS
 
     assert tuple(OFFSET_MODELS) == OFFSET_MODEL_NAMES

@@ -249,6 +249,11 @@ class ExcitationDesign:
     def time_s(self) -> FloatArray:
         return np.arange(self.reference_rad.size) / self.limits.rate_hz
 
+    @property
+    def reference_speed(self) -> FloatArray:
+        """The reference's rate (rad/s) at its instants, for a controller's feed-forward."""
+        return np.asarray(np.gradient(self.reference_rad, 1.0 / self.limits.rate_hz))
+
     def estimator_options(self) -> EstimatorOptions:
         """The controller of the prediction (and of ``simulate --reference``)."""
         return controller_options(self.plant, self.limits, self.options.control)

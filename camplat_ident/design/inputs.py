@@ -20,11 +20,10 @@ from camplat_ident.design.excite import (
 )
 from camplat_ident.design.source import SourceAxis, load_source
 from camplat_ident.errors import OptionError
-from camplat_ident.model import OffsetModel, PlantParams
+from camplat_ident.model import OFFSET_MODELS, OffsetModel, PlantParams
+from camplat_ident.simulation.closed_loop import SensorOptions
 
-DEFAULT_CURRENT_NOISE_A = 0.003  # the simulator's
-DEFAULT_COUNTS = 2**16
-OFFSET_MODELS = {m.name.lower(): m for m in OffsetModel}
+SIMULATED = SensorOptions()  # without a source or a value: the simulator's sensors
 
 
 @dataclass(frozen=True)
@@ -133,7 +132,7 @@ def excite_inputs(
     elif src is not None and src.residual_std_nm is not None:
         torque_noise = src.residual_std_nm
     else:
-        torque_noise = km_value * DEFAULT_CURRENT_NOISE_A
+        torque_noise = km_value * SIMULATED.current_noise_a
     if encoder_counts is not None:
         if encoder_counts < 0:
             raise OptionError(f"--encoder-counts must be >= 0, got {encoder_counts!r}")
@@ -141,7 +140,7 @@ def excite_inputs(
     elif src is not None and src.encoder_quantum_rad is not None:
         quantum = src.encoder_quantum_rad
     else:
-        quantum = 2.0 * math.pi / DEFAULT_COUNTS
+        quantum = 2.0 * math.pi / SIMULATED.counts_per_rev
     return ExciteInputs(
         plant,
         limits,

@@ -115,9 +115,7 @@ def design_document(
 
 
 def reference_csv(design: ExcitationDesign) -> str:
-    ref = design.reference_rad
-    speed = np.gradient(ref, 1.0 / design.limits.rate_hz)
-    rows = np.column_stack((design.time_s, ref, speed))
+    rows = np.column_stack((design.time_s, design.reference_rad, design.reference_speed))
     lines = ["time_s,angle_rad,speed_rad_s"]
     lines += [f"{t:.6f},{a:.9g},{v:.9g}" for t, a, v in rows]
     return "\n".join(lines) + "\n"
@@ -150,10 +148,8 @@ def bounds_toml(design: ExcitationDesign) -> str:
 
 
 def _reference_channel(design: ExcitationDesign) -> ChannelData:
-    ref = design.reference_rad
     stamp = np.round(design.time_s * 1e9).astype(np.int64)
-    speed = np.gradient(ref, 1.0 / design.limits.rate_hz)
-    data = m.encode_reference("ros2", stamp, ref, speed)
+    data = m.encode_reference("ros2", stamp, design.reference_rad, design.reference_speed)
     return ChannelData(
         m.REFERENCE_TOPIC,
         "cdr",

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident.errors import DataError, OptionError
-from camplat_ident.model import AxisConstants, OffsetModel, PlantParams
+from camplat_ident.model import OFFSET_MODELS, AxisConstants, OffsetModel, PlantParams
 from camplat_ident.options import BoundsOptions, EstimatorOptions
 from camplat_ident.simulation.closed_loop import (
     BUILTIN_CONFIGS,
@@ -33,8 +33,6 @@ from camplat_ident.simulation.closed_loop import (
 
 FloatArray = NDArray[np.float64]
 PROFILES = ("paper", "square", "ramp", "chirp")
-OFFSET_MODELS = {m.name.lower(): m for m in OffsetModel}
-"""The offset models by their TOML and command-line names: cos, const, harmonic."""
 
 
 @dataclass(frozen=True)
