@@ -31,8 +31,10 @@ What the loop does per sample k, with the equation or note each step comes from:
    filter still carries such a sample), then decimation. Not implemented: the gate's filter
    restart and sign check (``restart_filter``, ``sign_check``; tested against least squares in
    tests/test_rls.py).
-5. RLS (12) in the textbook subtractive form, covariance modification (13)-(14) while
-   trace(P) < trace_max, the reset detector of ``ResetOptions`` and resetting (15)-(16),
+5. RLS (12) in the textbook subtractive form from P0 = p0*W, covariance modification
+   (13)-(14) Q = q*W while trace(W^-1 P) < trace_max, the reset detector of
+   ``ResetOptions`` and resetting (15)-(16) to alpha*W; W is I but 1/I_max^2 on theta's
+   current entry (``RlsOptions.p0``, I_max the control's current limit),
    projection (17)-(23) with the bound adaptation (22) (NOTES 8) over all corners and (18)
    repeated with a growing active set as docs/estimators.md describes.
 6. p_hat = p(theta_hat); what the Kalman model, the feedforward and the control law use
@@ -108,14 +110,16 @@ class Settings:
     zeta: float
     sign_deadband: float
     trust_rate: float
-    p0_diag: tuple[float, ...] | None = None  # P0's diagonal instead of p0*I
+    p0_diag: tuple[float, ...] | None = None  # P0's diagonal instead of p0*W
+    current_limit: float = 2.0  # W: I but 1/current_limit^2 on theta's current entry
 
     @classmethod
     def from_options(cls, axis: Any, options: Any) -> Settings:
         """Read the numbers out of an ``AxisConstants`` and an ``EstimatorOptions`` record.
 
         Only fields are read; the disturbance entries of the Kalman noise, given there as
-        current, are converted to torque here (times km^2).
+        current, are converted to torque here (times km^2), their defaults (None) from the
+        current limit I_max: q (I_max/20)^2, P0 (I_max/20)^2 and (I_max/2)^2.
         """
         o = options
         km = float(axis.km_nm_per_a)
@@ -131,6 +135,10 @@ class Settings:
         p_init = (ini.J_kgm2, ini.d_nms_per_rad, ini.tau_c_nm, ini.tau_u_nm, ini.tau_v_nm)[:n_p]
         k = o.kalman
         km2 = km * km
+        i_max = float(o.control.current_limit_a)
+        q_dot = k.q_tau_d_dot_a2_per_s2
+        q_dot = (i_max / 20.0) ** 2 if q_dot is None else q_dot
+        kp0 = k.p0_diag or (1e-6, 1e-2, (i_max / 20.0) ** 2, (i_max / 2.0) ** 2)
         return cls(
             T=float(axis.sample_time_s),
             km=km,
@@ -166,15 +174,16 @@ class Settings:
                 k.q_angle_rad2,
                 k.q_velocity_rad2_per_s2,
                 k.q_tau_d_a2 * km2,
-                k.q_tau_d_dot_a2_per_s2 * km2,
+                q_dot * km2,
             ),
-            p0_s=(k.p0_diag[0], k.p0_diag[1], k.p0_diag[2] * km2, k.p0_diag[3] * km2),
+            p0_s=(kp0[0], kp0[1], kp0[2] * km2, kp0[3] * km2),
             r_s=k.r_angle_rad2,
             lam=o.control.lambda_s_per_sqrt_kgm2,
             zeta=o.control.zeta,
             sign_deadband=o.control.sign_deadband_rad_s,
             trust_rate=o.control.trust_rate_per_s,
             p0_diag=o.rls.p0_diag,
+            current_limit=i_max,
         )
 
     def __post_init__(self) -> None:
@@ -247,21 +256,27 @@ class ParameterMap:
 
 
 def rls_update(
-    theta: FloatArray, P: FloatArray, phi: FloatArray, y: float, q: float, trace_max: float
+    theta: FloatArray,
+    P: FloatArray,
+    phi: FloatArray,
+    y: float,
+    q: float,
+    trace_max: float,
+    W: FloatArray,
 ) -> tuple[FloatArray, FloatArray, float]:
     """RLS (12) with the a-priori error (16), then covariance modification (13)-(14).
 
     K = P phi/(1 + phi'P phi), theta <- theta + K (y - phi'theta),
-    P <- P - P phi phi'P/(1 + phi'P phi), then P <- P + q I unless trace(P) >= trace_max
-    (windup). Returns theta, P and the a-priori error.
+    P <- P - P phi phi'P/(1 + phi'P phi), then P <- P + q W unless trace(W^-1 P) >= trace_max
+    (windup); W is diagonal. Returns theta, P and the a-priori error.
     """
     eps = float(y - phi @ theta)
     P_phi = P @ phi
     denom = 1.0 + phi @ P_phi
     theta = theta + P_phi / denom * eps
     P = P - np.outer(P_phi, P_phi) / denom
-    if q > 0.0 and np.trace(P) < trace_max:
-        P = P + q * np.eye(theta.size)
+    if q > 0.0 and np.trace(np.linalg.solve(W, P)) < trace_max:
+        P = P + q * W
     return theta, P, eps
 
 
@@ -479,7 +494,11 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
     if s.projection:
         p_init = np.clip(p_init, p_min, p_max)  # start inside the bounds
     theta = pm.theta(p_init)
-    P = s.p0 * np.eye(n) if s.p0_diag is None else np.diag(np.array(s.p0_diag, dtype=float))
+    # the current's entry measured in current limits: theta's third entry in the paper's form
+    W = np.eye(n)
+    current_entry = 2 if s.form == "paper" else 1
+    W[current_entry, current_entry] = 1.0 / s.current_limit**2
+    P = s.p0 * W if s.p0_diag is None else np.diag(np.array(s.p0_diag, dtype=float))
     p_hat = pm.p(theta)
     p_ctrl = np.clip(p_hat, p_min, p_max)
     trust = s.trust_rate * T
@@ -570,7 +589,7 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
                 decim += 1
             if offer and decim >= s.decimation:
                 decim = 0
-                theta, P, eps = rls_update(theta, P, phi_row, yf, s.q, s.trace_max)
+                theta, P, eps = rls_update(theta, P, phi_row, yf, s.q, s.trace_max, W)
                 n_updates += 1
                 since_reset += 1
                 out_upd[k] = True
@@ -588,7 +607,7 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
                     and short > threshold
                 ):
                     alpha = min(max(s.alpha_min * short / threshold, s.alpha_min), s.alpha_max)
-                    P = alpha * np.eye(n)
+                    P = alpha * W
                     n_resets += 1
                     since_reset = 0
                     short = long
@@ -612,7 +631,7 @@ def numpy_replay(angle: FloatArray, current: FloatArray, s: Settings) -> Referen
         out_p[k] = p_hat
         out_gains[k] = gains
         out_iff[k] = i_ff
-        out_trace[k] = np.trace(P)
+        out_trace[k] = np.trace(np.linalg.solve(W, P))
         out_resets[k] = n_resets
     return ReferenceRun(
         theta=out_theta,

@@ -205,13 +205,17 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "rls_update",
         "float64[::1], float64[:, ::1], float64[::1], float64, int64, float64[::1], float64[:, ::1]",
     ),
-    ("camplat_ident.estimation.rls", "trace", "float64[:, ::1], int64"),
+    ("camplat_ident.estimation.rls", "trace", "float64[:, ::1], int64, float64[::1]"),
     (
         "camplat_ident.estimation.rls",
         "covariance_modification",
-        "float64[:, ::1], int64, float64, float64",
+        "float64[:, ::1], int64, float64, float64, float64[::1]",
     ),
-    ("camplat_ident.estimation.rls", "covariance_reset", "float64[:, ::1], int64, float64"),
+    (
+        "camplat_ident.estimation.rls",
+        "covariance_reset",
+        "float64[:, ::1], int64, float64, float64[::1]",
+    ),
     ("camplat_ident.kernel", "_bounds_code", "float64[::1], float64[::1], float64[::1], int64"),
     (
         "camplat_ident.estimation.rls",

@@ -57,6 +57,7 @@ from camplat_ident.model import (
     MAX_PARAMS,
     AxisConstants,
     PlantParams,
+    RegressionForm,
     p_from_theta_into,
     theta_from_params,
     theta_size,
@@ -74,7 +75,8 @@ F_T, F_KM, F_P0, F_Q, F_TRACE_MAX, F_K_SIGMA, F_RMS_BETA, F_ALPHA_MIN, F_ALPHA_M
 F_MIN_SPEED, F_I_SAT, F_R, F_LAMBDA, F_ZETA, F_I_LIMIT, F_DEADBAND, F_SHORT_BETA = range(9, 17)
 F_TRUST_STEP, F_DIVERGE = 17, 18
 F_P0_DIAG = 19  # P0's diagonal: slots F_P0_DIAG .. F_P0_DIAG + MAX_THETA - 1
-N_F = F_P0_DIAG + MAX_THETA
+F_METRIC = F_P0_DIAG + MAX_THETA  # the covariance's metric S (rls.covariance_modification)
+N_F = F_METRIC + MAX_THETA
 # integer configuration slots
 I_FORM, I_OFFSET, I_NTHETA, I_RESET_ON, I_WARMUP, I_HOLDOFF = range(6)
 I_PROJ_ON, I_FILTER_ON, I_DECIM, I_GATE_ON, I_GATE_HOLDOFF, I_HELD, I_SIGN_DIFF = range(6, 13)
@@ -181,6 +183,19 @@ class State(NamedTuple):
     z: FloatArray  # (MAX_THETA,)
 
 
+def rls_metric(form: RegressionForm, n_theta: int, current_scale_a: float) -> FloatArray:
+    """The RLS covariance's metric S = diag(s): 1 but for theta's current entry (km/J, or
+    km T^2/J in the paper's form), 1/current_scale^2.
+
+    P0 = p0*S, Q = q*S, the reset's alpha*S and trace(S^-1 P) against trace_max (13)-(16) are
+    then in theta's units with the current measured in units of the drive's current limit:
+    the same tuning does the same whatever unit the current is logged in (km x10 and the
+    current /10 give the same estimates)."""
+    metric = np.ones(n_theta)
+    metric[RegressionForm(form).current_column] = 1.0 / (current_scale_a * current_scale_a)
+    return metric
+
+
 def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     """Translate the option records into the compiled configuration.
 
@@ -216,8 +231,10 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
     i[I_FORM] = int(rls.form)
     i[I_OFFSET] = int(rls.offset_model)
     n_theta = theta_size(rls.form, rls.offset_model)
+    metric = rls_metric(rls.form, n_theta, ctl.current_limit_a)
+    f[F_METRIC : F_METRIC + n_theta] = metric
     if rls.p0_diag is None:
-        f[F_P0_DIAG : F_P0_DIAG + n_theta] = rls.p0
+        f[F_P0_DIAG : F_P0_DIAG + n_theta] = rls.p0 * metric
     elif len(rls.p0_diag) == n_theta:
         f[F_P0_DIAG : F_P0_DIAG + n_theta] = rls.p0_diag
     else:
@@ -261,13 +278,13 @@ def make_config(axis: AxisConstants, options: EstimatorOptions) -> Config:
         p_max=np.ascontiguousarray(rows[:, 1]),
         sos=sos,
         zi_unit=zi_unit,
-        q_s=np.array(kal.q_diag(axis.km_nm_per_a), dtype=np.float64),
-        p0_s=np.array(kal.p0_diag_si(axis.km_nm_per_a), dtype=np.float64),
+        q_s=np.array(kal.q_diag(axis.km_nm_per_a, ctl.current_limit_a), dtype=np.float64),
+        p0_s=np.array(kal.p0_diag_si(axis.km_nm_per_a, ctl.current_limit_a), dtype=np.float64),
     )
 
 
 def new_state(cfg: Config) -> State:
-    """Initial state: theta0, P0 (p0*I or ``RlsOptions.p0_diag``), Kalman not yet started (set
+    """Initial state: theta0, P0 (p0*S or ``RlsOptions.p0_diag``), Kalman not yet started (set
     on the first valid sample)."""
     n = int(cfg.i[I_NTHETA])
     theta = cfg.theta0.copy()
@@ -650,7 +667,9 @@ def _run(
                     updated = True
                     # RLS (12) and covariance modification (13)-(14)
                     eps = rls_update(theta, P, frow, y_f, n, g, X)
-                    covariance_modification(P, n, f[F_Q], f[F_TRACE_MAX])
+                    covariance_modification(
+                        P, n, f[F_Q], f[F_TRACE_MAX], f[F_METRIC : F_METRIC + n]
+                    )
                     si[C_N_UPDATES] += 1
                     si[C_SINCE_RESET] += 1
                     si[C_SINCE_START] += 1
@@ -669,7 +688,7 @@ def _run(
                     ):
                         alpha = f[F_ALPHA_MIN] * sf[S_SHORT_E2] / thr2
                         alpha = min(max(alpha, f[F_ALPHA_MIN]), f[F_ALPHA_MAX])
-                        covariance_reset(P, n, alpha)
+                        covariance_reset(P, n, alpha, f[F_METRIC : F_METRIC + n])
                         si[C_N_RESETS] += 1
                         si[C_SINCE_RESET] = 0
                         sf[S_SHORT_E2] = sf[S_LONG_E2]
@@ -735,7 +754,7 @@ def _run(
         out[r, OUT_TC] = p_hat[2]
         out[r, OUT_TU] = p_hat[3]
         out[r, OUT_TV] = p_hat[4]
-        out[r, OUT_TRACE] = trace(P, n)
+        out[r, OUT_TRACE] = trace(P, n, f[F_METRIC : F_METRIC + n])
         out[r, OUT_EPS] = sf[S_EPS] if updated else math.nan
         out[r, OUT_RESETS] = si[C_N_RESETS]
         out[r, OUT_UPDATED] = 1.0 if updated else 0.0

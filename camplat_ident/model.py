@@ -108,6 +108,11 @@ class RegressionForm(enum.IntEnum):
         """Number of regression parameters: 5 for the paper's form, 4 for the reduced ones."""
         return 5 if self is RegressionForm.PAPER else 4
 
+    @property
+    def current_column(self) -> int:
+        """Index of the current's entry in the row and in theta (b2 = km T^2/J, or km/J)."""
+        return 2 if self is RegressionForm.PAPER else 1
+
 
 class OffsetModel(enum.IntEnum):
     """The position-dependent torque term: tau_u*cos(phi) (paper, eq. 4), a constant, or

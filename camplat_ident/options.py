@@ -73,16 +73,20 @@ class RlsOptions:
         ``HARMONIC``: tau_u*cos(phi) + tau_v*sin(phi) (an unbalance at any phase; theta and p
         get one more entry, see :mod:`camplat_ident.model`).
     p0 : float
-        Initial covariance P0 = p0*I, in units of theta^2. Default 1e4 (reduced forms).
+        Initial covariance P0 = p0*S, in units of theta^2 with the current measured in units of
+        the drive's current limit (``ControlOptions.current_limit_a``): S is I but for theta's
+        current entry (km/J), 1/current_limit^2, so that the prior does not change with the
+        unit the current is logged in. Default 1e4 (reduced forms).
     p0_diag : tuple of float, optional
-        P0's diagonal, one positive entry per theta entry, instead of p0*I (the covariance
-        after a divergence restart too). Default None (p0*I). ``analyze`` sets it when the
-        replay starts from the batch fit (:func:`camplat_ident.analysis.assess.batch_start`).
+        P0's diagonal, one positive entry per theta entry in theta's own units, instead of
+        p0*S (the covariance after a divergence restart too). Default None (p0*S). ``analyze``
+        sets it when the replay starts from the batch fit
+        (:func:`camplat_ident.analysis.assess.batch_start`).
     q : float
-        Covariance modification Q = q*I added each update while trace(P) < ``trace_max``
-        (13)-(14). Default 1e-7. Zero disables drift tracking.
+        Covariance modification Q = q*S added each update while trace(S^-1 P) <
+        ``trace_max`` (13)-(14), S as for p0. Default 1e-7. Zero disables drift tracking.
     trace_max : float
-        Windup threshold on trace(P) above which Q is not added. Default 1e2.
+        Windup threshold on trace(S^-1 P) above which Q is not added. Default 1e2.
     initial : PlantParams
         Plant parameters that give theta0 = theta(p_init).
     held_current : bool
@@ -148,8 +152,9 @@ class ResetOptions:
     updates have been made and ``holdoff_updates`` have passed since the last reset. A mean,
     not a run of single errors above a threshold, detects a jump in either direction: after a
     drop of the inertia the error is large but crosses zero every few updates. On a reset
-    P = alpha*I with alpha = alpha_min * S_k/(k_sigma^2 * L_{k-1}) clipped to
-    [alpha_min, alpha_max] (a larger jump opens the covariance further), and S is set to L.
+    P = alpha*I (I with ``RlsOptions.p0``'s current entry) with
+    alpha = alpha_min * S_k/(k_sigma^2 * L_{k-1}) clipped to [alpha_min, alpha_max] (a larger
+    jump opens the covariance further), and S is set to L.
 
     Attributes
     ----------
@@ -166,7 +171,8 @@ class ResetOptions:
     holdoff_updates : int
         No reset within this many updates after the previous one. Default 1000.
     alpha_min, alpha_max : float
-        Range of the reset covariance alpha (15), theta^2 units. Defaults 1e2 and 1e4.
+        Range of the reset covariance alpha (15), in the units of ``RlsOptions.p0``.
+        Defaults 1e2 and 1e4.
     """
 
     enabled: bool = True
@@ -356,10 +362,11 @@ class KalmanOptions:
     """Kalman filter (29)-(33) in predictor form, state x = (phi, phi_d, tau_d, tau_d_dot).
 
     The disturbance torque's noise and initial uncertainty are given as the current that
-    would produce it (tau_d/km, in A): the filter then does the same on an axis whose km, J,
-    d, tau_c and tau_u are all k times larger (the same data in other units), and a
-    disturbance is measured against what the drive can do. :meth:`q_diag` and
-    :meth:`p0_diag_si` convert to the state's units for a given km.
+    would produce it (tau_d/km, in the log's current unit), and their defaults as shares of
+    the drive's current limit (``ControlOptions.current_limit_a``): the filter then does the
+    same on an axis whose km, J, d, tau_c and tau_u are all k times larger, and on the same
+    axis with its current in another unit, and a disturbance is measured against what the
+    drive can do. :meth:`q_diag` and :meth:`p0_diag_si` convert to the state's units.
 
     Attributes
     ----------
@@ -369,15 +376,17 @@ class KalmanOptions:
         Process noise on phi_d per sample ((rad/s)^2). Default 1e-6.
     q_tau_d_a2 : float
         Process noise on tau_d/km per sample (A^2). Default 0.
-    q_tau_d_dot_a2_per_s2 : float
-        Process noise on tau_d_dot/km per sample ((A/s)^2). Default 1e-2 (1e-4 (N m/s)^2 at
-        the camera platform's km = 0.1 N m/A).
+    q_tau_d_dot_a2_per_s2 : float, optional
+        Process noise on tau_d_dot/km per sample ((A/s)^2). Default None: (I_max/20 per s)^2
+        with I_max the current limit (1e-2 (A/s)^2 at the camera platform's 2 A, 1e-4
+        (N m/s)^2 with its km = 0.1 N m/A).
     r_angle_rad2 : float
         Measurement noise R_s (rad^2); a 16-bit encoder quantises with variance 7.7e-10.
         Default 1e-9.
-    p0_diag : (float, float, float, float)
+    p0_diag : (float, float, float, float), optional
         Initial P_s diagonal in (rad^2, (rad/s)^2, A^2, (A/s)^2), the disturbance entries as
-        current like the Q above. Default (1e-6, 1e-2, 1e-2, 1.0).
+        current like the Q above. Default None: (1e-6, 1e-2, (I_max/20)^2, (I_max/2 per s)^2),
+        (1e-6, 1e-2, 1e-2, 1.0) at 2 A.
     divergence_ratio : float
         Divergence detector: with dv = phi_d_hat - (phi_k - phi_{k-2})/2T, the filter is taken
         as diverged when the mean of dv^2 over about 10 samples exceeds divergence_ratio^2
@@ -394,44 +403,51 @@ class KalmanOptions:
     q_angle_rad2: float = 0.0
     q_velocity_rad2_per_s2: float = 1e-6
     q_tau_d_a2: float = 0.0
-    q_tau_d_dot_a2_per_s2: float = 1e-2
+    q_tau_d_dot_a2_per_s2: float | None = None
     r_angle_rad2: float = 1e-9
-    p0_diag: tuple[float, float, float, float] = (1e-6, 1e-2, 1e-2, 1.0)
+    p0_diag: tuple[float, float, float, float] | None = None
     divergence_ratio: float = 30.0
 
     def __post_init__(self) -> None:
         _nonnegative("q_angle_rad2", self.q_angle_rad2)
         _nonnegative("q_velocity_rad2_per_s2", self.q_velocity_rad2_per_s2)
         _nonnegative("q_tau_d_a2", self.q_tau_d_a2)
-        _nonnegative("q_tau_d_dot_a2_per_s2", self.q_tau_d_dot_a2_per_s2)
+        if self.q_tau_d_dot_a2_per_s2 is not None:
+            _nonnegative("q_tau_d_dot_a2_per_s2", self.q_tau_d_dot_a2_per_s2)
         _positive("r_angle_rad2", self.r_angle_rad2)
         _require(self.divergence_ratio > 1.0, "divergence_ratio", self.divergence_ratio, "> 1")
-        try:
-            diag = tuple(float(v) for v in self.p0_diag)
-        except (TypeError, ValueError):
-            diag = ()
-        _require(
-            len(diag) == 4 and all(math.isfinite(v) and v > 0 for v in diag),
-            "p0_diag",
-            self.p0_diag,
-            "4 finite values > 0",
-        )
-        object.__setattr__(self, "p0_diag", diag)
+        if self.p0_diag is not None:
+            try:
+                diag = tuple(float(v) for v in self.p0_diag)
+            except (TypeError, ValueError):
+                diag = ()
+            _require(
+                len(diag) == 4 and all(math.isfinite(v) and v > 0 for v in diag),
+                "p0_diag",
+                self.p0_diag,
+                "4 finite values > 0",
+            )
+            object.__setattr__(self, "p0_diag", diag)
 
-    def q_diag(self, km_nm_per_a: float) -> tuple[float, float, float, float]:
-        """Q_s diagonal in state units (rad^2, (rad/s)^2, (N m)^2, (N m/s)^2) for this km."""
+    def q_diag(
+        self, km_nm_per_a: float, current_limit_a: float
+    ) -> tuple[float, float, float, float]:
+        """Q_s diagonal in state units (rad^2, (rad/s)^2, (N m)^2, (N m/s)^2) for this km and
+        current limit."""
         km2 = km_nm_per_a * km_nm_per_a
-        return (
-            self.q_angle_rad2,
-            self.q_velocity_rad2_per_s2,
-            self.q_tau_d_a2 * km2,
-            self.q_tau_d_dot_a2_per_s2 * km2,
-        )
+        q_dot = self.q_tau_d_dot_a2_per_s2
+        if q_dot is None:
+            q_dot = (current_limit_a / 20.0) ** 2
+        return (self.q_angle_rad2, self.q_velocity_rad2_per_s2, self.q_tau_d_a2 * km2, q_dot * km2)
 
-    def p0_diag_si(self, km_nm_per_a: float) -> tuple[float, float, float, float]:
-        """Initial P_s diagonal in state units for this km."""
+    def p0_diag_si(
+        self, km_nm_per_a: float, current_limit_a: float
+    ) -> tuple[float, float, float, float]:
+        """Initial P_s diagonal in state units for this km and current limit."""
         km2 = km_nm_per_a * km_nm_per_a
         p = self.p0_diag
+        if p is None:
+            p = (1e-6, 1e-2, (current_limit_a / 20.0) ** 2, (current_limit_a / 2.0) ** 2)
         return (p[0], p[1], p[2] * km2, p[3] * km2)
 
 

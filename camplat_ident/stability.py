@@ -138,7 +138,9 @@ def closed_loop(
         A_p, B_p = A_m[:2, :2].copy(), B_m[:2].copy()
     A_h, B_h = observer_matrices(estimate[0], estimate[1], km, T)
     if K_s is None:
-        K_s = predictor_gain(A_h, np.diag(kalman.q_diag(km)), kalman.r_angle_rad2)
+        K_s = predictor_gain(
+            A_h, np.diag(kalman.q_diag(km, control.current_limit_a)), kalman.r_angle_rad2
+        )
     k1, k2, *_ = controller_gains(
         estimate[0], estimate[1], km, control.lambda_s_per_sqrt_kgm2, control.zeta
     )
@@ -202,7 +204,7 @@ class _Loops:
     kalman: KalmanOptions
 
     def __call__(self, ests: list[tuple[float, float]]) -> list[list[_Measures]]:
-        Q = np.diag(self.kalman.q_diag(self.km))
+        Q = np.diag(self.kalman.q_diag(self.km, self.control.current_limit_a))
         rows = []
         for est in ests:
             A_hat = observer_matrices(est[0], est[1], self.km, self.T)[0]

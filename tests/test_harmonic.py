@@ -50,6 +50,7 @@ from camplat_ident.simulation.closed_loop import (
 from cli.main import app
 from tests.conftest import AXIS
 from tests.mcap_decode import decode_topics
+from tests.test_rls import prior_std
 
 runner = CliRunner()
 AMPLITUDE_NM = 0.012
@@ -166,8 +167,9 @@ def test_rls_equals_regularised_least_squares(
     Phi, Y = _rows(form, angle, current, result.column("phi_dot_hat"), AXIS.sample_time_s)
     theta0 = theta_from_params(opts.rls.initial, AXIS, form, OffsetModel.HARMONIC)
     m = theta_size(form, OffsetModel.HARMONIC)
-    A = np.vstack([Phi, np.eye(m) / np.sqrt(p0)])
-    b = np.concatenate([Y, theta0 / np.sqrt(p0)])
+    sd = prior_std(form, p0, m)
+    A = np.vstack([Phi, np.diag(1.0 / sd)])
+    b = np.concatenate([Y, theta0 / sd])
     expected = np.linalg.lstsq(A, b, rcond=None)[0]
     assert result.counters.n_updates == n - 2
     assert result.theta.shape == (m,)

@@ -1,19 +1,18 @@
 """The online estimator on 1000 short runs of random axes it was never tuned on: none diverges.
 
-The axes come from the independent generator ``benchmarks/axis_sweep.py`` (its own plant,
-PID controller and sensors; seeds 1000.. are not the sweep's). The estimator is configured as
-an engineer would from a rough prior: initial parameters off by up to a factor 3 each way and
-projection bounds a factor 10 around the truth. Diverged means a non-finite estimate or a
-velocity estimate beyond SPEED_FACTOR = 5 times the axis's true peak speed plus
-COUNTS = 10 encoder counts per sample. The bound is argued from the runs themselves,
+The axes come from the independent generator ``benchmarks/axis_sweep.py`` (its own plant, PID
+controller and sensors; seeds 1000.. are not the sweep's). The estimator is configured as an
+engineer would from a rough prior: initial parameters off by up to a factor 3 each way,
+projection bounds a factor 10 around the truth, and the drive's current limit. Diverged means a
+non-finite estimate or a velocity estimate beyond SPEED_FACTOR = 5 times the axis's true peak
+speed plus COUNTS = 10 encoder counts per sample. The bound is argued from the runs themselves,
 measured before it was set: over the 1000 protected runs the largest ratio of the peak
-|phi_dot_hat| to the true peak speed is 4.45 (seed 746, the one run whose filter restarted),
-the 99.9th percentile 2.97, the median 1.01 (an initial J off by 3 makes the model's
-acceleration from the current up to 3 times the true one until the filter corrects it);
-the counts only matter on slow coarse axes (a count per sample is the difference
-velocity's resolution) and no protected run needs them. The runs that diverge without the
-trust region and the restart reach 250-3500 times their peak speed (26x this bound or
-more), so the check can fail.
+|phi_dot_hat| to the true peak speed is 4.45 (seed 746, the one run whose filter restarted), the
+99.9th percentile 2.38, the median 1.00 (an initial J off by 3 makes the model's acceleration
+from the current up to 3 times the true one until the filter corrects it); the counts only
+matter on slow coarse axes (a count per sample is the difference velocity's resolution) and no
+protected run needs them. Six runs diverge without the trust region and the restart; the four
+tested here reach 26-1800 times their peak speed (5x this bound or more), so the check can fail.
 """
 
 from __future__ import annotations
@@ -67,11 +66,12 @@ def _run(seed: int, protected: bool) -> tuple[bool, int]:
             tau_c_nm=(0.0, span[2]),
             tau_u_nm=(-span[3], span[3]),
         ),
+        control=ControlOptions(current_limit_a=case.current_limit_a),  # the drive's limit
     )
     if not protected:
         options = dataclasses.replace(
             options,
-            control=ControlOptions(trust_rate_per_s=math.inf),
+            control=ControlOptions(current_limit_a=case.current_limit_a, trust_rate_per_s=math.inf),
             kalman=KalmanOptions(divergence_ratio=math.inf),
         )
     result = replay(angle, current, AxisConstants(case.km, 1.0 / case.rate_hz), options)
@@ -89,7 +89,7 @@ def test_no_run_of_the_protected_estimator_diverges() -> None:
     assert diverged == []
 
 
-@pytest.mark.parametrize("seed", [172, 185, 208, 268])
+@pytest.mark.parametrize("seed", [167, 402, 525, 714])
 def test_the_same_runs_can_diverge_without_protection(seed: int) -> None:
     """Runs that diverge with the paper's law (estimates used at once, no restart)."""
     assert _run(seed, protected=False)[0]

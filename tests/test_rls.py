@@ -66,6 +66,15 @@ def regression_matrix(
     return Phi, Y
 
 
+def prior_std(form: RegressionForm, p0: float, m: int) -> np.ndarray:
+    """The std of the RLS's prior P0 = p0*S on theta, S = I but 1/I_max^2 on the current's
+    entry (km/J; km T^2/J in the paper's form), I_max the default current limit (2 A): the
+    current measured in current limits (RlsOptions.p0)."""
+    w = np.ones(m)
+    w[2 if form is RegressionForm.PAPER else 1] = 1.0 / ControlOptions().current_limit_a ** 2
+    return np.sqrt(p0 * w)
+
+
 def plain_options(form: RegressionForm, p0: float, held: bool = True) -> EstimatorOptions:
     """Q = 0, no reset, no projection, no filter, no gate: plain RLS (12)."""
     return EstimatorOptions(
@@ -102,8 +111,9 @@ def test_rls_equals_regularised_least_squares(
     Phi, Y = regression_matrix(form, held, angle, current, v_hat, AXIS.sample_time_s)
     theta0 = theta_from_params(opts.rls.initial, AXIS, form)
     m = form.n_theta
-    A = np.vstack([Phi, np.eye(m) / np.sqrt(p0)])
-    b = np.concatenate([Y, theta0 / np.sqrt(p0)])
+    sd = prior_std(form, p0, m)
+    A = np.vstack([Phi, np.diag(1.0 / sd)])
+    b = np.concatenate([Y, theta0 / sd])
     expected = np.linalg.lstsq(A, b, rcond=None)[0]
     assert result.counters.n_updates == n - 2
     rel = np.linalg.norm(result.theta - expected) / np.linalg.norm(expected)
@@ -160,7 +170,7 @@ def _poorly_exciting_run(
         row[2] = 1e-7 * noise[k, 2]
         row[3] = -1.0
         rls_update(theta, P, row, 0.3 + 1e-3 * noise[k, 3], n, g, X)
-        covariance_modification(P, n, q, trace_max)
+        covariance_modification(P, n, q, trace_max, np.ones(n))
         tr = P[0, 0] + P[1, 1] + P[2, 2] + P[3, 3]
         max_trace = max(max_trace, tr)
         for i in range(n):
@@ -400,8 +410,9 @@ def test_restarted_filter_feeds_rls_only_rows_since_the_last_gated_sample(
     offered = since > max(2, round(0.01 / T))
     assert result.counters.n_updates == offered.sum()
     theta0 = theta_from_params(opts.rls.initial, AXIS, RegressionForm.ALIGNED)
-    A = np.vstack([filtered[offered, 1:], np.eye(4) / np.sqrt(p0)])
-    b = np.concatenate([filtered[offered, 0], theta0 / np.sqrt(p0)])
+    sd = prior_std(RegressionForm.ALIGNED, p0, 4)
+    A = np.vstack([filtered[offered, 1:], np.diag(1.0 / sd)])
+    b = np.concatenate([filtered[offered, 0], theta0 / sd])
     expected = np.linalg.lstsq(A, b, rcond=None)[0]
     assert np.linalg.norm(result.theta - expected) / np.linalg.norm(expected) < 1e-9
 

@@ -275,3 +275,41 @@ def test_bad_bounds_file(tmp_path: Path) -> None:
     bounds = load_bounds(partial)["2c"]
     assert bounds.J_kgm2 == (0.001, 0.003)
     assert bounds.tau_c_nm == BoundsOptions().tau_c_nm
+
+
+def test_the_closed_loop_does_not_change_with_the_current_unit() -> None:
+    """The same axis with its drive's current in units 8 times larger (km x8, the current
+    limit and the current's noise /8; a power of two, so the change of unit is exact in
+    floating point): the online estimator's prior, drift model and windup limit, and its
+    Kalman filter's disturbance noise, are stated in units of the current limit, so the
+    loop applies the same torques, follows the same angles and estimates the same
+    parameters, to the bit (before, its torques differed by half their RMS and its angles by
+    50 encoder counts)."""
+    from camplat_ident.model import AxisConstants
+    from camplat_ident.options import ControlOptions, EstimatorOptions
+    from camplat_ident.simulation.closed_loop import (
+        BUILTIN_CONFIGS,
+        SensorOptions,
+        paper_reference,
+        simulate_closed_loop,
+    )
+
+    runs = []
+    for scale in (1.0, 8.0):
+        axis = AxisConstants(km_nm_per_a=0.1 * scale, sample_time_s=1e-3)
+        sim = simulate_closed_loop(
+            BUILTIN_CONFIGS["2c"],
+            axis,
+            paper_reference(20.0, 1e-3),
+            options=EstimatorOptions(control=ControlOptions(current_limit_a=2.0 / scale)),
+            sensors=SensorOptions(current_noise_a=0.003 / scale),
+            seed=3,
+        )
+        runs.append((sim.current_a * axis.km_nm_per_a, sim.angle_rad, sim.estimates))
+    (tau_a, phi_a, est_a), (tau_b, phi_b, est_b) = runs
+    np.testing.assert_array_equal(tau_b, tau_a)
+    np.testing.assert_array_equal(phi_b, phi_a)
+    same = ("J_hat", "d_hat", "tau_c_hat", "tau_u_hat", "trace_P", "phi_dot_hat", "tau_d_hat")
+    for name in same:
+        c = kernel.OUTPUT_COLUMNS.index(name)
+        np.testing.assert_array_equal(est_b[:, c], est_a[:, c], err_msg=name)

@@ -34,7 +34,7 @@ def _observer_gain(J: float, d: float) -> np.ndarray:
         [[1.0, T, 0, 0], [0, (J - T * d) / J, -T / J, 0], [0, 0, 1.0, T], [0, 0, 0, 1.0]]
     )  # (32)
     C = np.array([1.0, 0, 0, 0])
-    Q = np.diag(KAL.q_diag(KM))
+    Q = np.diag(KAL.q_diag(KM, CTL.current_limit_a))
     P = np.eye(4)
     K = np.zeros(4)
     for _ in range(200_000):

@@ -89,35 +89,42 @@ def rls_update(
 
 
 @jit
-def trace(P: FloatArray, n: int) -> float:
-    """trace of the leading n x n block of P."""
+def trace(P: FloatArray, n: int, metric: FloatArray) -> float:
+    """trace(S^-1 P) of the leading n x n block, S = diag(metric): the trace in the units the
+    covariance's tuning constants are in (see :func:`covariance_modification`)."""
     acc = 0.0
     for i in range(n):
-        acc += P[i, i]
+        acc += P[i, i] / metric[i]
     return acc
 
 
 @jit
-def covariance_modification(P: FloatArray, n: int, q: float, trace_max: float) -> bool:
-    """Covariance modification (13): P <- P + q*I unless trace(P) >= trace_max (anti-windup).
+def covariance_modification(
+    P: FloatArray, n: int, q: float, trace_max: float, metric: FloatArray
+) -> bool:
+    """Covariance modification (13): P <- P + q*S unless trace(S^-1 P) >= trace_max
+    (anti-windup), S = diag(metric).
 
-    After this call trace(P) < trace_max + n*q holds whenever it held before the RLS step.
-    Returns True when Q was added.
+    S is I but for theta's current entry, whose row entry is measured in units of the drive's
+    current limit (``RlsOptions``): q and trace_max then mean the same whatever the current's
+    unit. After this call trace(S^-1 P) < trace_max + n*q holds whenever it held before the
+    RLS step. Returns True when Q was added.
     """
-    if q <= 0.0 or trace(P, n) >= trace_max:
+    if q <= 0.0 or trace(P, n, metric) >= trace_max:
         return False
     for i in range(n):
-        P[i, i] += q
+        P[i, i] += q * metric[i]
     return True
 
 
 @jit
-def covariance_reset(P: FloatArray, n: int, alpha: float) -> None:
-    """Covariance resetting (15): P <- alpha*I."""
+def covariance_reset(P: FloatArray, n: int, alpha: float, metric: FloatArray) -> None:
+    """Covariance resetting (15): P <- alpha*S, S = diag(metric) as in
+    :func:`covariance_modification`."""
     for i in range(n):
         for j in range(n):
             P[i, j] = 0.0
-        P[i, i] = alpha
+        P[i, i] = alpha * metric[i]
 
 
 @jit
