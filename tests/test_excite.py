@@ -91,16 +91,17 @@ def test_design_keeps_the_limits_in_the_simulated_closed_loop() -> None:
 
 @pytest.mark.slow
 def test_design_does_not_change_with_the_current_unit() -> None:
-    # km x 10 with the current limit / 10 is the same axis in other current units
+    # km x 8 with the current limit / 8 is the same axis in other current units (a power of
+    # two: exact in floating point); the design's closed loop states its tuning in current
+    # limits, so the predicted logs, and the fits on them, are the same
     limits = ExcitationLimits(-0.2, 0.3, 0.8, 1.0, 20.0, 1000.0)
     a = design_experiment(PLANT, limits, NOISE, FAST)
-    scaled = DesignPlant(PLANT.params, 1.0)
-    b = design_experiment(scaled, ExcitationLimits(-0.2, 0.3, 0.8, 0.1, 20.0, 1000.0), NOISE, FAST)
+    scaled = DesignPlant(PLANT.params, 8 * PLANT.km_nm_per_a)
+    b = design_experiment(
+        scaled, ExcitationLimits(-0.2, 0.3, 0.8, 1.0 / 8, 20.0, 1000.0), NOISE, FAST
+    )
     np.testing.assert_allclose(b.motion.a_rad_s, a.motion.a_rad_s, rtol=1e-6, atol=1e-9)
-    # the prediction fits logs of the adaptive controller, whose RLS starts from P0 = p0 I in
-    # theta's units (km/J among them): its transient, and so each log, differ a little, and
-    # the fit's std scatters with the log
-    np.testing.assert_allclose(b.prediction.std, a.prediction.std, rtol=0.3)
+    np.testing.assert_allclose(b.prediction.std, a.prediction.std, rtol=1e-6)
 
 
 def test_infeasible_limits_are_option_errors() -> None:
