@@ -575,6 +575,67 @@ def test_lost_messages_one_at_a_time_are_interpolated_where_their_margins_leave_
     assert all(abs(e) < 0.035 for e in errors.values()), errors
 
 
+def test_share_near_single_gaps_counts_the_complete_samples_within_the_margin() -> None:
+    """Against a direct count: each complete sample with a sample missing alone (its two
+    neighbours complete) within +-margin; runs of two or more missing samples do not count."""
+    rng = np.random.default_rng(3)
+    angle = rng.normal(size=3000)
+    current = rng.normal(size=3000)
+    angle[rng.random(3000) < 0.01] = np.nan
+    current[rng.random(3000) < 0.01] = np.nan
+    angle[1000:1004] = np.nan  # a run: not a single gap
+    bad = ~(np.isfinite(angle) & np.isfinite(current))
+    single = [k for k in range(1, 2999) if bad[k] and not bad[k - 1] and not bad[k + 1]]
+    for margin in (0, 3, 40):
+        near = [k for k in range(3000) if not bad[k] and any(abs(k - j) <= margin for j in single)]
+        expected = len(near) / np.count_nonzero(~bad)
+        got = bt._share_near_single_gaps(angle, current, margin)
+        assert got == pytest.approx(expected, rel=1e-12)
+    assert bt._share_near_single_gaps(np.zeros(10), np.zeros(10), 5) == 0.0
+
+
+@pytest.mark.slow
+def test_lost_messages_are_interpolated_where_their_margins_would_leave_out_most() -> None:
+    """A slow motion (0.5 Hz and 1.5 Hz sines of 20 and 5 deg on the 2c axis) with 1.5 % of
+    its samples lost one at a time: at its low cut-off the margins around them would leave out
+    most samples. Interpolated (with a note), the fit keeps nearly all the complete log's
+    samples (34 700, the complete log 34 698; the margins would leave out 98 %), its
+    estimate is the complete log's within half a std and its std within 15 %; with the margins
+    kept it fits 719 and J's std is 12 times larger."""
+    from camplat_ident.model import AxisConstants
+    from camplat_ident.simulation.closed_loop import (
+        BUILTIN_CONFIGS,
+        BUILTIN_KM_NM_PER_A,
+        simulate_closed_loop,
+    )
+
+    T, km = 1e-3, BUILTIN_KM_NM_PER_A
+    t = np.arange(40_001) * T
+    ref = np.deg2rad(20.0) * np.sin(np.pi * t) + np.deg2rad(5.0) * np.sin(3 * np.pi * t)
+    plant = dataclasses.replace(BUILTIN_CONFIGS["2c"], ripple_nm=0.0)
+    sim = simulate_closed_loop(plant, AxisConstants(km, T), ref, seed=4)
+    angle, current = sim.angle_rad, sim.current_a
+    lost = np.flatnonzero(np.random.default_rng(5).random(angle.size) < 0.015)
+    lost = lost[(lost > 0) & (np.diff(lost, prepend=-2) > 1)]  # one at a time
+    a_lost, c_lost = angle.copy(), current.copy()
+    a_lost[lost] = np.nan
+    c_lost[lost] = np.nan
+    complete = bt.batch_estimate(angle, current, T, km)
+    assert complete is not None
+    margin = bt._margins(complete.cutoff_hz, T, bt.BatchOptions())[0]
+    assert bt._share_near_single_gaps(a_lost, c_lost, margin) > bt.BatchOptions().gap_margin_share
+    est = bt.batch_estimate(a_lost, c_lost, T, km)
+    assert est is not None
+    assert any("would be left out" in note for note in est.notes), est.notes
+    assert est.n_fitted > 0.9 * complete.n_fitted
+    assert np.all(np.abs(est.p - complete.p) <= 0.5 * complete.std), (est.p, complete.p)
+    np.testing.assert_allclose(est.std, complete.std, rtol=0.15)
+    kept = bt.batch_estimate(a_lost, c_lost, T, km, options=bt.BatchOptions(gap_margin_share=1.0))
+    assert kept is not None
+    assert kept.n_fitted < 0.1 * complete.n_fitted  # 719 of 34 698
+    assert kept.std[0] > 5.0 * est.std[0]  # 12x
+
+
 @pytest.mark.parametrize("margin", [3, 57, 70_000])
 def test_unseen_speed_is_the_whole_signals_maximum_filter(margin: int) -> None:
     """batch._unseen_speed's block-wise maximum (bounded memory on a long log) against

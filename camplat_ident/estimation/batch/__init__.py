@@ -30,8 +30,10 @@ and docs/speed.md, "Batch reference: how its rules were chosen".
    sgn(v) of the filtered angle is not the filtered sgn(v), and Coulomb friction is set-valued.
    Where the saturated samples' margins leave too few to fit, they are fitted (with a note): a
    current clipped at its limit is what the drive was asked for. So with samples missing one
-   at a time (lost messages): where their margins leave too few, they are interpolated and
-   fitted (with a note), only then (the current of a chattering axis cannot be interpolated).
+   at a time (lost messages): where their margins leave too few, or would leave out more than
+   ``gap_margin_share`` of the samples (a slow motion's low cut-off has long margins),
+   they are interpolated and fitted (with a note), only then (the current of a chattering
+   axis cannot be interpolated: a sparse loss keeps its margins).
    **Unseen reversals** (``unseen_reversals``): a stiff controller on a coarse encoder makes
    the current chatter (a limit cycle), and the axis reverses between the encoder's counts
    while the filtered angle's speed keeps one sign. Above the cut-off J dv/dt ~ km I, so the
@@ -293,7 +295,8 @@ def batch_estimate(
         ``BatchOptions.saturation_current_a`` and their margins, the fit is made with them
         (a note says so): a current clipped at its limit is what the drive was asked for.
         When it is so because of the margins around samples missing one at a time (lost
-        messages), the fit is made with those linearly interpolated (a note says so).
+        messages), or those margins would leave out more than ``gap_margin_share`` of the
+        samples, the fit is made with those linearly interpolated (a note says so).
     """
     opts = options or BatchOptions()
     fitted = _Fitting(
@@ -327,8 +330,9 @@ def batch_estimate(
 class _Fitting:
     """The fit of one segment at the options given (:func:`_batch_estimate`), made again with
     the saturated samples, and then with the samples missing one at a time interpolated,
-    where it cannot be made without them; a record rather than a closure, so that it goes
-    to a second process with the head's trials."""
+    where it cannot be made without them or their margins would leave out most samples; a
+    record rather than a closure, so that it goes to a second process with the head's
+    trials."""
 
     sample_time_s: float
     km: float
@@ -354,19 +358,28 @@ class _Fitting:
 
     def __call__(self, a: FloatArray, c: FloatArray, o: BatchOptions) -> BatchEstimate | None:
         result = _with_saturated(self._estimate, a, c, o)
+        share = 0.0
         if result is not None:
-            return result
+            margin = _margins(result.cutoff_hz, self.sample_time_s, o)[0]
+            share = _share_near_single_gaps(a, c, margin)
+            if share <= o.gap_margin_share:
+                return result
         filled = _single_gaps_filled(a, c)
         if filled is None:
-            return None
-        result = _with_saturated(self._estimate, filled[0], filled[1], o)
-        if result is None:
-            return None
-        note = (
-            f"too few samples to fit with margins around the {filled[2]} samples missing one "
-            "at a time (lost messages); fitted with them linearly interpolated"
+            return result
+        refit = _with_saturated(self._estimate, filled[0], filled[1], o)
+        if refit is None:
+            return result
+        why = (
+            "too few samples to fit"
+            if result is None
+            else f"{share:.0%} of the samples would be left out"
         )
-        return replace(result, notes=(*result.notes, note))
+        note = (
+            f"{why} with margins around the {filled[2]} samples missing one at a time (lost "
+            "messages); fitted with them linearly interpolated"
+        )
+        return replace(refit, notes=(*refit.notes, note))
 
 
 def _head_trials(
@@ -406,6 +419,23 @@ def _with_saturated(
         f"{opts.saturation_current_a:.4g} A (saturated) and their margins; fitted with them"
     )
     return replace(result, notes=(*result.notes, note))
+
+
+def _share_near_single_gaps(angle: FloatArray, current: FloatArray, margin: int) -> float:
+    """The share of the complete samples within ``margin`` samples of a sample missing one at
+    a time (non-finite in either column between two complete samples): what the masks' margins
+    around such gaps leave out at most."""
+    bad = ~(np.isfinite(angle) & np.isfinite(current))
+    single = np.zeros(bad.size, dtype=np.int64)
+    single[1:-1] = bad[1:-1] & ~bad[:-2] & ~bad[2:]
+    if not single.any():
+        return 0.0
+    # samples k with a single gap in [k - margin, k + margin]: a running count of gaps
+    count = np.concatenate(([0], np.cumsum(single)))
+    k = np.arange(bad.size)
+    near = count[np.minimum(k + margin + 1, bad.size)] - count[np.maximum(k - margin, 0)] > 0
+    good = ~bad
+    return float(np.count_nonzero(near & good)) / max(int(np.count_nonzero(good)), 1)
 
 
 def _single_gaps_filled(

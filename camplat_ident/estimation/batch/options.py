@@ -61,6 +61,11 @@ class BatchOptions:
     reversal_margin_periods : float
         Samples within this many cut-off periods (1/cutoff) of rest or of a reversal are left
         out. Default 1.
+    gap_margin_share : float
+        Samples missing one at a time (lost messages) are interpolated and fitted where the
+        margins around them would leave out more than this share of the complete samples (a
+        slow motion's low cut-off has long margins), as where they leave too few to fit; 1:
+        only then. Default 0.5.
     n_blocks : int
         Blocks of the covariance's score sum (at most; each spans at least 5 correlation
         times of the residual). Default 64.
@@ -117,6 +122,7 @@ class BatchOptions:
     snr: float = 100.0
     order: int = 4
     reversal_margin_periods: float = 1.0
+    gap_margin_share: float = 0.5
     n_blocks: int = 64
     instrumental: bool = True
     iv_window_s: float | None = None
@@ -148,6 +154,9 @@ class BatchOptions:
             raise OptionError(msg)
         if not (math.isfinite(self.reversal_margin_periods) and self.reversal_margin_periods >= 0):
             msg = f"reversal_margin_periods must be >= 0, got {self.reversal_margin_periods!r}"
+            raise OptionError(msg)
+        if not (0.0 <= self.gap_margin_share <= 1.0):
+            msg = f"gap_margin_share must be in [0, 1], got {self.gap_margin_share!r}"
             raise OptionError(msg)
         if self.n_blocks < 8:
             msg = f"n_blocks must be >= 8, got {self.n_blocks!r}"
