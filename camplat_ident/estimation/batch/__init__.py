@@ -30,10 +30,11 @@ and docs/speed.md, "Batch reference: how its rules were chosen".
    sgn(v) of the filtered angle is not the filtered sgn(v), and Coulomb friction is set-valued.
    Where the saturated samples' margins leave too few to fit, they are fitted (with a note): a
    current clipped at its limit is what the drive was asked for. So with samples missing one
-   at a time (lost messages): where their margins leave too few, or would leave out more than
-   ``gap_margin_share`` of the samples (a slow motion's low cut-off has long margins),
-   they are interpolated and fitted (with a note), only then (the current of a chattering
-   axis cannot be interpolated: a sparse loss keeps its margins).
+   at a time (lost messages): where their margins leave too few, they are interpolated and
+   fitted (with a note); where they would leave out more than ``gap_margin_share`` of the
+   samples (a slow motion's low cut-off has long margins), the fit with them interpolated is
+   taken where its covariance's determinant is the smaller (the current of a chattering axis
+   cannot be interpolated: its interpolated samples add more residual than information).
    **Unseen reversals** (``unseen_reversals``): a stiff controller on a coarse encoder makes
    the current chatter (a limit cycle), and the axis reverses between the encoder's counts
    while the filtered angle's speed keeps one sign. Above the cut-off J dv/dt ~ km I, so the
@@ -295,8 +296,9 @@ def batch_estimate(
         ``BatchOptions.saturation_current_a`` and their margins, the fit is made with them
         (a note says so): a current clipped at its limit is what the drive was asked for.
         When it is so because of the margins around samples missing one at a time (lost
-        messages), or those margins would leave out more than ``gap_margin_share`` of the
-        samples, the fit is made with those linearly interpolated (a note says so).
+        messages), the fit is made with those linearly interpolated (a note says so); so
+        too where those margins would leave out more than ``gap_margin_share`` of the samples
+        and the interpolated fit is the more precise (the smaller covariance determinant).
     """
     opts = options or BatchOptions()
     fitted = _Fitting(
@@ -330,9 +332,9 @@ def batch_estimate(
 class _Fitting:
     """The fit of one segment at the options given (:func:`_batch_estimate`), made again with
     the saturated samples, and then with the samples missing one at a time interpolated,
-    where it cannot be made without them or their margins would leave out most samples; a
-    record rather than a closure, so that it goes to a second process with the head's
-    trials."""
+    where it cannot be made without them or (when more precise) their margins would leave
+    out most samples; a record rather than a closure, so that it goes to a second process
+    with the head's trials."""
 
     sample_time_s: float
     km: float
@@ -368,8 +370,8 @@ class _Fitting:
         if filled is None:
             return result
         refit = _with_saturated(self._estimate, filled[0], filled[1], o)
-        if refit is None:
-            return result
+        if refit is None or (result is not None and not _more_precise(refit, result)):
+            return result  # a chattering current, interpolated, costs more than it adds
         why = (
             "too few samples to fit"
             if result is None
@@ -419,6 +421,16 @@ def _with_saturated(
         f"{opts.saturation_current_a:.4g} A (saturated) and their margins; fitted with them"
     )
     return replace(result, notes=(*result.notes, note))
+
+
+def _more_precise(a: BatchEstimate, b: BatchEstimate) -> bool:
+    """Whether fit ``a``'s covariance has the smaller determinant (the volume of its
+    confidence ellipsoid) than ``b``'s; a singular or non-finite one is never smaller."""
+    sign_a, logdet_a = np.linalg.slogdet(a.cov)
+    sign_b, logdet_b = np.linalg.slogdet(b.cov)
+    if not (sign_a > 0 and math.isfinite(logdet_a)):
+        return False
+    return not (sign_b > 0 and math.isfinite(logdet_b)) or logdet_a < logdet_b
 
 
 def _share_near_single_gaps(angle: FloatArray, current: FloatArray, margin: int) -> float:

@@ -62,10 +62,11 @@ class BatchOptions:
         Samples within this many cut-off periods (1/cutoff) of rest or of a reversal are left
         out. Default 1.
     gap_margin_share : float
-        Samples missing one at a time (lost messages) are interpolated and fitted where the
-        margins around them would leave out more than this share of the complete samples (a
-        slow motion's low cut-off has long margins), as where they leave too few to fit; 1:
-        only then. Default 0.5.
+        Samples missing one at a time (lost messages) are interpolated and fitted where they
+        leave too few to fit, and where the margins around them would leave out more than
+        this share of the complete samples (a slow motion's low cut-off has long margins)
+        and the fit with them interpolated is the more precise (the smaller covariance
+        determinant); 1: only where too few are left. Default 0.5.
     n_blocks : int
         Blocks of the covariance's score sum (at most; each spans at least 5 correlation
         times of the residual). Default 64.
