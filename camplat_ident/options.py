@@ -60,6 +60,27 @@ def _interval(record: object, name: str) -> None:
     object.__setattr__(record, name, pair)
 
 
+def _diagonal(record: object, name: str, size: int | None = None) -> None:
+    """Check an optional diagonal field (None, or positive finite numbers, ``size`` of them
+    where given) and store it as a tuple of floats."""
+    value = getattr(record, name)
+    if value is None:
+        return
+    try:
+        diag = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        diag = ()
+    sized = len(diag) > 0 and (size is None or len(diag) == size)
+    count = "a tuple of" if size is None else f"{size}"
+    _require(
+        sized and all(math.isfinite(v) and v > 0 for v in diag),
+        name,
+        value,
+        f"{count} positive finite numbers",
+    )
+    object.__setattr__(record, name, diag)
+
+
 @dataclass(frozen=True)
 class RlsOptions:
     """RLS (12) with covariance modification (13)-(14).
@@ -115,18 +136,7 @@ class RlsOptions:
 
     def __post_init__(self) -> None:
         _flag("sign_from_difference", self.sign_from_difference)
-        if self.p0_diag is not None:
-            try:
-                diag = tuple(float(v) for v in self.p0_diag)
-            except (TypeError, ValueError):
-                diag = ()
-            _require(
-                len(diag) > 0 and all(math.isfinite(v) and v > 0 for v in diag),
-                "p0_diag",
-                self.p0_diag,
-                "a tuple of positive finite numbers",
-            )
-            object.__setattr__(self, "p0_diag", diag)
+        _diagonal(self, "p0_diag")
         _flag("held_current", self.held_current)
         _require(isinstance(self.initial, PlantParams), "initial", self.initial, "a PlantParams")
         _require(isinstance(self.form, RegressionForm), "form", self.form, "a RegressionForm")
@@ -416,18 +426,7 @@ class KalmanOptions:
             _nonnegative("q_tau_d_dot_a2_per_s2", self.q_tau_d_dot_a2_per_s2)
         _positive("r_angle_rad2", self.r_angle_rad2)
         _require(self.divergence_ratio > 1.0, "divergence_ratio", self.divergence_ratio, "> 1")
-        if self.p0_diag is not None:
-            try:
-                diag = tuple(float(v) for v in self.p0_diag)
-            except (TypeError, ValueError):
-                diag = ()
-            _require(
-                len(diag) == 4 and all(math.isfinite(v) and v > 0 for v in diag),
-                "p0_diag",
-                self.p0_diag,
-                "4 finite values > 0",
-            )
-            object.__setattr__(self, "p0_diag", diag)
+        _diagonal(self, "p0_diag", 4)
 
     def q_diag(
         self, km_nm_per_a: float, current_limit_a: float
