@@ -8,9 +8,10 @@ each stage in its own process (so the peak memory is that stage's) and prints se
 messages or samples per second and the peak resident memory:
 
 - stock ingest: mcap's stock decoders, message by message (timed on the first minute) of a
-  log holding only the JointState topic; with ``--minutes 10`` or less also every message of
-  the simulator's four-topic log, the baseline of issue 13's target for a 10-minute log (the
-  whole analyze command <= 0.07x of merely decoding the same file);
+  log holding only the JointState topic, and every message of the simulator's four-topic log
+  (angle and current into arrays), the baseline of issue 32's targets (the whole analyze
+  command at most 0.15x of merely decoding the same file for a 10-minute log, 0.05x for a
+  one-hour log);
 - fast ingest: ``read_signals`` (one columnar pass, io.columnar) on that JointState log, and on
   the simulator's four-topic log;
 - replay: the pipeline over the samples, keeping every stride-th output row as analyze does;
@@ -18,8 +19,9 @@ messages or samples per second and the peak resident memory:
   figures), wall time from the start of its process.
 
 Each stage runs ``--repeats`` times (the whole-file stock decoding once); the median time and
-the largest peak are printed, with the ratio fast/stock and whether issue 13's targets are met
-(a 1-hour log: analyze <= 4 s and <= 300 MB; a 10-minute log: analyze <= 0.07x stock decoding).
+the largest peak are printed, with the ratio fast/stock and whether issue 32's targets are met
+(a 10-minute log: analyze <= 0.15x stock decoding; a one-hour log: <= 0.05x and a peak of at
+most 400 MB).
 """
 
 from __future__ import annotations
@@ -180,8 +182,7 @@ def main() -> None:
         "replay": ("replay", path),
         "analyze (4-topic log)": ("analyze", path),
     }
-    if args.minutes <= 10:
-        stages["stock, every message (4-topic log)"] = ("stock-all", path)
+    stages["stock, every message (4-topic log)"] = ("stock-all", path)
     results = {}
     for name, (stage, log) in stages.items():
         runs = [_run(stage, log) for _ in range(1 if stage == "stock-all" else args.repeats)]
@@ -199,21 +200,14 @@ def main() -> None:
     ratio = (fast[1] / fast[0]) / (stock[1] / stock[0])
     print(f"ratio fast/stock ingest (JointState): {ratio:.0f}x")
     analyze = results["analyze (4-topic log)"]
+    every = results["stock, every message (4-topic log)"]
+    share = analyze[0] / every[0]
+    limit = 0.15 if args.minutes <= 10 else 0.05
     print(
-        "targets (1-hour log): fast ingest >= 3 M messages/s "
-        f"{'met' if fast[1] / fast[0] >= 3e6 else 'NOT met'}, ratio >= 50x "
-        f"{'met' if ratio >= 50 else 'NOT met'}; issue 13: analyze <= 4 s "
-        f"{'met' if analyze[0] <= 4 else 'NOT met'}, peak <= 300 MB "
-        f"{'met' if analyze[2] <= 300 else 'NOT met'}"
-        + ("" if args.minutes == 60 else f" (this run: {args.minutes:g} minutes)")
+        f"analyze / stock decoding of the same file: {share:.3f}x (issue 32: <= {limit:g}x "
+        f"{'met' if share <= limit else 'NOT met'}); analyze's peak {analyze[2]:.0f} MB "
+        f"(<= 400 MB on a one-hour log: {'met' if analyze[2] <= 400 else 'NOT met'})"
     )
-    every = results.get("stock, every message (4-topic log)")
-    if every is not None:
-        share = analyze[0] / every[0]
-        print(
-            f"analyze / stock decoding of the same file: {share:.3f}x (issue 13, a 10-minute "
-            f"log: <= 0.07x {'met' if share <= 0.07 else 'NOT met'})"
-        )
 
 
 if __name__ == "__main__":
