@@ -433,21 +433,27 @@ def _more_precise(a: BatchEstimate, b: BatchEstimate) -> bool:
     return not (sign_b > 0 and math.isfinite(logdet_b)) or logdet_a < logdet_b
 
 
+def _single_gaps(angle: FloatArray, current: FloatArray) -> tuple[BoolArray, BoolArray]:
+    """The incomplete samples (non-finite in either column) and, of them, those missing one at
+    a time (between two complete samples)."""
+    bad = ~(np.isfinite(angle) & np.isfinite(current))
+    single = np.zeros_like(bad)
+    single[1:-1] = bad[1:-1] & ~bad[:-2] & ~bad[2:]
+    return bad, single
+
+
 def _share_near_single_gaps(angle: FloatArray, current: FloatArray, margin: int) -> float:
     """The share of the complete samples within ``margin`` samples of a sample missing one at
-    a time (non-finite in either column between two complete samples): what the masks' margins
-    around such gaps leave out at most."""
-    bad = ~(np.isfinite(angle) & np.isfinite(current))
-    single = np.zeros(bad.size, dtype=np.int64)
-    single[1:-1] = bad[1:-1] & ~bad[:-2] & ~bad[2:]
+    a time: what the masks' margins around such gaps leave out at most."""
+    bad, single = _single_gaps(angle, current)
     if not single.any():
         return 0.0
     # samples k with a single gap in [k - margin, k + margin]: a running count of gaps
-    count = np.concatenate(([0], np.cumsum(single)))
-    k = np.arange(bad.size)
+    count = np.concatenate(([0], np.cumsum(single, dtype=np.int32)))
+    k = np.arange(bad.size, dtype=np.int32)
     near = count[np.minimum(k + margin + 1, bad.size)] - count[np.maximum(k - margin, 0)] > 0
-    good = ~bad
-    return float(np.count_nonzero(near & good)) / max(int(np.count_nonzero(good)), 1)
+    near &= ~bad
+    return float(np.count_nonzero(near)) / max(bad.size - int(np.count_nonzero(bad)), 1)
 
 
 def _single_gaps_filled(
@@ -458,10 +464,7 @@ def _single_gaps_filled(
     count of them; None when there is none."""
     a = np.array(angle, dtype=np.float64)
     c = np.array(current, dtype=np.float64)
-    bad = ~(np.isfinite(a) & np.isfinite(c))
-    single = np.zeros_like(bad)
-    single[1:-1] = bad[1:-1] & ~bad[:-2] & ~bad[2:]
-    k = np.flatnonzero(single)
+    k = np.flatnonzero(_single_gaps(a, c)[1])
     if not k.size:
         return None
     ka = k[~np.isfinite(a[k])]
