@@ -28,15 +28,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from camplat_ident.options import ControlOptions, KalmanOptions
-
-if TYPE_CHECKING:
-    from concurrent.futures import Executor
 
 FloatArray = NDArray[np.float64]
 
@@ -153,14 +149,17 @@ def closed_loop(
     return M, np.concatenate([B_p, B_h])
 
 
-def _pole_measures(M: FloatArray, T: float) -> tuple[float, float, NDArray[np.complex128]]:
-    """(spectral radius, smallest damping ratio of the poles, the poles)."""
+def _pole_measures(
+    M: FloatArray, T: float
+) -> tuple[FloatArray, FloatArray, NDArray[np.complex128]]:
+    """Of a stack of closed loops M[..., 6, 6]: (spectral radii, smallest damping ratio of
+    each one's poles, the poles [..., 6])."""
     z = np.linalg.eigvals(M).astype(np.complex128)
-    rho = float(np.max(np.abs(z)))
-    s = np.log(z.astype(complex)) / T
+    rho = np.max(np.abs(z), axis=-1)
+    s = np.log(z) / T
     mag = np.abs(s)
     zeta = np.where(mag > 0, -s.real / np.where(mag > 0, mag, 1.0), 1.0)
-    return rho, float(np.min(zeta)), z
+    return rho, np.min(zeta, axis=-1), z
 
 
 def ramp_error(
@@ -184,47 +183,39 @@ def ramp_error(
     for k in range(n):
         ref = RAMP_RAD_S * k * T
         z = M @ z + B * (w1 * ref + w2 * RAMP_RAD_S)
-        if not np.all(np.isfinite(z)) or abs(z[0]) > 1e12:
+        if not abs(z[0]) <= 1e12:  # diverged (a non-finite state reaches the angle in steps)
             return math.inf
-    return float(RAMP_RAD_S * n * T - z[0])
+    return float(RAMP_RAD_S * n * T - z[0]) if np.all(np.isfinite(z)) else math.inf
 
 
-_Measures = tuple[float, float, NDArray[np.complex128]]
+def _loops(
+    points: list[tuple[float, float]],
+    km: float,
+    T: float,
+    control: ControlOptions,
+    kalman: KalmanOptions,
+) -> FloatArray:
+    """The closed loops M of :func:`closed_loop` of every estimate (first index) with every
+    plant (second) of ``points``, stacked [E, P, 6, 6] so that one call finds all poles."""
+    from camplat_ident.control import controller_gains
 
-
-@dataclass(frozen=True)
-class _Loops:
-    """The pole measures of each estimate's closed loops with every plant of ``points``: a
-    record, so that half of the estimates can go to a second process."""
-
-    points: list[tuple[float, float]]
-    km: float
-    T: float
-    control: ControlOptions
-    kalman: KalmanOptions
-
-    def __call__(self, ests: list[tuple[float, float]]) -> list[list[_Measures]]:
-        Q = np.diag(self.kalman.q_diag(self.km, self.control.current_limit_a))
-        rows = []
-        for est in ests:
-            A_hat = observer_matrices(est[0], est[1], self.km, self.T)[0]
-            K_s = predictor_gain(A_hat, Q, self.kalman.r_angle_rad2)
-            row = []
-            for plant in self.points:
-                M, _ = closed_loop(plant, est, self.km, self.T, self.control, self.kalman, K_s)
-                row.append(_pole_measures(M, self.T))
-            rows.append(row)
-        return rows
-
-    def one_blas_thread(self, ests: list[tuple[float, float]]) -> list[list[_Measures]]:
-        """:meth:`__call__` with BLAS at one thread: the matrices are 4x4 to 8x8 (OpenBLAS
-        computes them in one thread whatever its pool), but numpy's and scipy's OpenBLAS
-        pools, each waiting on its own threads between the calls, tripled the time of these
-        loops on two cores."""
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1, user_api="blas"):
-            return self(ests)
+    Q = np.diag(kalman.q_diag(km, control.current_limit_a))
+    plants = [plant_matrices(J, d, km, T) for J, d in points]
+    A_p = np.array([A for A, _ in plants])
+    B_p = np.array([B for _, B in plants])
+    M = np.zeros((len(points), len(points), 6, 6))
+    M[:, :, :2, :2] = A_p
+    for i, est in enumerate(points):
+        A_h, B_h = observer_matrices(est[0], est[1], km, T)
+        K_s = predictor_gain(A_h, Q, kalman.r_angle_rad2)
+        k1, k2, *_ = controller_gains(
+            est[0], est[1], km, control.lambda_s_per_sqrt_kgm2, control.zeta
+        )
+        K_c = np.array([k1, k2, -1.0 / km, 0.0])
+        M[i, :, :2, 2:] = -(B_p[:, :, None] * K_c)
+        M[i, :, 2:, 0] = K_s
+        M[i, :, 2:, 2:] = A_h - np.outer(B_h, K_c) - np.outer(K_s, [1.0, 0.0, 0.0, 0.0])
+    return M
 
 
 def certify(
@@ -237,12 +228,10 @@ def certify(
     control: ControlOptions | None = None,
     kalman: KalmanOptions | None = None,
     grid: int = 7,
-    executor: Executor | None = None,
 ) -> Certificate:
     """Check every (plant, estimate) pair of a ``grid`` x ``grid`` lattice of the (J, d) box
-    (J log-spaced, corners included) against each other: grid^4 closed loops. ``executor``:
-    the caller's second process, which checks the second half of the estimates meanwhile
-    (None: all here)."""
+    (J log-spaced, corners included) against each other: grid^4 closed loops, whose poles
+    one stacked eigenvalue call finds."""
     ctl = control or ControlOptions()
     kal = kalman or KalmanOptions()
     T = float(sample_time_s)
@@ -251,27 +240,12 @@ def certify(
     Js = np.unique(np.geomspace(J_lo, J_hi, grid)) if J_hi > J_lo else np.array([J_lo])
     ds = np.unique(np.linspace(d_lo, d_hi, grid)) if d_hi > d_lo else np.array([d_lo])
     points = [(float(J), float(d)) for J in Js for d in ds]
-    worst = (-1.0, points[0], points[0])
-    nominal = 0.0
-    worst_zeta = math.inf
-    poles = []
-    loops = _Loops(points, km, T, ctl, kal)
-    if executor is not None and len(points) >= 4:  # the second half of the estimates there
-        half = len(points) // 2
-        second = executor.submit(loops.one_blas_thread, points[half:])
-        measures = [*loops.one_blas_thread(points[:half]), *second.result()]
-    else:
-        measures = loops.one_blas_thread(points)
-    for est, row in zip(points, measures, strict=True):
-        for plant, (rho, zeta, z) in zip(points, row, strict=True):
-            poles.append(z)
-            if not math.isfinite(rho):
-                rho = math.inf
-            worst_zeta = min(worst_zeta, zeta)
-            if plant == est:
-                nominal = max(nominal, rho)
-            if rho > worst[0]:
-                worst = (rho, plant, est)
+    rho, zeta, z = _pole_measures(_loops(points, km, T, ctl, kal), T)
+    rho = np.where(np.isfinite(rho), rho, np.inf)
+    worst_index = np.unravel_index(int(np.argmax(rho)), rho.shape)  # the first of the largest
+    worst = (float(rho[worst_index]), points[worst_index[1]], points[worst_index[0]])
+    nominal = max(0.0, float(np.max(np.diagonal(rho))))  # the estimate equal to the plant
+    worst_zeta = float(np.min(zeta[~np.isnan(zeta)], initial=math.inf))
     rho_w, plant_w, est_w = worst
     t_s = ctl.lambda_s_per_sqrt_kgm2 * math.sqrt(J_hi)
     settle = -4.6 * T / math.log(rho_w) if 0 < rho_w < 1 else math.inf
@@ -312,5 +286,5 @@ def certify(
         ramp_error_rad=ramp,
         certified=ok,
         reason=reason,
-        poles=np.concatenate(poles),
+        poles=z.reshape(-1),
     )

@@ -797,15 +797,13 @@ def check_bounds(
             msg = f"{bounds}: no configuration {', '.join(unknown)} (has {', '.join(boxes)})"
             raise OptionError(msg)
         results = []
-        with second_process() as executor:
-            for label in labels:
-                T = 1.0 / rate if rate else sample_times.get(label)
-                if T is None:
-                    msg = f"{bounds}: [{label}] has no sample_time_s; give --rate HZ"
-                    raise OptionError(msg)
-                box = boxes[label]
-                J, d = box.J_kgm2, box.d_nms_per_rad
-                results.append(certify(label, J, d, float(T), executor=executor))
+        for label in labels:
+            T = 1.0 / rate if rate else sample_times.get(label)
+            if T is None:
+                msg = f"{bounds}: [{label}] has no sample_time_s; give --rate HZ"
+                raise OptionError(msg)
+            box = boxes[label]
+            results.append(certify(label, box.J_kgm2, box.d_nms_per_rad, float(T)))
     except CamplatError as err:
         raise _fail(err) from None
     if json_out:

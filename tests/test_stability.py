@@ -108,6 +108,30 @@ def test_spectral_radius_is_the_decay_of_the_simulated_loop() -> None:
     assert rate == pytest.approx(rho, abs=2e-4)
 
 
+def test_the_certificate_is_the_worst_of_its_pairs_closed_loops() -> None:
+    """The certificate's stacked poles against each (plant, estimate) pair's :func:`closed_loop`
+    one at a time, on a 3 x 3 lattice: the same poles in the same order, and its worst pair,
+    design radius and damping ratio are those of the pairs."""
+    J, d = (0.0015, 0.0026), (0.005, 0.02)
+    cert = certify("x", J, d, T, km=KM, grid=3)
+    points = [(Jv, dv) for Jv in np.geomspace(*J, 3) for dv in np.linspace(*d, 3)]
+    poles, worst, nominal = [], (0.0, None, None), 0.0
+    for est in points:
+        for plant in points:
+            z = np.linalg.eigvals(closed_loop(plant, est, KM, T, CTL, KAL)[0])
+            poles.append(z)
+            rho = float(np.max(np.abs(z)))
+            nominal = max(nominal, rho) if plant == est else nominal
+            worst = max(worst, (rho, plant, est), key=lambda w: w[0])
+    np.testing.assert_array_equal(cert.poles, np.concatenate(poles))
+    assert cert.points == 81
+    assert cert.worst_spectral_radius == worst[0]
+    assert (cert.worst_plant, cert.worst_estimate) == (worst[1], worst[2])
+    assert cert.nominal_spectral_radius == nominal
+    s = np.log(np.concatenate(poles)) / T
+    assert cert.worst_damping_ratio == pytest.approx(float(np.min(-s.real / np.abs(s))))
+
+
 def test_linear_loop_is_the_simulators_for_a_small_step() -> None:
     """The simulator (the kernel as controller, friction off, ideal sensors, the estimates
     pinned by a box of one point) against the linear loop, for a 0.001 rad step."""

@@ -291,18 +291,17 @@ def bounds_certificate(
     label: str,
     bounds: dict[str, tuple[float, float] | None],
     sample_time_s: float,
-    executor: Executor | None = None,
 ) -> Certificate | None:
     """:func:`camplat_ident.stability.certify` of the recommended J and d bounds, a parameter
     without bounds taking the controller's default range (as ``simulate --bounds`` and
     ``check-bounds`` read a bounds.toml that leaves it out); None when J's range is not
-    positive. ``executor``: the caller's second process, or None."""
+    positive."""
     default = BoundsOptions()
     J = bounds.get("J") or default.J_kgm2
     d = bounds.get("d") or default.d_nms_per_rad
     if not J[0] > 0:
         return None
-    return certify(label, J, d, sample_time_s, executor=executor)
+    return certify(label, J, d, sample_time_s)
 
 
 def unit_information_p0(batch: BatchEstimate, km_nm_per_a: float) -> tuple[float, ...] | None:
@@ -742,8 +741,8 @@ def assess_segment(
     stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
     grow with the log.
 
-    ``executor``: the caller's second process, which takes a share of the batch fit, of the
-    fit measures and of the certificate (None: all here; the same analysis, to the bit).
+    ``executor``: the caller's second process, which takes a share of the batch fit and of
+    the fit measures (None: all here; the same analysis, to the bit).
     """
     a = assessment
     T = axis.sample_time_s
@@ -861,7 +860,7 @@ def assess_segment(
             "or constant current): estimates are not trustworthy"
         )
     bounds = verdict.bounds
-    certificate = bounds_certificate(label, bounds, T, executor)
+    certificate = bounds_certificate(label, bounds, T)
     if certificate is not None and not certificate.certified:
         warnings.append(
             f"the recommended bounds do not certify a stable controller ({certificate.reason}); "

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -39,9 +38,6 @@ from camplat_ident.analysis.assess import bounds_certificate
 from camplat_ident.errors import OptionError
 from camplat_ident.model import PARAMETER_NAMES
 from camplat_ident.results import Bounds, Configuration, Member, SegmentAnalysis
-
-if TYPE_CHECKING:
-    from concurrent.futures import Executor
 
 AGREE_K = 4.0  # standard deviations of the difference (the bounds' K)
 
@@ -140,14 +136,11 @@ def group(
     segments: Sequence[SegmentAnalysis],
     labelled: Sequence[bool],
     names: Sequence[str] = (),
-    *,
-    executor: Executor | None = None,
 ) -> tuple[list[Configuration], list[str]]:
     """The configurations of a run's segments (in order of first appearance) and, per
     segment, the label of its configuration. ``labelled[i]``: segment i has a label of its own
     (the log's metadata) that names its configuration; ``names`` (``--label``) rename the
-    configurations in order of first appearance. ``executor``: the caller's second process,
-    for the certificates (None: here)."""
+    configurations in order of first appearance."""
     groups: list[tuple[str, bool, list[int]]] = []
     by_label: dict[str, int] = {}
     auto = 0
@@ -194,7 +187,7 @@ def group(
         bounds = _hull(members)
         T = members[0].axis.sample_time_s
         same = len(members) == 1 and members[0].label == label
-        cert = members[0].certificate if same else bounds_certificate(label, bounds, T, executor)
+        cert = members[0].certificate if same else bounds_certificate(label, bounds, T)
         configs.append(
             Configuration(
                 label=label,

@@ -287,7 +287,7 @@ def analyze_logs(
     with second_process() as executor:
         if here:
             per_log = [_analyze_one(p, opts, say, executor) for p in logs]
-        return _result(per_log, logs, opts, say, command, validate, executor)
+        return _result(per_log, logs, opts, say, command, validate)
 
 
 def _result(
@@ -297,10 +297,9 @@ def _result(
     say: Callable[[str], None],
     command: str,
     validate: Sequence[str | Path],
-    executor: Executor | None,
 ) -> AnalysisResult:
     """The run's result from its logs' analyses: the segments labelled, grouped into
-    configurations (their certificates made with ``executor``) and validated."""
+    configurations and validated."""
     segments: list[SegmentAnalysis] = []
     facts: list[LogFacts] = []
     kms: list[float] = []
@@ -320,7 +319,7 @@ def _result(
     top_warnings = [w for f in facts for w in f.warnings]
     if len({round(k, 12) for k in kms}) > 1:
         top_warnings.append(f"logs disagree on km: {sorted(set(kms))}")
-    configs, of_segment = group_configurations(segments, labelled, opts.labels, executor=executor)
+    configs, of_segment = group_configurations(segments, labelled, opts.labels)
     if opts.labels:  # --label names configurations: their segments carry the name
         segments = [
             dataclasses.replace(seg, label=name) if name != seg.label else seg
