@@ -1,11 +1,13 @@
 """Shared fixtures, once per session (per xdist worker): a simulated closed-loop log of the
-paper's 2c experiment, and the analysis of the sample log that several test files read."""
+paper's 2c experiment, and the analysis of the sample log that several test files read; the
+scheduling of the tests over xdist's workers."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+from threadpoolctl import threadpool_limits
 
 from camplat_ident import AxisConstants, PlantParams
 from camplat_ident.pipeline import AnalyzeOptions, analyze_logs
@@ -46,23 +48,30 @@ def sample_analysis_every_row() -> AnalysisResult:
     return analyze_logs([SAMPLE], AnalyzeOptions(max_rows=None))
 
 
-# The expensive module- and session-scoped fixtures: with pytest-xdist (--dist loadgroup) the
-# tests that use one run on one worker, so it is computed once, not once per worker. (pytest-xdist
-# 3.8 marks a group by setting item._nodeid, which pytest 9.2's nodeid no longer reads: there the
-# groups are ignored and each worker computes the fixture itself, as without the groups.)
-_GROUPS = {
-    "sample_analysis": "sample_analysis",
-    "sample_analysis_every_row": "sample_analysis",
-    "sample_report": "sample_report",  # test_analyze
-    "emps_report": "emps_report",  # test_emps
-    "harmonic_log": "harmonic",  # test_harmonic
-    "harmonic_report": "harmonic",
+# Files whose tests share an expensive module- or session-scoped fixture: each group runs whole
+# on one xdist worker (--dist loadscope, pyproject's addopts), so the fixture is computed once,
+# not once per worker; every other test is a scope of its own, spread over the workers.
+_SHARED_FIXTURES = {
+    "tests/test_analyze.py": "sample analysis",  # sample_analysis, sample_report
+    "tests/test_figures.py": "sample analysis",
+    "tests/test_emps.py": "emps",  # emps_report
+    "tests/test_harmonic.py": "harmonic",  # harmonic_log, harmonic_report
 }
 
 
-def pytest_itemcollected(item: pytest.Item) -> None:
-    """Each test of an expensive fixture in its group (before xdist reads the groups)."""
-    names = getattr(item, "fixturenames", ())
-    group = next((_GROUPS[n] for n in names if n in _GROUPS), None)
-    if group is not None and item.get_closest_marker("xdist_group") is None:
-        item.add_marker(pytest.mark.xdist_group(group))
+def pytest_xdist_make_scheduler(config: pytest.Config, log: object) -> object:
+    """pytest-xdist's loadscope scheduling with the scopes above (None: another --dist)."""
+    if config.getvalue("dist") != "loadscope":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class SharedFixtures(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return _SHARED_FIXTURES.get(nodeid.split("::", 1)[0], nodeid)
+
+    return SharedFixtures(config, log)
+
+
+# One BLAS thread in each test process: the xdist workers already take every core, and
+# OpenBLAS's pool of one thread per core in each of them only competes for the same cores.
+_ONE_BLAS_THREAD = threadpool_limits(limits=1, user_api="blas")

@@ -9,6 +9,7 @@ process), grouped into configurations and validated.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
 from collections.abc import Callable, Sequence
@@ -282,12 +283,21 @@ def analyze_logs(
             max_workers=min(jobs, len(logs)), initializer=_single_threaded_blas
         ) as pool:
             per_log = list(pool.map(_analyze_one, logs, [opts] * len(logs)))
-    # the second process for the second core: the logs' work analysed here and the
-    # configurations' certificates
-    with second_process() as executor:
+    # the second process for the second core: a share of the logs' work analysed here
+    with _one_blas_thread(), second_process() as executor:
         if here:
             per_log = [_analyze_one(p, opts, say, executor) for p in logs]
         return _result(per_log, logs, opts, say, command, validate)
+
+
+def _one_blas_thread() -> contextlib.AbstractContextManager[object]:
+    """BLAS at one thread within (restored after): the analysis multiplies tall, thin or
+    small matrices, where OpenBLAS's pool of one thread per core only waits on its threads,
+    and the second core is the second process's (measured in docs/speed.md)."""
+    from threadpoolctl import threadpool_limits
+
+    limits: contextlib.AbstractContextManager[object] = threadpool_limits(1, user_api="blas")
+    return limits
 
 
 def _result(
