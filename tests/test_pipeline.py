@@ -260,15 +260,21 @@ def test_analyze_logs_leaves_the_process_settings_alone(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     """A library call (a notebook's) does not change the process's malloc threshold or
-    numpy's huge-page request; the analyze command sets both."""
+    numpy's huge-page request, and gives BLAS back its threads (it runs with one); the analyze
+    command sets the first two."""
+    from threadpoolctl import threadpool_info, threadpool_limits
     from typer.testing import CliRunner
 
     from camplat_ident.pipeline import analyze_logs
     from cli.main import app
 
     calls = _record_memory_setters(monkeypatch)
-    result = analyze_logs([SHORT])
+    with threadpool_limits(limits=2, user_api="blas"):  # (the tests' processes run one)
+        before = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+        result = analyze_logs([SHORT])
+        after = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
     assert result.segments and calls == []
+    assert before and after == before
     done = CliRunner().invoke(app, ["analyze", str(SHORT), "-o", str(tmp_path), "--quiet"])
     assert done.exit_code == 0, done.output
     assert sorted(set(calls)) == ["ordinary_pages", "return_freed_memory"]
