@@ -574,25 +574,20 @@ def _fit_measures(
     ramp_mask: NDArray[np.bool_] | None,
     starts: NDArray[np.int64],
     length: int,
-    executor: Executor | None = None,
 ) -> tuple[SegmentFit, FrictionPoints, list[CompareWindow], ResidualAutocorrelation | None]:
     """How well the estimate explains the segment: the torque and free-run fits, Fig. 3c's
     samples, the compare windows (each with the online estimate ``window_p`` at its start)
-    and the residual's autocorrelation. ``executor``: the caller's second process makes the
-    measures that filter the signals their own way (half of the fits' time) meanwhile."""
+    and the residual's autocorrelation."""
     p_hat, T, km = stats.p_hat, axis.sample_time_s, axis.km_nm_per_a
     oc, fc = offset_cos, cutoff_hz
-    unsmoothed = (p_hat, km, angle_rad, current_a, T, oc, fc, gate_rad_s)
-    elsewhere = None if executor is None else executor.submit(_unsmoothed_measures, *unsmoothed)
     torque, free_run, friction, compare = _smoothed_measures(
         p_hat, window_p, km, angle_rad, current_a,
         T=T, offset_cos=oc, cutoff_hz=fc, gate_rad_s=gate_rad_s, ramp_mask=ramp_mask,
         starts=starts, length=length,
     )  # fmt: skip
-    if elsewhere is not None:
-        residual, force_error = elsewhere.result()
-    else:
-        residual, force_error = _unsmoothed_measures(*unsmoothed)
+    residual, force_error = _unsmoothed_measures(
+        p_hat, km, angle_rad, current_a, T, oc, fc, gate_rad_s
+    )
     sigma2 = stats.sigma2
     fit = SegmentFit.of(
         one_step_rms_error=math.sqrt(sigma2) if np.isfinite(sigma2) else math.nan,
@@ -741,8 +736,8 @@ def assess_segment(
     stride-th row, at most ``max_rows`` (and the last; None: every row), so memory does not
     grow with the log.
 
-    ``executor``: the caller's second process, which takes a share of the batch fit and of
-    the fit measures (None: all here; the same analysis, to the bit).
+    ``executor``: the caller's second process, which takes a share of the batch fit (None:
+    all here; the same analysis, to the bit).
     """
     a = assessment
     T = axis.sample_time_s
@@ -820,7 +815,6 @@ def assess_segment(
         ramp_mask=ramp_mask,
         starts=starts,
         length=length,
-        executor=executor,
     )
     # in both directions: the replay's updates or, where there is one, the batch fit's samples
     # (whose information decides identifiability then)

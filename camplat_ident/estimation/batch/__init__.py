@@ -311,7 +311,9 @@ def batch_estimate(
     # log of at most SELECTION_WINDOWS of the shortest windows is compared whole, here
     elsewhere = None
     if executor is not None and np.asarray(angle).size > SELECTION_WINDOWS * MIN_SELECTION_WINDOW:
-        elsewhere = executor.submit(_head_trials, angle, current, fitted, opts)
+        # (the whole angle for its spectrum; of the current only the head is ever compared)
+        head_current = np.asarray(current)[:SELECTION_SAMPLES]
+        elsewhere = executor.submit(_head_trials, angle, head_current, fitted, opts)
     result = fitted(angle, current, opts)
     if result is None:
         if elsewhere is not None:
@@ -388,7 +390,8 @@ def _head_trials(
     angle: FloatArray, current: FloatArray, fitted: _Fitting, opts: BatchOptions
 ) -> tuple[float, list[_Trial]]:
     """The spectral cut-off of the whole log and the fits of its head at the cut-offs
-    compared (step 8), checked by simulation: the work of the second process."""
+    compared (step 8), checked by simulation: the work of the second process. ``current``:
+    the log's, or at least its first ``SELECTION_SAMPLES`` (the longest head compared)."""
     a = np.asarray(angle, dtype=np.float64)
     T = fitted.sample_time_s
     f0 = _spectral_cutoff(a, T, opts, fitted.quantum, np.empty(a.size))[0]
