@@ -118,35 +118,19 @@ def closed_loop(
     T: float,
     control: ControlOptions,
     kalman: KalmanOptions,
-    K_s: FloatArray | None = None,
     exact_plant: bool = True,
 ) -> tuple[FloatArray, FloatArray]:
-    """The 6-state closed loop (M, B_r) of the module docstring for one (plant, estimate);
-    ``K_s``: the estimate's predictor gain, if already computed. ``exact_plant`` False takes
-    the plant as the forward-difference model (32) itself, the paper's design model (then
-    the poles are those of (54): the roots of (36) and the observer's)."""
-    from camplat_ident.control import controller_gains
-
+    """The 6-state closed loop (M, B_r) of the module docstring for one (plant, estimate).
+    ``exact_plant`` False takes the plant as the forward-difference model (32) itself, the
+    paper's design model (then the poles are those of (54): the roots of (36) and the
+    observer's)."""
     if exact_plant:
         A_p, B_p = plant_matrices(plant[0], plant[1], km, T)
     else:
         A_m, B_m = observer_matrices(plant[0], plant[1], km, T)
         A_p, B_p = A_m[:2, :2].copy(), B_m[:2].copy()
-    A_h, B_h = observer_matrices(estimate[0], estimate[1], km, T)
-    if K_s is None:
-        K_s = predictor_gain(
-            A_h, np.diag(kalman.q_diag(km, control.current_limit_a)), kalman.r_angle_rad2
-        )
-    k1, k2, *_ = controller_gains(
-        estimate[0], estimate[1], km, control.lambda_s_per_sqrt_kgm2, control.zeta
-    )
-    K_c = np.array([k1, k2, -1.0 / km, 0.0])
-    M = np.zeros((6, 6))
-    M[:2, :2] = A_p
-    M[:2, 2:] = -np.outer(B_p, K_c)
-    M[2:, 0] = K_s
-    M[2:, 2:] = A_h - np.outer(B_h, K_c) - np.outer(K_s, [1.0, 0.0, 0.0, 0.0])
-    return M, np.concatenate([B_p, B_h])
+    M = _loops(A_p[None], B_p[None], [estimate], km, T, control, kalman)[0, 0]
+    return M, np.concatenate([B_p, observer_matrices(estimate[0], estimate[1], km, T)[1]])
 
 
 def _pole_measures(
@@ -189,23 +173,23 @@ def ramp_error(
 
 
 def _loops(
-    points: list[tuple[float, float]],
+    A_p: FloatArray,
+    B_p: FloatArray,
+    estimates: list[tuple[float, float]],
     km: float,
     T: float,
     control: ControlOptions,
     kalman: KalmanOptions,
 ) -> FloatArray:
-    """The closed loops M of :func:`closed_loop` of every estimate (first index) with every
-    plant (second) of ``points``, stacked [E, P, 6, 6] so that one call finds all poles."""
+    """The closed loops M of every estimate (first index) with every plant (second; its
+    matrices stacked, A_p [P, 2, 2] and B_p [P, 2]), stacked [E, P, 6, 6] so that one call
+    finds all their poles."""
     from camplat_ident.control import controller_gains
 
     Q = np.diag(kalman.q_diag(km, control.current_limit_a))
-    plants = [plant_matrices(J, d, km, T) for J, d in points]
-    A_p = np.array([A for A, _ in plants])
-    B_p = np.array([B for _, B in plants])
-    M = np.zeros((len(points), len(points), 6, 6))
+    M = np.zeros((len(estimates), A_p.shape[0], 6, 6))
     M[:, :, :2, :2] = A_p
-    for i, est in enumerate(points):
+    for i, est in enumerate(estimates):
         A_h, B_h = observer_matrices(est[0], est[1], km, T)
         K_s = predictor_gain(A_h, Q, kalman.r_angle_rad2)
         k1, k2, *_ = controller_gains(
@@ -240,7 +224,9 @@ def certify(
     Js = np.unique(np.geomspace(J_lo, J_hi, grid)) if J_hi > J_lo else np.array([J_lo])
     ds = np.unique(np.linspace(d_lo, d_hi, grid)) if d_hi > d_lo else np.array([d_lo])
     points = [(float(J), float(d)) for J in Js for d in ds]
-    rho, zeta, z = _pole_measures(_loops(points, km, T, ctl, kal), T)
+    plants = [plant_matrices(J, d, km, T) for J, d in points]
+    A_p, B_p = np.array([A for A, _ in plants]), np.array([B for _, B in plants])
+    rho, zeta, z = _pole_measures(_loops(A_p, B_p, points, km, T, ctl, kal), T)
     rho = np.where(np.isfinite(rho), rho, np.inf)
     worst_index = np.unravel_index(int(np.argmax(rho)), rho.shape)  # the first of the largest
     worst = (float(rho[worst_index]), points[worst_index[1]], points[worst_index[0]])
