@@ -417,7 +417,7 @@ def test_saturated_samples_are_fitted_when_too_few_are_left_without_them() -> No
 
 def _delayed_log(delay: float, seconds: float = 20.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """An open-loop axis whose logged current is ``delay`` samples ahead of the torque: the
-    plant (fit.free_run_windows, 10 substeps) is driven by f(t_k) held over each interval,
+    plant (signals.free_run_windows) is driven by f(t_k) held over each interval,
     which the central differences see at t_k - T/2, and the log holds f(t_k + (delay - 0.5)
     T), so the torque at t_k is the logged current ``delay`` samples earlier. f is a smooth
     multi-sine (no rests; the Coulomb sign changes at each reversal)."""

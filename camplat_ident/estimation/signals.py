@@ -128,12 +128,16 @@ def free_run_windows(
     out: FloatArray,
     ripple: FloatArray,
 ) -> None:
-    """The plant (5) with stiction (:func:`camplat_ident.plant.plant_step`, ten substeps a
-    sample) simulated from (``phi0[w]``, ``v0[w]``) over ``length`` samples from
-    ``starts[w]``, driven by ``current``, into ``out[w]``; ``ripple`` = (a, b, n) adds the
-    torque a sin(n phi) + b cos(n phi) (:data:`NO_RIPPLE`: none)."""
-    substeps = 10
-    h = T / substeps
+    """The plant (5) with stiction (:func:`camplat_ident.plant.plant_step`) simulated from
+    (``phi0[w]``, ``v0[w]``) over ``length`` samples from ``starts[w]``, driven by
+    ``current``, into ``out[w]``; ``ripple`` = (a, b, n) adds the torque a sin(n phi) +
+    b cos(n phi) (:data:`NO_RIPPLE`: none).
+
+    One exact step a sample: the current is held, as the log's is, and the torques that
+    depend on the angle (the offset, the ripple) are held at their values at the step's
+    predicted midpoint phi + v T/2. That is second order in T: on the paper's experiment it
+    is ten times closer to the continuous plant than ten substeps held at their starts, at a
+    tenth of their cost (docs/accuracy.md)."""
     tau_v = p[4] if p.shape[0] > 4 else 0.0  # the harmonic offset model's sin(phi) term
     # a position ripple a sin(n phi) + b cos(n phi), ripple = (a, b, n); (0, 0, 0): none
     ra, rb, rn = ripple[0], ripple[1], ripple[2]
@@ -144,14 +148,15 @@ def free_run_windows(
         k0 = starts[w]
         for k in range(length):
             out[w, k] = phi
-            u = current[k0 + k]
-            for _ in range(substeps):
-                tq = km * u
-                if rippled:  # held over the substep, as plant_step holds its offset
-                    tq -= ra * math.sin(rn * phi) + rb * math.cos(rn * phi)
-                phi, v, _tau = plant_step(
-                    phi, v, tq, p[0], p[1], p[2], p[3], tau_v, offset_cos, 0.0, 1.0, h
-                )
+            mid = phi + 0.5 * T * v
+            held = p[3] * (math.cos(mid) if offset_cos else 1.0)
+            if tau_v != 0.0:
+                held += tau_v * math.sin(mid)
+            if rippled:
+                held += ra * math.sin(rn * mid) + rb * math.cos(rn * mid)
+            phi, v, _tau = plant_step(
+                phi, v, km * current[k0 + k] - held, p[0], p[1], p[2], 0.0, 0.0, False, 0.0, 1.0, T
+            )
 
 
 def ramp_phases(reference: FloatArray | None, sample_time_s: float) -> NDArray[np.bool_] | None:
