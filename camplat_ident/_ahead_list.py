@@ -67,6 +67,11 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], int64[::1], int64, int64, int64, float64[::1], float64[::1], float64[:, ::1]",
     ),
     ("camplat_ident.estimation.batch.spectrum", "_add_power", "complex128[:, ::1], float64[::1]"),
+    (
+        "camplat_ident.estimation.iir",
+        "_sosfilt",
+        "float64[:, ::1], float64[::1], float64[:, ::1], float64[::1]",
+    ),
     ("camplat_ident.estimation.signals", "velocity_at", "float64[::1], int64, float64"),
     (
         "camplat_ident.estimation.batch.columns",

@@ -20,9 +20,9 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from camplat_ident._jit import jit
+from camplat_ident.estimation.iir import butter_sos, cheby1_sos
 from camplat_ident.estimation.signals import (
     NO_RIPPLE,
     acceleration_at,
@@ -58,7 +58,7 @@ def smoothed_signals(
     a = fill_nan(angle, copy=True)
     c = fill_nan(current, copy=True)
     cutoff = min(cutoff_hz, 0.45 * fs)
-    sos = signal.butter(4, cutoff, fs=fs, output="sos")
+    sos = butter_sos(4, cutoff, fs)
     if a.size > 30:
         filtfilt_bounded(sos, a, out=a)
         filtfilt_bounded(sos, c, out=c)
@@ -326,7 +326,7 @@ def benchmark_force_error(
     """
     fs = 1.0 / sample_time_s
     factor = 10 if fs >= 200.0 else 1
-    cheby = signal.cheby1(8, 0.05, 0.8 / factor, output="sos")  # scipy's decimate filter
+    cheby = cheby1_sos(8, 0.05, 0.8 / factor)  # scipy's decimate filter
 
     def decimated(column: FloatArray) -> FloatArray:
         """scipy.signal.decimate(column, factor, ftype="iir", zero_phase=True), in place."""
@@ -334,7 +334,7 @@ def benchmark_force_error(
             return column
         return filtfilt_bounded(cheby, column, out=column)[::factor].copy()
 
-    sos = signal.butter(4, min(100.0, 0.45 * fs), fs=fs, output="sos")
+    sos = butter_sos(4, min(100.0, 0.45 * fs), fs)
     qf = filtfilt_bounded(sos, fill_nan(angle))
     # one full-length column at a time beside qf, decimated as soon as it is made: qdd, qd,
     # sgn(qd) (the np.gradient numbers, from the compiled derivatives), then g(qf) in place

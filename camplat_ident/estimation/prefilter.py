@@ -4,8 +4,8 @@ Filtering both sides of y = phi' theta with the same linear filter H(q) leaves t
 (H commutes with the constant theta) while it suppresses the high-frequency quantisation and
 current noise that biases the equation-error estimate (NOTES 4).
 
-The filter is a Butterworth low-pass in second-order sections, designed here with scipy and run
-in the kernel in transposed direct form II.
+The filter is a Butterworth low-pass in second-order sections (:mod:`.iir`), run in the kernel
+in transposed direct form II.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from camplat_ident._jit import jit
 from camplat_ident.errors import OptionError
+from camplat_ident.estimation.iir import butter_sos, sosfilt, sosfilt_zi
 
 FloatArray = NDArray[np.float64]
 
@@ -39,13 +40,8 @@ def design_lowpass(
             f"{sample_time_s:g} s sample time, got {cutoff_hz!r}"
         )
         raise OptionError(msg)
-    from scipy import signal  # here, not at import: the estimator's import stays light
-
-    sos = np.ascontiguousarray(
-        signal.butter(order, cutoff_hz, btype="low", fs=1.0 / sample_time_s, output="sos"),
-        dtype=np.float64,
-    )
-    zi_unit = np.ascontiguousarray(signal.sosfilt_zi(sos), dtype=np.float64)
+    sos = butter_sos(order, cutoff_hz, 1.0 / sample_time_s)
+    zi_unit = sosfilt_zi(sos)
     return sos, zi_unit
 
 
@@ -58,11 +54,9 @@ def settling_time_s(
     then on, to within that share of a constant input.
     """
     sos, _ = design_lowpass(order, cutoff_hz, sample_time_s)
-    from scipy import signal
-
     n = 64
     while True:
-        step = signal.sosfilt(sos, np.ones(n))
+        step, _ = sosfilt(sos, np.ones(n))
         outside = np.flatnonzero(np.abs(step - 1.0) > tolerance)
         if outside.size == 0 or outside[-1] < n // 2 or n >= 1 << 24:
             last = int(outside[-1]) + 1 if outside.size else 0

@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from camplat_ident._jit import jit
+from camplat_ident.estimation.iir import sosfilt, sosfilt_zi
 from camplat_ident.plant import plant_step
 
 FloatArray = NDArray[np.float64]
@@ -37,19 +37,20 @@ def filtfilt_bounded(sos: FloatArray, x: FloatArray, out: FloatArray | None = No
     ntaps = 2 * sos.shape[0] + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
     edge = 3 * ntaps
     if x.ndim != 1 or x.size <= edge:
-        return np.asarray(signal.sosfiltfilt(sos, x), dtype=np.float64)  # scipy's own checks
+        msg = f"zero-phase filtering needs a 1-D signal of more than {edge} samples, got {x.shape}"
+        raise ValueError(msg)  # (scipy's condition)
     y = np.empty_like(x) if out is None else out
     left = 2 * x[0] - x[edge:0:-1]
     right = 2 * x[-1] - x[-2 : -edge - 2 : -1]
-    zi = signal.sosfilt_zi(sos)
-    _, z = signal.sosfilt(sos, left, zi=zi * left[0])
+    zi = sosfilt_zi(sos)
+    _, z = sosfilt(sos, left, zi=zi * left[0])
     for a in range(0, x.size, FILTER_BLOCK):
-        y[a : a + FILTER_BLOCK], z = signal.sosfilt(sos, x[a : a + FILTER_BLOCK], zi=z)
-    tail, z = signal.sosfilt(sos, right, zi=z)
-    _, z = signal.sosfilt(sos, tail[::-1], zi=zi * tail[-1])
+        y[a : a + FILTER_BLOCK], z = sosfilt(sos, x[a : a + FILTER_BLOCK], zi=z)
+    tail, z = sosfilt(sos, right, zi=z)
+    _, z = sosfilt(sos, tail[::-1], zi=zi * tail[-1])
     for b in range(x.size, 0, -FILTER_BLOCK):
         a = max(0, b - FILTER_BLOCK)
-        back, z = signal.sosfilt(sos, y[a:b][::-1], zi=z)
+        back, z = sosfilt(sos, y[a:b][::-1], zi=z)
         y[a:b] = back[::-1]
     return y
 
@@ -142,6 +143,8 @@ def free_run_windows(
     # a position ripple a sin(n phi) + b cos(n phi), ripple = (a, b, n); (0, 0, 0): none
     ra, rb, rn = ripple[0], ripple[1], ripple[2]
     rippled = ra != 0.0 or rb != 0.0
+    # plant_step's offset off (held above); np.bool_, not a literal: it compiles once
+    flat: bool = np.bool_(False)  # type: ignore[assignment]
     for w in range(starts.shape[0]):
         phi = phi0[w]
         v = v0[w]
@@ -155,7 +158,7 @@ def free_run_windows(
             if rippled:
                 held += ra * math.sin(rn * mid) + rb * math.cos(rn * mid)
             phi, v, _tau = plant_step(
-                phi, v, km * current[k0 + k] - held, p[0], p[1], p[2], 0.0, 0.0, False, 0.0, 1.0, T
+                phi, v, km * current[k0 + k] - held, p[0], p[1], p[2], 0.0, 0.0, flat, 0.0, 1.0, T
             )
 
 

@@ -79,12 +79,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 from scipy.special import ndtr, stdtrit
 
 from camplat_ident._jit import jit
 from camplat_ident.analysis.segmentation.options import N_COL, N_P, NAMES, Split, SplitOptions
 from camplat_ident.estimation.batch import choose_cutoff, regressor_row
+from camplat_ident.estimation.iir import butter_sos
 from camplat_ident.estimation.signals import filtfilt_bounded, gradient
 
 FloatArray = NDArray[np.float64]
@@ -207,7 +207,7 @@ def _prepare(
     cutoff, floor = choose_cutoff(phi, T, opts.snr, quantum=q)
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
-    sos = signal.butter(4, cutoff, fs=fs, output="sos")
+    sos = butter_sos(4, cutoff, fs)
     filtfilt_bounded(sos, phi, out=phi)
     filtfilt_bounded(sos, y, out=y)
     v = gradient(phi, T)

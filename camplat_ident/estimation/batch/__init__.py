@@ -114,7 +114,6 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import signal
 
 from camplat_ident.estimation.batch.columns import (
     _delay,
@@ -187,6 +186,7 @@ from camplat_ident.estimation.batch.spectrum import (
     encoder_quantum,
 )
 from camplat_ident.estimation.confounders import candidate_columns, confounders
+from camplat_ident.estimation.iir import butter_sos
 
 if TYPE_CHECKING:
     from concurrent.futures import Executor
@@ -510,7 +510,7 @@ def _batch_estimate(
     if opts.cutoff_hz is not None:
         cutoff = min(opts.cutoff_hz, 0.45 * fs)
     # 2. the zero-phase low-pass; 3. the velocity's signs through the sign filter
-    sos = signal.butter(opts.order, cutoff, fs=fs, output="sos")
+    sos = butter_sos(opts.order, cutoff, fs)
     motion = motion_signs(phi, sign_filter(cutoff, T, opts.sign_bandwidth), T, scratch=cur)
     # 4. the bound on the speed unseen between the encoder's counts, and the rest speed:
     # velocity noise of the filtered angle, sqrt(int_0^fc (2 pi f)^2 floor df); rest below 5x

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from camplat_ident._jit import jit
 from camplat_ident.estimation.batch.options import (
@@ -26,6 +25,7 @@ from camplat_ident.estimation.batch.options import (
     BoolArray,
     FloatArray,
 )
+from camplat_ident.estimation.iir import butter_sos, sosfilt, sosfilt_zi
 from camplat_ident.estimation.signals import FILTER_BLOCK, filtfilt_bounded, velocity_at
 
 
@@ -142,7 +142,7 @@ def sign_filter(cutoff_hz: float, sample_time_s: float, bandwidth: float) -> Flo
     backward; its impulse response is positive."""
     fs = 1.0 / sample_time_s
     corner = min(bandwidth * cutoff_hz, 0.45 * fs)
-    first = signal.butter(1, corner, fs=fs, output="sos")
+    first = butter_sos(1, corner, fs)
     return np.vstack([first, first])
 
 
@@ -196,24 +196,24 @@ def _filtfilt_at(
     if n <= edge + 1:
         _gather(use, 0, filtfilt_bounded(sos, source(0, n)), out, 0)
         return
-    zi = signal.sosfilt_zi(sos)
+    zi = sosfilt_zi(sos)
     x = source(0, edge + 1)
     left = 2 * x[0] - x[edge:0:-1]
-    _, z = signal.sosfilt(sos, left, zi=zi * left[0])
+    _, z = sosfilt(sos, left, zi=zi * left[0])
     starts = np.arange(0, n, FILTER_BLOCK, dtype=np.int64)
     states = []
     for first in starts.tolist():
         states.append(z)
-        _, z = signal.sosfilt(sos, source(first, min(first + FILTER_BLOCK, n)), zi=z)
+        _, z = sosfilt(sos, source(first, min(first + FILTER_BLOCK, n)), zi=z)
     x = source(n - edge - 1, n)
     right = 2 * x[-1] - x[-2::-1]
-    tail, z = signal.sosfilt(sos, right, zi=z)
-    _, z = signal.sosfilt(sos, tail[::-1], zi=zi * tail[-1])
+    tail, z = sosfilt(sos, right, zi=z)
+    _, z = sosfilt(sos, tail[::-1], zi=zi * tail[-1])
     ranks = _ranks(use, starts)
     for i in range(starts.size - 1, -1, -1):
         first = int(starts[i])
-        forward, _ = signal.sosfilt(sos, source(first, min(first + FILTER_BLOCK, n)), zi=states[i])
-        back, z = signal.sosfilt(sos, forward[::-1], zi=z)
+        forward, _ = sosfilt(sos, source(first, min(first + FILTER_BLOCK, n)), zi=states[i])
+        back, z = sosfilt(sos, forward[::-1], zi=z)
         _gather(use, first, back[::-1], out, int(ranks[i]))
 
 

@@ -15,7 +15,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from camplat_ident.estimation.batch.columns import _fill_gaps
 from camplat_ident.estimation.batch.options import (
@@ -28,6 +27,7 @@ from camplat_ident.estimation.batch.options import (
     BatchOptions,
     FloatArray,
 )
+from camplat_ident.estimation.iir import butter_sos
 from camplat_ident.estimation.signals import filtfilt_bounded, free_run_windows, velocities
 
 _Trial = tuple[float, "BatchEstimate | None", float]  # a cut-off, its fit, its check's error
@@ -189,7 +189,7 @@ class _SimulationCheck:
         _fill_gaps(angle, phi)
         cur = np.empty(current.size)
         _fill_gaps(current, cur)
-        smooth = filtfilt_bounded(signal.butter(4, SELECTION_STATE * fs, fs=fs, output="sos"), phi)
+        smooth = filtfilt_bounded(butter_sos(4, SELECTION_STATE * fs, fs), phi)
         window = _check_window(window, angle.size)
         starts = np.arange(0, angle.size - window + 1, window, dtype=np.int64)
         v0 = velocities(smooth, starts, T)

@@ -11,7 +11,6 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from camplat_ident._jit import jit
 from camplat_ident.estimation.batch.columns import _fill_gaps
@@ -22,6 +21,7 @@ from camplat_ident.estimation.batch.options import (
     BatchOptions,
     FloatArray,
 )
+from camplat_ident.estimation.iir import hann
 
 
 @jit
@@ -126,7 +126,7 @@ def _welch(
         noverlap = seg // 2
     hop = seg - noverlap
     n_frames = (total - noverlap) // hop
-    win = signal.get_window("hann", seg)
+    win = hann(seg)
     t = np.arange(seg, dtype=np.float64)
     t -= 0.5 * (seg - 1)
     t /= math.sqrt(float(t @ t))
@@ -152,10 +152,8 @@ def choose_cutoff(
     fs = 1.0 / sample_time_s
     seg = int(min(PSD_SEGMENT, max(64, angle.size // 8)))
     x = np.asarray(angle, dtype=np.float64)
-    if x.size < seg:  # shorter than a segment: scipy's own (one shortened segment)
-        f, pxx = signal.welch(x, fs=fs, nperseg=seg, detrend="linear")
-    else:
-        f, pxx = _welch(x, fs, seg, PSD_MAX_SAMPLES)
+    # shorter than a segment: one segment of the whole signal, as scipy's welch shortens it
+    f, pxx = _welch(x, fs, min(seg, x.size), PSD_MAX_SAMPLES)
     q = encoder_quantum(angle) if quantum is None else quantum
     floor_q = 2.0 * q * q / 12.0 / fs  # white quantisation noise, one-sided
     top = pxx[f >= 0.8 * f[-1]]
