@@ -84,3 +84,18 @@ def test_a_cutoff_outside_the_nyquist_range_is_refused() -> None:
         iir.butter_sos(4, 600.0, 1000.0)
     with pytest.raises(ValueError, match="order"):
         iir.butter_sos(0, 10.0, 1000.0)
+
+
+def test_the_analysis_does_not_import_scipy_signal() -> None:
+    """The reason this module exists (docs/speed.md): the analysis's modules, imported in a
+    fresh process, leave scipy.signal (and the scipy.stats it pulls in) unimported."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, camplat_ident.pipeline, camplat_ident.analysis.assess, "
+        "camplat_ident.estimation.batch, camplat_ident.analysis.segmentation; "
+        "print(sorted(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
