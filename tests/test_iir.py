@@ -55,7 +55,7 @@ def test_chebyshev_is_scipys_decimation_filter(factor: int) -> None:
     )
 
 
-@pytest.mark.parametrize("order", [1, 2, 4, 8])
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 8])
 def test_steady_state_and_recursion_are_scipys_bit_for_bit(order: int) -> None:
     """sosfilt_zi, and sosfilt with a carried state over two blocks, a reversed view among
     them: the same numbers as scipy's."""

@@ -89,30 +89,54 @@ def sosfilt_zi(sos: FloatArray) -> FloatArray:
     return zi
 
 
+_IDENTITY = np.array([[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]])  # a section that passes its input
+
+
 @jit
 def _sosfilt(sos: FloatArray, x: FloatArray, z: FloatArray, y: FloatArray) -> None:
-    """y = the sections applied to x (transposed direct form II), the state z carried."""
-    n_sections = sos.shape[0]
-    for k in range(x.shape[0]):
-        v = x[k]
-        for s in range(n_sections):
-            out = sos[s, 0] * v + z[s, 0]
-            z[s, 0] = sos[s, 1] * v - sos[s, 4] * out + z[s, 1]
-            z[s, 1] = sos[s, 2] * v - sos[s, 5] * out
-            v = out
-        y[k] = v
+    """y = the sections (an even number) applied to x in transposed direct form II, the state
+    z carried: scipy's operations in scipy's order, two sections at a time over the signal
+    with their states in locals (one section's state in memory on every sample waits for its
+    own store: twice the time, docs/speed.md)."""
+    src = x
+    for s in range(0, sos.shape[0], 2):
+        b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+        c0, c1, c2, d1, d2 = (
+            sos[s + 1, 0],
+            sos[s + 1, 1],
+            sos[s + 1, 2],
+            sos[s + 1, 4],
+            sos[s + 1, 5],
+        )
+        z0, z1, w0, w1 = z[s, 0], z[s, 1], z[s + 1, 0], z[s + 1, 1]
+        for k in range(src.shape[0]):
+            v = src[k]
+            mid = b0 * v + z0
+            z0 = b1 * v - a1 * mid + z1
+            z1 = b2 * v - a2 * mid
+            out = c0 * mid + w0
+            w0 = c1 * mid - d1 * out + w1
+            w1 = c2 * mid - d2 * out
+            y[k] = out
+        z[s, 0], z[s, 1], z[s + 1, 0], z[s + 1, 1] = z0, z1, w0, w1
+        src = y
 
 
 def sosfilt(
     sos: FloatArray, x: FloatArray, zi: FloatArray | None = None
 ) -> tuple[FloatArray, FloatArray]:
     """``scipy.signal.sosfilt(sos, x, zi=zi)`` for a 1-D ``x``: the filtered signal and the
-    final state (zero initial state without ``zi``)."""
-    z = np.zeros((sos.shape[0], 2)) if zi is None else np.array(zi, dtype=np.float64)
+    final state (zero initial state without ``zi``); the same numbers."""
+    n = sos.shape[0]
+    sos = np.ascontiguousarray(sos, dtype=np.float64)
+    z = np.zeros((n, 2)) if zi is None else np.array(zi, dtype=np.float64)
+    if n % 2:  # the last section paired with the identity (its output exactly its input)
+        sos = np.vstack((sos, _IDENTITY))
+        z = np.vstack((z, np.zeros((1, 2))))
     x = np.ascontiguousarray(x, dtype=np.float64)
     y = np.empty_like(x)
-    _sosfilt(np.ascontiguousarray(sos, dtype=np.float64), x, z, y)
-    return y, z
+    _sosfilt(sos, x, z, y)
+    return y, z[:n]
 
 
 def hann(n: int) -> FloatArray:
