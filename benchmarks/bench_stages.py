@@ -116,7 +116,6 @@ def _child(log: str, queue: Any) -> None:
     t0 = time.perf_counter()
     import matplotlib.pyplot  # noqa: F401
     import numba  # noqa: F401
-    import scipy.signal  # noqa: F401
 
     import camplat_ident.pipeline
     import camplat_ident.report.outputs  # noqa: F401
