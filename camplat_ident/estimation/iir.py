@@ -6,9 +6,9 @@ The designs are the textbook analog prototype (Butterworth's poles on the unit c
 Chebyshev's on an ellipse), pre-warped and mapped by the bilinear transform; each conjugate
 pair of poles gets the double zero at z = -1, a real pole (odd order) the single one, the
 sections run from the poles farthest from the unit circle to the nearest, and the gain sits in
-the first. ``scipy.signal`` is not imported by the analysis because of its import cost (0.5 s
-and 46 MB of every analysing process, docs/speed.md); tests/test_iir.py compares every
-function with scipy's.
+the first. The analysis does not import ``scipy.signal``, whose import costs every analysing
+process time and memory (docs/speed.md); tests/test_iir.py compares every function with
+scipy's.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ FloatArray = NDArray[np.float64]
 
 def _lowpass_sos(poles: NDArray[np.complex128], gain: float, wn: float) -> FloatArray:
     """Sections of the digital low-pass whose analog prototype (cut-off 1 rad/s) has
-    ``poles`` and DC-side gain ``gain``, at the normalised cut-off ``wn`` (1: Nyquist)."""
+    ``poles`` and gain ``gain``, at the normalised cut-off ``wn`` (1: Nyquist)."""
     if not 0.0 < wn < 1.0:
         msg = f"the cut-off must lie strictly between 0 and the Nyquist frequency, got {wn!r}"
         raise ValueError(msg)
@@ -96,8 +96,8 @@ _IDENTITY = np.array([[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]])  # a section that passes 
 def _sosfilt(sos: FloatArray, x: FloatArray, z: FloatArray, y: FloatArray) -> None:
     """y = the sections (an even number) applied to x in transposed direct form II, the state
     z carried: scipy's operations in scipy's order, two sections at a time over the signal
-    with their states in locals (one section's state in memory on every sample waits for its
-    own store: twice the time, docs/speed.md)."""
+    with their states in locals (a state kept in memory makes every sample wait for the
+    store of the one before, docs/speed.md)."""
     src = x
     for s in range(0, sos.shape[0], 2):
         b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]

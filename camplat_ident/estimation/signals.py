@@ -136,9 +136,8 @@ def free_run_windows(
 
     One exact step a sample: the current is held, as the log's is, and the torques that
     depend on the angle (the offset, the ripple) are held at their values at the step's
-    predicted midpoint phi + v T/2. That is second order in T: on the paper's experiment it
-    is ten times closer to the continuous plant than ten substeps held at their starts, at a
-    tenth of their cost (docs/accuracy.md)."""
+    predicted midpoint phi + v T/2: second order in T, so closer to the continuous plant than
+    substeps held at their starts (docs/accuracy.md)."""
     tau_v = p[4] if p.shape[0] > 4 else 0.0  # the harmonic offset model's sin(phi) term
     # a position ripple a sin(n phi) + b cos(n phi), ripple = (a, b, n); (0, 0, 0): none
     ra, rb, rn = ripple[0], ripple[1], ripple[2]
