@@ -52,8 +52,9 @@ def _lowpass_sos(poles: NDArray[np.complex128], gain: float, wn: float) -> Float
 
 
 def butter_sos(order: int, cutoff_hz: float, fs: float) -> FloatArray:
-    """``scipy.signal.butter(order, cutoff_hz, fs=fs, output="sos")``: the Butterworth
-    low-pass of ``order`` at ``cutoff_hz`` for the sample rate ``fs``."""
+    """The Butterworth low-pass of ``order`` at ``cutoff_hz`` for the sample rate ``fs``:
+    ``scipy.signal.butter(order, cutoff_hz, fs=fs, output="sos")``'s sections for an even
+    order, its filter (the zeros paired otherwise) for an odd one."""
     if order < 1:
         msg = f"the filter order must be at least 1, got {order!r}"
         raise ValueError(msg)
