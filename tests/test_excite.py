@@ -17,6 +17,9 @@ from camplat_ident.design.excite import (
     DesignPlant,
     ExcitationLimits,
     SensorNoise,
+    _Search,
+    _shapes,
+    _static_torque,
     closed_loop_bandwidth,
     design_experiment,
 )
@@ -87,6 +90,53 @@ def test_design_keeps_the_limits_in_the_simulated_closed_loop() -> None:
     # the reference starts at the motion's start and ends at rest
     _, v, _ = d.motion.evaluate(np.array([0.0, limits.duration_s]))
     np.testing.assert_allclose(v, 0.0, atol=1e-12)
+
+
+def test_search_limits_are_the_motions_limits_on_its_grid() -> None:
+    # the search's linear maps against the Fourier series itself, and its polytope against
+    # the limits recomputed from the motion: at its start point the binding limit is exactly met
+    limits = ExcitationLimits(-0.2, 0.3, 0.8, 1.0, 20.0, 1000.0)
+    top = 0.5 * closed_loop_bandwidth(PLANT, ControlOptions()) / (2 * math.pi)
+    shape = _shapes(limits, top, FAST)[0]
+    search = _Search(shape, PLANT, limits, NOISE, FAST, top)
+    rng = np.random.default_rng(3)
+    u = search.start_point(rng.normal(size=2 * shape.harmonics))
+    assert u is not None
+    m = search.motion(u)
+    q, v, acc = m.evaluate(shape.t)
+    z = u[:-1]
+    np.testing.assert_allclose(search.Mv @ z, v, atol=1e-12)
+    np.testing.assert_allclose(search.Ma @ z, acc, atol=1e-10)
+    np.testing.assert_allclose(search.centre + search.half * u[-1] + search.Mq @ z, q, atol=1e-12)
+    keep = 1 - limits.margin
+    box = PLANT.bounds()
+    current = (box[0][1] * np.abs(acc) + box[1][1] * np.abs(v)) / (
+        keep * limits.max_current_a * PLANT.km_nm_per_a - _static_torque(PLANT, limits)
+    )
+    centre = 0.5 * (limits.angle_min_rad + limits.angle_max_rad)
+    angle = np.abs(q - centre) / (keep * 0.5 * (limits.angle_max_rad - limits.angle_min_rad))
+    speed = np.abs(v) / (keep * limits.max_speed_rad_s)
+    reach = max(current.max(), angle.max(), speed.max())
+    assert reach == pytest.approx(1.0, rel=1e-12)
+    assert float(np.max(search.G @ u)) == pytest.approx(reach, rel=1e-12)
+
+
+def test_design_does_not_depend_on_digits_below_its_inputs_precision() -> None:
+    # an estimate read back from a file, or recomputed after a change far below its
+    # precision, gives the same design: motion and prediction bit for bit
+    limits = ExcitationLimits(-0.2, 0.3, 0.8, 1.0, 20.0, 1000.0)
+    a = design_experiment(PLANT, limits, NOISE, FAST)
+    nudged = DesignPlant(PlantParams(2e-3 * (1 + 3e-11), 1e-2, 1e-2 * (1 - 1e-9), -1e-2), 0.1)
+    b = design_experiment(
+        nudged,
+        limits,
+        SensorNoise(NOISE.torque_noise_nm * (1 + 1e-10), NOISE.encoder_quantum_rad),
+        FAST,
+    )
+    assert b.motion == a.motion
+    np.testing.assert_array_equal(b.reference_rad, a.reference_rad)
+    np.testing.assert_array_equal(b.prediction.std, a.prediction.std)
+    assert b.plant is nudged  # the design states its inputs as given
 
 
 @pytest.mark.slow

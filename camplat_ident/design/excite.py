@@ -6,19 +6,21 @@ allow, and the reference that makes the platform's controller perform it.
 
 1. **The motion** (:mod:`.fourier`): a Fourier series of H harmonics whose period divides the
    duration, at rest at its start and end, its harmonics at most ``bandwidth_share`` of the
-   closed loop's bandwidth w0 (38) so that the loop follows it. Its shape z is free; its size
-   is the largest the limits allow (:func:`_largest_scale`): the angle span within the range,
-   the peak speed, and the peak current the box's largest J and d need on top of the largest
-   Coulomb and offset torques, each within (1 - margin) of its limit; the motion is centred in
-   the range.
+   closed loop's bandwidth w0 (38) so that the loop follows it. On a grid of one period its
+   angle, speed and acceleration are linear in its coefficients, and so are the limits, each
+   within (1 - margin): the angle within the range, the speed, and the current the box's
+   largest J and d need on top of the largest Coulomb and offset torques (:class:`_Search`).
 2. **The criterion** on the batch fit's information (:func:`information`): the rows are W =
    (acc, v, sgn v, g(phi)) at the samples the fit keeps (moving faster than the rest speed and
    away from reversals by the fit's margin), with the per-sample torque noise. ``d-optimal``
    minimises log det of the covariance of p inferred over the torques the model lacks (the
    bounds rule's candidate columns with their priors, so that a span too small to tell tau_u
    from a constant torque costs what it costs the bounds), ``condition`` the condition number
-   of W with unit-RMS columns (Gautier and Khalil). A few random starts of the shape, each
-   improved by L-BFGS, for each of a few harmonic counts; the best is kept.
+   of W with unit-RMS columns (Gautier and Khalil). A few random starts, each at the largest
+   size the limits allow and improved by SLSQP within the limits' linear constraints, for
+   each of a few harmonic counts; the best is kept. The design sees its inputs to
+   SEARCH_DIGITS significant digits, so that digits below an estimate's precision choose
+   neither the local optimum nor the prediction.
 3. **The reference** is the motion with each harmonic divided by the closed loop's transfer
    function at its frequency (:meth:`.FourierMotion.reference`); the closed loop is then
    simulated with the estimated plant and the controller configured with the design's box
@@ -73,6 +75,10 @@ MIN_RATE_OVER_BANDWIDTH = 20.0  # the log's rate over the closed loop's bandwidt
 CUTOFF_OVER_TOP = 4.0  # the fit's cut-off predicted as this multiple of the top harmonic
 PREDICTION_LOGS = 3  # noise realisations of the predicted log whose fits' median is predicted
 DEFAULT_BOX_FACTOR = 1.25  # the box about typed estimates (DesignPlant.bounds)
+SEARCH_DIGITS = 4  # significant digits of the inputs the design sees (design_experiment)
+# the search's finite-difference step, relative to u: the criterion carries rounding noise of
+# about 1e-9 (an ill-conditioned posterior), which a smaller step turns into the gradient's
+FD_STEP = 1e-6
 
 
 @dataclass(frozen=True)
@@ -173,7 +179,7 @@ class SensorNoise:
 class DesignOptions:
     """How the design searches: ``criterion`` (CRITERIA), the harmonic counts tried, the
     harmonics' top as a share of the closed loop's bandwidth, random starts per count and
-    their seed, the L-BFGS iterations per start, and the points per period of the top
+    their seed, the SLSQP iterations per start, and the points per period of the top
     harmonic on which the criterion and the limits are evaluated."""
 
     criterion: str = "d-optimal"
@@ -181,7 +187,7 @@ class DesignOptions:
     bandwidth_share: float = 0.5
     starts: int = 3
     seed: int = 0
-    iterations: int = 40
+    iterations: int = 60
     points_per_top_period: int = 24
     control: ControlOptions = dataclasses.field(default_factory=ControlOptions)
     assessment: AssessmentOptions = ASSESSMENT
@@ -231,7 +237,8 @@ class Peaks:
 class ExcitationDesign:
     """The designed experiment: the ``motion``, the ``reference`` at the log's n + 1 sample
     instants (rad), the closed loop simulated on the estimated plant (``simulation``), its
-    ``peaks``, the ``prediction`` and the criterion's value."""
+    ``peaks``, the ``prediction`` and the criterion's value. ``plant`` and ``noise`` are the
+    inputs as given; the design saw them to SEARCH_DIGITS digits."""
 
     plant: DesignPlant
     limits: ExcitationLimits
@@ -295,9 +302,11 @@ def regressor(phi: FloatArray, v: FloatArray, acc: FloatArray, model: OffsetMode
 
 
 def fitted_weight(v: FloatArray, acc: FloatArray, rest_speed: float, margin_s: float) -> FloatArray:
-    """The batch fit's mask, made continuous: 0 at rest (|v| below ``rest_speed``) and within
-    ``margin_s`` of it (|v| < |acc| margin_s there), rising to 1 over one more rest speed."""
-    return np.asarray(np.clip((np.abs(v) - np.abs(acc) * margin_s) / rest_speed - 1.0, 0.0, 1.0))
+    """The batch fit's mask, made smooth for the search's gradient: 0 at rest (|v| below
+    ``rest_speed``) and within ``margin_s`` of it (|v| < |acc| margin_s there), rising to 1
+    over one more rest speed along a smoothstep (flat at both ends)."""
+    x = np.clip((np.abs(v) - np.abs(acc) * margin_s) / rest_speed - 1.0, 0.0, 1.0)
+    return np.asarray(x * x * (3.0 - 2.0 * x))
 
 
 def information(
@@ -321,6 +330,7 @@ def information(
     Wk = W[keep]
     y = Wk @ plant.p
     dy = np.gradient(W @ plant.p, sample_time_s * rows_per_point)[keep] * sample_time_s
+    wk = weight[keep]
     shapes, Z = candidate_columns(
         Wk,
         phi[keep],
@@ -328,6 +338,7 @@ def information(
         y - dy,
         plant.offset_model != OffsetModel.CONST,
         plant.offset_model == OffsetModel.HARMONIC,
+        v_rms=float(np.sqrt(np.sum(wk * v[keep] ** 2) / np.sum(wk))),
     )
     # a candidate absent from this motion (a Stribeck shape where it never moves slowly)
     present = np.sqrt(np.mean(Z * Z, axis=0)) > 1e-9
@@ -380,26 +391,6 @@ def closed_loop_bandwidth(plant: DesignPlant, control: ControlOptions) -> float:
     )
 
 
-def _largest_scale(
-    dq: FloatArray, v: FloatArray, acc: FloatArray, plant: DesignPlant, limits: ExcitationLimits
-) -> float:
-    """The largest s for which the motion s*(dq, v, acc) keeps (1 - margin) of the limits:
-    its angle span, its peak speed, and the peak current of the box's largest J and d plus its
-    largest Coulomb and offset torques (at the range's largest |g|)."""
-    keep = 1.0 - limits.margin
-    span = float(np.max(dq) - np.min(dq))
-    box = plant.bounds()
-    width = limits.angle_max_rad - limits.angle_min_rad
-    s_angle = keep * width / span if span > 0 else math.inf
-    vmax = float(np.max(np.abs(v)))
-    s_speed = keep * limits.max_speed_rad_s / vmax if vmax > 0 else math.inf
-    J_hi, d_hi = abs(box[0][1]), max(abs(box[1][0]), abs(box[1][1]))
-    dyn = float(np.max(J_hi * np.abs(acc) + d_hi * np.abs(v)))
-    budget = keep * limits.max_current_a * plant.km_nm_per_a - _static_torque(plant, limits)
-    s_current = budget / dyn if dyn > 0 else math.inf
-    return min(s_angle, s_speed, s_current)
-
-
 def _static_torque(plant: DesignPlant, limits: ExcitationLimits) -> float:
     """The largest Coulomb plus offset torque over the box and the angle range."""
     box = plant.bounds()
@@ -445,7 +436,17 @@ def _criterion(
 
 
 class _Search:
-    """The criterion of a shape z at the largest size the limits allow (steps 1-2)."""
+    """The criterion of a motion and the limits as linear constraints on it (steps 1-2).
+
+    The search's variables u are the shape's null-space coordinates z in units of the speed
+    limit and the start's offset from the range's centre in units of its half width, so that
+    neither the finite differences nor the tolerances depend on the axis's units. On the
+    grid of one period, the angle, speed and acceleration are linear in u, and so are the
+    limits (1 - margin of each): |v| within the speed, q within the range, and
+    J_hi |acc| + d_hi |v| within the current the static torques leave (one row for each sign
+    combination), G u <= 1. The criterion is smooth in u (the fitted samples' weight flat at
+    its ends), so a constrained quasi-Newton search converges to a point that moves little
+    when its inputs do."""
 
     def __init__(
         self,
@@ -467,27 +468,60 @@ class _Search:
         self.margin_s = 1.0 / cutoff
         n = shape.t.size
         self.rows_per_point = shape.repetitions * shape.period_s * limits.rate_hz / n
+        self.centre = 0.5 * (limits.angle_min_rad + limits.angle_max_rad)
+        self.half = 0.5 * (limits.angle_max_rad - limits.angle_min_rad)
+        self.speed = limits.max_speed_rad_s
+        # (q - start, v, acc) on the grid per unit of z (fourier's series, column by column)
+        w = 2.0 * math.pi / shape.period_s
+        mw = np.arange(1, shape.harmonics + 1, dtype=np.float64) * w
+        phase = np.outer(shape.t, mw)
+        c, s = np.cos(phase), np.sin(phase)
+        scale = self.speed * shape.basis
+        self.Mq = np.hstack((s / mw, (1.0 - c) / mw)) @ scale
+        self.Mv = np.hstack((c, s)) @ scale
+        self.Ma = np.hstack((-s * mw, c * mw)) @ scale
+        keep = 1.0 - limits.margin
+        box = plant.bounds()
+        J_hi, d_hi = abs(box[0][1]), max(abs(box[1][0]), abs(box[1][1]))
+        budget = keep * limits.max_current_a * plant.km_nm_per_a - _static_torque(plant, limits)
+        k = shape.basis.shape[1]
+        zero, one = np.zeros((n, 1)), np.ones((n, 1))
+        rows = [
+            np.hstack((self.Mv / (keep * self.speed), zero)),
+            np.hstack((self.Mq / (keep * self.half), one / keep)),
+        ]
+        for sa in (1.0, -1.0):
+            rows.append(np.hstack(((J_hi * sa * self.Ma + d_hi * self.Mv) / budget, zero)))
+        G = np.vstack(rows)
+        self.G = np.vstack((G, -G))
+        self.n_vars = k + 1
 
-    def motion(self, z: FloatArray) -> FourierMotion | None:
-        """The motion of shape z, sized and centred (None: no size fits the limits)."""
-        norm = float(np.linalg.norm(z))
-        if not norm > 0:
-            return None
+    def motion(self, u: FloatArray) -> FourierMotion:
         sh = self.shape
-        unit = motion_from(z / norm, sh.basis, sh.period_s, 0.0, sh.repetitions)
-        dq, v, acc = unit.evaluate(sh.t)
-        s = _largest_scale(dq, v, acc, self.plant, self.limits)
-        if not (math.isfinite(s) and s > 0):
-            return None
-        centre = 0.5 * (self.limits.angle_min_rad + self.limits.angle_max_rad)
-        start = centre - 0.5 * s * float(np.max(dq) + np.min(dq))
-        return motion_from(s * z / norm, sh.basis, sh.period_s, start, sh.repetitions)
+        start = self.centre + self.half * float(u[-1])
+        return motion_from(self.speed * u[:-1], sh.basis, sh.period_s, start, sh.repetitions)
 
-    def value(self, z: FloatArray) -> float:
-        m = self.motion(z)
-        if m is None:
-            return 1e300
-        phi, v, acc = m.evaluate(self.shape.t)
+    def start_point(self, x0: FloatArray) -> FloatArray | None:
+        """u of the coefficients x0's shape at the largest size the limits allow, centred in
+        the range (None: no size fits)."""
+        z = self.shape.basis.T @ x0
+        if not float(np.linalg.norm(z)) > 0:
+            return None
+        u = np.concatenate((z / self.speed, [0.0]))
+        q = self.Mq @ u[:-1]
+        u[-1] = -0.5 * float(np.max(q) + np.min(q)) / self.half
+        reach = float(np.max(self.G @ u))
+        return u / reach if reach > 0 else None
+
+    def feasible(self, u: FloatArray) -> FloatArray:
+        """u scaled into the limits' polytope (symmetric about 0, so a scaling reaches it)."""
+        reach = float(np.max(self.G @ u))
+        return u / reach if reach > 1.0 else u
+
+    def value(self, u: FloatArray) -> float:
+        z = u[:-1]
+        phi = self.centre + self.half * float(u[-1]) + self.Mq @ z
+        v, acc = self.Mv @ z, self.Ma @ z
         weight = fitted_weight(
             v, acc, _rest_speed(v, self.noise.encoder_quantum_rad), self.margin_s
         )
@@ -530,6 +564,23 @@ def _shapes(limits: ExcitationLimits, top_hz: float, options: DesignOptions) -> 
     return out
 
 
+def _rounded(x: float) -> float:
+    return float(f"{x:.{SEARCH_DIGITS}g}")
+
+
+def _rounded_inputs(plant: DesignPlant, noise: SensorNoise) -> tuple[DesignPlant, SensorNoise]:
+    """The plant, its box and the noise with every value to SEARCH_DIGITS digits."""
+    rounded_plant = DesignPlant(
+        PlantParams(*(_rounded(float(x)) for x in plant.p)),
+        _rounded(plant.km_nm_per_a),
+        plant.offset_model,
+        tuple((_rounded(lo), _rounded(hi)) for lo, hi in plant.bounds()),
+    )
+    return rounded_plant, SensorNoise(
+        _rounded(noise.torque_noise_nm), _rounded(noise.encoder_quantum_rad)
+    )
+
+
 def design_motion(
     plant: DesignPlant, limits: ExcitationLimits, noise: SensorNoise, options: DesignOptions
 ) -> tuple[FourierMotion, float, float]:
@@ -559,21 +610,31 @@ def design_motion(
     for shape in _shapes(limits, top_hz, options):
         search = _Search(shape, plant, limits, noise, options, top_hz)
         m = np.arange(1, shape.harmonics + 1, dtype=np.float64)
+        limits_rows = {
+            "type": "ineq",
+            "fun": lambda u, G=search.G: 1.0 - G @ u,
+            "jac": lambda u, G=search.G: -G,
+        }
         for _ in range(options.starts):
             # more speed in the low harmonics: a smooth start whose span the angle range sets
             x0 = rng.normal(size=2 * shape.harmonics) / np.concatenate((m, m))
-            z0 = shape.basis.T @ x0
+            u0 = search.start_point(x0)
+            if u0 is None:
+                continue
             res = optimize.minimize(
                 search.value,
-                z0,
-                method="L-BFGS-B",
-                options={"maxiter": options.iterations, "maxfun": options.iterations * 40},
+                u0,
+                method="SLSQP",
+                jac="2-point",
+                constraints=[limits_rows],
+                options={"maxiter": options.iterations, "finite_diff_rel_step": FD_STEP},
             )
-            motion = search.motion(np.asarray(res.x))
-            if motion is None or not math.isfinite(res.fun) or res.fun >= 1e300:
+            u = search.feasible(np.asarray(res.x))
+            value = search.value(u)
+            if value >= 1e300:
                 continue
-            if best is None or res.fun < best[0]:
-                best = (float(res.fun), motion)
+            if best is None or value < best[0]:
+                best = (value, search.motion(u))
     if best is None:
         msg = (
             f"no motion within the angle range {limits.angle_min_rad:g}..{limits.angle_max_rad:g}"
@@ -684,6 +745,11 @@ def design_experiment(
 ) -> ExcitationDesign:
     """The designed experiment (module docstring, steps 1-4)."""
     opts = options if options is not None else DesignOptions()
+    # the design sees its inputs to SEARCH_DIGITS: the search's path from a start amplifies
+    # the criterion's rounding noise, and the predicted log's chattering current any change,
+    # so digits below an estimate's precision would choose the local optimum and the std
+    given = plant, noise
+    plant, noise = _rounded_inputs(plant, noise)
     motion, value, bandwidth_hz = design_motion(plant, limits, noise, opts)
     previous = -math.inf
     for _ in range(6):
@@ -741,7 +807,7 @@ def design_experiment(
         )
         raise OptionError(msg)
     return ExcitationDesign(
-        plant, limits, noise, opts, motion, ref, sim, peaks, pred, value, bandwidth_hz
+        given[0], limits, given[1], opts, motion, ref, sim, peaks, pred, value, bandwidth_hz
     )
 
 

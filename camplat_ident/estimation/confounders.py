@@ -115,6 +115,7 @@ def candidate_columns(
     y_before: FloatArray,
     offset_cos: bool,
     harmonic: bool,
+    v_rms: float | None = None,
 ) -> tuple[tuple[tuple[str, str], ...], FloatArray]:
     """The candidates' columns at the fitted samples W's rows are: (family, shape) per
     column and Z (m, Q).
@@ -122,7 +123,8 @@ def candidate_columns(
     ``phi``: the filtered angle at those samples, ``y``/``y_before``: the filtered torque
     there and a sample earlier (a lag's column is their difference). Rotary axes (the cos and
     harmonic models) take harmonics of the angle; a linear one (const) Legendre polynomials
-    over the stroke."""
+    over the stroke. The Stribeck speeds are shares of ``v_rms``, by default the rows' RMS
+    speed (a designed motion gives its weighted one, which moves smoothly with the motion)."""
     sgn = W[:, 2]
     v = W[:, 1]
     shapes: list[tuple[str, str]] = []
@@ -151,7 +153,8 @@ def candidate_columns(
             add("position", f"P{order}(x) over the stroke", legendre[order])
             add("coulomb_position", f"sgn(v) P{order}(x) over the stroke", sgn * legendre[order])
     add("constant", "a constant", np.ones(phi.size))
-    v_rms = float(np.sqrt(np.mean(v * v)))
+    if v_rms is None:
+        v_rms = float(np.sqrt(np.mean(v * v)))
     for share in STRIBECK_SPEEDS:
         vs = max(share * v_rms, 1e-300)
         add("stribeck", f"sgn(v) exp(-(v/{share:g} v_rms)^2)", sgn * np.exp(-((v / vs) ** 2)))
