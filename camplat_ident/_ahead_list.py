@@ -94,16 +94,21 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "_gather",
         "bool[::1], int64, Array(float64, 1, 'A', readonly=False), float64[::1], int64",
     ),
+    (
+        "camplat_ident.estimation.batch.kernels",
+        "fitted_in",
+        "bool[::1], int64, int64, int64, int64[::1], int64[::1]",
+    ),
     ("camplat_ident.estimation.signals", "acceleration_at", "float64[::1], int64, float64"),
     (
         "camplat_ident.estimation.batch.kernels",
-        "regressor_row",
-        "float64[::1], float64[::1], float64[::1], float64[::1], int64, int64, float64, float64[::1]",
+        "rows_at",
+        "float64[::1], float64[::1], float64[::1], float64[::1], int64[::1], int64[::1], int64, float64, float64[:, ::1]",
     ),
     (
         "camplat_ident.estimation.batch.kernels",
         "_accumulate",
-        "float64[::1], float64[::1], float64, float64[:, ::1], float64[::1], float64[::1]",
+        "float64[:, ::1], float64[:, ::1], float64[::1], int64[::1], int64, float64[:, ::1], float64[::1], float64[::1]",
     ),
     (
         "camplat_ident.estimation.batch.kernels",
@@ -121,12 +126,8 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
         "float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], float64, float64[:, ::1]",
     ),
     ("camplat_ident.estimation.batch.columns", "_hold", "float64[::1]"),
-    (
-        "camplat_ident.estimation.batch.kernels",
-        "_rows_at",
-        "float64[::1], float64[::1], float64[::1], float64[::1], int64[::1], int64[::1], float64, float64[:, ::1]",
-    ),
     ("camplat_ident.estimation.batch.kernels", "_iv_windows", "bool[::1], int64"),
+    ("camplat_ident.estimation.batch.kernels", "_count", "bool[::1], int64, int64"),
     ("camplat_ident.plant", "_time_to_stop", "float64, float64, float64, float64, float64"),
     ("camplat_ident.plant", "_advance_free", "float64, float64, float64, float64, float64"),
     (
@@ -141,8 +142,13 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
     ),
     (
         "camplat_ident.estimation.batch.kernels",
-        "_instrument_row",
-        "float64[::1], int64, float64, bool, float64[::1]",
+        "_instrumented_rows",
+        "float64[::1], float64[::1], float64[::1], float64[::1], bool[::1], int64, int64, int64, int64, float64, float64[:, ::1], int64[::1], int64[::1]",
+    ),
+    (
+        "camplat_ident.estimation.batch.kernels",
+        "_instrument_rows",
+        "float64[::1], int64[::1], int64, int64, float64, bool, float64[:, ::1]",
     ),
     (
         "camplat_ident.estimation.batch.kernels",
@@ -151,8 +157,8 @@ COMPILES: tuple[tuple[str, str, str], ...] = (
     ),
     (
         "camplat_ident.estimation.batch.kernels",
-        "_score",
-        "float64, float64[::1], float64, int64, float64[:, ::1], bool, float64[::1], float64[::1], float64[::1], bool[::1], int64, int64",
+        "_scores",
+        "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], int64[::1], int64, int64, int64[::1], float64[:, ::1], bool, float64[::1], float64[::1], float64[::1], bool[::1], int64[::1]",
     ),
     (
         "camplat_ident.estimation.batch.kernels",

@@ -83,7 +83,7 @@ from scipy.special import ndtr, stdtrit
 
 from camplat_ident._jit import jit
 from camplat_ident.analysis.segmentation.options import N_COL, N_P, NAMES, Split, SplitOptions
-from camplat_ident.estimation.batch import choose_cutoff, regressor_row
+from camplat_ident.estimation.batch import ROW_BLOCK, choose_cutoff, fitted_in, rows_at
 from camplat_ident.estimation.iir import butter_sos
 from camplat_ident.estimation.signals import filtfilt_bounded, gradient
 
@@ -124,19 +124,24 @@ def _block_sums(
 ) -> None:
     """Per block b of ``block`` samples: A[b] = W'W, c[b] = W'y, yy[b] = y'y, cnt[b] = rows,
     over the ``use`` samples."""
-    w = np.zeros(N_COL)
-    for k in range(phi.shape[0]):
-        if not use[k]:
-            continue
-        b = k // block
-        regressor_row(phi, sgn, g, gs, k, k, h, w)
-        yk = y[k]
-        for i in range(N_COL):
-            c[b, i] += w[i] * yk
-            for j in range(N_COL):
-                A[b, i, j] += w[i] * w[j]
-        yy[b] += yk * yk
-        cnt[b] += 1.0
+    n = phi.shape[0]
+    W = np.zeros((ROW_BLOCK, N_COL))
+    ks = np.empty(ROW_BLOCK, dtype=np.int64)
+    rs = np.empty(ROW_BLOCK, dtype=np.int64)
+    zero: int = np.int64(0)  # type: ignore[assignment]  # not a literal: one compile
+    for k0 in range(0, n, ROW_BLOCK):
+        m = fitted_in(use, k0, min(k0 + ROW_BLOCK, n), zero, ks, rs)
+        rows_at(phi, sgn, g, gs, ks, ks, m, h, W)  # the columns are the stretch's samples
+        for row in range(m):
+            k = ks[row]
+            b = k // block
+            yk = y[k]
+            for i in range(N_COL):
+                c[b, i] += W[row, i] * yk
+                for j in range(N_COL):
+                    A[b, i, j] += W[row, i] * W[row, j]
+            yy[b] += yk * yk
+            cnt[b] += 1.0
 
 
 @jit
@@ -153,16 +158,18 @@ def _window_rows(
     yv: FloatArray,
 ) -> None:
     """Rows k0 .. k0 + len(yv) of W and y (zero where not ``use``)."""
-    w = np.zeros(N_COL)
-    for r in range(yv.shape[0]):
-        k = k0 + r
-        if not use[k]:
-            X[r, :] = 0.0
-            yv[r] = 0.0
-            continue
-        regressor_row(phi, sgn, g, gs, k, k, h, w)
-        X[r, :] = w
-        yv[r] = y[k]
+    n = yv.shape[0]
+    ks = np.empty(n, dtype=np.int64)
+    rs = np.empty(n, dtype=np.int64)
+    W = np.zeros((n, N_COL))
+    zero: int = np.int64(0)  # type: ignore[assignment]  # not a literal: one compile
+    m = fitted_in(use, k0, k0 + n, zero, ks, rs)
+    rows_at(phi, sgn, g, gs, ks, ks, m, h, W)
+    X[:, :] = 0.0
+    yv[:] = 0.0
+    for row in range(m):
+        X[ks[row] - k0, :] = W[row, :]
+        yv[ks[row] - k0] = y[ks[row]]
 
 
 @dataclass(frozen=True)

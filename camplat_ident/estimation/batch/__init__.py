@@ -135,7 +135,7 @@ from camplat_ident.estimation.batch.iv import (
     _instruments,
     _simulation_error,
 )
-from camplat_ident.estimation.batch.kernels import _iv_windows, regressor_row
+from camplat_ident.estimation.batch.kernels import ROW_BLOCK, _iv_windows, fitted_in, rows_at
 from camplat_ident.estimation.batch.least_squares import (
     _NO_INSTRUMENTS,
     _covariance,
@@ -203,6 +203,7 @@ __all__ = [
     "PSD_MAX_SAMPLES",
     "PSD_SEGMENT",
     "RIPPLE_CHECK_SAMPLES",
+    "ROW_BLOCK",
     "SELECTION_PERIODS",
     "SELECTION_SAMPLES",
     "SELECTION_STATE",
@@ -235,9 +236,10 @@ __all__ = [
     "choose_cutoff",
     "encoder_quantum",
     "fit_delay",
+    "fitted_in",
     "is_physical",
     "motion_signs",
-    "regressor_row",
+    "rows_at",
     "sign_filter",
 ]
 

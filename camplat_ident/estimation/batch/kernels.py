@@ -1,9 +1,12 @@
 """Compiled passes over the fitted samples: regressor rows, normal equations and scores.
 
-Each pass builds a sample's row of W from the filtered columns as it goes (W is never held):
-least squares' W'W and W'y, the Gram matrix that fits the current's delay, the instruments'
-Z'W and Z'y from the model's simulated windows, and the sandwich covariance's block scores
-with the residual's autocorrelation.
+Each pass builds the rows of W from the filtered columns as it goes, ROW_BLOCK samples at a
+time (W is never held): least squares' W'W and W'y, the Gram matrix that fits the current's
+delay, the instruments' Z'W and Z'y from the model's simulated windows, and the sandwich
+covariance's block scores with the residual's autocorrelation. The rows, the instruments'
+rows and the scores are each made by one compiled function called once per block: a call of
+a compiled function with array arguments costs several times a row's arithmetic
+(docs/speed.md).
 """
 
 from __future__ import annotations
@@ -20,51 +23,101 @@ from camplat_ident.estimation.signals import acceleration_at, free_run_windows, 
 # --- compiled passes over a long log (each allocates nothing of its length) ---------------
 
 
+ROW_BLOCK = 256  # samples a pass builds the rows of at a time
+
+
 @jit
-def regressor_row(
+def fitted_in(
+    use: BoolArray,
+    k0: int,
+    k1: int,
+    r0: int,
+    ks: NDArray[np.int64],
+    rs: NDArray[np.int64],
+) -> int:
+    """The fitted (``use``) samples k0 <= k < k1 into ks and their ranks, from r0, into rs
+    (both hold at least k1 - k0); their count."""
+    c = 0
+    for k in range(k0, k1):
+        if use[k]:
+            ks[c] = k
+            rs[c] = r0 + c
+            c += 1
+    return c
+
+
+@jit
+def rows_at(
     phi: FloatArray,
     sgn: FloatArray,
     g: FloatArray,
     gs: FloatArray,
-    r: int,
-    k: int,
+    ks: NDArray[np.int64],
+    rs: NDArray[np.int64],
+    count: int,
     h: float,
-    w: FloatArray,
+    W: FloatArray,
 ) -> None:
-    """Regressor row of sample k, the r-th fitted one: acceleration and velocity of ``phi``
-    (central differences), the filtered sgn(v) and offset columns (empty ``g``: 1), and for
-    a 5-entry ``w`` (harmonic offset model) the filtered sin(phi) column ``gs``."""
-    w[0] = acceleration_at(phi, k, h)
-    w[1] = velocity_at(phi, k, h)
-    w[2] = sgn[r]
-    w[3] = g[r] if g.shape[0] else 1.0
-    if w.shape[0] > N_P:
-        w[4] = gs[r]
+    """W[i] (i < count) = the regressor row of sample ks[i], the rs[i]-th fitted one:
+    acceleration and velocity of ``phi`` (central differences), the filtered sgn(v) and
+    offset columns (empty ``g``: 1), and for a 5-column W (harmonic offset model) the
+    filtered sin(phi) column ``gs``."""
+    five = W.shape[1] > N_P
+    for i in range(count):
+        k, r = ks[i], rs[i]
+        W[i, 0] = acceleration_at(phi, k, h)
+        W[i, 1] = velocity_at(phi, k, h)
+        W[i, 2] = sgn[r]
+        W[i, 3] = g[r] if g.shape[0] else 1.0
+        if five:
+            W[i, 4] = gs[r]
 
 
 @jit
-def _instrument_row(phi: FloatArray, k: int, h: float, offset_cos: bool, w: FloatArray) -> None:
-    """Instrument row k from a simulated angle: its acceleration, velocity, sgn, g (and
-    sin(phi) for a 5-entry ``w``, the harmonic offset model)."""
-    v = velocity_at(phi, k, h)
-    w[0] = acceleration_at(phi, k, h)
-    w[1] = v
-    w[2] = 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
-    w[3] = math.cos(phi[k]) if offset_cos else 1.0
-    if w.shape[0] > N_P:
-        w[4] = math.sin(phi[k])
+def _instrument_rows(
+    sim: FloatArray,
+    ks: NDArray[np.int64],
+    count: int,
+    start: int,
+    h: float,
+    offset_cos: bool,
+    Z: FloatArray,
+) -> None:
+    """Z[i] (i < count) = the instrument row of sample ks[i] from the angle ``sim`` simulated
+    from sample ``start`` on: its acceleration, velocity, sgn, g (and sin(phi) for a 5-column
+    Z, the harmonic offset model)."""
+    five = Z.shape[1] > N_P
+    for i in range(count):
+        k = ks[i] - start
+        v = velocity_at(sim, k, h)
+        Z[i, 0] = acceleration_at(sim, k, h)
+        Z[i, 1] = v
+        Z[i, 2] = 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
+        Z[i, 3] = math.cos(sim[k]) if offset_cos else 1.0
+        if five:
+            Z[i, 4] = math.sin(sim[k])
 
 
 @jit
 def _accumulate(
-    w: FloatArray, z: FloatArray, y: float, A: FloatArray, b: FloatArray, sq: FloatArray
+    W: FloatArray,
+    Z: FloatArray,
+    y: FloatArray,
+    ks: NDArray[np.int64],
+    count: int,
+    A: FloatArray,
+    b: FloatArray,
+    sq: FloatArray,
 ) -> None:
-    m = w.shape[0]
-    for i in range(m):
-        sq[i] += w[i] * w[i]
-        b[i] += z[i] * y
-        for j in range(m):
-            A[i, j] += z[i] * w[j]
+    """A += Z'W, b += Z'y, sq += the column sums of W^2, over rows i < count (y at ks[i])."""
+    m = W.shape[1]
+    for r in range(count):
+        yk = y[ks[r]]
+        for i in range(m):
+            sq[i] += W[r, i] * W[r, i]
+            b[i] += Z[r, i] * yk
+            for j in range(m):
+                A[i, j] += Z[r, i] * W[r, j]
 
 
 @jit
@@ -82,14 +135,16 @@ def _normal_equations(
 ) -> int:
     """A = W'W, b = W'y over the ``use`` samples; sq: sums of squares of W's columns (as many
     as A has). Returns the count."""
-    w = np.zeros(A.shape[0])
-    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
-    for k in range(phi.shape[0]):
-        if not use[k]:
-            continue
-        regressor_row(phi, sgn, g, gs, r, k, h, w)
-        r += 1
-        _accumulate(w, w, y[k], A, b, sq)
+    n = phi.shape[0]
+    W = np.zeros((ROW_BLOCK, A.shape[0]))
+    ks = np.empty(ROW_BLOCK, dtype=np.int64)
+    rs = np.empty(ROW_BLOCK, dtype=np.int64)
+    r: int = np.int64(0)  # type: ignore[assignment]  # typed: see _ls_scores
+    for k0 in range(0, n, ROW_BLOCK):
+        c = fitted_in(use, k0, min(k0 + ROW_BLOCK, n), r, ks, rs)
+        rows_at(phi, sgn, g, gs, ks, rs, c, h, W)
+        _accumulate(W, W, y, ks, c, A, b, sq)
+        r += c
     return r
 
 
@@ -141,16 +196,17 @@ def _iv_normal_equations(
     first = np.zeros(1, dtype=np.int64)
     out = np.empty((1, window))
     ripple = np.zeros(3)  # y is the torque without the ripple's (package docstring, step 7)
-    w = np.zeros(A.shape[0])
-    z = np.zeros(A.shape[0])
-    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
+    W = np.zeros((window, A.shape[0]))
+    Z = np.zeros((window, A.shape[0]))
+    ks = np.empty(window, dtype=np.int64)
+    rs = np.empty(window, dtype=np.int64)
+    r: int = np.int64(0)  # type: ignore[assignment]  # typed: see _ls_scores
     slot = 0
     for wi in range(last.shape[0]):
         start = wi * window
         stop = min(start + window, n)
         if last[wi] < 0:
-            for k in range(start, stop):
-                r += use[k]
+            r += _count(use, start, stop)
             continue
         length = last[wi] + 3
         for j in range(length):
@@ -165,74 +221,118 @@ def _iv_normal_equations(
             if not math.isfinite(s):
                 return False
             sim[j] = s
-        for k in range(start, stop):
-            if not use[k]:
-                continue
-            rr = r
-            r += 1
-            ph = k - start
-            if ph < 3 or ph >= window - 3:
-                continue
-            regressor_row(phi, sgn, g, gs, rr, k, h, w)
-            _instrument_row(sim, ph, h, offset_cos, z)
-            _accumulate(w, z, y[k], A, b, sq)
+        c = _instrumented_rows(phi, sgn, g, gs, use, start, stop, window, r, h, W, ks, rs)
+        _instrument_rows(sim, ks, c, start, h, offset_cos, Z)
+        _accumulate(W, Z, y, ks, c, A, b, sq)
+        r += _count(use, start, stop)
     return True
 
 
 @jit
-def _score(
-    e: float,
-    z: FloatArray,
-    y: float,
-    bi: int,
+def _count(use: BoolArray, k0: int, k1: int) -> int:
+    c = 0
+    for k in range(k0, k1):
+        c += use[k]
+    return c
+
+
+@jit
+def _instrumented_rows(
+    phi: FloatArray,
+    sgn: FloatArray,
+    g: FloatArray,
+    gs: FloatArray,
+    use: BoolArray,
+    start: int,
+    stop: int,
+    window: int,
+    r0: int,
+    h: float,
+    W: FloatArray,
+    ks: NDArray[np.int64],
+    rs: NDArray[np.int64],
+) -> int:
+    """The regressor rows of the window's samples the instruments are used at (fitted, 3
+    samples or more from the window's ends; the window's first fitted one is the r0-th) into
+    W, their samples into ks; their count."""
+    lo, hi = start + 3, min(start + window - 3, stop)
+    if hi <= lo:
+        return 0
+    c = fitted_in(use, lo, hi, r0 + _count(use, start, lo), ks, rs)
+    rows_at(phi, sgn, g, gs, ks, rs, c, h, W)
+    return c
+
+
+@jit
+def _scores(
+    W: FloatArray,
+    Z: FloatArray,
+    p: FloatArray,
+    y: FloatArray,
+    ks: NDArray[np.int64],
+    count: int,
+    q0: int,
+    edges: NDArray[np.int64],
     S: FloatArray,
     stats: bool,
     e_stats: FloatArray,
     lag_sums: FloatArray,
     hist: FloatArray,
     fine: BoolArray,
-    head: int,
-    gap: int,
-) -> int:
-    """Add the residual e of a fitted sample (score z e to block bi; with ``stats`` e^2, y^2
-    and the lag products, see _ls_scores) after ``gap`` samples not fitted. ``hist`` holds
-    the last n_lag residuals twice over, newest first from ``head`` (contiguous reads); 0
-    (``fine`` False) where the sample was not fitted or its residual not finite. Returns the
-    new head."""
-    for i in range(S.shape[1]):
-        S[bi, i] += z[i] * e
-    if not stats:
-        return head
-    e_stats[0] += e * e
-    e_stats[1] += y * y
+    state: NDArray[np.int64],
+) -> None:
+    """Add the residuals e = y - W p of rows i < count, samples ks[i], the (q0 + i)-th scored
+    ones: score Z e to their block (ranks edges[b] .. edges[b+1]); with ``stats`` e^2, y^2
+    and the lag products (see _ls_scores). ``hist`` holds the last n_lag residuals twice
+    over, newest first from its head (contiguous reads); 0 (``fine`` False) where a sample was
+    not fitted or its residual not finite. ``state``: (hist's head, the last sample scored,
+    the block), carried from one call to the next."""
+    m = p.shape[0]
     n_lag = lag_sums.shape[0]
-    if n_lag == 0:
-        return head
-    if gap >= n_lag:
-        hist[:] = 0.0
-        fine[:] = False
-    else:
-        for _ in range(gap):
-            head = head - 1 if head > 0 else n_lag - 1
-            hist[head] = 0.0
-            hist[head + n_lag] = 0.0
-            fine[head] = False
-            fine[head + n_lag] = False
-    lag_sums[0] += e * e
-    ok = math.isfinite(e)
-    if ok:
-        for lag in range(1, n_lag):
-            lag_sums[lag] += e * hist[head + lag]
-    else:
-        for lag in range(1, n_lag):
-            if fine[head + lag]:
+    n_blocks = S.shape[0]
+    head, before, bi = state[0], state[1], state[2]
+    for r in range(count):
+        k = ks[r]
+        e = y[k]
+        for i in range(m):
+            e -= W[r, i] * p[i]
+        while bi + 1 < n_blocks and q0 + r >= edges[bi + 1]:
+            bi += 1
+        for i in range(S.shape[1]):
+            S[bi, i] += Z[r, i] * e
+        gap = k - before - 1
+        before = k
+        if not stats:
+            continue
+        e_stats[0] += e * e
+        e_stats[1] += y[k] * y[k]
+        if n_lag == 0:
+            continue
+        if gap >= n_lag:
+            hist[:] = 0.0
+            fine[:] = False
+        else:
+            for _ in range(gap):
+                head = head - 1 if head > 0 else n_lag - 1
+                hist[head] = 0.0
+                hist[head + n_lag] = 0.0
+                fine[head] = False
+                fine[head + n_lag] = False
+        lag_sums[0] += e * e
+        ok = math.isfinite(e)
+        if ok:
+            for lag in range(1, n_lag):
                 lag_sums[lag] += e * hist[head + lag]
-    head = head - 1 if head > 0 else n_lag - 1
-    hist[head] = e if ok else 0.0
-    hist[head + n_lag] = hist[head]
-    fine[head] = ok
-    fine[head + n_lag] = ok
-    return head
+        else:
+            for lag in range(1, n_lag):
+                if fine[head + lag]:
+                    lag_sums[lag] += e * hist[head + lag]
+        head = head - 1 if head > 0 else n_lag - 1
+        hist[head] = e if ok else 0.0
+        hist[head + n_lag] = hist[head]
+        fine[head] = ok
+        fine[head + n_lag] = ok
+    state[0], state[1], state[2] = head, before, bi
 
 
 @jit
@@ -255,30 +355,22 @@ def _ls_scores(
     e = y - W p. With ``stats``: e_stats = (sum e^2, sum y^2), lag_sums[0] = sum e_k^2 and
     lag_sums[l] = sum of e_k e_{k-l-1} (l >= 1) over fitted samples whose predecessor is
     fitted too."""
+    n = phi.shape[0]
     n_lag = lag_sums.shape[0]
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
-    # np.int64(0), not 0: numba types a constant as a literal and would compile _score
-    # (and regressor_row for r) once more for it, besides the int64 of the later calls
-    head: int = np.int64(0)  # type: ignore[assignment]
-    m = p.shape[0]
-    w = np.zeros(m)
-    n_blocks = S.shape[0]
-    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
-    bi = 0
-    before = -1
-    for k in range(phi.shape[0]):
-        if not use[k]:
-            continue
-        regressor_row(phi, sgn, g, gs, r, k, h, w)
-        e = y[k]
-        for i in range(m):
-            e -= w[i] * p[i]
-        while bi + 1 < n_blocks and r >= edges[bi + 1]:
-            bi += 1
-        r += 1
-        head = _score(e, w, y[k], bi, S, stats, e_stats, lag_sums, hist, fine, head, k - before - 1)
-        before = k
+    state = np.array([0, -1, 0], dtype=np.int64)
+    W = np.zeros((ROW_BLOCK, p.shape[0]))
+    ks = np.empty(ROW_BLOCK, dtype=np.int64)
+    rs = np.empty(ROW_BLOCK, dtype=np.int64)
+    # np.int64(0), not 0: numba types a constant as a literal and would compile the callees
+    # once more for it, besides the int64 of the later calls
+    r: int = np.int64(0)  # type: ignore[assignment]
+    for k0 in range(0, n, ROW_BLOCK):
+        c = fitted_in(use, k0, min(k0 + ROW_BLOCK, n), r, ks, rs)
+        rows_at(phi, sgn, g, gs, ks, rs, c, h, W)
+        _scores(W, W, p, y, ks, c, r, edges, S, stats, e_stats, lag_sums, hist, fine, state)
+        r += c
 
 
 @jit
@@ -308,45 +400,25 @@ def _iv_scores(
     n_lag = lag_sums.shape[0]
     hist = np.zeros(2 * n_lag)
     fine = np.zeros(2 * n_lag, dtype=np.bool_)
-    head: int = np.int64(0)  # type: ignore[assignment]
-    m = p.shape[0]
-    w = np.zeros(m)
-    z = np.zeros(m)
-    n_blocks = S.shape[0]
-    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
-    q = 0
-    bi = 0
+    state = np.array([0, -1, 0], dtype=np.int64)
+    W = np.zeros((window, p.shape[0]))
+    Z = np.zeros((window, p.shape[0]))
+    ks = np.empty(window, dtype=np.int64)
+    rs = np.empty(window, dtype=np.int64)
+    r: int = np.int64(0)  # type: ignore[assignment]  # typed: see _ls_scores
+    q: int = np.int64(0)  # type: ignore[assignment]
     slot = 0
-    before = -1
     for wi in range(last.shape[0]):
         start = wi * window
         stop = min(start + window, n)
-        if last[wi] < 0:
-            for k in range(start, stop):
-                r += use[k]
-            continue
-        sim = sims[offsets[slot] : offsets[slot + 1]]
-        slot += 1
-        for k in range(start, stop):
-            if not use[k]:
-                continue
-            rr = r
-            r += 1
-            ph = k - start
-            if ph < 3 or ph >= window - 3:
-                continue
-            regressor_row(phi, sgn, g, gs, rr, k, h, w)
-            _instrument_row(sim, ph, h, offset_cos, z)
-            e = y[k]
-            for i in range(m):
-                e -= w[i] * p[i]
-            while bi + 1 < n_blocks and q >= edges[bi + 1]:
-                bi += 1
-            q += 1
-            head = _score(
-                e, z, y[k], bi, S, stats, e_stats, lag_sums, hist, fine, head, k - before - 1
-            )
-            before = k
+        if last[wi] >= 0:
+            sim = sims[offsets[slot] : offsets[slot + 1]]
+            slot += 1
+            c = _instrumented_rows(phi, sgn, g, gs, use, start, stop, window, r, h, W, ks, rs)
+            _instrument_rows(sim, ks, c, start, h, offset_cos, Z)
+            _scores(W, Z, p, y, ks, c, q, edges, S, stats, e_stats, lag_sums, hist, fine, state)
+            q += c
+        r += _count(use, start, stop)
 
 
 @jit
@@ -363,39 +435,24 @@ def _delay_gram(
     """G = X'X over the ``use`` samples, X = (W, D, y): W the regressor row (G has 2 more
     columns), D = y_k - y_{k-1}. The torque delta samples late, y - delta D, is W p when y is
     W p + delta D: least squares of y on (W, D) fits delta."""
+    n = phi.shape[0]
     m = G.shape[0] - 2
-    w = np.zeros(m)
+    W = np.zeros((ROW_BLOCK, m))
+    ks = np.empty(ROW_BLOCK, dtype=np.int64)
+    rs = np.empty(ROW_BLOCK, dtype=np.int64)
     x = np.zeros(m + 2)
-    r: int = np.int64(0)  # type: ignore[assignment]  # not a literal 0: see _ls_scores
-    for k in range(phi.shape[0]):
-        if not use[k]:
-            continue
-        regressor_row(phi, sgn, g, gs, r, k, h, w)
-        r += 1
-        for i in range(m):
-            x[i] = w[i]
-        x[m] = y[k] - y[k - 1] if k > 0 else 0.0
-        x[m + 1] = y[k]
-        for i in range(m + 2):
-            xi = x[i]
-            for j in range(m + 2):
-                G[i, j] += xi * x[j]
-
-
-@jit
-def _rows_at(
-    phi: FloatArray,
-    sgn: FloatArray,
-    g: FloatArray,
-    gs: FloatArray,
-    idx: NDArray[np.int64],
-    ranks: NDArray[np.int64],
-    h: float,
-    W: FloatArray,
-) -> None:
-    """W[i] = the regressor row (:func:`regressor_row`) of sample idx[i], the ranks[i]-th
-    fitted one."""
-    w = np.zeros(W.shape[1])
-    for i in range(idx.shape[0]):
-        regressor_row(phi, sgn, g, gs, ranks[i], idx[i], h, w)
-        W[i, :] = w
+    r: int = np.int64(0)  # type: ignore[assignment]  # typed: see _ls_scores
+    for k0 in range(0, n, ROW_BLOCK):
+        c = fitted_in(use, k0, min(k0 + ROW_BLOCK, n), r, ks, rs)
+        rows_at(phi, sgn, g, gs, ks, rs, c, h, W)
+        r += c
+        for row in range(c):
+            k = ks[row]
+            for i in range(m):
+                x[i] = W[row, i]
+            x[m] = y[k] - y[k - 1] if k > 0 else 0.0
+            x[m + 1] = y[k]
+            for i in range(m + 2):
+                xi = x[i]
+                for j in range(m + 2):
+                    G[i, j] += xi * x[j]

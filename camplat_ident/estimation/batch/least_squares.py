@@ -27,7 +27,7 @@ from camplat_ident.estimation.batch.kernels import (
     _iv_scores,
     _ls_scores,
     _normal_equations,
-    _rows_at,
+    rows_at,
 )
 from camplat_ident.estimation.batch.options import (
     MIN_FITTED,
@@ -274,7 +274,7 @@ def _sample_rows(fit: _Fit) -> tuple[NDArray[np.int64], FloatArray]:
     idx = np.concatenate(picked)
     ranks = np.arange(0, fit.n_use, every)[: idx.size]
     W = np.empty((idx.size, fit.n_p))
-    _rows_at(fit.phi, fit.sgn, fit.g, fit.gs, idx, ranks, fit.T, W)
+    rows_at(fit.phi, fit.sgn, fit.g, fit.gs, idx, ranks, idx.size, fit.T, W)
     return idx, W
 
 
