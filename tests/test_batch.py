@@ -751,38 +751,67 @@ def test_a_long_logs_cutoff_is_chosen_on_its_head_and_the_whole_log_fitted_at_it
     np.testing.assert_array_equal(est.p, given.p)
 
 
+def _trials_recorded(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The jobs of the head's trials (by their cut-off's place) batch_estimate takes back
+    and makes in this process."""
+    taken: list[int] = []
+    real = bt._taken
+
+    def recorded(jobs):  # type: ignore[no-untyped-def]
+        out = real(jobs)
+        taken.extend(out)
+        return out
+
+    monkeypatch.setattr(bt, "_taken", recorded)
+    return taken
+
+
 @pytest.mark.skipif(not forking(), reason="no fork here (one core, or another thread)")
 def test_a_long_logs_head_trials_in_a_second_process_are_those_made_here(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """The head's trials made in the second process while the whole log is fitted (none of
-    them here) give the estimate made in one process, to the bit (its cut-off, trials, notes
-    and covariance)."""
-    import os
-
+    """The head's trials made in the second process while the whole log is fitted (and here,
+    those it had not begun when the fit ended) give the estimate made in one process, to the
+    bit (its cut-off, trials, notes and covariance)."""
     case, angle, current = _logged(240)
     period = 1.0 / case.rate_hz
     monkeypatch.setattr(selection, "SELECTION_SAMPLES", 6000)  # where it is read
-    here = os.getpid()
-    made_here = []
-    real = bt._SelectionPlan.trials
-
-    def recorded(self, *args):  # type: ignore[no-untyped-def]
-        if os.getpid() == here:
-            made_here.append(self.cutoffs)
-        return real(self, *args)
-
-    monkeypatch.setattr(bt._SelectionPlan, "trials", recorded)
-    with second_process() as executor:  # forked after the patches: they hold there too
+    taken = _trials_recorded(monkeypatch)
+    with second_process() as executor:
         forked = bt.batch_estimate(angle, current, period, case.km, executor=executor)
-    assert made_here == []  # all in the second process
     alone = bt.batch_estimate(angle, current, period, case.km)
     assert forked is not None and alone is not None  # the spectral cut-off and three higher
-    assert made_here == [tuple(f for f, _ in alone.cutoff_trials)] and len(made_here[0]) == 4
+    assert len(alone.cutoff_trials) == 4
+    assert len(set(taken)) == len(taken) and set(taken) <= {0, 1, 2, 3}
     assert forked.cutoff_trials == alone.cutoff_trials and forked.notes == alone.notes
     assert forked.cutoff_hz == alone.cutoff_hz > alone.cutoff_spectral_hz
     np.testing.assert_array_equal(forked.p, alone.p)
     np.testing.assert_array_equal(forked.cov, alone.cov)
+
+
+def test_a_long_logs_head_trials_not_begun_elsewhere_are_made_here(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """An executor that has begun none of the head's trials when the whole log's fit ends:
+    this process takes them all back (the last first) and makes them, to the same bits."""
+    from concurrent.futures import Executor, Future
+
+    class Idle(Executor):
+        def submit(self, fn, /, *args, **kwargs):  # type: ignore[no-untyped-def]
+            return Future()  # pending for ever unless cancelled
+
+    case, angle, current = _logged(240)
+    period = 1.0 / case.rate_hz
+    monkeypatch.setattr(selection, "SELECTION_SAMPLES", 6000)
+    taken = _trials_recorded(monkeypatch)
+    idle = bt.batch_estimate(angle, current, period, case.km, executor=Idle())
+    assert idle is not None and len(idle.cutoff_trials) == 4
+    assert taken == [3, 2, 1, 0]
+    alone = bt.batch_estimate(angle, current, period, case.km)
+    assert alone is not None and taken == [3, 2, 1, 0]  # (in one process: plan.trials)
+    assert idle.cutoff_trials == alone.cutoff_trials and idle.notes == alone.notes
+    np.testing.assert_array_equal(idle.p, alone.p)
+    np.testing.assert_array_equal(idle.cov, alone.cov)
 
 
 def test_collinearity_warning_names_the_parameters_known_only_together() -> None:

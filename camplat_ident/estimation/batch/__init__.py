@@ -189,7 +189,7 @@ from camplat_ident.estimation.confounders import candidate_columns, confounders
 from camplat_ident.estimation.iir import butter_sos
 
 if TYPE_CHECKING:
-    from concurrent.futures import Executor
+    from concurrent.futures import Executor, Future
 
 # the names of the single module this package was, the private ones those the tests read
 __all__ = [
@@ -309,27 +309,41 @@ def batch_estimate(
     if opts.cutoff_hz is not None:
         return fitted(angle, current, opts)
     # the trials on a long log's head need only the spectral cut-off: the second process
-    # finds it and makes them while this one fits the whole log (_SelectionPlan.cutoffs); a
-    # log of at most SELECTION_WINDOWS of the shortest windows is compared whole, here
-    elsewhere = None
+    # makes them, one job a cut-off, while this one fits the whole log, and this one then
+    # makes those not yet begun (_SelectionPlan.cutoffs); a log of at most SELECTION_WINDOWS
+    # of the shortest windows is compared whole, here
+    jobs: list[Future[_Trial]] = []
+    f0 = math.nan
+    cutoffs: tuple[float, ...] = ()
     if executor is not None and np.asarray(angle).size > SELECTION_WINDOWS * MIN_SELECTION_WINDOW:
-        # (the whole angle for its spectrum; of the current only the head is ever compared)
-        head_current = np.asarray(current)[:SELECTION_SAMPLES]
-        elsewhere = executor.submit(_head_trials, angle, head_current, fitted, opts)
+        a = np.asarray(angle, dtype=np.float64)
+        f0 = _spectral_cutoff(a, sample_time_s, opts, quantum, np.empty(a.size))[0]
+        head_plan = _SelectionPlan.of(f0, angle, current, sample_time_s, opts)
+        if head_plan.higher and not head_plan.whole:
+            head = (*head_plan.head(), head_plan.check(km, offset_cos or harmonic))
+            cutoffs = head_plan.cutoffs
+            jobs = [executor.submit(_head_trial, *head, fitted, opts, f) for f in cutoffs]
     result = fitted(angle, current, opts)
     if result is None:
-        if elsewhere is not None:
-            elsewhere.cancel()
+        for job in jobs:
+            job.cancel()
         return None
     plan = _SelectionPlan.of(result.cutoff_hz, angle, current, sample_time_s, opts)
-    there: list[_Trial] | None = None  # the head's trials, made in the second process
-    if elsewhere is not None:
-        f0, trials = elsewhere.result()
-        # a whole log's are made here, and all where the other's cut-off is another (the
-        # whole log's fit was of gap-filled samples)
-        if f0 == result.cutoff_hz and not plan.whole:
-            there = trials
+    there: list[_Trial] | None = None  # the head's trials, made here or in the second process
+    # all are made here where the whole log's cut-off is another (its fit was of gap-filled
+    # samples)
+    if jobs and f0 == result.cutoff_hz and not plan.whole:
+        made = {i: _head_trial(*head, fitted, opts, cutoffs[i]) for i in _taken(jobs)}
+        there = [made[i] if i in made else job.result() for i, job in enumerate(jobs)]
+    else:
+        for job in jobs:
+            job.cancel()
     return _selected_cutoff(result, plan, fitted, km, offset_cos or harmonic, opts, there)
+
+
+def _taken(jobs: list[Future[_Trial]]) -> list[int]:
+    """The jobs not yet begun, cancelled, the last first: this process makes them."""
+    return [i for i in range(len(jobs) - 1, -1, -1) if jobs[i].cancel()]
 
 
 @dataclass(frozen=True)
@@ -388,20 +402,18 @@ class _Fitting:
         return replace(refit, notes=(*refit.notes, note))
 
 
-def _head_trials(
-    angle: FloatArray, current: FloatArray, fitted: _Fitting, opts: BatchOptions
-) -> tuple[float, list[_Trial]]:
-    """The spectral cut-off of the whole log and the fits of its head at the cut-offs
-    compared (step 8), checked by simulation: the work of the second process. ``current``:
-    the log's, or at least its first ``SELECTION_SAMPLES`` (the longest head compared)."""
-    a = np.asarray(angle, dtype=np.float64)
-    T = fitted.sample_time_s
-    f0 = _spectral_cutoff(a, T, opts, fitted.quantum, np.empty(a.size))[0]
-    plan = _SelectionPlan.of(f0, angle, current, T, opts)
-    if not plan.higher or plan.whole:  # nothing to compare, or all compared there
-        return f0, []
-    check = plan.check(fitted.km, fitted.offset_cos or fitted.harmonic)
-    return f0, plan.trials(check, fitted, opts)
+def _head_trial(
+    angle: FloatArray,
+    current: FloatArray,
+    check: _SimulationCheck,
+    fitted: _Fitting,
+    opts: BatchOptions,
+    cutoff_hz: float,
+) -> _Trial:
+    """The fit of the log's head at one of the cut-offs compared (step 8), checked by
+    simulation: a job of the second process, or made here."""
+    trial = fitted(angle, current, replace(opts, cutoff_hz=cutoff_hz))
+    return cutoff_hz, trial, check.error(trial)
 
 
 def _with_saturated(
