@@ -22,6 +22,7 @@ from camplat_ident.design.excite import (
     _static_torque,
     closed_loop_bandwidth,
     design_experiment,
+    design_motion,
 )
 from camplat_ident.design.fourier import FourierMotion, motion_from, rest_basis
 from camplat_ident.errors import OptionError
@@ -119,6 +120,23 @@ def test_search_limits_are_the_motions_limits_on_its_grid() -> None:
     reach = max(current.max(), angle.max(), speed.max())
     assert reach == pytest.approx(1.0, rel=1e-12)
     assert float(np.max(search.G @ u)) == pytest.approx(reach, rel=1e-12)
+
+
+@pytest.mark.parametrize("criterion", ["d-optimal", "condition"])
+def test_searched_motion_is_as_large_as_the_limits_allow(criterion: str) -> None:
+    # the search's result touches the limits' polytope (G u = 1 at its binding limit): the
+    # d-optimal criterion gains from the size, the condition number does not see it and is
+    # scaled onto the boundary
+    limits = ExcitationLimits(-0.2, 0.3, 0.8, 1.0, 20.0, 1000.0)
+    opts = DesignOptions(criterion=criterion, harmonics=(5,), starts=1, iterations=15)
+    motion, _, _ = design_motion(PLANT, limits, NOISE, opts)
+    top = 0.5 * closed_loop_bandwidth(PLANT, ControlOptions()) / (2 * math.pi)
+    search = _Search(_shapes(limits, top, opts)[0], PLANT, limits, NOISE, opts, top)
+    x = np.concatenate((motion.a_rad_s, motion.b_rad_s))
+    z = search.shape.basis.T @ x / search.speed
+    u = np.concatenate((z, [(motion.start_rad - search.centre) / search.half]))
+    np.testing.assert_allclose(search.shape.basis @ z * search.speed, x, atol=1e-12)
+    assert float(np.max(search.G @ u)) == pytest.approx(1.0, abs=1e-6)
 
 
 def test_design_does_not_depend_on_digits_below_its_inputs_precision() -> None:

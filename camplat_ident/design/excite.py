@@ -514,9 +514,12 @@ class _Search:
         return u / reach if reach > 0 else None
 
     def feasible(self, u: FloatArray) -> FloatArray:
-        """u scaled into the limits' polytope (symmetric about 0, so a scaling reaches it)."""
+        """u scaled into the limits' polytope (symmetric about 0, so a scaling reaches it);
+        for the ``condition`` criterion, which does not see the motion's size, onto its
+        boundary: the largest size the limits allow (the d-optimal optimum is there)."""
         reach = float(np.max(self.G @ u))
-        return u / reach if reach > 1.0 else u
+        grow = self.options.criterion == "condition"
+        return u / reach if reach > 1.0 or (grow and reach > 0) else u
 
     def value(self, u: FloatArray) -> float:
         z = u[:-1]
