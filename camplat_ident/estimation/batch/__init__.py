@@ -90,8 +90,8 @@ and docs/speed.md, "Batch reference: how its rules were chosen".
    torque residual cannot judge it, each cut-off's being that of differently filtered signals.
    A log longer than ``SELECTION_WINDOWS`` windows (or ``SELECTION_SAMPLES`` samples) is
    compared on its head (in the caller's second process, when it gives an executor, while
-   this process fits the whole log), and fitted whole at the cut-off chosen, taken only when
-   that fit is physical too.
+   this process fits the whole log; here those it has not begun), and fitted whole at the
+   cut-off chosen, taken only when that fit is physical too.
 9. **Confounders**: the regression with the columns of torques the model lacks
    (:mod:`camplat_ident.estimation.confounders`) on a subsample of the fitted rows.
 
@@ -286,8 +286,8 @@ def batch_estimate(
         ``held_current`` and nothing is fitted.
     executor : concurrent.futures.Executor or None
         The caller's second process: a long log's cut-off trials on its head (step 8) are
-        made there while this process fits the whole log. None: here, after it (the same
-        estimate, to the bit).
+        made there, one job each, while this process fits the whole log, and here those not
+        begun by then. None: all here, after it (the same estimate, to the bit).
 
     Returns
     -------

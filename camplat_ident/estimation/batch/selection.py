@@ -63,9 +63,10 @@ class _SelectionPlan:
     def cutoffs(self) -> tuple[float, ...]:
         """The cut-offs the head is fitted at: the spectral one first, unless the head is
         the whole log (its spectral fit is then the log's own), and the higher ones. On a
-        long log a forked copy makes these fits while this process fits the whole log; a
-        whole log's are made here after its spectral fit (a copy making half of them saves
-        next to nothing where two busy processes share two cores: docs/speed.md)."""
+        long log the caller's second process makes these fits while this process fits the
+        whole log, and this process those not begun when it has; a whole log's are made here
+        after its spectral fit (a copy making half of them saves next to nothing where two
+        busy processes share two cores: docs/speed.md)."""
         return self.higher if self.whole else (self.f0, *self.higher)
 
     def head(self) -> tuple[FloatArray, FloatArray]:
