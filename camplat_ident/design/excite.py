@@ -445,8 +445,8 @@ class _Search:
     limits (1 - margin of each): |v| within the speed, q within the range, and
     J_hi |acc| + d_hi |v| within the current the static torques leave (one row for each sign
     combination), G u <= 1. The criterion is smooth in u (the fitted samples' weight flat at
-    its ends), so a constrained quasi-Newton search converges to a point that moves little
-    when its inputs do."""
+    its ends), so that its gradient exists; a path from a start still amplifies the
+    criterion's rounding noise (hence design_experiment's rounded inputs)."""
 
     def __init__(
         self,
@@ -484,7 +484,6 @@ class _Search:
         box = plant.bounds()
         J_hi, d_hi = abs(box[0][1]), max(abs(box[1][0]), abs(box[1][1]))
         budget = keep * limits.max_current_a * plant.km_nm_per_a - _static_torque(plant, limits)
-        k = shape.basis.shape[1]
         zero, one = np.zeros((n, 1)), np.ones((n, 1))
         rows = [
             np.hstack((self.Mv / (keep * self.speed), zero)),
@@ -494,7 +493,6 @@ class _Search:
             rows.append(np.hstack(((J_hi * sa * self.Ma + d_hi * self.Mv) / budget, zero)))
         G = np.vstack(rows)
         self.G = np.vstack((G, -G))
-        self.n_vars = k + 1
 
     def motion(self, u: FloatArray) -> FourierMotion:
         sh = self.shape
