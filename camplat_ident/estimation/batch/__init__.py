@@ -177,6 +177,7 @@ from camplat_ident.estimation.batch.selection import (
     _SelectionPlan,
     _SimulationCheck,
     _Trial,
+    head_trial,
     is_physical,
 )
 from camplat_ident.estimation.batch.spectrum import (
@@ -322,7 +323,7 @@ def batch_estimate(
         if head_plan.higher and not head_plan.whole:
             head = (*head_plan.head(), head_plan.check(km, offset_cos or harmonic))
             cutoffs = head_plan.cutoffs
-            jobs = [executor.submit(_head_trial, *head, fitted, opts, f) for f in cutoffs]
+            jobs = [executor.submit(head_trial, *head, fitted, opts, f) for f in cutoffs]
     result = fitted(angle, current, opts)
     if result is None:
         for job in jobs:
@@ -333,7 +334,7 @@ def batch_estimate(
     # all are made here where the whole log's cut-off is another (its fit was of gap-filled
     # samples)
     if jobs and f0 == result.cutoff_hz and not plan.whole:
-        made = {i: _head_trial(*head, fitted, opts, cutoffs[i]) for i in _taken(jobs)}
+        made = {i: head_trial(*head, fitted, opts, cutoffs[i]) for i in _taken(jobs)}
         there = [made[i] if i in made else job.result() for i, job in enumerate(jobs)]
     else:
         for job in jobs:
@@ -400,20 +401,6 @@ class _Fitting:
             "messages); fitted with them linearly interpolated"
         )
         return replace(refit, notes=(*refit.notes, note))
-
-
-def _head_trial(
-    angle: FloatArray,
-    current: FloatArray,
-    check: _SimulationCheck,
-    fitted: _Fitting,
-    opts: BatchOptions,
-    cutoff_hz: float,
-) -> _Trial:
-    """The fit of the log's head at one of the cut-offs compared (step 8), checked by
-    simulation: a job of the second process, or made here."""
-    trial = fitted(angle, current, replace(opts, cutoff_hz=cutoff_hz))
-    return cutoff_hz, trial, check.error(trial)
 
 
 def _with_saturated(

@@ -87,11 +87,21 @@ class _SelectionPlan:
     ) -> list[_Trial]:
         """The head's fits at :attr:`cutoffs`, with their errors."""
         head_a, head_c = self.head()
-        out: list[_Trial] = []
-        for f in self.cutoffs:
-            trial = fitted(head_a, head_c, replace(opts, cutoff_hz=f))
-            out.append((f, trial, check.error(trial)))
-        return out
+        return [head_trial(head_a, head_c, check, fitted, opts, f) for f in self.cutoffs]
+
+
+def head_trial(
+    angle: FloatArray,
+    current: FloatArray,
+    check: _SimulationCheck,
+    fitted: Callable[[FloatArray, FloatArray, BatchOptions], BatchEstimate | None],
+    opts: BatchOptions,
+    cutoff_hz: float,
+) -> _Trial:
+    """The fit of the log's head at one of the cut-offs compared, checked by simulation (a
+    job of the caller's second process, or made here)."""
+    trial = fitted(angle, current, replace(opts, cutoff_hz=cutoff_hz))
+    return cutoff_hz, trial, check.error(trial)
 
 
 def _selected_cutoff(
